@@ -13,6 +13,7 @@ from hmhs.errors import (
     SetError,
     StateError,
 )
+from hmhs.sets import Box, Grid, GridSet, IntersectionSet, Set, UnionSet
 
 __version__ = "0.1.0"
 
@@ -24,5 +25,11 @@ __all__ = [
     "NonTerminationError",
     "SetError",
     "StateError",
+    "Set",
+    "Box",
+    "Grid",
+    "GridSet",
+    "UnionSet",
+    "IntersectionSet",
     "__version__",
 ]
