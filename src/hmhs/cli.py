@@ -46,27 +46,26 @@ def analyze(
     example2.print_trace(json_output=json_output)
 
 
+def _one_line(text: object) -> str:
+    return " ".join(str(text).split())
+
+
 def main() -> None:
     """Entry point of the ``hmhs`` console script."""
     try:
-        app(standalone_mode=False)
+        code = app(standalone_mode=False)
     except HmhsError as exc:
-        fail_line = " ".join(str(exc).split())
-        print(f"error: {fail_line}", file=sys.stderr)
+        print(f"error: {_one_line(exc)}", file=sys.stderr)
         sys.exit(2)
-    except typer.Exit as exc:
-        sys.exit(exc.exit_code)
-    except SystemExit:
-        raise
-    except Exception as exc:  # click usage errors arrive as click.exceptions.*
-        import click
-
-        if isinstance(exc, click.exceptions.ClickException):
-            print(f"error: {' '.join(exc.format_message().split())}", file=sys.stderr)
+    except Exception as exc:
+        # Usage errors of the (vendored) click parser: no such option, bad value, missing argument.
+        if hasattr(exc, "format_message") and hasattr(exc, "exit_code"):
+            print(f"error: {_one_line(exc.format_message())}", file=sys.stderr)
             sys.exit(2)
-        if isinstance(exc, click.exceptions.Abort):
+        if type(exc).__name__ == "Abort":
             sys.exit(130)
         raise
+    sys.exit(code if isinstance(code, int) else 0)
 
 
 if __name__ == "__main__":  # pragma: no cover
