@@ -1,0 +1,549 @@
+"""The intersection collision-avoidance application of Sec. IV-B and VIII (Fig. 3) as a ready model.
+
+Two vehicles approach a shared conflict area along their own lanes. Vehicle 1 is controlled and
+communicating; vehicle 2 is human driven and its driving mode q in {a (accelerate), c (coast),
+b (brake)} is hidden (Sec. IV-B):
+
+- vehicle 1, eq. (1): p̈1 = k1 u − k2 v1² − k3, u in [uL, uH], speed saturated to [vmin, vmax];
+- vehicle 2, eq. (2): p̈2 = βq + d, |d| <= d̄, same saturation; R(a, σ) = c, R(c, σ) = b;
+- x = (p1, v1, p2, v2); Bad = {x : p1 in [L1, U1] and p2 in [L2, U2]}.
+
+The estimator of Sec. VIII has q̂1 = {a, b, c}, q̂2 = {c, b}, q̂3 = {b}; its events y_cb and y_b come
+from the average acceleration of vehicle 2 over a window T (:class:`MovingAverageRule`). It is
+acyclic, so Alg. 1 terminates (Thm. 3) and Ĉ_q̂ = Pre(Reach(q̂), Bad) (Lemma 1); each Pre is the
+exact order-preserving one of Prop. 15 (``hmhs.pre.order``).
+
+Values the paper gives (Fig. 3): L1 = L2 = 500, U1 = U2 = 550, U = [−1, 1], D = [−0.4, 0.4],
+βa = 0.6, βc = 0, βb = −0.6. Values it leaves out, chosen here and documented on
+:class:`IntersectionParams`: k1 = 1, k2 = 1e-4, k3 = 0, vmin = 2, vmax = 30 (m/s), dt = 0.1 s
+(sampling period of the supervisor and the estimator), T = 1 s.
+
+Public contract used by other tools: :func:`capture_sets` (mapping estimate -> capture set with
+``contains``, ``pre_low``, ``pre_high``), :func:`supervisor`, :func:`closed_loop` and
+:func:`default_scenario` (closed-loop simulation, ``hmhs.simulate``).
+"""
+
+from __future__ import annotations
+
+import math
+import warnings
+from collections.abc import Mapping
+from dataclasses import asdict, dataclass, fields, replace
+from typing import TYPE_CHECKING, Any
+
+import numpy as np
+
+from hmhs import tolerances
+from hmhs.errors import EstimatorError, ModelError, StateError, field_error
+
+if TYPE_CHECKING:  # imported lazily at run time: keeps `import hmhs.examples.intersection` light
+    from hmhs.estimator import Estimator
+    from hmhs.model import HiddenModeSystem
+    from hmhs.pre.order import LongitudinalDynamics, TwoAgentGame
+    from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop
+    from hmhs.supervisor.order import OrderSupervisor
+
+#: Modes of vehicle 2 in the order of its mode chain a -> c -> b (Sec. IV-B).
+MODES: tuple[str, str, str] = ("a", "c", "b")
+#: The one disturbance event of H (σ* of Sec. IV-B): R(a, σ) = c, R(c, σ) = b.
+SIGMA: str = "sigma"
+#: Estimator events Y without ε (Sec. VIII).
+Y_CB: str = "y_cb"
+Y_B: str = "y_b"
+#: Estimator modes of Sec. VIII, in index order q̂1, q̂2, q̂3.
+Q1: frozenset[str] = frozenset({"a", "b", "c"})
+Q2: frozenset[str] = frozenset({"c", "b"})
+Q3: frozenset[str] = frozenset({"b"})
+ESTIMATE_NAMES: dict[frozenset[str], str] = {Q1: "{a,b,c}", Q2: "{c,b}", Q3: "{b}"}
+STATE_NAMES: tuple[str, str, str, str] = ("p1", "v1", "p2", "v2")
+
+
+@dataclass(frozen=True)
+class IntersectionParams:
+    """Parameters of the intersection model (Sec. IV-B, VIII, Fig. 3).
+
+    Parameters
+    ----------
+    L1, U1, L2, U2 : float
+        Conflict intervals [L1, U1] of p1 and [L2, U2] of p2 (paper: 500, 550). Bad = [L1, U1] x
+        [L2, U2] in the (p1, p2) plane.
+    u_low, u_high : float
+        Input range [uL, uH] of vehicle 1 (paper: [−1, 1]).
+    d_bar : float
+        Disturbance bound of vehicle 2, D = [−d̄, d̄] (paper: 0.4).
+    beta_a, beta_c, beta_b : float
+        Nominal accelerations of vehicle 2 in modes a, c, b (paper: 0.6, 0, −0.6).
+    k1, k2, k3 : float
+        Vehicle 1 longitudinal model p̈1 = k1 u − k2 v1² − k3 (eq. (1)). Not given in the paper;
+        defaults k1 = 1 (u is an acceleration command in m/s²), k2 = 1e-4 (air drag of 0.09 m/s²
+        at vmax = 30 m/s), k3 = 0 (static friction neglected; the paper's k3 > 0 is allowed).
+    vmin, vmax : float
+        Speed limits of both vehicles (eq. (1)-(2)). Not given in the paper; defaults 2 m/s (the
+        vehicles never stop or reverse, so positions are strictly increasing and the first-
+        coordinate speed is >= ζ = vmin > 0 as Prop. 15 requires) and 30 m/s.
+    dt : float
+        Sampling period (s) of the supervisor and the estimator: the input is held constant over
+        each period. Not given in the paper; default 0.1 s.
+    window : float
+        Window T (s) of the moving-average acceleration β(t) = (v2(t) − v2(t − T)) / T (Sec. VIII).
+        Must be a positive multiple of ``dt``. Not given in the paper; default 1 s.
+
+    Raises
+    ------
+    ModelError
+        A NaN/inf value, an inverted interval, ``vmin <= 0``, ``vmin >= vmax``, ``dt <= 0``,
+        ``window`` not a positive multiple of ``dt``, ``k1 <= 0``, ``k2 < 0`` or ``k3 < 0``, or
+        mode accelerations that break the correctness of the estimator's event rule:
+        ``beta_a < d_bar`` (mode a could decelerate), ``beta_c < 0`` (mode c could brake harder than
+        −d̄), or not ``beta_b < beta_c < beta_a``.
+
+    Warns
+    -----
+    UserWarning
+        When the paper's standing assumption d̄ < |βq| < 2 d̄ (q in {a, b}) fails but the event rule
+        is still correct: ``beta_a == d_bar`` (a saturated-free mode a can then have zero
+        acceleration), ``|beta_b| <= d_bar`` (mode b need not decelerate: y_b may never fire, the
+        estimate can stay at {c, b}, Assumption 2 fails), or ``|beta_q| >= 2 d_bar``.
+
+    Notes
+    -----
+    Why the thresholds of :class:`MovingAverageRule` are correct (Def. 10 (i)): in mode a the
+    unsaturated acceleration is βa + d >= βa − d̄ >= 0 and saturation at vmax only gives 0, so v2
+    never decreases while q = a; since a -> c -> b never returns to a, q(t) = a means q = a over the
+    whole window and β(t) >= 0. Hence β < 0 rules a out. In modes a and c the acceleration is
+    >= βc − d̄ >= −d̄ (or 0 when saturated), so q(t) in {a, c} gives β >= −d̄ and β < −d̄ rules out
+    both a and c.
+    """
+
+    L1: float = 500.0
+    U1: float = 550.0
+    L2: float = 500.0
+    U2: float = 550.0
+    u_low: float = -1.0
+    u_high: float = 1.0
+    d_bar: float = 0.4
+    beta_a: float = 0.6
+    beta_c: float = 0.0
+    beta_b: float = -0.6
+    k1: float = 1.0
+    k2: float = 1e-4
+    k3: float = 0.0
+    vmin: float = 2.0
+    vmax: float = 30.0
+    dt: float = 0.1
+    window: float = 1.0
+
+    def __post_init__(self) -> None:
+        for f in fields(self):
+            value = getattr(self, f.name)
+            if isinstance(value, bool) or not isinstance(value, (int, float, np.floating)):
+                raise field_error(ModelError, f.name, "must be a real number", value)
+            if not math.isfinite(float(value)):
+                raise field_error(ModelError, f.name, "must be finite", value)
+        for lo, hi in (("L1", "U1"), ("L2", "U2"), ("u_low", "u_high"), ("vmin", "vmax")):
+            if not getattr(self, lo) < getattr(self, hi):
+                raise field_error(
+                    ModelError, hi, f"must be > {lo} = {getattr(self, lo)!r}", getattr(self, hi)
+                )
+        if self.vmin <= 0:
+            raise field_error(ModelError, "vmin", "must be > 0 (vehicles never stop)", self.vmin)
+        if self.d_bar <= 0:
+            raise field_error(ModelError, "d_bar", "must be > 0", self.d_bar)
+        if self.k1 <= 0:
+            raise field_error(ModelError, "k1", "must be > 0 (order preserving in u)", self.k1)
+        for name in ("k2", "k3"):
+            if getattr(self, name) < 0:
+                raise field_error(ModelError, name, "must be >= 0", getattr(self, name))
+        if self.dt <= 0:
+            raise field_error(ModelError, "dt", "must be > 0", self.dt)
+        steps = round(self.window / self.dt)
+        if self.window <= 0 or steps < 1 or abs(steps * self.dt - self.window) > tolerances.guard(
+            self.window
+        ):
+            raise field_error(
+                ModelError, "window", f"must be a positive multiple of dt = {self.dt!r}", self.window
+            )
+        if self.beta_a < self.d_bar:
+            raise field_error(
+                ModelError,
+                "beta_a",
+                f"must be >= d_bar = {self.d_bar!r} (mode a must never decelerate for the event "
+                "rule to be correct)",
+                self.beta_a,
+            )
+        if self.beta_c < 0:
+            raise field_error(
+                ModelError,
+                "beta_c",
+                "must be >= 0 (mode c must never brake harder than -d_bar for the event rule)",
+                self.beta_c,
+            )
+        if not self.beta_b < self.beta_c < self.beta_a:
+            raise field_error(ModelError, "beta_c", "must satisfy beta_b < beta_c < beta_a", self.beta_c)
+        for name in ("beta_a", "beta_b"):
+            beta = abs(getattr(self, name))
+            if not self.d_bar < beta < 2 * self.d_bar:
+                warnings.warn(
+                    f"{name}: paper assumes d_bar < |{name}| < 2 d_bar (got {getattr(self, name)!r}"
+                    f" with d_bar = {self.d_bar!r}); the event rule stays correct"
+                    + (", but mode b may be indistinguishable from c" if name == "beta_b" else ""),
+                    UserWarning,
+                    stacklevel=3,
+                )
+
+    @property
+    def window_steps(self) -> int:
+        """Number of sampling periods in the window T."""
+        return round(self.window / self.dt)
+
+    @property
+    def beta(self) -> dict[str, float]:
+        """Nominal acceleration βq of vehicle 2 per mode."""
+        return {"a": self.beta_a, "c": self.beta_c, "b": self.beta_b}
+
+    def with_overrides(self, **overrides: Any) -> IntersectionParams:
+        """Return a copy with some fields replaced (validated again)."""
+        unknown = sorted(set(overrides) - {f.name for f in fields(self)})
+        if unknown:
+            raise field_error(ModelError, unknown[0], "is not a parameter of the intersection model")
+        return replace(self, **overrides)
+
+    def to_dict(self) -> dict[str, float]:
+        """The parameters as a plain dict (for summary files)."""
+        return {k: float(v) for k, v in asdict(self).items()}
+
+
+def _params(params: IntersectionParams | None) -> IntersectionParams:
+    if params is None:
+        return IntersectionParams()
+    if not isinstance(params, IntersectionParams):
+        raise field_error(ModelError, "params", "must be an IntersectionParams", type(params).__name__)
+    return params
+
+
+# --- model ----------------------------------------------------------------------------------
+
+
+def _saturated_rate(v: np.ndarray, accel: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+    """v̇ of eq. (1)-(2): the acceleration, set to 0 when it would push v past a speed limit."""
+    stop = ((v <= vmin) & (accel < 0)) | ((v >= vmax) & (accel > 0))
+    return np.where(stop, 0.0, accel)
+
+
+def system(params: IntersectionParams | None = None) -> HiddenModeSystem:
+    """The HMHS H of Sec. IV-B: modes a, c, b, x = (p1, v1, p2, v2), eq. (1)-(2).
+
+    Parameters
+    ----------
+    params : IntersectionParams, optional
+        Model parameters (default: the paper's values and the documented defaults).
+
+    Returns
+    -------
+    HiddenModeSystem
+        Q = (a, c, b), Σ = {σ} with R(a, σ) = c and R(c, σ) = b, U = [uL, uH], D = [−d̄, d̄],
+        Bad = the conflict box (4-D, speeds unconstrained), q̄o = {a, b, c}.
+    """
+    from hmhs.model import HiddenModeSystem
+    from hmhs.sets import Box
+
+    p = _params(params)
+
+    def make_field(beta: float):
+        def field(x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+            x = np.asarray(x, dtype=float)
+            u = np.asarray(u, dtype=float)[..., 0]
+            d = np.asarray(d, dtype=float)[..., 0]
+            v1, v2 = x[..., 1], x[..., 3]
+            a1 = _saturated_rate(v1, p.k1 * u - p.k2 * v1**2 - p.k3, p.vmin, p.vmax)
+            a2 = _saturated_rate(v2, beta + d + 0.0 * v2, p.vmin, p.vmax)
+            return np.stack(np.broadcast_arrays(v1, a1, v2, a2), axis=-1)
+
+        return field
+
+    return HiddenModeSystem(
+        modes=MODES,
+        events=(SIGMA,),
+        transitions={("a", SIGMA): "c", ("c", SIGMA): "b"},
+        dynamics={q: make_field(b) for q, b in p.beta.items()},
+        state_dim=4,
+        control_set=Box([p.u_low], [p.u_high]),
+        disturbance_set=Box([-p.d_bar], [p.d_bar]),
+        unsafe=game(p).unsafe,
+        initial_modes=("a", "b", "c"),
+        state_names=STATE_NAMES,
+    )
+
+
+def agents(params: IntersectionParams | None = None) -> tuple[LongitudinalDynamics, LongitudinalDynamics]:
+    """Longitudinal models of vehicle 1 (eq. (1)) and vehicle 2 (eq. (2), input = acceleration)."""
+    from hmhs.pre.order import LongitudinalDynamics
+
+    p = _params(params)
+    return (
+        LongitudinalDynamics(p.vmin, p.vmax, k1=p.k1, k2=p.k2, k3=p.k3),
+        LongitudinalDynamics(p.vmin, p.vmax, k1=1.0, k2=0.0, k3=0.0),
+    )
+
+
+def game(params: IntersectionParams | None = None) -> TwoAgentGame:
+    """The two-agent order-preserving game of Def. 22 / Prop. 15 for the intersection."""
+    from hmhs.pre.order import TwoAgentGame
+
+    p = _params(params)
+    agent1, agent2 = agents(p)
+    return TwoAgentGame(
+        agent1=agent1,
+        u_low=p.u_low,
+        u_high=p.u_high,
+        conflict1=(p.L1, p.U1),
+        agent2=agent2,
+        conflict2=(p.L2, p.U2),
+    )
+
+
+def accel_bounds(
+    modes: frozenset[str] | set[str], params: IntersectionParams | None = None
+) -> tuple[float, float]:
+    """Bounds (min βq − d̄, max βq + d̄) of vehicle 2's acceleration over the mode set ``modes``.
+
+    With the estimate frozen at a set of modes the mode switches arbitrarily inside it (f̂ of
+    Def. 10 (iii)), so the acceleration is any signal with values in the union of the per-mode
+    intervals [βq − d̄, βq + d̄]. Pre of Prop. 15 depends only on the two extremes (the extremal
+    trajectories use constant a_low or a_high, and switching between them realises every
+    intermediate position; see ``hmhs.pre.order``), so these bounds are all it needs, also for a
+    non-contiguous union such as {a, b}.
+    """
+    p = _params(params)
+    modes = frozenset(modes)
+    if not modes or not modes <= set(MODES):
+        raise field_error(ModelError, "modes", f"must be a non-empty subset of {MODES}", sorted(modes))
+    betas = [p.beta[q] for q in modes]
+    return (min(betas) - p.d_bar, max(betas) + p.d_bar)
+
+
+# --- estimator ------------------------------------------------------------------------------
+
+
+def estimator(params: IntersectionParams | None = None, *, validate: bool = True) -> Estimator:
+    """The estimator Ĥ of Sec. VIII, validated against Def. 10 on :func:`system`.
+
+    Q̂ = (q̂1, q̂2, q̂3) = ({a,b,c}, {c,b}, {b}); Y = {y_cb, y_b} (ε implicit);
+    R̂(q̂1, y_cb) = q̂2, R̂(q̂1, y_b) = q̂3, R̂(q̂2, y_b) = q̂3 (every other pair stays). The initial
+    estimate is q̂1 = Reach(q̄o).
+    """
+    from hmhs.estimator import Estimator
+
+    p = _params(params)
+    return Estimator(
+        modes=[Q1, Q2, Q3],
+        events=(Y_CB, Y_B),
+        transitions={(Q1, Y_CB): Q2, (Q1, Y_B): Q3, (Q2, Y_B): Q3},
+        initial=Q1,
+        system=system(p) if validate else None,
+    )
+
+
+class MovingAverageRule:
+    """Event generator of Sec. VIII (a ``hmhs.estimator.DetectionRule``).
+
+    At every sample t_k = k dt it computes the average acceleration of vehicle 2 over the window,
+    β(t_k) = (v2(t_k) − v2(t_k − T)) / T, and emits
+
+    - y_b  if β < −d̄ − g   (a and c ruled out),
+    - y_cb if β < −g       (a ruled out; −d̄ − g <= β < −g),
+    - ε    otherwise, and always before the window has been observed once (k < T/dt),
+
+    where g = ``tolerances.guard(vmax / T, atol=EVENT_GUARD)`` is the guard band: a threshold must
+    be cleared by g before a mode is ruled out, so rounding in the sampled speeds (of relative
+    size ~1e-16 v2 / T) can never rule out the true mode. Correctness (Def. 10 (i)) is argued on
+    :class:`IntersectionParams`. The paper's closed intervals put β = 0 in y_cb; the guard band
+    moves that boundary case (and β = −d̄) to the conservative side.
+
+    Parameters
+    ----------
+    params : IntersectionParams, optional
+    estimator : Estimator, optional
+        Only used to look up the event indices of y_cb and y_b (default: 1 and 2, the order of
+        :func:`estimator`).
+
+    Attributes
+    ----------
+    beta : np.ndarray
+        Last computed β per episode (NaN before the window is full).
+    """
+
+    def __init__(self, params: IntersectionParams | None = None, estimator: Estimator | None = None):
+        self.params = _params(params)
+        self.window_steps = self.params.window_steps
+        self.guard = tolerances.guard(self.params.vmax / self.params.window, atol=tolerances.EVENT_GUARD)
+        if estimator is None:
+            self.y_cb, self.y_b = 1, 2
+        else:
+            self.y_cb, self.y_b = estimator.event_index(Y_CB), estimator.event_index(Y_B)
+        self.batch = 0
+        self._history = np.empty((self.window_steps + 1, 0))
+        self._count = 0
+        self.beta = np.empty(0)
+
+    def reset(self, batch: int) -> None:
+        """Forget the history; the next observation is taken at t = 0."""
+        if isinstance(batch, bool) or int(batch) != batch or batch < 1:
+            raise field_error(EstimatorError, "batch", "must be a positive integer", batch)
+        self.batch = int(batch)
+        self._history = np.full((self.window_steps + 1, self.batch), np.nan)
+        self._count = 0
+        self.beta = np.full(self.batch, np.nan)
+
+    def events(self, observation: np.ndarray) -> np.ndarray:
+        """Event indices (batch,) for the next sample.
+
+        Parameters
+        ----------
+        observation : np.ndarray
+            States (batch, 4) = (p1, v1, p2, v2) at the current sample, or speeds v2 (batch,).
+        """
+        obs = np.asarray(observation, dtype=float)
+        v2 = obs[..., 3] if obs.ndim == 2 else obs
+        if v2.ndim != 1:
+            raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
+        if self.batch == 0:
+            self.reset(v2.shape[0])
+        if v2.shape[0] != self.batch:
+            raise field_error(StateError, "observation", f"must have batch size {self.batch}", v2.shape[0])
+        if not np.all(np.isfinite(v2)):
+            raise field_error(StateError, "observation", "must be finite")
+        w = self.window_steps
+        self._history[self._count % (w + 1)] = v2
+        out = np.zeros(self.batch, dtype=np.int64)
+        if self._count >= w:
+            old = self._history[(self._count - w) % (w + 1)]
+            self.beta = (v2 - old) / self.params.window
+            out[self.beta < -self.guard] = self.y_cb
+            out[self.beta < -self.params.d_bar - self.guard] = self.y_b
+        self._count += 1
+        return out
+
+
+# --- capture sets and supervisor ------------------------------------------------------------
+
+
+def pre_operator(params: IntersectionParams | None = None):
+    """Pre(q̄, Bad) of Prop. 15 for a set of modes q̄ (``hmhs.pre.order.order_pre_operator``)."""
+    from hmhs.pre.order import order_pre_operator
+
+    p = _params(params)
+    return order_pre_operator(game(p), lambda modes: accel_bounds(modes, p))
+
+
+def capture_sets(params: IntersectionParams | None = None) -> Mapping[frozenset[str], Any]:
+    """Capture sets Ĉ_q̂ of the three estimator modes (Lemma 1 + Prop. 15).
+
+    Computed by ``hmhs.capture.capture_sets(..., method="lemma1")``: Ĉ_q̂ = Pre(Reach(q̂), Bad),
+    each Pre the exact order-preserving one (vehicle 2's acceleration bounds of Reach(q̂)).
+
+    Returns
+    -------
+    Mapping[frozenset[str], OrderCaptureSet]
+        q̂ -> Ĉ_q̂ (keys q̂1, q̂2, q̂3 as frozensets of mode names). Each value has
+        ``contains(states (N, 4)) -> (N,)`` and ``pre_low`` / ``pre_high`` (the sets Pre_L, Pre_H of
+        Prop. 15, same ``contains``). Ĉ_{b} ⊆ Ĉ_{c,b} ⊆ Ĉ_{a,b,c} (Prop. 5 (iv)).
+    """
+    from hmhs.capture import capture_sets as _capture_sets
+
+    p = _params(params)
+    sys_ = system(p)
+    est = estimator(p)
+    return _capture_sets(est, sys_.unsafe, pre_operator(p), method="lemma1", system=sys_)
+
+
+def supervisor(params: IntersectionParams | None = None) -> OrderSupervisor:
+    """The least restrictive supervisor of eq. (3)-(4), sampled at ``dt`` (``OrderSupervisor``).
+
+    Keys are the estimator modes q̂ with vehicle 2's acceleration bounds of Reach(q̂) (Lemma 1).
+    """
+    from hmhs.supervisor.order import OrderSupervisor
+
+    p = _params(params)
+    sys_ = system(p)
+    est = estimator(p)
+    bounds = {q: accel_bounds(sys_.reach(q), p) for q in est.modes}
+    return OrderSupervisor(game(p), bounds, p.dt)
+
+
+# --- closed loop ----------------------------------------------------------------------------
+
+
+def closed_loop(params: IntersectionParams | None = None, *, supervised: bool = True) -> TwoVehicleLoop:
+    """Everything ``hmhs.simulate.simulate`` needs for this model (supervisor optional)."""
+    from hmhs.simulate import TwoVehicleLoop
+
+    p = _params(params)
+    est = estimator(p)
+    agent1, agent2 = agents(p)
+    return TwoVehicleLoop(
+        agent1=agent1,
+        agent2=agent2,
+        conflict1=(p.L1, p.U1),
+        conflict2=(p.L2, p.U2),
+        u_bounds=(p.u_low, p.u_high),
+        modes=MODES,
+        beta=tuple(p.beta[q] for q in MODES),
+        d_bar=p.d_bar,
+        dt=p.dt,
+        estimator=est,
+        rule_factory=lambda: MovingAverageRule(p, est),
+        supervisor=supervisor(p) if supervised else None,
+        capture=capture_sets(p),
+        estimate_names=tuple(ESTIMATE_NAMES[q] for q in est.modes),
+    )
+
+
+def default_scenario(duration: float = 60.0, seed: int = 0) -> Scenario:
+    """The scenario of ``hmhs run intersection`` (documented in :data:`SCENARIO_DOC`)."""
+    from hmhs.simulate import Scenario
+
+    return Scenario(
+        initial_state=DEFAULT_INITIAL_STATE,
+        switch_times=DEFAULT_SWITCH_TIMES,
+        duration=float(duration),
+        desired_input=DEFAULT_DESIRED_INPUT,
+        disturbance="uniform",
+        seed=int(seed),
+    )
+
+
+#: Default scenario, see :data:`SCENARIO_DOC`.
+DEFAULT_INITIAL_STATE: tuple[float, float, float, float] = (250.0, 15.0, 300.0, 15.0)
+DEFAULT_SWITCH_TIMES: tuple[float, float] = (5.0, 9.0)
+DEFAULT_DESIRED_INPUT: float = 0.2
+SCENARIO_DOC: str = "(filled in below)"
+
+
+def run(
+    params: IntersectionParams | None = None,
+    scenario: Scenario | None = None,
+    *,
+    supervised: bool = True,
+    record: bool = True,
+) -> SimulationResult:
+    """Simulate ``scenario`` (default :func:`default_scenario`) on this model."""
+    from hmhs.simulate import simulate
+
+    p = _params(params)
+    sc = default_scenario() if scenario is None else scenario
+    return simulate(closed_loop(p, supervised=supervised), sc, record=record)
+
+
+def check_state(states: np.ndarray, params: IntersectionParams | None = None) -> np.ndarray:
+    """Validate states (N, 4): finite, speeds in [vmin, vmax]; return them as a float array."""
+    p = _params(params)
+    x = np.atleast_2d(np.asarray(states, dtype=float))
+    if x.ndim != 2 or x.shape[1] != 4:
+        raise field_error(StateError, "states", "must have shape (N, 4)", x.shape)
+    if not np.all(np.isfinite(x)):
+        raise field_error(StateError, "states", "must be finite")
+    v = x[:, [1, 3]]
+    if np.any(v < p.vmin) or np.any(v > p.vmax):
+        raise field_error(StateError, "states", f"speeds must lie in [{p.vmin}, {p.vmax}]")
+    return x
