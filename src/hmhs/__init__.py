@@ -15,6 +15,17 @@ from hmhs.errors import (
 )
 from hmhs.sets import Box, Grid, GridSet, IntersectionSet, Set, UnionSet
 
+from hmhs.model import EPSILON, HiddenModeSystem  # noqa: E402
+from hmhs.estimator import DetectionRule, Estimator, OnlineEstimate, trivial_estimator  # noqa: E402
+from hmhs.capture import (  # noqa: E402
+    CaptureResult,
+    abstraction,
+    algorithm1,
+    capture_sets,
+    kernel_sets,
+    termination_check,
+)
+
 __version__ = "0.1.0"
 
 __all__ = [
@@ -31,5 +42,17 @@ __all__ = [
     "GridSet",
     "UnionSet",
     "IntersectionSet",
+    "EPSILON",
+    "HiddenModeSystem",
+    "DetectionRule",
+    "Estimator",
+    "OnlineEstimate",
+    "trivial_estimator",
+    "CaptureResult",
+    "abstraction",
+    "algorithm1",
+    "capture_sets",
+    "kernel_sets",
+    "termination_check",
     "__version__",
 ]
