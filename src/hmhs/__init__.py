@@ -4,6 +4,14 @@ Pipeline: model -> estimator -> predecessor operators -> capture sets -> supervi
 closed-loop simulation and campaigns. See ``docs/architecture.md``.
 """
 
+from hmhs.capture import (
+    CaptureResult,
+    abstraction,
+    algorithm1,
+    capture_sets,
+    kernel_sets,
+    termination_check,
+)
 from hmhs.errors import (
     ConfigError,
     EstimatorError,
@@ -13,18 +21,9 @@ from hmhs.errors import (
     SetError,
     StateError,
 )
+from hmhs.estimator import DetectionRule, Estimator, OnlineEstimate, trivial_estimator
+from hmhs.model import EPSILON, HiddenModeSystem
 from hmhs.sets import Box, Grid, GridSet, IntersectionSet, Set, UnionSet
-
-from hmhs.model import EPSILON, HiddenModeSystem  # noqa: E402
-from hmhs.estimator import DetectionRule, Estimator, OnlineEstimate, trivial_estimator  # noqa: E402
-from hmhs.capture import (  # noqa: E402
-    CaptureResult,
-    abstraction,
-    algorithm1,
-    capture_sets,
-    kernel_sets,
-    termination_check,
-)
 
 __version__ = "0.1.0"
 
