@@ -1,0 +1,8 @@
+"""Least-restrictive supervisors (eq. (3)-(4), Thm. 2); see docs/architecture.md."""
+
+from hmhs.supervisor.order import OrderSupervisor, SupervisorDecision
+
+__all__ = [
+    "OrderSupervisor",
+    "SupervisorDecision",
+]
