@@ -359,7 +359,7 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
                 ConfigError, "switch_times", f"must have shape ({n_modes - 1},) or (N, {n_modes - 1})",
                 sw.shape,
             )
-        if np.any(np.isnan(sw)) or np.any(sw < 0) or np.any(np.diff(sw, axis=1) < 0):
+        if np.any(np.isnan(sw)) or np.any(sw < 0) or np.any(sw[:, 1:] < sw[:, :-1]):
             raise field_error(ConfigError, "switch_times", "must be >= 0 and nondecreasing", sw.tolist())
     sizes = {x0.shape[0], 1 if sw is None else sw.shape[0]}
     n = max(sizes) if scenario.episodes is None else int(scenario.episodes)
