@@ -4,9 +4,20 @@ from __future__ import annotations
 
 import numpy as np
 import pytest
+from hypothesis import given
+from hypothesis import strategies as st
 
 from hmhs.errors import SetError, StateError
-from hmhs.sets import Box, Grid, GridSet, IntersectionSet, Set, UnionSet
+from hmhs.sets import (
+    Box,
+    BoxUnion,
+    Grid,
+    GridSet,
+    IntersectionSet,
+    Set,
+    UnionSet,
+    interval_union,
+)
 
 # ----------------------------------------------------------------------------------------------
 # contains: shapes and validation
@@ -283,9 +294,7 @@ def test_gridset_mixed_types_are_lazy(grid: Grid) -> None:
     pts = np.array([[0.1, 0.1], [1.5, 1.5], [0.45, 0.45], [3.0, 3.0]])
     np.testing.assert_array_equal(u.contains(pts), a.contains(pts) | box.contains(pts))
     np.testing.assert_array_equal(i.contains(pts), [False, False, True, False])
-    with pytest.raises(
-        SetError, match=r"IntersectionSet: emptiness cannot be decided.*Box, GridSet"
-    ):
+    with pytest.raises(SetError, match=r"IntersectionSet: emptiness cannot be decided.*Box, GridSet"):
         i.is_empty()
     with pytest.raises(SetError, match="Box, GridSet"):
         u.equals(a)
@@ -341,3 +350,171 @@ def test_lazy_set_validation() -> None:
         UnionSet()
     with pytest.raises(SetError, match=r"sets\[0\]: must be an hmhs\.sets\.Set"):
         IntersectionSet([0.0, 1.0])  # type: ignore[arg-type]
+
+
+# ----------------------------------------------------------------------------------------------
+# BoxUnion: examples
+# ----------------------------------------------------------------------------------------------
+
+
+def test_touching_intervals_merge() -> None:
+    a = interval_union((0, 1), (1, 2))
+    assert a == interval_union((0, 2)) and a.intervals() == [(0.0, 2.0)]
+    assert repr(a) == "interval_union((0.0, 2.0))"
+    gap = interval_union((2, 3), (0, 1), (0.5, 0.75))
+    assert gap.intervals() == [(0.0, 1.0), (2.0, 3.0)]
+    ok, w = interval_union((0, 3)).is_subset(gap, witness=True)
+    assert not ok and 1.0 < float(w[0]) < 2.0
+    assert gap != interval_union((0, 3))
+
+
+def test_box_union_of_boxes_and_mixed_algebra() -> None:
+    a, b = Box([0.0, 0.0], [1.0, 1.0]), Box([1.0, 0.0], [2.0, 1.0])
+    u = a | b
+    assert isinstance(u, BoxUnion) and u == Box([0.0, 0.0], [2.0, 1.0])
+    assert len(u) == 1  # side-by-side boxes merge into one
+    i = Box([0.5, 0.5], [1.5, 3.0]) & u
+    assert isinstance(i, BoxUnion) and i == Box([0.5, 0.5], [1.5, 1.0])
+    l_shape = Box([0, 0], [2, 1]) | Box([0, 0], [1, 2])
+    assert len(l_shape) == 2 and not l_shape.equals(Box([0, 0], [2, 2]))
+    ok, w = Box([0, 0], [2, 2]).is_subset(l_shape, witness=True)
+    assert not ok and bool(Box([0, 0], [2, 2]).contains(w)) and not bool(l_shape.contains(w))
+    assert (l_shape & Box([1.5, 1.5], [3, 3])).is_empty()
+    assert UnionSet(a, b).equals(u)  # a lazy union of boxes folds into a BoxUnion
+    grid = Grid([0, 0], [2, 2], [5, 5])
+    assert isinstance(u | GridSet.from_set(grid, a), UnionSet)
+    assert isinstance(u & GridSet.from_set(grid, a), IntersectionSet)
+
+
+def test_box_union_infinite_bounds_and_float_edges() -> None:
+    neg = interval_union((-np.inf, 0.0))
+    assert neg.is_subset(interval_union((-np.inf, 1.0)))
+    ok, w = interval_union((-np.inf, 1.0)).is_subset(neg, witness=True)
+    assert not ok and 0.0 < float(w[0]) <= 1.0
+    line = interval_union((-np.inf, np.inf))
+    assert not interval_union((-1e308, 1e308)).equals(line)
+    ok, w = line.is_subset(interval_union((-1e308, 1e308)), witness=True)
+    assert not ok and np.isfinite(w).all() and abs(float(w[0])) > 1e308
+    big = np.finfo(float).max
+    # the same finite float points (module docstring): no finite float lies beyond max float
+    assert interval_union((-big, big)) == line
+    a = 0.5
+    b = float(np.nextafter(a, 1.0))
+    assert interval_union((0.0, a), (b, 1.0)) == interval_union((0.0, 1.0))  # no float between
+    half_plane = BoxUnion([Box([0.0, -np.inf], [np.inf, np.inf])])
+    assert Box([1.0, -5.0], [2.0, 5.0]).is_subset(half_plane)
+    assert not half_plane.is_subset(Box([0.0, -1e9], [1e9, 1e9]))
+
+
+def test_box_union_validation() -> None:
+    with pytest.raises(SetError, match=r"intervals\[1\]: must have lo <= hi"):
+        interval_union((0, 1), (3, 2))
+    with pytest.raises(SetError, match=r"intervals\[0\]: must be a \(lo, hi\) pair"):
+        interval_union((0, 1, 2))  # type: ignore[arg-type]
+    with pytest.raises(SetError, match=r"dim: must be given when boxes is empty"):
+        BoxUnion([])
+    with pytest.raises(SetError, match=r"boxes\[1\]\.dim: must equal dim 1"):
+        BoxUnion([Box([0], [1]), Box([0, 0], [1, 1])])
+    with pytest.raises(SetError, match=r"boxes\[0\]: must be a Box or BoxUnion"):
+        BoxUnion([GridSet(Grid([0], [1], [3]), np.ones(3, dtype=bool))], 1)  # type: ignore[list-item]
+    with pytest.raises(SetError, match=r"dim: must be 1 for intervals\(\)"):
+        BoxUnion([Box([0, 0], [1, 1])]).intervals()
+
+
+# ----------------------------------------------------------------------------------------------
+# BoxUnion: properties (hypothesis), checked against dense point membership
+# ----------------------------------------------------------------------------------------------
+
+# Integer bounds in [-3, 3] (or ±inf): every atom of the cell decomposition contains a point of
+# the dense probe lattice of step 1/4 on [-4.5, 4.5] (bounds, gap midpoints, both outer rays),
+# so agreement on the lattice is an independent, exact check of equality and inclusion.
+_BOUND = st.integers(-3, 3).map(float)
+_PROBE_1D = np.arange(-4.5, 4.5 + 0.125, 0.25)[:, None]
+_PROBE_2D = np.stack(np.meshgrid(_PROBE_1D[:, 0], _PROBE_1D[:, 0], indexing="ij"), axis=-1)
+
+
+@st.composite
+def _interval(draw: st.DrawFn) -> tuple[float, float]:
+    lo, hi = sorted((draw(_BOUND), draw(_BOUND)))
+    if draw(st.integers(0, 7)) == 0:
+        lo = -np.inf
+    if draw(st.integers(0, 7)) == 0:
+        hi = np.inf
+    return lo, hi
+
+
+@st.composite
+def _boxes(draw: st.DrawFn, dim: int) -> list[Box]:
+    boxes = []
+    for _ in range(draw(st.integers(0, 4))):
+        bounds = [draw(_interval()) for _ in range(dim)]
+        boxes.append(Box([b[0] for b in bounds], [b[1] for b in bounds]))
+    return boxes
+
+
+def _box_union(dim: int) -> st.SearchStrategy[BoxUnion]:
+    return _boxes(dim).map(lambda boxes: BoxUnion(boxes, dim))
+
+
+def _dense(s: Set) -> np.ndarray:
+    return s.contains(_PROBE_1D if s.dim == 1 else _PROBE_2D)
+
+
+_triples = st.integers(1, 2).flatmap(lambda d: st.tuples(_box_union(d), _box_union(d), _box_union(d)))
+
+
+@given(_triples)
+def test_union_intersection_commutative_associative(abc: tuple[BoxUnion, ...]) -> None:
+    a, b, c = abc
+    assert (a | b).equals(b | a)
+    assert (a & b).equals(b & a)
+    assert ((a | b) | c).equals(a | (b | c))
+    assert ((a & b) & c).equals(a & (b & c))
+    assert (a & (b | c)).equals((a & b) | (a & c))  # distributive law
+    np.testing.assert_array_equal(_dense(a | b), _dense(a) | _dense(b))
+    np.testing.assert_array_equal(_dense(a & b), _dense(a) & _dense(b))
+
+
+@given(_triples)
+def test_subset_laws_and_witness(abc: tuple[BoxUnion, ...]) -> None:
+    a, b, _ = abc
+    assert a.is_subset(a | b) and (a & b).is_subset(a)
+    ok, w = a.is_subset(b, witness=True)
+    dense_ok = not np.any(_dense(a) & ~_dense(b))
+    assert ok == dense_ok
+    if ok:
+        assert w is None
+    else:
+        assert w.shape == (a.dim,) and np.isfinite(w).all()
+        assert bool(a.contains(w)) and not bool(b.contains(w))
+
+
+@given(_triples)
+def test_equality_agrees_with_dense_membership(abc: tuple[BoxUnion, ...]) -> None:
+    a, b, _ = abc
+    assert a.equals(b) == bool(np.array_equal(_dense(a), _dense(b)))
+    assert a.is_empty() == (not _dense(a).any())
+
+
+@given(st.integers(1, 2).flatmap(lambda d: st.tuples(st.just(d), _boxes(d))))
+def test_construction_keeps_the_set(dim_boxes: tuple[int, list[Box]]) -> None:
+    dim, boxes = dim_boxes
+    u = BoxUnion(boxes, dim)
+    expected = np.zeros(_dense(u).shape, dtype=bool)
+    for b in boxes:
+        expected |= _dense(b)
+    np.testing.assert_array_equal(_dense(u), expected)  # simplification/merging is exact
+    assert len(u) <= len(boxes)
+
+
+@given(st.lists(_interval(), max_size=6))
+def test_intervals_sorted_disjoint_and_faithful(ivs: list[tuple[float, float]]) -> None:
+    u = interval_union(*ivs)
+    merged = u.intervals()
+    for (lo0, hi0), (lo1, hi1) in zip(merged, merged[1:], strict=False):
+        assert lo0 <= hi0 < lo1 <= hi1  # strictly separated: touching intervals were merged
+    expected = np.zeros(_PROBE_1D.shape[0], dtype=bool)
+    for lo, hi in ivs:
+        expected |= (_PROBE_1D[:, 0] >= lo) & (_PROBE_1D[:, 0] <= hi)
+    np.testing.assert_array_equal(u.contains(_PROBE_1D), expected)
+    assert interval_union(*merged) == u

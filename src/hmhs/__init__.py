@@ -23,7 +23,16 @@ from hmhs.errors import (
 )
 from hmhs.estimator import DetectionRule, Estimator, OnlineEstimate, trivial_estimator
 from hmhs.model import EPSILON, HiddenModeSystem
-from hmhs.sets import Box, Grid, GridSet, IntersectionSet, Set, UnionSet
+from hmhs.sets import (
+    Box,
+    BoxUnion,
+    Grid,
+    GridSet,
+    IntersectionSet,
+    Set,
+    UnionSet,
+    interval_union,
+)
 
 __version__ = "0.1.0"
 
@@ -41,6 +50,8 @@ __all__ = [
     "GridSet",
     "UnionSet",
     "IntersectionSet",
+    "BoxUnion",
+    "interval_union",
     "EPSILON",
     "HiddenModeSystem",
     "DetectionRule",

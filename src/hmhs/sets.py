@@ -17,7 +17,7 @@ or only beyond ``±max float``, contain the same float points and are reported e
 from __future__ import annotations
 
 from abc import ABC, abstractmethod
-from collections.abc import Sequence
+from collections.abc import Iterable, Sequence
 from typing import Any
 
 import numpy as np
@@ -26,11 +26,13 @@ from hmhs.errors import SetError, StateError, field_error
 
 __all__ = [
     "Box",
+    "BoxUnion",
     "Grid",
     "GridSet",
     "IntersectionSet",
     "Set",
     "UnionSet",
+    "interval_union",
 ]
 
 
@@ -68,7 +70,8 @@ def _step_out(b: float, direction: float) -> float | None:
     """A finite float strictly beyond ``b`` in ``direction`` (-1 or +1); None if there is none."""
     v = b + direction * max(1.0, abs(b))
     if not np.isfinite(v):
-        v = float(np.nextafter(b, direction * np.inf))
+        with np.errstate(over="ignore"):  # nextafter(max float, inf) is inf: no float beyond
+            v = float(np.nextafter(b, direction * np.inf))
     return float(v) if np.isfinite(v) else None
 
 
@@ -331,6 +334,12 @@ class Box(Set):
             return 0.0
         return float(np.prod(width))
 
+    def union(self, other: Set) -> Set:
+        other = _check_dim(self, other, "union")
+        if isinstance(other, Box | BoxUnion):
+            return BoxUnion([self, other], self.dim)
+        return super().union(other)
+
     def intersection(self, other: Set) -> Set:
         other = _check_dim(self, other, "intersection")
         if isinstance(other, Box):
@@ -341,11 +350,18 @@ class Box(Set):
             if np.any(lo > hi):
                 return Box.empty(self.dim)
             return Box(lo, hi)
+        if isinstance(other, BoxUnion):
+            return other.intersection(self)
         return super().intersection(other)
 
+    def _bounds(self) -> tuple[np.ndarray, np.ndarray]:
+        if self._empty:
+            return np.zeros((0, self.dim)), np.zeros((0, self.dim))
+        return self._lower[None, :], self._upper[None, :]
+
     def _is_subset_exact(self, other: Set) -> tuple[bool, np.ndarray | None] | None:
-        if isinstance(other, Box):
-            return _boxes_subset([self], [other], self.dim)
+        if isinstance(other, Box | BoxUnion):
+            return _bounds_subset(self._bounds(), other._bounds())
         return None
 
     def __repr__(self) -> str:
@@ -354,26 +370,252 @@ class Box(Set):
         return f"Box(lower={self._lower.tolist()}, upper={self._upper.tolist()})"
 
 
-def _stack_bounds(boxes: Sequence[Box], dim: int) -> tuple[np.ndarray, np.ndarray]:
-    nonempty = [b for b in boxes if not b.is_empty()]
-    if not nonempty:
-        return np.zeros((0, dim)), np.zeros((0, dim))
-    return np.stack([b.lower for b in nonempty]), np.stack([b.upper for b in nonempty])
+_Bounds = tuple[np.ndarray, np.ndarray]  # (lowers (k, dim), uppers (k, dim)) of k boxes
 
 
-def _boxes_subset(a: Sequence[Box], b: Sequence[Box], dim: int) -> tuple[bool, np.ndarray | None]:
+def _decompose(a: _Bounds, b: _Bounds) -> tuple[list[np.ndarray], np.ndarray, np.ndarray]:
+    """Atom representatives of the bounds of ``a`` and ``b``, and both membership masks."""
+    allb = np.concatenate([a[0], a[1], b[0], b[1]], axis=0)
+    reps = [_axis_representatives(allb[:, k]) for k in range(allb.shape[1])]
+    return reps, _cell_mask(a[0], a[1], reps), _cell_mask(b[0], b[1], reps)
+
+
+def _bounds_subset(a: _Bounds, b: _Bounds) -> tuple[bool, np.ndarray | None]:
     """Exact ``∪a ⊆ ∪b`` by the cell decomposition, with a witness point of ``∪a \\ ∪b``."""
-    la, ua = _stack_bounds(a, dim)
-    lb, ub = _stack_bounds(b, dim)
-    if la.shape[0] == 0:
+    if a[0].shape[0] == 0:
         return True, None
-    allb = np.concatenate([la, ua, lb, ub], axis=0)
-    reps = [_axis_representatives(allb[:, k]) for k in range(dim)]
-    diff = _cell_mask(la, ua, reps) & ~_cell_mask(lb, ub, reps)
-    hits = np.argwhere(diff)
+    reps, ma, mb = _decompose(a, b)
+    hits = np.argwhere(ma & ~mb)
     if hits.shape[0] == 0:
         return True, None
     return False, _point_at(reps, hits[0])
+
+
+def _merge_intervals(lo: np.ndarray, hi: np.ndarray) -> _Bounds:
+    """Sorted disjoint union of closed 1-D intervals; intervals that touch or overlap merge."""
+    order = np.lexsort((hi, lo))
+    lo, hi = lo[order], hi[order]
+    reach = np.maximum.accumulate(hi)  # right end of the union of intervals 0..i
+    start = np.ones(lo.size, dtype=bool)
+    start[1:] = lo[1:] > reach[:-1]  # a gap before interval i (closed: touching is no gap)
+    group = np.cumsum(start) - 1
+    out_lo = lo[start]
+    out_hi = np.full(out_lo.size, -np.inf)
+    np.maximum.at(out_hi, group, hi)
+    return out_lo[:, None], out_hi[:, None]
+
+
+# Above this many boxes, construction skips the O(k^2) pairwise simplification (dim >= 2).
+_SIMPLIFY_MAX_BOXES = 2048
+
+
+def _simplify_boxes(lo: np.ndarray, hi: np.ndarray) -> _Bounds:
+    """Drop boxes inside another box and merge pairs whose union is a box (dim >= 2).
+
+    Both steps keep the union unchanged; they only make ``repr`` readable and later cell
+    decompositions cheaper. Repeated until no pair changes.
+    """
+    while 1 < lo.shape[0] <= _SIMPLIFY_MAX_BOXES:
+        k = lo.shape[0]
+        inside = np.all(lo[:, None] >= lo[None], axis=2) & np.all(hi[:, None] <= hi[None], axis=2)
+        np.fill_diagonal(inside, False)
+        same = inside & inside.T  # duplicates: keep the first of each
+        drop = np.any(inside & ~same, axis=1) | np.any(np.triu(same), axis=0)
+        if drop.any():
+            lo, hi = lo[~drop], hi[~drop]
+            continue
+        # i, j merge when they agree on all axes but one and overlap or touch on that one
+        agree = (lo[:, None] == lo[None]) & (hi[:, None] == hi[None])
+        meet = np.all((lo[:, None] <= hi[None]) & (lo[None] <= hi[:, None]), axis=2)
+        pairs = np.argwhere(np.triu((agree.sum(axis=2) >= lo.shape[1] - 1) & meet, 1))
+        if pairs.shape[0] == 0:
+            break
+        used = np.zeros(k, dtype=bool)
+        new_lo, new_hi = [], []
+        for i, j in pairs:
+            if used[i] or used[j]:
+                continue
+            used[i] = used[j] = True
+            new_lo.append(np.minimum(lo[i], lo[j]))
+            new_hi.append(np.maximum(hi[i], hi[j]))
+        lo = np.concatenate([lo[~used], np.array(new_lo)], axis=0)
+        hi = np.concatenate([hi[~used], np.array(new_hi)], axis=0)
+    order = np.lexsort(tuple(np.concatenate([hi, lo], axis=1).T[::-1]))
+    return lo[order], hi[order]
+
+
+class BoxUnion(Set):
+    """Finite union of closed boxes with exact set algebra (cell decomposition).
+
+    The capture-set iteration of Alg. 1 (``C_{k+1} = C_k ∪ Pre(q̂, C_k)`` until equal) on the
+    line (Example 2) or in the two-agent position plane (Sec. V, Prop. 15) needs exact union,
+    intersection, inclusion and equality; this type provides them.
+
+    Decision procedure: per axis, collect the finite bounds ``b0 < ... < bm`` of all boxes
+    involved; the atoms ``(-inf, b0), {b0}, (b0, b1), ..., {bm}, (bm, inf)`` have one
+    representative float each. Membership in every box is constant on each product of atoms,
+    so evaluating both operands at the ``prod(2 m_a + 1)`` representative points decides
+    inclusion and equality exactly (over finite float64 points, see the module docstring), and
+    a representative in ``A`` but not in ``B`` is a witness of ``A ⊄ B``. The cost grows as
+    ``(2m+1)^dim``: meant for ``dim`` 1 and 2 (a few thousand bounds per axis at most).
+
+    Construction drops empty boxes; in 1-D it merges into sorted disjoint intervals
+    (``intervals()``), in higher dimension it drops boxes contained in another and merges pairs
+    whose union is a box (up to 2048 boxes). ``complement`` is not provided: the complement of
+    a closed set is open.
+
+    Parameters
+    ----------
+    boxes : iterable of Box or BoxUnion
+        The members (may be empty).
+    dim : int, optional
+        Ambient dimension; required when ``boxes`` is empty, checked otherwise.
+    """
+
+    __slots__ = ("_dim", "_lower", "_upper")
+
+    def __init__(self, boxes: Iterable[Box | BoxUnion], dim: int | None = None) -> None:
+        members = list(boxes)
+        if dim is None:
+            if not members:
+                raise field_error(SetError, "dim", "must be given when boxes is empty")
+            dim = members[0].dim if isinstance(members[0], Set) else None
+        if isinstance(dim, bool) or not isinstance(dim, int | np.integer) or dim < 1:
+            raise field_error(SetError, "dim", "must be an integer >= 1", dim)
+        dim = int(dim)
+        los, his = [np.zeros((0, dim))], [np.zeros((0, dim))]
+        for i, b in enumerate(members):
+            if not isinstance(b, Box | BoxUnion):
+                raise field_error(
+                    SetError, f"boxes[{i}]", "must be a Box or BoxUnion", type(b).__name__
+                )
+            if b.dim != dim:
+                raise field_error(SetError, f"boxes[{i}].dim", f"must equal dim {dim}", b.dim)
+            lo, hi = b._bounds()
+            los.append(lo)
+            his.append(hi)
+        self._set_bounds(np.concatenate(los, axis=0), np.concatenate(his, axis=0), dim)
+
+    @classmethod
+    def _from_arrays(cls, lo: np.ndarray, hi: np.ndarray, dim: int) -> BoxUnion:
+        """Internal: from bound arrays of boxes already known to be valid and nonempty."""
+        out = cls.__new__(cls)
+        out._set_bounds(lo, hi, dim)
+        return out
+
+    def _set_bounds(self, lo: np.ndarray, hi: np.ndarray, dim: int) -> None:
+        if lo.shape[0]:
+            lo, hi = _merge_intervals(lo[:, 0], hi[:, 0]) if dim == 1 else _simplify_boxes(lo, hi)
+        self._dim = dim
+        self._lower = _readonly(lo)
+        self._upper = _readonly(hi)
+
+    @property
+    def dim(self) -> int:
+        return self._dim
+
+    @property
+    def lower(self) -> np.ndarray:
+        """Lower bounds of the member boxes, shape ``(k, dim)`` (read-only)."""
+        return self._lower
+
+    @property
+    def upper(self) -> np.ndarray:
+        """Upper bounds of the member boxes, shape ``(k, dim)`` (read-only)."""
+        return self._upper
+
+    @property
+    def boxes(self) -> tuple[Box, ...]:
+        """The member boxes after simplification."""
+        return tuple(Box(lo, hi) for lo, hi in zip(self._lower, self._upper, strict=True))
+
+    def __len__(self) -> int:
+        return int(self._lower.shape[0])
+
+    def _bounds(self) -> _Bounds:
+        return self._lower, self._upper
+
+    def contains(self, points: Any) -> np.ndarray:
+        p = _as_points(points, self._dim)
+        if self._lower.shape[0] == 0:
+            return np.zeros(p.shape[:-1], dtype=bool)
+        if self._dim == 1:
+            # disjoint sorted intervals: the only candidate is the last one starting at or before x
+            x = p[..., 0]
+            j = np.searchsorted(self._lower[:, 0], x, side="right") - 1
+            ok = j >= 0
+            return np.asarray(ok & (x <= self._upper[np.maximum(j, 0), 0]))
+        out = np.zeros(p.shape[:-1], dtype=bool)
+        for lo, hi in zip(self._lower, self._upper, strict=True):
+            out |= np.all((p >= lo) & (p <= hi), axis=-1)
+        return np.asarray(out)
+
+    def union(self, other: Set) -> Set:
+        other = _check_dim(self, other, "union")
+        if isinstance(other, Box | BoxUnion):
+            return BoxUnion([self, other], self._dim)
+        return super().union(other)
+
+    def intersection(self, other: Set) -> Set:
+        other = _check_dim(self, other, "intersection")
+        if isinstance(other, Box | BoxUnion):
+            # (∪ A_i) ∩ (∪ B_j) = ∪ (A_i ∩ B_j), all pairs at once
+            olo, ohi = other._bounds()
+            lo = np.maximum(self._lower[:, None], olo[None]).reshape(-1, self._dim)
+            hi = np.minimum(self._upper[:, None], ohi[None]).reshape(-1, self._dim)
+            keep = np.all(lo <= hi, axis=1)
+            return BoxUnion._from_arrays(lo[keep], hi[keep], self._dim)
+        return super().intersection(other)
+
+    def is_empty(self) -> bool:
+        return self._lower.shape[0] == 0
+
+    def _is_subset_exact(self, other: Set) -> tuple[bool, np.ndarray | None] | None:
+        if isinstance(other, Box | BoxUnion):
+            return _bounds_subset(self._bounds(), other._bounds())
+        return None
+
+    def equals(self, other: Set) -> bool:
+        other = _check_dim(self, other, "equals")
+        if isinstance(other, Box | BoxUnion):
+            a, b = self._bounds(), other._bounds()
+            if a[0].shape[0] == 0 or b[0].shape[0] == 0:
+                return a[0].shape[0] == b[0].shape[0]
+            _, ma, mb = _decompose(a, b)
+            return bool(np.array_equal(ma, mb))
+        return super().equals(other)
+
+    def intervals(self) -> list[tuple[float, float]]:
+        """1-D only: the sorted disjoint closed intervals ``[(lo, hi), ...]`` of the union."""
+        if self._dim != 1:
+            raise field_error(SetError, "dim", "must be 1 for intervals()", self._dim)
+        return [
+            (float(a), float(b)) for a, b in zip(self._lower[:, 0], self._upper[:, 0], strict=True)
+        ]
+
+    def __repr__(self) -> str:
+        if self._dim == 1:
+            return f"interval_union({', '.join(repr(iv) for iv in self.intervals())})"
+        inner = ", ".join(repr(b) for b in self.boxes)
+        return f"BoxUnion([{inner}], dim={self._dim})"
+
+
+def interval_union(*intervals: tuple[float, float]) -> BoxUnion:
+    """1-D ``BoxUnion`` of the closed intervals ``[lo, hi]`` given as ``(lo, hi)`` pairs.
+
+    ``interval_union((0, 1), (1, 2))`` equals ``interval_union((0, 2))``; no argument gives the
+    empty subset of the line. Bounds may be ``±inf``; NaN or ``lo > hi`` raise ``SetError``
+    naming ``intervals[i]``.
+    """
+    boxes = []
+    for i, iv in enumerate(intervals):
+        arr = np.asarray(iv, dtype=float)
+        if arr.shape != (2,):
+            raise field_error(SetError, f"intervals[{i}]", "must be a (lo, hi) pair", iv)
+        if np.isnan(arr).any() or arr[0] > arr[1]:
+            raise field_error(SetError, f"intervals[{i}]", "must have lo <= hi, no NaN", iv)
+        boxes.append(Box(arr[:1], arr[1:]))
+    return BoxUnion(boxes, 1)
 
 
 # ----------------------------------------------------------------------------------------------
