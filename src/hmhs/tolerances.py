@@ -16,6 +16,8 @@ unsafe answer into a safe one. The policy is therefore one-sided: every comparis
 
 from __future__ import annotations
 
+import math
+
 TIME_ATOL: float = 1e-9
 POSITION_ATOL: float = 1e-9
 REL_TOL: float = 1e-12
@@ -25,3 +27,21 @@ EVENT_GUARD: float = 1e-9
 def guard(value: float, atol: float = TIME_ATOL, rtol: float = REL_TOL) -> float:
     """Return the guard band ``atol + rtol * |value|`` for a comparison against ``value``."""
     return atol + rtol * abs(value)
+
+
+def steps_of(value: float, step: float) -> int | None:
+    """``n`` if ``value = n * step`` for an integer ``n >= 1`` within ``guard(value)``, else None.
+
+    Used for "T is a multiple of dt" (the moving-average window, Sec. VIII) so that a window
+    written as ``0.3`` with ``dt = 0.1`` (``0.30000000000000004 / 0.1`` in floating point) is
+    accepted while ``0.15`` is not. Non-finite or nonpositive arguments give None.
+    """
+    if not (math.isfinite(value) and math.isfinite(step) and value > 0 and step > 0):
+        return None
+    ratio = value / step
+    if not math.isfinite(ratio):
+        return None
+    n = round(ratio)
+    if n < 1 or abs(n * step - value) > guard(value):
+        return None
+    return int(n)

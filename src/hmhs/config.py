@@ -1,0 +1,1224 @@
+"""Scenario files: a two-agent order-preserving game with a hidden-mode agent, in TOML.
+
+A scenario file describes, without Python, everything the intersection application of
+Sec. IV-B / VIII is built from, for any conflict of the same kind (another intersection, a merge,
+a crossing pedestrian):
+
+``[agents.controlled]``
+    vehicle 1 of Def. 22: ``p̈1 = k1 u − k2 v1² − k3`` (eq. (1)), speeds in ``[vmin, vmax]``,
+    ``u ∈ [u_low, u_high]``, its conflict interval ``[L1, U1]``;
+``[agents.uncontrolled]``
+    vehicle 2 with hidden modes (Def. 1-4): ``p̈2 = βq + d``, ``|d| <= d_bar`` (eq. (2)), speeds in
+    ``[vmin, vmax]``, its conflict interval ``[L2, U2]``, one table per mode (``beta``), the
+    transitions ``R(q, σ) = q'`` and ``q̄o``;
+``[estimator]``
+    estimator modes (sets of modes), events, ``R̂`` and the moving-average detection rule
+    (window ``T`` and one threshold per event) of Sec. VIII, checked against Def. 10;
+``[supervisor]``
+    the sampling step ``dt`` of the supervisor (eq. (3)-(4)) and of the estimator;
+``[drivers]``
+    the drivers' policies in a run: vehicle 1's desired input, vehicle 2's mode sequence,
+    switch times and disturbance policy;
+``[run]`` / ``[campaign]``
+    closed-loop run and Monte Carlo settings.
+
+Validation has two stages, both ending in :class:`hmhs.errors.ConfigError` whose one-line message
+is the dotted field path and the violated constraint (``agents.controlled.vmin: must be > 0 ...
+(got -1.0)``; with several errors the first one and the count): pydantic models
+(``extra="forbid"``, so typos are errors, with a suggestion) check types and shapes; then
+:func:`build` checks the cross-field constraints (intervals, speed bounds, mode names, Def. 10,
+the multiple ``T = n dt``) and builds the very objects the Python API uses: ``TwoAgentGame``,
+``HiddenModeSystem``, ``Estimator``, the detection rule, ``OrderSupervisor``, ``TwoVehicleLoop``
+and ``hmhs.simulate.Scenario``.
+
+Correctness of the detection rule (Def. 10 (i)) is checked, not assumed. The rule emits, at each
+sample, the event with the lowest threshold θ_y that the average acceleration
+``β(t) = (v2(t) − v2(t − T)) / T`` is below by the guard band. Vehicle 2's instantaneous
+acceleration is ``β_{q(s)} + d(s)``, or 0 while it is held at a speed bound, and every mode active
+in the window ``[t − T, t]`` is ``q(t)`` or a mode that can reach it. Hence, with ``Anc(q)`` the
+modes that can reach ``q``, ``β(t) >= LB(q) = min(0, min_{q' ∈ Anc(q) ∪ {q}} β_q' − d̄)`` whenever
+``q(t) = q``, and an event that removes ``q`` from the estimate is correct iff
+``θ_y <= LB(q)``. For the paper (``βa = 0.6, βc = 0, d̄ = 0.4``) this gives ``LB(a) = 0`` and
+``LB(c) = −0.4``: exactly the thresholds of Sec. VIII. Estimator modes must be closed under ``R``
+(``Reach(q̂) = q̂``): a threshold rule cannot detect the hidden switch that would leave a
+non-closed estimate, and then ε is the reset event Def. 10 asks for.
+"""
+
+from __future__ import annotations
+
+import difflib
+import math
+import tomllib
+import types
+import typing
+from collections.abc import Callable, Mapping, Sequence
+from dataclasses import dataclass
+from pathlib import Path
+from typing import Annotated, Any, Literal
+
+import numpy as np
+from pydantic import BaseModel, BeforeValidator, ConfigDict, Field, ValidationError
+from pydantic_core import PydanticCustomError
+
+from hmhs import tolerances
+from hmhs.errors import ConfigError, EstimatorError, HmhsError, StateError, field_error
+
+__all__ = [
+    "ScenarioFile",
+    "ScenarioModel",
+    "MovingAverageThresholdRule",
+    "CheckReport",
+    "load",
+    "loads",
+    "from_dict",
+    "parse",
+    "build",
+    "check",
+    "example_path",
+    "example_names",
+    "template",
+]
+
+# --- value types ------------------------------------------------------------------------------
+
+
+def _fail(constraint: str) -> PydanticCustomError:
+    # the message template is the constraint itself; braces would be read as placeholders
+    return PydanticCustomError("hmhs", constraint.replace("{", "(").replace("}", ")"))
+
+
+def _real(value: Any) -> float:
+    """A finite real number (TOML integer or float; no bool, no string)."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _fail("must be a real number")
+    x = float(value)
+    if not math.isfinite(x):
+        raise _fail("must be finite")
+    return x
+
+
+def _time(value: Any) -> float:
+    """A real number or ``inf`` (never), not NaN."""
+    if isinstance(value, bool) or not isinstance(value, int | float):
+        raise _fail("must be a real number (inf = never)")
+    x = float(value)
+    if math.isnan(x):
+        raise _fail("must not be NaN")
+    return x
+
+
+def _pair(value: Any) -> tuple[float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 2:
+        raise _fail("must be an array [lo, hi] of two real numbers")
+    out = []
+    for v in value:
+        try:
+            out.append(_real(v))
+        except PydanticCustomError as exc:
+            raise _fail(f"[lo, hi] entries {exc.message()}") from None
+    return (out[0], out[1])
+
+
+def _state(value: Any) -> tuple[float, float, float, float]:
+    if not isinstance(value, list | tuple) or len(value) != 4:
+        n = len(value) if isinstance(value, list | tuple) else type(value).__name__
+        raise _fail(f"must be an array [p1, v1, p2, v2] of 4 real numbers (got {n})")
+    out = []
+    for v in value:
+        try:
+            out.append(_real(v))
+        except PydanticCustomError as exc:
+            raise _fail(f"entries {exc.message()}") from None
+    return (out[0], out[1], out[2], out[3])
+
+
+def _disturbance(value: Any) -> str | float:
+    if isinstance(value, str):
+        if value not in ("uniform", "bang-bang"):
+            raise _fail("must be 'uniform', 'bang-bang' or a number in [-d_bar, d_bar]")
+        return value
+    try:
+        return _real(value)
+    except PydanticCustomError:
+        raise _fail("must be 'uniform', 'bang-bang' or a finite number in [-d_bar, d_bar]") from None
+
+
+def _int(value: Any) -> int:
+    if isinstance(value, bool) or not isinstance(value, int):
+        raise _fail("must be an integer")
+    return value
+
+
+Real = Annotated[float, BeforeValidator(_real)]
+Time = Annotated[float, BeforeValidator(_time)]
+Pair = Annotated[tuple[float, float], BeforeValidator(_pair)]
+State = Annotated[tuple[float, float, float, float], BeforeValidator(_state)]
+Disturbance = Annotated[str | float, BeforeValidator(_disturbance)]
+Int = Annotated[int, BeforeValidator(_int)]
+Name = Annotated[str, Field(strict=True)]
+
+
+class _Strict(BaseModel):
+    model_config = ConfigDict(extra="forbid", frozen=True, populate_by_name=False)
+
+
+# --- the file's schema ------------------------------------------------------------------------
+
+
+class ControlledAgent(_Strict):
+    """Vehicle 1 (controlled): ``p̈1 = k1 u − k2 v1² − k3``, speed in ``[vmin, vmax]`` (eq. (1))."""
+
+    vmin: Real
+    vmax: Real
+    k1: Real = 1.0
+    k2: Real = 0.0
+    k3: Real = 0.0
+    u_low: Real
+    u_high: Real
+    conflict: Pair
+
+
+class HiddenMode(_Strict):
+    """One hidden mode q of vehicle 2: nominal acceleration ``βq`` (eq. (2))."""
+
+    beta: Real
+
+
+class ModeTransition(_Strict):
+    """``R(from, event) = to`` (Def. 1)."""
+
+    source: Name = Field(alias="from")
+    event: Name
+    target: Name = Field(alias="to")
+
+
+class UncontrolledAgent(_Strict):
+    """Vehicle 2 (hidden modes): ``p̈2 = βq + d``, ``|d| <= d_bar``, speed in ``[vmin, vmax]``."""
+
+    vmin: Real
+    vmax: Real
+    conflict: Pair
+    d_bar: Real
+    modes: dict[Name, HiddenMode]
+    transitions: tuple[ModeTransition, ...] = ()
+    initial_modes: tuple[Name, ...] | None = None
+
+
+class Agents(_Strict):
+    controlled: ControlledAgent
+    uncontrolled: UncontrolledAgent
+
+
+class EstimateTransition(_Strict):
+    """``R̂(from, event) = to`` (Def. 10); estimates are written as arrays of mode names."""
+
+    source: tuple[Name, ...] = Field(alias="from")
+    event: Name
+    target: tuple[Name, ...] = Field(alias="to")
+
+
+class MovingAverageRuleConfig(_Strict):
+    """Detection rule of Sec. VIII: thresholds on ``β(t) = (v2(t) − v2(t − T)) / T``."""
+
+    kind: Literal["moving_average"] = "moving_average"
+    window: Real
+    thresholds: dict[Name, Real]
+
+
+class EstimatorConfig(_Strict):
+    modes: tuple[tuple[Name, ...], ...]
+    initial: tuple[Name, ...] | None = None
+    transitions: tuple[EstimateTransition, ...] = ()
+    rule: MovingAverageRuleConfig
+
+
+class SupervisorConfig(_Strict):
+    dt: Real
+
+
+class ControlledDriver(_Strict):
+    """Vehicle 1's driver: a constant desired input, or a schedule of ``[time, input]`` pairs."""
+
+    desired_input: Real | None = None
+    schedule: tuple[Pair, ...] | None = None
+
+
+class UncontrolledDriver(_Strict):
+    """Vehicle 2's hidden driver: the mode sequence, its switch times, the disturbance policy."""
+
+    mode_sequence: tuple[Name, ...] | None = None
+    switch_times: tuple[Time, ...] = ()
+    disturbance: Disturbance = "uniform"
+
+
+class Drivers(_Strict):
+    controlled: ControlledDriver = ControlledDriver(desired_input=0.0)
+    uncontrolled: UncontrolledDriver = UncontrolledDriver()
+
+
+class RunConfig(_Strict):
+    initial_state: State
+    duration: Real = 60.0
+    seed: Int = 0
+    supervised: Annotated[bool, Field(strict=True)] = True
+
+
+class CampaignConfig(_Strict):
+    """Monte Carlo settings (``hmhs evaluate``): episode count, seed, sampling ranges."""
+
+    episodes: Int = 1000
+    seed: Int = 0
+    initial_state_low: State | None = None
+    initial_state_high: State | None = None
+    switch_time_range: Pair | None = None
+    disturbance: Disturbance | None = None
+
+
+class ScenarioFile(_Strict):
+    """Root of a scenario file (see the module docstring and ``docs/scenarios.md``)."""
+
+    name: Name
+    description: Name = ""
+    agents: Agents
+    estimator: EstimatorConfig
+    supervisor: SupervisorConfig
+    drivers: Drivers = Drivers()
+    run: RunConfig
+    campaign: CampaignConfig = CampaignConfig()
+
+
+# --- pydantic errors -> one-line ConfigError ----------------------------------------------------
+
+
+_PHRASES = {
+    "missing": "is required",
+    "model_type": "must be a table",
+    "model_attributes_type": "must be a table",
+    "dict_type": "must be a table",
+    "tuple_type": "must be an array",
+    "list_type": "must be an array",
+    "string_type": "must be a string",
+    "bool_type": "must be true or false",
+    "int_type": "must be an integer",
+    "float_type": "must be a real number",
+}
+
+
+class _Short:
+    """``repr`` of a user value cut to one short line."""
+
+    def __init__(self, value: object) -> None:
+        self.value = value
+
+    def __repr__(self) -> str:
+        text = repr(self.value)
+        return text if len(text) <= 60 else text[:57] + "..."
+
+
+def _path(loc: Sequence[Any]) -> str:
+    out = ""
+    for part in loc:
+        if isinstance(part, int):
+            out += f"[{part}]"
+        else:
+            out += ("." if out else "") + str(part)
+    return out or "<file>"
+
+
+def _unwrap(annotation: Any) -> list[Any]:
+    """The model classes reachable one level down an annotation (through Optional, tuple, dict)."""
+    origin = typing.get_origin(annotation)
+    if origin is Annotated:
+        return _unwrap(typing.get_args(annotation)[0])
+    if isinstance(annotation, type) and issubclass(annotation, BaseModel):
+        return [annotation]
+    if origin in (typing.Union, types.UnionType, tuple, dict, list):
+        out = []
+        for arg in typing.get_args(annotation):
+            if arg is not Ellipsis:
+                out.extend(_unwrap(arg))
+        return out
+    return []
+
+
+def _allowed_keys(loc: Sequence[Any]) -> list[str]:
+    """Keys allowed in the table at ``loc`` (for 'did you mean' on a typo)."""
+    current: list[type[BaseModel]] = [ScenarioFile]
+    for part in loc:
+        if isinstance(part, int):
+            continue
+        nxt: list[type[BaseModel]] = []
+        for model in current:
+            for name, info in model.model_fields.items():
+                if part in (name, info.alias):
+                    nxt.extend(_unwrap(info.annotation))
+            if not nxt and model.model_fields:  # a dict key such as a mode name
+                pass
+        if not nxt:
+            # dict[str, Model]: the key is free, the model sits below it
+            for model in current:
+                for info in model.model_fields.values():
+                    if typing.get_origin(info.annotation) is dict:
+                        nxt.extend(_unwrap(info.annotation))
+        current = nxt or current
+    keys: list[str] = []
+    for model in current:
+        keys.extend(info.alias or name for name, info in model.model_fields.items())
+    return keys
+
+
+def _from_validation(exc: ValidationError) -> ConfigError:
+    errors = exc.errors(include_url=False)
+    first = errors[0]
+    loc = tuple(first["loc"])
+    kind = first["type"]
+    value: object = _Short(first.get("input"))
+    if kind == "extra_forbidden":
+        allowed = _allowed_keys(loc[:-1])
+        close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
+        hint = f"; did you mean {close[0]!r}?" if close else f"; allowed: {sorted(set(allowed))}"
+        constraint = "unknown key" + hint
+        value = None
+    elif kind == "missing":
+        constraint, value = "is required", None
+    elif kind == "hmhs":
+        constraint = first["msg"]
+    elif kind == "literal_error":
+        constraint = f"must be one of {first.get('ctx', {}).get('expected', '')}"
+    else:
+        msg = str(first["msg"])
+        constraint = _PHRASES.get(kind, msg.replace("Input should be", "must be"))
+    if len(errors) > 1:
+        constraint += f" [1 of {len(errors)} errors]"
+    err = field_error(ConfigError, _path(loc), constraint, value)
+    assert isinstance(err, ConfigError)
+    return err
+
+
+def _err(path: str, constraint: str, value: object = None) -> ConfigError:
+    err = field_error(ConfigError, path, constraint, None if value is None else _Short(value))
+    assert isinstance(err, ConfigError)
+    return err
+
+
+# --- reading -------------------------------------------------------------------------------------
+
+
+def parse(data: Mapping[str, Any]) -> ScenarioFile:
+    """Validate the types and shapes of a scenario mapping (stage 1 of 2; see :func:`build`).
+
+    Raises
+    ------
+    ConfigError
+        The dotted field path and the constraint of the first error (and the error count).
+    """
+    if not isinstance(data, Mapping):
+        raise _err("<file>", "must be a table of sections", type(data).__name__)
+    try:
+        return ScenarioFile.model_validate(dict(data))
+    except ValidationError as exc:
+        raise _from_validation(exc) from None
+    except RecursionError:
+        raise _err("<file>", "is nested too deeply") from None
+
+
+def _toml(text: str, source: str) -> dict[str, Any]:
+    try:
+        return tomllib.loads(text)
+    except tomllib.TOMLDecodeError as exc:
+        raise _err(source, f"TOML syntax error: {exc}") from None
+    except RecursionError:
+        raise _err(source, "TOML syntax error: nested too deeply") from None
+
+
+def from_dict(data: Mapping[str, Any], source: str | None = None) -> ScenarioModel:
+    """Validate a scenario given as a mapping (the parsed TOML) and build its objects."""
+    return build(parse(data), source=source)
+
+
+def loads(text: str, source: str = "<string>") -> ScenarioModel:
+    """Parse, validate and build a scenario from TOML text."""
+    if not isinstance(text, str):
+        raise _err(source, "must be TOML text (str)", type(text).__name__)
+    return from_dict(_toml(text, source), source=source)
+
+
+def load(path: str | Path) -> ScenarioModel:
+    """Read, validate and build a scenario file.
+
+    Raises
+    ------
+    ConfigError
+        Unreadable file, invalid UTF-8, a TOML syntax error (with line and column), or any
+        violated constraint (dotted field path + constraint, one line).
+    """
+    p = Path(path)
+    try:
+        raw = p.read_bytes()
+    except OSError as exc:
+        raise _err(str(p), f"cannot read the file ({exc.strerror or type(exc).__name__})") from None
+    try:
+        text = raw.decode("utf-8")
+    except UnicodeDecodeError as exc:
+        raise _err(str(p), f"is not UTF-8 text (byte {exc.start})") from None
+    return loads(text, source=str(p))
+
+
+# --- stage 2: cross-field checks ---------------------------------------------------------------
+
+
+def _interval(path: str, pair: tuple[float, float], what: str = "lo < hi") -> None:
+    if not pair[0] < pair[1]:
+        raise _err(path, f"must satisfy {what} (an interval [lo, hi] with lo < hi)", list(pair))
+
+
+def _speeds(path: str, vmin: float, vmax: float) -> None:
+    if vmin <= 0:
+        raise _err(
+            f"{path}.vmin",
+            "must be > 0 (the exact Pre of Prop. 15 needs speeds >= zeta > 0: positions strictly "
+            "increase)",
+            vmin,
+        )
+    if not vmin < vmax:
+        raise _err(f"{path}.vmax", f"must be > vmin = {vmin!r}", vmax)
+
+
+def _ancestors(transitions: Mapping[tuple[str, str], str], mode: str) -> frozenset[str]:
+    """Modes that can reach ``mode`` through ``R`` (``mode`` included)."""
+    preds: dict[str, set[str]] = {}
+    for (src, _), dst in transitions.items():
+        preds.setdefault(dst, set()).add(src)
+    seen = {mode}
+    stack = [mode]
+    while stack:
+        for q in preds.get(stack.pop(), ()):
+            if q not in seen:
+                seen.add(q)
+                stack.append(q)
+    return frozenset(seen)
+
+
+def _fmt(modes: Sequence[str] | frozenset[str]) -> str:
+    return "{" + ",".join(modes if not isinstance(modes, frozenset) else sorted(modes)) + "}"
+
+
+def _check_agents(spec: ScenarioFile) -> None:
+    c, u = spec.agents.controlled, spec.agents.uncontrolled
+    base = "agents.controlled"
+    _speeds(base, c.vmin, c.vmax)
+    if c.k1 <= 0:
+        raise _err(f"{base}.k1", "must be > 0 (the flow must be order preserving in u, Def. 22)", c.k1)
+    if c.k2 < 0:
+        raise _err(f"{base}.k2", "must be >= 0", c.k2)
+    if not c.u_low < c.u_high:
+        raise _err(f"{base}.u_high", f"must be > u_low = {c.u_low!r}", c.u_high)
+    _interval(f"{base}.conflict", c.conflict, "L1 < U1")
+    base = "agents.uncontrolled"
+    _speeds(base, u.vmin, u.vmax)
+    _interval(f"{base}.conflict", u.conflict, "L2 < U2")
+    if u.d_bar <= 0:
+        raise _err(f"{base}.d_bar", "must be > 0", u.d_bar)
+    if not u.modes:
+        raise _err(f"{base}.modes", "must define at least one hidden mode")
+    for name in u.modes:
+        if not name or name == "eps":
+            raise _err(f"{base}.modes", "mode names must be non-empty and not 'eps'", name)
+    names = list(u.modes)
+    seen: set[tuple[str, str]] = set()
+    for i, tr in enumerate(u.transitions):
+        where = f"{base}.transitions[{i}]"
+        for key, mode in (("from", tr.source), ("to", tr.target)):
+            if mode not in u.modes:
+                raise _err(f"{where}.{key}", f"unknown mode; modes are {names}", mode)
+        if not tr.event or tr.event == "eps":
+            raise _err(f"{where}.event", "must be a non-empty event name other than 'eps'", tr.event)
+        if (tr.source, tr.event) in seen:
+            raise _err(where, "duplicate (from, event): R must be a function", [tr.source, tr.event])
+        seen.add((tr.source, tr.event))
+    if u.initial_modes is not None:
+        if not u.initial_modes:
+            raise _err(f"{base}.initial_modes", "must hold at least one mode")
+        for i, mode in enumerate(u.initial_modes):
+            if mode not in u.modes:
+                raise _err(f"{base}.initial_modes[{i}]", f"unknown mode; modes are {names}", mode)
+
+
+def _check_estimator(spec: ScenarioFile, transitions: Mapping[tuple[str, str], str]) -> None:
+    from hmhs.model import reach
+
+    u = spec.agents.uncontrolled
+    est = spec.estimator
+    names = list(u.modes)
+    if not est.modes:
+        raise _err("estimator.modes", "must hold at least one estimator mode")
+    sets: list[frozenset[str]] = []
+    for i, q in enumerate(est.modes):
+        where = f"estimator.modes[{i}]"
+        if not q:
+            raise _err(where, "an estimator mode must be a non-empty set of modes")
+        for j, mode in enumerate(q):
+            if mode not in u.modes:
+                raise _err(f"{where}[{j}]", f"unknown mode; modes are {names}", mode)
+        fq = frozenset(q)
+        if len(fq) != len(q):
+            raise _err(where, "lists a mode twice", list(q))
+        if fq in sets:
+            raise _err(where, f"duplicates estimator mode {sets.index(fq)}", list(q))
+        closure = reach(transitions, fq)
+        if closure != fq:
+            raise _err(
+                where,
+                f"must be closed under the mode transitions (Reach = {_fmt(closure)}): a threshold "
+                "rule cannot detect the hidden switch that leaves it (Def. 10 (i))",
+                list(q),
+            )
+        sets.append(fq)
+
+    def estimate(path: str, q: Sequence[str]) -> frozenset[str]:
+        fq = frozenset(q)
+        if fq not in sets:
+            raise _err(path, "is not one of estimator.modes", list(q))
+        return fq
+
+    rule = est.rule
+    for event in rule.thresholds:
+        if not event or event == "eps":
+            raise _err("estimator.rule.thresholds", "event names must be non-empty and not 'eps'", event)
+    events = list(rule.thresholds)
+    if not events:
+        raise _err("estimator.rule.thresholds", "must define at least one event threshold")
+    seen: set[tuple[frozenset[str], str]] = set()
+    d_bar = u.d_bar
+    for i, tr in enumerate(est.transitions):
+        where = f"estimator.transitions[{i}]"
+        src = estimate(f"{where}.from", tr.source)
+        dst = estimate(f"{where}.to", tr.target)
+        if tr.event not in rule.thresholds:
+            raise _err(f"{where}.event", f"unknown event; events (estimator.rule.thresholds) are {events}",
+                       tr.event)
+        if (src, tr.event) in seen:
+            raise _err(where, "duplicate (from, event): R-hat must be a function", tr.event)
+        seen.add((src, tr.event))
+        allowed = reach(transitions, src)
+        if not dst <= allowed:
+            raise _err(
+                f"{where}.to",
+                f"Def. 10 (ii) requires R-hat(q, y) within Reach(q) = {_fmt(allowed)}",
+                list(tr.target),
+            )
+        theta = rule.thresholds[tr.event]
+        for q in sorted(src - dst, key=names.index):
+            bound = _accel_lower_bound(spec, transitions, q)
+            if theta > bound:
+                raise _err(
+                    f"estimator.rule.thresholds.{tr.event}",
+                    f"must be <= {bound!r} for {where} to be correct (Def. 10 (i)): in mode {q!r} the "
+                    f"average acceleration can be as low as min(0, beta - d_bar) = {bound!r} "
+                    f"(d_bar = {d_bar!r}, over {q!r} and the modes that reach it)",
+                    theta,
+                )
+    initial = sets[0] if est.initial is None else estimate("estimator.initial", est.initial)
+    q0 = frozenset(u.initial_modes) if u.initial_modes is not None else frozenset(u.modes)
+    if not q0 <= initial:
+        raise _err(
+            "estimator.initial",
+            f"must contain the initial modes {_fmt([m for m in names if m in q0])} (Def. 10 (i) at t = 0)",
+            list(initial),
+        )
+    if rule.window <= 0:
+        raise _err("estimator.rule.window", "must be > 0 (a zero-length window measures nothing)",
+                   rule.window)
+    dt = spec.supervisor.dt
+    if dt > 0 and tolerances.steps_of(rule.window, dt) is None:
+        raise _err("estimator.rule.window", f"must be a positive multiple of supervisor.dt = {dt!r}",
+                   rule.window)
+
+
+def _accel_lower_bound(spec: ScenarioFile, transitions: Mapping[tuple[str, str], str], mode: str) -> float:
+    """``LB(q) = min(0, min over Anc(q) ∪ {q} of β − d̄)`` (module docstring)."""
+    u = spec.agents.uncontrolled
+    return min(0.0, min(u.modes[m].beta for m in _ancestors(transitions, mode)) - u.d_bar)
+
+
+def _check_run(spec: ScenarioFile, transitions: Mapping[tuple[str, str], str]) -> tuple[str, ...]:
+    c, u = spec.agents.controlled, spec.agents.uncontrolled
+    names = list(u.modes)
+    if spec.supervisor.dt <= 0:
+        raise _err("supervisor.dt", "must be > 0", spec.supervisor.dt)
+    dt = spec.supervisor.dt
+    drv = spec.drivers.controlled
+    if (drv.desired_input is None) == (drv.schedule is None):
+        raise _err("drivers.controlled", "must set exactly one of desired_input or schedule")
+    inputs = [drv.desired_input] if drv.schedule is None else [s[1] for s in drv.schedule]
+    if drv.schedule is not None:
+        if not drv.schedule:
+            raise _err("drivers.controlled.schedule", "must hold at least one [time, input] pair")
+        times = [s[0] for s in drv.schedule]
+        if times[0] != 0:
+            raise _err("drivers.controlled.schedule[0]", "must start at time 0", list(drv.schedule[0]))
+        for i in range(1, len(times)):
+            if times[i] <= times[i - 1]:
+                raise _err(f"drivers.controlled.schedule[{i}]", "times must be increasing", times[i])
+    for i, value in enumerate(inputs):
+        if not c.u_low <= value <= c.u_high:
+            where = "drivers.controlled.desired_input" if drv.schedule is None else \
+                f"drivers.controlled.schedule[{i}]"
+            raise _err(where, f"input must lie in [u_low, u_high] = [{c.u_low}, {c.u_high}]", value)
+
+    hid = spec.drivers.uncontrolled
+    base = "drivers.uncontrolled"
+    if hid.mode_sequence is None:
+        seq = _default_sequence(names, transitions, u.initial_modes)
+    else:
+        seq = hid.mode_sequence
+        if not seq:
+            raise _err(f"{base}.mode_sequence", "must hold at least one mode")
+        for i, mode in enumerate(seq):
+            if mode not in u.modes:
+                raise _err(f"{base}.mode_sequence[{i}]", f"unknown mode; modes are {names}", mode)
+        for i in range(1, len(seq)):
+            if not any(src == seq[i - 1] and dst == seq[i] for (src, _), dst in transitions.items()):
+                raise _err(
+                    f"{base}.mode_sequence[{i}]",
+                    f"no transition from {seq[i - 1]!r} to {seq[i]!r} in agents.uncontrolled.transitions",
+                    seq[i],
+                )
+    q0 = set(u.initial_modes) if u.initial_modes is not None else set(names)
+    if seq[0] not in q0:
+        raise _err(f"{base}.mode_sequence[0]", f"must be an initial mode {sorted(q0)}", seq[0])
+    sw = hid.switch_times
+    if len(sw) != len(seq) - 1:
+        raise _err(
+            f"{base}.switch_times",
+            f"must hold one time per switch of the mode sequence ({len(seq) - 1}; inf = never)",
+            list(sw),
+        )
+    for i, t in enumerate(sw):
+        if t < 0 or (i and t < sw[i - 1]):
+            raise _err(f"{base}.switch_times[{i}]", "must be >= 0 and nondecreasing", t)
+    _check_disturbance(f"{base}.disturbance", hid.disturbance, u.d_bar)
+
+    run = spec.run
+    if run.duration < dt:
+        raise _err("run.duration", f"must be >= supervisor.dt = {dt!r}", run.duration)
+    _check_state("run.initial_state", run.initial_state, spec)
+    if run.seed < 0:
+        raise _err("run.seed", "must be >= 0", run.seed)
+    camp = spec.campaign
+    if camp.episodes < 1:
+        raise _err("campaign.episodes", "must be >= 1", camp.episodes)
+    if camp.seed < 0:
+        raise _err("campaign.seed", "must be >= 0", camp.seed)
+    if (camp.initial_state_low is None) != (camp.initial_state_high is None):
+        raise _err("campaign", "set both initial_state_low and initial_state_high, or neither")
+    if camp.initial_state_low is not None:
+        _check_state("campaign.initial_state_low", camp.initial_state_low, spec)
+        _check_state("campaign.initial_state_high", camp.initial_state_high, spec)
+        for i, (lo, hi) in enumerate(zip(camp.initial_state_low, camp.initial_state_high, strict=True)):
+            if lo > hi:
+                raise _err(f"campaign.initial_state_high[{i}]", f"must be >= initial_state_low[{i}]", hi)
+    if camp.switch_time_range is not None:
+        lo, hi = camp.switch_time_range
+        if lo < 0 or lo > hi:
+            raise _err("campaign.switch_time_range", "must satisfy 0 <= lo <= hi", [lo, hi])
+    if camp.disturbance is not None:
+        _check_disturbance("campaign.disturbance", camp.disturbance, u.d_bar)
+    return tuple(seq)
+
+
+def _check_disturbance(path: str, value: str | float, d_bar: float) -> None:
+    if not isinstance(value, str) and abs(value) > d_bar:
+        raise _err(path, f"must lie in [-d_bar, d_bar] = [{-d_bar}, {d_bar}]", value)
+
+
+def _check_state(path: str, x: Sequence[float], spec: ScenarioFile) -> None:
+    for i, agent in ((1, spec.agents.controlled), (3, spec.agents.uncontrolled)):
+        if not agent.vmin <= x[i] <= agent.vmax:
+            which = "controlled" if i == 1 else "uncontrolled"
+            raise _err(
+                f"{path}[{i}]",
+                f"speed must lie in [vmin, vmax] = [{agent.vmin}, {agent.vmax}] of agents.{which}",
+                x[i],
+            )
+
+
+def _default_sequence(
+    names: list[str], transitions: Mapping[tuple[str, str], str], initial: Sequence[str] | None
+) -> tuple[str, ...]:
+    """The chain of modes from the first initial mode while each mode has one successor."""
+    start = names[0] if initial is None else next(m for m in names if m in initial)
+    seq = [start]
+    while True:
+        succ = sorted({dst for (src, _), dst in transitions.items() if src == seq[-1] and dst != src},
+                      key=names.index)
+        if not succ:
+            return tuple(seq)
+        if len(succ) > 1 or succ[0] in seq:
+            raise _err(
+                "drivers.uncontrolled.mode_sequence",
+                f"is required: the modes do not form a simple chain from {start!r}",
+            )
+        seq.append(succ[0])
+
+
+# --- the built scenario --------------------------------------------------------------------------
+
+
+class MovingAverageThresholdRule:
+    """Threshold detection rule on the moving-average acceleration (Sec. VIII, generalised).
+
+    At every sample ``t_k = k dt`` it computes ``β(t_k) = (v2(t_k) − v2(t_k − T)) / T`` and emits,
+    among the events whose threshold satisfies ``β < θ_y − g``, the one with the lowest ``θ_y``;
+    ε when there is none, and always before a full window has been observed. ``g =
+    tolerances.guard(vmax / T, atol=EVENT_GUARD)`` is the guard band of ``hmhs.tolerances`` (the
+    same as ``hmhs.examples.intersection.MovingAverageRule``, which this rule reproduces exactly
+    for the thresholds ``y_cb: 0, y_b: −d̄``). Implements ``hmhs.estimator.DetectionRule``.
+
+    Parameters
+    ----------
+    window : float
+        ``T`` (s), a positive multiple of ``dt``.
+    dt : float
+        Sampling period.
+    thresholds : sequence of (event index, threshold)
+        Estimator event indices (``Estimator.event_index``) and their thresholds θ_y.
+    vmax : float
+        Vehicle 2's speed bound (scales the guard band).
+    """
+
+    def __init__(
+        self, window: float, dt: float, thresholds: Sequence[tuple[int, float]], vmax: float
+    ) -> None:
+        steps = tolerances.steps_of(window, dt)
+        if steps is None:
+            raise field_error(EstimatorError, "window", f"must be a positive multiple of dt = {dt!r}",
+                              window)
+        self.window = float(window)
+        self.window_steps = steps
+        # descending thresholds: a lower one, assigned later, overrides a higher one
+        self.thresholds = sorted(((int(i), float(t)) for i, t in thresholds), key=lambda p: -p[1])
+        self.guard = tolerances.guard(float(vmax) / self.window, atol=tolerances.EVENT_GUARD)
+        self.batch = 0
+        self._history = np.empty((steps + 1, 0))
+        self._count = 0
+        self.beta = np.empty(0)
+
+    def reset(self, batch: int) -> None:
+        """Forget the history; the next observation is taken at t = 0."""
+        if isinstance(batch, bool) or int(batch) != batch or batch < 1:
+            raise field_error(EstimatorError, "batch", "must be a positive integer", batch)
+        self.batch = int(batch)
+        self._history = np.full((self.window_steps + 1, self.batch), np.nan)
+        self._count = 0
+        self.beta = np.full(self.batch, np.nan)
+
+    def events(self, observation: np.ndarray) -> np.ndarray:
+        """Event indices ``(batch,)`` for states ``(batch, 4)`` or speeds ``v2`` ``(batch,)``."""
+        obs = np.asarray(observation, dtype=float)
+        v2 = obs[..., 3] if obs.ndim == 2 and obs.shape[1] == 4 else obs
+        if v2.ndim != 1:
+            raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
+        if self.batch == 0:
+            self.reset(v2.shape[0])
+        if v2.shape[0] != self.batch:
+            raise field_error(StateError, "observation", f"must have batch size {self.batch}", v2.shape[0])
+        if not np.all(np.isfinite(v2)):
+            raise field_error(StateError, "observation", "must be finite")
+        w = self.window_steps
+        self._history[self._count % (w + 1)] = v2
+        out = np.zeros(self.batch, dtype=np.int64)
+        if self._count >= w:
+            old = self._history[(self._count - w) % (w + 1)]
+            self.beta = (v2 - old) / self.window
+            for idx, theta in self.thresholds:
+                out[self.beta < theta - self.guard] = idx
+        self._count += 1
+        return out
+
+
+@dataclass(frozen=True)
+class ScenarioModel:
+    """A validated scenario and the library objects built from it.
+
+    Attributes
+    ----------
+    spec : ScenarioFile
+        The validated file.
+    source : str or None
+        Where it came from (file path).
+    game : TwoAgentGame
+        Def. 22 / Prop. 15 (``hmhs.pre.order``).
+    system : HiddenModeSystem
+        H of Def. 1-4: the hidden modes, ``x = (p1, v1, p2, v2)``, ``Bad`` = the conflict box.
+    estimator : Estimator
+        Validated against Def. 10 on ``system``.
+    mode_sequence : tuple of str
+        The hidden driver's modes in a run (``drivers.uncontrolled``).
+    """
+
+    spec: ScenarioFile
+    source: str | None
+    game: Any
+    system: Any
+    estimator: Any
+    mode_sequence: tuple[str, ...]
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def dt(self) -> float:
+        return self.spec.supervisor.dt
+
+    @property
+    def beta(self) -> dict[str, float]:
+        """Nominal acceleration ``βq`` per hidden mode."""
+        return {q: m.beta for q, m in self.spec.agents.uncontrolled.modes.items()}
+
+    @property
+    def d_bar(self) -> float:
+        return self.spec.agents.uncontrolled.d_bar
+
+    def accel_bounds(self, modes: frozenset[str] | set[str]) -> tuple[float, float]:
+        """``(min βq − d̄, max βq + d̄)`` over ``modes`` (as ``intersection.accel_bounds``)."""
+        modes = frozenset(modes)
+        if not modes or not modes <= set(self.beta):
+            raise _err("modes", f"must be a non-empty subset of {list(self.beta)}", sorted(modes))
+        betas = [self.beta[q] for q in modes]
+        return (min(betas) - self.d_bar, max(betas) + self.d_bar)
+
+    def rule(self) -> MovingAverageThresholdRule:
+        """A fresh detection rule (``estimator.rule``)."""
+        r = self.spec.estimator.rule
+        return MovingAverageThresholdRule(
+            r.window,
+            self.dt,
+            [(self.estimator.event_index(e), t) for e, t in r.thresholds.items()],
+            self.game.agent2.vmax,
+        )
+
+    def pre_operator(self) -> Callable:
+        """``Pre(q̄, Bad)`` of Prop. 15 for a set of modes (``order_pre_operator``)."""
+        from hmhs.pre.order import order_pre_operator
+
+        return order_pre_operator(self.game, self.accel_bounds)
+
+    def capture_sets(self) -> Mapping[frozenset[str], Any]:
+        """``Ĉ_q̂ = Pre(Reach(q̂), Bad)`` for every estimator mode (Lemma 1 + Prop. 15)."""
+        from hmhs.capture import capture_sets
+
+        return capture_sets(
+            self.estimator, self.system.unsafe, self.pre_operator(), method="lemma1", system=self.system
+        )
+
+    def supervisor(self) -> Any:
+        """``OrderSupervisor`` (eq. (3)-(4)) with the acceleration bounds of ``Reach(q̂)``."""
+        from hmhs.supervisor.order import OrderSupervisor
+
+        bounds = {q: self.accel_bounds(self.system.reach(q)) for q in self.estimator.modes}
+        return OrderSupervisor(self.game, bounds, self.dt)
+
+    @property
+    def estimate_names(self) -> tuple[str, ...]:
+        """Display names of the estimates, in file order: ``{a,b,c}``."""
+        return tuple(_fmt(q) for q in self.spec.estimator.modes)
+
+    def closed_loop(self, *, supervised: bool | None = None) -> Any:
+        """The ``TwoVehicleLoop`` of ``hmhs.simulate`` (supervisor per ``run.supervised``)."""
+        from hmhs.simulate import TwoVehicleLoop
+
+        sup = self.spec.run.supervised if supervised is None else bool(supervised)
+        return TwoVehicleLoop(
+            agent1=self.game.agent1,
+            agent2=self.game.agent2,
+            conflict1=self.game.conflict1,
+            conflict2=self.game.conflict2,
+            u_bounds=(self.game.u_low, self.game.u_high),
+            modes=self.mode_sequence,
+            beta=tuple(self.beta[q] for q in self.mode_sequence),
+            d_bar=self.d_bar,
+            dt=self.dt,
+            estimator=self.estimator,
+            rule_factory=self.rule,
+            supervisor=self.supervisor() if sup else None,
+            capture=self.capture_sets(),
+            estimate_names=self.estimate_names,
+        )
+
+    def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
+        """The ``hmhs.simulate.Scenario`` of ``[run]`` and ``[drivers]`` (overrides optional)."""
+        from hmhs.simulate import Scenario
+
+        run = self.spec.run
+        drv = self.spec.drivers
+        if duration is not None:
+            d = _real_option("duration", duration)
+            if d < self.dt:
+                raise _err("duration", f"must be >= supervisor.dt = {self.dt!r}", d)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+            raise _err("seed", "must be a nonnegative integer", seed)
+        desired: Any = drv.controlled.desired_input
+        if drv.controlled.schedule is not None:
+            desired = _schedule_policy(drv.controlled.schedule)
+        return Scenario(
+            initial_state=run.initial_state,
+            switch_times=drv.uncontrolled.switch_times,
+            duration=float(run.duration if duration is None else duration),
+            desired_input=desired,
+            disturbance=drv.uncontrolled.disturbance,
+            seed=int(run.seed if seed is None else seed),
+        )
+
+    def run(
+        self,
+        *,
+        duration: float | None = None,
+        seed: int | None = None,
+        supervised: bool | None = None,
+        record: bool = True,
+    ) -> Any:
+        """Simulate the file's run (``hmhs.simulate.simulate``)."""
+        from hmhs.simulate import simulate
+
+        return simulate(
+            self.closed_loop(supervised=supervised),
+            self.scenario(duration=duration, seed=seed),
+            record=record,
+        )
+
+    def intersection_params(self) -> Any:
+        """The ``IntersectionParams`` of this file if it has the built-in model's structure.
+
+        The built-in model (``hmhs.examples.intersection``) fixes the modes a -> c -> b, one event,
+        equal speed bounds, the estimator of Sec. VIII and the thresholds ``(0, −d̄)``.
+
+        Raises
+        ------
+        ConfigError
+            Naming the first field that departs from that structure.
+        """
+        from hmhs.examples.intersection import IntersectionParams
+
+        s = self.spec
+        c, u = s.agents.controlled, s.agents.uncontrolled
+        checks = [
+            ("agents.uncontrolled.modes", list(u.modes) == ["a", "c", "b"]),
+            ("agents.uncontrolled.transitions",
+             {(t.source, t.target) for t in u.transitions} == {("a", "c"), ("c", "b")}
+             and len({t.event for t in u.transitions}) == 1),
+            ("agents.uncontrolled.vmin", (u.vmin, u.vmax) == (c.vmin, c.vmax)),
+            ("agents.uncontrolled.initial_modes",
+             u.initial_modes is None or set(u.initial_modes) == {"a", "b", "c"}),
+            ("estimator.modes",
+             [frozenset(q) for q in s.estimator.modes]
+             == [frozenset("abc"), frozenset("cb"), frozenset("b")]),
+            ("estimator.rule.thresholds",
+             sorted(s.estimator.rule.thresholds.values()) == [-u.d_bar, 0.0]),
+        ]
+        for path, ok in checks:
+            if not ok:
+                raise _err(path, "differs from the built-in intersection model's structure")
+        return IntersectionParams(
+            L1=c.conflict[0], U1=c.conflict[1], L2=u.conflict[0], U2=u.conflict[1],
+            u_low=c.u_low, u_high=c.u_high, d_bar=u.d_bar,
+            beta_a=u.modes["a"].beta, beta_c=u.modes["c"].beta, beta_b=u.modes["b"].beta,
+            k1=c.k1, k2=c.k2, k3=c.k3, vmin=c.vmin, vmax=c.vmax, dt=s.supervisor.dt,
+            window=s.estimator.rule.window,
+        )
+
+
+def _real_option(name: str, value: Any) -> float:
+    if isinstance(value, bool) or not isinstance(value, int | float) or not math.isfinite(value):
+        raise _err(name, "must be a finite number", value)
+    return float(value)
+
+
+def _schedule_policy(schedule: Sequence[tuple[float, float]]) -> Callable[[float, np.ndarray], np.ndarray]:
+    """Piecewise-constant desired input: ``schedule[i][1]`` from time ``schedule[i][0]`` on."""
+    times = np.array([s[0] for s in schedule])
+    values = np.array([s[1] for s in schedule])
+
+    def policy(t: float, states: np.ndarray) -> np.ndarray:
+        # a change at time t_i takes effect at the first sample at or after it (guard band)
+        k = np.searchsorted(times, t + tolerances.guard(t), side="right") - 1
+        return np.full(states.shape[0], values[max(k, 0)])
+
+    return policy
+
+
+def _vector_field(c: ControlledAgent, u: UncontrolledAgent, beta: float) -> Callable:
+    def saturated(v: np.ndarray, accel: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
+        stop = ((v <= vmin) & (accel < 0)) | ((v >= vmax) & (accel > 0))
+        return np.where(stop, 0.0, accel)
+
+    def field(x: np.ndarray, uu: np.ndarray, d: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        uu = np.asarray(uu, dtype=float)[..., 0]
+        d = np.asarray(d, dtype=float)[..., 0]
+        v1, v2 = x[..., 1], x[..., 3]
+        a1 = saturated(v1, c.k1 * uu - c.k2 * v1**2 - c.k3, c.vmin, c.vmax)
+        a2 = saturated(v2, beta + d + 0.0 * v2, u.vmin, u.vmax)
+        return np.stack(np.broadcast_arrays(v1, a1, v2, a2), axis=-1)
+
+    return field
+
+
+def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
+    """Check the cross-field constraints of ``spec`` and build its objects (stage 2 of 2).
+
+    Raises
+    ------
+    ConfigError
+        The dotted field path and the violated constraint, one line.
+    """
+    from hmhs.estimator import Estimator
+    from hmhs.model import HiddenModeSystem
+    from hmhs.pre.order import LongitudinalDynamics, TwoAgentGame
+    from hmhs.sets import Box
+
+    if not isinstance(spec, ScenarioFile):
+        raise _err("spec", "must be a ScenarioFile (use hmhs.config.parse)", type(spec).__name__)
+    _check_agents(spec)
+    c, u = spec.agents.controlled, spec.agents.uncontrolled
+    transitions = {(t.source, t.event): t.target for t in u.transitions}
+    if spec.supervisor.dt <= 0:
+        raise _err("supervisor.dt", "must be > 0", spec.supervisor.dt)
+    _check_estimator(spec, transitions)
+    seq = _check_run(spec, transitions)
+
+    section = "agents"
+    try:
+        agent1 = LongitudinalDynamics(c.vmin, c.vmax, k1=c.k1, k2=c.k2, k3=c.k3)
+        agent2 = LongitudinalDynamics(u.vmin, u.vmax, k1=1.0, k2=0.0, k3=0.0)
+        game = TwoAgentGame(agent1, c.u_low, c.u_high, c.conflict, agent2, u.conflict)
+        events = tuple(dict.fromkeys(t.event for t in u.transitions))
+        system = HiddenModeSystem(
+            modes=tuple(u.modes),
+            events=events,
+            transitions=transitions,
+            dynamics={q: _vector_field(c, u, m.beta) for q, m in u.modes.items()},
+            state_dim=4,
+            control_set=Box([c.u_low], [c.u_high]),
+            disturbance_set=Box([-u.d_bar], [u.d_bar]),
+            unsafe=game.unsafe,
+            initial_modes=u.initial_modes,
+            state_names=("p1", "v1", "p2", "v2"),
+        )
+        section = "estimator"
+        est = spec.estimator
+        estimator = Estimator(
+            modes=[frozenset(q) for q in est.modes],
+            events=tuple(est.rule.thresholds),
+            transitions={(frozenset(t.source), t.event): frozenset(t.target) for t in est.transitions},
+            initial=None if est.initial is None else frozenset(est.initial),
+            system=system,
+        )
+    except ConfigError:
+        raise
+    except HmhsError as exc:  # a constraint not pre-checked above: keep the section in the path
+        raise ConfigError(f"{section}: {' '.join(str(exc).split())}") from None
+    return ScenarioModel(spec, source, game, system, estimator, seq)
+
+
+# --- hmhs check -----------------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class CheckReport:
+    """What ``hmhs check`` prints: one ``(topic, verdict, detail)`` row per check."""
+
+    rows: tuple[tuple[str, str, str], ...]
+
+    @property
+    def ok(self) -> bool:
+        return all(v in ("ok", "unavailable", "info") for _, v, _ in self.rows)
+
+    def lines(self) -> list[str]:
+        return [f"{t}: {v}" + (f" ({d})" if d else "") for t, v, d in self.rows]
+
+
+def check(model: ScenarioModel) -> CheckReport:
+    """The checks of ``hmhs check``: Def. 10, Thm. 3 termination, Thm. 5 premises, the start.
+
+    Def. 10 (ii), the reset condition and ``q̂(0) ⊇ q̄o`` are re-run with
+    ``Estimator.validate``; (i) is the threshold bound of the module docstring. Thm. 5's
+    premises come from ``hmhs.assumptions.check_equivalence`` when that module is installed.
+    """
+    from hmhs.capture import termination_check
+
+    rows: list[tuple[str, str, str]] = []
+    spec = model.spec
+    transitions = model.system.transitions
+    model.estimator.validate(model.system)
+    n_tr = len(model.estimator.transitions)
+    rows.append(("Def. 10 (ii) R-hat(q, y) within Reach(q)", "ok", f"{n_tr} transitions"))
+    rows.append(("Def. 10 reset event / initial estimate contains q0", "ok", ""))
+    bounds = []
+    for (src, ev), dst in model.estimator.transitions.items():
+        for q in sorted(src - dst):
+            lb = _accel_lower_bound(spec, transitions, q)
+            bounds.append(f"{ev}: {spec.estimator.rule.thresholds[ev]!r} <= LB({q}) = {lb!r}")
+    rows.append(("Def. 10 (i) detection thresholds", "ok", "; ".join(dict.fromkeys(bounds))))
+    verdict = termination_check(model.estimator)
+    kernels = len(verdict.maximal) + (0 if verdict.offending is None else 1)
+    if verdict.terminates:
+        rows.append(("Thm. 3 Alg. 1 terminates", "ok", f"every kernel set has a maximal element "
+                                                      f"({kernels} kernel sets)"))
+    else:
+        rows.append(("Thm. 3 Alg. 1 terminates", "not guaranteed",
+                     f"kernel set {sorted(map(_fmt, verdict.offending))} has no maximal element; "
+                     "capture sets use Lemma 1 / the abstraction (Thm. 4)"))
+    try:
+        from hmhs.assumptions import check_equivalence  # type: ignore[attr-defined]
+    except ImportError:
+        rows.append(
+            ("Thm. 5 premises (Assumptions 1, 2)", "unavailable", "hmhs.assumptions is not installed")
+        )
+    else:
+        result = check_equivalence(model.system, model.estimator)
+        rows.append(("Thm. 5 premises (Assumptions 1, 2)", *_verdict(result)))
+    cap = model.capture_sets()
+    x0 = np.array(spec.run.initial_state)
+    start = model.estimator.initial
+    inside = bool(cap[start].contains(x0[None, :])[0])
+    rows.append((f"run.initial_state in C-hat_{_fmt(start)}", "info",
+                 "yes: no input can guarantee safety from it" if inside else "no: a safe start"))
+    return CheckReport(tuple(rows))
+
+
+def _verdict(result: Any) -> tuple[str, str]:
+    """Render whatever ``check_equivalence`` returns as ``(verdict, detail)``."""
+    holds = getattr(result, "holds", None)
+    if holds is None and isinstance(result, Mapping):
+        holds = result.get("holds")
+    if holds is None and isinstance(result, bool):
+        holds = result
+    detail = " ".join(str(getattr(result, "detail", "") or getattr(result, "message", "") or "").split())
+    if not detail and not isinstance(result, bool):
+        detail = " ".join(str(result).split())
+    if holds is None:
+        return ("info", detail)
+    return ("ok" if holds else "fails", detail)
+
+
+# --- shipped examples and the template ------------------------------------------------------------
+
+
+def example_path(name: str) -> Path:
+    """Path of a shipped scenario ``hmhs/examples/<name>.toml``."""
+    path = Path(__file__).parent / "examples" / f"{name}.toml"
+    if not isinstance(name, str) or "/" in name or not path.is_file():
+        raise _err("example", f"must be one of {example_names()}", name)
+    return path
+
+
+def example_names() -> list[str]:
+    """Names of the shipped scenario files."""
+    return sorted(p.stem for p in (Path(__file__).parent / "examples").glob("*.toml"))
+
+
+def template() -> str:
+    """The commented template ``hmhs init`` writes (the paper's intersection, Sec. VIII)."""
+    return example_path("intersection").read_text(encoding="utf-8")
