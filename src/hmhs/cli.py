@@ -46,6 +46,84 @@ def analyze(
     example2.print_trace(json_output=json_output)
 
 
+# --- scenario files (hmhs.config): check, init, run --config ----------------------------------
+
+
+@app.command()
+def check(
+    file: str = typer.Argument(..., help="Scenario file (TOML) to validate."),
+) -> None:
+    """Validate a scenario file; print the Def. 10, Thm. 3 and Thm. 5 checks."""
+    from hmhs import config
+
+    model = config.load(file)
+    report = config.check(model)
+    typer.echo(f"{model.name}: valid scenario file ({file})")
+    for line in report.lines():
+        typer.echo(f"  {line}")
+    if not report.ok:
+        raise typer.Exit(code=1)
+
+
+@app.command()
+def init(
+    path: str = typer.Argument("scenario.toml", help="File to write."),
+    force: bool = typer.Option(False, "--force", help="Overwrite an existing file."),
+) -> None:
+    """Write a commented scenario template (the paper's intersection) to PATH."""
+    from pathlib import Path
+
+    from hmhs import config
+
+    target = Path(path)
+    if target.exists() and not force:
+        fail(f"path: {str(target)!r} exists (use --force to overwrite)")
+    try:
+        target.write_text(config.template(), encoding="utf-8")
+    except OSError as exc:
+        fail(f"path: cannot write {str(target)!r} ({exc.strerror or type(exc).__name__})")
+    typer.echo(f"wrote {target}; check it with: hmhs check {target}")
+
+
+@run_app.callback(invoke_without_command=True)
+def run_config(
+    ctx: typer.Context,
+    config_file: str = typer.Option(None, "--config", help="Scenario file (TOML) to run."),
+    out: str = typer.Option(None, "--out", help="Output folder (default: runs/<name>)."),
+    seed: int = typer.Option(None, "--seed", help="Seed of the disturbance (default: run.seed)."),
+    duration: float = typer.Option(None, "--duration", help="Simulated time, s (default: run.duration)."),
+    no_supervisor: bool = typer.Option(False, "--no-supervisor", help="Simulate the driver alone."),
+) -> None:
+    """Run a built-in scenario (subcommand) or a scenario file (--config FILE)."""
+    if ctx.invoked_subcommand is not None:
+        if config_file is not None:
+            fail(f"--config: cannot be combined with the built-in scenario {ctx.invoked_subcommand!r}")
+        return
+    if config_file is None:
+        fail("run: give a built-in scenario (hmhs run intersection) or --config FILE")
+    import json
+    from pathlib import Path
+
+    from hmhs import config
+
+    model = config.load(config_file)
+    result = model.run(
+        duration=duration, seed=seed, supervised=False if no_supervisor else None, record=False
+    )
+    summary = {"scenario": model.name, "config": str(config_file), **result.summary()}
+    folder = Path(out) if out is not None else Path("runs") / model.name
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        fail(f"--out: cannot write to {str(folder)!r} ({exc.strerror or type(exc).__name__})")
+    verdict = "COLLISION" if summary["collision"] else "no collision"
+    typer.echo(
+        f"{model.name}: {verdict}, {summary['overrides']} overrides, min separation "
+        f"{summary['min_separation']:.3f} m; wrote {folder / 'summary.json'}"
+    )
+
+
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 

@@ -369,7 +369,8 @@ def _allowed_keys(loc: Sequence[Any]) -> list[str]:
 
 def _from_validation(exc: ValidationError) -> ConfigError:
     errors = exc.errors(include_url=False)
-    first = errors[0]
+    # a typo shows up twice (unknown key + missing key): name the typo, with its suggestion
+    first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
     loc = tuple(first["loc"])
     kind = first["type"]
     value: object = _Short(first.get("input"))
