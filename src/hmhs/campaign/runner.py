@@ -1,0 +1,371 @@
+"""Monte Carlo campaigns: deterministic chunks, Dask execution, metrics.
+
+A campaign of N episodes is split into ``ceil(N / chunk_size)`` chunks. Chunk i draws its episodes
+from ``numpy.random.default_rng(chunk_seed(seed, i))`` (a ``SeedSequence`` spawn key, independent
+of which process runs it), runs every selected supervisor on those same episodes, and returns
+per-episode arrays. Chunks are reassembled in index order, so the metrics are identical whatever
+the number of workers (tests check 0, 1 and 2).
+
+Execution: ``workers=0`` (default) runs the chunks in this process, one after the other;
+``workers=N`` starts a ``distributed.LocalCluster(n_workers=N, threads_per_worker=1)``;
+``scheduler=ADDRESS`` submits to an existing cluster. Clusters and clients started here are
+closed on exit, also on error. A progress bar (rich) counts finished chunks.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any
+
+import numpy as np
+
+from hmhs.campaign.core import SUPERVISORS, assert_correct, check_supervisors, model_context, run_variant
+from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
+from hmhs.campaign.stats import clopper_pearson_upper
+from hmhs.errors import ConfigError, field_error
+
+
+def _default_params() -> Any:
+    from hmhs.examples.intersection import IntersectionParams
+
+    return IntersectionParams()
+
+
+@dataclass(frozen=True)
+class CampaignSpec:
+    """What a campaign runs.
+
+    Parameters
+    ----------
+    episodes : int
+        Number of episodes N (>= 1).
+    supervisors : str or tuple of str
+        ``"all"`` or names from ``SUPERVISORS``.
+    seed : int
+        Campaign seed; chunk i uses ``chunk_seed(seed, i)``.
+    chunk_size : int
+        Episodes per chunk (the unit of parallel work and of vectorisation).
+    duration : float
+        Simulated time per episode (s); steps = round(duration / dt).
+    distribution : EpisodeDistribution
+    params : IntersectionParams
+        The model the supervisors and estimators assume.
+    disturbance_scale : float
+        Real disturbance bound = scale × d̄ (> 1: the plant violates the model; a negative
+        control). Correctness (Def. 10 (i)) is asserted only when scale <= 1.
+    """
+
+    episodes: int
+    supervisors: Any = "all"
+    seed: int = 0
+    chunk_size: int = 5000
+    duration: float = 60.0
+    distribution: EpisodeDistribution = field(default_factory=EpisodeDistribution)
+    params: Any = field(default_factory=_default_params)
+    disturbance_scale: float = 1.0
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise field_error(ConfigError, name, "must be a positive integer", v)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+        object.__setattr__(self, "supervisors", check_supervisors(self.supervisors))
+        d = float(self.duration)
+        if not (math.isfinite(d) and d >= self.params.dt):
+            raise field_error(ConfigError, "duration", f"must be finite and >= dt = {self.params.dt}", d)
+        s = float(self.disturbance_scale)
+        if not (math.isfinite(s) and s > 0):
+            raise field_error(ConfigError, "disturbance_scale", "must be finite and > 0", s)
+        if not isinstance(self.distribution, EpisodeDistribution):
+            raise field_error(ConfigError, "distribution", "must be an EpisodeDistribution",
+                              type(self.distribution).__name__)
+
+    @property
+    def chunks(self) -> int:
+        return -(-int(self.episodes) // int(self.chunk_size))
+
+    @property
+    def steps(self) -> int:
+        return round(self.duration / self.params.dt)
+
+    def chunk_sizes(self) -> list[int]:
+        n, c = int(self.episodes), int(self.chunk_size)
+        return [min(c, n - i * c) for i in range(self.chunks)]
+
+
+def chunk_seed(seed: int, index: int) -> int:
+    """Deterministic seed of chunk ``index`` (``SeedSequence(seed, spawn_key=(index,))``)."""
+    return int(np.random.SeedSequence(int(seed), spawn_key=(int(index),)).generate_state(1)[0])
+
+
+def run_chunk(spec: CampaignSpec, index: int) -> dict[str, Any]:
+    """Draw chunk ``index`` and run every supervisor of ``spec`` on it (a Dask task).
+
+    Returns
+    -------
+    dict
+        ``index``, ``seed``, ``size``, ``seconds``, ``episode`` (initial states, switch times,
+        profile and driver kinds) and, per supervisor, the arrays of
+        :func:`hmhs.campaign.core.run_variant`.
+    """
+    start = time.perf_counter()
+    if not 0 <= index < spec.chunks:
+        raise field_error(ConfigError, "index", f"must be in [0, {spec.chunks - 1}]", index)
+    params = spec.params
+    ctx = model_context(params)
+    seed = chunk_seed(spec.seed, index)
+    n = spec.chunk_sizes()[index]
+    rng = np.random.default_rng(seed)
+    batch = sample_episodes(spec.distribution, params, n, spec.steps, rng, ctx.capture_initial)
+    safe0 = ~np.asarray(ctx.capture_initial.contains(batch.initial_state), dtype=bool)
+    scale = float(spec.disturbance_scale)
+    bound = scale * params.d_bar
+    dist = batch.w * bound
+    out: dict[str, Any] = {
+        "index": int(index),
+        "seed": seed,
+        "size": n,
+        "episode": {
+            "initial_state": batch.initial_state,
+            "switch_times": batch.switch_times,
+            "profile": batch.profile,
+            "driver": batch.driver,
+            "safe_start": safe0,
+        },
+        "results": {},
+    }
+    for name in spec.supervisors:
+        res = run_variant(
+            name, ctx, batch.initial_state, batch.switch_times, dist,
+            desired_input(batch, params, spec.distribution.cruise_gain, params.dt), spec.duration,
+            disturbance_bound=bound if scale != 1.0 else None, seed=seed,
+        )
+        if scale <= 1.0:
+            assert_correct(name, res, f"chunk {index} (seed {seed})")
+        out["results"][name] = res
+    out["seconds"] = time.perf_counter() - start
+    return out
+
+
+def _progress(total: int, enabled: bool, label: str):
+    from rich.progress import BarColumn, MofNCompleteColumn, Progress, TextColumn, TimeElapsedColumn
+
+    progress = Progress(
+        TextColumn(label), BarColumn(), MofNCompleteColumn(), TimeElapsedColumn(),
+        disable=not enabled, transient=False,
+    )
+    return progress
+
+
+def execute(
+    task: Callable[[Any, int], dict[str, Any]],
+    spec: Any,
+    n_chunks: int,
+    *,
+    workers: int = 0,
+    scheduler: str | None = None,
+    progress: bool = False,
+    label: str = "chunks",
+) -> list[dict[str, Any]]:
+    """Run ``task(spec, i)`` for i < n_chunks, in process or on Dask; results in index order."""
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
+        raise field_error(ConfigError, "workers", "must be an integer >= 0", workers)
+    results: list[dict[str, Any] | None] = [None] * n_chunks
+    with _progress(n_chunks, progress, label) as bar:
+        job = bar.add_task(label, total=n_chunks)
+        if scheduler is None and workers == 0:
+            for i in range(n_chunks):
+                results[i] = task(spec, i)
+                bar.advance(job)
+            return results  # type: ignore[return-value]
+        from distributed import Client, LocalCluster, as_completed
+
+        cluster = None
+        if scheduler is not None:
+            client = Client(scheduler)
+        else:
+            cluster = LocalCluster(
+                n_workers=int(workers), threads_per_worker=1, processes=True,
+                dashboard_address=None, silence_logs=40,
+            )
+            client = Client(cluster)
+        try:
+            futures = [client.submit(task, spec, i, pure=False) for i in range(n_chunks)]
+            where = {f.key: i for i, f in enumerate(futures)}
+            for fut in as_completed(futures):
+                results[where[fut.key]] = fut.result()
+                bar.advance(job)
+        finally:
+            client.close()
+            if cluster is not None:
+                cluster.close()
+    return results  # type: ignore[return-value]
+
+
+@dataclass
+class CampaignResult:
+    """Per-episode arrays (chunks concatenated in index order) and the metrics computed from them.
+
+    Attributes
+    ----------
+    spec : CampaignSpec
+    chunk_seeds : list of int
+    episode : dict of arrays (initial_state, switch_times, profile, driver, safe_start)
+    results : dict supervisor -> dict of (N,) arrays (see ``run_variant``)
+    metrics : dict, JSON-ready (see :func:`campaign_metrics`)
+    seconds : float, wall time of the run
+    """
+
+    spec: CampaignSpec
+    chunk_seeds: list[int]
+    episode: dict[str, np.ndarray]
+    results: dict[str, dict[str, np.ndarray]]
+    metrics: dict[str, Any]
+    seconds: float
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"count": 0, "mean": None, "median": None, "p95": None, "max": None}
+    return {
+        "count": int(x.size),
+        "mean": float(np.mean(x)),
+        "median": float(np.median(x)),
+        "p95": float(np.quantile(x, 0.95)),
+        "max": float(np.max(x)),
+    }
+
+
+def supervisor_metrics(name: str, r: dict[str, np.ndarray], safe: np.ndarray, steps: int,
+                       dt: float) -> dict[str, Any]:
+    """Metrics of one supervisor from its per-episode arrays (definitions in docs/campaigns.md)."""
+    n = int(r["collision"].shape[0])
+    n_safe = int(np.sum(safe))
+    coll_safe = int(np.sum(r["collision"] & safe))
+    total_steps = n * steps
+    m: dict[str, Any] = {
+        "episodes": n,
+        "safe_start_episodes": n_safe,
+        "collisions": coll_safe,
+        "collisions_all_starts": int(np.sum(r["collision"])),
+        "collision_rate_upper95": clopper_pearson_upper(coll_safe, n_safe) if n_safe else None,
+        "episodes_with_override": int(np.sum(r["overrides"] > 0)),
+        "override_episode_share": float(np.mean(r["overrides"] > 0)),
+        "override_step_share": float(np.sum(r["overrides"]) / total_steps),
+        "mean_abs_u_minus_ud": float(np.sum(r["abs_du"]) / total_steps),
+        "cleared_share": float(np.mean(np.isfinite(r["clear_time"]))),
+        "clear_time": _stats(r["clear_time"]),
+        "min_separation": {
+            "min": float(np.min(r["min_separation"][safe])) if n_safe else None,
+            "p01": float(np.quantile(r["min_separation"][safe], 0.01)) if n_safe else None,
+            "p05": float(np.quantile(r["min_separation"][safe], 0.05)) if n_safe else None,
+            "median": float(np.median(r["min_separation"][safe])) if n_safe else None,
+        },
+    }
+    if name == "none":
+        m["estimator"] = None
+        return m
+    viol = int(np.sum(r["violations"]))
+    reached_b = np.isfinite(r["b_time"])
+    delay = (r["singleton_time"] - r["b_time"])[reached_b]
+    m["estimator"] = {
+        "violation_steps": viol,
+        "correct_step_share": 1.0 - viol / total_steps,
+        "mean_estimate_size": float(np.sum(r["size_sum"]) / total_steps),
+        "episodes_reaching_b": int(np.sum(reached_b)),
+        "singleton_share": float(np.mean(np.isfinite(delay))) if delay.size else None,
+        "time_to_singleton_after_b": _stats(delay),
+        "inconsistent_episodes": int(np.sum(r["inconsistent"])),
+    }
+    return m
+
+
+def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[str, np.ndarray],
+                     results: dict[str, dict[str, np.ndarray]], seconds: float) -> dict[str, Any]:
+    """JSON-ready metrics: per supervisor, plus the measured restrictiveness ordering."""
+    safe = episode["safe_start"]
+    per = {
+        name: supervisor_metrics(name, r, safe, spec.steps, spec.params.dt) for name, r in results.items()
+    }
+    order = sorted((s for s in per if s != "none"), key=lambda s: per[s]["mean_abs_u_minus_ud"])
+    out: dict[str, Any] = {
+        "campaign": {
+            "episodes": int(spec.episodes),
+            "steps": spec.steps,
+            "dt": spec.params.dt,
+            "duration": spec.duration,
+            "seed": int(spec.seed),
+            "chunk_size": int(spec.chunk_size),
+            "chunk_seeds": chunk_seeds,
+            "disturbance_scale": float(spec.disturbance_scale),
+            "supervisors": list(spec.supervisors),
+            "distribution": spec.distribution.to_dict(),
+            "params": spec.params.to_dict(),
+            "seconds": seconds,
+        },
+        "supervisors": per,
+        "restrictiveness_order": order,
+    }
+    if {"oracle", "estimator", "unaware"} <= per.keys():
+        key = "mean_abs_u_minus_ud"
+        out["ordering_checks"] = {
+            f"oracle<=estimator ({key})": per["oracle"][key] <= per["estimator"][key],
+            f"estimator<unaware ({key})": per["estimator"][key] < per["unaware"][key],
+        }
+    return out
+
+
+def run_campaign(
+    spec: CampaignSpec,
+    *,
+    workers: int = 0,
+    scheduler: str | None = None,
+    progress: bool = False,
+) -> CampaignResult:
+    """Run a campaign (chunks in process, on a LocalCluster, or on a given scheduler).
+
+    Raises
+    ------
+    EstimatorError
+        An estimator lost the true mode (Def. 10 (i)) in a run with the model's disturbance bound.
+    ConfigError
+        Bad specification or execution options.
+    """
+    start = time.perf_counter()
+    chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler,
+                     progress=progress, label="episodes chunks")
+    seeds = [c["seed"] for c in chunks]
+    episode = {k: np.concatenate([c["episode"][k] for c in chunks]) for k in chunks[0]["episode"]}
+    results = {
+        name: {k: np.concatenate([c["results"][name][k] for c in chunks]) for k in chunks[0]["results"][name]}
+        for name in spec.supervisors
+    }
+    seconds = time.perf_counter() - start
+    metrics = campaign_metrics(spec, seeds, episode, results, seconds)
+    metrics["campaign"]["chunk_seconds"] = [round(c["seconds"], 3) for c in chunks]
+    return CampaignResult(spec, seeds, episode, results, metrics, seconds)
+
+
+def replace_spec(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
+    """``dataclasses.replace`` for specs (validated again)."""
+    return dataclasses.replace(spec, **changes)
+
+
+__all__ = [
+    "SUPERVISORS",
+    "CampaignResult",
+    "CampaignSpec",
+    "campaign_metrics",
+    "chunk_seed",
+    "execute",
+    "replace_spec",
+    "run_campaign",
+    "run_chunk",
+]
