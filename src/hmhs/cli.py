@@ -124,6 +124,61 @@ def run_config(
     )
 
 
+# --- validation campaigns (hmhs.campaign): evaluate, falsify ---------------------------------
+
+
+@app.command()
+def evaluate(
+    example: str = typer.Argument(..., help="Model: intersection."),
+    episodes: int = typer.Option(10000, "--episodes", help="Number of episodes."),
+    supervisor: str = typer.Option(
+        "all", "--supervisor", help="all, none, unaware, estimator, set-membership or oracle."
+    ),
+    out: str = typer.Option(None, "--out", help="Folder for metrics.json and figures."),
+    seed: int = typer.Option(0, "--seed", help="Campaign seed (chunk seeds derive from it)."),
+    chunk_size: int = typer.Option(5000, "--chunk-size", help="Episodes per chunk."),
+    duration: float = typer.Option(60.0, "--duration", help="Simulated time per episode, s."),
+    workers: int = typer.Option(0, "--workers", help="Start a LocalCluster of N workers (0: in process)."),
+    scheduler: str = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
+    disturbance_scale: float = typer.Option(
+        1.0, "--disturbance-scale", help="Real disturbance bound / model bound (>1: negative control)."
+    ),
+    no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+) -> None:
+    """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table)."""
+    from hmhs.campaign import commands
+
+    commands.evaluate(
+        example, episodes, supervisor=supervisor, out=out, seed=seed, chunk_size=chunk_size,
+        duration=duration, workers=workers, scheduler=scheduler,
+        disturbance_scale=disturbance_scale, progress=not no_progress,
+    )
+
+
+@app.command()
+def falsify(
+    example: str = typer.Argument(..., help="Model: intersection."),
+    supervisor: str = typer.Option("all", "--supervisor", help="all or one supervisor name."),
+    out: str = typer.Option(None, "--out", help="Folder for falsification.json and a figure."),
+    seed: int = typer.Option(0, "--seed", help="Search seed."),
+    corners: int = typer.Option(1024, "--corners", help="Corner evaluations."),
+    sobol: int = typer.Option(2048, "--sobol", help="Sobol evaluations (rounded up to 2^m)."),
+    de_popsize: int = typer.Option(8, "--de-popsize", help="Differential evolution popsize."),
+    de_maxiter: int = typer.Option(20, "--de-maxiter", help="Differential evolution generations."),
+    horizon: float = typer.Option(40.0, "--horizon", help="Simulated time per candidate, s."),
+    disturbance_scale: float = typer.Option(1.0, "--disturbance-scale", help="Real / model d bound."),
+    no_controls: bool = typer.Option(False, "--no-controls", help="Skip the negative controls."),
+) -> None:
+    """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
+    from hmhs.campaign import commands
+
+    commands.falsify(
+        example, supervisor=supervisor, out=out, seed=seed, corners=corners, sobol=sobol,
+        de_popsize=de_popsize, de_maxiter=de_maxiter, horizon=horizon,
+        disturbance_scale=disturbance_scale, negative_controls=not no_controls,
+    )
+
+
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
