@@ -124,6 +124,37 @@ def run_config(
     )
 
 
+@run_app.command("intersection")
+def run_intersection(
+    out: str = typer.Option("runs/intersection", "--out", help="Output folder."),
+    seed: int = typer.Option(0, "--seed", help="Seed of vehicle 2's random disturbance."),
+    duration: float = typer.Option(40.0, "--duration", help="Simulated time, s."),
+    dt: float = typer.Option(None, "--dt", help="Sampling period, s (default 0.1)."),
+    window: float = typer.Option(None, "--window", help="Estimator window T, s (default 1.0)."),
+    k2: float = typer.Option(None, "--k2", help="Air drag of vehicle 1 (default 1e-4)."),
+    vmin: float = typer.Option(None, "--vmin", help="Lower speed bound, m/s (default 2)."),
+    vmax: float = typer.Option(None, "--vmax", help="Upper speed bound, m/s (default 30)."),
+    d_bar: float = typer.Option(None, "--d-bar", help="Disturbance bound (default 0.4)."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
+) -> None:
+    """The paper's intersection (Sec. VIII, Fig. 3): default scenario, summary and figures."""
+    from hmhs.examples import intersection
+
+    overrides = {
+        k: v
+        for k, v in {"dt": dt, "window": window, "k2": k2, "vmin": vmin, "vmax": vmax,
+                     "d_bar": d_bar}.items()
+        if v is not None
+    }
+    try:
+        report = intersection.run_cli(
+            out=out, seed=seed, duration=duration, overrides=overrides, figures=not no_figures
+        )
+    except HmhsError as exc:
+        fail(str(exc))
+    typer.echo(report)
+
+
 # --- validation campaigns (hmhs.campaign): evaluate, falsify ---------------------------------
 
 

@@ -41,6 +41,8 @@ def default_instants(result: Any, episode: int = 0, count: int = 6) -> list[int]
     """
     _require_recorded(result)
     dt, steps = result.dt, result.steps
+    # in order of priority: start, estimate switches, first override, vehicle 1 entering and
+    # leaving its conflict interval, last override
     picks: list[int] = [0]
     for t in result.estimate_switch_times[episode, 1:]:
         if np.isfinite(t):
@@ -48,18 +50,19 @@ def default_instants(result: Any, episode: int = 0, count: int = 6) -> list[int]
     ov = np.flatnonzero(result.overridden[episode])
     if ov.size:
         picks.append(int(ov[0]))
-        picks.append(int(ov[-1]) + 1)
-    lo1, hi1 = result.extra.get("conflict1", (np.inf, np.inf))
+    lo1, hi1 = result.extra["conflict1"]
     p1 = result.states[episode, :, 0]
-    for level in (lo1, hi1):
-        k = np.flatnonzero(p1 >= level)
+    for k in (np.flatnonzero(p1 >= lo1), np.flatnonzero(p1 > hi1)):
         if k.size:
             picks.append(int(k[0]))
-    picks = sorted({min(max(k, 0), steps) for k in picks})
-    if len(picks) > count:
-        keep = np.unique(np.round(np.linspace(0, len(picks) - 1, count)).astype(int))
-        picks = [picks[i] for i in keep]
-    return picks
+    if ov.size:
+        picks.append(int(ov[-1]) + 1)
+    chosen: list[int] = []
+    for k in picks:
+        k = min(max(k, 0), steps)
+        if k not in chosen and len(chosen) < count:
+            chosen.append(k)
+    return sorted(chosen)
 
 
 def plot_snapshots(
@@ -69,7 +72,7 @@ def plot_snapshots(
     *,
     instants: Sequence[int] | None = None,
     episode: int = 0,
-    grid: int = 161,
+    grid: int = 241,
     extent: tuple[float, float, float, float] | None = None,
 ) -> Path:
     """Fig. 3-style panels at several sample instants of one episode.
@@ -129,6 +132,13 @@ def plot_snapshots(
         in_low = np.asarray(cap.pre_low.contains(pts), dtype=bool).reshape(P1.shape)
         in_high = np.asarray(cap.pre_high.contains(pts), dtype=bool).reshape(P1.shape)
         both = in_low & in_high
+        widest = sets[0]
+        if q != widest:
+            # the capture set the supervisor would use without the estimator's information
+            c0 = np.asarray(capture[widest].contains(pts), dtype=bool).reshape(P1.shape)
+            if c0.any() and not c0.all():
+                ax.contour(P1, P2, c0.astype(float), levels=[0.5], colors="0.3", linewidths=1.4,
+                           linestyles=":")
         if both.any():
             ax.contourf(P1, P2, both.astype(float), levels=[0.5, 1.5], colors=["#9ecae1"], alpha=0.6)
         if in_high.any() and not in_high.all():
@@ -163,10 +173,11 @@ def plot_snapshots(
         Line2D([], [], color="k", lw=1.6, label="Pre(q̂,Bad)_H slice"),
         Line2D([], [], color="tab:green", lw=1.6, ls="--", label="Pre(q̂,Bad)_L slice"),
         Patch(fc="#9ecae1", alpha=0.6, label="Ĉ_q̂ = Pre_L ∩ Pre_H"),
+        Line2D([], [], color="0.3", lw=1.4, ls=":", label=f"Ĉ_{result.estimate_names[0]} (no estimator)"),
         Line2D([], [], marker="o", ls="", mfc="gold", mec="k", label="(p1,p2) outside Ĉ_q̂"),
         Line2D([], [], marker="o", ls="", mfc="red", mec="k", label="(p1,p2) in Ĉ_q̂"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=9, frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.12, 1, 1))
     out = Path(path)
     out.parent.mkdir(parents=True, exist_ok=True)
@@ -175,8 +186,11 @@ def plot_snapshots(
     return out
 
 
-def plot_timeline(result: Any, path: str | Path, *, episode: int = 0) -> Path:
-    """Positions, speeds, inputs (desired vs applied, overrides) and mode vs estimate over time."""
+def plot_timeline(result: Any, path: str | Path, *, episode: int = 0, title: str | None = None) -> Path:
+    """Positions, speeds, inputs (desired vs applied, overrides) and mode vs estimate over time.
+
+    ``title`` names the run (default: "supervised" / "no supervisor").
+    """
     _require_recorded(result)
     plt = _pyplot()
     t = result.time
@@ -193,7 +207,7 @@ def plot_timeline(result: Any, path: str | Path, *, episode: int = 0) -> Path:
     ax.set_ylabel("position (m)")
     ax.legend(loc="upper left", fontsize=8)
     ax.set_title(
-        f"{'supervised' if result.supervised else 'no supervisor'}: collision="
+        f"{title or ('supervised' if result.supervised else 'no supervisor')}: collision="
         f"{bool(result.collision[episode])}, overrides={int(result.overrides[episode])}, "
         f"min separation={result.min_separation[episode]:.1f} m",
         fontsize=10,
@@ -206,13 +220,19 @@ def plot_timeline(result: Any, path: str | Path, *, episode: int = 0) -> Path:
     ax.legend(loc="upper left", fontsize=8)
 
     ax = axes[2]
-    ax.step(ts, result.u_desired[episode], where="post", color="0.4", ls="--", label="desired u")
-    ax.step(ts, result.u_applied[episode], where="post", color="tab:blue", label="applied u")
     ov = result.overridden[episode]
-    if ov.any():
-        ax.plot(ts[ov], result.u_applied[episode][ov], "|", color="red", ms=8, label="override")
+    # shade the overridden steps (contiguous runs) so short interventions stay visible
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], ov.astype(np.int8), [0]])))
+    for j, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
+        ax.axvspan(t[a], t[b], color="red", alpha=0.15, lw=0, label="override" if j == 0 else None)
+    ax.step(ts, result.u_desired[episode], where="post", color="0.3", ls="--", label="desired u")
+    ax.step(ts, result.u_applied[episode], where="post", color="tab:blue", label="applied u")
+    u_lo, u_hi = result.extra.get("u_bounds", (None, None))
+    if u_lo is not None:
+        pad = 0.05 * (u_hi - u_lo)
+        ax.set_ylim(u_lo - pad, u_hi + pad)
     ax.set_ylabel("input u")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="lower right", fontsize=8)
 
     ax = axes[3]
     n_est = len(result.estimate_names)
@@ -223,7 +243,7 @@ def plot_timeline(result: Any, path: str | Path, *, episode: int = 0) -> Path:
         [max(j for j, q in enumerate(sets) if name in q) for name in result.mode_names], dtype=float
     )
     ax.step(ts, mode_level[result.modes[episode]], where="post", color="tab:orange", ls="--",
-            label="true mode (deepest estimate containing it)")
+            label="true mode (smallest estimate containing it)")
     ax.set_yticks(range(n_est))
     ax.set_yticklabels(result.estimate_names)
     ax.set_ylim(-0.4, n_est - 0.6)
@@ -234,7 +254,7 @@ def plot_timeline(result: Any, path: str | Path, *, episode: int = 0) -> Path:
             ax.text(ts_sw, n_est - 0.7, f" -> {name}", color="tab:orange", fontsize=8, va="top")
     ax.set_ylabel("estimate")
     ax.set_xlabel("time (s)")
-    ax.legend(loc="lower right", fontsize=8)
+    ax.legend(loc="center right", fontsize=8)
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()

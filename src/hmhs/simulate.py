@@ -180,6 +180,22 @@ class SimulationResult:
         """Number of episodes N."""
         return int(self.collision.shape[0])
 
+    def conflict_times(self, episode: int = 0) -> dict[str, list[float | None]]:
+        """First sample instants at which each vehicle is at/after L_i and after U_i (recorded)."""
+        if self.states is None:
+            raise field_error(ConfigError, "result", "must be recorded (simulate(..., record=True))")
+        out: dict[str, list[float | None]] = {}
+        for name, col, (lo, hi) in (
+            ("vehicle1", 0, self.extra["conflict1"]),
+            ("vehicle2", 2, self.extra["conflict2"]),
+        ):
+            p = self.states[episode, :, col]
+            times: list[float | None] = []
+            for k in (np.flatnonzero(p >= lo), np.flatnonzero(p > hi)):
+                times.append(round(float(self.time[k[0]]), 9) if k.size else None)
+            out[name] = times
+        return out
+
     def summary(self) -> dict[str, Any]:
         """JSON-ready summary: per-episode values when N = 1, aggregates otherwise."""
 
@@ -210,6 +226,8 @@ class SimulationResult:
                 for j, (a, b) in enumerate(zip(self.mode_names, self.mode_names[1:], strict=False))
             }
             out["final_state"] = [float(v) for v in self.final_state[0]]
+            if self.states is not None:
+                out["conflict_times"] = self.conflict_times()
         else:
             reached = np.isfinite(self.estimate_switch_times)
             out["estimate_switch_times"] = {
@@ -526,6 +544,7 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
         extra={
             "conflict1": tuple(loop.conflict1),
             "conflict2": tuple(loop.conflict2),
+            "u_bounds": tuple(loop.u_bounds),
             "estimate_sets": tuple(est.modes),
         },
     )

@@ -156,10 +156,7 @@ class IntersectionParams:
                 raise field_error(ModelError, name, "must be >= 0", getattr(self, name))
         if self.dt <= 0:
             raise field_error(ModelError, "dt", "must be > 0", self.dt)
-        steps = round(self.window / self.dt)
-        if self.window <= 0 or steps < 1 or abs(steps * self.dt - self.window) > tolerances.guard(
-            self.window
-        ):
+        if tolerances.steps_of(self.window, self.dt) is None:
             raise field_error(
                 ModelError, "window", f"must be a positive multiple of dt = {self.dt!r}", self.window
             )
@@ -194,7 +191,7 @@ class IntersectionParams:
     @property
     def window_steps(self) -> int:
         """Number of sampling periods in the window T."""
-        return round(self.window / self.dt)
+        return int(tolerances.steps_of(self.window, self.dt))
 
     @property
     def beta(self) -> dict[str, float]:
@@ -474,8 +471,44 @@ def supervisor(params: IntersectionParams | None = None) -> OrderSupervisor:
 # --- closed loop ----------------------------------------------------------------------------
 
 
-def closed_loop(params: IntersectionParams | None = None, *, supervised: bool = True) -> TwoVehicleLoop:
-    """Everything ``hmhs.simulate.simulate`` needs for this model (supervisor optional)."""
+class SilentRule:
+    """A detection rule that never emits an event: the estimate stays at q̂1 = {a, b, c}.
+
+    Simulates a supervisor without mode estimation (the capture set of the full uncertainty),
+    to show what the estimator of Sec. VIII buys.
+    """
+
+    def __init__(self) -> None:
+        self.batch = 0
+        self.beta = np.empty(0)
+
+    def reset(self, batch: int) -> None:
+        """Prepare for ``batch`` runs."""
+        self.batch = int(batch)
+        self.beta = np.full(self.batch, np.nan)
+
+    def events(self, observation: np.ndarray) -> np.ndarray:
+        """ε for every run."""
+        return np.zeros(self.batch, dtype=np.int64)
+
+
+def closed_loop(
+    params: IntersectionParams | None = None,
+    *,
+    supervised: bool = True,
+    estimation: bool = True,
+) -> TwoVehicleLoop:
+    """Everything ``hmhs.simulate.simulate`` needs for this model.
+
+    Parameters
+    ----------
+    params : IntersectionParams, optional
+    supervised : bool
+        Include the supervisor (False: the driver of vehicle 1 alone).
+    estimation : bool
+        Run the moving-average detection rule (False: :class:`SilentRule`, the estimate stays
+        at {a, b, c}).
+    """
     from hmhs.simulate import TwoVehicleLoop
 
     p = _params(params)
@@ -492,15 +525,42 @@ def closed_loop(params: IntersectionParams | None = None, *, supervised: bool = 
         d_bar=p.d_bar,
         dt=p.dt,
         estimator=est,
-        rule_factory=lambda: MovingAverageRule(p, est),
+        rule_factory=(lambda: MovingAverageRule(p, est)) if estimation else SilentRule,
         supervisor=supervisor(p) if supervised else None,
         capture=capture_sets(p),
         estimate_names=tuple(ESTIMATE_NAMES[q] for q in est.modes),
     )
 
 
-def default_scenario(duration: float = 60.0, seed: int = 0) -> Scenario:
-    """The scenario of ``hmhs run intersection`` (documented in :data:`SCENARIO_DOC`)."""
+#: Default scenario of ``hmhs run intersection``; see :func:`default_scenario`.
+DEFAULT_INITIAL_STATE: tuple[float, float, float, float] = (290.0, 10.0, 60.0, 25.0)
+DEFAULT_SWITCH_TIMES: tuple[float, float] = (3.0, 5.0)
+DEFAULT_DESIRED_INPUT: float = 0.4
+DEFAULT_DURATION: float = 40.0
+#: Separation (m) below which an unsupervised run counts as a near miss.
+NEAR_MISS_MARGIN: float = 5.0
+
+
+def default_scenario(duration: float = DEFAULT_DURATION, seed: int = 0) -> Scenario:
+    """The default scenario of ``hmhs run intersection`` (the paper gives no initial conditions).
+
+    - Vehicle 1 starts at p1 = 290 m (210 m before the conflict zone [500, 550]) at 10 m/s; its
+      driver wants the constant input u = 0.4 (a gentle acceleration).
+    - Vehicle 2 starts at p2 = 60 m (440 m before the zone) at 25 m/s. Its hidden driver
+      accelerates (mode a) until t = 3 s, coasts (c) until t = 5 s, then brakes (b); the
+      disturbance is uniform on [−d̄, d̄], drawn per step from ``seed``.
+    - The initial state lies outside Ĉ_{a,b,c}: the supervisor can guarantee safety.
+
+    What a run shows (default parameters, seed 0; numbers from ``hmhs run intersection``):
+    without the supervisor the driver's input collides (vehicle 2 enters the zone while vehicle
+    1 is still in it). With it, under q̂1 = {a, b, c} vehicle 2 might keep accelerating at up to
+    1 m/s², so the supervisor overrides early (it pushes vehicle 1 harder for ~2 s to keep the
+    option of clearing the zone before vehicle 2's earliest arrival). The estimator rules out a
+    at ~4.9 s (q̂2 = {c, b}) and c at ~5.6 s (q̂3 = {b}); the capture set shrinks, the driver's
+    own input stays admissible and vehicle 1 crosses first, without further overrides. With the
+    estimate frozen at {a, b, c} (no estimator) the supervisor instead has to abort and brake
+    vehicle 1 to let vehicle 2 pass (about 7x as many overrides, crossing ~13 s later).
+    """
     from hmhs.simulate import Scenario
 
     return Scenario(
@@ -511,13 +571,6 @@ def default_scenario(duration: float = 60.0, seed: int = 0) -> Scenario:
         disturbance="uniform",
         seed=int(seed),
     )
-
-
-#: Default scenario, see :data:`SCENARIO_DOC`.
-DEFAULT_INITIAL_STATE: tuple[float, float, float, float] = (250.0, 15.0, 300.0, 15.0)
-DEFAULT_SWITCH_TIMES: tuple[float, float] = (5.0, 9.0)
-DEFAULT_DESIRED_INPUT: float = 0.2
-SCENARIO_DOC: str = "(filled in below)"
 
 
 def run(
@@ -547,3 +600,126 @@ def check_state(states: np.ndarray, params: IntersectionParams | None = None) ->
     if np.any(v < p.vmin) or np.any(v > p.vmax):
         raise field_error(StateError, "states", f"speeds must lie in [{p.vmin}, {p.vmax}]")
     return x
+
+
+# --- `hmhs run intersection` ----------------------------------------------------------------
+
+
+def run_cli(
+    out: str = "runs/intersection",
+    seed: int = 0,
+    duration: float = DEFAULT_DURATION,
+    overrides: Mapping[str, float] | None = None,
+    figures: bool = True,
+) -> str:
+    """Body of ``hmhs run intersection``: three runs, ``summary.json``, figures; returns a report.
+
+    The default scenario (:func:`default_scenario`) is run with the supervisor and the estimator
+    (the main run), without the supervisor (is the conflict real?) and with the supervisor but the
+    estimate frozen at {a, b, c} (what does the estimator buy?). ``summary.json`` holds the main
+    run's summary (``collision``, ``overrides``, ``steps``, ``estimate_switch_times``,
+    ``min_separation``, ...), the parameters, the seed, the scenario and the two comparison runs.
+
+    Raises
+    ------
+    ConfigError
+        Bad ``seed``, ``duration`` or output folder. ModelError: bad parameter overrides.
+    """
+    import json
+    from io import StringIO
+    from pathlib import Path
+
+    from rich.console import Console
+    from rich.table import Table
+
+    from hmhs.errors import ConfigError
+    from hmhs.simulate import simulate
+
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise field_error(ConfigError, "--seed", "must be a nonnegative integer", seed)
+    p = IntersectionParams().with_overrides(**dict(overrides or {}))
+    if not (math.isfinite(duration) and duration >= p.dt):
+        raise field_error(ConfigError, "--duration", f"must be finite and >= dt = {p.dt!r}", duration)
+    sc = default_scenario(duration, seed)
+    main = simulate(closed_loop(p), sc)
+    alone = simulate(closed_loop(p, supervised=False), sc)
+    frozen = simulate(closed_loop(p, estimation=False), sc)
+
+    summary = main.summary()
+    summary["initially_safe"] = bool(summary["initially_safe"])
+    summary["params"] = p.to_dict()
+    summary["scenario"] = {
+        "initial_state": list(DEFAULT_INITIAL_STATE),
+        "switch_times": {"a->c": DEFAULT_SWITCH_TIMES[0], "c->b": DEFAULT_SWITCH_TIMES[1]},
+        "desired_input": DEFAULT_DESIRED_INPUT,
+        "disturbance": "uniform on [-d_bar, d_bar], per step",
+        "duration": float(duration),
+    }
+    a, f = alone.summary(), frozen.summary()
+    summary["without_supervisor"] = {
+        k: a[k] for k in ("collision", "collision_time", "min_separation", "conflict_times")
+    }
+    summary["without_supervisor"]["near_miss_margin"] = NEAR_MISS_MARGIN
+    summary["without_estimator"] = {
+        k: f[k] for k in ("collision", "overrides", "min_separation", "conflict_times")
+    }
+    folder = Path(out)
+    written: list[str] = []
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if figures:
+            from hmhs.plot import plot_snapshots, plot_timeline
+
+            caps = closed_loop(p).capture
+            written.append(str(plot_snapshots(main, caps, folder / "snapshots.png")))
+            written.append(
+                str(plot_timeline(main, folder / "timeline.png", title="supervisor + estimator"))
+            )
+            written.append(
+                str(plot_timeline(alone, folder / "timeline_no_supervisor.png", title="no supervisor"))
+            )
+            written.append(
+                str(
+                    plot_timeline(
+                        frozen, folder / "timeline_no_estimator.png",
+                        title="supervisor, estimate frozen at {a,b,c}",
+                    )
+                )
+            )
+        summary["figures"] = [Path(w).name for w in written]
+        target = folder / "summary.json"
+        target.write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise field_error(
+            ConfigError, "--out", f"cannot write to {str(folder)!r} ({exc.strerror or type(exc).__name__})"
+        ) from None
+
+    def fmt(v: object) -> str:
+        if v is None:
+            return "-"
+        if isinstance(v, float):
+            return f"{v:.2f}"
+        if isinstance(v, list):
+            return "[" + ", ".join(fmt(x) for x in v) + "]"
+        return str(v)
+
+    table = Table(title=f"intersection (Sec. VIII), seed {seed}, {summary['steps']} steps of {p.dt} s")
+    columns = ("run", "collision", "overrides", "min sep (m)", "vehicle 1 in/out (s)",
+               "vehicle 2 in/out (s)")
+    for col in columns:
+        table.add_column(col)
+    runs = (("supervisor + estimator", summary), ("no supervisor", a),
+            ("estimate frozen {a,b,c}", f))
+    for name, s in runs:
+        ct = s["conflict_times"]
+        table.add_row(
+            name, fmt(s["collision"]), fmt(s["overrides"]), fmt(s["min_separation"]),
+            fmt(ct["vehicle1"]), fmt(ct["vehicle2"]),
+        )
+    buf = StringIO()
+    console = Console(file=buf, width=120)
+    console.print(table)
+    est = ", ".join(f"{k} at {fmt(v)} s" for k, v in summary["estimate_switch_times"].items())
+    console.print(f"estimate: {est}")
+    console.print(f"wrote {target}" + (f" and {len(written)} figures" if written else ""))
+    return buf.getvalue().rstrip()
