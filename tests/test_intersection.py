@@ -10,7 +10,7 @@ import pytest
 
 from hmhs import tolerances
 from hmhs.errors import EstimatorError, ModelError, StateError
-from hmhs.estimator import Estimator, OnlineEstimate
+from hmhs.estimator import Estimator
 from hmhs.examples import intersection as I
 from hmhs.simulate import Scenario, simulate
 

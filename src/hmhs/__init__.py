@@ -33,6 +33,7 @@ from hmhs.sets import (
     UnionSet,
     interval_union,
 )
+from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop, simulate
 
 __version__ = "0.1.0"
 
@@ -64,5 +65,9 @@ __all__ = [
     "capture_sets",
     "kernel_sets",
     "termination_check",
+    "Scenario",
+    "SimulationResult",
+    "TwoVehicleLoop",
+    "simulate",
     "__version__",
 ]
