@@ -33,7 +33,7 @@ from hmhs.sets import (
     UnionSet,
     interval_union,
 )
-from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop, simulate
+from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop
 
 __version__ = "0.1.0"
 
@@ -68,6 +68,5 @@ __all__ = [
     "Scenario",
     "SimulationResult",
     "TwoVehicleLoop",
-    "simulate",
     "__version__",
 ]
