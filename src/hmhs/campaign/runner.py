@@ -172,8 +172,13 @@ def execute(
     scheduler: str | None = None,
     progress: bool = False,
     label: str = "chunks",
+    processes: bool = True,
 ) -> list[dict[str, Any]]:
-    """Run ``task(spec, i)`` for i < n_chunks, in process or on Dask; results in index order."""
+    """Run ``task(spec, i)`` for i < n_chunks, in process or on Dask; results in index order.
+
+    ``processes=False`` makes the LocalCluster's workers threads of this process (cheap to start;
+    for tests: the chunks, their seeds and the reassembly are the same).
+    """
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
         raise field_error(ConfigError, "workers", "must be an integer >= 0", workers)
     results: list[dict[str, Any] | None] = [None] * n_chunks
@@ -191,7 +196,7 @@ def execute(
             client = Client(scheduler)
         else:
             cluster = LocalCluster(
-                n_workers=int(workers), threads_per_worker=1, processes=True,
+                n_workers=int(workers), threads_per_worker=1, processes=processes,
                 dashboard_address=None, silence_logs=40,
             )
             client = Client(cluster)
@@ -328,6 +333,7 @@ def run_campaign(
     workers: int = 0,
     scheduler: str | None = None,
     progress: bool = False,
+    processes: bool = True,
 ) -> CampaignResult:
     """Run a campaign (chunks in process, on a LocalCluster, or on a given scheduler).
 
@@ -340,7 +346,7 @@ def run_campaign(
     """
     start = time.perf_counter()
     chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler,
-                     progress=progress, label="episodes chunks")
+                     progress=progress, label="episodes chunks", processes=processes)
     seeds = [c["seed"] for c in chunks]
     episode = {k: np.concatenate([c["episode"][k] for c in chunks]) for k in chunks[0]["episode"]}
     results = {
