@@ -4,6 +4,7 @@ Pipeline: model -> estimator -> predecessor operators -> capture sets -> supervi
 closed-loop simulation and campaigns. See ``docs/architecture.md``.
 """
 
+from hmhs.campaign import CampaignSpec, EpisodeDistribution, clopper_pearson_upper, run_campaign
 from hmhs.capture import (
     CaptureResult,
     abstraction,
@@ -68,5 +69,9 @@ __all__ = [
     "Scenario",
     "SimulationResult",
     "TwoVehicleLoop",
+    "CampaignSpec",
+    "EpisodeDistribution",
+    "clopper_pearson_upper",
+    "run_campaign",
     "__version__",
 ]
