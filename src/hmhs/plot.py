@@ -198,9 +198,12 @@ def plot_timeline(result: Any, path: str | Path, *, episode: int = 0, title: str
     xs = result.states[episode]
     fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
     ax = axes[0]
-    ax.plot(t, xs[:, 0], label="p1 (vehicle 1)")
-    ax.plot(t, xs[:, 2], label="p2 (vehicle 2)")
     (l1, h1), (l2, h2) = result.extra["conflict1"], result.extra["conflict2"]
+    for col, (lo, hi), color, name in ((0, (l1, h1), "tab:blue", "p1 (vehicle 1)"),
+                                       (2, (l2, h2), "tab:orange", "p2 (vehicle 2)")):
+        ax.plot(t, xs[:, col], color=color, label=name)
+        inside = np.where((xs[:, col] >= lo) & (xs[:, col] <= hi), xs[:, col], np.nan)
+        ax.plot(t, inside, color=color, lw=5, alpha=0.5)  # in its conflict interval
     ax.axhspan(min(l1, l2), max(h1, h2), color="red", alpha=0.12, label="conflict interval")
     if result.collision[episode]:
         ax.axvline(result.collision_time[episode], color="red", ls=":", label="collision")

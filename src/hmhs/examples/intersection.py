@@ -559,7 +559,8 @@ def default_scenario(duration: float = DEFAULT_DURATION, seed: int = 0) -> Scena
     at ~4.9 s (q̂2 = {c, b}) and c at ~5.6 s (q̂3 = {b}); the capture set shrinks, the driver's
     own input stays admissible and vehicle 1 crosses first, without further overrides. With the
     estimate frozen at {a, b, c} (no estimator) the supervisor instead has to abort and brake
-    vehicle 1 to let vehicle 2 pass (about 7x as many overrides, crossing ~13 s later).
+    vehicle 1 to let vehicle 2 pass (seed 0: 149 overrides instead of 21; vehicle 1 occupies the
+    zone during 21.1-32.1 s instead of 15.2-18.1 s).
     """
     from hmhs.simulate import Scenario
 
