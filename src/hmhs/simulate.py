@@ -390,8 +390,11 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
     x = np.array(np.broadcast_to(x0, (n, 4)), dtype=float)
     if not np.all(np.isfinite(x)):
         raise field_error(StateError, "initial_state", "must be finite")
-    vmin, vmax = float(loop.agent1.vmin), float(loop.agent1.vmax)
-    _check_range(x[:, [1, 3]], vmin, vmax, "initial_state speeds")
+    # each speed against its own agent's bounds (the agents may differ, e.g. car and pedestrian)
+    for col, agent in ((1, loop.agent1), (3, loop.agent2)):
+        _check_range(
+            x[:, col], float(agent.vmin), float(agent.vmax), f"initial_state[:, {col}] (speed)"
+        )
 
     if sw is not None:
         # first sample at or after each switch time (guard: t = k dt exactly switches at k)
