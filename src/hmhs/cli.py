@@ -93,6 +93,7 @@ def run_config(
     seed: int = typer.Option(None, "--seed", help="Seed of the disturbance (default: run.seed)."),
     duration: float = typer.Option(None, "--duration", help="Simulated time, s (default: run.duration)."),
     no_supervisor: bool = typer.Option(False, "--no-supervisor", help="Simulate the driver alone."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
 ) -> None:
     """Run a built-in scenario (subcommand) or a scenario file (--config FILE)."""
     if ctx.invoked_subcommand is not None:
@@ -101,26 +102,18 @@ def run_config(
         return
     if config_file is None:
         fail("run: give a built-in scenario (hmhs run intersection) or --config FILE")
-    import json
-    from pathlib import Path
-
     from hmhs import config
 
-    model = config.load(config_file)
-    result = model.run(
-        duration=duration, seed=seed, supervised=False if no_supervisor else None, record=False
+    summary = config.run_cli(
+        config.load(config_file), out, seed=seed, duration=duration,
+        supervised=False if no_supervisor else None, figures=not no_figures,
     )
-    summary = {"scenario": model.name, "config": str(config_file), **result.summary()}
-    folder = Path(out) if out is not None else Path("runs") / model.name
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    except OSError as exc:
-        fail(f"--out: cannot write to {str(folder)!r} ({exc.strerror or type(exc).__name__})")
-    verdict = "COLLISION" if summary["collision"] else "no collision"
+    alone = summary["without_supervisor"]
     typer.echo(
-        f"{model.name}: {verdict}, {summary['overrides']} overrides, min separation "
-        f"{summary['min_separation']:.3f} m; wrote {folder / 'summary.json'}"
+        f"{summary['scenario_file']['name']}: {'COLLISION' if summary['collision'] else 'no collision'}, "
+        f"{summary['overrides']} overrides, min separation {summary['min_separation']:.3f} m "
+        f"(without supervisor: {'collision' if alone['collision'] else 'no collision'}, "
+        f"{alone['min_separation']:.3f} m); wrote {summary['_folder']}/summary.json"
     )
 
 
@@ -160,7 +153,9 @@ def run_intersection(
 
 @app.command()
 def evaluate(
-    example: str = typer.Argument(..., help="Model: intersection."),
+    ctx: typer.Context,
+    example: str = typer.Argument(None, help="Model: intersection (or give --config FILE)."),
+    config_file: str = typer.Option(None, "--config", help="Scenario file (TOML) with a [campaign]."),
     episodes: int = typer.Option(10000, "--episodes", help="Number of episodes."),
     supervisor: str = typer.Option(
         "all", "--supervisor", help="all, none, unaware, estimator, set-membership or oracle."
@@ -179,6 +174,28 @@ def evaluate(
     """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table)."""
     from hmhs.campaign import commands
 
+    if config_file is not None:
+        # the file's [campaign] settings, overridden by the options given on the command line
+        from hmhs import config
+
+        if example is not None:
+            fail(f"--config: cannot be combined with the model argument {example!r}")
+        given = {
+            name: value
+            for name, key, value in (
+                ("episodes", "episodes", episodes), ("supervisors", "supervisor", supervisor),
+                ("seed", "seed", seed), ("chunk_size", "chunk_size", chunk_size),
+                ("duration", "duration", duration), ("disturbance_scale", "disturbance_scale",
+                                                     disturbance_scale),
+            )
+            # by name: typer may carry its own copy of click's ParameterSource enum
+            if getattr(ctx.get_parameter_source(key), "name", "") == "COMMANDLINE"
+        }
+        config.evaluate(config.load(config_file), out=out, workers=workers, scheduler=scheduler,
+                        progress=not no_progress, **given)
+        return
+    if example is None:
+        fail("example: give a model (hmhs evaluate intersection) or --config FILE")
     commands.evaluate(
         example, episodes, supervisor=supervisor, out=out, seed=seed, chunk_size=chunk_size,
         duration=duration, workers=workers, scheduler=scheduler,

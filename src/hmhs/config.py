@@ -74,6 +74,8 @@ __all__ = [
     "parse",
     "build",
     "check",
+    "evaluate",
+    "run_cli",
     "example_path",
     "example_names",
     "template",
@@ -263,15 +265,28 @@ class RunConfig(_Strict):
     supervised: Annotated[bool, Field(strict=True)] = True
 
 
+def _supervisors(value: Any) -> str | tuple[str, ...]:
+    if isinstance(value, str):
+        return value
+    if isinstance(value, list | tuple) and value and all(isinstance(v, str) for v in value):
+        return tuple(value)
+    raise _fail("must be \"all\" or a non-empty array of supervisor names")
+
+
 class CampaignConfig(_Strict):
-    """Monte Carlo settings (``hmhs evaluate``): episode count, seed, sampling ranges."""
+    """Monte Carlo settings of ``hmhs evaluate`` (``hmhs.campaign.CampaignSpec``).
+
+    ``distribution`` holds fields of ``hmhs.campaign.EpisodeDistribution`` (episode sampling
+    ranges and weights); unset fields keep that class's defaults.
+    """
 
     episodes: Int = 1000
     seed: Int = 0
-    initial_state_low: State | None = None
-    initial_state_high: State | None = None
-    switch_time_range: Pair | None = None
-    disturbance: Disturbance | None = None
+    chunk_size: Int = 5000
+    duration: Real | None = None
+    supervisors: Annotated[str | tuple[str, ...], BeforeValidator(_supervisors)] = "all"
+    disturbance_scale: Real = 1.0
+    distribution: dict[Name, Any] = {}
 
 
 class ScenarioFile(_Strict):
@@ -321,7 +336,10 @@ def _path(loc: Sequence[Any]) -> str:
         if isinstance(part, int):
             out += f"[{part}]"
         else:
-            out += ("." if out else "") + str(part)
+            text = str(part)
+            if not text or not text.isprintable() or any(c in text for c in " .[]\"'"):
+                text = repr(text)  # a user's odd key stays on one line and unambiguous
+            out += ("." if out else "") + text
     return out or "<file>"
 
 
@@ -427,7 +445,12 @@ def _toml(text: str, source: str) -> dict[str, Any]:
     try:
         return tomllib.loads(text)
     except tomllib.TOMLDecodeError as exc:
-        raise _err(source, f"TOML syntax error: {exc}") from None
+        msg = str(exc)
+        if msg.endswith("(at end of document)"):
+            # Python 3.11's tomllib gives no position there; the end is a line and column too
+            lines = text.split("\n")
+            msg = msg[: -len(")")] + f", line {len(lines)}, column {len(lines[-1]) + 1})"
+        raise _err(source, f"TOML syntax error: {msg}") from None
     except RecursionError:
         raise _err(source, "TOML syntax error: nested too deeply") from None
 
@@ -706,26 +729,54 @@ def _check_run(spec: ScenarioFile, transitions: Mapping[tuple[str, str], str]) -
     _check_state("run.initial_state", run.initial_state, spec)
     if run.seed < 0:
         raise _err("run.seed", "must be >= 0", run.seed)
+    _check_campaign(spec)
+    return tuple(seq)
+
+
+def _check_campaign(spec: ScenarioFile) -> None:
+    """``[campaign]`` against ``hmhs.campaign`` (CampaignSpec / EpisodeDistribution checks)."""
+    import dataclasses
+
     camp = spec.campaign
-    if camp.episodes < 1:
-        raise _err("campaign.episodes", "must be >= 1", camp.episodes)
+    for name in ("episodes", "chunk_size"):
+        if getattr(camp, name) < 1:
+            raise _err(f"campaign.{name}", "must be >= 1", getattr(camp, name))
     if camp.seed < 0:
         raise _err("campaign.seed", "must be >= 0", camp.seed)
-    if (camp.initial_state_low is None) != (camp.initial_state_high is None):
-        raise _err("campaign", "set both initial_state_low and initial_state_high, or neither")
-    if camp.initial_state_low is not None:
-        _check_state("campaign.initial_state_low", camp.initial_state_low, spec)
-        _check_state("campaign.initial_state_high", camp.initial_state_high, spec)
-        for i, (lo, hi) in enumerate(zip(camp.initial_state_low, camp.initial_state_high, strict=True)):
-            if lo > hi:
-                raise _err(f"campaign.initial_state_high[{i}]", f"must be >= initial_state_low[{i}]", hi)
-    if camp.switch_time_range is not None:
-        lo, hi = camp.switch_time_range
-        if lo < 0 or lo > hi:
-            raise _err("campaign.switch_time_range", "must satisfy 0 <= lo <= hi", [lo, hi])
-    if camp.disturbance is not None:
-        _check_disturbance("campaign.disturbance", camp.disturbance, u.d_bar)
-    return tuple(seq)
+    if camp.duration is not None and camp.duration < spec.supervisor.dt:
+        raise _err("campaign.duration", f"must be >= supervisor.dt = {spec.supervisor.dt!r}", camp.duration)
+    if camp.disturbance_scale <= 0:
+        raise _err("campaign.disturbance_scale", "must be > 0", camp.disturbance_scale)
+    try:
+        from hmhs.campaign.core import check_supervisors
+        from hmhs.campaign.episodes import EpisodeDistribution
+    except ImportError:  # pragma: no cover - the campaign module is optional for scenario files
+        return
+    try:
+        check_supervisors(camp.supervisors)
+    except HmhsError as exc:
+        raise ConfigError(f"campaign.{' '.join(str(exc).split())}") from None
+    allowed = [f.name for f in dataclasses.fields(EpisodeDistribution)]
+    for key in camp.distribution:
+        if key not in allowed:
+            close = difflib.get_close_matches(key, allowed, n=1)
+            hint = f"; did you mean {close[0]!r}?" if close else f"; allowed: {allowed}"
+            raise _err(f"campaign.distribution.{key}", "unknown key" + hint)
+    try:
+        EpisodeDistribution(**_tuples(camp.distribution))
+    except HmhsError as exc:
+        raise ConfigError(f"campaign.distribution.{' '.join(str(exc).split())}") from None
+    except (TypeError, ValueError, AttributeError) as exc:  # a value of a shape the class rejects untyped
+        raise _err("campaign.distribution", f"invalid value ({type(exc).__name__}: {exc})") from None
+
+
+def _tuples(value: Any) -> Any:
+    """TOML arrays -> tuples (the campaign dataclasses take tuples), recursively."""
+    if isinstance(value, list | tuple):
+        return tuple(_tuples(v) for v in value)
+    if isinstance(value, dict):
+        return {k: _tuples(v) for k, v in value.items()}
+    return value
 
 
 def _check_disturbance(path: str, value: str | float, d_bar: float) -> None:
@@ -989,6 +1040,39 @@ class ScenarioModel:
             record=record,
         )
 
+    def campaign_spec(self, **overrides: Any) -> Any:
+        """``hmhs.campaign.CampaignSpec`` of ``[campaign]`` (keyword overrides: episodes, seed,
+        chunk_size, duration, supervisors, disturbance_scale).
+
+        The campaign module simulates the built-in intersection model, so the file must have its
+        structure (:meth:`intersection_params`).
+        """
+        from hmhs.campaign.episodes import EpisodeDistribution
+        from hmhs.campaign.runner import CampaignSpec
+
+        try:
+            params = self.intersection_params()
+        except ConfigError as exc:
+            raise ConfigError(
+                f"campaign: hmhs.campaign simulates the intersection model only; {exc}"
+            ) from None
+        camp = self.spec.campaign
+        settings = {
+            "episodes": camp.episodes,
+            "seed": camp.seed,
+            "chunk_size": camp.chunk_size,
+            "duration": self.spec.run.duration if camp.duration is None else camp.duration,
+            "supervisors": camp.supervisors,
+            "disturbance_scale": camp.disturbance_scale,
+        }
+        unknown = sorted(set(overrides) - set(settings))
+        if unknown:
+            raise _err(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
+        settings.update({k: v for k, v in overrides.items() if v is not None})
+        return CampaignSpec(
+            distribution=EpisodeDistribution(**_tuples(camp.distribution)), params=params, **settings
+        )
+
     def intersection_params(self) -> Any:
         """The ``IntersectionParams`` of this file if it has the built-in model's structure.
 
@@ -1202,6 +1286,106 @@ def _verdict(result: Any) -> tuple[str, str]:
     if holds is None:
         return ("info", detail)
     return ("ok" if holds else "fails", detail)
+
+
+# --- hmhs run --config -----------------------------------------------------------------------------
+
+
+def run_cli(
+    model: ScenarioModel,
+    out: str | None = None,
+    *,
+    seed: int | None = None,
+    duration: float | None = None,
+    supervised: bool | None = None,
+    figures: bool = True,
+) -> dict[str, Any]:
+    """Body of ``hmhs run --config FILE``: the file's run and a run without the supervisor.
+
+    Writes ``summary.json`` (the main run's summary, as ``hmhs run intersection`` writes it, plus
+    ``scenario_file`` and ``without_supervisor``) and, with ``figures``, Fig. 3-style snapshots and
+    timelines to ``out`` (default ``runs/<name>``). Returns the summary.
+    """
+    import json
+
+    main = model.run(duration=duration, seed=seed, supervised=supervised)
+    alone = model.run(duration=duration, seed=seed, supervised=False)
+    summary = main.summary()
+    summary["initially_safe"] = bool(summary["initially_safe"])
+    summary["scenario_file"] = {"name": model.name, "config": model.source}
+    a = alone.summary()
+    summary["without_supervisor"] = {
+        k: a[k] for k in ("collision", "collision_time", "min_separation") if k in a
+    }
+    folder = Path(out) if out is not None else Path("runs") / model.name
+    written: list[Path] = []
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        if figures:
+            from hmhs.plot import plot_snapshots, plot_timeline
+
+            # window: from the start positions to past the conflict box, at the file's scale
+            x0 = model.spec.run.initial_state
+            (l1, h1), (l2, h2) = model.game.conflict1, model.game.conflict2
+            lo1, lo2 = min(x0[0], l1), min(x0[2], l2)
+            m1, m2 = 0.15 * (h1 - lo1), 0.15 * (h2 - lo2)
+            span = max(h1 + 2 * m1 - lo1, h2 + 2 * m2 - lo2)  # square: the panels use equal axes
+            extent = (lo1 - m1, lo1 - m1 + span, lo2 - m2, lo2 - m2 + span)
+            written.append(
+                plot_snapshots(main, model.capture_sets(), folder / "snapshots.png", extent=extent)
+            )
+            written.append(plot_timeline(main, folder / "timeline.png", title=model.name))
+            written.append(plot_timeline(alone, folder / "timeline_no_supervisor.png",
+                                         title=f"{model.name}: no supervisor"))
+        summary["figures"] = [Path(w).name for w in written]
+        (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
+    except OSError as exc:
+        raise _err("--out", f"cannot write to {str(folder)!r} ({exc.strerror or type(exc).__name__})") \
+            from None
+    summary["_folder"] = str(folder)
+    return summary
+
+
+# --- hmhs evaluate --config ---------------------------------------------------------------------
+
+
+def evaluate(
+    model: ScenarioModel,
+    *,
+    out: str | None = None,
+    workers: int = 0,
+    scheduler: str | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Run the file's Monte Carlo campaign (``hmhs evaluate --config``), as ``hmhs evaluate``.
+
+    Builds ``CampaignSpec`` from ``[campaign]`` (:meth:`ScenarioModel.campaign_spec`, keyword
+    overrides from the command line) and runs it with ``hmhs.campaign.runner.run_campaign``;
+    prints the comparison table and writes ``metrics.json`` (and figures) to ``out``.
+    """
+    from hmhs.campaign import report
+    from hmhs.campaign.runner import run_campaign
+
+    spec = model.campaign_spec(**overrides)
+    where = "in process" if scheduler is None and workers == 0 else (
+        f"scheduler {scheduler}" if scheduler else f"LocalCluster({workers} workers)")
+    print(f"campaign ({model.source or model.name}): {spec.episodes} episodes x {spec.steps} steps, "
+          f"{spec.chunks} chunks of {spec.chunk_size}, seed {spec.seed}, {where}", flush=True)
+    result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress)
+    result.metrics["scenario"] = {"name": model.name, "config": model.source}
+    rows = report.campaign_rows(result.metrics)
+    report.print_table(rows, title=f"{model.name}: {spec.episodes} episodes, seed {spec.seed}, "
+                                   f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s")
+    if out is not None:
+        target = Path(out)
+        report.write_json(target / "metrics.json", result.metrics)
+        written = [target / "metrics.json"]
+        if figures:
+            written += report.campaign_figures(result, target)
+        print("wrote " + ", ".join(str(p) for p in written), flush=True)
+    return result.metrics
 
 
 # --- shipped examples and the template ------------------------------------------------------------
