@@ -58,7 +58,8 @@ def test_run_intersection_overrides_and_seed(tmp_path):
     p = I.IntersectionParams(dt=0.05, window=0.5, k2=0.0, vmax=28.0)
     ref = simulate(I.closed_loop(p), I.default_scenario(8.0, 3))
     assert summary["final_state"] == pytest.approx(ref.final_state[0].tolist())
-    assert not np.allclose(ref.final_state, simulate(I.closed_loop(p), I.default_scenario(8.0, 4)).final_state)
+    other = simulate(I.closed_loop(p), I.default_scenario(8.0, 4))
+    assert not np.allclose(ref.final_state, other.final_state)
 
 
 @pytest.mark.parametrize(

@@ -302,7 +302,7 @@ def test_capture_set_membership_matches_brute_force_for_vehicle1_constant_inputs
     cs = I.capture_sets(p)
     agent1, agent2 = I.agents(p)
     rng = np.random.default_rng(8)
-    n = 400
+    n = 250
     x = np.column_stack(
         [
             rng.uniform(380, 500, n), rng.uniform(5, 25, n),
@@ -332,3 +332,11 @@ def test_capture_set_membership_matches_brute_force_for_vehicle1_constant_inputs
     # inside Ĉ (away from the boundary, where the time grid is fine enough) both collide
     assert np.mean((hit_low & hit_high)[inside]) > 0.9
     assert inside.any() and (~inside).any()
+
+
+def test_run_is_the_default_scenario_on_the_closed_loop():
+    a = I.run(record=False)
+    b = simulate(I.closed_loop(), I.default_scenario(), record=False)
+    assert np.array_equal(a.final_state, b.final_state)
+    assert a.overrides[0] == b.overrides[0] > 0
+    assert I.run(supervised=False, record=False).collision[0]

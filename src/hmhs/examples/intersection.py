@@ -589,20 +589,6 @@ def run(
     return simulate(closed_loop(p, supervised=supervised), sc, record=record)
 
 
-def check_state(states: np.ndarray, params: IntersectionParams | None = None) -> np.ndarray:
-    """Validate states (N, 4): finite, speeds in [vmin, vmax]; return them as a float array."""
-    p = _params(params)
-    x = np.atleast_2d(np.asarray(states, dtype=float))
-    if x.ndim != 2 or x.shape[1] != 4:
-        raise field_error(StateError, "states", "must have shape (N, 4)", x.shape)
-    if not np.all(np.isfinite(x)):
-        raise field_error(StateError, "states", "must be finite")
-    v = x[:, [1, 3]]
-    if np.any(v < p.vmin) or np.any(v > p.vmax):
-        raise field_error(StateError, "states", f"speeds must lie in [{p.vmin}, {p.vmax}]")
-    return x
-
-
 # --- `hmhs run intersection` ----------------------------------------------------------------
 
 
