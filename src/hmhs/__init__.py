@@ -4,6 +4,9 @@ Pipeline: model -> estimator -> predecessor operators -> capture sets -> supervi
 closed-loop simulation and campaigns. See ``docs/architecture.md``.
 """
 
+import os
+from typing import TYPE_CHECKING
+
 from hmhs.campaign import CampaignSpec, EpisodeDistribution, clopper_pearson_upper, run_campaign
 from hmhs.capture import (
     CaptureResult,
@@ -36,9 +39,21 @@ from hmhs.sets import (
 )
 from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop
 
+if TYPE_CHECKING:  # hmhs.config imports pydantic: loaded on first use only
+    from hmhs.config import ScenarioModel
+
 __version__ = "0.1.0"
 
+
+def load_scenario(path: "str | os.PathLike[str]") -> "ScenarioModel":
+    """Read, validate and build a TOML scenario file (``hmhs.config.load``; pydantic loads lazily)."""
+    from hmhs.config import load
+
+    return load(path)
+
+
 __all__ = [
+    "load_scenario",
     "ConfigError",
     "EstimatorError",
     "HmhsError",
