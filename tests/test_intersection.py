@@ -286,8 +286,11 @@ def test_capture_sets_use_reach_acceleration_bounds():
     assert I.accel_bounds(I.Q2, p) == pytest.approx((-1.0, 0.4))
     assert I.accel_bounds(I.Q3, p) == pytest.approx((-1.0, -0.2))
     cs = I.capture_sets(p)
+    sup = I.supervisor(p)
+    assert set(sup.estimates) == {I.Q1, I.Q2, I.Q3}
     for q in (I.Q1, I.Q2, I.Q3):
         assert cs[q].accel == pytest.approx(I.accel_bounds(q, p))
+        assert sup.capture_set(q).accel == pytest.approx(cs[q].accel)  # one Ĉ for both tools
     with pytest.raises(ModelError):
         I.accel_bounds(frozenset({"z"}), p)
 
