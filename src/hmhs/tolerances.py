@@ -12,6 +12,29 @@ unsafe answer into a safe one. The policy is therefore one-sided: every comparis
 - ``EVENT_GUARD``: guard band on estimator event thresholds (a measured average acceleration
   must clear a threshold by this much before a mode is ruled out), so rounding in the measured
   signal cannot rule out the true mode (Def. 10 (i)).
+
+Where each band is used (every use derives from the constants above; no module has its own
+epsilon):
+
+- Capture sets (``hmhs.pre.order``): a state is in ``Pre_L ∩ Pre_H`` when the occupancy windows
+  overlap within ``guard(t)``; states on the boundary, on the faces and corners of the conflict
+  box are captured (closed sets). Speeds beyond ``[vmin, vmax]`` by at most the speed slack
+  ``POSITION_ATOL + REL_TOL * vmax`` are rounding and are clipped onto the bound; farther out
+  they raise ``StateError``.
+- Supervisor (``hmhs.supervisor.order``): a plan is admissible only if it clears the capture-set
+  test by ``2 * guard(t)``, so the post-step state, recomputed with other rounding, is still
+  outside Ĉ. Consequence (measured in ``tests/test_edge_cases.py``): a state outside Ĉ by less
+  than about one more band (e.g. one ulp of p1 outside) has no admissible input; the
+  supervisor then applies eq. (4)'s fallback (the constant input of the larger separation),
+  which keeps the state outside Ĉ and the run collision-free.
+- Collisions in simulation (``hmhs.simulate``): windows within ``guard(dt)`` of touching are
+  reported as a collision (never missed); positions are prefiltered with ``POSITION_ATOL``.
+  Drivers' inputs and disturbances beyond their boxes by a position-sized band are clipped,
+  farther out they are errors.
+- Time grids: a switch or a scheduled input change at time t takes effect at the first sample
+  ``k dt >= t`` (within ``guard``); ``T`` is a multiple of ``dt`` when :func:`steps_of` says so.
+- Detection rules: the event threshold band is ``guard(vmax / T, atol=EVENT_GUARD)``, the size
+  of the rounding of ``(v2(t) − v2(t − T)) / T``.
 """
 
 from __future__ import annotations
