@@ -193,7 +193,12 @@ def execute(
 
         cluster = None
         if scheduler is not None:
-            client = Client(scheduler)
+            try:
+                client = Client(scheduler, timeout=30)
+            except (OSError, TimeoutError) as exc:
+                raise field_error(
+                    ConfigError, "scheduler", f"cannot connect to a Dask scheduler ({exc})", scheduler
+                ) from None
         else:
             cluster = LocalCluster(
                 n_workers=int(workers), threads_per_worker=1, processes=processes,
