@@ -123,8 +123,8 @@ def _pair(value: Any) -> tuple[float, float]:
 
 def _state(value: Any) -> tuple[float, float, float, float]:
     if not isinstance(value, list | tuple) or len(value) != 4:
-        n = len(value) if isinstance(value, list | tuple) else type(value).__name__
-        raise _fail(f"must be an array [p1, v1, p2, v2] of 4 real numbers (got {n})")
+        what = f"{len(value)} entries" if isinstance(value, list | tuple) else "a " + type(value).__name__
+        raise _fail(f"must be an array [p1, v1, p2, v2] of 4 real numbers, not {what}")
     out = []
     for v in value:
         try:
