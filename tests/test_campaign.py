@@ -161,6 +161,20 @@ def test_probe_detects_an_incorrect_estimator(monkeypatch):
         assert_correct("estimator", res, "test")
 
 
+def test_probe_refuses_a_call_order_it_cannot_measure():
+    from hmhs.campaign import Probe
+
+    ctx = model_context(P)
+    probe = Probe(ctx, ctx.supervisor, 2, np.zeros((2, 5)))
+    x = np.array([[300.0, 10.0, 560.0, 10.0]] * 2)  # vehicle 2 past the conflict: u_d passes
+    with pytest.raises(RuntimeError, match="disturbance"):
+        probe.decide_batch(np.zeros(2, dtype=np.int64), x, np.zeros(2))
+    probe.disturbance(0.0, x, np.array([0, 2]))
+    u, ov = probe.decide_batch(np.zeros(2, dtype=np.int64), x, np.full(2, 0.5))
+    assert np.array_equal(u, [0.5, 0.5]) and not ov.any() and probe.violations.tolist() == [0, 0]
+    assert probe.size_sum.tolist() == [3, 3]
+
+
 # --- a reduced campaign -----------------------------------------------------------------------
 
 
