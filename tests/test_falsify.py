@@ -88,3 +88,27 @@ def test_bad_spec_raises_config_error(kwargs):
 def test_decode_refuses_wrong_dimension():
     with pytest.raises(ConfigError):
         decode(FalsificationSpec(segments=2), np.zeros((3, 5)))
+
+
+def test_cli_falsify_writes_json_and_runs_the_controls(tmp_path):
+    import json
+    import subprocess
+    import sys
+
+    out = subprocess.run(
+        [sys.executable, "-c", "from hmhs.cli import main; main()", "falsify", "intersection",
+         "--supervisor", "oracle", "--corners", "32", "--sobol", "32", "--de-maxiter", "0",
+         "--horizon", "20", "--out", str(tmp_path)],
+        capture_output=True, text=True, timeout=300,
+    )
+    assert out.returncode == 0, out.stderr
+    data = json.loads((tmp_path / "falsification.json").read_text())
+    runs = {(r["supervisor"], r["disturbance_scale"]): r for r in data["results"]}
+    assert set(runs) == {("none", 1.0), ("oracle", 1.0), ("oracle", 1.5)}
+    assert runs[("none", 1.0)]["found"] and runs[("oracle", 1.0)]["collisions"] == 0
+    assert (tmp_path / "falsification.png").stat().st_size > 1000
+    bad = subprocess.run(
+        [sys.executable, "-c", "from hmhs.cli import main; main()", "falsify", "intersection",
+         "--supervisor", "magic"], capture_output=True, text=True, timeout=300,
+    )
+    assert bad.returncode == 2 and bad.stderr.strip().count("\n") == 0

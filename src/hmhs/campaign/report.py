@@ -105,6 +105,12 @@ def _pyplot():
     return plt
 
 
+COLORS: dict[str, str] = {
+    "none": "tab:gray", "unaware": "tab:orange", "estimator": "tab:blue",
+    "set-membership": "tab:green", "oracle": "tab:purple",
+}
+
+
 def campaign_figures(result: Any, out: Path) -> list[Path]:
     """Comparison figures of a campaign: override rates, separation histograms, time to singleton."""
     plt = _pyplot()
@@ -121,7 +127,7 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
         ("episodes with an override", "share of overridden steps", "mean |u − u_d|"),
         strict=True,
     ):
-        ax.bar(names, [per[n][key] for n in names], color="tab:blue")
+        ax.bar(names, [per[n][key] for n in names], color=[COLORS.get(n, "tab:blue") for n in names])
         ax.set_title(label)
         ax.tick_params(axis="x", rotation=30)
     fig.suptitle(f"Restrictiveness, {result.spec.episodes} episodes (seed {result.spec.seed})")
@@ -137,7 +143,7 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
         s = result.results[n]["min_separation"][safe]
         coll = int(np.sum(s <= 0))
         ax.hist(np.clip(s, -5.0, 100.0), bins=np.concatenate([[-5.0], bins]), histtype="step",
-                label=f"{n} ({coll} <= 0)")
+                label=f"{n} ({coll} <= 0)", color=COLORS.get(n))
     ax.set_yscale("log")
     ax.set_xlabel("minimum separation (m, L∞ distance to the conflict box; clipped to 100)")
     ax.set_ylabel("episodes")
@@ -159,7 +165,7 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
         if reached.sum() == 0:
             continue
         frac = np.arange(1, delay.size + 1) / reached.sum()
-        ax.step(delay, frac, where="post", label=n)
+        ax.step(delay, frac, where="post", label=n, color=COLORS.get(n))
         plotted = True
     ax.set_xlabel("time from the switch to b until the estimate is {b} (s)")
     ax.set_ylabel("share of episodes that reach b")
