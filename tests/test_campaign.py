@@ -213,6 +213,20 @@ def test_reduced_campaign_restrictiveness_ordering(campaign):
     assert m["unaware"]["estimator"]["singleton_share"] == 0.0
 
 
+def test_report_table_json_and_figures(campaign, tmp_path):
+    from hmhs.campaign import report
+
+    rows = report.campaign_rows(campaign.metrics)
+    assert len(rows) == 1 + len(SUPERVISORS) and rows[1][0] == "none"
+    assert rows[3][1] == "0/2000"  # estimator: collisions / safe starts
+    md = report.markdown_table(rows)
+    assert md.count("\n") == len(rows) and "| oracle |" in md
+    path = report.write_json(tmp_path / "m.json", {"x": float("nan"), "y": [1.0, float("inf")]})
+    assert json.loads(path.read_text()) == {"x": None, "y": [1.0, None]}
+    figs = report.campaign_figures(campaign, tmp_path)
+    assert [f.name for f in figs] == ["override_rate.png", "separation_hist.png", "time_to_singleton.png"]
+
+
 def test_chunks_are_deterministic_and_seeds_distinct():
     seeds = [chunk_seed(SEED, i) for i in range(50)]
     assert len(set(seeds)) == 50 and seeds == [chunk_seed(SEED, i) for i in range(50)]
