@@ -1,0 +1,251 @@
+"""Grid Pre vs hj_reachability vs the exact Pre on the same 4-D intersection grid (Sec. VIII).
+
+One run computes the capture set Ĉ_{a,b,c} = Pre({a,b,c}, Bad) (Lemma 1) of the intersection
+model (``hmhs.examples.intersection``, default parameters) three ways, each in its own fresh
+process so that its peak memory (max RSS) is its own:
+
+- ``exact``: the order-preserving Pre of Prop. 15 (``hmhs.pre.order``), evaluated at the nodes;
+- ``grid``: the sound grid Pre (``hmhs.pre.grid``), monotone enclosure, two decoupled blocks,
+  the cell-level (set-sound) and the node-level result;
+- ``hj``: hj_reachability (level sets, backward reachable tube of ``Bad`` over a finite
+  horizon, controller maximises / vehicle-2 acceleration minimises the value), optional
+  ``pip install hj-reachability jax`` (the ``bench`` extra).
+
+Printed: wall time (s), peak RSS (MiB), captured nodes, IoU against exact, and the share of the
+exactly captured nodes each method misses (soundness: must be 0 for the grid method). Nodes with
+a speed below vmin (unphysical, outside the exact method's domain) are left out of the scores.
+
+Usage::
+
+    python benchmarks/bench_grid_vs_hj.py                       # 61x21x61x21, all three
+    python benchmarks/bench_grid_vs_hj.py --shape 31 11 --methods exact grid
+"""
+
+from __future__ import annotations
+
+import argparse
+import multiprocessing as mp
+import os
+import resource
+import sys
+import tempfile
+import time
+
+import numpy as np
+
+P_RANGE = (300.0, 650.0)
+V_RANGE = (0.0, 30.0)
+
+
+def _grid(npos: int, nvel: int):
+    from hmhs.sets import Grid
+
+    lo = [P_RANGE[0], V_RANGE[0], P_RANGE[0], V_RANGE[0]]
+    hi = [P_RANGE[1], V_RANGE[1], P_RANGE[1], V_RANGE[1]]
+    return Grid(lo, hi, (npos, nvel, npos, nvel))
+
+
+def grid_settings(grid, dt: float, substeps: int, controls: int):
+    """The grid-Pre settings used for the intersection (docs/grid.md, "intersection")."""
+    from hmhs.examples import intersection as ix
+    from hmhs.pre.grid import GridPreSettings
+    from hmhs.sets import Box
+
+    p = ix.IntersectionParams()
+    inf = np.inf
+    # past the conflict zone a vehicle never comes back (speeds >= vmin > 0): safe for ever
+    safe = (
+        Box([np.nextafter(p.U1, inf), -inf, -inf, -inf], [inf] * 4),
+        Box([-inf, -inf, np.nextafter(p.U2, inf), -inf], [inf] * 4),
+    )
+    return GridPreSettings(
+        grid=grid,
+        dt=dt,
+        control_samples=controls,
+        substeps=substeps,
+        integration_steps=1,
+        enclosure="monotone",
+        blocks=((0, 1), (2, 3)),
+        safe_states=safe,
+        state_bounds=Box([-inf, p.vmin, -inf, p.vmin], [inf, p.vmax, inf, p.vmax]),
+    )
+
+
+def run_exact(shape, out: str, args) -> dict:
+    from hmhs.examples import intersection as ix
+
+    p = ix.IntersectionParams()
+    grid = _grid(*shape)
+    t0 = time.perf_counter()
+    sets = ix.capture_sets(p)
+    nodes = grid.nodes()
+    phys = (nodes[..., 1] >= p.vmin) & (nodes[..., 3] >= p.vmin)
+    mask = np.zeros(grid.shape, dtype=bool)
+    mask[phys] = sets[ix.Q1].contains(nodes[phys])
+    wall = time.perf_counter() - t0
+    np.save(out, mask)
+    return {"wall": wall}
+
+
+def run_grid(shape, out: str, args) -> dict:
+    from hmhs.examples import intersection as ix
+    from hmhs.pre.grid import GridPre
+
+    sys_ = ix.system()
+    grid = _grid(*shape)
+    t0 = time.perf_counter()
+    op = GridPre(sys_, grid_settings(grid, args.dt, args.substeps, args.controls))
+    cells = op(ix.Q1, sys_.unsafe)
+    t_cells = time.perf_counter() - t0
+    nodes = op.node_level(ix.Q1, sys_.unsafe, cells=cells)
+    wall = time.perf_counter() - t0
+    np.save(out, nodes.mask)
+    np.save(out.replace(".npy", "_cells.npy"), cells.mask)
+    return {"wall": wall, "wall_cells": t_cells, "sweeps": op.stats.get("sweeps")}
+
+
+def run_hj(shape, out: str, args) -> dict:
+    import jax
+    import jax.numpy as jnp
+
+    jax.config.update("jax_enable_x64", False)
+    import hj_reachability as hj
+
+    from hmhs.examples import intersection as ix
+
+    p = ix.IntersectionParams()
+    betas = list(p.beta.values())
+    a_lo, a_hi = min(betas) - p.d_bar, max(betas) + p.d_bar  # f̂ of {a,b,c}: a connected interval
+
+    class Intersection(hj.dynamics.Dynamics):
+        """x = (p1, v1, p2, v2); eq. (1)-(2) with speed saturation; u maximises, a2 minimises."""
+
+        def __init__(self):
+            super().__init__(
+                "max",
+                "min",
+                hj.sets.Box(jnp.array([p.u_low]), jnp.array([p.u_high])),
+                hj.sets.Box(jnp.array([a_lo]), jnp.array([a_hi])),
+            )
+
+        @staticmethod
+        def _sat(v, a):
+            stop = ((v <= p.vmin) & (a < 0)) | ((v >= p.vmax) & (a > 0))
+            return jnp.where(stop, 0.0, a)
+
+        def __call__(self, state, control, disturbance, time):
+            p1, v1, p2, v2 = state
+            a1 = self._sat(v1, p.k1 * control[0] - p.k2 * v1**2 - p.k3)
+            a2 = self._sat(v2, disturbance[0])
+            return jnp.array([v1, a1, v2, a2])
+
+        def optimal_control_and_disturbance(self, state, time, grad_value):
+            # v̇1 is nondecreasing in u and v̇2 in a2 (saturation is monotone): bang-bang by sign
+            u = jnp.where(grad_value[1] >= 0, p.u_high, p.u_low)
+            d = jnp.where(grad_value[3] >= 0, a_lo, a_hi)
+            return jnp.array([u]), jnp.array([d])
+
+        def partial_max_magnitudes(self, state, time, value, grad_value_box):
+            p1, v1, p2, v2 = state
+            a1 = max(abs(p.k1 * p.u_low - p.k3), abs(p.k1 * p.u_high)) + p.k2 * v1**2
+            return jnp.array([jnp.abs(v1), a1, jnp.abs(v2), max(abs(a_lo), abs(a_hi))])
+
+    grid_h = _grid(*shape)
+    t0 = time.perf_counter()
+    hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
+        hj.sets.Box(jnp.array(grid_h.lower), jnp.array(grid_h.upper)), grid_h.shape
+    )
+    s = hgrid.states
+    l_x = jnp.maximum(
+        jnp.maximum(p.L1 - s[..., 0], s[..., 0] - p.U1), jnp.maximum(p.L2 - s[..., 2], s[..., 2] - p.U2)
+    )
+    settings = hj.SolverSettings.with_accuracy(
+        args.hj_accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
+    )
+    values = hj.step(settings, Intersection(), hgrid, 0.0, l_x, -args.horizon, progress_bar=False)
+    mask = np.asarray(values) <= 0.0
+    wall = time.perf_counter() - t0
+    np.save(out, mask)
+    return {"wall": wall}
+
+
+RUNNERS = {"exact": run_exact, "grid": run_grid, "hj": run_hj}
+
+
+def _child(name, shape, out, args, queue):
+    info = RUNNERS[name](shape, out, args)
+    info["rss_mib"] = resource.getrusage(resource.RUSAGE_SELF).ru_maxrss / 1024.0
+    queue.put(info)
+
+
+def main(argv: list[str] | None = None) -> int:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--shape", nargs=2, type=int, default=[61, 21], metavar=("NPOS", "NVEL"))
+    ap.add_argument("--methods", nargs="+", default=["exact", "grid", "hj"], choices=list(RUNNERS))
+    ap.add_argument("--dt", type=float, default=40.0, help="grid Pre step (s)")
+    ap.add_argument("--substeps", type=int, default=400, help="grid Pre tube boxes per step")
+    ap.add_argument("--controls", type=int, default=3, help="grid Pre control samples")
+    ap.add_argument("--horizon", type=float, default=30.0, help="hj_reachability horizon (s)")
+    ap.add_argument("--hj-accuracy", default="medium", choices=["low", "medium", "high", "very_high"])
+    args = ap.parse_args(argv)
+    methods = ["exact"] + [m for m in args.methods if m != "exact"]
+    ctx = mp.get_context("spawn")
+    results = {}
+    with tempfile.TemporaryDirectory() as tmp:
+        for name in methods:
+            out = os.path.join(tmp, f"{name}.npy")
+            queue = ctx.Queue()
+            proc = ctx.Process(target=_child, args=(name, tuple(args.shape), out, args, queue))
+            proc.start()
+            info = queue.get()
+            proc.join()
+            info["mask"] = np.load(out)
+            if name == "grid":
+                info["cells"] = np.load(out.replace(".npy", "_cells.npy"))
+            results[name] = info
+            print(f"# {name}: done in {info['wall']:.1f} s", file=sys.stderr)
+    exact = results["exact"]["mask"]
+    grid = _grid(*args.shape)
+    from hmhs.examples.intersection import IntersectionParams
+
+    vmin = IntersectionParams().vmin
+    nodes = grid.nodes()
+    phys = (nodes[..., 1] >= vmin) & (nodes[..., 3] >= vmin)
+    e = exact & phys
+    rows = []
+    for name in methods:
+        info = results[name]
+        masks = [("", info["mask"])]
+        if name == "grid":
+            masks = [(" (node-level)", info["mask"]), (" (cell-level)", info["cells"])]
+        for label, m in masks:
+            m = m & phys
+            union = np.count_nonzero(e | m)
+            iou = np.count_nonzero(e & m) / union if union else 1.0
+            miss = np.count_nonzero(e & ~m)
+            wall = info["wall"] if "node" in label or not label else info["wall_cells"]
+            rows.append(
+                (name + label, wall, info["rss_mib"], int(m.sum()), iou, miss, miss / max(1, e.sum()))
+            )
+    shape = f"{args.shape[0]}x{args.shape[1]}x{args.shape[0]}x{args.shape[1]}"
+    print(f"\nĈ_{{a,b,c}} of the intersection on a {shape} grid, p in {P_RANGE}, v in {V_RANGE}")
+    print(
+        f"grid: dt={args.dt} s, substeps={args.substeps}, controls={args.controls}; "
+        f"hj: accuracy={args.hj_accuracy}, horizon={args.horizon} s; {os.cpu_count()} CPUs"
+    )
+    print(f"scored nodes (v >= vmin): {int(phys.sum())}, exactly captured: {int(e.sum())}\n")
+    print(
+        f"| {'method':<22} | {'wall (s)':>8} | {'peak RSS (MiB)':>14} | {'captured':>9} | "
+        f"{'IoU vs exact':>12} | {'missed':>7} | {'missed %':>8} |"
+    )
+    print(f"|{'-' * 24}|{'-' * 10}|{'-' * 16}|{'-' * 11}|{'-' * 14}|{'-' * 9}|{'-' * 10}|")
+    for name, wall, rss, count, iou, miss, share in rows:
+        print(
+            f"| {name:<22} | {wall:8.2f} | {rss:14.0f} | {count:9d} | {iou:12.4f} | {miss:7d} | "
+            f"{100 * share:7.3f}% |"
+        )
+    return 0
+
+
+if __name__ == "__main__":
+    sys.exit(main())
