@@ -57,6 +57,11 @@ def test_contains_wrong_last_dim_names_points(bad: object) -> None:
         Box([0, 0], [1, 1]).contains(bad)
 
 
+def test_contains_refuses_non_numeric() -> None:
+    with pytest.raises(StateError, match=r"points: must be a numeric array of shape \(\.\.\., 2\)"):
+        Box([0, 0], [1, 1]).contains([["a", "b"]])
+
+
 @pytest.mark.parametrize("value", [np.nan, np.inf, -np.inf])
 def test_contains_refuses_non_finite(value: float) -> None:
     with pytest.raises(StateError, match=r"points: must be finite"):

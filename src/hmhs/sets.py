@@ -43,7 +43,12 @@ __all__ = [
 
 def _as_points(points: Any, dim: int, field: str = "points") -> np.ndarray:
     """Validate ``points`` as a float array of shape ``(..., dim)`` with finite entries."""
-    arr = np.asarray(points, dtype=float)
+    try:
+        arr = np.asarray(points, dtype=float)
+    except (TypeError, ValueError):
+        raise field_error(
+            StateError, field, f"must be a numeric array of shape (..., {dim})", type(points).__name__
+        ) from None
     if arr.ndim == 0 or arr.shape[-1] != dim:
         raise field_error(StateError, field, f"must have shape (..., {dim})", arr.shape)
     if not np.all(np.isfinite(arr)):
@@ -203,7 +208,7 @@ class Set(ABC):
                 # self ⊆ ∩ A_i  iff  self ⊆ A_i for every i (each must be decidable)
                 res = (True, None)
                 for member in other.sets:
-                    ok, pt = member_subset(self, member)
+                    ok, pt = _member_subset(self, member)
                     if not ok:
                         res = (False, pt)
                         break
@@ -211,8 +216,7 @@ class Set(ABC):
             raise field_error(
                 SetError,
                 "other",
-                f"inclusion {type(self).__name__} ⊆ {type(other).__name__} "
-                "cannot be decided exactly",
+                f"inclusion {type(self).__name__} ⊆ {type(other).__name__} cannot be decided exactly",
             )
         return res if witness else res[0]
 
@@ -232,7 +236,7 @@ class Set(ABC):
         return not self.equals(other)
 
 
-def member_subset(a: Set, b: Set) -> tuple[bool, np.ndarray | None]:
+def _member_subset(a: Set, b: Set) -> tuple[bool, np.ndarray | None]:
     """``a.is_subset(b, witness=True)`` with a typed result (helper for folding lazy sets)."""
     res = a.is_subset(b, witness=True)
     assert isinstance(res, tuple)
@@ -264,9 +268,7 @@ class Box(Set):
         if lo.ndim != 1 or lo.size == 0:
             raise field_error(SetError, "lower", "must be a non-empty 1-D array", lo.shape)
         if hi.shape != lo.shape:
-            raise field_error(
-                SetError, "upper", f"must have the shape of lower {lo.shape}", hi.shape
-            )
+            raise field_error(SetError, "upper", f"must have the shape of lower {lo.shape}", hi.shape)
         for name, arr in (("lower", lo), ("upper", hi)):
             nan = np.flatnonzero(np.isnan(arr))
             if nan.size:
@@ -440,7 +442,7 @@ def _simplify_boxes(lo: np.ndarray, hi: np.ndarray) -> _Bounds:
             new_hi.append(np.maximum(hi[i], hi[j]))
         lo = np.concatenate([lo[~used], np.array(new_lo)], axis=0)
         hi = np.concatenate([hi[~used], np.array(new_hi)], axis=0)
-    order = np.lexsort(tuple(np.concatenate([hi, lo], axis=1).T[::-1]))
+    order = np.lexsort(tuple(np.concatenate([lo, hi], axis=1).T[::-1]))  # by lower[0] first
     return lo[order], hi[order]
 
 
@@ -486,9 +488,7 @@ class BoxUnion(Set):
         los, his = [np.zeros((0, dim))], [np.zeros((0, dim))]
         for i, b in enumerate(members):
             if not isinstance(b, Box | BoxUnion):
-                raise field_error(
-                    SetError, f"boxes[{i}]", "must be a Box or BoxUnion", type(b).__name__
-                )
+                raise field_error(SetError, f"boxes[{i}]", "must be a Box or BoxUnion", type(b).__name__)
             if b.dim != dim:
                 raise field_error(SetError, f"boxes[{i}].dim", f"must equal dim {dim}", b.dim)
             lo, hi = b._bounds()
@@ -589,9 +589,7 @@ class BoxUnion(Set):
         """1-D only: the sorted disjoint closed intervals ``[(lo, hi), ...]`` of the union."""
         if self._dim != 1:
             raise field_error(SetError, "dim", "must be 1 for intervals()", self._dim)
-        return [
-            (float(a), float(b)) for a, b in zip(self._lower[:, 0], self._upper[:, 0], strict=True)
-        ]
+        return [(float(a), float(b)) for a, b in zip(self._lower[:, 0], self._upper[:, 0], strict=True)]
 
     def __repr__(self) -> str:
         if self._dim == 1:
@@ -646,22 +644,16 @@ class Grid:
         if lo.ndim != 1 or lo.size == 0:
             raise field_error(SetError, "lower", "must be a non-empty 1-D array", lo.shape)
         if hi.shape != lo.shape:
-            raise field_error(
-                SetError, "upper", f"must have the shape of lower {lo.shape}", hi.shape
-            )
+            raise field_error(SetError, "upper", f"must have the shape of lower {lo.shape}", hi.shape)
         if shp.shape != lo.shape:
-            raise field_error(
-                SetError, "shape", f"must have one entry per axis ({lo.size})", shp.shape
-            )
+            raise field_error(SetError, "shape", f"must have one entry per axis ({lo.size})", shp.shape)
         for i, n in enumerate(shp.tolist()):
             if isinstance(n, bool) or not isinstance(n, int) or n < 2:
                 raise field_error(SetError, f"shape[{i}]", "must be an integer >= 2", n)
         for name, arr in (("lower", lo), ("upper", hi)):
             bad = np.flatnonzero(~np.isfinite(arr))
             if bad.size:
-                raise field_error(
-                    SetError, f"{name}[{bad[0]}]", "must be finite", float(arr[bad[0]])
-                )
+                raise field_error(SetError, f"{name}[{bad[0]}]", "must be finite", float(arr[bad[0]]))
         bad = np.flatnonzero(~(lo < hi))
         if bad.size:
             i = int(bad[0])
@@ -755,9 +747,7 @@ class Grid:
         return hash((self._shape, self._lower.tobytes(), self._upper.tobytes()))
 
     def __repr__(self) -> str:
-        return (
-            f"Grid(lower={self._lower.tolist()}, upper={self._upper.tolist()}, shape={self._shape})"
-        )
+        return f"Grid(lower={self._lower.tolist()}, upper={self._upper.tolist()}, shape={self._shape})"
 
 
 class GridSet(Set):
@@ -915,13 +905,9 @@ class _LazySet(Set):
         flat: list[Set] = []
         for i, s in enumerate(sets):
             if not isinstance(s, Set):
-                raise field_error(
-                    SetError, f"sets[{i}]", "must be an hmhs.sets.Set", type(s).__name__
-                )
+                raise field_error(SetError, f"sets[{i}]", "must be an hmhs.sets.Set", type(s).__name__)
             if s.dim != sets[0].dim:
-                raise field_error(
-                    SetError, f"sets[{i}].dim", f"must equal sets[0].dim {sets[0].dim}", s.dim
-                )
+                raise field_error(SetError, f"sets[{i}].dim", f"must equal sets[0].dim {sets[0].dim}", s.dim)
             # flatten nested sets of the same kind: (A ∪ B) ∪ C = A ∪ B ∪ C
             flat.extend(s._sets if type(s) is type(self) else (s,))
         self._sets = tuple(flat)
@@ -1008,7 +994,7 @@ class UnionSet(_LazySet):
         # ∪ A_i ⊆ B  iff  A_i ⊆ B for every i
         for s in self._sets:
             try:
-                ok, pt = member_subset(s, other)
+                ok, pt = _member_subset(s, other)
             except SetError:
                 return None
             if not ok:
