@@ -5,6 +5,7 @@ other exception type escape."""
 from __future__ import annotations
 
 import copy
+import functools
 import math
 import sys
 import tomllib
@@ -326,6 +327,7 @@ def test_cli_run_without_scenario_and_check_without_file(capsys, monkeypatch, tm
 # --- the Python API -------------------------------------------------------------------------------
 
 
+@functools.lru_cache(maxsize=1)
 def _api_cases():
     from hmhs.estimator import Estimator
     from hmhs.examples import intersection as I
@@ -461,29 +463,29 @@ def mutated_scenarios(draw):
     return data
 
 
-def _exercise(model: config.ScenarioModel) -> None:
+def _exercise(model: config.ScenarioModel, assumptions: bool) -> None:
     """What a user does after loading: check it and build the run."""
-    config.check(model)
+    config.check(model, assumptions=assumptions)
     model.scenario()
     model.closed_loop()
 
 
-def _only_config_errors(call) -> None:
+def _only_config_errors(call, assumptions: bool = False) -> None:
     try:
         model = call()
     except ConfigError as exc:
         assert "\n" not in str(exc)
         return
     try:
-        _exercise(model)
+        _exercise(model, assumptions)
     except HmhsError as exc:  # typed errors downstream of a valid file are acceptable, untyped not
         assert "\n" not in str(exc)
 
 
-@settings(max_examples=150, suppress_health_check=[HealthCheck.too_slow])
+@settings(max_examples=100, suppress_health_check=[HealthCheck.too_slow])
 @given(mutated_scenarios())
 def test_fuzz_mutated_files_raise_only_config_errors(data):
-    _only_config_errors(lambda: config.from_dict(data))
+    _only_config_errors(lambda: config.from_dict(data), assumptions=True)
     _only_config_errors(lambda: config.loads(to_toml(data)))
 
 

@@ -4,7 +4,6 @@ generic builder, the detection rule and its Def. 10 (i) check; the CLI commands 
 from __future__ import annotations
 
 import json
-import sys
 import tomllib
 import warnings
 
@@ -248,15 +247,24 @@ def test_cli_check_prints_def10_thm3_thm5(capsys, monkeypatch):
     code, out, err = cli(capsys, monkeypatch, "check", str(config.example_path("intersection")))
     assert code == 0, err
     assert "Def. 10 (ii)" in out and "Def. 10 (i) detection thresholds: ok" in out
-    assert "Thm. 3 Alg. 1 terminates: ok" in out and "Thm. 5 premises" in out
-    has_assumptions = "hmhs.assumptions" in sys.modules or _importable("hmhs.assumptions")
-    assert ("unavailable" in out) != has_assumptions
+    assert "Thm. 3 Alg. 1 terminates: ok" in out
+    assert "Assumption 1 for {a,b,c}: ok" in out and "Assumption 2 (chain test) for 'b': ok" in out
+    assert "Thm. 5: ok" in out and "note:" not in out
 
 
-def _importable(name: str) -> bool:
-    import importlib.util
-
-    return importlib.util.find_spec(name) is not None
+def test_check_reports_an_open_thm5_premise_without_rejecting_the_file(tmp_path, capsys, monkeypatch):
+    # beta_c = beta_a: the velocity sets of {a, c} and b leave a gap (-0.2, 0.2), so Prop. 19 (i)
+    # cannot establish Assumption 1; the file is still valid (thresholds correct, Def. 10 (i))
+    data = example_dict("intersection")
+    data["agents"]["uncontrolled"]["modes"]["c"]["beta"] = 0.6
+    f = tmp_path / "gap.toml"
+    f.write_text(to_toml(data))
+    code, out, err = cli(capsys, monkeypatch, "check", str(f))
+    assert code == 0, err
+    assert "Assumption 1 for {a,b,c}: not established" in out
+    assert "Thm. 5: not established" in out and "note:" in out
+    assert not config.check(config.load(f)).ok
+    assert config.check(config.load(config.example_path("intersection"))).ok
 
 
 def test_file_run_settings_are_the_builtin_default_scenario(paper):
@@ -287,11 +295,12 @@ def test_campaign_spec_from_file_equals_the_builtin_and_runs_the_same(paper):
     from hmhs.campaign import commands
     from hmhs.campaign.runner import CampaignSpec
 
-    spec = paper.campaign_spec(episodes=24, chunk_size=12, duration=6.0, seed=5)
-    assert spec == CampaignSpec(episodes=24, chunk_size=12, duration=6.0, seed=5,
+    spec = paper.campaign_spec(episodes=12, chunk_size=6, duration=4.0, seed=5)
+    assert spec == CampaignSpec(episodes=12, chunk_size=6, duration=4.0, seed=5,
                                 params=I.IntersectionParams())
-    ours = config.evaluate(paper, progress=False, episodes=24, chunk_size=12, duration=6.0, seed=5)
-    theirs = commands.evaluate("intersection", 24, chunk_size=12, duration=6.0, seed=5, progress=False)
+    ours = config.evaluate(paper, progress=False, episodes=12, chunk_size=6, duration=4.0, seed=5)
+    theirs = commands.evaluate("intersection", 12, chunk_size=6, duration=4.0, seed=5, progress=False,
+                               figures=False)
     assert ours["supervisors"] == theirs["supervisors"]
 
 

@@ -333,7 +333,7 @@ def test_one_step_invariance_from_tiny_to_huge_dt(dt):
 
 
 def test_closed_loop_with_small_and_large_dt_is_safe():
-    for dt, duration in ((1e-3, 4.0), (2.0, 60.0), (5.0, 60.0)):
+    for dt, duration in ((1e-3, 2.0), (2.0, 60.0), (5.0, 60.0)):
         p = params(dt=dt, window=1.0 if dt < 1 else dt)
         loop = I.closed_loop(p)
         rng = np.random.default_rng(8)

@@ -1218,18 +1218,20 @@ class CheckReport:
 
     @property
     def ok(self) -> bool:
+        """True when no check fails or stays open (``unavailable`` and ``info`` rows aside)."""
         return all(v in ("ok", "unavailable", "info") for _, v, _ in self.rows)
 
     def lines(self) -> list[str]:
         return [f"{t}: {v}" + (f" ({d})" if d else "") for t, v, d in self.rows]
 
 
-def check(model: ScenarioModel) -> CheckReport:
+def check(model: ScenarioModel, *, assumptions: bool = True) -> CheckReport:
     """The checks of ``hmhs check``: Def. 10, Thm. 3 termination, Thm. 5 premises, the start.
 
     Def. 10 (ii), the reset condition and ``q̂(0) ⊇ q̄o`` are re-run with
     ``Estimator.validate``; (i) is the threshold bound of the module docstring. Thm. 5's
-    premises come from ``hmhs.assumptions.check_equivalence`` when that module is installed.
+    premises come from ``hmhs.assumptions.check_equivalence`` when that module is installed
+    (``assumptions=False`` skips them: they take about a second).
     """
     from hmhs.capture import termination_check
 
@@ -1255,15 +1257,8 @@ def check(model: ScenarioModel) -> CheckReport:
         rows.append(("Thm. 3 Alg. 1 terminates", "not guaranteed",
                      f"kernel set {sorted(map(_fmt, verdict.offending))} has no maximal element; "
                      "capture sets use Lemma 1 / the abstraction (Thm. 4)"))
-    try:
-        from hmhs.assumptions import check_equivalence  # type: ignore[attr-defined]
-    except ImportError:
-        rows.append(
-            ("Thm. 5 premises (Assumptions 1, 2)", "unavailable", "hmhs.assumptions is not installed")
-        )
-    else:
-        result = check_equivalence(model.system, model.estimator)
-        rows.append(("Thm. 5 premises (Assumptions 1, 2)", *_verdict(result)))
+    if assumptions:
+        rows.extend(_theorem5_rows(model))
     cap = model.capture_sets()
     x0 = np.array(spec.run.initial_state)
     start = model.estimator.initial
@@ -1273,19 +1268,39 @@ def check(model: ScenarioModel) -> CheckReport:
     return CheckReport(tuple(rows))
 
 
-def _verdict(result: Any) -> tuple[str, str]:
-    """Render whatever ``check_equivalence`` returns as ``(verdict, detail)``."""
-    holds = getattr(result, "holds", None)
-    if holds is None and isinstance(result, Mapping):
-        holds = result.get("holds")
-    if holds is None and isinstance(result, bool):
-        holds = result
-    detail = " ".join(str(getattr(result, "detail", "") or getattr(result, "message", "") or "").split())
-    if not detail and not isinstance(result, bool):
-        detail = " ".join(str(result).split())
-    if holds is None:
-        return ("info", detail)
-    return ("ok" if holds else "fails", detail)
+def _theorem5_rows(model: ScenarioModel, samples: int = 8) -> list[tuple[str, str, str]]:
+    """Thm. 5 premises via ``hmhs.assumptions.check_equivalence`` (Prop. 19 (i), chain test).
+
+    Assumption 1 is tested by Prop. 19 (i) on states sampled in the conflict intervals with
+    speeds between the bounds (agent 2's axes are ``(p2, v2)``); Assumption 2 by the chain test
+    ``|β_i − β_j| > d̄`` (agent 2 is a double integrator between its speed bounds, Sec. VII-A).
+    """
+    topic = "Thm. 5 premises (Assumptions 1, 2)"
+    try:
+        from hmhs.assumptions import check_equivalence
+    except ImportError:
+        return [(topic, "unavailable", "hmhs.assumptions is not installed")]
+    c, u = model.spec.agents.controlled, model.spec.agents.uncontrolled
+    rng = np.random.default_rng(0)
+    with np.errstate(over="ignore", invalid="ignore"):
+        points = np.column_stack([
+            rng.uniform(*c.conflict, samples), rng.uniform(c.vmin, c.vmax, samples),
+            rng.uniform(*u.conflict, samples), rng.uniform(u.vmin, u.vmax, samples),
+        ])
+    if not np.all(np.isfinite(points)):
+        return [(topic, "unavailable", "the file's ranges are too wide to sample states")]
+    try:
+        report = check_equivalence(
+            model.system, model.estimator, agent2_axes=(2, 3), points=points,
+            betas=model.beta, d_bar=model.d_bar,
+        )
+    except HmhsError as exc:
+        return [(topic, "unavailable", " ".join(str(exc).split()))]
+    rows = []
+    for v in [*report.assumption1.values(), *report.assumption2.values(), report.theorem5]:
+        verdict = {True: "ok", False: "fails", None: "not established"}[v.holds]
+        rows.append((v.name, verdict, " ".join(v.reason.split())))
+    return rows
 
 
 # --- hmhs run --config -----------------------------------------------------------------------------
