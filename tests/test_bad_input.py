@@ -239,12 +239,14 @@ def test_catalogue_file_gives_typed_one_line_error(tmp_path, case, edits, path, 
     assert constraint in msg, msg
 
 
-@pytest.mark.parametrize(("case", "edits", "path", "constraint"), CASES[::4], ids=[c[0] for c in CASES[::4]])
+@pytest.mark.parametrize(("case", "edits", "path", "constraint"), CASES, ids=[c[0] for c in CASES])
 def test_catalogue_cli_prints_one_line_and_exits_2(tmp_path, capsys, monkeypatch, case, edits, path,
                                                    constraint):
     f = tmp_path / "bad.toml"
     f.write_text(to_toml(_mutated(edits)), encoding="utf-8")
-    for args in (("check", str(f)), ("run", "--config", str(f), "--out", str(tmp_path))):
+    commands = [("check", str(f)), ("run", "--config", str(f), "--out", str(tmp_path)),
+                ("evaluate", "--config", str(f), "--no-progress")]
+    for args in commands if case in [c[0] for c in CASES[::6]] else commands[:1]:
         code, out, err = cli(capsys, monkeypatch, *args)
         assert code == 2
         assert err.count("\n") == 1 and err.startswith(f"error: {path}:"), err
@@ -313,6 +315,31 @@ def test_cli_flags_bad_values_exit_2_one_line(tmp_path, capsys, monkeypatch, arg
     code, out, err = cli(capsys, monkeypatch, "run", "--config", path, "--out", str(tmp_path), *args)
     assert code == 2 and err.count("\n") == 1, err
     assert fragment in err
+
+
+@pytest.mark.parametrize(
+    ("args", "fragment"),
+    [
+        (["run", "intersection", "--dt", "0", "--no-figures"], "dt: must be > 0"),
+        (["run", "intersection", "--window", "0.15", "--no-figures"], "window: must be a positive multiple"),
+        (["run", "intersection", "--vmin", "40", "--no-figures"], "vmax: must be > vmin"),
+        (["run", "intersection", "--d-bar", "nan", "--no-figures"], "d_bar: must be finite"),
+        (["run", "--config", "f.toml", "intersection"], "--config: cannot be combined"),
+        (["evaluate", "--config", "EXAMPLE", "--episodes", "0", "--no-progress"], "episodes"),
+        (["evaluate", "--config", "EXAMPLE", "--duration", "-1", "--no-progress"], "duration"),
+        (["evaluate", "--config", "EXAMPLE", "--supervisor", "psychic", "--no-progress"], "supervisor"),
+        (["evaluate", "intersection", "--config", "EXAMPLE"], "--config: cannot be combined"),
+        (["evaluate", "--config", "CROSSING", "--episodes", "2"], "intersection model only"),
+        (["evaluate"], "--config FILE"),
+    ],
+)
+def test_cli_other_commands_bad_flags_exit_2_one_line(tmp_path, capsys, monkeypatch, args, fragment):
+    args = [str(config.example_path("intersection")) if a == "EXAMPLE" else
+            str(config.example_path("crossing")) if a == "CROSSING" else a for a in args]
+    monkeypatch.chdir(tmp_path)
+    code, out, err = cli(capsys, monkeypatch, *args)
+    assert code == 2 and err.count("\n") == 1, err
+    assert fragment in err, err
 
 
 def test_cli_run_without_scenario_and_check_without_file(capsys, monkeypatch, tmp_path):
