@@ -192,6 +192,12 @@ CASES = [
     ("unknown key in a transition", {"estimator.transitions.0.too": ["b"]},
      "estimator.transitions[0].too", "did you mean 'to'"),
     ("missing section", {"supervisor": _DELETE}, "supervisor", "is required"),
+    # magnitudes and step counts that would overflow or never finish
+    ("huge gain", {"agents.controlled.k1": 1e300}, "agents.controlled.k1", "magnitude <= 1e+12"),
+    ("huge integer", {"agents.controlled.vmax": 10**400}, "agents.controlled.vmax", "magnitude"),
+    ("tiny dt, huge step count", {"supervisor.dt": 1e-9, "estimator.rule.window": 1e-9},
+     "run.duration", "at most 10000000 steps"),
+    ("window of too many steps", {"supervisor.dt": 1e-8}, "estimator.rule.window", "at most"),
     # drivers, run, campaign
     ("desired input outside U", {"drivers.controlled.desired_input": 2.0},
      "drivers.controlled.desired_input", "[u_low, u_high]"),

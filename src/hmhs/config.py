@@ -89,23 +89,40 @@ def _fail(constraint: str) -> PydanticCustomError:
     return PydanticCustomError("hmhs", constraint.replace("{", "(").replace("}", ")"))
 
 
+#: Largest magnitude of a number in a scenario file: keeps products in the closed-form motion
+#: (k1 u, k2 v², v² + 2 c Δp) far from overflow. 1e12 m, m/s, s: far beyond any physical scenario.
+MAX_MAGNITUDE: float = 1e12
+#: Most sampling steps in a run, a campaign episode or an estimator window (memory and time).
+MAX_STEPS: int = 10_000_000
+
+
 def _real(value: Any) -> float:
-    """A finite real number (TOML integer or float; no bool, no string)."""
+    """A finite real number (TOML integer or float; no bool, no string), |x| <= MAX_MAGNITUDE."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _fail("must be a real number")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:  # a TOML integer beyond the float range
+        raise _fail(f"must have magnitude <= {MAX_MAGNITUDE:g}") from None
     if not math.isfinite(x):
         raise _fail("must be finite")
+    if abs(x) > MAX_MAGNITUDE:
+        raise _fail(f"must have magnitude <= {MAX_MAGNITUDE:g}")
     return x
 
 
 def _time(value: Any) -> float:
-    """A real number or ``inf`` (never), not NaN."""
+    """A real number or ``inf`` (never), not NaN; finite values as in :func:`_real`."""
     if isinstance(value, bool) or not isinstance(value, int | float):
         raise _fail("must be a real number (inf = never)")
-    x = float(value)
+    try:
+        x = float(value)
+    except OverflowError:
+        raise _fail(f"must have magnitude <= {MAX_MAGNITUDE:g} (or be inf = never)") from None
     if math.isnan(x):
         raise _fail("must not be NaN")
+    if math.isfinite(x) and abs(x) > MAX_MAGNITUDE:
+        raise _fail(f"must have magnitude <= {MAX_MAGNITUDE:g} (or be inf = never)")
     return x
 
 
@@ -654,8 +671,12 @@ def _check_estimator(spec: ScenarioFile, transitions: Mapping[tuple[str, str], s
         raise _err("estimator.rule.window", "must be > 0 (a zero-length window measures nothing)",
                    rule.window)
     dt = spec.supervisor.dt
-    if dt > 0 and tolerances.steps_of(rule.window, dt) is None:
+    steps = tolerances.steps_of(rule.window, dt) if dt > 0 else None
+    if steps is None:
         raise _err("estimator.rule.window", f"must be a positive multiple of supervisor.dt = {dt!r}",
+                   rule.window)
+    if steps > MAX_STEPS:
+        raise _err("estimator.rule.window", f"must span at most {MAX_STEPS} steps of supervisor.dt",
                    rule.window)
 
 
@@ -726,6 +747,8 @@ def _check_run(spec: ScenarioFile, transitions: Mapping[tuple[str, str], str]) -
     run = spec.run
     if run.duration < dt:
         raise _err("run.duration", f"must be >= supervisor.dt = {dt!r}", run.duration)
+    if run.duration / dt > MAX_STEPS:
+        raise _err("run.duration", f"must span at most {MAX_STEPS} steps of supervisor.dt", run.duration)
     _check_state("run.initial_state", run.initial_state, spec)
     if run.seed < 0:
         raise _err("run.seed", "must be >= 0", run.seed)
@@ -745,6 +768,9 @@ def _check_campaign(spec: ScenarioFile) -> None:
         raise _err("campaign.seed", "must be >= 0", camp.seed)
     if camp.duration is not None and camp.duration < spec.supervisor.dt:
         raise _err("campaign.duration", f"must be >= supervisor.dt = {spec.supervisor.dt!r}", camp.duration)
+    if camp.duration is not None and camp.duration / spec.supervisor.dt > MAX_STEPS:
+        raise _err("campaign.duration", f"must span at most {MAX_STEPS} steps of supervisor.dt",
+                   camp.duration)
     if camp.disturbance_scale <= 0:
         raise _err("campaign.disturbance_scale", "must be > 0", camp.disturbance_scale)
     try:
@@ -1009,6 +1035,8 @@ class ScenarioModel:
             d = _real_option("duration", duration)
             if d < self.dt:
                 raise _err("duration", f"must be >= supervisor.dt = {self.dt!r}", d)
+            if d / self.dt > MAX_STEPS:
+                raise _err("duration", f"must span at most {MAX_STEPS} steps of supervisor.dt", d)
         if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
             raise _err("seed", "must be a nonnegative integer", seed)
         desired: Any = drv.controlled.desired_input
