@@ -52,13 +52,16 @@ def throughput(args: argparse.Namespace) -> None:
         wall = time.perf_counter() - t
         eps = args.episodes * spec.steps / wall
         rows.append((name, args.episodes, spec.steps, args.workers, wall, eps,
-                     res.metrics["supervisors"][name]["collisions"]))
+                     res.metrics["campaign"]["cpu_seconds"], res.metrics["supervisors"][name]["collisions"]))
     print(f"machine: {_machine()}; seed {args.seed}; chunk {args.chunk_size}; "
           f"in-process warm-up chunk (all selected supervisors): {first:.1f} s")
-    print("| supervisor | episodes | steps | workers | wall (s) | episode-steps/s | collisions |")
-    print("|---|---|---|---|---|---|---|")
+    print(f"load average at the end: {os.getloadavg()[0]:.1f}")
+    print("| supervisor | episodes | steps | workers | wall (s) | episode-steps/s | worker CPU (s) "
+          "| CPU / workers (s) | collisions |")
+    print("|---|---|---|---|---|---|---|---|---|")
     for r in rows:
-        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.3g} | {r[6]} |")
+        print(f"| {r[0]} | {r[1]} | {r[2]} | {r[3]} | {r[4]:.1f} | {r[5]:.3g} | {r[6]:.1f} | "
+              f"{r[6] / max(r[3], 1):.1f} | {r[7]} |")
 
 
 def validate(args: argparse.Namespace) -> None:

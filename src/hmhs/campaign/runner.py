@@ -114,7 +114,7 @@ def run_chunk(spec: CampaignSpec, index: int) -> dict[str, Any]:
         profile and driver kinds) and, per supervisor, the arrays of
         :func:`hmhs.campaign.core.run_variant`.
     """
-    start = time.perf_counter()
+    start, cpu = time.perf_counter(), time.process_time()
     if not 0 <= index < spec.chunks:
         raise field_error(ConfigError, "index", f"must be in [0, {spec.chunks - 1}]", index)
     params = spec.params
@@ -150,6 +150,7 @@ def run_chunk(spec: CampaignSpec, index: int) -> dict[str, Any]:
             assert_correct(name, res, f"chunk {index} (seed {seed})")
         out["results"][name] = res
     out["seconds"] = time.perf_counter() - start
+    out["cpu_seconds"] = time.process_time() - cpu  # CPU time of this process: load-independent
     return out
 
 
@@ -361,6 +362,7 @@ def run_campaign(
     seconds = time.perf_counter() - start
     metrics = campaign_metrics(spec, seeds, episode, results, seconds)
     metrics["campaign"]["chunk_seconds"] = [round(c["seconds"], 3) for c in chunks]
+    metrics["campaign"]["cpu_seconds"] = round(sum(c["cpu_seconds"] for c in chunks), 3)
     return CampaignResult(spec, seeds, episode, results, metrics, seconds)
 
 
