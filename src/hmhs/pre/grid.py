@@ -76,6 +76,7 @@ Performance: enclosures are NumPy-vectorised per *block* of decoupled coordinate
 
 from __future__ import annotations
 
+import dataclasses
 import itertools
 import math
 from collections.abc import Callable, Iterable, Sequence
@@ -142,9 +143,12 @@ class GridPreSettings:
         boxes: give an open bound next to the target as ``np.nextafter(bound, ±inf)``.
     state_bounds : Box, optional
         A box the states never leave (e.g. speed saturation); enclosures are clipped to it.
-    tolerance : float
+    tolerance : float or "auto"
         Absolute outward inflation (state units) of every enclosure box, for rounding and
         integration error. 0 keeps exact index rounding (a box on cell faces meets one cell).
+        ``"auto"`` (default): 0 for the closed-form lipschitz enclosure; for the monotone
+        enclosure twice the step-doubling estimate of the RK4 error (largest change of the
+        node enclosures when ``integration_steps`` is doubled), per axis.
     max_sweeps : int
         Bound on the number of sweeps of the fixed-point iteration.
     """
@@ -160,7 +164,7 @@ class GridPreSettings:
     blocks: tuple[tuple[int, ...], ...] | None = None
     safe_states: tuple[Box, ...] = field(default=(), compare=False)
     state_bounds: Box | None = field(default=None, compare=False)
-    tolerance: float = 0.0
+    tolerance: float | str = "auto"
     max_sweeps: int = 100_000
 
     def __post_init__(self) -> None:
@@ -209,10 +213,10 @@ class GridPreSettings:
                 )
             if self.state_bounds.is_empty():
                 raise field_error(ConfigError, "state_bounds", "must be non-empty")
-        if not (
+        if self.tolerance != "auto" and not (
             isinstance(self.tolerance, int | float) and math.isfinite(self.tolerance) and self.tolerance >= 0
         ):
-            raise field_error(ConfigError, "tolerance", "must be a finite float >= 0", self.tolerance)
+            raise field_error(ConfigError, "tolerance", "must be a finite float >= 0 or 'auto'", self.tolerance)
 
     def control_grid(self, control_set: Box) -> np.ndarray:
         """The control samples, shape ``(nu, m)``: a tensor grid over ``U`` with its vertices."""
@@ -393,6 +397,9 @@ class GridPre:
         n = system.state_dim
         self.blocks = settings.blocks if settings.blocks is not None else (tuple(range(n)),)
         self._lip: np.ndarray | None = None
+        self._tol_cache: dict[frozenset[str], np.ndarray] = {}
+        self._cur_tol = np.zeros((1, n))  # successor inflation (nu, n) of the current call
+        self._cur_tube_tol = np.zeros((1, n))  # tube inflation (nu, n) of the current call
         self.stats: dict[str, Any] = {}
         self._probe()
         self._u_dep, self._w_dep = self._dependence()
@@ -570,10 +577,10 @@ class GridPre:
             hi = fhi if hi is None else np.maximum(hi, fhi)
         return np.stack([lo, hi])
 
-    def _pass_monotone(self, axes, nodes, r0, verts, on_tube, controls):
+    def _pass_monotone(self, axes, nodes, r0, verts, on_tube, controls, steps=None):
         """Monotone (Kamke) enclosure, RK4 over the step; calls ``on_tube(k, boxes)``."""
         s = self.settings
-        K, M = s.substeps, s.integration_steps
+        K, M = s.substeps, steps or s.integration_steps
         hs = s.dt / (K * M)
         sb_lo, sb_hi = self._bounds(axes)
         nu = controls.shape[0]
@@ -646,19 +653,60 @@ class GridPre:
             on_tube(j, np.stack([clip(lo), clip(hi)], axis=-1))
         return np.stack([clip(c_lo + s.dt * plo), clip(c_hi + s.dt * phi)], axis=-1)
 
+    def tolerance_vector(self, modes: Iterable[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Inflation ``(successor, tube)`` per control sample and axis, each ``(nu, n)``.
+
+        ``"auto"`` with the monotone enclosure: the node enclosures (successor and every tube
+        box, at most 2048 nodes per block) are recomputed with twice the RK4 steps; twice the
+        largest change per control sample and axis is used (an a-posteriori estimate of the
+        integration error, also at the kinks of saturated fields, where RK4 is first order).
+        """
+        key = self._check_modes(modes)
+        s = self.settings
+        n = s.grid.dim
+        nu = self.controls.shape[0]
+        if s.tolerance != "auto":
+            return np.full((nu, n), float(s.tolerance)), np.full((nu, n), float(s.tolerance))
+        if s.enclosure != "monotone":
+            return np.zeros((nu, n)), np.zeros((nu, n))
+        if key in self._tol_cache:
+            return self._tol_cache[key]
+        g = s.grid
+        verts = self._vertices(key)
+        tol_s, tol_t = np.zeros((nu, n)), np.zeros((nu, n))
+        for bi, axes in enumerate(self.blocks):
+            mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
+            nodes = np.stack(mesh, axis=-1).reshape(-1, len(axes))
+            if nodes.shape[0] > 2048:
+                nodes = nodes[np.linspace(0, nodes.shape[0] - 1, 2048).astype(int)]
+            controls = self.controls if self._u_dep[bi] else self.controls[:1]
+            bverts = verts if self._w_dep[bi] else verts[:1]
+            runs = []
+            for steps in (s.integration_steps, 2 * s.integration_steps):
+                tubes: list[np.ndarray] = []
+                succ = self._pass_monotone(axes, nodes, np.zeros(len(axes)), bverts,
+                                           lambda k, t, tubes=tubes: tubes.append(t), controls, steps)
+                runs.append(np.concatenate([succ[..., None, :, :]] + [t[..., None, :, :] for t in tubes], axis=-3))
+            diff = np.abs(runs[0] - runs[1])  # (nb, nu', 1, 1 + K, db, 2): successor, then tubes
+            ds = 2.0 * diff[:, :, :, 0].max(axis=(0, 2, 4))  # (nu', db)
+            dt_ = 2.0 * diff.max(axis=(0, 2, 3, 5))
+            tol_s[:, list(axes)] = np.broadcast_to(ds, (nu, len(axes)))
+            tol_t[:, list(axes)] = np.broadcast_to(dt_, (nu, len(axes)))
+        self._tol_cache[key] = (tol_s, tol_t)
+        return tol_s, tol_t
+
     def _kuhn(self, m: int, k: int) -> np.ndarray:
         cache = self.__dict__.setdefault("_kuhn_cache", {})
         if (m, k) not in cache:
             cache[(m, k)] = _kuhn_simplices(m, k)
         return cache[(m, k)]
 
-    def _windows(self, axes, boxes):
+    def _windows(self, axes, boxes, tol=0.0):
         """Cell windows of boxes (..., db, 2): (beyond-cover flag, i_lo, i_hi, wholly-outside flag)."""
         g = self.settings.grid
         ax = list(axes)
         x0, h = g.lower[ax], g.spacing[ax]
         n = np.asarray([g.shape[a] for a in axes])
-        tol = self.settings.tolerance
         with np.errstate(invalid="ignore", over="ignore"):
             i_lo = np.floor((boxes[..., 0] - tol - x0) / h + 0.5)
             i_hi = np.maximum(np.ceil((boxes[..., 1] + tol - x0) / h - 0.5), i_lo)
@@ -674,6 +722,7 @@ class GridPre:
         g = s.grid
         verts = self._vertices(modes)
         nu = self.controls.shape[0]
+        self._cur_tol, self._cur_tube_tol = self.tolerance_vector(modes)
         psum = _prefix_sum(mask) if mask is not None else None
         single = len(self.blocks) == 1
         out = []
@@ -688,7 +737,9 @@ class GridPre:
             mask_bad = np.zeros((nodes.shape[0], nu), dtype=bool) if (single and mask is not None) else None
 
             def on_tube(k, tube, ax=ax, wins=wins, bits=bits, mask_bad=mask_bad, axes=axes):
-                tube = tube + np.array([-s.tolerance, s.tolerance]) if s.tolerance > 0 else tube
+                # (nu, db) -> broadcast over (nb, nu, P, db, 2)
+                tol_b = self._cur_tube_tol[:, ax][None, :, None, :, None] * np.array([-1.0, 1.0])
+                tube = tube + tol_b if np.any(tol_b) else tube
                 if boxes:
                     lo = tube[..., 0][..., None, :]  # (nb, nu, P, 1, db)
                     hi = tube[..., 1][..., None, :]
@@ -717,13 +768,17 @@ class GridPre:
             else:
                 succ = self._pass_lipschitz(axes, nodes, r0, bverts, cb, controls)
             succ = np.broadcast_to(succ, (succ.shape[0], nu) + succ.shape[2:])
-            beyond, s_lo, s_hi, _ = self._windows(axes, succ)
+            tol_succ = self._cur_tol[:, ax][None, :, None, :]
+            beyond, s_lo, s_hi, _ = self._windows(axes, succ, tol_succ)
             if s.safe_states:
+                sb_lo, sb_hi = self._bounds(axes)
+                infl = np.clip(succ + tol_succ[..., None] * np.array([-1.0, 1.0]),
+                               sb_lo[:, None], sb_hi[:, None])
                 safe_in = np.stack(
                     [
                         _inside(
-                            succ[..., 0],
-                            succ[..., 1],
+                            infl[..., 0],
+                            infl[..., 1],
                             np.asarray(sb.lower, float)[ax],
                             np.asarray(sb.upper, float)[ax],
                         )
@@ -849,14 +904,38 @@ class GridPre:
         _node_kernel(*self._kernel_args(blocks), tube_bad, captured, out)
         return GridSet(g, out.reshape(g.shape))
 
-    def admissible(self, modes: Iterable[str], capture: GridSet, x: Any) -> np.ndarray:
-        """Which control samples keep the worst-case one-step successor of ``x`` out of ``capture``.
+    def admissible(
+        self,
+        modes: Iterable[str],
+        capture: GridSet,
+        x: Any,
+        controls: Any = None,
+        target: Set | None = None,
+    ) -> np.ndarray:
+        """Which inputs, held for ``dt`` from the point ``x``, keep the state out of ``capture``.
 
-        For the grid supervisor (Thm. 2 on the grid): the tube over ``[0, dt]`` from the point
-        ``x`` must meet no cell of ``capture`` (which contains the target's cells) and the
-        successor must lie in cells outside ``capture`` or in a declared safe state, for every
-        disturbance and mode signal. ``x``: one state ``(n,)``; returns a bool array over
-        :attr:`controls`.
+        For the grid supervisor (Thm. 2 on the grid): input ``u`` is admissible when, for every
+        disturbance and mode signal inside ``modes``, the tube over ``[0, dt]`` avoids ``target``
+        (default: the system's ``Bad``; Box parts exactly, grid parts by cells) and the state at
+        ``dt`` lies in cells outside ``capture`` or in a declared safe state. Then the state after
+        the step is again in a safe cell, so a certified input exists at the next step.
+
+        Parameters
+        ----------
+        modes : iterable of str
+            The current estimate q̂ (its modes switch arbitrarily, Def. 10 (iii)).
+        capture : GridSet
+            A set-sound capture set on the settings grid (from :meth:`__call__`).
+        x : array (n,)
+            The current state.
+        controls : array (k, m), optional
+            Inputs to test (default: :attr:`controls`).
+        target : Set, optional
+            What the tube must avoid (default ``system.unsafe``).
+
+        Returns
+        -------
+        bool array (k,)
         """
         key = self._check_modes(modes)
         g = self.settings.grid
@@ -865,32 +944,52 @@ class GridPre:
         x = np.asarray(x, dtype=float)
         if x.shape != (g.dim,) or not np.all(np.isfinite(x)):
             raise field_error(StateError, "x", f"must be one finite state of shape ({g.dim},)", x.shape)
+        ctl = self.controls if controls is None else np.atleast_2d(np.asarray(controls, dtype=float))
+        if ctl.shape[1:] != (self.system.control_dim,) or not np.all(np.isfinite(ctl)):
+            raise field_error(StateError, "controls", f"must have shape (k, {self.system.control_dim})", ctl.shape)
+        boxes, tmask = _target_parts(self.system.unsafe if target is None else target, g)
         axes = tuple(range(g.dim))
         verts = self._vertices(key)
-        psum = _prefix_sum(np.asarray(capture.mask, dtype=bool))
         shape = np.asarray(g.shape, dtype=np.int64)
-        bad = np.zeros(self.controls.shape[0], dtype=bool)
+        tsum = _prefix_sum(tmask) if tmask is not None else None
+        blo = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
+        bhi = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
+        bad = np.zeros(ctl.shape[0], dtype=bool)
+        tol_succ, tol_tube = (t.max(axis=0) for t in self.tolerance_vector(key))  # any input
+        tol = tol_tube[:, None] * np.array([-1.0, 1.0])
+        tol_s = tol_succ[:, None] * np.array([-1.0, 1.0])
 
         def on_tube(k, tube):
-            tube = tube + np.array([-self.settings.tolerance, self.settings.tolerance])
-            _, lo, hi, outside = self._windows(axes, tube)
-            cnt = _box_counts(psum, shape, lo, hi)
-            bad[:] |= np.any((cnt > 0) & ~outside, axis=(0, 2))
+            tube = tube + tol
+            if boxes:
+                lo = tube[..., 0][..., None, :]
+                hi = tube[..., 1][..., None, :]
+                hit = np.all((lo <= bhi) & (hi >= blo), axis=-1)  # (1, k, P, nbox)
+                bad[:] |= np.any(hit, axis=(0, 2, 3))
+            if tsum is not None:
+                _, lo_i, hi_i, outside = self._windows(axes, tube)
+                cnt = _box_counts(tsum, shape, lo_i, hi_i)
+                bad[:] |= np.any((cnt > 0) & ~outside, axis=(0, 2))
 
         r0 = np.zeros(g.dim)
         if self.settings.enclosure == "monotone":
-            succ = self._pass_monotone(axes, x[None], r0, verts, on_tube, self.controls)
+            succ = self._pass_monotone(axes, x[None], r0, verts, on_tube, ctl)
         else:
-            succ = self._pass_lipschitz(axes, x[None], r0, verts, on_tube, self.controls)
-        beyond, lo, hi, _ = self._windows(axes, succ)
-        cnt = _box_counts(psum, shape, lo, hi)
+            succ = self._pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
+        beyond, lo, hi, _ = self._windows(axes, succ, tol_succ)
+        cnt = _box_counts(_prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
         safe_in = np.zeros(beyond.shape, dtype=bool)
+        sb_lo, sb_hi = self._bounds(axes)
+        infl = np.clip(succ + tol_s, sb_lo[:, None], sb_hi[:, None])
         for sb in self.settings.safe_states:
-            safe_in |= _inside(
-                succ[..., 0], succ[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float)
-            )
+            safe_in |= _inside(infl[..., 0], infl[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float))
         piece_ok = safe_in | (~beyond & (cnt == 0))
         return (~bad & np.all(piece_ok, axis=2))[0]
+
+    def with_step(self, dt: float, substeps: int | None = None) -> GridPre:
+        """The same operator with another step ``dt`` (e.g. a supervisor's sampling period)."""
+        settings = dataclasses.replace(self.settings, dt=dt, substeps=substeps or self.settings.substeps)
+        return GridPre(self.system, settings)
 
 
 # ----------------------------------------------------------------------------------------------
