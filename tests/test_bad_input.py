@@ -272,7 +272,11 @@ def test_every_case_is_caught_by_the_loader_not_later():
         ("a = 1\na = 2", "line 2"),
         ("x = [1, 2", "line 1"),
         ("x = " + "[" * 3000 + "]" * 3000, "TOML syntax error"),
+        ("x = " + "9" * 5000, "TOML value error"),
+        ("x = 2024-02-30", "Invalid date"),
     ],
+    ids=["eof", "unclosed table", "duplicate key", "unclosed array", "deep nesting", "huge integer",
+         "bad date"],
 )
 def test_toml_syntax_error_names_line_and_column(text, fragment):
     with pytest.raises(ConfigError) as info:

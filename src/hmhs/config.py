@@ -387,14 +387,7 @@ def _allowed_keys(loc: Sequence[Any]) -> list[str]:
             for name, info in model.model_fields.items():
                 if part in (name, info.alias):
                     nxt.extend(_unwrap(info.annotation))
-            if not nxt and model.model_fields:  # a dict key such as a mode name
-                pass
-        if not nxt:
-            # dict[str, Model]: the key is free, the model sits below it
-            for model in current:
-                for info in model.model_fields.values():
-                    if typing.get_origin(info.annotation) is dict:
-                        nxt.extend(_unwrap(info.annotation))
+        # no field of that name: a free dict key (a mode name), whose value model is current
         current = nxt or current
     keys: list[str] = []
     for model in current:
@@ -468,6 +461,8 @@ def _toml(text: str, source: str) -> dict[str, Any]:
             lines = text.split("\n")
             msg = msg[: -len(")")] + f", line {len(lines)}, column {len(lines[-1]) + 1})"
         raise _err(source, f"TOML syntax error: {msg}") from None
+    except ValueError as exc:  # tomllib lets some conversions through (an integer of > 4300 digits)
+        raise _err(source, f"TOML value error: {' '.join(str(exc).split())[:120]}") from None
     except RecursionError:
         raise _err(source, "TOML syntax error: nested too deeply") from None
 
