@@ -210,6 +210,8 @@ def test_reduced_campaign_restrictiveness_ordering(campaign):
                                                                                   "estimator")}
     assert delay["set-membership"] < delay["estimator"]
     assert m["oracle"]["estimator"]["time_to_singleton_after_b"]["max"] == 0.0
+    paired = {s: m[s]["clear_time_paired"] for s in SUPERVISORS}
+    assert len({p["episodes"] for p in paired.values()}) == 1 and paired["none"]["episodes"] > 1000
     assert m["unaware"]["estimator"]["singleton_share"] == 0.0
 
 

@@ -27,7 +27,7 @@ def campaign_rows(metrics: Mapping[str, Any]) -> list[list[str]]:
     """Rows of the comparison table (one per supervisor; header first)."""
     header = [
         "supervisor", "collisions", "P(coll) 95% UB", "episodes overridden", "override steps",
-        "mean |u-ud|", "clear time mean (s)", "min sep (m)", "est. correct", "mean |q̂|",
+        "mean |u-ud|", "clear time, paired mean (s)", "min sep (m)", "est. correct", "mean |q̂|",
         "singleton delay median (s)",
     ]
     rows = [header]
@@ -41,7 +41,7 @@ def campaign_rows(metrics: Mapping[str, Any]) -> list[list[str]]:
             f"{m['override_episode_share']:.4f}",
             f"{m['override_step_share']:.5f}",
             f"{m['mean_abs_u_minus_ud']:.5f}",
-            _fmt(m["clear_time"]["mean"], 5),
+            _fmt(m["clear_time_paired"]["mean"], 5),
             _fmt(m["min_separation"]["min"], 3),
             "-" if not e else f"{e['correct_step_share']:.6f}",
             "-" if not e else f"{e['mean_estimate_size']:.4f}",

@@ -305,6 +305,11 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
     per = {
         name: supervisor_metrics(name, r, safe, spec.steps, spec.params.dt) for name, r in results.items()
     }
+    # clearing times compared on the episodes every supervisor cleared (the means above are over
+    # different episode sets: a supervisor that clears fewer episodes drops the slow ones)
+    both = np.logical_and.reduce([np.isfinite(r["clear_time"]) for r in results.values()])
+    for name, r in results.items():
+        per[name]["clear_time_paired"] = {"episodes": int(np.sum(both)), **_stats(r["clear_time"][both])}
     order = sorted((s for s in per if s != "none"), key=lambda s: per[s]["mean_abs_u_minus_ud"])
     out: dict[str, Any] = {
         "campaign": {
