@@ -29,15 +29,21 @@ def braking_system() -> HiddenModeSystem:
 
     Exact capture set: p + v² / (2 · 0.8) >= 10 (brake with u = −1 against d = +0.2).
     """
-    return HiddenModeSystem(["m"], [], {}, {"m": _brake_field}, 2, Box([-1.0], [1.0]),
-                            Box([-0.2], [0.2]), BAD)
+    return HiddenModeSystem(
+        ["m"], [], {}, {"m": _brake_field}, 2, Box([-1.0], [1.0]), Box([-0.2], [0.2]), BAD
+    )
 
 
 def braking_settings(shape, dt=6.0, substeps=None, **kw) -> GridPreSettings:
     return GridPreSettings(
-        grid=Grid([0.0, 0.0], [12.0, VMAX], shape), dt=dt, enclosure="monotone",
-        substeps=substeps or max(4, shape[0]), integration_steps=1,
-        state_bounds=Box([-INF, 0.0], [INF, VMAX]), safe_states=(REST,), **kw,
+        grid=Grid([0.0, 0.0], [12.0, VMAX], shape),
+        dt=dt,
+        enclosure="monotone",
+        substeps=substeps or max(4, shape[0]),
+        integration_steps=1,
+        state_bounds=Box([-INF, 0.0], [INF, VMAX]),
+        safe_states=(REST,),
+        **kw,
     )
 
 
@@ -71,6 +77,7 @@ def test_settings_validation():
 
 def test_structural_probes_reject_wrong_declarations():
     sys_ = braking_system()
+
     # the braking system is cooperative, but p̈ = −p is not: monotone enclosure must refuse it
     def osc(x, u, d):
         return np.stack([x[..., 1], -x[..., 0] + u[..., 0] + d[..., 0]], axis=-1)
@@ -133,8 +140,13 @@ def test_short_steps_are_sound_but_coarser():
 def test_without_rest_states_the_drift_captures_everything():
     # documented limitation: a cell abstraction cannot certify "stop and stay" by itself
     sys_ = braking_system()
-    s = GridPreSettings(grid=Grid([0.0, 0.0], [12.0, VMAX], (31, 11)), dt=1.0, enclosure="monotone",
-                        substeps=4, state_bounds=Box([-INF, 0.0], [INF, VMAX]))
+    s = GridPreSettings(
+        grid=Grid([0.0, 0.0], [12.0, VMAX], (31, 11)),
+        dt=1.0,
+        enclosure="monotone",
+        substeps=4,
+        state_bounds=Box([-INF, 0.0], [INF, VMAX]),
+    )
     assert GridPre(sys_, s)({"m"}, BAD).mask.all()
 
 
@@ -145,11 +157,13 @@ def test_lipschitz_enclosure_on_a_linear_system_is_sound():
     def lin(x, u, d):
         return -x + u + d
 
-    sys_ = HiddenModeSystem(["m"], [], {}, {"m": lin}, 1, Box([-0.5], [0.5]), Box([0.0], [0.6]),
-                            Box([2.0], [3.0]))
+    sys_ = HiddenModeSystem(
+        ["m"], [], {}, {"m": lin}, 1, Box([-0.5], [0.5]), Box([0.0], [0.6]), Box([2.0], [3.0])
+    )
     g = Grid([-1.0], [5.0], (121,))
-    s = GridPreSettings(grid=g, dt=0.2, substeps=2, lipschitz=np.ones((1, 1)),
-                        safe_states=(Box([-INF], [1.2]),))
+    s = GridPreSettings(
+        grid=g, dt=0.2, substeps=2, lipschitz=np.ones((1, 1)), safe_states=(Box([-INF], [1.2]),)
+    )
     res = GridPre(sys_, s).node_level({"m"}, Box([2.0], [3.0]))
     nodes = g.axes[0]
     assert res.mask[nodes >= 2.0].all()
@@ -174,11 +188,21 @@ def test_intersection_coarse_grid_sound_against_exact():
     p = ix.IntersectionParams()
     sys_ = ix.system(p)
     g = Grid([300.0, 0.0, 300.0, 0.0], [650.0, 30.0, 650.0, 30.0], (15, 7, 15, 7))
-    safe = (Box([np.nextafter(p.U1, INF), -INF, -INF, -INF], [INF] * 4),
-            Box([-INF, -INF, np.nextafter(p.U2, INF), -INF], [INF] * 4))
-    s = GridPreSettings(grid=g, dt=40.0, control_samples=3, substeps=200, integration_steps=1,
-                        enclosure="monotone", blocks=((0, 1), (2, 3)), safe_states=safe,
-                        state_bounds=Box([-INF, p.vmin, -INF, p.vmin], [INF, p.vmax, INF, p.vmax]))
+    safe = (
+        Box([np.nextafter(p.U1, INF), -INF, -INF, -INF], [INF] * 4),
+        Box([-INF, -INF, np.nextafter(p.U2, INF), -INF], [INF] * 4),
+    )
+    s = GridPreSettings(
+        grid=g,
+        dt=40.0,
+        control_samples=3,
+        substeps=200,
+        integration_steps=1,
+        enclosure="monotone",
+        blocks=((0, 1), (2, 3)),
+        safe_states=safe,
+        state_bounds=Box([-INF, p.vmin, -INF, p.vmin], [INF, p.vmax, INF, p.vmax]),
+    )
     op = GridPre(sys_, s)
     exact = ix.capture_sets(p)
     nodes = g.nodes()
@@ -201,8 +225,14 @@ def test_alg1_on_a_loop_terminates_via_the_abstraction():
     sys_ = example2.system()
     est = example2.estimator()
     g = Grid([-2.0], [6.0], (161,))
-    s = GridPreSettings(grid=g, dt=0.5, control_samples=5, substeps=4, lipschitz=np.zeros((1, 1)),
-                        safe_states=(Box([np.nextafter(4.0, INF)], [INF]),))
+    s = GridPreSettings(
+        grid=g,
+        dt=0.5,
+        control_samples=5,
+        substeps=4,
+        lipschitz=np.zeros((1, 1)),
+        safe_states=(Box([np.nextafter(4.0, INF)], [INF]),),
+    )
     pre = GridPre(sys_, s)
     res = capture_sets(est, sys_.unsafe, pre, method="abstraction")
     assert res.iterations <= 3 and res.termination is not None

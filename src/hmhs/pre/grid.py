@@ -216,7 +216,9 @@ class GridPreSettings:
         if self.tolerance != "auto" and not (
             isinstance(self.tolerance, int | float) and math.isfinite(self.tolerance) and self.tolerance >= 0
         ):
-            raise field_error(ConfigError, "tolerance", "must be a finite float >= 0 or 'auto'", self.tolerance)
+            raise field_error(
+                ConfigError, "tolerance", "must be a finite float >= 0 or 'auto'", self.tolerance
+            )
 
     def control_grid(self, control_set: Box) -> np.ndarray:
         """The control samples, shape ``(nu, m)``: a tensor grid over ``U`` with its vertices."""
@@ -684,9 +686,18 @@ class GridPre:
             runs = []
             for steps in (s.integration_steps, 2 * s.integration_steps):
                 tubes: list[np.ndarray] = []
-                succ = self._pass_monotone(axes, nodes, np.zeros(len(axes)), bverts,
-                                           lambda k, t, tubes=tubes: tubes.append(t), controls, steps)
-                runs.append(np.concatenate([succ[..., None, :, :]] + [t[..., None, :, :] for t in tubes], axis=-3))
+                succ = self._pass_monotone(
+                    axes,
+                    nodes,
+                    np.zeros(len(axes)),
+                    bverts,
+                    lambda k, t, tubes=tubes: tubes.append(t),
+                    controls,
+                    steps,
+                )
+                runs.append(
+                    np.concatenate([succ[..., None, :, :]] + [t[..., None, :, :] for t in tubes], axis=-3)
+                )
             diff = np.abs(runs[0] - runs[1])  # (nb, nu', 1, 1 + K, db, 2): successor, then tubes
             ds = 2.0 * diff[:, :, :, 0].max(axis=(0, 2, 4))  # (nu', db)
             dt_ = 2.0 * diff.max(axis=(0, 2, 3, 5))
@@ -772,8 +783,9 @@ class GridPre:
             beyond, s_lo, s_hi, _ = self._windows(axes, succ, tol_succ)
             if s.safe_states:
                 sb_lo, sb_hi = self._bounds(axes)
-                infl = np.clip(succ + tol_succ[..., None] * np.array([-1.0, 1.0]),
-                               sb_lo[:, None], sb_hi[:, None])
+                infl = np.clip(
+                    succ + tol_succ[..., None] * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None]
+                )
                 safe_in = np.stack(
                     [
                         _inside(
@@ -946,7 +958,9 @@ class GridPre:
             raise field_error(StateError, "x", f"must be one finite state of shape ({g.dim},)", x.shape)
         ctl = self.controls if controls is None else np.atleast_2d(np.asarray(controls, dtype=float))
         if ctl.shape[1:] != (self.system.control_dim,) or not np.all(np.isfinite(ctl)):
-            raise field_error(StateError, "controls", f"must have shape (k, {self.system.control_dim})", ctl.shape)
+            raise field_error(
+                StateError, "controls", f"must have shape (k, {self.system.control_dim})", ctl.shape
+            )
         boxes, tmask = _target_parts(self.system.unsafe if target is None else target, g)
         axes = tuple(range(g.dim))
         verts = self._vertices(key)
@@ -955,9 +969,13 @@ class GridPre:
         blo = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
         bhi = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
         bad = np.zeros(ctl.shape[0], dtype=bool)
-        tol_succ, tol_tube = (t.max(axis=0) for t in self.tolerance_vector(key))  # any input
-        tol = tol_tube[:, None] * np.array([-1.0, 1.0])
-        tol_s = tol_succ[:, None] * np.array([-1.0, 1.0])
+        # per-sample inflation for the control samples, the largest one for any other input
+        t_succ, t_tube = self.tolerance_vector(key)
+        match = [np.flatnonzero(np.all(self.controls == c, axis=1)) for c in ctl]
+        pick = lambda t: np.stack([t[m[0]] if m.size else t.max(axis=0) for m in match])  # noqa: E731
+        tol_succ, tol_tube = pick(t_succ), pick(t_tube)  # (k, n)
+        tol = tol_tube[None, :, None, :, None] * np.array([-1.0, 1.0])
+        tol_s = tol_succ[None, :, None, :, None] * np.array([-1.0, 1.0])
 
         def on_tube(k, tube):
             tube = tube + tol
@@ -976,13 +994,15 @@ class GridPre:
             succ = self._pass_monotone(axes, x[None], r0, verts, on_tube, ctl)
         else:
             succ = self._pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
-        beyond, lo, hi, _ = self._windows(axes, succ, tol_succ)
+        beyond, lo, hi, _ = self._windows(axes, succ, tol_succ[None, :, None, :])
         cnt = _box_counts(_prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
         safe_in = np.zeros(beyond.shape, dtype=bool)
         sb_lo, sb_hi = self._bounds(axes)
         infl = np.clip(succ + tol_s, sb_lo[:, None], sb_hi[:, None])
         for sb in self.settings.safe_states:
-            safe_in |= _inside(infl[..., 0], infl[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float))
+            safe_in |= _inside(
+                infl[..., 0], infl[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float)
+            )
         piece_ok = safe_in | (~beyond & (cnt == 0))
         return (~bad & np.all(piece_ok, axis=2))[0]
 

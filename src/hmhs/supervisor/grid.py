@@ -64,15 +64,18 @@ class GridSupervisor:
         Tube boxes per sampling period.
     """
 
-    def __init__(self, pre: GridPre, capture: Mapping[Any, GridSet], dt: float | None = None,
-                 substeps: int = 4) -> None:
+    def __init__(
+        self, pre: GridPre, capture: Mapping[Any, GridSet], dt: float | None = None, substeps: int = 4
+    ) -> None:
         if not isinstance(pre, GridPre):
             raise field_error(ConfigError, "pre", "must be a hmhs.pre.grid.GridPre", type(pre).__name__)
         self.pre = pre
         self.capture = {}
         for key, value in capture.items():
             if not isinstance(value, GridSet) or value.grid != pre.settings.grid:
-                raise field_error(ConfigError, f"capture[{sorted(key)}]", "must be a GridSet on the Pre's grid", value)
+                raise field_error(
+                    ConfigError, f"capture[{sorted(key)}]", "must be a GridSet on the Pre's grid", value
+                )
             self.capture[frozenset(key)] = value
         step = pre.settings.dt if dt is None else float(dt)
         if not (np.isfinite(step) and 0 < step <= pre.settings.dt):
@@ -91,8 +94,12 @@ class GridSupervisor:
     def _capture(self, estimate: Iterable[str]) -> GridSet:
         key = frozenset(estimate)
         if key not in self.capture:
-            raise field_error(ConfigError, "estimate", f"has no capture set; known {[sorted(k) for k in self.capture]}",
-                              sorted(key))
+            raise field_error(
+                ConfigError,
+                "estimate",
+                f"has no capture set; known {[sorted(k) for k in self.capture]}",
+                sorted(key),
+            )
         return self.capture[key]
 
     def decide(self, estimate: Iterable[str], x: Any, u_desired: Any) -> GridDecision:
@@ -102,6 +109,10 @@ class GridSupervisor:
         m = self.pre.system.control_dim
         if ud.shape != (m,) or not np.all(np.isfinite(ud)):
             raise field_error(StateError, "u_desired", f"must be {m} finite numbers", ud.tolist())
+        x = np.asarray(x, dtype=float)
+        n = self.pre.settings.grid.dim
+        if x.shape != (n,) or not np.all(np.isfinite(x)):
+            raise field_error(StateError, "x", f"must be one finite state of shape ({n},)", x.tolist())
         if self._plan is not None:
             u, left = self._plan
             left -= self.dt
