@@ -7,6 +7,7 @@ closed-loop simulation and campaigns. See ``docs/architecture.md``.
 import os
 from typing import TYPE_CHECKING
 
+from hmhs.assumptions import check_equivalence
 from hmhs.campaign import CampaignSpec, EpisodeDistribution, clopper_pearson_upper, run_campaign
 from hmhs.capture import (
     CaptureResult,
@@ -27,6 +28,7 @@ from hmhs.errors import (
 )
 from hmhs.estimator import DetectionRule, Estimator, OnlineEstimate, trivial_estimator
 from hmhs.model import EPSILON, HiddenModeSystem
+from hmhs.pre.grid import GridPre, GridPreSettings
 from hmhs.sets import (
     Box,
     BoxUnion,
@@ -38,6 +40,7 @@ from hmhs.sets import (
     interval_union,
 )
 from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop
+from hmhs.supervisor.grid import GridSupervisor
 
 if TYPE_CHECKING:  # hmhs.config imports pydantic: loaded on first use only
     from hmhs.config import ScenarioModel
@@ -54,6 +57,10 @@ def load_scenario(path: "str | os.PathLike[str]") -> "ScenarioModel":
 
 __all__ = [
     "load_scenario",
+    "check_equivalence",
+    "GridPre",
+    "GridPreSettings",
+    "GridSupervisor",
     "ConfigError",
     "EstimatorError",
     "HmhsError",

@@ -1,5 +1,6 @@
 """Predecessor operators ``pre(modes, target) -> Set`` (Def. 17); see docs/architecture.md."""
 
+from hmhs.pre.grid import GridPre, GridPreSettings, grid_pre, grid_pre_operator
 from hmhs.pre.order import (
     LongitudinalDynamics,
     OrderCaptureSet,
@@ -12,6 +13,10 @@ from hmhs.pre.order import (
 )
 
 __all__ = [
+    "GridPre",
+    "GridPreSettings",
+    "grid_pre",
+    "grid_pre_operator",
     "LongitudinalDynamics",
     "OrderCaptureSet",
     "OrderPreSet",

@@ -1,8 +1,11 @@
 """Least-restrictive supervisors (eq. (3)-(4), Thm. 2); see docs/architecture.md."""
 
+from hmhs.supervisor.grid import GridDecision, GridSupervisor
 from hmhs.supervisor.order import OrderSupervisor, SupervisorDecision
 
 __all__ = [
+    "GridDecision",
+    "GridSupervisor",
     "OrderSupervisor",
     "SupervisorDecision",
 ]
