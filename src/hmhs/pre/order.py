@@ -279,14 +279,11 @@ def _profile(c, k2, v0, vmin, vmax):
 
 
 @njit(cache=True)
-def _transient_time(c, k2, v0, dp):
-    """Time to travel ``dp > 0`` with unsaturated speed from ``v0`` (closed form)."""
+def _transient_time(c, k2, v0, v, dp):
+    """Time to travel ``dp > 0`` with unsaturated speed from ``v0``, arriving at speed ``v``."""
     if k2 == 0.0:
-        v = math.sqrt(max(v0 * v0 + 2.0 * c * dp, 0.0))
         return 2.0 * dp / (v0 + v)
-    g0 = c - k2 * v0 * v0
     y = 2.0 * k2 * dp
-    v = math.sqrt(max(v0 * v0 - g0 * math.expm1(-y) / k2, 0.0))
     if c > 0.0:
         a = math.sqrt(c / k2)
         kk = 2.0 * a * (a + v) / ((v + v0) * (a + v0))
@@ -297,7 +294,7 @@ def _transient_time(c, k2, v0, dp):
     if c == 0.0:
         return math.expm1(k2 * dp) / (k2 * v0)
     b = math.sqrt(-c / k2)
-    dv = g0 * math.expm1(-y) / k2 / (v0 + v)  # v0 − v >= 0
+    dv = (c - k2 * v0 * v0) * math.expm1(-y) / k2 / (v0 + v)  # v0 − v >= 0
     return math.atan(b * dv / (b * b + v * v0)) / (k2 * b)
 
 
@@ -332,15 +329,31 @@ def _transient_state(c, k2, v0, t):
 
 @njit(cache=True)
 def _time_to(c, k2, v0, vmin, vmax, dp):
-    """First time the travelled distance reaches ``dp`` (0 if ``dp <= 0``), saturation included."""
+    """First time the travelled distance reaches ``dp`` (0 if ``dp <= 0``), saturation included.
+
+    The unsaturated speed at ``dp`` (``v² = v0² − g0 expm1(−2 k2 dp) / k2``) tells whether a bound
+    is reached first; only then are the saturation distance and time computed.
+    """
     if dp <= 0.0:
         return 0.0
-    kind, dps, ts, vs = _profile(c, k2, v0, vmin, vmax)
-    if kind == 0:
+    g0 = c - k2 * v0 * v0
+    if g0 > 0.0 and v0 < vmax:
+        vb = vmax
+    elif g0 < 0.0 and v0 > vmin:
+        vb = vmin
+    else:
         return dp / v0
-    if kind == 2 and dp >= dps:
-        return ts + (dp - dps) / vs
-    return _transient_time(c, k2, v0, dp)
+    if k2 == 0.0:
+        w = v0 * v0 + 2.0 * c * dp
+    else:
+        w = v0 * v0 - g0 * math.expm1(-2.0 * k2 * dp) / k2
+        if c - k2 * vb * vb == 0.0 or (c - k2 * vb * vb > 0.0) != (g0 > 0.0):
+            # terminal speed between v0 and the bound (inclusive): never saturates
+            return _transient_time(c, k2, v0, math.sqrt(w), dp)
+    if (vb == vmax and w < vmax * vmax) or (vb == vmin and w > vmin * vmin):
+        return _transient_time(c, k2, v0, math.sqrt(w), dp)
+    _, dps, ts, _ = _profile(c, k2, v0, vmin, vmax)
+    return ts + max(dp - dps, 0.0) / vb
 
 
 @njit(cache=True)
