@@ -291,7 +291,7 @@ class OrderSupervisor:
             if est in estimates:
                 raise field_error(ModelError, "accel_bounds", "duplicate estimate", sorted(est))
             estimates.append(est)
-            rows.append(_accel_pair(value, f"accel_bounds[{sorted(est)}]"))
+            rows.append(_accel_pair(value, f"accel_bounds[{','.join(sorted(est))}]"))
         self._game = game
         self._dt = dt
         self._estimates = tuple(estimates)
