@@ -537,7 +537,7 @@ def occupancy_window(
 
 
 @njit(cache=True)
-def _vehicle2_window(g, p2, v2, a_low, a_high):
+def _vehicle2_window(g, p2, v2, a_low, a_high):  # used by the supervisor
     """``(tA, tB)``: vehicle 2 can be in ``[L2, U2]`` exactly at the times in ``[tA, tB]``."""
     k1, k2, k3, vmin, vmax = g[7], g[8], g[9], g[10], g[11]
     lo, hi = g[_G_L2], g[_G_U2]
@@ -549,18 +549,52 @@ def _vehicle2_window(g, p2, v2, a_low, a_high):
 
 
 @njit(cache=True)
+def _time_bounds(c, k2, v0, vmin, vmax, dp):
+    """Bounds ``[dp / v_hi, dp / v_lo]`` on ``_time_to``: under a constant input the speed is
+    monotone, within ``[v0, vmax]`` when ``c − k2 v0² >= 0`` and within ``[vmin, v0]`` otherwise."""
+    if dp <= 0.0:
+        return 0.0, 0.0
+    if c - k2 * v0 * v0 >= 0.0:
+        return dp / vmax, dp / v0
+    return dp / v0, dp / vmin
+
+
+@njit(cache=True)
+def _before(c1, k21, v1, vmin1, vmax1, dp1, c2, k22, v2, vmin2, vmax2, dp2, atol, rtol):
+    """``T1(dp1) <= T2(dp2) + guard(T2(dp2))``, exact, evaluating the exact times only when the
+    speed bounds of ``_time_bounds`` do not decide it (``guard`` is nondecreasing in ``t``)."""
+    lo1, hi1 = _time_bounds(c1, k21, v1, vmin1, vmax1, dp1)
+    lo2, hi2 = _time_bounds(c2, k22, v2, vmin2, vmax2, dp2)
+    if lo1 > hi2 + _guard(hi2, atol, rtol):
+        return False
+    if hi1 <= lo2 + _guard(lo2, atol, rtol):
+        return True
+    t2 = _time_to(c2, k22, v2, vmin2, vmax2, dp2)
+    thr = t2 + _guard(t2, atol, rtol)
+    if lo1 > thr:
+        return False
+    if hi1 <= thr:
+        return True
+    return _time_to(c1, k21, v1, vmin1, vmax1, dp1) <= thr
+
+
+@njit(cache=True)
 def _pre_kernel(g, tol, u_in, u_out, a_low, a_high, states, out):
     """Membership in ``{t1_in(u_in) <= tB} ∩ {tA <= t1_out(u_out)}``, one state per row.
 
     ``u_in = u_out = u`` gives ``Pre_u``; ``u_in = u_L, u_out = u_H`` gives ``Pre_L ∩ Pre_H``
-    (module docstring, step 5). Returns ``(row, code)`` of the first invalid state, or (-1, 0).
+    (module docstring, step 5). Each comparison carries the guard of its right-hand side.
+    Returns ``(row, code)`` of the first invalid state, or (-1, 0).
     """
     k1, k2, k3, vmin, vmax = g[0], g[1], g[2], g[3], g[4]
+    q1, q2, q3, vmin2, vmax2 = g[7], g[8], g[9], g[10], g[11]
     atol, rtol, slack1, slack2 = tol[0], tol[1], tol[2], tol[3]
     c_in = k1 * u_in - k3
     c_out = k1 * u_out - k3
+    c_low = q1 * a_low - q3
+    c_high = q1 * a_high - q3
     lo1, hi1 = g[_G_L1], g[_G_U1]
-    vmin2, vmax2 = g[10], g[11]
+    lo2, hi2 = g[_G_L2], g[_G_U2]
     for i in range(states.shape[0]):
         p1 = states[i, 0]
         p2 = states[i, 2]
@@ -572,16 +606,17 @@ def _pre_kernel(g, tol, u_in, u_out, a_low, a_high, states, out):
             return i, 2
         if math.isnan(v2):
             return i, 3
-        if p1 > hi1 or p2 > g[_G_U2]:
+        if p1 > hi1 or p2 > hi2:
+            out[i] = False  # a vehicle already past its conflict interval never enters again
+            continue
+        # t1_in <= tB: vehicle 1 (u_in) reaches L1 no later than vehicle 2 (a_low) leaves U2
+        if not _before(c_in, k2, v1, vmin, vmax, lo1 - p1,
+                       c_low, q2, v2, vmin2, vmax2, hi2 - p2, atol, rtol):
             out[i] = False
             continue
-        t_a, t_b = _vehicle2_window(g, p2, v2, a_low, a_high)
-        t1_in = _time_to(c_in, k2, v1, vmin, vmax, lo1 - p1)
-        if t1_in > t_b + _guard(t_b, atol, rtol):
-            out[i] = False
-            continue
-        t1_out = _time_to(c_out, k2, v1, vmin, vmax, hi1 - p1)
-        out[i] = t_a <= t1_out + _guard(t1_out, atol, rtol)
+        # tA <= t1_out: vehicle 2 (a_high) reaches L2 no later than vehicle 1 (u_out) leaves U1
+        out[i] = _before(c_high, q2, v2, vmin2, vmax2, lo2 - p2,
+                         c_out, k2, v1, vmin, vmax, hi1 - p1, atol, rtol)
     return -1, 0
 
 

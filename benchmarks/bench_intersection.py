@@ -1,0 +1,141 @@
+"""Benchmark of the intersection application: exact Pre (Prop. 15) and the sampled supervisor.
+
+Run: ``python benchmarks/bench_intersection.py [--states 1000000] [--repeats 5]``
+
+Measures, single thread (the kernels are serial numba loops; NUMBA_NUM_THREADS is set to 1):
+
+- membership throughput of ``Ĉ_q̂ = Pre_L ∩ Pre_H`` and of one ``Pre_u`` on random states;
+- ``advance`` throughput;
+- ``OrderSupervisor.decide`` latency (scalar path, p50/p99), split into pass-through and
+  override decisions (states sampled near the capture-set boundary so that both occur);
+- ``OrderSupervisor.decide_batch`` time per state for batches of 1e4.
+
+Defaults: L = 500, U = 550, u ∈ [-1, 1], d̄ = 0.4, βa = 0.6, βc = 0, βb = -0.6, k1 = 1,
+k2 = 1e-4, k3 = 0, vmin = 2, vmax = 30, dt = 0.1.
+"""
+
+from __future__ import annotations
+
+import os
+
+os.environ.setdefault("NUMBA_NUM_THREADS", "1")
+
+import argparse  # noqa: E402
+import time  # noqa: E402
+
+import numpy as np  # noqa: E402
+
+from hmhs.pre import LongitudinalDynamics, OrderPreSet, TwoAgentGame, advance  # noqa: E402
+from hmhs.supervisor import OrderSupervisor  # noqa: E402
+
+L, U = 500.0, 550.0
+DBAR, BETA = 0.4, {"a": 0.6, "c": 0.0, "b": -0.6}
+V1 = LongitudinalDynamics(vmin=2.0, vmax=30.0, k1=1.0, k2=1e-4, k3=0.0)
+V2 = LongitudinalDynamics(vmin=2.0, vmax=30.0)
+GAME = TwoAgentGame(V1, -1.0, 1.0, (L, U), V2, (L, U))
+ESTIMATES = (frozenset("abc"), frozenset("bc"), frozenset("b"))
+
+
+def accel_of(modes: frozenset[str]) -> tuple[float, float]:
+    return (min(BETA[q] for q in modes) - DBAR, max(BETA[q] for q in modes) + DBAR)
+
+
+def random_states(rng: np.random.Generator, n: int, lo: float = 0.0, hi: float = 600.0):
+    return np.column_stack([rng.uniform(lo, hi, n), rng.uniform(2, 30, n),
+                            rng.uniform(lo, hi, n), rng.uniform(2, 30, n)])
+
+
+def best_of(fn, repeats: int) -> tuple[float, float]:
+    """(best, median) wall time of ``fn()`` over ``repeats`` runs."""
+    times = []
+    for _ in range(repeats):
+        t0 = time.perf_counter()
+        fn()
+        times.append(time.perf_counter() - t0)
+    return min(times), float(np.median(times))
+
+
+def near_boundary(cap, rng: np.random.Generator, n: int) -> np.ndarray:
+    """States within ±1 m (along p2) of the boundary of ``cap``: overrides happen here."""
+    x = random_states(rng, 50 * n, 300.0, 560.0)
+    base = cap.contains(x)
+    shifted = x.copy()
+    shifted[:, 2] += rng.uniform(-1.0, 1.0, len(x))
+    flip = base != cap.contains(shifted)
+    out = x[flip][:n]
+    return out if len(out) else x[:n]
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--states", type=int, default=1_000_000)
+    ap.add_argument("--repeats", type=int, default=5)
+    ap.add_argument("--decisions", type=int, default=20_000)
+    args = ap.parse_args()
+    rng = np.random.default_rng(0)
+    rows: list[tuple[str, str, str]] = []
+
+    sup = OrderSupervisor(GAME, {e: accel_of(e) for e in ESTIMATES}, 0.1)
+    cap = sup.capture_set(ESTIMATES[0])
+    pre = OrderPreSet(GAME, 0.3, accel_of(ESTIMATES[0]))
+    x = random_states(rng, args.states)
+    cap.contains(x[:10])
+    pre.contains(x[:10])
+    frac = float(cap.contains(x).mean())
+
+    best, med = best_of(lambda: cap.contains(x), args.repeats)
+    rows.append(("capture set Pre_L ∩ Pre_H membership", f"{args.states / best / 1e6:.1f} M/s",
+                 f"best of {args.repeats}; median {args.states / med / 1e6:.1f} M/s; "
+                 f"{100 * frac:.1f}% captured"))
+    best, med = best_of(lambda: pre.contains(x), args.repeats)
+    rows.append(("Pre_u membership (u = 0.3)", f"{args.states / best / 1e6:.1f} M/s",
+                 f"median {args.states / med / 1e6:.1f} M/s"))
+    u = rng.uniform(-1, 1, args.states)
+    advance(V1, x[:10, 0], x[:10, 1], u[:10], 0.1)
+    best, med = best_of(lambda: advance(V1, x[:, 0], x[:, 1], u, 0.1), args.repeats)
+    rows.append(("advance (vehicle 1, dt = 0.1)", f"{args.states / best / 1e6:.1f} M/s",
+                 f"median {args.states / med / 1e6:.1f} M/s"))
+
+    # scalar decisions: half random states, half near the boundary (overrides)
+    n = args.decisions
+    states = np.concatenate([random_states(rng, n // 2, 300.0, 560.0),
+                             near_boundary(cap, rng, n - n // 2)])
+    ud = rng.uniform(-1, 1, len(states))
+    est = ESTIMATES[0]
+    sup.decide(est, states[0], ud[0])
+    lat = np.empty(len(states))
+    over = np.empty(len(states), dtype=bool)
+    for i in range(len(states)):
+        xi, ui = states[i], float(ud[i])
+        t0 = time.perf_counter_ns()
+        d = sup.decide(est, xi, ui)
+        lat[i] = (time.perf_counter_ns() - t0) / 1e3
+        over[i] = d.overridden
+    for name, sel in (("all", np.ones(len(lat), bool)), ("pass-through", ~over),
+                      ("override", over)):
+        if sel.any():
+            p50, p99 = np.percentile(lat[sel], [50, 99])
+            rows.append((f"decide() latency, {name}", f"p50 {p50:.1f} µs",
+                         f"p99 {p99:.1f} µs; {int(sel.sum())} decisions"))
+
+    # batches of 1e4
+    xb = states[:10_000]
+    ub = ud[:10_000]
+    ib = np.zeros(len(xb), dtype=np.int64)
+    sup.decide_batch(ib[:10], xb[:10], ub[:10])
+    best, med = best_of(lambda: sup.decide_batch(ib, xb, ub), args.repeats)
+    rows.append(("decide_batch(1e4), per state", f"{best / len(xb) * 1e9:.0f} ns",
+                 f"median {med / len(xb) * 1e9:.0f} ns; "
+                 f"{100 * float(sup.decide_batch(ib, xb, ub)[1].mean()):.0f}% overridden"))
+
+    w = max(len(r[0]) for r in rows)
+    print(f"{'benchmark':<{w}}  {'result':>14}  notes")
+    print("-" * (w + 60))
+    for name, res, note in rows:
+        print(f"{name:<{w}}  {res:>14}  {note}")
+    print(f"\nload average: {os.getloadavg()[0]:.1f} on {os.cpu_count()} CPUs "
+          "(single-threaded kernels)")
+
+
+if __name__ == "__main__":
+    main()
