@@ -279,8 +279,11 @@ def _profile(c, k2, v0, vmin, vmax):
 
 
 @njit(cache=True)
-def _transient_time(c, k2, v0, v, dp):
-    """Time to travel ``dp > 0`` with unsaturated speed from ``v0``, arriving at speed ``v``."""
+def _transient_time(c, k2, v0, v, dp, m):
+    """Time to travel ``dp > 0`` with unsaturated speed from ``v0``, arriving at speed ``v``.
+
+    ``m = expm1(−2 k2 dp)`` (already computed by the caller; unused when ``k2 = 0``).
+    """
     if k2 == 0.0:
         return 2.0 * dp / (v0 + v)
     y = 2.0 * k2 * dp
@@ -288,13 +291,14 @@ def _transient_time(c, k2, v0, v, dp):
         a = math.sqrt(c / k2)
         kk = 2.0 * a * (a + v) / ((v + v0) * (a + v0))
         if y < 1.0:
-            return math.log1p(kk * math.expm1(y)) / (2.0 * k2 * a)
+            # expm1(y) = −m / (1 + m): no second exponential
+            return math.log1p(-kk * m / (1.0 + m)) / (2.0 * k2 * a)
         # log(1 + K (e^y − 1)) = y + log(K + (1 − K) e^-y): no overflow for large y
-        return (y + math.log(kk + (1.0 - kk) * math.exp(-y))) / (2.0 * k2 * a)
+        return (y + math.log(kk + (1.0 - kk) * (1.0 + m))) / (2.0 * k2 * a)
     if c == 0.0:
         return math.expm1(k2 * dp) / (k2 * v0)
     b = math.sqrt(-c / k2)
-    dv = (c - k2 * v0 * v0) * math.expm1(-y) / k2 / (v0 + v)  # v0 − v >= 0
+    dv = (c - k2 * v0 * v0) * m / k2 / (v0 + v)  # v0 − v >= 0
     return math.atan(b * dv / (b * b + v * v0)) / (k2 * b)
 
 
@@ -344,14 +348,16 @@ def _time_to(c, k2, v0, vmin, vmax, dp):
     else:
         return dp / v0
     if k2 == 0.0:
+        m = 0.0
         w = v0 * v0 + 2.0 * c * dp
     else:
-        w = v0 * v0 - g0 * math.expm1(-2.0 * k2 * dp) / k2
+        m = math.expm1(-2.0 * k2 * dp)
+        w = v0 * v0 - g0 * m / k2
         if c - k2 * vb * vb == 0.0 or (c - k2 * vb * vb > 0.0) != (g0 > 0.0):
             # terminal speed between v0 and the bound (inclusive): never saturates
-            return _transient_time(c, k2, v0, math.sqrt(w), dp)
+            return _transient_time(c, k2, v0, math.sqrt(w), dp, m)
     if (vb == vmax and w < vmax * vmax) or (vb == vmin and w > vmin * vmin):
-        return _transient_time(c, k2, v0, math.sqrt(w), dp)
+        return _transient_time(c, k2, v0, math.sqrt(w), dp, m)
     _, dps, ts, _ = _profile(c, k2, v0, vmin, vmax)
     return ts + max(dp - dps, 0.0) / vb
 
