@@ -46,18 +46,22 @@ def random_states(rng: np.random.Generator, n: int, lo: float = 0.0, hi: float =
 
 
 def best_of(fn, repeats: int) -> tuple[float, float]:
-    """(best, median) wall time of ``fn()`` over ``repeats`` runs."""
-    times = []
+    """(best wall time, best CPU time of this process) of ``fn()`` over ``repeats`` runs.
+
+    On a shared machine the CPU time is the better measure of single-core cost.
+    """
+    wall, cpu = [], []
     for _ in range(repeats):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         fn()
-        times.append(time.perf_counter() - t0)
-    return min(times), float(np.median(times))
+        wall.append(time.perf_counter() - t0)
+        cpu.append(time.process_time() - c0)
+    return min(wall), min(cpu)
 
 
 def near_boundary(cap, rng: np.random.Generator, n: int) -> np.ndarray:
     """States within ±1 m (along p2) of the boundary of ``cap``: overrides happen here."""
-    x = random_states(rng, 50 * n, 300.0, 560.0)
+    x = random_states(rng, 200 * n, 300.0, 560.0)
     base = cap.contains(x)
     shifted = x.copy()
     shifted[:, 2] += rng.uniform(-1.0, 1.0, len(x))
@@ -83,18 +87,18 @@ def main() -> None:
     pre.contains(x[:10])
     frac = float(cap.contains(x).mean())
 
-    best, med = best_of(lambda: cap.contains(x), args.repeats)
+    best, cpu = best_of(lambda: cap.contains(x), args.repeats)
     rows.append(("capture set Pre_L ∩ Pre_H membership", f"{args.states / best / 1e6:.1f} M/s",
-                 f"best of {args.repeats}; median {args.states / med / 1e6:.1f} M/s; "
+                 f"wall, best of {args.repeats}; CPU time: {args.states / cpu / 1e6:.1f} M/s; "
                  f"{100 * frac:.1f}% captured"))
-    best, med = best_of(lambda: pre.contains(x), args.repeats)
+    best, cpu = best_of(lambda: pre.contains(x), args.repeats)
     rows.append(("Pre_u membership (u = 0.3)", f"{args.states / best / 1e6:.1f} M/s",
-                 f"median {args.states / med / 1e6:.1f} M/s"))
+                 f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
     u = rng.uniform(-1, 1, args.states)
     advance(V1, x[:10, 0], x[:10, 1], u[:10], 0.1)
-    best, med = best_of(lambda: advance(V1, x[:, 0], x[:, 1], u, 0.1), args.repeats)
+    best, cpu = best_of(lambda: advance(V1, x[:, 0], x[:, 1], u, 0.1), args.repeats)
     rows.append(("advance (vehicle 1, dt = 0.1)", f"{args.states / best / 1e6:.1f} M/s",
-                 f"median {args.states / med / 1e6:.1f} M/s"))
+                 f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
 
     # scalar decisions: half random states, half near the boundary (overrides)
     n = args.decisions
@@ -123,9 +127,9 @@ def main() -> None:
     ub = ud[:10_000]
     ib = np.zeros(len(xb), dtype=np.int64)
     sup.decide_batch(ib[:10], xb[:10], ub[:10])
-    best, med = best_of(lambda: sup.decide_batch(ib, xb, ub), args.repeats)
+    best, cpu = best_of(lambda: sup.decide_batch(ib, xb, ub), args.repeats)
     rows.append(("decide_batch(1e4), per state", f"{best / len(xb) * 1e9:.0f} ns",
-                 f"median {med / len(xb) * 1e9:.0f} ns; "
+                 f"CPU time: {cpu / len(xb) * 1e9:.0f} ns; "
                  f"{100 * float(sup.decide_batch(ib, xb, ub)[1].mean()):.0f}% overridden"))
 
     w = max(len(r[0]) for r in rows)

@@ -168,6 +168,19 @@ def test_advance_is_a_flow() -> None:
         assert float(v_b) == pytest.approx(float(v_a), rel=1e-9, abs=1e-9)
 
 
+def test_time_bounds_bracket_the_exact_time() -> None:
+    """The constant-acceleration bounds used to skip closed forms bracket the exact time."""
+    rng = np.random.default_rng(4)
+    for dyn, u, v0 in motion_cases(200, 21):
+        c = dyn.k1 * u - dyn.k3
+        for dp in rng.uniform(0.0, 400.0, 5):
+            t = order_mod._time_to(c, dyn.k2, v0, dyn.vmin, dyn.vmax, dp)
+            lo, hi = order_mod._time_bounds(c, dyn.k2, v0, dyn.vmin, dyn.vmax, dp)
+            assert lo <= t * (1 + 1e-12) + 1e-12 and t <= hi * (1 + 1e-12) + 1e-12
+            if dyn.k2 == 0:
+                assert lo == hi == t
+
+
 def test_advance_broadcasts_and_validates() -> None:
     p, v = advance(V1, np.zeros((3, 1)), np.array([2.0, 10.0]), 1.0, 0.5)
     assert p.shape == v.shape == (3, 2)

@@ -555,27 +555,60 @@ def _vehicle2_window(g, p2, v2, a_low, a_high):  # used by the supervisor
 
 
 @njit(cache=True)
+def _kin_time(a, v0, vb, dp):
+    """Time to travel ``dp > 0`` at constant acceleration ``a`` from ``v0``, the speed held at
+    ``vb`` once reached (``vb >= v0`` if ``a > 0``, ``vb <= v0`` if ``a < 0``)."""
+    if a == 0.0:
+        return dp / v0
+    w = v0 * v0 + 2.0 * a * dp
+    if (a > 0.0 and w < vb * vb) or (a < 0.0 and w > vb * vb):
+        return 2.0 * dp / (v0 + math.sqrt(w))
+    return (vb - v0) / a + (dp - (vb - v0) * (vb + v0) / (2.0 * a)) / vb
+
+
+@njit(cache=True)
 def _time_bounds(c, k2, v0, vmin, vmax, dp):
-    """Bounds ``[dp / v_hi, dp / v_lo]`` on ``_time_to``: under a constant input the speed is
-    monotone, within ``[v0, vmax]`` when ``c − k2 v0² >= 0`` and within ``[vmin, v0]`` otherwise."""
+    """Bounds ``lo <= _time_to(...) <= hi`` from constant-acceleration comparison systems.
+
+    Exact (``lo = hi``) when ``k2 = 0``. With drag, the speed is monotone under a constant
+    input, so the acceleration ``c − k2 v²`` stays between its values at ``v0`` and at the bound
+    the speed moves towards; the speeds of the two constant-acceleration systems (saturated at
+    the same bound) bracket the true speed (comparison theorem), hence the times.
+    """
     if dp <= 0.0:
         return 0.0, 0.0
-    if c - k2 * v0 * v0 >= 0.0:
-        return dp / vmax, dp / v0
-    return dp / v0, dp / vmin
+    if k2 == 0.0:
+        t = _time_to(c, k2, v0, vmin, vmax, dp)
+        return t, t
+    g0 = c - k2 * v0 * v0
+    if g0 >= 0.0:
+        if g0 == 0.0 or v0 >= vmax:
+            t = dp / v0
+            return t, t
+        a_lo = c - k2 * vmax * vmax  # acceleration at vmax: the smallest one on [v0, vmax]
+        hi = _kin_time(a_lo, v0, vmax, dp) if a_lo > 0.0 else dp / v0
+        return _kin_time(g0, v0, vmax, dp), hi
+    if v0 <= vmin:
+        t = dp / v0
+        return t, t
+    a_hi = c - k2 * vmin * vmin  # acceleration at vmin: the largest one on [vmin, v0]
+    lo = _kin_time(a_hi, v0, vmin, dp) if a_hi < 0.0 else dp / v0
+    return lo, _kin_time(g0, v0, vmin, dp)
 
 
 @njit(cache=True)
 def _before(c1, k21, v1, vmin1, vmax1, dp1, c2, k22, v2, vmin2, vmax2, dp2, atol, rtol):
-    """``T1(dp1) <= T2(dp2) + guard(T2(dp2))``, exact, evaluating the exact times only when the
-    speed bounds of ``_time_bounds`` do not decide it (``guard`` is nondecreasing in ``t``)."""
+    """``T1(dp1) <= T2(dp2) + guard(T2(dp2))``, evaluating the closed-form times only when the
+    bounds of ``_time_bounds`` do not decide it (exact implications: ``guard`` is nondecreasing
+    in ``t``)."""
     lo1, hi1 = _time_bounds(c1, k21, v1, vmin1, vmax1, dp1)
     lo2, hi2 = _time_bounds(c2, k22, v2, vmin2, vmax2, dp2)
     if lo1 > hi2 + _guard(hi2, atol, rtol):
         return False
     if hi1 <= lo2 + _guard(lo2, atol, rtol):
         return True
-    t2 = _time_to(c2, k22, v2, vmin2, vmax2, dp2)
+    # lo == hi means the bound is the exact time already (k2 = 0 or constant speed)
+    t2 = lo2 if lo2 == hi2 else _time_to(c2, k22, v2, vmin2, vmax2, dp2)
     thr = t2 + _guard(t2, atol, rtol)
     if lo1 > thr:
         return False
