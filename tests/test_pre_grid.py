@@ -260,3 +260,27 @@ def test_grid_pre_function_and_bad_target():
 
     with pytest.raises(SetError, match="target"):
         grid_pre(sys_, {"m"}, IntersectionSet(BAD, BAD), s)
+
+
+def test_lipschitz_box_fast_path_matches_per_substep_tubes():
+    from hmhs.pre.grid import _lipschitz_box_bits
+
+    rng = np.random.default_rng(0)
+    nb, nu, P, db, K = 200, 2, 5, 2, 37
+    c_lo = rng.uniform(-3, 3, (nb, 1, 1, db))
+    c_hi = c_lo + rng.uniform(0, 0.2, (nb, 1, 1, db))
+    plo = rng.uniform(-1, 2, (nb, nu, P, db))
+    phi = plo + rng.uniform(0, 1, (nb, nu, P, db))
+    plo[0, 0, 0, 0] = 0.0
+    phi[1, 0, 0, 1] = 0.0
+    blo = np.array([[1.0, 1.0], [-INF, 0.5]])
+    bhi = np.array([[2.0, 2.0], [INF, 0.7]])
+    tau = 0.1
+    fast = _lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K)
+    t = np.arange(K + 1) * tau
+    slow = np.zeros_like(fast)
+    for j in range(K):
+        lo = c_lo + np.minimum(t[j] * plo, t[j + 1] * plo)
+        hi = c_hi + np.maximum(t[j] * phi, t[j + 1] * phi)
+        slow[..., j] = np.all((lo[..., None, :] <= bhi) & (hi[..., None, :] >= blo), axis=-1)
+    assert slow.any() and np.array_equal(fast, slow)

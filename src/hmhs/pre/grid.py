@@ -356,6 +356,49 @@ class _Block:
     mask_bad: np.ndarray | None = None  # (nb, nu) tube meets the grid target (single block)
 
 
+def _lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K) -> np.ndarray:
+    """Substeps ``j`` at which ``[c_lo + t plo, c_hi + t phi]``, ``t ∈ [jτ, (j+1)τ]``, meets a box.
+
+    Shapes: ``c_*`` broadcast to ``plo``/``phi`` ``(nb, nu, P, db)``; boxes ``(nbox, db)``.
+    Returns bool ``(nb, nu, P, nbox, K)``.
+    """
+    shape = np.broadcast_shapes(c_lo.shape, plo.shape)
+    c_lo, c_hi = np.broadcast_to(c_lo, shape), np.broadcast_to(c_hi, shape)
+    plo, phi = np.broadcast_to(plo, shape), np.broadcast_to(phi, shape)
+    out = np.zeros(shape[:-1] + (blo.shape[0], K), dtype=bool)
+    j = np.arange(K)
+    big = float(K + 1)
+    eps = 1e-9  # rounding slack in substep units, towards more hits (sound side)
+
+    def fl(v):
+        return np.floor(v + eps * (1 + np.abs(v)))
+
+    def ce(v):
+        return np.ceil(v - eps * (1 + np.abs(v)))
+
+    with np.errstate(divide="ignore", invalid="ignore", over="ignore"):
+        for b in range(blo.shape[0]):
+            jl = np.zeros(shape[:-1])
+            jh = np.full(shape[:-1], K - 1.0)
+            for a in range(shape[-1]):
+                # lower end <= box upper: lo_j = c_lo + min(jτ plo, (j+1)τ plo)
+                pl, c, top = plo[..., a], c_lo[..., a], bhi[b, a]
+                up1 = np.where(pl > 0, fl((top - c) / (pl * tau)), np.where((pl < 0) | (c <= top), big, -1.0))
+                lo1 = np.where(pl < 0, ce((c - top) / (-pl * tau)) - 1.0, 0.0)
+                # upper end >= box lower: hi_j = c_hi + max(jτ phi, (j+1)τ phi)
+                ph, c2, bot = phi[..., a], c_hi[..., a], blo[b, a]
+                lo2 = np.where(
+                    ph > 0, ce((bot - c2) / (ph * tau)) - 1.0, np.where((ph < 0) | (c2 >= bot), 0.0, big)
+                )
+                up2 = np.where(ph < 0, fl((c2 - bot) / (-ph * tau)), big)
+                lo_all = np.nan_to_num(np.maximum(lo1, lo2), nan=0.0, posinf=big, neginf=0.0)
+                up_all = np.nan_to_num(np.minimum(up1, up2), nan=big, posinf=big, neginf=-1.0)
+                jl = np.maximum(jl, lo_all)
+                jh = np.minimum(jh, up_all)
+            out[..., b, :] = (j >= jl[..., None]) & (j <= jh[..., None])
+    return out
+
+
 def _inside(lo: np.ndarray, hi: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray) -> np.ndarray:
     """Boxes ``[lo, hi]`` (..., db) inside the closed box ``[s_lo, s_hi]``."""
     return np.all((lo >= s_lo) & (hi <= s_hi), axis=-1)
@@ -611,7 +654,7 @@ class GridPre:
         succ = np.stack([x[0], x[1]], axis=-1)  # (nu, nb, db, 2)
         return np.moveaxis(succ, 0, 1)[:, :, None]
 
-    def _pass_lipschitz(self, axes, nodes, r0, verts, on_tube, controls):
+    def _pass_lipschitz(self, axes, nodes, r0, verts, on_tube, controls, box_bounds=None):
         """Lipschitz enclosure with a lattice cover of conv(V); calls ``on_tube(k, boxes)``."""
         s = self.settings
         K = s.substeps
@@ -648,6 +691,14 @@ class GridPre:
 
         c_lo = (nodes - r0)[:, None, None, :]
         c_hi = (nodes + r0)[:, None, None, :]
+        if box_bounds is not None:
+            # fast path for Box targets: the substeps j whose tube box meets a box form an
+            # interval (the box ends move monotonically in j), computed in closed form with a
+            # rounding slack towards more hits; clipping to state_bounds is skipped (it only
+            # shrinks boxes)
+            blo, bhi, tol_t = box_bounds
+            on_tube(None, _lipschitz_box_bits(c_lo - tol_t, c_hi + tol_t, plo, phi, blo, bhi, s.dt / K, K))
+            return np.stack([clip(c_lo + s.dt * plo), clip(c_hi + s.dt * phi)], axis=-1)
         t = np.linspace(0.0, s.dt, K + 1)
         for j in range(K):
             lo = c_lo + np.minimum(t[j] * plo, t[j + 1] * plo)
@@ -776,6 +827,15 @@ class GridPre:
             cb = on_tube if self._u_dep[bi] else widen
             if s.enclosure == "monotone":
                 succ = self._pass_monotone(axes, nodes, r0, bverts, cb, controls)
+            elif boxes and mask is None:
+
+                def keep_bits(_, allk, bits=bits, nu=nu):
+                    bits.append(np.broadcast_to(allk, (allk.shape[0], nu) + allk.shape[2:]))
+
+                tol_t = self._cur_tube_tol[: controls.shape[0], ax][None, :, None, :]
+                succ = self._pass_lipschitz(
+                    axes, nodes, r0, bverts, keep_bits, controls, (self._blo[:, ax], self._bhi[:, ax], tol_t)
+                )
             else:
                 succ = self._pass_lipschitz(axes, nodes, r0, bverts, cb, controls)
             succ = np.broadcast_to(succ, (succ.shape[0], nu) + succ.shape[2:])
@@ -802,7 +862,8 @@ class GridPre:
                 safe_in = np.zeros(succ.shape[:3] + (0,), dtype=bool)
             blk = _Block(axes, shape, nodes, succ.shape[2], succ, beyond, s_lo, s_hi, safe_in)
             if boxes:
-                allk = np.stack(bits, axis=-1)  # (nb, nu, P, nbox, K)
+                # (nb, nu, P, nbox, K): per-substep list, or one array from the fast path
+                allk = bits[0] if (len(bits) == 1 and bits[0].ndim == 5) else np.stack(bits, axis=-1)
                 packed = np.packbits(allk, axis=-1)
                 pad = (-packed.shape[-1]) % 8
                 packed = np.concatenate([packed, np.zeros(packed.shape[:-1] + (pad,), np.uint8)], axis=-1)
