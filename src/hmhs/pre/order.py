@@ -45,6 +45,11 @@ function of travelled distance: ``v² = v0² − (c − k2 v0²) expm1(−2 k2 �
 when ``k2 = 0``); time as a function of distance: ``log1p`` / ``atan`` / ``expm1`` forms for
 ``c > 0``, ``c < 0``, ``c = 0`` (``2 Δp / (v0 + v)`` when ``k2 = 0``), all free of catastrophic
 cancellation. Everything is in numba (``@njit(cache=True)``), vectorised over arrays of states.
+Before a closed form is evaluated, each comparison is tried on cheap bounds of both times from
+constant-acceleration comparison systems (``_time_bounds``; exact when ``k2 = 0``): the speed is
+monotone under a constant input, so the acceleration stays between its values at the start and
+at the bound it moves towards. The bounds only decide a comparison when they imply its outcome,
+so the answer is that of the closed forms.
 
 Tolerance (``hmhs.tolerances``): windows count as overlapping when they miss each other by at
 most ``guard(t)``, so states on the boundary are captured (capture sets are closed, Def. 17).
