@@ -260,7 +260,7 @@ def test_results_identical_with_0_1_and_2_dask_workers():
     assert len(ref.chunk_seeds) == 5
     for workers in (1, 2):
         _same(ref, run_campaign(spec, workers=workers, processes=False), f"{workers} workers")
-    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=None) as c:
+    with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as c:
         _same(ref, run_campaign(spec, scheduler=c.scheduler_address), "scheduler address")
 
 

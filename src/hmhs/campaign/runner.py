@@ -203,7 +203,7 @@ def execute(
         else:
             cluster = LocalCluster(
                 n_workers=int(workers), threads_per_worker=1, processes=processes,
-                dashboard_address=None, silence_logs=40,
+                dashboard_address=":0", silence_logs=40,
             )
             client = Client(cluster)
         try:
