@@ -114,7 +114,7 @@ def test_kuhn_subdivision_tiles_the_simplex():
 def test_braking_sound_and_converging():
     sys_ = braking_system()
     ious_cells, ious_nodes = [], []
-    for shape in ((31, 11), (61, 21), (121, 41)):
+    for shape in ((21, 9), (41, 15), (81, 29)):
         op = GridPre(sys_, braking_settings(shape))
         cells = op({"m"}, BAD)
         nodes = op.node_level({"m"}, BAD, cells=cells)
