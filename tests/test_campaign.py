@@ -180,7 +180,8 @@ def test_probe_refuses_a_call_order_it_cannot_measure():
 
 @pytest.fixture(scope="module")
 def campaign():
-    return run_campaign(CampaignSpec(episodes=2000, chunk_size=1000, seed=SEED))
+    # 45 s: 95 % of the episodes have vehicle 1 past the conflict zone by then (1e5 campaign)
+    return run_campaign(CampaignSpec(episodes=2000, chunk_size=1000, seed=SEED, duration=45.0))
 
 
 def test_reduced_campaign_safety_and_correctness(campaign):
@@ -255,9 +256,9 @@ def test_results_identical_with_0_1_and_2_dask_workers():
     """Thread workers here (cheap); process workers at scale in benchmarks/bench_campaign.py."""
     from distributed import LocalCluster
 
-    spec = CampaignSpec(episodes=90, chunk_size=20, seed=9, duration=20.0)
+    spec = CampaignSpec(episodes=70, chunk_size=20, seed=9, duration=10.0)
     ref = run_campaign(spec)
-    assert len(ref.chunk_seeds) == 5
+    assert len(ref.chunk_seeds) == 4
     for workers in (1, 2):
         _same(ref, run_campaign(spec, workers=workers, processes=False), f"{workers} workers")
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as c:

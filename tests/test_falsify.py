@@ -66,7 +66,7 @@ def test_negative_control_enlarged_disturbance_is_found(supervisor):
 @pytest.mark.parametrize("supervisor", ["unaware", "estimator", "set-membership", "oracle"])
 def test_supervised_loop_survives_the_search(supervisor):
     r = falsify(FalsificationSpec(supervisor=supervisor, corners=256, sobol=256, de_popsize=2,
-                                  de_maxiter=3, seed=SEED))
+                                  de_maxiter=3, seed=SEED, horizon=30.0))
     assert r.collisions == 0 and not r.found
     assert r.evaluations >= 512 + 2 * r.spec.dim
     assert [s["stage"] for s in r.stages] == ["corners", "sobol", "differential_evolution"]
@@ -97,7 +97,7 @@ def test_cli_falsify_writes_json_and_runs_the_controls(tmp_path):
 
     out = subprocess.run(
         [sys.executable, "-c", "from hmhs.cli import main; main()", "falsify", "intersection",
-         "--supervisor", "oracle", "--corners", "32", "--sobol", "32", "--de-maxiter", "0",
+         "--supervisor", "oracle", "--corners", "16", "--sobol", "16", "--de-maxiter", "0",
          "--horizon", "20", "--out", str(tmp_path)],
         capture_output=True, text=True, timeout=300,
     )

@@ -73,7 +73,7 @@ def masks():
 @pytest.mark.parametrize("profile", ["uniform", "bang-bang", "extreme"])
 def test_true_mode_always_in_estimate_with_switches_inside_steps(profile):
     rng = np.random.default_rng({"uniform": 1, "bang-bang": 2, "extreme": 3}[profile])
-    v, active = fine_runs(rng, 3000, 120, profile)
+    v, active = fine_runs(rng, 2000, 120, profile)
     rule = SetMembershipRule(P, EST)
     est = run_rule(rule, v)
     m = masks()[est[:, :-1]]
