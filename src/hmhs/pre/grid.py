@@ -63,10 +63,10 @@ What is over-approximated: the adversary gains the cell width at every step (re-
 box hull of each enclosure piece, and the Lipschitz/excursion bounds; the controller loses its
 freedom between samples and between control samples. All of it enlarges the capture set.
 
-Not covered by a proof: floating-point rounding in the enclosures (add ``tolerance``), the
-Lipschitz matrix when it is estimated from grid differences (``lipschitz=None``; exact for
-piecewise-affine ``f`` whose kinks are on nodes), and the RK4 error of the monotone enclosure
-(``tolerance`` again). A node-level refinement (:meth:`GridPre.node_level`) re-does the last
+Not covered by a proof: the RK4 error of the monotone enclosure (``tolerance="auto"`` inflates
+by twice a step-doubling estimate, per control sample and axis), floating-point rounding (give a
+numeric ``tolerance``), and the Lipschitz matrix when it is estimated from grid differences
+(``lipschitz=None``; exact for piecewise-affine ``f`` whose kinks are on nodes). A node-level refinement (:meth:`GridPre.node_level`) re-does the last
 step from the node point instead of the whole cell: sound on nodes (only), and tighter.
 
 Performance: enclosures are NumPy-vectorised per *block* of decoupled coordinates
