@@ -66,7 +66,8 @@ freedom between samples and between control samples. All of it enlarges the capt
 Not covered by a proof: the RK4 error of the monotone enclosure (``tolerance="auto"`` inflates
 by twice a step-doubling estimate, per control sample and axis), floating-point rounding (give a
 numeric ``tolerance``), and the Lipschitz matrix when it is estimated from grid differences
-(``lipschitz=None``; exact for piecewise-affine ``f`` whose kinks are on nodes). A node-level refinement (:meth:`GridPre.node_level`) re-does the last
+(``lipschitz=None``; exact for piecewise-affine ``f`` whose kinks are on nodes).
+A node-level refinement (:meth:`GridPre.node_level`) re-does the last
 step from the node point instead of the whole cell: sound on nodes (only), and tighter.
 
 Performance: enclosures are NumPy-vectorised per *block* of decoupled coordinates
