@@ -34,7 +34,8 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hmhs import tolerances
-from hmhs.errors import EstimatorError, ModelError, StateError, field_error
+from hmhs.detection import MovingAverageThresholdRule
+from hmhs.errors import ModelError, field_error
 
 if TYPE_CHECKING:  # imported lazily at run time: keeps `import hmhs.examples.intersection` light
     from hmhs.estimator import Estimator
@@ -341,7 +342,7 @@ def estimator(params: IntersectionParams | None = None, *, validate: bool = True
     )
 
 
-class MovingAverageRule:
+class MovingAverageRule(MovingAverageThresholdRule):
     """Event generator of Sec. VIII (a ``hmhs.estimator.DetectionRule``).
 
     At every sample t_k = k dt it computes the average acceleration of vehicle 2 over the window,
@@ -372,54 +373,12 @@ class MovingAverageRule:
 
     def __init__(self, params: IntersectionParams | None = None, estimator: Estimator | None = None):
         self.params = _params(params)
-        self.window_steps = self.params.window_steps
-        self.guard = tolerances.guard(self.params.vmax / self.params.window, atol=tolerances.EVENT_GUARD)
         if estimator is None:
             self.y_cb, self.y_b = 1, 2
         else:
             self.y_cb, self.y_b = estimator.event_index(Y_CB), estimator.event_index(Y_B)
-        self.batch = 0
-        self._history = np.empty((self.window_steps + 1, 0))
-        self._count = 0
-        self.beta = np.empty(0)
-
-    def reset(self, batch: int) -> None:
-        """Forget the history; the next observation is taken at t = 0."""
-        if isinstance(batch, bool) or int(batch) != batch or batch < 1:
-            raise field_error(EstimatorError, "batch", "must be a positive integer", batch)
-        self.batch = int(batch)
-        self._history = np.full((self.window_steps + 1, self.batch), np.nan)
-        self._count = 0
-        self.beta = np.full(self.batch, np.nan)
-
-    def events(self, observation: np.ndarray) -> np.ndarray:
-        """Event indices (batch,) for the next sample.
-
-        Parameters
-        ----------
-        observation : np.ndarray
-            States (batch, 4) = (p1, v1, p2, v2) at the current sample, or speeds v2 (batch,).
-        """
-        obs = np.asarray(observation, dtype=float)
-        v2 = obs[..., 3] if obs.ndim == 2 else obs
-        if v2.ndim != 1:
-            raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
-        if self.batch == 0:
-            self.reset(v2.shape[0])
-        if v2.shape[0] != self.batch:
-            raise field_error(StateError, "observation", f"must have batch size {self.batch}", v2.shape[0])
-        if not np.all(np.isfinite(v2)):
-            raise field_error(StateError, "observation", "must be finite")
-        w = self.window_steps
-        self._history[self._count % (w + 1)] = v2
-        out = np.zeros(self.batch, dtype=np.int64)
-        if self._count >= w:
-            old = self._history[(self._count - w) % (w + 1)]
-            self.beta = (v2 - old) / self.params.window
-            out[self.beta < -self.guard] = self.y_cb
-            out[self.beta < -self.params.d_bar - self.guard] = self.y_b
-        self._count += 1
-        return out
+        p = self.params
+        super().__init__(p.window, p.dt, [(self.y_cb, 0.0), (self.y_b, -p.d_bar)], p.vmax)
 
 
 # --- capture sets and supervisor ------------------------------------------------------------

@@ -1,0 +1,90 @@
+"""Detection rules: event generators that drive an estimator online (Def. 10, Sec. VIII).
+
+A detection rule turns measured data into estimator events (``hmhs.estimator.DetectionRule``);
+:class:`hmhs.estimator.OnlineEstimate` applies them. Correctness (Def. 10 (i): the true mode is
+never ruled out) is a property of the rule's thresholds and is argued where the thresholds are
+chosen (``hmhs.examples.intersection``, ``hmhs.config``).
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+
+import numpy as np
+
+from hmhs import tolerances
+from hmhs.errors import EstimatorError, StateError, field_error
+
+__all__ = ["MovingAverageThresholdRule"]
+
+
+class MovingAverageThresholdRule:
+    """Threshold detection rule on the moving-average acceleration (Sec. VIII, generalised).
+
+    At every sample ``t_k = k dt`` it computes ``β(t_k) = (v2(t_k) − v2(t_k − T)) / T`` and emits,
+    among the events whose threshold satisfies ``β < θ_y − g``, the one with the lowest ``θ_y``;
+    ε when there is none, and always before a full window has been observed. ``g =
+    tolerances.guard(vmax / T, atol=EVENT_GUARD)`` is the guard band of ``hmhs.tolerances``
+    (``hmhs.examples.intersection.MovingAverageRule`` is this rule with the paper's thresholds
+    ``y_cb: 0, y_b: −d̄``). Implements ``hmhs.estimator.DetectionRule``.
+
+    Parameters
+    ----------
+    window : float
+        ``T`` (s), a positive multiple of ``dt``.
+    dt : float
+        Sampling period.
+    thresholds : sequence of (event index, threshold)
+        Estimator event indices (``Estimator.event_index``) and their thresholds θ_y.
+    vmax : float
+        Vehicle 2's speed bound (scales the guard band).
+    """
+
+    def __init__(
+        self, window: float, dt: float, thresholds: Sequence[tuple[int, float]], vmax: float
+    ) -> None:
+        steps = tolerances.steps_of(window, dt)
+        if steps is None:
+            raise field_error(EstimatorError, "window", f"must be a positive multiple of dt = {dt!r}",
+                              window)
+        self.window = float(window)
+        self.window_steps = steps
+        # descending thresholds: a lower one, assigned later, overrides a higher one
+        self.thresholds = sorted(((int(i), float(t)) for i, t in thresholds), key=lambda p: -p[1])
+        self.guard = tolerances.guard(float(vmax) / self.window, atol=tolerances.EVENT_GUARD)
+        self.batch = 0
+        self._history = np.empty((steps + 1, 0))
+        self._count = 0
+        self.beta = np.empty(0)
+
+    def reset(self, batch: int) -> None:
+        """Forget the history; the next observation is taken at t = 0."""
+        if isinstance(batch, bool) or int(batch) != batch or batch < 1:
+            raise field_error(EstimatorError, "batch", "must be a positive integer", batch)
+        self.batch = int(batch)
+        self._history = np.full((self.window_steps + 1, self.batch), np.nan)
+        self._count = 0
+        self.beta = np.full(self.batch, np.nan)
+
+    def events(self, observation: np.ndarray) -> np.ndarray:
+        """Event indices ``(batch,)`` for states ``(batch, 4)`` or speeds ``v2`` ``(batch,)``."""
+        obs = np.asarray(observation, dtype=float)
+        v2 = obs[..., 3] if obs.ndim == 2 and obs.shape[1] == 4 else obs
+        if v2.ndim != 1:
+            raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
+        if self.batch == 0:
+            self.reset(v2.shape[0])
+        if v2.shape[0] != self.batch:
+            raise field_error(StateError, "observation", f"must have batch size {self.batch}", v2.shape[0])
+        if not np.all(np.isfinite(v2)):
+            raise field_error(StateError, "observation", "must be finite")
+        w = self.window_steps
+        self._history[self._count % (w + 1)] = v2
+        out = np.zeros(self.batch, dtype=np.int64)
+        if self._count >= w:
+            old = self._history[(self._count - w) % (w + 1)]
+            self.beta = (v2 - old) / self.window
+            for idx, theta in self.thresholds:
+                out[self.beta < theta - self.guard] = idx
+        self._count += 1
+        return out
