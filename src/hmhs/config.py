@@ -1332,27 +1332,13 @@ def evaluate(
     overrides from the command line) and runs it with ``hmhs.campaign.runner.run_campaign``;
     prints the comparison table and writes ``metrics.json`` (and figures) to ``out``.
     """
-    from hmhs.campaign import report
-    from hmhs.campaign.runner import run_campaign
+    from hmhs.campaign.commands import run_spec
 
-    spec = model.campaign_spec(**overrides)
-    where = "in process" if scheduler is None and workers == 0 else (
-        f"scheduler {scheduler}" if scheduler else f"LocalCluster({workers} workers)")
-    print(f"campaign ({model.source or model.name}): {spec.episodes} episodes x {spec.steps} steps, "
-          f"{spec.chunks} chunks of {spec.chunk_size}, seed {spec.seed}, {where}", flush=True)
-    result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress)
-    result.metrics["scenario"] = {"name": model.name, "config": model.source}
-    rows = report.campaign_rows(result.metrics)
-    report.print_table(rows, title=f"{model.name}: {spec.episodes} episodes, seed {spec.seed}, "
-                                   f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s")
-    if out is not None:
-        target = Path(out)
-        report.write_json(target / "metrics.json", result.metrics)
-        written = [target / "metrics.json"]
-        if figures:
-            written += report.campaign_figures(result, target)
-        print("wrote " + ", ".join(str(p) for p in written), flush=True)
-    return result.metrics
+    return run_spec(
+        model.campaign_spec(**overrides), model.source or model.name, out=out, workers=workers,
+        scheduler=scheduler, progress=progress, figures=figures,
+        extra={"scenario": {"name": model.name, "config": model.source}},
+    )
 
 
 # --- shipped examples and the template ------------------------------------------------------------

@@ -37,22 +37,46 @@ def evaluate(
     figures: bool = True,
 ) -> dict[str, Any]:
     """Run a Monte Carlo campaign, print the comparison table, write metrics.json and figures."""
-    from hmhs.campaign import report
-    from hmhs.campaign.runner import CampaignSpec, run_campaign
+    from hmhs.campaign.runner import CampaignSpec
 
     params = _example(example)
     spec = CampaignSpec(
         episodes=episodes, supervisors=supervisor, seed=seed, chunk_size=chunk_size,
         duration=duration, params=params, disturbance_scale=disturbance_scale,
     )
+    return run_spec(spec, example, out=out, workers=workers, scheduler=scheduler,
+                    progress=progress, figures=figures)
+
+
+def run_spec(
+    spec: Any,
+    label: str,
+    *,
+    out: str | None = None,
+    workers: int = 0,
+    scheduler: str | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run a ``CampaignSpec``, print the table, write ``metrics.json`` (+ figures) to ``out``.
+
+    The one body behind ``hmhs evaluate intersection`` and ``hmhs evaluate --config``; ``extra``
+    entries are added to the metrics (e.g. the scenario file a campaign came from).
+    """
+    from hmhs.campaign import report
+    from hmhs.campaign.runner import run_campaign
+
     where = "in process" if scheduler is None and workers == 0 else (
         f"scheduler {scheduler}" if scheduler else f"LocalCluster({workers} workers)")
-    _echo(f"campaign: {episodes} episodes x {spec.steps} steps, {spec.chunks} chunks of {chunk_size}, "
-          f"seed {seed} (chunk i: SeedSequence({seed}, spawn_key=(i,))), {where}")
+    _echo(f"campaign ({label}): {spec.episodes} episodes x {spec.steps} steps, {spec.chunks} chunks "
+          f"of {spec.chunk_size}, seed {spec.seed} (chunk i: SeedSequence({spec.seed}, "
+          f"spawn_key=(i,))), {where}")
     result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress)
+    result.metrics.update(extra or {})
     rows = report.campaign_rows(result.metrics)
-    report.print_table(rows, title=f"{example}: {episodes} episodes, seed {seed}, "
-                                   f"d scale {disturbance_scale:g}, {result.seconds:.1f} s")
+    report.print_table(rows, title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
+                                   f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s")
     _echo("restrictiveness (mean |u-ud|, ascending): " + " < ".join(result.metrics["restrictiveness_order"]))
     if out is not None:
         target = Path(out)
