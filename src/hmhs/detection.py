@@ -15,7 +15,49 @@ import numpy as np
 from hmhs import tolerances
 from hmhs.errors import EstimatorError, StateError, field_error
 
-__all__ = ["MovingAverageThresholdRule"]
+__all__ = ["MovingAverageThresholdRule", "SilentRule", "observed_speeds"]
+
+
+def observed_speeds(rule: object, observation: np.ndarray) -> np.ndarray:
+    """Vehicle 2's speeds ``(batch,)`` from states ``(batch, 4)`` or speeds ``(batch,)``.
+
+    The shared input check of the speed-based rules: on the first call it resets ``rule`` to the
+    observed batch size; afterwards the batch size must match; entries must be finite.
+    """
+    obs = np.asarray(observation, dtype=float)
+    v2 = obs[..., 3] if obs.ndim == 2 and obs.shape[1] == 4 else obs
+    if v2.ndim != 1:
+        raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
+    if rule.batch == 0:
+        rule.reset(v2.shape[0])
+    if v2.shape[0] != rule.batch:
+        raise field_error(StateError, "observation", f"must have batch size {rule.batch}", v2.shape[0])
+    if not np.all(np.isfinite(v2)):
+        raise field_error(StateError, "observation", "must be finite")
+    return v2
+
+
+class SilentRule:
+    """A detection rule that never emits an event (ε): the estimate stays at its initial value.
+
+    Used to run a supervisor without mode estimation (the capture set of the full uncertainty).
+    """
+
+    def __init__(self) -> None:
+        self.batch = 0
+        self.beta = np.empty(0)
+
+    def reset(self, batch: int) -> None:
+        """Prepare for ``batch`` runs."""
+        self.batch = int(batch)
+        self.beta = np.full(self.batch, np.nan)
+
+    def events(self, observation: np.ndarray) -> np.ndarray:
+        """ε for every run."""
+        n = np.asarray(observation).shape[0]
+        if self.batch == 0:
+            self.reset(n)
+        return np.zeros(n, dtype=np.int64)
 
 
 class MovingAverageThresholdRule:
@@ -68,16 +110,7 @@ class MovingAverageThresholdRule:
 
     def events(self, observation: np.ndarray) -> np.ndarray:
         """Event indices ``(batch,)`` for states ``(batch, 4)`` or speeds ``v2`` ``(batch,)``."""
-        obs = np.asarray(observation, dtype=float)
-        v2 = obs[..., 3] if obs.ndim == 2 and obs.shape[1] == 4 else obs
-        if v2.ndim != 1:
-            raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
-        if self.batch == 0:
-            self.reset(v2.shape[0])
-        if v2.shape[0] != self.batch:
-            raise field_error(StateError, "observation", f"must have batch size {self.batch}", v2.shape[0])
-        if not np.all(np.isfinite(v2)):
-            raise field_error(StateError, "observation", "must be finite")
+        v2 = observed_speeds(self, observation)
         w = self.window_steps
         self._history[self._count % (w + 1)] = v2
         out = np.zeros(self.batch, dtype=np.int64)

@@ -29,6 +29,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.detection import SilentRule
 from hmhs.errors import ConfigError, EstimatorError, field_error
 
 SUPERVISORS: tuple[str, ...] = ("none", "unaware", "estimator", "set-membership", "oracle")
@@ -48,24 +49,6 @@ def check_supervisors(names: Any) -> tuple[str, ...]:
     if len(set(out)) != len(out):
         raise field_error(ConfigError, "supervisor", "names must be unique", list(out))
     return tuple(s for s in SUPERVISORS if s in out)
-
-
-class NullRule:
-    """A detection rule that never emits an event: the estimate stays at its initial value."""
-
-    def __init__(self) -> None:
-        self.batch = 0
-        self.beta = np.empty(0)
-
-    def reset(self, batch: int) -> None:
-        self.batch = int(batch)
-        self.beta = np.full(self.batch, np.nan)
-
-    def events(self, observation: np.ndarray) -> np.ndarray:
-        n = np.asarray(observation).shape[0]
-        if self.batch == 0:
-            self.reset(n)
-        return np.zeros(n, dtype=np.int64)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -183,7 +166,7 @@ def _rule_factory(name: str, params: Any, est: Any, holder: list) -> Callable[[]
         elif name == "set-membership":
             rule = SetMembershipRule(params, est)
         else:
-            rule = NullRule()
+            rule = SilentRule()
         holder.append(rule)
         return rule
 

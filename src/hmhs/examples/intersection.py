@@ -34,7 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hmhs import tolerances
-from hmhs.detection import MovingAverageThresholdRule
+from hmhs.detection import MovingAverageThresholdRule, SilentRule
 from hmhs.errors import ModelError, field_error
 
 if TYPE_CHECKING:  # imported lazily at run time: keeps `import hmhs.examples.intersection` light
@@ -428,27 +428,6 @@ def supervisor(params: IntersectionParams | None = None) -> OrderSupervisor:
 
 
 # --- closed loop ----------------------------------------------------------------------------
-
-
-class SilentRule:
-    """A detection rule that never emits an event: the estimate stays at q̂1 = {a, b, c}.
-
-    Simulates a supervisor without mode estimation (the capture set of the full uncertainty),
-    to show what the estimator of Sec. VIII buys.
-    """
-
-    def __init__(self) -> None:
-        self.batch = 0
-        self.beta = np.empty(0)
-
-    def reset(self, batch: int) -> None:
-        """Prepare for ``batch`` runs."""
-        self.batch = int(batch)
-        self.beta = np.full(self.batch, np.nan)
-
-    def events(self, observation: np.ndarray) -> np.ndarray:
-        """ε for every run."""
-        return np.zeros(self.batch, dtype=np.int64)
 
 
 def closed_loop(

@@ -57,6 +57,7 @@ from typing import TYPE_CHECKING
 import numpy as np
 
 from hmhs import tolerances
+from hmhs.detection import observed_speeds
 from hmhs.errors import EstimatorError, StateError, field_error
 from hmhs.examples.intersection import MODES, Y_B, Y_CB, IntersectionParams, _params, agents
 
@@ -179,16 +180,7 @@ class SetMembershipRule:
         observation : np.ndarray
             States (batch, 4) = (p1, v1, p2, v2) at the current sample, or speeds v2 (batch,).
         """
-        obs = np.asarray(observation, dtype=float)
-        v2 = obs[..., 3] if obs.ndim == 2 else obs
-        if v2.ndim != 1:
-            raise field_error(StateError, "observation", "must have shape (batch, 4) or (batch,)", obs.shape)
-        if self.batch == 0:
-            self.reset(v2.shape[0])
-        if v2.shape[0] != self.batch:
-            raise field_error(StateError, "observation", f"must have batch size {self.batch}", v2.shape[0])
-        if not np.all(np.isfinite(v2)):
-            raise field_error(StateError, "observation", "must be finite")
+        v2 = observed_speeds(self, observation)
         out = np.zeros(self.batch, dtype=np.int64)
         prev, self._prev = self._prev, v2.copy()
         if prev is None:
