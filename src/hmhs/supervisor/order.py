@@ -52,7 +52,9 @@ least the BEFORE separation ``tA − t1_out(u_high)``, else ``u_high`` (so ``u_L
 Tolerance: a plan is accepted only when it clears the capture-set test of
 :mod:`hmhs.pre.order` by a second guard band (``2 · guard(t)``), so that recomputing the windows
 from the post-step state (different rounding) still finds it outside ``Ĉ``; the bands are the
-``hmhs.tolerances`` ones (about 1e-9 s), no dynamic margin is added.
+``hmhs.tolerances`` ones (about 1e-9 s), no dynamic margin is added. Consequently, within about
+one guard band outside ``∂Ĉ_q̂`` (e.g. one ulp outside) no plan may clear the doubled band, and the
+eq. (4) fallback decides; tests check that it keeps such boundary states outside ``Ĉ``.
 """
 
 from __future__ import annotations
