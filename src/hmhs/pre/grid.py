@@ -1310,7 +1310,6 @@ def _sweep_kernel(
     n = shape.size
     nblk = ndim.size
     N = captured.shape[0]
-    nu = tube_bad.shape[1]
     idx = np.zeros(n, dtype=np.int64)
     bflat = np.zeros(nblk, dtype=np.int64)
     combo = np.zeros(nblk, dtype=np.int64)
@@ -1324,36 +1323,33 @@ def _sweep_kernel(
             flat = step if sweeps % 2 == 0 else N - 1 - step
             if captured[flat]:
                 continue
-            _unravel(flat, shape, idx)
-            for b in range(nblk):
-                bflat[b] = _block_flat(idx, axes, ndim, bshape, b)
-            safe = False
-            for iu in range(nu):
-                if tube_bad[flat, iu]:
-                    continue
-                if _control_ok(
-                    iu,
-                    bflat,
-                    combo,
-                    lo,
-                    hi,
-                    shape,
-                    axes,
-                    ndim,
-                    npieces,
-                    unsafe_exit,
-                    s_lo,
-                    s_hi,
-                    safe_in,
-                    captured,
-                ):
-                    safe = True
-                    break
+            safe = _some_control_safe(
+                flat, idx, bflat, combo, lo, hi, shape, axes, ndim, bshape, npieces, unsafe_exit,
+                s_lo, s_hi, safe_in, tube_bad, captured,
+            )
             if not safe:
                 captured[flat] = True
                 changed = True
         sweeps += 1
     return sweeps
+
+
+@njit(cache=True)
+def _some_control_safe(
+    flat, idx, bflat, combo, lo, hi, shape, axes, ndim, bshape, npieces, unsafe_exit,
+    s_lo, s_hi, safe_in, tube_bad, captured,
+):
+    """True iff some control sample keeps cell/node ``flat`` out of the captured cells for a step."""
+    _unravel(flat, shape, idx)
+    for b in range(ndim.size):
+        bflat[b] = _block_flat(idx, axes, ndim, bshape, b)
+    for iu in range(tube_bad.shape[1]):
+        if tube_bad[flat, iu]:
+            continue
+        if _control_ok(iu, bflat, combo, lo, hi, shape, axes, ndim, npieces, unsafe_exit,
+                       s_lo, s_hi, safe_in, captured):
+            return True
+    return False
 
 
 @njit(cache=True)
@@ -1364,7 +1360,6 @@ def _node_kernel(
     n = shape.size
     nblk = ndim.size
     N = captured.shape[0]
-    nu = tube_bad.shape[1]
     idx = np.zeros(n, dtype=np.int64)
     bflat = np.zeros(nblk, dtype=np.int64)
     combo = np.zeros(nblk, dtype=np.int64)
@@ -1374,32 +1369,10 @@ def _node_kernel(
         if not captured[flat]:
             out[flat] = False
             continue
-        _unravel(flat, shape, idx)
-        for b in range(nblk):
-            bflat[b] = _block_flat(idx, axes, ndim, bshape, b)
-        safe = False
-        for iu in range(nu):
-            if tube_bad[flat, iu]:
-                continue
-            if _control_ok(
-                iu,
-                bflat,
-                combo,
-                lo,
-                hi,
-                shape,
-                axes,
-                ndim,
-                npieces,
-                unsafe_exit,
-                s_lo,
-                s_hi,
-                safe_in,
-                captured,
-            ):
-                safe = True
-                break
-        out[flat] = not safe
+        out[flat] = not _some_control_safe(
+            flat, idx, bflat, combo, lo, hi, shape, axes, ndim, bshape, npieces, unsafe_exit,
+            s_lo, s_hi, safe_in, tube_bad, captured,
+        )
 
 
 # ----------------------------------------------------------------------------------------------
