@@ -1085,23 +1085,6 @@ def _schedule_policy(schedule: Sequence[tuple[float, float]]) -> Callable[[float
     return policy
 
 
-def _vector_field(c: ControlledAgent, u: UncontrolledAgent, beta: float) -> Callable:
-    def saturated(v: np.ndarray, accel: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
-        stop = ((v <= vmin) & (accel < 0)) | ((v >= vmax) & (accel > 0))
-        return np.where(stop, 0.0, accel)
-
-    def field(x: np.ndarray, uu: np.ndarray, d: np.ndarray) -> np.ndarray:
-        x = np.asarray(x, dtype=float)
-        uu = np.asarray(uu, dtype=float)[..., 0]
-        d = np.asarray(d, dtype=float)[..., 0]
-        v1, v2 = x[..., 1], x[..., 3]
-        a1 = saturated(v1, c.k1 * uu - c.k2 * v1**2 - c.k3, c.vmin, c.vmax)
-        a2 = saturated(v2, beta + d + 0.0 * v2, u.vmin, u.vmax)
-        return np.stack(np.broadcast_arrays(v1, a1, v2, a2), axis=-1)
-
-    return field
-
-
 def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
     """Check the cross-field constraints of ``spec`` and build its objects (stage 2 of 2).
 
@@ -1112,7 +1095,7 @@ def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
     """
     from hmhs.estimator import Estimator
     from hmhs.model import HiddenModeSystem
-    from hmhs.pre.order import LongitudinalDynamics, TwoAgentGame
+    from hmhs.pre.order import LongitudinalDynamics, TwoAgentGame, two_agent_vector_field
     from hmhs.sets import Box
 
     if not isinstance(spec, ScenarioFile):
@@ -1135,7 +1118,7 @@ def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
             modes=tuple(u.modes),
             events=events,
             transitions=transitions,
-            dynamics={q: _vector_field(c, u, m.beta) for q, m in u.modes.items()},
+            dynamics={q: two_agent_vector_field(agent1, agent2, m.beta) for q, m in u.modes.items()},
             state_dim=4,
             control_set=Box([c.u_low], [c.u_high]),
             disturbance_set=Box([-u.d_bar], [u.d_bar]),

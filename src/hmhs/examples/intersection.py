@@ -222,12 +222,6 @@ def _params(params: IntersectionParams | None) -> IntersectionParams:
 # --- model ----------------------------------------------------------------------------------
 
 
-def _saturated_rate(v: np.ndarray, accel: np.ndarray, vmin: float, vmax: float) -> np.ndarray:
-    """v̇ of eq. (1)-(2): the acceleration, set to 0 when it would push v past a speed limit."""
-    stop = ((v <= vmin) & (accel < 0)) | ((v >= vmax) & (accel > 0))
-    return np.where(stop, 0.0, accel)
-
-
 def system(params: IntersectionParams | None = None) -> HiddenModeSystem:
     """The HMHS H of Sec. IV-B: modes a, c, b, x = (p1, v1, p2, v2), eq. (1)-(2).
 
@@ -247,23 +241,14 @@ def system(params: IntersectionParams | None = None) -> HiddenModeSystem:
 
     p = _params(params)
 
-    def make_field(beta: float):
-        def field(x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
-            x = np.asarray(x, dtype=float)
-            u = np.asarray(u, dtype=float)[..., 0]
-            d = np.asarray(d, dtype=float)[..., 0]
-            v1, v2 = x[..., 1], x[..., 3]
-            a1 = _saturated_rate(v1, p.k1 * u - p.k2 * v1**2 - p.k3, p.vmin, p.vmax)
-            a2 = _saturated_rate(v2, beta + d + 0.0 * v2, p.vmin, p.vmax)
-            return np.stack(np.broadcast_arrays(v1, a1, v2, a2), axis=-1)
+    from hmhs.pre.order import two_agent_vector_field
 
-        return field
-
+    agent1, agent2 = agents(p)
     return HiddenModeSystem(
         modes=MODES,
         events=(SIGMA,),
         transitions={("a", SIGMA): "c", ("c", SIGMA): "b"},
-        dynamics={q: make_field(b) for q, b in p.beta.items()},
+        dynamics={q: two_agent_vector_field(agent1, agent2, b) for q, b in p.beta.items()},
         state_dim=4,
         control_set=Box([p.u_low], [p.u_high]),
         disturbance_set=Box([-p.d_bar], [p.d_bar]),

@@ -83,6 +83,7 @@ __all__ = [
     "occupancy_window",
     "order_pre",
     "order_pre_operator",
+    "two_agent_vector_field",
 ]
 
 _INF = math.inf
@@ -144,6 +145,12 @@ class LongitudinalDynamics:
     def drive(self, u: float) -> float:
         """``c = k1 u − k3``: the speed-independent part of the acceleration under input ``u``."""
         return self.k1 * float(u) - self.k3
+
+    def rate(self, v: np.ndarray, u: np.ndarray) -> np.ndarray:
+        """``v̇`` of eq. (1)-(2), vectorised: ``k1 u − k2 v² − k3``, 0 when it pushes past a bound."""
+        accel = self.k1 * u - self.k2 * v**2 - self.k3
+        stop = ((v <= self.vmin) & (accel < 0)) | ((v >= self.vmax) & (accel > 0))
+        return np.where(stop, 0.0, accel)
 
     def _params(self) -> tuple[float, float, float, float, float]:
         return (self.k1, self.k2, self.k3, self.vmin, self.vmax)
@@ -222,6 +229,25 @@ class TwoAgentGame:
             ],
             dtype=np.float64,
         )
+
+
+def two_agent_vector_field(
+    agent1: LongitudinalDynamics, agent2: LongitudinalDynamics, offset: float
+) -> Callable[[np.ndarray, np.ndarray, np.ndarray], np.ndarray]:
+    """Vector field ``f(x, u, d)`` of one mode of the two-agent game, for ``HiddenModeSystem``.
+
+    ``x = (p1, v1, p2, v2)``; vehicle 1 gets the control ``u[..., 0]``, vehicle 2 the input
+    ``offset + d[..., 0]`` (``offset = βq`` for the intersection's mode q); both saturated.
+    """
+
+    def field(x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        x = np.asarray(x, dtype=float)
+        v1, v2 = x[..., 1], x[..., 3]
+        a1 = agent1.rate(v1, np.asarray(u, dtype=float)[..., 0])
+        a2 = agent2.rate(v2, offset + np.asarray(d, dtype=float)[..., 0])
+        return np.stack(np.broadcast_arrays(v1, a1, v2, a2), axis=-1)
+
+    return field
 
 
 # parameter layout of TwoAgentGame._params
