@@ -325,35 +325,14 @@ def figure(out_dir: str | Path, u_min: float = 0.05, settings: Any = None) -> li
                     analytic_pre(k, variant, u_min, reading).contains(nodes).T for k in (Q1, Q2, QO)
                 )
                 c_sets = None
-            ax.imshow(
-                np.where(mo, 0.15, np.nan),
-                origin="lower",
-                extent=extent,
-                cmap="Greys",
-                vmin=0,
-                vmax=1,
-                interpolation="nearest",
-            )
-            ax.imshow(
-                np.where(m1, 1.0, np.nan),
-                origin="lower",
-                extent=extent,
-                cmap="Reds",
-                vmin=0,
-                vmax=1.6,
-                alpha=0.55,
-                interpolation="nearest",
-            )
-            ax.imshow(
-                np.where(m2, 1.0, np.nan),
-                origin="lower",
-                extent=extent,
-                cmap="Blues",
-                vmin=0,
-                vmax=1.6,
-                alpha=0.55,
-                interpolation="nearest",
-            )
+            # Pre(q̂o) grey underneath, Pre(q1) red and Pre(q2) blue translucent on top
+            for mask, level, cmap, vmax, alpha in (
+                (mo, 0.15, "Greys", 1.0, None),
+                (m1, 1.0, "Reds", 1.6, 0.55),
+                (m2, 1.0, "Blues", 1.6, 0.55),
+            ):
+                ax.imshow(np.where(mask, level, np.nan), origin="lower", extent=extent, cmap=cmap,
+                          vmin=0, vmax=vmax, alpha=alpha, interpolation="nearest")
             ax.add_patch(plt.Rectangle((1, 1), 1, 1, fill=False, lw=2, color="k"))
             w = find_witness(variant, u_min, reading, g, c_sets)
             if w is not None:
