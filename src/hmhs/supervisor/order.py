@@ -127,42 +127,47 @@ def _before_ok(g, atol, rtol, p1, v1, u, dt, t_a):
 
 
 @njit(cache=True)
+def _plan_ok(after, g, atol, rtol, p1, v1, u, dt, t):
+    """Plan AFTER (``t = tB``) or plan BEFORE (``t = tA``) is collision-free with input ``u``."""
+    if after:
+        return _after_ok(g, atol, rtol, p1, v1, u, dt, t)
+    return _before_ok(g, atol, rtol, p1, v1, u, dt, t)
+
+
+@njit(cache=True)
+def _last_ok(after, g, atol, rtol, p1, v1, dt, t, good, bad, res):
+    """Bisect between an admissible input ``good`` and an inadmissible ``bad`` (monotone in ``u``
+    by order preservation); return the admissible end, within ``res`` of the threshold."""
+    while abs(bad - good) > res:
+        mid = 0.5 * (good + bad)
+        if mid == good or mid == bad:
+            break
+        if _plan_ok(after, g, atol, rtol, p1, v1, mid, dt, t):
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+@njit(cache=True)
 def _thresholds(g, atol, rtol, p1, v1, dt, t_a, t_b):
     """``(has_after, u_star, has_before, u_2star)``: admissible set ``[u_L,u*] ∪ [u**,u_H]``."""
     ul, uh = g[14], g[15]
     res = rtol * (uh - ul)
-    has_after = _after_ok(g, atol, rtol, p1, v1, ul, dt, t_b)
+    has_after = _plan_ok(True, g, atol, rtol, p1, v1, ul, dt, t_b)
     u_star = ul
     if has_after:
-        if _after_ok(g, atol, rtol, p1, v1, uh, dt, t_b):
+        if _plan_ok(True, g, atol, rtol, p1, v1, uh, dt, t_b):
             u_star = uh
         else:
-            lo, hi = ul, uh  # lo admissible, hi not
-            while hi - lo > res:
-                mid = 0.5 * (lo + hi)
-                if mid <= lo or mid >= hi:
-                    break
-                if _after_ok(g, atol, rtol, p1, v1, mid, dt, t_b):
-                    lo = mid
-                else:
-                    hi = mid
-            u_star = lo
-    has_before = _before_ok(g, atol, rtol, p1, v1, uh, dt, t_a)
+            u_star = _last_ok(True, g, atol, rtol, p1, v1, dt, t_b, ul, uh, res)
+    has_before = _plan_ok(False, g, atol, rtol, p1, v1, uh, dt, t_a)
     u_2star = uh
     if has_before:
-        if _before_ok(g, atol, rtol, p1, v1, ul, dt, t_a):
+        if _plan_ok(False, g, atol, rtol, p1, v1, ul, dt, t_a):
             u_2star = ul
         else:
-            lo, hi = ul, uh  # hi admissible, lo not
-            while hi - lo > res:
-                mid = 0.5 * (lo + hi)
-                if mid <= lo or mid >= hi:
-                    break
-                if _before_ok(g, atol, rtol, p1, v1, mid, dt, t_a):
-                    hi = mid
-                else:
-                    lo = mid
-            u_2star = hi
+            u_2star = _last_ok(False, g, atol, rtol, p1, v1, dt, t_a, uh, ul, res)
     return has_after, u_star, has_before, u_2star
 
 
