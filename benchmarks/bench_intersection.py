@@ -25,19 +25,18 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
-from hmhs.pre import LongitudinalDynamics, OrderPreSet, TwoAgentGame, advance  # noqa: E402
+from hmhs.examples import intersection as ix  # noqa: E402
+from hmhs.pre import OrderPreSet, advance  # noqa: E402
 from hmhs.supervisor import OrderSupervisor  # noqa: E402
 
-L, U = 500.0, 550.0
-DBAR, BETA = 0.4, {"a": 0.6, "c": 0.0, "b": -0.6}
-V1 = LongitudinalDynamics(vmin=2.0, vmax=30.0, k1=1.0, k2=1e-4, k3=0.0)
-V2 = LongitudinalDynamics(vmin=2.0, vmax=30.0)
-GAME = TwoAgentGame(V1, -1.0, 1.0, (L, U), V2, (L, U))
-ESTIMATES = (frozenset("abc"), frozenset("bc"), frozenset("b"))
+# The paper's application with the documented defaults (hmhs.examples.intersection).
+V1, V2 = ix.agents()
+GAME = ix.game()
+ESTIMATES = ix.estimator().modes
 
 
 def accel_of(modes: frozenset[str]) -> tuple[float, float]:
-    return (min(BETA[q] for q in modes) - DBAR, max(BETA[q] for q in modes) + DBAR)
+    return ix.accel_bounds(modes)
 
 
 def random_states(rng: np.random.Generator, n: int, lo: float = 0.0, hi: float = 600.0):
