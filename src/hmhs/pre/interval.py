@@ -62,13 +62,13 @@ def _intervals(target: Set) -> list[tuple[float, float]]:
 class IntervalPre:
     """The exact operator ``Pre(q̂, S)`` for rectangular inclusions on the line.
 
+    Calling ``pre(modes, target)`` returns ``Pre(q̂, target)`` as a 1-D ``BoxUnion``.
+
     Parameters
     ----------
     modes : mapping name -> IntervalMode
     u_low, u_high : float
         The control interval ``U``.
-
-    Calling ``pre(modes, target)`` returns ``Pre(q̂, target)`` as a 1-D ``BoxUnion``.
     """
 
     def __init__(self, modes: Mapping[str, IntervalMode], u_low: float, u_high: float) -> None:
