@@ -16,10 +16,16 @@ from hypothesis import strategies as st
 from hmhs.errors import EstimatorError, StateError
 from hmhs.estimator import OnlineEstimate
 from hmhs.examples import intersection as ix
-from hmhs.examples.set_membership import SetMembershipRule, speed_bounds
 from hmhs.pre.order import advance
+from hmhs.set_membership import SetMembershipRule
 
 P = ix.IntersectionParams()
+
+
+def speed_bounds(v0, start, end, params=P):
+    return ix.set_membership_rule(params).speed_bounds(v0, MODES.index(start), MODES.index(end))
+
+
 MODES = ix.MODES  # ("a", "c", "b")
 BETA = np.array([P.beta[q] for q in MODES])
 EST = ix.estimator(P)
@@ -74,7 +80,7 @@ def masks():
 def test_true_mode_always_in_estimate_with_switches_inside_steps(profile):
     rng = np.random.default_rng({"uniform": 1, "bang-bang": 2, "extreme": 3}[profile])
     v, active = fine_runs(rng, 2000, 120, profile)
-    rule = SetMembershipRule(P, EST)
+    rule = ix.set_membership_rule(P, EST)
     est = run_rule(rule, v)
     m = masks()[est[:, :-1]]
     lost = (active & ~m) != 0
@@ -88,7 +94,7 @@ def test_true_mode_always_in_estimate_with_switches_inside_steps(profile):
 def test_never_keeps_a_mode_the_moving_average_ruled_out():
     rng = np.random.default_rng(7)
     v, active = fine_runs(rng, 2000, 200, "uniform")
-    sm = run_rule(SetMembershipRule(P, EST), v)
+    sm = run_rule(ix.set_membership_rule(P, EST), v)
     ma = run_rule(ix.MovingAverageRule(P, EST), v)
     m = masks()
     assert np.all((m[sm] & ~m[ma]) == 0), "set-membership estimate must be within the moving average's"
@@ -101,7 +107,7 @@ def test_never_keeps_a_mode_the_moving_average_ruled_out():
 def test_enlarged_disturbance_is_flagged_inconsistent_or_loses_the_mode():
     rng = np.random.default_rng(11)
     v, active = fine_runs(rng, 500, 100, "bang-bang", scale=1.6)
-    rule = SetMembershipRule(P, EST)
+    rule = ix.set_membership_rule(P, EST)
     est = run_rule(rule, v)
     lost = ((active & ~masks()[est[:, :-1]]) != 0).any(axis=1)
     # most violations are detected (no run of H fits the data); some are not detectable (an
@@ -141,7 +147,7 @@ def test_speed_bounds_contain_every_reachable_speed_and_are_attained(v0, start, 
 
 
 def test_thresholds_are_exact_up_to_the_guard_band():
-    rule = SetMembershipRule(P, EST)
+    rule = ix.set_membership_rule(P, EST)
     v0 = np.array([10.0, 10.0, 10.0, 10.0, P.vmax, P.vmin, P.vmin])
     lo_a = speed_bounds(v0, "a", "a", P)[0]
     lo_c = speed_bounds(v0, "c", "c", P)[0]
@@ -171,14 +177,14 @@ def test_single_step_rules_out_a_that_the_moving_average_keeps():
     """Mode c with d = +0.1: 0.01 m/s per step, below a's 0.02 but a positive average."""
     steps = 30
     v = 10.0 + 0.01 * np.arange(steps + 1)[None, :]
-    sm = run_rule(SetMembershipRule(P, EST), v)
+    sm = run_rule(ix.set_membership_rule(P, EST), v)
     ma = run_rule(ix.MovingAverageRule(P, EST), v)
     assert sm[0, 1] == EST.index(ix.Q2)
     assert np.all(ma[0] == EST.index(ix.Q1))
 
 
 def test_bad_input_is_refused():
-    rule = SetMembershipRule(P)
+    rule = ix.set_membership_rule(P)
     with pytest.raises(EstimatorError):
         rule.reset(0)
     rule.reset(3)
@@ -189,8 +195,37 @@ def test_bad_input_is_refused():
     with pytest.raises(StateError):
         rule.events(np.zeros((3, 2, 4)))
     with pytest.raises(EstimatorError):
-        speed_bounds(np.array([5.0]), "b", "a", P)
+        rule.speed_bounds(np.array([5.0]), 2, 0)
     with pytest.raises(EstimatorError):
-        speed_bounds(np.array([5.0]), "x", "a", P)
-    with pytest.raises(StateError):
-        speed_bounds(np.array([5.0]), "a", "a", P, h=0.0)
+        rule.speed_bounds(np.array([5.0]), 3, 0)
+    _, agent2 = ix.agents(P)
+    with pytest.raises(EstimatorError, match="dt"):
+        SetMembershipRule(agent2, [0.6, 0.0, -0.6], 0.4, 0.0, [1, 2])
+    with pytest.raises(EstimatorError, match="betas"):
+        SetMembershipRule(agent2, [0.6, 0.6, -0.6], 0.4, 0.1, [1, 2])
+    with pytest.raises(EstimatorError, match="events"):
+        SetMembershipRule(agent2, [0.6, 0.0, -0.6], 0.4, 0.1, [1])
+
+
+def test_four_mode_chain_never_rules_out_the_true_mode():
+    """The generic chain rule (m = 4) against an independent sub-step simulation."""
+    _, agent = ix.agents(P)
+    betas = np.array([0.9, 0.3, -0.2, -0.8])
+    d_bar, m, n, steps = 0.25, 4, 1000, 80
+    rule = SetMembershipRule(agent, betas, d_bar, P.dt, [1, 2, 3])
+    rng = np.random.default_rng(5)
+    h = P.dt / SUB
+    cuts = np.sort(rng.integers(0, steps * SUB, (n, m - 1)), axis=1)
+    speed = rng.uniform(P.vmin, P.vmax, n)
+    rule.reset(n)
+    rule.events(speed)
+    for k in range(steps):
+        for j in range(SUB):
+            mode = np.sum(k * SUB + j >= cuts, axis=1)
+            w = np.where(rng.random(n) < 0.5, -1.0, 1.0)
+            _, speed = advance(agent, np.zeros(n), speed, betas[mode] + d_bar * w, np.full(n, h))
+        rule.events(speed)
+        # the mode of the last sub-step is still in the information state {q_i, ..., q_{m-1}}
+        assert np.all(mode >= rule.info_state)
+    assert not rule.inconsistent.any()
+    assert (rule.info_state == m - 1).mean() > 0.2

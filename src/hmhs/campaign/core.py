@@ -6,7 +6,7 @@ Five ways of running the intersection closed loop (``hmhs.simulate``) on the sam
 - ``unaware``: the supervisor of eq. (3)-(4) with the estimate fixed at Q = {a,b,c} (Ĉ_Q);
 - ``estimator``: the paper's estimator (Sec. VIII, moving-average events);
 - ``set-membership``: the same estimator driven by the exact information-state update of Def. 7
-  (``hmhs.examples.set_membership.SetMembershipRule``);
+  (``hmhs.set_membership.SetMembershipRule``);
 - ``oracle``: the true mode q is known; the supervisor uses Ĉ_{Reach(q)} (the mode can still switch
   later, so Reach(q), not {q}, is what the supervisor must guard against, Lemma 1).
 
@@ -157,14 +157,13 @@ class Probe:
 
 
 def _rule_factory(name: str, params: Any, est: Any, holder: list) -> Callable[[], Any]:
-    from hmhs.examples.intersection import MovingAverageRule
-    from hmhs.examples.set_membership import SetMembershipRule
+    from hmhs.examples.intersection import MovingAverageRule, set_membership_rule
 
     def make() -> Any:
         if name == "estimator":
             rule = MovingAverageRule(params, est)
         elif name == "set-membership":
-            rule = SetMembershipRule(params, est)
+            rule = set_membership_rule(params, est)
         else:
             rule = SilentRule()
         holder.append(rule)

@@ -366,6 +366,22 @@ class MovingAverageRule(MovingAverageThresholdRule):
         super().__init__(p.window, p.dt, [(self.y_cb, 0.0), (self.y_b, -p.d_bar)], p.vmax)
 
 
+def set_membership_rule(
+    params: IntersectionParams | None = None, estimator: Estimator | None = None
+) -> Any:
+    """The exact Def. 7 rule (``hmhs.set_membership.SetMembershipRule``) for vehicle 2.
+
+    The chain a -> c -> b with (βa, βc, βb); event y_cb rules a out, y_b rules a and c out.
+    ``estimator`` only supplies the event indices (default 1 and 2, the order of
+    :func:`estimator`).
+    """
+    from hmhs.set_membership import SetMembershipRule
+
+    p = _params(params)
+    events = [1, 2] if estimator is None else [estimator.event_index(Y_CB), estimator.event_index(Y_B)]
+    return SetMembershipRule(agents(p)[1], [p.beta[q] for q in MODES], p.d_bar, p.dt, events)
+
+
 # --- capture sets and supervisor ------------------------------------------------------------
 
 
