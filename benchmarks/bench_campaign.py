@@ -1,7 +1,8 @@
 """Campaign benchmark and full-size validation run (prints tables; nothing is asserted on time).
 
-Usage::
+Usage (no command: ``throughput`` with its defaults)::
 
+    python benchmarks/bench_campaign.py
     python benchmarks/bench_campaign.py throughput [--episodes 100000] [--workers 2]
     python benchmarks/bench_campaign.py validate [--episodes 100000] [--out runs/validation]
 
@@ -136,7 +137,11 @@ def main() -> None:
     v.add_argument("--sobol", type=int, default=16384)
     v.add_argument("--de-popsize", type=int, default=10)
     v.add_argument("--de-maxiter", type=int, default=40)
-    args = ap.parse_args()
+    argv = sys.argv[1:]
+    if not argv:
+        print("no command given: running `throughput` with its defaults (see --help)", flush=True)
+        argv = ["throughput"]
+    args = ap.parse_args(argv)
     throughput(args) if args.cmd == "throughput" else validate(args)
 
 

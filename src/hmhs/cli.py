@@ -24,6 +24,23 @@ run_app = typer.Typer(help="Run a closed-loop scenario and write its summary and
 app.add_typer(run_app, name="run")
 
 
+def _version(value: bool) -> None:
+    if value:
+        from hmhs import __version__
+
+        typer.echo(f"hmhs {__version__}")
+        raise typer.Exit()
+
+
+@app.callback()
+def _root(
+    version: bool = typer.Option(
+        False, "--version", callback=_version, is_eager=True, help="Print the version and exit."
+    ),
+) -> None:
+    """Safety control of hidden mode hybrid systems (Verma & Del Vecchio)."""
+
+
 def fail(message: str) -> None:
     """Print ``message`` as one line on stderr and exit with status 2."""
     typer.echo(f"error: {' '.join(str(message).split())}", err=True)
@@ -156,7 +173,9 @@ def run_intersection(
 def evaluate(
     ctx: typer.Context,
     example: str = typer.Argument(None, help="Model: intersection (or give --config FILE)."),
-    config_file: str = typer.Option(None, "--config", help="Scenario file (TOML) with a [campaign]."),
+    config_file: str = typer.Option(
+        None, "--config", help="Scenario file (TOML) with a \\[campaign] table."  # \\[: not rich markup
+    ),
     episodes: int = typer.Option(10000, "--episodes", help="Number of episodes."),
     supervisor: str = typer.Option(
         "all", "--supervisor", help="all, none, unaware, estimator, set-membership or oracle."
@@ -239,6 +258,8 @@ def figure(
 
     if example != "example3":
         fail(f"example: must be one of ['example3'] (got {example!r})")
+    if not 0.0 < u_min <= 1.0:  # u_min = 0 lets the flow stop (eq. (5) collapses to Bad)
+        fail(f"--u-min: must be in (0, 1] (got {u_min!r})")
     for path in example3.figure(out, u_min=u_min):
         typer.echo(str(path))
 
