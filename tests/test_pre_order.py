@@ -206,7 +206,7 @@ def test_advance_broadcasts_and_validates() -> None:
     ("kwargs", "field"),
     [
         ({"vmin": 5.0, "vmax": 5.0}, "vmax"),
-        ({"vmin": 0.0, "vmax": 5.0}, "vmin"),
+        ({"vmin": -0.5, "vmax": 5.0}, "vmin"),
         ({"vmin": -1.0, "vmax": 5.0}, "vmin"),
         ({"vmin": 1.0, "vmax": 5.0, "k1": 0.0}, "k1"),
         ({"vmin": 1.0, "vmax": 5.0, "k2": -1e-3}, "k2"),

@@ -11,12 +11,12 @@ One sampling period [t_k, t_k+1], t_k = k dt, of the loop (Sec. VIII, Fig. 3):
    applied u (u_des unless it overrides) from (q̂(t_k), x(t_k)); with no supervisor u = u_des;
 3. the hidden driver of vehicle 2 is in mode q_k (mode chain a -> c -> b; a switch takes effect
    at the first sample at or after its switch time) and the disturbance d_k is held constant;
-4. both vehicles are advanced exactly (``hmhs.pre.order.advance``, saturation included): vehicle 1
+4. both vehicles are advanced exactly (``hmhs.kinematics.advance``, saturation included): vehicle 1
    under the constant input u, vehicle 2 under the constant acceleration β_{q_k} + d_k;
 5. a collision is detected exactly between samples: each position is strictly increasing
    (speeds >= vmin > 0), so the set of times in [t_k, t_k+1] at which vehicle i is inside its
    conflict interval is one closed interval, known in closed form under the constant input of the
-   step (``hmhs.pre.order.occupancy_window``); the episode collides when the two intersect
+   step (``hmhs.kinematics.occupancy_window``); the episode collides when the two intersect
    (guard band ``tolerances.guard``, in the direction that reports the collision).
 
 Minimum separation: with d_i = max(L_i − p_i, p_i − U_i) the signed distance of agent i to its
@@ -246,7 +246,7 @@ class SimulationResult:
 
 
 def _advance(dyn: Any, p: np.ndarray, v: np.ndarray, u: np.ndarray, dt: float):
-    from hmhs.pre.order import advance
+    from hmhs.kinematics import advance
 
     # full-size arrays: numba warns on read-only broadcast views
     return advance(dyn, p, v, np.array(u, dtype=float), np.full(p.shape, dt))
@@ -263,7 +263,7 @@ def step_collision(
 
     Each position is strictly increasing (speed >= vmin > 0), so under its constant input vehicle
     i occupies [L_i, U_i] exactly during one closed window [t_in_i, t_out_i]
-    (``hmhs.pre.order.occupancy_window``, closed form). The step [0, dt] collides iff
+    (``hmhs.kinematics.occupancy_window``, closed form). The step [0, dt] collides iff
     max(t_in_1, t_in_2) <= min(t_out_1, t_out_2, dt), compared with the guard band of
     ``tolerances.guard`` in the direction that reports a collision (never misses one).
 
@@ -276,7 +276,7 @@ def step_collision(
     -------
     (N,) bool
     """
-    from hmhs.pre.order import occupancy_window
+    from hmhs.kinematics import occupancy_window
 
     (l1, h1), (l2, h2) = loop.conflict1, loop.conflict2
     g_pos = tolerances.POSITION_ATOL

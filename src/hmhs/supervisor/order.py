@@ -68,20 +68,18 @@ import numpy as np
 from numba import njit
 
 from hmhs.errors import EstimatorError, ModelError, StateError, field_error
-from hmhs.pre.order import (
-    OrderCaptureSet,
-    TwoAgentGame,
-    _accel_pair,
-    _clip_speed,
-    _finite,
-    _guard,
-    _speed_error,
-    _state_after,
-    _time_to,
-    _tol,
-    _vehicle2_window,
-    order_pre,
+from hmhs.kinematics import (
+    band_window,
+    check_accel_bounds,
+    check_finite,
+    clip_speed,
+    kernel_tolerances,
+    nb_guard,
+    speed_error,
+    state_after,
+    time_to,
 )
+from hmhs.pre.order import OrderCaptureSet, TwoAgentGame, order_pre
 
 __all__ = ["OrderSupervisor", "SupervisorDecision"]
 
@@ -105,25 +103,25 @@ def _plan_time(g, p1, v1, u, dt, u_cont, x):
     k1, k2, k3, vmin, vmax = g[0], g[1], g[2], g[3], g[4]
     rel = x - p1
     c = k1 * u - k3
-    t = _time_to(c, k2, v1, vmin, vmax, rel)
+    t = time_to(c, k2, v1, vmin, vmax, rel)
     if t <= dt:
         return t
-    dp, vn = _state_after(c, k2, v1, vmin, vmax, dt)
-    return dt + _time_to(k1 * u_cont - k3, k2, vn, vmin, vmax, rel - dp)
+    dp, vn = state_after(c, k2, v1, vmin, vmax, dt)
+    return dt + time_to(k1 * u_cont - k3, k2, vn, vmin, vmax, rel - dp)
 
 
 @njit(cache=True)
 def _after_ok(g, atol, rtol, p1, v1, u, dt, t_b):
     """Plan AFTER (``u`` then ``u_low``) enters ``[L1, U1]`` after vehicle 2's latest exit."""
     e1 = _plan_time(g, p1, v1, u, dt, g[14], g[5])
-    return e1 > t_b + 2.0 * _guard(t_b, atol, rtol)
+    return e1 > t_b + 2.0 * nb_guard(t_b, atol, rtol)
 
 
 @njit(cache=True)
 def _before_ok(g, atol, rtol, p1, v1, u, dt, t_a):
     """Plan BEFORE (``u`` then ``u_high``) leaves ``[L1, U1]`` before vehicle 2's arrival."""
     f1 = _plan_time(g, p1, v1, u, dt, g[15], g[6])
-    return t_a > f1 + 2.0 * _guard(f1, atol, rtol)
+    return t_a > f1 + 2.0 * nb_guard(f1, atol, rtol)
 
 
 @njit(cache=True)
@@ -174,8 +172,8 @@ def _thresholds(g, atol, rtol, p1, v1, dt, t_a, t_b):
 @njit(cache=True)
 def _validate(g, tol, p1, v1, p2, v2):
     """Clipped speeds and an error code (0 ok, 1 non-finite position, 2/3 speed 1/2)."""
-    v1c = _clip_speed(v1, g[3], g[4], tol[2])
-    v2c = _clip_speed(v2, g[10], g[11], tol[3])
+    v1c = clip_speed(v1, g[3], g[4], tol[2])
+    v2c = clip_speed(v2, g[10], g[11], tol[3])
     if not (math.isfinite(p1) and math.isfinite(p2)):
         return v1c, v2c, 1
     if math.isnan(v1c):
@@ -197,7 +195,7 @@ def _decide_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2, ud):
     if p1 > g[6] or p2 > g[13]:
         return ud, False, 0  # one vehicle is past its conflict interval: no collision possible
     atol, rtol = tol[0], tol[1]
-    t_a, t_b = _vehicle2_window(g, p2, v2, a_low, a_high)
+    t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
     if _after_ok(g, atol, rtol, p1, v1, ud, dt, t_b) or _before_ok(
         g, atol, rtol, p1, v1, ud, dt, t_a
     ):
@@ -246,7 +244,7 @@ def _admissible_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2):
     ul, uh = g[14], g[15]
     if p1 > g[6] or p2 > g[13]:
         return True, uh, True, ul, 0
-    t_a, t_b = _vehicle2_window(g, p2, v2, a_low, a_high)
+    t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
     has_after, u_star, has_before, u_2star = _thresholds(
         g, tol[0], tol[1], p1, v1, dt, t_a, t_b
     )
@@ -281,7 +279,7 @@ class OrderSupervisor:
     ) -> None:
         if not isinstance(game, TwoAgentGame):
             raise field_error(ModelError, "game", "must be a TwoAgentGame", type(game).__name__)
-        dt = _finite(ModelError, "dt", dt)
+        dt = check_finite(ModelError, "dt", dt)
         if dt <= 0:
             raise field_error(ModelError, "dt", "must be > 0", dt)
         if not isinstance(accel_bounds, Mapping) or not accel_bounds:
@@ -298,14 +296,14 @@ class OrderSupervisor:
             if est in estimates:
                 raise field_error(ModelError, "accel_bounds", "duplicate estimate", sorted(est))
             estimates.append(est)
-            rows.append(_accel_pair(value, f"accel_bounds[{','.join(sorted(est))}]"))
+            rows.append(check_accel_bounds(value, f"accel_bounds[{','.join(sorted(est))}]"))
         self._game = game
         self._dt = dt
         self._estimates = tuple(estimates)
         self._index = {e: i for i, e in enumerate(estimates)}
         self._accel = np.array(rows, dtype=np.float64).reshape(-1, 2)
         self._g = game._params()
-        self._tol = _tol(game)
+        self._tol = kernel_tolerances(game.agent1, game.agent2)
         self._sets: dict[frozenset[str], OrderCaptureSet] = {}
 
     @property
@@ -348,9 +346,9 @@ class OrderSupervisor:
             col = 0 if not math.isfinite(state[0]) else 2
             raise field_error(StateError, f"{field}[{col}]", "must be finite", float(state[col]))
         if code == 2:
-            raise _speed_error(f"{field}[1]", self._game.agent1, float(state[1]))
+            raise speed_error(f"{field}[1]", self._game.agent1, float(state[1]))
         if code == 3:
-            raise _speed_error(f"{field}[3]", self._game.agent2, float(state[3]))
+            raise speed_error(f"{field}[3]", self._game.agent2, float(state[3]))
         if code == 4:
             raise field_error(
                 StateError, "u_desired",
