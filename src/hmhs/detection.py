@@ -8,6 +8,7 @@ chosen (``hmhs.examples.intersection``, ``hmhs.config``).
 
 from __future__ import annotations
 
+import math
 from collections.abc import Sequence
 
 import numpy as np
@@ -70,6 +71,15 @@ class MovingAverageThresholdRule:
     (``hmhs.examples.intersection.MovingAverageRule`` is this rule with the paper's thresholds
     ``y_cb: 0, y_b: −d̄``). Implements ``hmhs.estimator.DetectionRule``.
 
+    Speed errors (``docs/noise.md``): with readings ``v̂ = v2 + e``, ``|e| <= ē_v``, the computed
+    average is ``β̂ = β + (e(t) − e(t − T)) / T``, so ``|β̂ − β| <= 2 ē_v / T``. Every threshold is
+    lowered by that bound (the side that keeps the true mode): an event fires only if
+    ``β̂ < θ_y − g − 2 ē_v / T``, which implies ``β < θ_y − g``, so a threshold that is correct
+    for exact readings (Def. 10 (i)) stays correct for every error sequence within the bound.
+    ``ē_v = 0`` is the exact rule, bit for bit. A measurement delay does not change the
+    argument: the estimate then concerns the mode at the reading's time, which is in the
+    estimate's ``Reach`` from then on (the supervisor uses the bounds of ``Reach(q̂)``).
+
     Parameters
     ----------
     window : float
@@ -80,10 +90,13 @@ class MovingAverageThresholdRule:
         Estimator event indices (``Estimator.event_index``) and their thresholds θ_y.
     vmax : float
         Vehicle 2's speed bound (scales the guard band).
+    speed_error : float
+        ``ē_v`` (m/s), the bound of the speed reading errors (default 0: exact readings).
     """
 
     def __init__(
-        self, window: float, dt: float, thresholds: Sequence[tuple[int, float]], vmax: float
+        self, window: float, dt: float, thresholds: Sequence[tuple[int, float]], vmax: float,
+        speed_error: float = 0.0,
     ) -> None:
         steps = tolerances.steps_of(window, dt)
         if steps is None:
@@ -93,7 +106,14 @@ class MovingAverageThresholdRule:
         self.window_steps = steps
         # descending thresholds: a lower one, assigned later, overrides a higher one
         self.thresholds = sorted(((int(i), float(t)) for i, t in thresholds), key=lambda p: -p[1])
+        ev = float(speed_error)
+        if not (math.isfinite(ev) and ev >= 0):
+            raise field_error(EstimatorError, "speed_error", "must be finite and >= 0 (m/s)", speed_error)
+        self.speed_error = ev
+        # rounding band plus the largest error of the average, 2 ē_v / T
         self.guard = tolerances.guard(float(vmax) / self.window, atol=tolerances.EVENT_GUARD)
+        if ev > 0:
+            self.guard += 2.0 * ev / self.window
         self.batch = 0
         self._history = np.empty((steps + 1, 0))
         self._count = 0

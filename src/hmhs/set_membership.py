@@ -48,6 +48,15 @@ v1 = v2(t_k + h)). Write V(v0, α) for the exact speed after h under the constan
 Example: unsaturated, h = 0.1 s, d̄ = 0.4, βa = 0.6: mode a is ruled out by a single step whose
 average acceleration is below βa − d̄ = 0.2 (the moving average needs β(t) < 0 over a 1 s window).
 
+Speed errors (``docs/noise.md``). With readings v̂ = v2 + e, |e| <= ē_v, the true speeds satisfy
+v0 >= max(v̂0 − ē_v, vmin) and v1 <= v̂1 + ē_v, and V is nondecreasing in v0 (order
+preservation), so a mode q' that ends the step satisfies v̂1 >= V(max(v̂0 − ē_v, vmin), β_{q'} −
+d̄) − ē_v. The rule with ``speed_error = ē_v`` rules q' out only when this fails by more than g:
+correct (Def. 10 (i)) for every error sequence within the bound; no longer exact (the information
+state of Def. 7 would need the joint history of errors). The allowance 2 ē_v acts over one
+period h, so this rule needs a larger speed change than the moving average, which spreads 2 ē_v
+over T. The upper test becomes v̂1 > V(min(v̂0 + ē_v, vmax), β_q + d̄) + ē_v + g.
+
 What is not used: the position p2 (its change over a step also constrains the path) and the
 upper bound, which is only checked: :attr:`SetMembershipRule.inconsistent` flags episodes whose
 data no run of H reproduces (a model violation, e.g. a disturbance larger than d̄); there the
@@ -99,6 +108,8 @@ class SetMembershipRule:
     events : sequence of int
         ``m − 1`` estimator event indices (``Estimator.event_index``): ``events[j − 1]`` moves the
         estimate to {q_j, ..., q_{m-1}}.
+    speed_error : float
+        ``ē_v``, bound of the speed reading errors (m/s; module docstring). Default 0: exact.
 
     Attributes
     ----------
@@ -122,7 +133,7 @@ class SetMembershipRule:
     """
 
     def __init__(self, agent: Any, betas: Sequence[float], d_bar: float, dt: float,
-                 events: Sequence[int]) -> None:
+                 events: Sequence[int], speed_error: float = 0.0) -> None:
         b = np.asarray(betas, dtype=float)
         if b.ndim != 1 or b.size < 1 or not np.all(np.isfinite(b)):
             raise field_error(EstimatorError, "betas", "must be a non-empty sequence of finite numbers",
@@ -142,6 +153,10 @@ class SetMembershipRule:
         self.d_bar = float(d_bar)
         self.dt = float(dt)
         self.event_ids = ev
+        e = float(speed_error)
+        if not (np.isfinite(e) and e >= 0):
+            raise field_error(EstimatorError, "speed_error", "must be finite and >= 0 (m/s)", speed_error)
+        self.speed_error = e
         self.guard = tolerances.guard(agent.vmax, atol=tolerances.EVENT_GUARD)
         # lower (β_q − d̄) and upper (β_q + d̄) constant accelerations per mode, chain order
         self._low = b - self.d_bar
@@ -202,11 +217,17 @@ class SetMembershipRule:
         prev, self._prev = self._prev, v2.copy()
         if prev is None:
             return out
-        g = self.guard
+        e = self.speed_error
+        g = self.guard + e  # the newest reading may be low by ē_v
+        lo_v, hi_v = self.agent.vmin, self.agent.vmax
+        # the older reading may be high (low) by ē_v: lower (upper) bounds start from the
+        # lowest (highest) true speed it allows
+        start = np.clip(prev - e, lo_v, hi_v) if e > 0 else prev
+        top = np.clip(prev + e, lo_v, hi_v) if e > 0 else prev
         m = self.betas.size
         ruled = np.zeros(self.batch, dtype=np.int64)  # modes 0..ruled-1 cannot end the step
         for j in range(1, m + 1):
-            fails = v2 < self._after(prev, self._low[j - 1]) - g
+            fails = v2 < self._after(start, self._low[j - 1]) - g
             ruled[fails] = j
             if j < m:
                 out[fails] = self.event_ids[j - 1]
@@ -216,7 +237,7 @@ class SetMembershipRule:
         for j in range(m):
             sel = first == j
             if np.any(sel):
-                high[sel] = self._after(prev[sel], self._high[j])
+                high[sel] = self._after(top[sel], self._high[j])
         self.inconsistent |= (ruled == m) | (v2 > high + g)  # no mode fits: model violated
         self.info_state = np.maximum(first, np.minimum(ruled, m - 1))
         return out

@@ -349,6 +349,9 @@ class MovingAverageRule(MovingAverageThresholdRule):
     estimator : Estimator, optional
         Only used to look up the event indices of y_cb and y_b (default: 1 and 2, the order of
         :func:`estimator`).
+    speed_error : float
+        Bound of vehicle 2's speed reading errors: every threshold moves down by 2 ē_v / T
+        (``hmhs.detection.MovingAverageThresholdRule``, ``docs/noise.md``).
 
     Attributes
     ----------
@@ -356,30 +359,34 @@ class MovingAverageRule(MovingAverageThresholdRule):
         Last computed β per episode (NaN before the window is full).
     """
 
-    def __init__(self, params: IntersectionParams | None = None, estimator: Estimator | None = None):
+    def __init__(self, params: IntersectionParams | None = None, estimator: Estimator | None = None,
+                 speed_error: float = 0.0):
         self.params = _params(params)
         if estimator is None:
             self.y_cb, self.y_b = 1, 2
         else:
             self.y_cb, self.y_b = estimator.event_index(Y_CB), estimator.event_index(Y_B)
         p = self.params
-        super().__init__(p.window, p.dt, [(self.y_cb, 0.0), (self.y_b, -p.d_bar)], p.vmax)
+        super().__init__(p.window, p.dt, [(self.y_cb, 0.0), (self.y_b, -p.d_bar)], p.vmax,
+                         speed_error=speed_error)
 
 
 def set_membership_rule(
-    params: IntersectionParams | None = None, estimator: Estimator | None = None
+    params: IntersectionParams | None = None, estimator: Estimator | None = None,
+    speed_error: float = 0.0,
 ) -> Any:
     """The exact Def. 7 rule (``hmhs.set_membership.SetMembershipRule``) for vehicle 2.
 
     The chain a -> c -> b with (βa, βc, βb); event y_cb rules a out, y_b rules a and c out.
     ``estimator`` only supplies the event indices (default 1 and 2, the order of
-    :func:`estimator`).
+    :func:`estimator`). ``speed_error``: bound of the speed reading errors (``docs/noise.md``).
     """
     from hmhs.set_membership import SetMembershipRule
 
     p = _params(params)
     events = [1, 2] if estimator is None else [estimator.event_index(Y_CB), estimator.event_index(Y_B)]
-    return SetMembershipRule(agents(p)[1], [p.beta[q] for q in MODES], p.d_bar, p.dt, events)
+    return SetMembershipRule(agents(p)[1], [p.beta[q] for q in MODES], p.d_bar, p.dt, events,
+                             speed_error=speed_error)
 
 
 # --- capture sets and supervisor ------------------------------------------------------------

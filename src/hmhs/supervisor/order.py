@@ -148,24 +148,29 @@ def _last_ok(after, g, atol, rtol, p1, v1, dt, t, good, bad, res):
 
 
 @njit(cache=True)
-def _thresholds(g, atol, rtol, p1, v1, dt, t_a, t_b):
-    """``(has_after, u_star, has_before, u_2star)``: admissible set ``[u_L,u*] ∪ [u**,u_H]``."""
+def _thresholds(g, atol, rtol, p1a, v1a, p1b, v1b, dt, t_a, t_b):
+    """``(has_after, u_star, has_before, u_2star)``: admissible set ``[u_L,u*] ∪ [u**,u_H]``.
+
+    ``(p1a, v1a)`` is vehicle 1's state for plan AFTER, ``(p1b, v1b)`` for plan BEFORE: the same
+    state for an exact measurement; the worst corners of the consistent box under measurement
+    errors (``hmhs.supervisor.robust``).
+    """
     ul, uh = g[14], g[15]
     res = rtol * (uh - ul)
-    has_after = _plan_ok(True, g, atol, rtol, p1, v1, ul, dt, t_b)
+    has_after = _plan_ok(True, g, atol, rtol, p1a, v1a, ul, dt, t_b)
     u_star = ul
     if has_after:
-        if _plan_ok(True, g, atol, rtol, p1, v1, uh, dt, t_b):
+        if _plan_ok(True, g, atol, rtol, p1a, v1a, uh, dt, t_b):
             u_star = uh
         else:
-            u_star = _last_ok(True, g, atol, rtol, p1, v1, dt, t_b, ul, uh, res)
-    has_before = _plan_ok(False, g, atol, rtol, p1, v1, uh, dt, t_a)
+            u_star = _last_ok(True, g, atol, rtol, p1a, v1a, dt, t_b, ul, uh, res)
+    has_before = _plan_ok(False, g, atol, rtol, p1b, v1b, uh, dt, t_a)
     u_2star = uh
     if has_before:
-        if _plan_ok(False, g, atol, rtol, p1, v1, ul, dt, t_a):
+        if _plan_ok(False, g, atol, rtol, p1b, v1b, ul, dt, t_a):
             u_2star = ul
         else:
-            u_2star = _last_ok(False, g, atol, rtol, p1, v1, dt, t_a, uh, ul, res)
+            u_2star = _last_ok(False, g, atol, rtol, p1b, v1b, dt, t_a, uh, ul, res)
     return has_after, u_star, has_before, u_2star
 
 
@@ -194,28 +199,39 @@ def _decide_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2, ud):
         return math.nan, False, 4
     if p1 > g[6] or p2 > g[13]:
         return ud, False, 0  # one vehicle is past its conflict interval: no collision possible
-    atol, rtol = tol[0], tol[1]
     t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
-    if _after_ok(g, atol, rtol, p1, v1, ud, dt, t_b) or _before_ok(
-        g, atol, rtol, p1, v1, ud, dt, t_a
+    u, o = _decide_windows(g, tol, dt, p1, v1, p1, v1, t_a, t_b, ud)
+    return u, o, 0
+
+
+@njit(cache=True)
+def _decide_windows(g, tol, dt, p1a, v1a, p1b, v1b, t_a, t_b, ud):
+    """``(u, overridden)`` from vehicle 2's window ``[tA, tB]``; plan AFTER is judged from
+    vehicle 1's state ``(p1a, v1a)``, plan BEFORE from ``(p1b, v1b)`` (see :func:`_thresholds`)."""
+    atol, rtol = tol[0], tol[1]
+    ul, uh = g[14], g[15]
+    if _after_ok(g, atol, rtol, p1a, v1a, ud, dt, t_b) or _before_ok(
+        g, atol, rtol, p1b, v1b, ud, dt, t_a
     ):
-        return ud, False, 0
-    has_after, u_star, has_before, u_2star = _thresholds(g, atol, rtol, p1, v1, dt, t_a, t_b)
+        return ud, False
+    has_after, u_star, has_before, u_2star = _thresholds(
+        g, atol, rtol, p1a, v1a, p1b, v1b, dt, t_a, t_b
+    )
     if has_after and has_before:
         # ud lies strictly between u* and u** (it is not admissible)
         if ud - u_star <= u_2star - ud:
-            return u_star, True, 0
-        return u_2star, True, 0
+            return u_star, True
+        return u_2star, True
     if has_after:
-        return u_star, True, 0
+        return u_star, True
     if has_before:
-        return u_2star, True, 0
+        return u_2star, True
     # no admissible input (x ∈ Ĉ): eq. (4) bang-bang, the input with the larger time separation
-    sep_after = _plan_time(g, p1, v1, ul, dt, ul, g[5]) - t_b
-    sep_before = t_a - _plan_time(g, p1, v1, uh, dt, uh, g[6])
+    sep_after = _plan_time(g, p1a, v1a, ul, dt, ul, g[5]) - t_b
+    sep_before = t_a - _plan_time(g, p1b, v1b, uh, dt, uh, g[6])
     if sep_after >= sep_before:
-        return ul, True, 0
-    return uh, True, 0
+        return ul, True
+    return uh, True
 
 
 @njit(cache=True)
@@ -246,7 +262,7 @@ def _admissible_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2):
         return True, uh, True, ul, 0
     t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
     has_after, u_star, has_before, u_2star = _thresholds(
-        g, tol[0], tol[1], p1, v1, dt, t_a, t_b
+        g, tol[0], tol[1], p1, v1, p1, v1, dt, t_a, t_b
     )
     return has_after, u_star, has_before, u_2star, 0
 

@@ -1,0 +1,370 @@
+"""Measurement model: bounded sensing errors and delays, and the set of states they leave.
+
+The guarantee of the supervisor (eq. (3)-(4), Prop. 15) assumes the state is measured exactly.
+Real sensing reads every vehicle ``i`` (the controlled one, index 0, included) as
+``p̂_i = p_i + e_p``, ``v̂_i = v_i + e_v`` with ``|e_p| <= ē_p,i``, ``|e_v| <= ē_v,i``, some
+``m`` sampling periods late (measurement delay ``m dt``), and the controlled vehicle's actuator
+applies an input ``a`` periods after it was decided (actuation delay ``a dt``). This module holds
+
+- :class:`MeasurementModel`: the frozen, validated bounds and delays;
+- :class:`SensorErrors`: error sequences for simulation, always inside the bounds (``random``,
+  a constant ``bias``, and ``adversarial`` errors chosen to fool the estimators);
+- :class:`Sensor`: the noisy, delayed reading of a simulated true state;
+- :func:`measurement_box` and :func:`propagate_box`: the box of true states consistent with one
+  reading, and its image after some sampling periods under the extremal dynamics.
+
+Why boxes suffice (order preservation). Each vehicle's longitudinal dynamics ``ṗ = v``,
+``v̇ = k1 u − k2 v² − k3`` saturated to ``[vmin, vmax]`` (eq. (1)-(2)) is a cooperative system in
+``(p, v)``: ``ṗ`` increases with ``v`` and ``v̇`` depends on ``v`` only, so by the comparison
+theorem its flow is order preserving in the initial state (componentwise order) and in the input
+(``k1 > 0``). Hence the states reachable after time ``t`` from a box ``[lo, hi]`` under inputs in
+``[u_lo, u_hi]`` lie in the box ``[φ_t(lo, u_lo), φ_t(hi, u_hi)]`` (the lower corner under the
+lowest input, the upper under the highest). For the controlled vehicle the inputs of the
+propagation are known (they were applied, or are in the actuator's queue), so ``u_lo = u_hi = u``;
+for a hidden-mode agent they are the acceleration bounds of its current estimate (the range of
+``Reach(q̂)``, Lemma 1) or of its configured envelope (:mod:`hmhs.monitor`).
+
+Readings and the physical speed range. A true speed lies in ``[vmin, vmax]``; a reading within
+``ē_v`` (plus the speed slack of ``hmhs.tolerances``) of that range is accepted and its box is
+clipped onto the range; a reading farther out cannot come from a sensor that meets the model and
+raises :class:`hmhs.errors.StateError` naming the column.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hmhs import tolerances
+from hmhs.errors import ModelError, StateError, field_error
+
+__all__ = [
+    "ERROR_POLICIES",
+    "MeasurementModel",
+    "Sensor",
+    "SensorErrors",
+    "measurement_box",
+    "propagate_box",
+]
+
+#: Error sequences :class:`SensorErrors` can produce (all within the bounds).
+ERROR_POLICIES: tuple[str, ...] = ("random", "bias", "adversarial")
+
+
+def _bounds(name: str, value: Any) -> tuple[float, ...]:
+    if isinstance(value, bool):
+        raise field_error(ModelError, name, "must be a number >= 0 or a list of them", value)
+    vals = (value,) if isinstance(value, (int, float, np.floating, np.integer)) else value
+    try:
+        out = tuple(float(v) for v in vals)
+    except (TypeError, ValueError):
+        raise field_error(ModelError, name, "must be a number >= 0 or a list of them", value) from None
+    if not out:
+        raise field_error(ModelError, name, "must not be empty", value)
+    for i, v in enumerate(out):
+        if not (math.isfinite(v) and v >= 0):
+            where = name if len(out) == 1 else f"{name}[{i}]"
+            raise field_error(ModelError, where, "must be finite and >= 0", v)
+    return out
+
+
+def _delay(name: str, value: Any) -> float:
+    if isinstance(value, bool):
+        raise field_error(ModelError, name, "must be a number of seconds >= 0", value)
+    try:
+        x = float(value)
+    except (TypeError, ValueError):
+        raise field_error(ModelError, name, "must be a number of seconds >= 0", value) from None
+    if not (math.isfinite(x) and x >= 0):
+        raise field_error(ModelError, name, "must be finite and >= 0 (seconds)", x)
+    return x
+
+
+@dataclass(frozen=True)
+class MeasurementModel:
+    """Bounds on the sensing errors of every vehicle, and the two delays (frozen, validated).
+
+    Parameters
+    ----------
+    position_error : float or sequence of float
+        ``ē_p`` (m) per vehicle, the controlled one first; one number applies to every vehicle.
+    speed_error : float or sequence of float
+        ``ē_v`` (m/s), same convention.
+    measurement_delay : float
+        Seconds between a state and its reading, a multiple of ``dt`` (checked by
+        :meth:`delay_steps`).
+    actuation_delay : float
+        Seconds between a decision and its application to the controlled vehicle, a multiple of
+        ``dt``.
+
+    Raises
+    ------
+    ModelError
+        A negative or non-finite bound or delay (one line, naming the field).
+
+    Examples
+    --------
+    >>> m = MeasurementModel(position_error=0.1, speed_error=0.01, measurement_delay=0.2)
+    >>> m.errors(2)
+    (array([0.1, 0.1]), array([0.01, 0.01]))
+    >>> m.delay_steps(0.1)
+    (2, 0)
+    """
+
+    position_error: float | tuple[float, ...] = 0.0
+    speed_error: float | tuple[float, ...] = 0.0
+    measurement_delay: float = 0.0
+    actuation_delay: float = 0.0
+
+    def __post_init__(self) -> None:
+        for name in ("position_error", "speed_error"):
+            b = _bounds(name, getattr(self, name))
+            object.__setattr__(self, name, b[0] if len(b) == 1 else b)
+        for name in ("measurement_delay", "actuation_delay"):
+            object.__setattr__(self, name, _delay(name, getattr(self, name)))
+
+    @property
+    def exact(self) -> bool:
+        """No error and no delay: the supervisor and estimators behave exactly as without a model."""
+        ep, ev = _bounds("position_error", self.position_error), _bounds("speed_error", self.speed_error)
+        return not any(ep) and not any(ev) and self.measurement_delay == 0 and self.actuation_delay == 0
+
+    def errors(self, vehicles: int) -> tuple[np.ndarray, np.ndarray]:
+        """``(ē_p, ē_v)`` as arrays of length ``vehicles`` (controlled vehicle first)."""
+        out = []
+        for name in ("position_error", "speed_error"):
+            b = _bounds(name, getattr(self, name))
+            if len(b) == 1:
+                b = b * vehicles
+            if len(b) != vehicles:
+                raise field_error(
+                    ModelError, name, f"must hold 1 or {vehicles} bounds (one per vehicle)", len(b)
+                )
+            out.append(np.array(b, dtype=float))
+        return out[0], out[1]
+
+    def delay_steps(self, dt: float) -> tuple[int, int]:
+        """``(m, a)``: the measurement and actuation delays in sampling periods.
+
+        Raises
+        ------
+        ModelError
+            A delay that is not an integer multiple of ``dt``.
+        """
+        out = []
+        for name in ("measurement_delay", "actuation_delay"):
+            value = getattr(self, name)
+            if value == 0:
+                out.append(0)
+                continue
+            n = tolerances.steps_of(value, float(dt))
+            if n is None:
+                raise field_error(ModelError, name, f"must be a multiple of dt = {dt!r} (seconds)", value)
+            out.append(n)
+        return out[0], out[1]
+
+    def scaled(self, position_error: float, speed_error: float) -> MeasurementModel:
+        """The same delays with one position and one speed bound for every vehicle."""
+        return MeasurementModel(position_error, speed_error, self.measurement_delay, self.actuation_delay)
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description (recorded with results)."""
+
+        def plain(v: float | tuple[float, ...]) -> float | list[float]:
+            return list(v) if isinstance(v, tuple) else float(v)
+
+        return {
+            "position_error": plain(self.position_error),
+            "speed_error": plain(self.speed_error),
+            "measurement_delay": self.measurement_delay,
+            "actuation_delay": self.actuation_delay,
+        }
+
+
+# ----------------------------------------------------------------------------------------------
+# boxes of consistent states
+# ----------------------------------------------------------------------------------------------
+
+
+def measurement_box(
+    reading: np.ndarray, e_p: np.ndarray, e_v: np.ndarray, dynamics: Sequence[Any], field: str = "reading"
+) -> tuple[np.ndarray, np.ndarray]:
+    """The box of true states consistent with one reading: ``reading ± ē``, speeds clipped.
+
+    Parameters
+    ----------
+    reading : (batch, 2V) array
+        ``(p0, v0, p1, v1, ...)`` as read (the controlled vehicle first).
+    e_p, e_v : (V,) arrays
+        Error bounds per vehicle.
+    dynamics : sequence of V ``LongitudinalDynamics``
+        Speed ranges ``[vmin, vmax]`` per vehicle.
+
+    Returns
+    -------
+    (lo, hi) : (batch, 2V) arrays
+
+    Raises
+    ------
+    StateError
+        Wrong shape, a non-finite entry, or a speed reading farther than ``ē_v`` (plus the speed
+        slack) from ``[vmin, vmax]``.
+    """
+    y = np.asarray(reading, dtype=float)
+    nv = len(dynamics)
+    if y.ndim != 2 or y.shape[1] != 2 * nv:
+        raise field_error(StateError, field, f"must have shape (batch, {2 * nv})", y.shape)
+    if not np.all(np.isfinite(y)):
+        raise field_error(StateError, field, "must be finite")
+    err = np.empty(2 * nv)
+    err[0::2], err[1::2] = e_p, e_v
+    lo, hi = y - err, y + err
+    for i, dyn in enumerate(dynamics):
+        col = 2 * i + 1
+        slack = tolerances.POSITION_ATOL + tolerances.REL_TOL * abs(dyn.vmax)
+        bad = (hi[:, col] < dyn.vmin - slack) | (lo[:, col] > dyn.vmax + slack)
+        if np.any(bad):
+            raise field_error(
+                StateError, f"{field}[:, {col}]",
+                f"speed reading must lie within the speed error {e_v[i]!r} of [vmin, vmax] = "
+                f"[{dyn.vmin!r}, {dyn.vmax!r}]", float(y[bad, col][0]),
+            )
+        lo[:, col] = np.clip(lo[:, col], dyn.vmin, dyn.vmax)
+        hi[:, col] = np.clip(hi[:, col], dyn.vmin, dyn.vmax)
+    return lo, hi
+
+
+def propagate_box(
+    lo: np.ndarray,
+    hi: np.ndarray,
+    dynamics: Sequence[Any],
+    inputs_lo: np.ndarray,
+    inputs_hi: np.ndarray,
+    dt: float,
+) -> tuple[np.ndarray, np.ndarray]:
+    """Image of the boxes ``[lo, hi]`` after one period ``dt`` (order preservation, module docstring).
+
+    Parameters
+    ----------
+    lo, hi : (batch, 2V) arrays
+        Lower and upper corners.
+    dynamics : sequence of V ``LongitudinalDynamics``
+    inputs_lo, inputs_hi : (batch, V) arrays
+        Lowest and highest constant input of each vehicle over the period (equal for a known
+        input). A constant input is extremal: the comparison theorem bounds every measurable
+        input signal with values in ``[u_lo, u_hi]`` by the constant extremes.
+
+    Returns
+    -------
+    (lo, hi) : (batch, 2V) arrays, the corners advanced exactly (``hmhs.kinematics.advance``).
+    """
+    from hmhs.kinematics import advance
+
+    lo_n, hi_n = np.empty_like(lo), np.empty_like(hi)
+    t = np.full(lo.shape[0], float(dt))
+    for i, dyn in enumerate(dynamics):
+        c = 2 * i
+        lo_n[:, c], lo_n[:, c + 1] = advance(dyn, lo[:, c], lo[:, c + 1], inputs_lo[:, i], t)
+        hi_n[:, c], hi_n[:, c + 1] = advance(dyn, hi[:, c], hi[:, c + 1], inputs_hi[:, i], t)
+    return lo_n, hi_n
+
+
+# ----------------------------------------------------------------------------------------------
+# simulated sensing
+# ----------------------------------------------------------------------------------------------
+
+
+class SensorErrors:
+    """Error sequences inside the bounds of a :class:`MeasurementModel`, for simulation.
+
+    Policies (each entry of ``(p0, v0, p1, v1, ...)`` gets its own error):
+
+    - ``random``: uniform in ``[−ē, ē]``, independent per step;
+    - ``bias``: one constant per episode and entry, ``±ē`` (a random sign: the corners of the box);
+    - ``adversarial``: a square wave ``±ē`` with period ``period`` steps, so that a reading made
+      ``period / 2`` steps after another has the opposite error: the moving average
+      ``(v̂(t) − v̂(t − T)) / T`` of an estimator is off by the full ``2 ē_v / T`` half of the time
+      (``period = 2 T / dt``), and a per-step rule by ``2 ē_v / dt`` (``period = 2``); the
+      position error has the opposite sign of the speed error (the reading lags while it reads
+      fast). A random phase per episode.
+
+    Parameters
+    ----------
+    model : MeasurementModel
+    vehicles : int
+    batch : int
+    policy : str
+        One of :data:`ERROR_POLICIES`.
+    rng : numpy.random.Generator
+    period : int
+        Square-wave period of ``adversarial`` in steps (>= 2).
+    """
+
+    def __init__(
+        self, model: MeasurementModel, vehicles: int, batch: int, policy: str,
+        rng: np.random.Generator, period: int = 20,
+    ) -> None:
+        if policy not in ERROR_POLICIES:
+            raise field_error(ModelError, "error_policy", f"must be one of {list(ERROR_POLICIES)}", policy)
+        if isinstance(period, bool) or int(period) != period or period < 2:
+            raise field_error(ModelError, "period", "must be an integer >= 2 (steps)", period)
+        e_p, e_v = model.errors(vehicles)
+        self.bound = np.empty(2 * vehicles)
+        self.bound[0::2], self.bound[1::2] = e_p, e_v
+        self.policy = policy
+        self.batch = int(batch)
+        self.period = int(period)
+        self._rng = rng
+        shape = (self.batch, 2 * vehicles)
+        self._sign = np.where(rng.random(shape) < 0.5, -1.0, 1.0)
+        self._phase = rng.integers(0, self.period, self.batch)
+
+    def sample(self, k: int) -> np.ndarray:
+        """Errors ``(batch, 2V)`` of the reading taken at step ``k``."""
+        if self.policy == "random":
+            return self._rng.uniform(-1.0, 1.0, self._sign.shape) * self.bound
+        if self.policy == "bias":
+            return self._sign * self.bound
+        high = ((k + self._phase) % self.period) < self.period // 2
+        s = np.where(high, 1.0, -1.0)[:, None]
+        out = np.empty(self._sign.shape)
+        out[:, 0::2] = -s * self.bound[0::2]
+        out[:, 1::2] = s * self.bound[1::2]
+        return out
+
+
+class Sensor:
+    """Noisy, delayed readings of a simulated run: ``y_k = x_{max(k−m, 0)} + e_k``.
+
+    The reading available at step ``k`` is of the state ``m`` steps earlier (of the initial state
+    while ``k < m``: the run starts with the sensor's first reading in flight), plus an error from
+    ``errors`` (none when ``errors`` is None). :attr:`time_index` is the step the reading refers
+    to. Call :meth:`observe` once per step, in order.
+    """
+
+    def __init__(self, model: MeasurementModel, dt: float, errors: SensorErrors | None = None) -> None:
+        self.model = model
+        self.m, self.a = model.delay_steps(dt)
+        self.errors = errors
+        self._history: list[np.ndarray] = []
+        self.k = 0
+        self.time_index = 0
+        self.reading: np.ndarray | None = None
+
+    def observe(self, true_state: np.ndarray) -> np.ndarray:
+        """The reading at the current step, given the true state now; advances the step."""
+        x = np.array(true_state, dtype=float)
+        self._history.append(x)
+        if len(self._history) > self.m + 1:
+            self._history.pop(0)
+        self.time_index = max(self.k - self.m, 0)
+        y = self._history[0].copy()
+        if self.errors is not None:
+            y += self.errors.sample(self.k)
+        self.reading = y
+        self.k += 1
+        return y

@@ -1,0 +1,187 @@
+"""Drivers outside the model: detect them from noisy speed readings, and the envelope to fall back on.
+
+The guarantee of the supervisor holds for agents whose acceleration stays inside the band of some
+mode, ``∪_q [β_q − d̄, β_q + d̄]`` (eq. (2)). A driver who brakes or accelerates harder leaves
+the model; nothing in the estimator notices (a moving average below every threshold just selects
+the lowest estimate). :class:`ModelMonitor` detects such drivers from the agent's speed readings,
+allowing for the speed error bound ``ē_v``, and never flags a driver who stays in the model:
+
+Test (per step, and over a window of ``W`` steps; ``h = dt`` resp. ``W dt``). Let ``[a_lo, a_hi]``
+be the hull of the mode bands, and ``V(v, a, h)`` the exact speed after ``h`` under the constant
+acceleration ``a`` with saturation (``hmhs.kinematics.advance``). By order preservation (the
+comparison theorem for the scalar speed dynamics; saturation is a monotone projection) every
+acceleration signal with values in ``[a_lo, a_hi]`` takes the speed ``v`` to a speed in
+``[V(v, a_lo, h), V(v, a_hi, h)]``, and ``V`` is nondecreasing in ``v``. The true speeds satisfy
+``|v − v̂| <= ē_v`` and lie in ``[vmin, vmax]``, so for a driver inside the model
+
+    V(max(v̂_0 − ē_v, vmin), a_lo, h) − ē_v  <=  v̂_1  <=  V(min(v̂_0 + ē_v, vmax), a_hi, h) + ē_v.
+
+A reading outside this interval by more than the guard band ``g`` of ``hmhs.tolerances`` is a
+*violation*: no run of the model with errors inside the bounds produces it (sound: never a false
+alarm). The per-step test reacts within one period to large violations; the window test sees
+small sustained ones, since the allowance ``2 ē_v`` is spread over ``W dt`` instead of ``dt``.
+What it cannot see: a violation smaller than ``2 ē_v / (W dt)`` on average, and accelerations
+inside the hull but in a gap between disjoint mode bands.
+
+After the first violation the agent is *out of model* for the rest of the run (sticky): the
+supervisor stops trusting its estimate and uses the configured physical :class:`Envelope`
+instead (e.g. emergency braking and maximum acceleration, wider than every mode), which keeps
+the run safe from the states where that is still possible (``hmhs.supervisor.robust``).
+
+API for external simulators (one monitor per agent; ``batch = 1`` for a single run)::
+
+    mon = ModelMonitor(agent_dynamics, bands=[(b - d, b + d) for b in betas], dt=0.1,
+                       speed_error=0.05, window=10)
+    mon.reset(1)
+    for k, v in enumerate(measured_speeds):
+        mon.update([v], time=k * 0.1)       # -> array([True]) at the step it first trips
+    mon.violated, mon.count, mon.first_time, mon.records()
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Sequence
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hmhs import tolerances
+from hmhs.errors import ModelError, StateError, field_error
+
+__all__ = ["Envelope", "ModelMonitor"]
+
+
+@dataclass(frozen=True)
+class Envelope:
+    """Physical acceleration envelope of an agent outside its modes (m/s²), ``low < high``.
+
+    Used instead of the estimate's band once :class:`ModelMonitor` has flagged the agent
+    (e.g. ``Envelope(-8.0, 3.0)``: emergency braking, maximum acceleration).
+    """
+
+    low: float
+    high: float
+
+    def __post_init__(self) -> None:
+        for name in ("low", "high"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, float, np.floating)) or not math.isfinite(v):
+                raise field_error(ModelError, f"envelope.{name}", "must be a finite number (m/s^2)", v)
+            object.__setattr__(self, name, float(v))
+        if not self.low < self.high:
+            raise field_error(ModelError, "envelope.high", f"must be > envelope.low = {self.low!r}",
+                              self.high)
+
+    def covers(self, low: float, high: float) -> bool:
+        """Whether the envelope contains the band ``[low, high]`` (it should contain every mode)."""
+        return self.low <= low and high <= self.high
+
+
+class ModelMonitor:
+    """Detects, from noisy speed readings, an agent whose behaviour fits no mode (module docstring).
+
+    Parameters
+    ----------
+    dynamics : LongitudinalDynamics
+        The agent's dynamics (its input is the acceleration: ``k1 = 1, k2 = k3 = 0`` for the
+        intersection's vehicle 2).
+    bands : sequence of (low, high)
+        The acceleration band of every mode, ``[β_q − d̄, β_q + d̄]``.
+    dt : float
+        Sampling period of the readings (s).
+    speed_error : float
+        ``ē_v`` (m/s), the bound of the reading errors.
+    window : int
+        ``W``, steps of the window test (>= 1; 1 disables it beyond the per-step test).
+    max_records : int
+        At most this many entries are kept for :meth:`records` (the counts are always complete).
+
+    Attributes
+    ----------
+    violated : (batch,) bool
+        Flagged at some step so far (sticky).
+    count : (batch,) int
+        Number of steps whose reading failed a test.
+    first_time : (batch,) float
+        Time of the first violation (NaN if none).
+    """
+
+    def __init__(
+        self, dynamics: Any, bands: Sequence[tuple[float, float]], dt: float, speed_error: float = 0.0,
+        window: int = 1, max_records: int = 10_000,
+    ) -> None:
+        rows = [(float(lo), float(hi)) for lo, hi in bands]
+        if not rows or any(not (math.isfinite(lo) and math.isfinite(hi) and lo <= hi) for lo, hi in rows):
+            raise field_error(ModelError, "bands",
+                              "must be a non-empty list of finite (low, high), low <= high", bands)
+        dt, ev = float(dt), float(speed_error)
+        if not (math.isfinite(dt) and dt > 0):
+            raise field_error(ModelError, "dt", "must be finite and > 0", dt)
+        if not (math.isfinite(ev) and ev >= 0):
+            raise field_error(ModelError, "speed_error", "must be finite and >= 0", ev)
+        if isinstance(window, bool) or int(window) != window or window < 1:
+            raise field_error(ModelError, "window", "must be an integer >= 1 (steps)", window)
+        self.dynamics = dynamics
+        self.a_lo = min(lo for lo, _ in rows)
+        self.a_hi = max(hi for _, hi in rows)
+        self.dt = dt
+        self.speed_error = ev
+        self.window = int(window)
+        self.max_records = int(max_records)
+        self.guard = tolerances.guard(float(dynamics.vmax), atol=tolerances.EVENT_GUARD)
+        self.reset(1)
+
+    def reset(self, batch: int) -> None:
+        """Forget the history; prepare for ``batch`` runs."""
+        if isinstance(batch, bool) or int(batch) != batch or batch < 1:
+            raise field_error(ModelError, "batch", "must be a positive integer", batch)
+        self.batch = int(batch)
+        self._history: list[np.ndarray] = []
+        self.violated = np.zeros(self.batch, dtype=bool)
+        self.count = np.zeros(self.batch, dtype=np.int64)
+        self.first_time = np.full(self.batch, np.nan)
+        self._records: list[tuple[int, float, str]] = []
+
+    def _fits(self, v0: np.ndarray, v1: np.ndarray, h: float) -> np.ndarray:
+        from hmhs.kinematics import advance
+
+        dyn, e = self.dynamics, self.speed_error
+        n = v0.shape[0]
+        t = np.full(n, h)
+        low = advance(dyn, np.zeros(n), np.clip(v0 - e, dyn.vmin, dyn.vmax), np.full(n, self.a_lo), t)[1]
+        high = advance(dyn, np.zeros(n), np.clip(v0 + e, dyn.vmin, dyn.vmax), np.full(n, self.a_hi), t)[1]
+        return (v1 >= low - e - self.guard) & (v1 <= high + e + self.guard)
+
+    def update(self, speeds: Any, time: float) -> np.ndarray:
+        """Feed the speed readings ``(batch,)`` of one step; return where a violation starts now."""
+        v = np.asarray(speeds, dtype=float).reshape(-1)
+        if v.shape != (self.batch,):
+            raise field_error(StateError, "speeds", f"must have shape ({self.batch},)", v.shape)
+        if not np.all(np.isfinite(v)):
+            raise field_error(StateError, "speeds", "must be finite")
+        self._history.append(v.copy())
+        if len(self._history) > self.window + 1:
+            self._history.pop(0)
+        bad = np.zeros(self.batch, dtype=bool)
+        tests: list[tuple[str, np.ndarray]] = []
+        if len(self._history) >= 2:
+            step_bad = ~self._fits(self._history[-2], v, self.dt)
+            tests.append(("step", step_bad))
+        if self.window > 1 and len(self._history) == self.window + 1:
+            win_bad = ~self._fits(self._history[0], v, self.window * self.dt)
+            tests.append(("window", win_bad))
+        for name, b in tests:
+            for i in np.flatnonzero(b & ~bad)[: max(self.max_records - len(self._records), 0)]:
+                self._records.append((int(i), float(time), name))
+            bad |= b
+        self.count += bad
+        new = bad & ~self.violated
+        self.first_time[new] = float(time)
+        self.violated |= bad
+        return new
+
+    def records(self) -> list[dict[str, Any]]:
+        """Every failed test: ``{"episode", "time", "test"}`` (``test``: ``"step"`` or ``"window"``)."""
+        return [{"episode": e, "time": round(t, 9), "test": name} for e, t, name in self._records]

@@ -1,0 +1,413 @@
+"""The supervisor under measurement errors and delays: decide for every consistent state.
+
+With errors and delays (``hmhs.measurement``) the supervisor does not know the state, only a set
+that contains it. Here that set is a box ``[lo, hi]`` per vehicle (the consistent-state filter
+of :class:`MeasuredController`), and an input passes only if it is admissible from EVERY state
+of the box: one of the two plans of ``hmhs.supervisor.order`` ("``u`` for ``dt``, then ``u_L``
+for ever" = AFTER, "..., then ``u_H``" = BEFORE) must be collision-free from all of them.
+
+Corners suffice (proof)
+-----------------------
+Write the box as ``B = B_1 × B_2`` (vehicle 1's ``(p1, v1)`` times vehicle 2's ``(p2, v2)``).
+Plan AFTER is collision-free from ``x`` iff ``e1(x1) > tB(x2)`` (plus the guard band), with
+``e1`` vehicle 1's entry time into ``[L1, U1]`` under the plan and ``tB`` vehicle 2's latest exit
+from ``[L2, U2]`` (``hmhs.supervisor.order``); plan BEFORE iff ``f1(x1) < tA(x2)`` (exit before
+the earliest arrival).
+
+1. Both vehicles' flows are order preserving in the initial state for a fixed input signal
+   (cooperative ``ṗ = v``, scalar ``v̇``; comparison theorem, ``hmhs.measurement``): a state
+   that is higher in both ``p`` and ``v`` is ahead at every later time, so every first-passage
+   time is nonincreasing in ``(p, v)``. Hence ``e1, f1`` are nonincreasing in ``x1`` (the plan is
+   a fixed piecewise-constant signal) and ``tA, tB`` are nonincreasing in ``x2`` (the constant
+   extremes ``a_high`` / ``a_low`` of the estimate).
+2. The constraint of a plan is a comparison of a function of ``x1`` with a function of ``x2``,
+   and ``B`` is a product, so it holds on all of ``B`` iff it holds at its worst pair:
+   AFTER iff ``e1(hi_1) > tB(lo_2)`` (vehicle 1 highest and fastest, vehicle 2 lowest and
+   slowest); BEFORE iff ``f1(lo_1) < tA(hi_2)``. Both corners belong to ``B``, so the test is
+   exact, not only sufficient, for each plan.
+3. "Vehicle 2 is past its zone" holds on all of ``B`` iff ``p2(lo) > U2``; likewise vehicle 1.
+   Vehicle 2 may already be in its zone somewhere in ``B`` iff ``p2(hi) >= L2``; then
+   ``tA = 0`` (the first-passage time of a distance <= 0).
+
+So the robust admissible set is ``[u_L, u*(hi_1, lo_2)] ∪ [u**(lo_1, hi_2), u_H]``, computed by the
+same kernel as the exact one (``_decide_windows``) with a different vehicle-1 state per plan and
+vehicle 2's window ``[tA(hi_2), tB(lo_2)]``. With ``lo = hi`` this is the exact supervisor's
+computation, call for call: identical decisions for a zero error model.
+
+One plan for the whole box is required (not "for each state some plan"): recursive feasibility
+needs the continuation of the chosen plan to be feasible from every state the next box can
+contain. The guarantee (:class:`MeasuredController`): if (a) every reading error is within the
+bounds, (b) the estimate is correct and every agent's acceleration is in the bounds used (its
+estimate's, or the envelope after a monitor flag, and the agent is then truly inside the
+envelope), (c) at the first step some input is admissible for the first box, then every later
+box admits an input (the tail of the previous plan: the next box lies inside the image of the
+previous one under the applied input, because the filter intersects the fresh measurement box
+with that image; the estimate's bounds only shrink, Def. 10 (ii)) and no collision happens.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Callable
+from typing import Any
+
+import numpy as np
+from numba import njit
+
+from hmhs.errors import ModelError, StateError, field_error
+from hmhs.kinematics import time_past, time_to
+from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
+
+__all__ = ["MeasuredController", "RobustOrderSupervisor"]
+
+
+@njit(cache=True)
+def _box_windows(g, a_low, a_high, p2lo, v2lo, p2hi, v2hi):
+    """Vehicle 2's window over the box: ``tA`` from its upper corner, ``tB`` from its lower one."""
+    k1, k2, k3, vmin, vmax = g[7], g[8], g[9], g[10], g[11]
+    # the same closed forms as ``kinematics.band_window``, each from its own corner
+    t_a = time_to(k1 * a_high - k3, k2, v2hi, vmin, vmax, g[12] - p2hi)
+    t_b = time_past(k1 * a_low - k3, k2, v2lo, vmin, vmax, g[13] - p2lo)
+    return t_a, t_b
+
+
+@njit(cache=True)
+def _robust_batch(g, tol, dt, accel, idx, lo, hi, ud, out_u, out_o):
+    for i in range(lo.shape[0]):
+        j = idx[i]
+        if j < 0 or j >= accel.shape[0]:
+            return i, 5
+        u = ud[i]
+        if not (u >= g[14] and u <= g[15]):
+            return i, 4
+        if lo[i, 0] > g[6] or lo[i, 2] > g[13]:
+            out_u[i] = u  # past its conflict interval from every state of the box
+            out_o[i] = False
+            continue
+        t_a, t_b = _box_windows(g, accel[j, 0], accel[j, 1], lo[i, 2], lo[i, 3], hi[i, 2], hi[i, 3])
+        uu, o = _decide_windows(g, tol, dt, hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], t_a, t_b, u)
+        out_u[i] = uu
+        out_o[i] = o
+    return -1, 0
+
+
+@njit(cache=True)
+def _robust_sets(g, tol, dt, accel, idx, lo, hi, out):
+    """``(has_after, u*, has_before, u**)`` per box (rows of ``out``)."""
+    for i in range(lo.shape[0]):
+        j = idx[i]
+        if lo[i, 0] > g[6] or lo[i, 2] > g[13]:
+            out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0, g[15], 1.0, g[14]
+            continue
+        t_a, t_b = _box_windows(g, accel[j, 0], accel[j, 1], lo[i, 2], lo[i, 3], hi[i, 2], hi[i, 3])
+        ha, us, hb, uss = _thresholds(
+            g, tol[0], tol[1], hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], dt, t_a, t_b
+        )
+        out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0 if ha else 0.0, us, 1.0 if hb else 0.0, uss
+    return -1, 0
+
+
+class RobustOrderSupervisor:
+    """Corner-robust decisions of a two-agent :class:`OrderSupervisor` (module docstring).
+
+    Parameters
+    ----------
+    base : OrderSupervisor
+        Game, estimates and their acceleration bounds, ``dt``.
+    envelope : (low, high), optional
+        Acceleration envelope of an agent outside the model; it gets the index
+        :attr:`envelope_index` after the base estimates.
+    """
+
+    def __init__(self, base: OrderSupervisor, envelope: tuple[float, float] | None = None) -> None:
+        if not isinstance(base, OrderSupervisor):
+            raise field_error(ModelError, "base", "must be an OrderSupervisor", type(base).__name__)
+        self.base = base
+        rows = [base.accel_of(e) for e in base.estimates]
+        self.envelope_index = -1
+        if envelope is not None:
+            lo, hi = float(envelope[0]), float(envelope[1])
+            if not lo < hi:
+                raise field_error(ModelError, "envelope", "must satisfy low < high", envelope)
+            self.envelope_index = len(rows)
+            rows.append((lo, hi))
+        self._accel = np.array(rows, dtype=np.float64)
+        self._g = base._g
+        self._tol = base._tol
+        self.dt = base.dt
+
+    @property
+    def estimates(self) -> tuple[frozenset[str], ...]:
+        return self.base.estimates
+
+    @property
+    def accel(self) -> np.ndarray:
+        """``(rows, 2)`` acceleration bounds: the base estimates, then the envelope (if any)."""
+        return self._accel
+
+    def _check(self, idx: Any, lo: Any, hi: Any) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        lo = np.ascontiguousarray(lo, dtype=np.float64)
+        hi = np.ascontiguousarray(hi, dtype=np.float64)
+        if lo.ndim != 2 or lo.shape[1] != 4 or hi.shape != lo.shape:
+            raise field_error(StateError, "box", "lo and hi must have one shape (N, 4)", (lo.shape, hi.shape))
+        if not (np.all(np.isfinite(lo)) and np.all(np.isfinite(hi))):
+            raise field_error(StateError, "box", "must be finite")
+        if np.any(lo > hi):
+            raise field_error(StateError, "box", "must satisfy lo <= hi")
+        idx = np.asarray(idx)
+        if idx.shape != (lo.shape[0],) or not np.issubdtype(idx.dtype, np.integer):
+            raise field_error(StateError, "estimate_index",
+                              f"must be an integer array of shape ({lo.shape[0]},)", idx.shape)
+        return idx.astype(np.int64), lo, hi
+
+    def decide_box(
+        self, estimate_index: Any, lo: Any, hi: Any, u_desired: Any
+    ) -> tuple[np.ndarray, np.ndarray]:
+        """``(u, overridden)`` per box: ``u_desired`` if admissible from every state of the box.
+
+        Speeds of ``lo``/``hi`` must already lie in ``[vmin, vmax]`` (``measurement_box`` clips).
+        """
+        idx, lo, hi = self._check(estimate_index, lo, hi)
+        ud = np.ascontiguousarray(u_desired, dtype=np.float64)
+        if ud.shape != (lo.shape[0],):
+            raise field_error(StateError, "u_desired", f"must have shape ({lo.shape[0]},)", ud.shape)
+        out_u = np.empty(lo.shape[0])
+        out_o = np.empty(lo.shape[0], dtype=np.bool_)
+        i, code = _robust_batch(self._g, self._tol, self.dt, self._accel, idx, lo, hi, ud, out_u, out_o)
+        if code == 5:
+            raise field_error(StateError, f"estimate_index[{i}]", f"must be in [0, {len(self._accel) - 1}]",
+                              int(idx[i]))
+        if code == 4:
+            raise field_error(StateError, f"u_desired[{i}]", "must be finite and in [u_low, u_high]",
+                              float(ud[i]))
+        return out_u, out_o
+
+    def admissible_box(self, estimate_index: Any, lo: Any, hi: Any) -> np.ndarray:
+        """``(N, 4)``: ``has_after, u*, has_before, u**`` of the robust admissible set per box."""
+        idx, lo, hi = self._check(estimate_index, lo, hi)
+        out = np.empty((lo.shape[0], 4))
+        _robust_sets(self._g, self._tol, self.dt, self._accel, idx, lo, hi, out)
+        return out
+
+    def has_admissible(self, estimate_index: Any, lo: Any, hi: Any) -> np.ndarray:
+        """Whether some input is admissible from every state of each box (robust ``x ∉ Ĉ``)."""
+        s = self.admissible_box(estimate_index, lo, hi)
+        return (s[:, 0] > 0) | (s[:, 2] > 0)
+
+
+class MeasuredController:
+    """Sensing, consistent-state filter, monitor and actuation queue around a supervisor.
+
+    Plugs into ``hmhs.simulate`` in place of the supervisor and the detection rule: build the
+    loop with ``dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(inner))``.
+    Per step ``k`` (simulate calls the rule, then the supervisor):
+
+    1. the :class:`hmhs.measurement.Sensor` reads the true state (errors, measurement delay
+       ``m``); the reading refers to step ``j = max(k − m, 0)``;
+    2. filter: the measurement box of the reading is propagated from ``j`` to ``k`` (vehicle 1
+       under the inputs it was given, vehicle 2 under the bounds held at each of those steps)
+       and intersected with the previous box propagated over one step; an empty intersection
+       (a model violation, or rounding when the box is a point) keeps the measurement box;
+    3. the detection rule (robust thresholds) sees the reading; the monitor (if any) checks
+       vehicle 2's speed readings; a flagged episode uses the envelope from then on;
+    4. decision: the box is propagated over the actuation delay ``a`` (the queued inputs are
+       known; vehicle 2 under its current bounds) and the robust supervisor decides for it; the
+       input applied now is the one decided ``a`` steps ago (at the start: vehicle 1's desired
+       input of step 0, known to the supervisor).
+
+    ``robust=False`` is the negative control: the exact supervisor fed with the (clipped)
+    reading as if it were the state, delays ignored.
+
+    Parameters
+    ----------
+    supervisor : OrderSupervisor
+    model : MeasurementModel
+    dynamics : (LongitudinalDynamics, LongitudinalDynamics)
+        Vehicle 1 and vehicle 2.
+    errors : callable ``batch -> SensorErrors`` or None
+        Error sequences for a batch (None: exact readings, only delays).
+    monitor : callable ``batch -> ModelMonitor`` or None
+    envelope : (low, high), optional
+        Vehicle 2's acceleration envelope after a monitor flag.
+    robust : bool
+    """
+
+    def __init__(
+        self,
+        supervisor: OrderSupervisor,
+        model: Any,
+        dynamics: tuple[Any, Any],
+        errors: Callable[[int], Any] | None = None,
+        monitor: Any | None = None,
+        envelope: tuple[float, float] | None = None,
+        robust: bool = True,
+    ) -> None:
+        from hmhs.measurement import Sensor
+
+        self.robust = RobustOrderSupervisor(supervisor, envelope if monitor is not None else None)
+        self.base = supervisor
+        self.model = model
+        self.dynamics = tuple(dynamics)
+        self.dt = supervisor.dt
+        self.e_p, self.e_v = model.errors(2)
+        self.m, self.a = model.delay_steps(self.dt)
+        self._errors = errors
+        self._monitor_factory = monitor
+        self.use_robust = bool(robust)
+        self._sensor_cls = Sensor
+        self.monitor = None
+        self.reset(1)
+
+    @property
+    def estimates(self) -> tuple[frozenset[str], ...]:
+        return self.base.estimates
+
+    def rule_factory(self, inner_factory: Callable[[], Any]) -> Callable[[], Any]:
+        """A ``rule_factory`` for the loop: the inner rule sees the readings, not the states."""
+        ctl = self
+
+        class _ReadingRule:
+            def __init__(self) -> None:
+                self.inner = inner_factory()
+                self.batch = 0
+
+            @property
+            def beta(self) -> Any:
+                return getattr(self.inner, "beta", None)
+
+            @property
+            def inconsistent(self) -> Any:
+                return getattr(self.inner, "inconsistent", np.zeros(self.batch, dtype=bool))
+
+            def reset(self, batch: int) -> None:
+                self.batch = int(batch)
+                ctl.reset(batch)
+                self.inner.reset(batch)
+
+            def events(self, observation: np.ndarray) -> np.ndarray:
+                y = ctl.observe(observation)
+                if not ctl.fresh:
+                    # while the first reading is in flight (k < m) the sensor repeats it: the
+                    # rule must see each reading once, one period apart
+                    return np.zeros(self.batch, dtype=np.int64)
+                return self.inner.events(y if ctl.use_robust else ctl.clipped(y))
+
+        return _ReadingRule
+
+    def reset(self, batch: int) -> None:
+        """Start a batch of runs (called by the rule's ``reset``)."""
+        self.batch = int(batch)
+        errors = self._errors(self.batch) if self._errors is not None else None
+        self.sensor = self._sensor_cls(self.model, self.dt, errors)
+        self.monitor = self._monitor_factory(self.batch) if self._monitor_factory is not None else None
+        if self.monitor is not None:
+            self.monitor.reset(self.batch)
+        self.k = 0
+        self._last_index = -1
+        self.fresh = False
+        self.lo = self.hi = None
+        self.reading = None
+        self._inputs: list[np.ndarray] = []  # applied input of each past step (last m kept)
+        self._bounds: list[np.ndarray] = []  # (batch, 2) vehicle-2 bounds held at each past step
+        self._queue: list[np.ndarray] | None = None
+        self.inconsistent = np.zeros(self.batch, dtype=bool)
+        self.infeasible = np.zeros(self.batch, dtype=bool)
+        self.initial_infeasible = np.zeros(self.batch, dtype=bool)
+
+    # --- filter -------------------------------------------------------------------------------
+
+    def _propagate(self, lo, hi, u1, bounds):
+        from hmhs.measurement import propagate_box
+
+        ilo = np.column_stack([u1, bounds[:, 0]])
+        ihi = np.column_stack([u1, bounds[:, 1]])
+        return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
+
+    def flagged(self) -> np.ndarray:
+        """Episodes whose vehicle 2 is out of the model (monitor flag or an inconsistent box)."""
+        if self.monitor is None:
+            return np.zeros(self.batch, dtype=bool)
+        return self.monitor.violated | self.inconsistent
+
+    def observe(self, true_state: np.ndarray) -> np.ndarray:
+        """Read the true state of this step; update the consistent box; return the reading."""
+        from hmhs.measurement import measurement_box
+
+        y = self.sensor.observe(true_state)
+        j = self.sensor.time_index
+        self.fresh = self.k == 0 or j > self._last_index
+        self._last_index = j
+        was = self.flagged()
+        if self.monitor is not None and self.fresh:
+            self.monitor.update(y[:, 3], time=j * self.dt)
+        flagged = self.flagged()
+        env = self.robust.envelope_index
+        lo, hi = measurement_box(y, self.e_p, self.e_v, self.dynamics)
+        # from the reading's step j to now: the inputs and bounds of steps j..k-1
+        lag = self.k - j
+        for s in range(lag):
+            pos = len(self._inputs) - lag + s
+            bounds = self._bounds[pos].copy()
+            if env >= 0:
+                bounds[flagged] = self.robust.accel[env]
+            lo, hi = self._propagate(lo, hi, self._inputs[pos], bounds)
+        if self.lo is not None and self.use_robust:
+            plo, phi = self._propagate(self.lo, self.hi, self._inputs[-1], self._bounds[-1])
+            nlo, nhi = np.maximum(lo, plo), np.minimum(hi, phi)
+            for c in (0, 2):
+                gap = nlo[:, c:c + 2] - nhi[:, c:c + 2]
+                empty = np.any(gap > 0, axis=1)
+                if c == 2:
+                    # farther apart than rounding: no admissible motion links the two boxes
+                    self.inconsistent |= np.any(gap > 1e-6 * (1 + np.abs(nhi[:, c:c + 2])), axis=1)
+                    # a newly flagged agent restarts from its measurement box
+                    empty |= flagged & ~was
+                nlo[empty, c:c + 2] = lo[empty, c:c + 2]
+                nhi[empty, c:c + 2] = hi[empty, c:c + 2]
+            lo, hi = nlo, nhi
+        self.lo, self.hi = lo, np.maximum(hi, lo)
+        self.reading = y
+        return y
+
+    def clipped(self, reading: np.ndarray) -> np.ndarray:
+        """The reading with its speeds clipped onto ``[vmin, vmax]`` (the negative control)."""
+        y = reading.copy()
+        for col, dyn in ((1, self.dynamics[0]), (3, self.dynamics[1])):
+            y[:, col] = np.clip(y[:, col], dyn.vmin, dyn.vmax)
+        return y
+
+    # --- decision -----------------------------------------------------------------------------
+
+    def decide_batch(self, estimate_index: Any, states: Any, u_desired: Any) -> tuple[np.ndarray, np.ndarray]:
+        """The input to apply now, and whether the decision of this step overrode ``u_desired``."""
+        if self.reading is None or self.sensor.k != self.k + 1:
+            raise RuntimeError("MeasuredController: the rule must observe a step before its decision")
+        idx = np.asarray(estimate_index, dtype=np.int64).copy()
+        ud = np.asarray(u_desired, dtype=float)
+        if self.monitor is not None:
+            idx[self.flagged()] = self.robust.envelope_index
+        bounds = self.robust.accel[idx]
+        if self._queue is None:
+            self._queue = [ud.copy() for _ in range(self.a)]
+        if self.use_robust:
+            lo, hi = self.lo, self.hi
+            for q in self._queue:
+                lo, hi = self._propagate(lo, hi, q, bounds)
+                hi = np.maximum(hi, lo)
+            feasible = self.robust.has_admissible(idx, lo, hi)
+            self.infeasible |= ~feasible
+            if self.k == 0:
+                self.initial_infeasible = ~feasible
+            u, ov = self.robust.decide_box(idx, lo, hi, ud)
+        else:
+            y = self.clipped(self.reading)
+            base_idx = np.minimum(idx, len(self.base.estimates) - 1)
+            u, ov = self.base.decide_batch(base_idx, y, ud)
+        self._queue.append(np.asarray(u, dtype=float))
+        applied = self._queue.pop(0)
+        self._inputs.append(applied)
+        self._bounds.append(bounds)
+        if len(self._inputs) > self.m + 1:
+            self._inputs.pop(0)
+            self._bounds.pop(0)
+        self.k += 1
+        return applied, np.asarray(ov, dtype=bool)
