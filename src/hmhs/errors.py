@@ -35,6 +35,10 @@ class StateError(HmhsError, ValueError):
     """An array of states, inputs or observations has the wrong shape or non-finite entries."""
 
 
+class StoreError(HmhsError, OSError):
+    """An output folder cannot be written or read (full disk, permissions, a foreign folder)."""
+
+
 def field_error(cls: type[HmhsError], field: str, constraint: str, value: object = None) -> HmhsError:
     """Build ``cls`` with the house message format ``"<field>: <constraint> (got <value>)"``."""
     got = "" if value is None else f" (got {value!r})"

@@ -7,15 +7,28 @@ per-episode arrays. Chunks are reassembled in index order, so the metrics are id
 the number of workers (tests check 0, 1 and 2).
 
 Execution: ``workers=0`` (default) runs the chunks in this process, one after the other;
-``workers=N`` starts a ``distributed.LocalCluster(n_workers=N, threads_per_worker=1)``;
-``scheduler=ADDRESS`` submits to an existing cluster. Clusters and clients started here are
-closed on exit, also on error. A progress bar (rich) counts finished chunks.
+``workers=N`` starts a ``distributed.LocalCluster(n_workers=N, threads_per_worker=1)`` whose
+scheduler, workers and dashboard listen on ``listen`` (default ``127.0.0.1``: this machine only;
+exposing them is an explicit choice); ``scheduler=ADDRESS`` submits to an existing cluster.
+Clusters and clients started here are closed on exit, also on error. A progress bar (rich)
+counts finished chunks. A worker that dies mid-campaign is replaced by the scheduler, which
+recomputes its chunks elsewhere: a chunk depends only on ``(spec, index)``, so the results are
+the same.
+
+Persistence (``store=``, :mod:`hmhs.campaign.store`): each chunk is written to the store as soon
+as it arrives (atomically), chunks already in the store are not run again (resume), and the
+results returned are read back from the store, so an interrupted and resumed campaign ends with
+the same per-episode arrays, hence metrics, as an uninterrupted one. Ctrl-C (``KeyboardInterrupt``)
+stops within about a second: in process the running chunk is abandoned; a LocalCluster's worker
+processes are killed (they are ours), and futures on an external scheduler are cancelled; then
+:class:`CampaignInterrupted` is raised with the number of chunks stored.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import math
+import os
 import time
 from collections.abc import Callable
 from dataclasses import dataclass, field
@@ -26,6 +39,7 @@ import numpy as np
 from hmhs.campaign.core import SUPERVISORS, assert_correct, check_supervisors, model_context, run_variant
 from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
 from hmhs.campaign.stats import clopper_pearson_upper
+from hmhs.campaign.store import ChunkStore, open_store
 from hmhs.errors import ConfigError, field_error
 
 
@@ -164,6 +178,37 @@ def _progress(total: int, enabled: bool, label: str):
     return progress
 
 
+class CampaignInterrupted(KeyboardInterrupt):
+    """A campaign stopped by Ctrl-C (or SIGTERM turned into ``KeyboardInterrupt``).
+
+    Attributes
+    ----------
+    done, total : int
+        Chunks stored (persisted runs) or finished, and chunks of the campaign.
+    folder : Path or None
+        The store folder (None without persistence: nothing was kept).
+    """
+
+    def __init__(self, done: int, total: int, folder: Any = None) -> None:
+        self.done, self.total, self.folder = int(done), int(total), folder
+        where = f"stored in {folder}" if folder is not None else "finished (not persisted)"
+        super().__init__(f"interrupted: {self.done} of {self.total} chunks {where}")
+
+
+def _kill_local_workers(cluster: Any) -> None:
+    """SIGKILL the worker processes of a LocalCluster we started (a running chunk cannot be
+    interrupted inside a worker, and a polite close waits seconds for it)."""
+    import signal
+
+    for nanny in list(getattr(cluster, "workers", {}).values()):
+        pid = getattr(getattr(nanny, "process", None), "pid", None)
+        if pid:
+            try:
+                os.kill(int(pid), signal.SIGKILL)
+            except (OSError, ValueError):
+                pass
+
+
 def execute(
     task: Callable[[Any, int], dict[str, Any]],
     spec: Any,
@@ -174,22 +219,73 @@ def execute(
     progress: bool = False,
     label: str = "chunks",
     processes: bool = True,
+    store: ChunkStore | None = None,
+    listen: str = "127.0.0.1",
 ) -> list[dict[str, Any]]:
     """Run ``task(spec, i)`` for i < n_chunks, in process or on Dask; results in index order.
 
-    ``processes=False`` makes the LocalCluster's workers threads of this process (cheap to start;
-    for tests: the chunks, their seeds and the reassembly are the same).
+    The generic engine of every chunked campaign (Monte Carlo here; SUMO, shields): ``task`` must
+    be a module-level function whose result depends only on ``(spec, i)`` and is a mapping of
+    arrays of one length (rows) and JSON scalars (see :mod:`hmhs.campaign.store`).
+
+    Parameters
+    ----------
+    task : callable ``(spec, index) -> dict``
+    spec : picklable specification
+    n_chunks : int
+    workers : int
+        0: in this process; N: a LocalCluster of N single-thread workers.
+    scheduler : str, optional
+        Address of an existing Dask scheduler (``tcp://host:port``).
+    progress : bool
+        Show a progress bar (rich) of finished chunks.
+    processes : bool
+        LocalCluster workers as processes (default) or threads of this process (tests).
+    store : ChunkStore, optional
+        Persist each chunk as it finishes; skip the chunks already stored; return the chunks
+        read back from the store.
+    listen : str
+        Host the LocalCluster's scheduler, workers and dashboard bind to. Default 127.0.0.1
+        (reachable from this machine only); ``0.0.0.0`` exposes the unauthenticated dashboard
+        and scheduler to the network.
+
+    Raises
+    ------
+    CampaignInterrupted
+        On ``KeyboardInterrupt``; stored chunks are kept, the store stays consistent.
+    StoreError
+        A chunk cannot be written (full disk, unwritable folder): one line; the store keeps the
+        chunks written before.
     """
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
         raise field_error(ConfigError, "workers", "must be an integer >= 0", workers)
+    _check_listen(listen)
     results: list[dict[str, Any] | None] = [None] * n_chunks
+    todo = list(range(n_chunks)) if store is None else store.missing(n_chunks)
+    done = n_chunks - len(todo)
+
+    def keep(i: int, chunk: dict[str, Any]) -> None:
+        nonlocal done
+        if store is None:
+            results[i] = chunk
+        else:
+            store.write(i, chunk)
+        done += 1
+
+    def finish() -> list[dict[str, Any]]:
+        return results if store is None else store.read_all(n_chunks)  # type: ignore[return-value]
+
+    folder = None if store is None else store.folder
     with _progress(n_chunks, progress, label) as bar:
-        job = bar.add_task(label, total=n_chunks)
+        job = bar.add_task(label, total=n_chunks, completed=done)
         if scheduler is None and workers == 0:
-            for i in range(n_chunks):
-                results[i] = task(spec, i)
-                bar.advance(job)
-            return results  # type: ignore[return-value]
+            try:
+                for i in todo:
+                    keep(i, task(spec, i))
+                    bar.advance(job)
+            except KeyboardInterrupt:
+                raise CampaignInterrupted(done, n_chunks, folder) from None
+            return finish()
         from distributed import Client, LocalCluster, as_completed
 
         cluster = None
@@ -202,21 +298,47 @@ def execute(
                 ) from None
         else:
             cluster = LocalCluster(
-                n_workers=int(workers), threads_per_worker=1, processes=processes,
-                dashboard_address=":0", silence_logs=40,
+                n_workers=int(workers), threads_per_worker=1, processes=processes, host=listen,
+                dashboard_address=f"{listen}:0", silence_logs=40,
             )
             client = Client(cluster)
+        futures: list[Any] = []
         try:
-            futures = [client.submit(task, spec, i, pure=False) for i in range(n_chunks)]
-            where = {f.key: i for i, f in enumerate(futures)}
+            futures = [client.submit(task, spec, i, pure=False) for i in todo]
+            where = {f.key: i for i, f in zip(todo, futures, strict=True)}
             for fut in as_completed(futures):
-                results[where[fut.key]] = fut.result()
+                keep(where[fut.key], fut.result())
+                fut.release()
                 bar.advance(job)
+        except KeyboardInterrupt:
+            if cluster is not None and processes:
+                _kill_local_workers(cluster)
+            else:
+                try:
+                    client.cancel(futures, force=True)
+                except Exception:  # noqa: BLE001 - best effort while stopping
+                    pass
+            raise CampaignInterrupted(done, n_chunks, folder) from None
         finally:
-            client.close()
-            if cluster is not None:
-                cluster.close()
-    return results  # type: ignore[return-value]
+            _close_quietly(client, cluster)
+    return finish()
+
+
+def _check_listen(listen: Any) -> None:
+    bracketed = isinstance(listen, str) and listen.startswith("[") and listen.endswith("]")
+    if not isinstance(listen, str) or not listen.strip() or "://" in listen or (
+            ":" in listen and not bracketed) or " " in listen:
+        raise field_error(ConfigError, "listen", "must be a host name or IP address, without a port", listen)
+
+
+def _close_quietly(client: Any, cluster: Any) -> None:
+    for obj in (client, cluster):
+        if obj is None:
+            continue
+        try:
+            obj.close(timeout=5)
+        except Exception:  # noqa: BLE001 - closing after an error must not hide the error
+            pass
 
 
 @dataclass
@@ -338,6 +460,15 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
     return out
 
 
+def campaign_store(spec: CampaignSpec, folder: Any, *, resume: bool = False) -> ChunkStore:
+    """Open (create or, with ``resume``, reopen) the chunk store of a Monte Carlo campaign.
+
+    A store written for another specification is refused (``StoreError`` naming the first
+    differing field, e.g. ``seed`` or ``params.d_bar``).
+    """
+    return open_store(folder, spec, kind="campaign", chunks=spec.chunks, resume=resume)
+
+
 def run_campaign(
     spec: CampaignSpec,
     *,
@@ -345,8 +476,14 @@ def run_campaign(
     scheduler: str | None = None,
     progress: bool = False,
     processes: bool = True,
+    store: ChunkStore | None = None,
+    listen: str = "127.0.0.1",
 ) -> CampaignResult:
     """Run a campaign (chunks in process, on a LocalCluster, or on a given scheduler).
+
+    With ``store`` (:func:`campaign_store`), chunks are persisted as they finish, chunks already
+    stored are skipped, and the metrics are computed from the stored chunks: an interrupted,
+    then resumed campaign gives the same metrics as an uninterrupted one.
 
     Raises
     ------
@@ -354,10 +491,18 @@ def run_campaign(
         An estimator lost the true mode (Def. 10 (i)) in a run with the model's disturbance bound.
     ConfigError
         Bad specification or execution options.
+    CampaignInterrupted
+        Ctrl-C; the chunks stored so far are kept.
+    StoreError
+        The store cannot be written (one line; the chunks already written stay valid).
     """
     start = time.perf_counter()
+    if store is not None and store.spec_sha256 != campaign_store_hash(spec):
+        raise field_error(ConfigError, "store", "was opened for another specification", str(store.folder))
+    resumed = 0 if store is None else len(store.completed())
     chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler,
-                     progress=progress, label="episodes chunks", processes=processes)
+                     progress=progress, label="episodes chunks", processes=processes, store=store,
+                     listen=listen)
     seeds = [c["seed"] for c in chunks]
     episode = {k: np.concatenate([c["episode"][k] for c in chunks]) for k in chunks[0]["episode"]}
     results = {
@@ -368,7 +513,16 @@ def run_campaign(
     metrics = campaign_metrics(spec, seeds, episode, results, seconds)
     metrics["campaign"]["chunk_seconds"] = [round(c["seconds"], 3) for c in chunks]
     metrics["campaign"]["cpu_seconds"] = round(sum(c["cpu_seconds"] for c in chunks), 3)
+    if store is not None:
+        metrics["campaign"]["store"] = {"folder": str(store.folder), "resumed_chunks": resumed}
     return CampaignResult(spec, seeds, episode, results, metrics, seconds)
+
+
+def campaign_store_hash(spec: CampaignSpec) -> str:
+    """The specification hash a store of ``spec`` carries (:func:`hmhs.campaign.store.spec_hash`)."""
+    from hmhs.campaign.store import spec_hash, spec_record
+
+    return spec_hash(spec_record(spec))
 
 
 def replace_spec(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
@@ -378,9 +532,11 @@ def replace_spec(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
 
 __all__ = [
     "SUPERVISORS",
+    "CampaignInterrupted",
     "CampaignResult",
     "CampaignSpec",
     "campaign_metrics",
+    "campaign_store",
     "chunk_seed",
     "execute",
     "replace_spec",
