@@ -297,9 +297,10 @@ def execute(
                     ConfigError, "scheduler", f"cannot connect to a Dask scheduler ({exc})", scheduler
                 ) from None
         else:
+            # thread workers talk over inproc:// (no socket); process workers over TCP on `listen`
             cluster = LocalCluster(
-                n_workers=int(workers), threads_per_worker=1, processes=processes, host=listen,
-                dashboard_address=f"{listen}:0", silence_logs=40,
+                n_workers=int(workers), threads_per_worker=1, processes=processes,
+                host=listen if processes else None, dashboard_address=f"{listen}:0", silence_logs=40,
             )
             client = Client(cluster)
         futures: list[Any] = []
