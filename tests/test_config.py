@@ -292,16 +292,15 @@ def test_cli_run_config_writes_the_summary_of_run_intersection(tmp_path, capsys,
 
 
 def test_campaign_spec_from_file_equals_the_builtin_and_runs_the_same(paper):
-    from hmhs.campaign import commands
     from hmhs.campaign.runner import CampaignSpec
 
     spec = paper.campaign_spec(episodes=12, chunk_size=6, duration=4.0, seed=5)
     assert spec == CampaignSpec(episodes=12, chunk_size=6, duration=4.0, seed=5,
                                 params=I.IntersectionParams())
-    ours = config.evaluate(paper, progress=False, episodes=12, chunk_size=6, duration=4.0, seed=5)
-    theirs = commands.evaluate("intersection", 12, chunk_size=6, duration=4.0, seed=5, progress=False,
-                               figures=False)
-    assert ours["supervisors"] == theirs["supervisors"]
+    # the shipped file's own [campaign] is the built-in campaign: 10 000 episodes x 600 steps
+    full = paper.campaign_spec()
+    assert full == CampaignSpec(episodes=10000, params=I.IntersectionParams())
+    assert full.steps == 600
 
 
 def test_campaign_distribution_reaches_episode_distribution_and_typos_are_named():

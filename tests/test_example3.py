@@ -88,7 +88,9 @@ def test_grid_sets_contain_analytic_and_converge(variant):
 
 def test_figure_and_cli(tmp_path):
     s = e3.grid_settings(shape=(15, 15), substeps=45, mixture=6)
-    paths = e3.figure(tmp_path / "a", settings=s)
+    from hmhs.app.figure import figure
+
+    paths = figure("example3", tmp_path / "a", settings=s, progress=False)
     assert [p.name for p in paths] == ["fig2.png", "fig2_paper_reading.png"]
     assert all(p.stat().st_size > 10_000 for p in paths)
     from hmhs.cli import app

@@ -8,7 +8,6 @@ import os
 from typing import TYPE_CHECKING
 
 from hmhs.assumptions import check_equivalence
-from hmhs.campaign import CampaignSpec, EpisodeDistribution, clopper_pearson_upper, run_campaign
 from hmhs.capture import (
     CaptureResult,
     abstraction,
@@ -42,10 +41,23 @@ from hmhs.sets import (
 from hmhs.simulate import Scenario, SimulationResult, TwoVehicleLoop
 from hmhs.supervisor.grid import GridSupervisor
 
-if TYPE_CHECKING:  # hmhs.config imports pydantic: loaded on first use only
+if TYPE_CHECKING:  # hmhs.config imports pydantic, hmhs.campaign dask: loaded on first use only
+    from hmhs.campaign import CampaignSpec, EpisodeDistribution, clopper_pearson_upper, run_campaign
     from hmhs.config import ScenarioModel
 
 __version__ = "0.1.0"
+
+#: Names re-exported from ``hmhs.campaign``, imported on first use (``import hmhs`` stays free of
+#: the campaign layer and its dependencies).
+_CAMPAIGN = ("CampaignSpec", "EpisodeDistribution", "clopper_pearson_upper", "run_campaign")
+
+
+def __getattr__(name: str) -> object:
+    if name in _CAMPAIGN:
+        import hmhs.campaign
+
+        return getattr(hmhs.campaign, name)
+    raise AttributeError(f"module 'hmhs' has no attribute {name!r}")
 
 
 def load_scenario(path: "str | os.PathLike[str]") -> "ScenarioModel":

@@ -8,6 +8,7 @@ Commands are registered on ``app`` below, one function each.
 from __future__ import annotations
 
 import sys
+from typing import Any
 
 import typer
 
@@ -47,7 +48,15 @@ def fail(message: str) -> None:
     raise typer.Exit(code=2)
 
 
-# --- commands (one function each; keep imports of heavy modules inside the function) ---------
+def call(body: Any, *args: Any, **kwargs: Any) -> Any:
+    """Run a command body of ``hmhs.app``; bad input (``HmhsError``) becomes one line + exit 2."""
+    try:
+        return body(*args, **kwargs)
+    except HmhsError as exc:
+        fail(str(exc))
+
+
+# --- commands: typer declarations; the bodies live in hmhs.app (imported inside each function) ---
 
 
 @app.command()
@@ -56,14 +65,9 @@ def analyze(
     json_output: bool = typer.Option(False, "--json", help="Print the trace as JSON."),
 ) -> None:
     """Print Alg. 1's iteration trace on a built-in instance."""
-    from hmhs.examples import example2
+    from hmhs.app import files
 
-    if example != "example2":
-        fail(f"example: must be one of ['example2'] (got {example!r})")
-    example2.print_trace(json_output=json_output)
-
-
-# --- scenario files (hmhs.config): check, init, run --config ----------------------------------
+    call(files.analyze, example, json_output=json_output)
 
 
 @app.command()
@@ -71,36 +75,24 @@ def check(
     file: str = typer.Argument(..., help="Scenario file (TOML) to validate."),
 ) -> None:
     """Validate a scenario file; print the Def. 10, Thm. 3 and Thm. 5 checks (exit 0 if valid)."""
-    from hmhs import config
+    from hmhs.app import files
 
-    model = config.load(file)
-    report = config.check(model)
-    typer.echo(f"{model.name}: valid scenario file ({file})")
-    for line in report.lines():
-        typer.echo(f"  {line}")
-    if not report.ok:
-        typer.echo("  note: a premise of Thm. 5 is not established: the supervisor is safe but may be "
-                   "conservative (weak equivalence, Prop. 4)")
+    for line in call(files.check, file):
+        typer.echo(line)
 
 
 @app.command()
 def init(
-    path: str = typer.Argument("scenario.toml", help="File to write."),
+    path: str = typer.Argument(None, help="File to write (default scenario.toml, or NAME.toml "
+                                          "with --example)."),
+    example: str = typer.Option(None, "--example", help="Shipped scenario to write out: "
+                                                        "intersection, crossing, four-way."),
     force: bool = typer.Option(False, "--force", help="Overwrite an existing file."),
 ) -> None:
-    """Write a commented scenario template (the paper's intersection) to PATH."""
-    from pathlib import Path
+    """Write a shipped, commented scenario file (default: the paper's intersection) to PATH."""
+    from hmhs.app import files
 
-    from hmhs import config
-
-    target = Path(path)
-    if target.exists() and not force:
-        fail(f"path: {str(target)!r} exists (use --force to overwrite)")
-    try:
-        target.write_text(config.template(), encoding="utf-8")
-    except OSError as exc:
-        fail(f"path: cannot write {str(target)!r} ({exc.strerror or type(exc).__name__})")
-    typer.echo(f"wrote {target}; check it with: hmhs check {target}")
+    typer.echo(call(files.init, path, example=example, force=force))
 
 
 @run_app.callback(invoke_without_command=True)
@@ -120,19 +112,10 @@ def run_config(
         return
     if config_file is None:
         fail("run: give a built-in scenario (hmhs run intersection) or --config FILE")
-    from hmhs import config
+    from hmhs.app import run
 
-    summary = config.run_cli(
-        config.load(config_file), out, seed=seed, duration=duration,
-        supervised=False if no_supervisor else None, figures=not no_figures,
-    )
-    alone = summary["without_supervisor"]
-    typer.echo(
-        f"{summary['scenario_file']['name']}: {'COLLISION' if summary['collision'] else 'no collision'}, "
-        f"{summary['overrides']} overrides, min separation {summary['min_separation']:.3f} m "
-        f"(without supervisor: {'collision' if alone['collision'] else 'no collision'}, "
-        f"{alone['min_separation']:.3f} m); wrote {summary['_folder']}/summary.json"
-    )
+    typer.echo(call(run.run_config, config_file, out, seed=seed, duration=duration,
+                              supervised=False if no_supervisor else None, figures=not no_figures))
 
 
 @run_app.command("intersection")
@@ -149,7 +132,7 @@ def run_intersection(
     no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
 ) -> None:
     """The paper's intersection (Sec. VIII, Fig. 3): default scenario, summary and figures."""
-    from hmhs.examples import intersection
+    from hmhs.app import run
 
     overrides = {
         k: v
@@ -157,13 +140,8 @@ def run_intersection(
                      "d_bar": d_bar}.items()
         if v is not None
     }
-    try:
-        report = intersection.run_cli(
-            out=out, seed=seed, duration=duration, overrides=overrides, figures=not no_figures
-        )
-    except HmhsError as exc:
-        fail(str(exc))
-    typer.echo(report)
+    typer.echo(call(run.run_intersection, out=out, seed=seed, duration=duration, overrides=overrides,
+                                    figures=not no_figures))
 
 
 # --- validation campaigns (hmhs.campaign): evaluate, falsify ---------------------------------
@@ -171,55 +149,44 @@ def run_intersection(
 
 @app.command()
 def evaluate(
-    ctx: typer.Context,
-    example: str = typer.Argument(None, help="Model: intersection (or give --config FILE)."),
+    example: str = typer.Argument(None, help="Shipped scenario: intersection (or give --config FILE)."),
     config_file: str = typer.Option(
         None, "--config", help="Scenario file (TOML) with a \\[campaign] table."  # \\[: not rich markup
     ),
-    episodes: int = typer.Option(10000, "--episodes", help="Number of episodes."),
+    episodes: int = typer.Option(None, "--episodes", help="Number of episodes (default: the file's; "
+                                                          "intersection: 10000)."),
     supervisor: str = typer.Option(
-        "all", "--supervisor", help="all, none, unaware, estimator, set-membership or oracle."
+        None, "--supervisor", help="all, none, unaware, estimator, set-membership or oracle "
+                                   "(default: the file's; all)."
     ),
-    out: str = typer.Option(None, "--out", help="Folder for metrics.json and figures."),
-    seed: int = typer.Option(0, "--seed", help="Campaign seed (chunk seeds derive from it)."),
-    chunk_size: int = typer.Option(5000, "--chunk-size", help="Episodes per chunk."),
-    duration: float = typer.Option(60.0, "--duration", help="Simulated time per episode, s."),
+    out: str = typer.Option(None, "--out", help="Folder for metrics.json and figures "
+                                                "(default: runs/<name>/evaluate)."),
+    seed: int = typer.Option(None, "--seed", help="Campaign seed (chunk seeds derive from it; default 0)."),
+    chunk_size: int = typer.Option(None, "--chunk-size", help="Episodes per chunk (default 5000)."),
+    duration: float = typer.Option(None, "--duration", help="Simulated time per episode, s (default 60)."),
     workers: int = typer.Option(0, "--workers", help="Start a LocalCluster of N workers (0: in process)."),
     scheduler: str = typer.Option(None, "--scheduler", help="Address of an existing Dask scheduler."),
     disturbance_scale: float = typer.Option(
-        1.0, "--disturbance-scale", help="Real disturbance bound / model bound (>1: negative control)."
+        None, "--disturbance-scale", help="Real disturbance bound / model bound (>1: negative control)."
     ),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
 ) -> None:
-    """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table)."""
-    from hmhs.campaign import commands
+    """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table).
 
-    if config_file is not None:
-        # the file's [campaign] settings, overridden by the options given on the command line
-        from hmhs import config
+    A shipped scenario and --config FILE run the same code: the settings come from the file's
+    campaign table, options given here override them.
+    """
+    from hmhs.app import evaluate as body
 
-        if example is not None:
-            fail(f"--config: cannot be combined with the model argument {example!r}")
-        given = {
-            name: value
-            for name, key, value in (
-                ("episodes", "episodes", episodes), ("supervisors", "supervisor", supervisor),
-                ("seed", "seed", seed), ("chunk_size", "chunk_size", chunk_size),
-                ("duration", "duration", duration), ("disturbance_scale", "disturbance_scale",
-                                                     disturbance_scale),
-            )
-            # by name: typer may carry its own copy of click's ParameterSource enum
-            if getattr(ctx.get_parameter_source(key), "name", "") == "COMMANDLINE"
-        }
-        config.evaluate(config.load(config_file), out=out, workers=workers, scheduler=scheduler,
-                        progress=not no_progress, **given)
-        return
-    if example is None:
+    if config_file is not None and example is not None:
+        fail(f"--config: cannot be combined with the model argument {example!r}")
+    if config_file is None and example is None:
         fail("example: give a model (hmhs evaluate intersection) or --config FILE")
-    commands.evaluate(
-        example, episodes, supervisor=supervisor, out=out, seed=seed, chunk_size=chunk_size,
-        duration=duration, workers=workers, scheduler=scheduler,
-        disturbance_scale=disturbance_scale, progress=not no_progress,
+    call(
+        body.evaluate, config_file if config_file is not None else example, is_file=config_file is not None,
+        out=out, workers=workers, scheduler=scheduler, progress=not no_progress,
+        episodes=episodes, supervisors=supervisor, seed=seed, chunk_size=chunk_size,
+        duration=duration, disturbance_scale=disturbance_scale,
     )
 
 
@@ -227,7 +194,8 @@ def evaluate(
 def falsify(
     example: str = typer.Argument(..., help="Model: intersection."),
     supervisor: str = typer.Option("all", "--supervisor", help="all or one supervisor name."),
-    out: str = typer.Option(None, "--out", help="Folder for falsification.json and a figure."),
+    out: str = typer.Option(None, "--out", help="Folder for falsification.json and a figure "
+                                                "(default: runs/<model>/falsify)."),
     seed: int = typer.Option(0, "--seed", help="Search seed."),
     corners: int = typer.Option(1024, "--corners", help="Corner evaluations."),
     sobol: int = typer.Option(2048, "--sobol", help="Sobol evaluations (rounded up to 2^m)."),
@@ -238,10 +206,10 @@ def falsify(
     no_controls: bool = typer.Option(False, "--no-controls", help="Skip the negative controls."),
 ) -> None:
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
-    from hmhs.campaign import commands
+    from hmhs.app import falsify as body
 
-    commands.falsify(
-        example, supervisor=supervisor, out=out, seed=seed, corners=corners, sobol=sobol,
+    call(
+        body.falsify, example, supervisor=supervisor, out=out, seed=seed, corners=corners, sobol=sobol,
         de_popsize=de_popsize, de_maxiter=de_maxiter, horizon=horizon,
         disturbance_scale=disturbance_scale, negative_controls=not no_controls,
     )
@@ -251,16 +219,13 @@ def falsify(
 def figure(
     example: str = typer.Argument(..., help="Figure to reproduce: example3 (Fig. 2)."),
     out: str = typer.Option(..., "--out", help="Folder for the PNG files."),
-    u_min: float = typer.Option(0.05, "--u-min", help="Lower input bound u_min > 0 (Example 3)."),
+    u_min: float = typer.Option(0.05, "--u-min", help="Lower input bound u_min in (0, 1] (Example 3)."),
+    no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
 ) -> None:
     """Reproduce a paper figure: example3 writes Fig. 2 (both panels) as PNG files."""
-    from hmhs.examples import example3
+    from hmhs.app import figure as body
 
-    if example != "example3":
-        fail(f"example: must be one of ['example3'] (got {example!r})")
-    if not 0.0 < u_min <= 1.0:  # u_min = 0 lets the flow stop (eq. (5) collapses to Bad)
-        fail(f"--u-min: must be in (0, 1] (got {u_min!r})")
-    for path in example3.figure(out, u_min=u_min):
+    for path in call(body.figure, example, out, u_min=u_min, progress=not no_progress):
         typer.echo(str(path))
 
 

@@ -75,8 +75,6 @@ __all__ = [
     "parse",
     "build",
     "check",
-    "evaluate",
-    "run_cli",
     "example_path",
     "example_names",
     "template",
@@ -1013,7 +1011,8 @@ class ScenarioModel:
             "episodes": camp.episodes,
             "seed": camp.seed,
             "chunk_size": camp.chunk_size,
-            "duration": self.spec.run.duration if camp.duration is None else camp.duration,
+            # unset: CampaignSpec's own default (60 s), not the single run's duration
+            "duration": camp.duration,
             "supervisors": camp.supervisors,
             "disturbance_scale": camp.disturbance_scale,
         }
@@ -1021,6 +1020,7 @@ class ScenarioModel:
         if unknown:
             raise _err(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
         settings.update({k: v for k, v in overrides.items() if v is not None})
+        settings = {k: v for k, v in settings.items() if v is not None}
         return CampaignSpec(
             distribution=EpisodeDistribution(**_tuples(camp.distribution)), params=params, **settings
         )
@@ -1236,92 +1236,6 @@ def _theorem5_rows(model: ScenarioModel, samples: int = 8) -> list[tuple[str, st
         verdict = {True: "ok", False: "fails", None: "not established"}[v.holds]
         rows.append((v.name, verdict, " ".join(v.reason.split())))
     return rows
-
-
-# --- hmhs run --config -----------------------------------------------------------------------------
-
-
-def run_cli(
-    model: ScenarioModel,
-    out: str | None = None,
-    *,
-    seed: int | None = None,
-    duration: float | None = None,
-    supervised: bool | None = None,
-    figures: bool = True,
-) -> dict[str, Any]:
-    """Body of ``hmhs run --config FILE``: the file's run and a run without the supervisor.
-
-    Writes ``summary.json`` (the main run's summary, as ``hmhs run intersection`` writes it, plus
-    ``scenario_file`` and ``without_supervisor``) and, with ``figures``, Fig. 3-style snapshots and
-    timelines to ``out`` (default ``runs/<name>``). Returns the summary.
-    """
-    import json
-
-    main = model.run(duration=duration, seed=seed, supervised=supervised)
-    alone = model.run(duration=duration, seed=seed, supervised=False)
-    summary = main.summary()
-    summary["initially_safe"] = bool(summary["initially_safe"])
-    summary["scenario_file"] = {"name": model.name, "config": model.source}
-    a = alone.summary()
-    summary["without_supervisor"] = {
-        k: a[k] for k in ("collision", "collision_time", "min_separation") if k in a
-    }
-    folder = Path(out) if out is not None else Path("runs") / model.name
-    written: list[Path] = []
-    try:
-        folder.mkdir(parents=True, exist_ok=True)
-        if figures:
-            from hmhs.plot import plot_snapshots, plot_timeline
-
-            # window: from the start positions to past the conflict box, at the file's scale
-            x0 = model.spec.run.initial_state
-            (l1, h1), (l2, h2) = model.game.conflict1, model.game.conflict2
-            lo1, lo2 = min(x0[0], l1), min(x0[2], l2)
-            m1, m2 = 0.15 * (h1 - lo1), 0.15 * (h2 - lo2)
-            span = max(h1 + 2 * m1 - lo1, h2 + 2 * m2 - lo2)  # square: the panels use equal axes
-            extent = (lo1 - m1, lo1 - m1 + span, lo2 - m2, lo2 - m2 + span)
-            written.append(
-                plot_snapshots(main, model.capture_sets(), folder / "snapshots.png", extent=extent)
-            )
-            written.append(plot_timeline(main, folder / "timeline.png", title=model.name))
-            written.append(plot_timeline(alone, folder / "timeline_no_supervisor.png",
-                                         title=f"{model.name}: no supervisor"))
-        summary["figures"] = [Path(w).name for w in written]
-        (folder / "summary.json").write_text(json.dumps(summary, indent=2) + "\n", encoding="utf-8")
-    except OSError as exc:
-        raise _err("--out", f"cannot write to {str(folder)!r} ({exc.strerror or type(exc).__name__})") \
-            from None
-    summary["_folder"] = str(folder)
-    return summary
-
-
-# --- hmhs evaluate --config ---------------------------------------------------------------------
-
-
-def evaluate(
-    model: ScenarioModel,
-    *,
-    out: str | None = None,
-    workers: int = 0,
-    scheduler: str | None = None,
-    progress: bool = True,
-    figures: bool = True,
-    **overrides: Any,
-) -> dict[str, Any]:
-    """Run the file's Monte Carlo campaign (``hmhs evaluate --config``), as ``hmhs evaluate``.
-
-    Builds ``CampaignSpec`` from ``[campaign]`` (:meth:`ScenarioModel.campaign_spec`, keyword
-    overrides from the command line) and runs it with ``hmhs.campaign.runner.run_campaign``;
-    prints the comparison table and writes ``metrics.json`` (and figures) to ``out``.
-    """
-    from hmhs.campaign.commands import run_spec
-
-    return run_spec(
-        model.campaign_spec(**overrides), model.source or model.name, out=out, workers=workers,
-        scheduler=scheduler, progress=progress, figures=figures,
-        extra={"scenario": {"name": model.name, "config": model.source}},
-    )
 
 
 # --- shipped examples and the template ------------------------------------------------------------

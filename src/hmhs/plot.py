@@ -12,7 +12,6 @@ overrides marked) and the true mode against the estimate.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -68,13 +67,12 @@ def default_instants(result: Any, episode: int = 0, count: int = 6) -> list[int]
 def plot_snapshots(
     result: Any,
     capture: Mapping[frozenset, Any],
-    path: str | Path,
     *,
     instants: Sequence[int] | None = None,
     episode: int = 0,
     grid: int = 241,
     extent: tuple[float, float, float, float] | None = None,
-) -> Path:
+) -> Any:
     """Fig. 3-style panels at several sample instants of one episode.
 
     Parameters
@@ -83,8 +81,6 @@ def plot_snapshots(
         A recorded run; ``result.extra`` holds ``conflict1``, ``conflict2`` and ``estimate_sets``.
     capture : Mapping[frozenset, OrderCaptureSet]
         Ĉ_q̂ per estimate, with ``pre_low`` / ``pre_high`` (Prop. 15).
-    path : str or Path
-        Output PNG.
     instants : sequence of int, optional
         Sample indices (default :func:`default_instants`).
     grid : int
@@ -94,7 +90,8 @@ def plot_snapshots(
 
     Returns
     -------
-    Path
+    matplotlib.figure.Figure
+        The application layer saves it (``hmhs.app.run``).
     """
     _require_recorded(result)
     plt = _pyplot()
@@ -179,17 +176,14 @@ def plot_snapshots(
     ]
     fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
     fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.12, 1, 1))
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig
 
 
-def plot_timeline(result: Any, path: str | Path, *, episode: int = 0, title: str | None = None) -> Path:
+def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) -> Any:
     """Positions, speeds, inputs (desired vs applied, overrides) and mode vs estimate over time.
 
-    ``title`` names the run (default: "supervised" / "no supervisor").
+    ``title`` names the run (default: "supervised" / "no supervisor"). Returns the
+    ``matplotlib.figure.Figure`` (the application layer saves it).
     """
     _require_recorded(result)
     plt = _pyplot()
@@ -261,8 +255,4 @@ def plot_timeline(result: Any, path: str | Path, *, episode: int = 0, title: str
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()
-    out = Path(path)
-    out.parent.mkdir(parents=True, exist_ok=True)
-    fig.savefig(out, dpi=110)
-    plt.close(fig)
-    return out
+    return fig

@@ -16,8 +16,6 @@ Thm. 3 applies). With the exact interval Pre (:mod:`hmhs.pre.interval`),
 
 from __future__ import annotations
 
-import json
-
 import numpy as np
 
 from hmhs.capture import CaptureResult, capture_sets, describe_estimate
@@ -101,32 +99,3 @@ def trace_dict(result: CaptureResult) -> dict:
         ],
         "capture_sets": {describe_estimate(q): _fmt_set(s) for q, s in result.items()},
     }
-
-
-def print_trace(json_output: bool = False) -> None:
-    """Print Alg. 1's trace on this instance (``hmhs analyze example2``)."""
-    data = trace_dict(analyze("fixed_point"))
-    if json_output:
-        print(json.dumps(data, indent=2, ensure_ascii=False))
-        return
-    from rich.console import Console
-    from rich.table import Table
-
-    console = Console()
-    console.print(
-        "Example 2: q̂1 = {a,b} ⇄ q̂2 = {a}, q̂2 ⊆ q̂1;  Bad = [0, 1] ∪ [3, 4];  "
-        f"Thm. 3 premise holds: {data['terminates_by_theorem3']}"
-    )
-    table = Table(title="Alg. 1: S^{k+1} = G(S^k), S^0 = (∅, ∅)")
-    table.add_column("k")
-    names = list(data["capture_sets"])
-    for name in names:
-        table.add_column(f"S^k {name}")
-    table.add_column("changed")
-    for step in data["steps"]:
-        table.add_row(str(step["k"]), *[step["sets"][n] for n in names], ", ".join(step["changed"]) or "none")
-    console.print(table)
-    k = data["iterations"]
-    console.print(
-        f"Fixed point reached after {k} steps (S^{k} = S^{k - 1})."
-    )

@@ -39,7 +39,6 @@ node by node.
 from __future__ import annotations
 
 from collections.abc import Iterable
-from pathlib import Path
 from typing import Any
 
 import numpy as np
@@ -57,7 +56,6 @@ __all__ = [
     "ConeReachSet",
     "analytic_pre",
     "cone_directions",
-    "figure",
     "find_witness",
     "grid_pre_sets",
     "grid_settings",
@@ -295,63 +293,3 @@ def find_witness(
         return None
     score = np.abs(cand[:, 0] - cand[:, 1]) * 10 + np.linalg.norm(cand - 1.5, axis=1)
     return cand[int(np.argmin(score))]
-
-
-def figure(out_dir: str | Path, u_min: float = 0.05, settings: Any = None) -> list[Path]:
-    """Reproduce Fig. 2: ``fig2.png`` (Def. 17 reading, grid sets and analytic boundaries) and
-    ``fig2_paper_reading.png`` (u uncontrolled, analytic). Returns the written paths."""
-    import matplotlib
-
-    matplotlib.use("Agg")
-    import matplotlib.pyplot as plt
-
-    out = Path(out_dir)
-    out.mkdir(parents=True, exist_ok=True)
-    settings = grid_settings() if settings is None else settings
-    g = settings.grid
-    xs, ys = g.axes
-    extent = (xs[0], xs[-1], ys[0], ys[-1])
-    paths = []
-    for reading, name in (("control", "fig2.png"), ("uncontrolled", "fig2_paper_reading.png")):
-        fig, axes = plt.subplots(1, 2, figsize=(11, 5.2), constrained_layout=True)
-        for ax, variant in zip(axes, VARIANTS, strict=True):
-            if reading == "control":
-                sets = grid_pre_sets(variant, u_min, reading, settings)
-                m1, m2, mo = (sets[k].mask.T for k in (Q1, Q2, QO))
-                c_sets = (sets[Q1], sets[Q2])
-            else:
-                nodes = g.nodes()
-                m1, m2, mo = (
-                    analytic_pre(k, variant, u_min, reading).contains(nodes).T for k in (Q1, Q2, QO)
-                )
-                c_sets = None
-            # Pre(q̂o) grey underneath, Pre(q1) red and Pre(q2) blue translucent on top
-            for mask, level, cmap, vmax, alpha in (
-                (mo, 0.15, "Greys", 1.0, None),
-                (m1, 1.0, "Reds", 1.6, 0.55),
-                (m2, 1.0, "Blues", 1.6, 0.55),
-            ):
-                ax.imshow(np.where(mask, level, np.nan), origin="lower", extent=extent, cmap=cmap,
-                          vmin=0, vmax=vmax, alpha=alpha, interpolation="nearest")
-            ax.add_patch(plt.Rectangle((1, 1), 1, 1, fill=False, lw=2, color="k"))
-            w = find_witness(variant, u_min, reading, g, c_sets)
-            if w is not None:
-                ax.plot(*w, "k*", ms=12)
-                ax.annotate(r"$x_o$", w, textcoords="offset points", xytext=(6, 6))
-            label = "eq. (5)" if variant == "eq5" else "eq. (6), d in [0, 1]"
-            verdict = "C != Ĉ" if w is not None else "C = Ĉ"
-            ax.set_title(f"{label}: {verdict}")
-            ax.set_xlabel("x1")
-            ax.set_ylabel("x2")
-            ax.set_xlim(extent[0], extent[1])
-            ax.set_ylim(extent[2], extent[3])
-        src = "grid (node level)" if reading == "control" else "analytic"
-        fig.suptitle(
-            f"Example 3, u in [{u_min}, 1] ({reading} reading, {src}): Pre(q1,Bad) red, "
-            "Pre(q2,Bad) blue, Pre(q̂o,Bad) grey"
-        )
-        path = out / name
-        fig.savefig(path, dpi=110)
-        plt.close(fig)
-        paths.append(path)
-    return paths

@@ -1,0 +1,97 @@
+"""Body of ``hmhs evaluate``: one campaign from a scenario file, a table, metrics.json, figures.
+
+One source of truth: ``hmhs evaluate intersection`` is ``hmhs evaluate --config`` on the shipped
+scenario file ``hmhs/examples/intersection.toml`` (``hmhs init --example intersection`` writes
+it out); its ``[campaign]`` table holds the defaults (10 000 episodes of 60 s = 600 steps), and
+options given on the command line override them. Without ``--out`` the results go to
+``runs/<name>/evaluate`` and the command says so.
+"""
+
+from __future__ import annotations
+
+from pathlib import Path
+from typing import Any
+
+from hmhs.app.output import output_folder
+from hmhs.errors import ConfigError, field_error
+
+
+def _echo(text: str) -> None:
+    print(text, flush=True)
+
+
+def default_out(name: str, command: str) -> Path:
+    """Default output folder of a campaign command: ``runs/<name>/<command>``."""
+    return Path("runs") / name / command
+
+
+def check_execution(workers: Any, scheduler: str | None) -> None:
+    """Validate ``--workers`` / ``--scheduler`` before any banner or work."""
+    if isinstance(workers, bool) or not isinstance(workers, int) or workers < 0:
+        raise field_error(ConfigError, "--workers", "must be an integer >= 0", workers)
+    if scheduler is not None and not str(scheduler).strip():
+        raise field_error(ConfigError, "--scheduler", "must be a scheduler address", scheduler)
+
+
+def evaluate(
+    source: str,
+    *,
+    is_file: bool = False,
+    out: str | None = None,
+    workers: int = 0,
+    scheduler: str | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    **overrides: Any,
+) -> dict[str, Any]:
+    """Run a campaign: ``source`` names a shipped scenario (``intersection``) or, with
+    ``is_file``, a scenario file. ``overrides``: episodes, seed, chunk_size, duration,
+    supervisors, disturbance_scale (None = the file's value).
+
+    Checks everything (file, settings, execution options, output folder) before the banner;
+    prints the comparison table, writes ``metrics.json`` and the figures; returns the metrics.
+    """
+    from hmhs import config
+
+    model = config.load(source if is_file else config.example_path(source))
+    spec = model.campaign_spec(**overrides)
+    check_execution(workers, scheduler)
+    folder = output_folder(default_out(model.name, "evaluate") if out is None else out)
+    return run_spec(
+        spec, str(source), folder, workers=workers, scheduler=scheduler, progress=progress,
+        figures=figures, extra={"scenario": {"name": model.name, "config": model.source}},
+    )
+
+
+def run_spec(
+    spec: Any,
+    label: str,
+    folder: Path,
+    *,
+    workers: int = 0,
+    scheduler: str | None = None,
+    progress: bool = True,
+    figures: bool = True,
+    extra: dict[str, Any] | None = None,
+) -> dict[str, Any]:
+    """Run a checked ``CampaignSpec``, print the table, write ``metrics.json`` (+ figures) to a
+    checked ``folder``; ``extra`` entries are added to the metrics."""
+    from hmhs.campaign import report
+    from hmhs.campaign.runner import run_campaign
+
+    where = "in process" if scheduler is None and workers == 0 else (
+        f"scheduler {scheduler}" if scheduler else f"LocalCluster({workers} workers)")
+    _echo(f"campaign ({label}): {spec.episodes} episodes x {spec.steps} steps, {spec.chunks} chunks "
+          f"of {spec.chunk_size}, seed {spec.seed} (chunk i: SeedSequence({spec.seed}, "
+          f"spawn_key=(i,))), {where}")
+    result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress)
+    result.metrics.update(extra or {})
+    rows = report.campaign_rows(result.metrics)
+    report.print_table(rows, title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
+                                   f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s")
+    _echo("restrictiveness (mean |u-ud|, ascending): " + " < ".join(result.metrics["restrictiveness_order"]))
+    written = [report.write_json(folder / "metrics.json", result.metrics)]
+    if figures:
+        written += report.campaign_figures(result, folder)
+    _echo(f"wrote {folder}/: " + ", ".join(p.name for p in written))
+    return result.metrics

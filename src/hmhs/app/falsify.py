@@ -1,0 +1,73 @@
+"""Body of ``hmhs falsify``: collision search per supervisor plus the negative controls."""
+
+from __future__ import annotations
+
+from typing import Any
+
+from hmhs.app.evaluate import _echo, default_out
+from hmhs.app.output import output_folder
+from hmhs.errors import ConfigError, field_error
+
+EXAMPLES: tuple[str, ...] = ("intersection",)
+
+
+def falsify(
+    example: str,
+    supervisor: str = "all",
+    out: str | None = None,
+    seed: int = 0,
+    corners: int = 1024,
+    sobol: int = 2048,
+    de_popsize: int = 8,
+    de_maxiter: int = 20,
+    horizon: float = 40.0,
+    segments: int = 6,
+    disturbance_scale: float = 1.0,
+    negative_controls: bool = True,
+    stop_at_first: bool = False,
+) -> list[dict[str, Any]]:
+    """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
+
+    The controls are the driver alone (``none``) and every selected supervisor under a real
+    disturbance bound enlarged to 1.5 d̄; both stop at their first collision. Every search
+    specification and the output folder (default ``runs/<example>/falsify``) are checked before
+    the first search starts.
+    """
+    from hmhs.campaign import report
+    from hmhs.campaign.core import check_supervisors
+    from hmhs.campaign.falsify import FalsificationSpec
+    from hmhs.campaign.falsify import falsify as run
+
+    if example not in EXAMPLES:
+        raise field_error(ConfigError, "example", f"must be one of {list(EXAMPLES)}", example)
+    from hmhs.examples.intersection import IntersectionParams
+
+    params = IntersectionParams()
+    names = check_supervisors(supervisor)
+    jobs: list[tuple[str, float, bool]] = [(n, disturbance_scale, stop_at_first) for n in names]
+    if negative_controls:
+        if ("none", disturbance_scale, stop_at_first) not in jobs:
+            jobs.insert(0, ("none", 1.0, True))
+        jobs += [(n, 1.5, True) for n in names if n != "none" and disturbance_scale != 1.5]
+    specs = [
+        FalsificationSpec(
+            supervisor=name, disturbance_scale=scale, horizon=horizon, segments=segments,
+            corners=corners, sobol=sobol, de_popsize=de_popsize, de_maxiter=de_maxiter, seed=seed,
+            stop_at_first=stop, params=params,
+        )
+        for name, scale, stop in jobs
+    ]
+    folder = output_folder(default_out(example, "falsify") if out is None else out)
+    _echo(f"falsification: seed {seed}, budget corners {corners} + sobol {sobol} + DE popsize "
+          f"{de_popsize} x maxiter {de_maxiter}, horizon {horizon:g} s, {segments} segments")
+    results: list[dict[str, Any]] = []
+    for spec in specs:
+        results.append(run(spec).to_dict())
+        r = results[-1]
+        _echo(f"  {spec.supervisor} (d x{spec.disturbance_scale:g}): {r['evaluations']} evaluations, "
+              f"{r['collisions']} collisions, best {r['best_objective']:.4g} m, {r['seconds']:.1f} s")
+    report.print_table(report.falsification_rows(results), title=f"{example}: falsification, seed {seed}")
+    path = report.write_json(folder / "falsification.json", {"seed": seed, "results": results})
+    fig = report.falsification_figure(results, folder)
+    _echo(f"wrote {path}, {fig}")
+    return results

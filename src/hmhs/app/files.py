@@ -1,0 +1,77 @@
+"""Bodies of ``hmhs init``, ``hmhs check`` and ``hmhs analyze`` (scenario files, Alg. 1 traces)."""
+
+from __future__ import annotations
+
+from hmhs.app.output import output_file
+from hmhs.errors import ConfigError, field_error
+
+ANALYSES: tuple[str, ...] = ("example2",)
+
+
+def init(path: str | None = None, *, example: str | None = None, force: bool = False) -> str:
+    """Write a shipped scenario file (default: the paper's intersection, commented) to ``path``.
+
+    ``path`` defaults to ``<example>.toml`` with ``--example`` and to ``scenario.toml`` without.
+    Returns the line the CLI prints.
+    """
+    from hmhs import config
+
+    name = "intersection" if example is None else example
+    source = config.example_path(name)  # checks the name: "must be one of [...]"
+    target = output_file(path or (f"{name}.toml" if example is not None else "scenario.toml"),
+                         force=force)
+    try:
+        target.write_text(source.read_text(encoding="utf-8"), encoding="utf-8")
+    except OSError as exc:
+        raise field_error(ConfigError, "path", f"cannot write ({exc.strerror or type(exc).__name__})",
+                          str(target)) from None
+    return f"wrote {target} (shipped scenario {name!r}); check it with: hmhs check {target}"
+
+
+def check(file: str) -> list[str]:
+    """Validate a scenario file; the lines ``hmhs check`` prints (Def. 10, Thm. 3, Thm. 5)."""
+    from hmhs import config
+
+    model = config.load(file)
+    report = config.check(model)
+    lines = [f"{model.name}: valid scenario file ({file})"]
+    lines += [f"  {line}" for line in report.lines()]
+    if not report.ok:
+        lines.append("  note: a premise of Thm. 5 is not established: the supervisor is safe but may be "
+                     "conservative (weak equivalence, Prop. 4)")
+    return lines
+
+
+def analyze(example: str, json_output: bool = False) -> None:
+    """Body of ``hmhs analyze example2``: print Alg. 1's trace on the instance (table or JSON)."""
+    import json
+
+    from hmhs.examples import example2
+
+    if example not in ANALYSES:
+        raise field_error(ConfigError, "example", f"must be one of {list(ANALYSES)}", example)
+    data = example2.trace_dict(example2.analyze("fixed_point"))
+    if json_output:
+        print(json.dumps(data, indent=2, ensure_ascii=False))
+        return
+    from rich.console import Console
+    from rich.table import Table
+
+    console = Console()
+    console.print(
+        "Example 2: q̂1 = {a,b} ⇄ q̂2 = {a}, q̂2 ⊆ q̂1;  Bad = [0, 1] ∪ [3, 4];  "
+        f"Thm. 3 premise holds: {data['terminates_by_theorem3']}"
+    )
+    table = Table(title="Alg. 1: S^{k+1} = G(S^k), S^0 = (∅, ∅)")
+    table.add_column("k")
+    names = list(data["capture_sets"])
+    for name in names:
+        table.add_column(f"S^k {name}")
+    table.add_column("changed")
+    for step in data["steps"]:
+        table.add_row(str(step["k"]), *[step["sets"][n] for n in names], ", ".join(step["changed"]) or "none")
+    console.print(table)
+    k = data["iterations"]
+    console.print(
+        f"Fixed point reached after {k} steps (S^{k} = S^{k - 1})."
+    )

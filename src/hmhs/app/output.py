@@ -1,0 +1,106 @@
+"""Output of the commands: the one path check every command runs before any work, and writers.
+
+A command that writes files calls :func:`output_folder` (a folder: ``--out``) or
+:func:`output_file` (one file: ``hmhs init``) right after its arguments are validated and before
+it simulates anything, so a bad path costs nothing and is reported as one line
+(``ConfigError``: the CLI prints it and exits 2). :func:`save_figure` and :func:`write_json` write
+into a folder checked that way (JSON: ``hmhs.campaign.report.write_json``, NaN/inf as null).
+"""
+
+from __future__ import annotations
+
+import os
+import tempfile
+from pathlib import Path
+from typing import Any
+
+from hmhs.errors import ConfigError, field_error
+
+#: Pseudo file systems: writable-looking, but no place for results (``/proc/x`` exists as a
+#: kernel interface, writes there fail late or do something else).
+PSEUDO_ROOTS: tuple[str, ...] = ("/proc", "/sys", "/dev")
+
+
+def _pseudo(path: Path) -> bool:
+    text = str(path)
+    return any(text == root or text.startswith(root + "/") for root in PSEUDO_ROOTS)
+
+
+def _why(exc: OSError) -> str:
+    return exc.strerror or type(exc).__name__
+
+
+def output_folder(path: str | os.PathLike[str], option: str = "--out") -> Path:
+    """Check (and create) the output folder ``path``; return it.
+
+    The folder may exist (files in it are overwritten) or not (it is created with its parents).
+    Refused: an existing file, a path below a file, a folder under /proc, /sys or /dev, a folder
+    this process cannot create or write into (checked by creating and removing a probe file).
+
+    Raises
+    ------
+    ConfigError
+        ``"<option>: <why> (got '<path>')"``, one line.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> base = pathlib.Path(tempfile.mkdtemp())
+    >>> output_folder(base / "new" / "run").is_dir()
+    True
+    >>> (base / "f").write_text("x")
+    1
+    >>> output_folder(base / "f" / "sub")
+    Traceback (most recent call last):
+    ...
+    hmhs.errors.ConfigError: --out: ... is a file, not a folder ...
+    """
+    if path is None or str(path).strip() == "":
+        raise field_error(ConfigError, option, "must name an output folder", path)
+    folder = Path(path).expanduser()
+    resolved = folder.resolve()
+    if _pseudo(resolved):
+        raise field_error(ConfigError, option, "must not be under /proc, /sys or /dev", str(folder))
+    for parent in (resolved, *resolved.parents):
+        if parent.exists() and not parent.is_dir():
+            raise field_error(ConfigError, option, f"{str(parent)!r} is a file, not a folder",
+                              str(folder))
+    try:
+        folder.mkdir(parents=True, exist_ok=True)
+        with tempfile.NamedTemporaryFile(dir=folder, prefix=".hmhs-write-check-"):
+            pass
+    except OSError as exc:
+        raise field_error(ConfigError, option, f"cannot write to this folder ({_why(exc)})",
+                          str(folder)) from None
+    return folder
+
+
+def output_file(path: str | os.PathLike[str], option: str = "path", *, force: bool = False) -> Path:
+    """Check that the file ``path`` can be written (its folder is created); return it.
+
+    Raises
+    ------
+    ConfigError
+        An existing file without ``force``, a folder, a path under /proc, /sys or /dev, or a
+        folder that cannot be created or written into.
+    """
+    if path is None or str(path).strip() == "":
+        raise field_error(ConfigError, option, "must name a file", path)
+    target = Path(path).expanduser()
+    if target.is_dir():
+        raise field_error(ConfigError, option, "is a folder, not a file", str(target))
+    if target.exists() and not force:
+        raise field_error(ConfigError, option, "exists (use --force to overwrite)", str(target))
+    output_folder(target.parent if str(target.parent) else ".", option)
+    return target
+
+
+def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 110) -> Path:
+    """Save a matplotlib figure as PNG and close it; return the path."""
+    import matplotlib.pyplot as plt
+
+    out = Path(path)
+    fig.savefig(out, dpi=dpi)
+    plt.close(fig)
+    return out
+

@@ -1,0 +1,185 @@
+"""Bodies of ``hmhs run intersection`` and ``hmhs run --config FILE``: runs, summary.json, figures.
+
+Each function validates its arguments, checks the output folder (:func:`hmhs.app.output.output_folder`),
+then simulates (``hmhs.simulate``), writes ``summary.json`` and the figures (``hmhs.plot``) and
+returns what the CLI prints.
+"""
+
+from __future__ import annotations
+
+import math
+from collections.abc import Mapping
+from io import StringIO
+from pathlib import Path
+from typing import Any
+
+from hmhs.app.output import output_folder, save_figure
+from hmhs.errors import ConfigError, field_error
+
+
+def _fmt(v: object) -> str:
+    if v is None:
+        return "-"
+    if isinstance(v, float):
+        return f"{v:.2f}"
+    if isinstance(v, list):
+        return "[" + ", ".join(_fmt(x) for x in v) + "]"
+    return str(v)
+
+
+def run_intersection(
+    out: str = "runs/intersection",
+    seed: int = 0,
+    duration: float | None = None,
+    overrides: Mapping[str, float] | None = None,
+    figures: bool = True,
+) -> str:
+    """Body of ``hmhs run intersection``: three runs, ``summary.json``, figures; returns a report.
+
+    The default scenario (``hmhs.examples.intersection.default_scenario``) is run with the
+    supervisor and the estimator (the main run), without the supervisor (is the conflict real?)
+    and with the supervisor but the estimate frozen at {a, b, c} (what does the estimator buy?).
+    ``summary.json`` holds the main run's summary (``collision``, ``overrides``, ``steps``,
+    ``estimate_switch_times``, ``min_separation``, ...), the parameters, the seed, the scenario
+    and the two comparison runs.
+
+    Raises
+    ------
+    ConfigError
+        Bad ``seed``, ``duration`` or output folder (before any simulation). ModelError: bad
+        parameter overrides.
+    """
+    from rich.console import Console
+    from rich.table import Table
+
+    from hmhs.campaign.report import write_json
+    from hmhs.examples import intersection as ix
+    from hmhs.simulate import simulate
+
+    duration = ix.DEFAULT_DURATION if duration is None else duration
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise field_error(ConfigError, "--seed", "must be a nonnegative integer", seed)
+    p = ix.IntersectionParams().with_overrides(**dict(overrides or {}))
+    if not (math.isfinite(duration) and duration >= p.dt):
+        raise field_error(ConfigError, "--duration", f"must be finite and >= dt = {p.dt!r}", duration)
+    folder = output_folder(out)
+
+    sc = ix.default_scenario(duration, seed)
+    main = simulate(ix.closed_loop(p), sc)
+    alone = simulate(ix.closed_loop(p, supervised=False), sc)
+    frozen = simulate(ix.closed_loop(p, estimation=False), sc)
+
+    summary = main.summary()
+    summary["initially_safe"] = bool(summary["initially_safe"])
+    summary["params"] = p.to_dict()
+    summary["scenario"] = {
+        "initial_state": list(ix.DEFAULT_INITIAL_STATE),
+        "switch_times": {"a->c": ix.DEFAULT_SWITCH_TIMES[0], "c->b": ix.DEFAULT_SWITCH_TIMES[1]},
+        "desired_input": ix.DEFAULT_DESIRED_INPUT,
+        "disturbance": "uniform on [-d_bar, d_bar], per step",
+        "duration": float(duration),
+    }
+    a, f = alone.summary(), frozen.summary()
+    summary["without_supervisor"] = {
+        k: a[k] for k in ("collision", "collision_time", "min_separation", "conflict_times")
+    }
+    summary["without_supervisor"]["near_miss_margin"] = ix.NEAR_MISS_MARGIN
+    summary["without_estimator"] = {
+        k: f[k] for k in ("collision", "overrides", "min_separation", "conflict_times")
+    }
+    written: list[Path] = []
+    if figures:
+        written = _run_figures(
+            folder, main, ix.closed_loop(p).capture,
+            [("timeline.png", main, "supervisor + estimator"),
+             ("timeline_no_supervisor.png", alone, "no supervisor"),
+             ("timeline_no_estimator.png", frozen, "supervisor, estimate frozen at {a,b,c}")],
+        )
+    summary["figures"] = [w.name for w in written]
+    target = write_json(folder / "summary.json", summary)
+
+    table = Table(title=f"intersection (Sec. VIII), seed {seed}, {summary['steps']} steps of {p.dt} s")
+    for col in ("run", "collision", "overrides", "min sep (m)", "vehicle 1 in/out (s)",
+                "vehicle 2 in/out (s)"):
+        table.add_column(col)
+    for name, s in (("supervisor + estimator", summary), ("no supervisor", a),
+                    ("estimate frozen {a,b,c}", f)):
+        ct = s["conflict_times"]
+        table.add_row(name, _fmt(s["collision"]), _fmt(s["overrides"]), _fmt(s["min_separation"]),
+                      _fmt(ct["vehicle1"]), _fmt(ct["vehicle2"]))
+    buf = StringIO()
+    console = Console(file=buf, width=120)
+    console.print(table)
+    est = ", ".join(f"{k} at {_fmt(v)} s" for k, v in summary["estimate_switch_times"].items())
+    console.print(f"estimate: {est}")
+    console.print(f"wrote {target}" + (f" and {len(written)} figures" if written else ""))
+    return buf.getvalue().rstrip()
+
+
+def _run_figures(folder: Path, main: Any, capture: Any, timelines: list[tuple[str, Any, str]],
+                 extent: tuple[float, float, float, float] | None = None) -> list[Path]:
+    """Snapshots of the main run and one timeline per run (``hmhs.plot``); the written paths."""
+    from hmhs.plot import plot_snapshots, plot_timeline
+
+    written = [save_figure(plot_snapshots(main, capture, extent=extent), folder / "snapshots.png")]
+    for name, result, title in timelines:
+        written.append(save_figure(plot_timeline(result, title=title), folder / name))
+    return written
+
+
+def run_config(
+    path: str,
+    out: str | None = None,
+    *,
+    seed: int | None = None,
+    duration: float | None = None,
+    supervised: bool | None = None,
+    figures: bool = True,
+) -> str:
+    """Body of ``hmhs run --config FILE``: the file's run and a run without the supervisor.
+
+    Writes ``summary.json`` (the main run's summary, as ``hmhs run intersection`` writes it, plus
+    ``scenario_file`` and ``without_supervisor``) and, with ``figures``, Fig. 3-style snapshots and
+    timelines to ``out`` (default ``runs/<name>``). Returns the line the CLI prints.
+    """
+    from hmhs import config
+    from hmhs.campaign.report import write_json
+
+    model = config.load(path)
+    scenario = model.scenario(duration=duration, seed=seed)  # validates the overrides
+    folder = output_folder(Path("runs") / model.name if out is None else out)
+
+    from hmhs.simulate import simulate
+
+    main = simulate(model.closed_loop(supervised=supervised), scenario)
+    alone = simulate(model.closed_loop(supervised=False), scenario)
+    summary = main.summary()
+    summary["initially_safe"] = bool(summary["initially_safe"])
+    summary["scenario_file"] = {"name": model.name, "config": model.source}
+    a = alone.summary()
+    summary["without_supervisor"] = {
+        k: a[k] for k in ("collision", "collision_time", "min_separation") if k in a
+    }
+    written: list[Path] = []
+    if figures:
+        # window: from the start positions to past the conflict box, at the file's scale
+        x0 = model.spec.run.initial_state
+        (l1, h1), (l2, h2) = model.game.conflict1, model.game.conflict2
+        lo1, lo2 = min(x0[0], l1), min(x0[2], l2)
+        m1, m2 = 0.15 * (h1 - lo1), 0.15 * (h2 - lo2)
+        span = max(h1 + 2 * m1 - lo1, h2 + 2 * m2 - lo2)  # square: the panels use equal axes
+        extent = (lo1 - m1, lo1 - m1 + span, lo2 - m2, lo2 - m2 + span)
+        written = _run_figures(
+            folder, main, model.capture_sets(),
+            [("timeline.png", main, model.name),
+             ("timeline_no_supervisor.png", alone, f"{model.name}: no supervisor")],
+            extent=extent,
+        )
+    summary["figures"] = [w.name for w in written]
+    target = write_json(folder / "summary.json", summary)
+    return (
+        f"{model.name}: {'COLLISION' if summary['collision'] else 'no collision'}, "
+        f"{summary['overrides']} overrides, min separation {summary['min_separation']:.3f} m "
+        f"(without supervisor: {'collision' if a['collision'] else 'no collision'}, "
+        f"{a['min_separation']:.3f} m); wrote {target}"
+    )
