@@ -16,7 +16,7 @@ from hypothesis import strategies as st
 from hmhs.errors import EstimatorError, StateError
 from hmhs.estimator import OnlineEstimate
 from hmhs.examples import intersection as ix
-from hmhs.pre.order import advance
+from hmhs.kinematics import advance
 from hmhs.set_membership import SetMembershipRule
 
 P = ix.IntersectionParams()

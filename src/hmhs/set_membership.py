@@ -14,7 +14,7 @@ derivation is written for that chain; it holds word for word for any m (a = q_0,
 Derivation (vehicle 2 of eq. (2): v̇2 = βq + d, |d| <= d̄, speed saturated to [vmin, vmax]; the
 mode chain a -> c -> b with βb < βc < βa; one sampling period [t_k, t_k + h], v0 = v2(t_k),
 v1 = v2(t_k + h)). Write V(v0, α) for the exact speed after h under the constant acceleration
-α, saturation included (``hmhs.pre.order.advance``).
+α, saturation included (``hmhs.kinematics.advance``).
 
 1. Fix a mode path during the step: the mode starts in q, ends in q' (q' reachable from q along
    the chain), and switches at arbitrary instants inside the step (a -> c -> b within one step
@@ -98,7 +98,7 @@ class SetMembershipRule:
     ----------
     agent : LongitudinalDynamics
         The hidden-mode agent's longitudinal model (input = acceleration: k1 = 1, k2 = k3 = 0 in
-        the paper; speed limits used by the exact step ``hmhs.pre.order.advance``).
+        the paper; speed limits used by the exact step ``hmhs.kinematics.advance``).
     betas : sequence of float
         Nominal accelerations along the chain, strictly decreasing (m >= 1 entries).
     d_bar : float
@@ -125,7 +125,7 @@ class SetMembershipRule:
     raises the speed by 0.01 m/s per step, less than mode a's least 0.02, so the first step
     rules a out (event 1 = y_cb).
 
-    >>> from hmhs.pre.order import LongitudinalDynamics
+    >>> from hmhs.kinematics import LongitudinalDynamics
     >>> rule = SetMembershipRule(LongitudinalDynamics(2.0, 30.0), [0.6, 0.0, -0.6], 0.4, 0.1, [1, 2])
     >>> rule.reset(1)
     >>> rule.events(np.array([10.0])).tolist(), rule.events(np.array([10.01])).tolist()
@@ -197,7 +197,7 @@ class SetMembershipRule:
         self.info_state = np.zeros(self.batch, dtype=np.int64)
 
     def _after(self, v0: np.ndarray, accel: float) -> np.ndarray:
-        from hmhs.pre.order import advance
+        from hmhs.kinematics import advance
 
         v0 = np.asarray(v0, dtype=float)
         return advance(self.agent, np.zeros_like(v0), v0, np.full_like(v0, accel),
