@@ -32,7 +32,7 @@ def test_run_intersection_writes_summary_and_figures(tmp_path):
     assert summary["collision"] is False and summary["without_supervisor"]["collision"] is True
     assert summary["min_separation"] == pytest.approx(float(ref.min_separation[0]))
     t = summary["estimate_switch_times"]
-    assert 0 == t["{a,b,c}"] < t["{c,b}"] < t["{b}"]
+    assert 0 == t["{a,b,c}"] < t["{b,c}"] < t["{b}"]
     assert sorted(summary["figures"]) == sorted(
         ["snapshots.png", "timeline.png", "timeline_no_supervisor.png", "timeline_no_estimator.png"]
     )

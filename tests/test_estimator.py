@@ -52,7 +52,7 @@ def test_section8_estimator_validates_and_table_matches_update():
 @pytest.mark.parametrize(
     ("modes", "transitions", "needle"),
     [
-        # (ii): from {c,b} the mode a is not reachable.
+        # (ii): from {b,c} the mode a is not reachable.
         ([Q1, Q2], {(Q2, "y"): Q1}, "transitions[{b,c}, 'y']: Def. 10 (ii)"),
         ([Q1, frozenset()], {}, "modes[1]: estimator mode must be non-empty"),
         ([Q1, frozenset({"a", "z"})], {}, "estimate {a,z}: holds modes not in the system"),

@@ -132,7 +132,7 @@ def test_estimator_is_the_one_of_sec_viii_and_validates():
     assert est.update(I.Q2, "y_cb") == I.Q2
     assert est.update(I.Q3, "y_cb") == I.Q3
     est.validate(I.system())
-    # a variant going back from {c,b} to {a,b,c} breaks Def. 10 (ii): the validator must say so
+    # a variant going back from {b,c} to {a,b,c} breaks Def. 10 (ii): the validator must say so
     with pytest.raises(EstimatorError):
         Estimator(
             [I.Q1, I.Q2, I.Q3],
@@ -232,7 +232,7 @@ def test_adversarial_boundary_disturbance_never_rules_out_true_mode():
     res = simulate(loop, Scenario(x0, sw, 60.0, 0.0, lambda t, x, m: np.where(m == 0, 0.4, -0.4)))
     _true_mode_always_in_estimate(res)
     assert np.all(res.estimates[0] == 0)  # a at vmax: never leaves {a,b,c}
-    assert set(np.unique(res.estimates[1]).tolist()) == {0, 1}  # c: reaches {c,b}, never {b}
+    assert set(np.unique(res.estimates[1]).tolist()) == {0, 1}  # c: reaches {b,c}, never {b}
     assert np.all(res.estimates[2] <= 1)
     assert np.any(res.estimates[2] == 1)
 
@@ -271,7 +271,7 @@ def test_capture_sets_are_nested_and_contain_bad():
     assert set(cs) == {I.Q1, I.Q2, I.Q3}
     x = _random_states(p, 200_000, 3)
     c1, c2, c3 = (np.asarray(cs[q].contains(x)) for q in (I.Q1, I.Q2, I.Q3))
-    assert not np.any(c3 & ~c2) and not np.any(c2 & ~c1)  # Ĉ_{b} ⊆ Ĉ_{c,b} ⊆ Ĉ_{a,b,c}
+    assert not np.any(c3 & ~c2) and not np.any(c2 & ~c1)  # Ĉ_{b} ⊆ Ĉ_{b,c} ⊆ Ĉ_{a,b,c}
     assert np.any(c1 & ~c2) and np.any(c2 & ~c3)  # and strictly so: the estimator pays off
     bad = I.system(p).unsafe.contains(x)
     assert np.all(c3[bad])  # Bad ⊆ Pre (Prop. 5 (i))

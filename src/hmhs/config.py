@@ -186,6 +186,7 @@ class _Strict(BaseModel):
 class ControlledAgent(_Strict):
     """Vehicle 1 (controlled): ``p̈1 = k1 u − k2 v1² − k3``, speed in ``[vmin, vmax]`` (eq. (1))."""
 
+    name: Name = "vehicle 1"
     vmin: Real
     vmax: Real
     k1: Real = 1.0
@@ -213,6 +214,7 @@ class ModeTransition(_Strict):
 class UncontrolledAgent(_Strict):
     """Vehicle 2 (hidden modes): ``p̈2 = βq + d``, ``|d| <= d_bar``, speed in ``[vmin, vmax]``."""
 
+    name: Name = "vehicle 2"
     vmin: Real
     vmax: Real
     conflict: Pair
@@ -869,6 +871,11 @@ class ScenarioModel:
         return self.spec.name
 
     @property
+    def agent_names(self) -> tuple[str, str]:
+        """Display names of the controlled and the uncontrolled agent (figures)."""
+        return (self.spec.agents.controlled.name, self.spec.agents.uncontrolled.name)
+
+    @property
     def dt(self) -> float:
         return self.spec.supervisor.dt
 
@@ -922,8 +929,10 @@ class ScenarioModel:
 
     @property
     def estimate_names(self) -> tuple[str, ...]:
-        """Display names of the estimates, in file order: ``{a,b,c}``."""
-        return tuple(_fmt(q) for q in self.spec.estimator.modes)
+        """Display names of the estimates (file order; modes sorted: ``hmhs.capture.describe_estimate``)."""
+        from hmhs.capture import describe_estimate
+
+        return tuple(describe_estimate(q) for q in self.spec.estimator.modes)
 
     def closed_loop(self, *, supervised: bool | None = None) -> Any:
         """The ``TwoVehicleLoop`` of ``hmhs.simulate`` (supervisor per ``run.supervised``)."""

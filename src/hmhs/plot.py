@@ -12,6 +12,7 @@ overrides marked) and the true mode against the estimate.
 from __future__ import annotations
 
 from collections.abc import Mapping, Sequence
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -151,7 +152,7 @@ def plot_snapshots(
         ax.plot(x[0], x[2], "o", ms=8, mfc="red" if captured else "gold", mec="k")
         u_txt = ""
         if k < result.steps:
-            u_txt = f", u={result.u_applied[episode, k]:+.2f}"
+            u_txt = f", u = {result.u_applied[episode, k]:+.2f} m/s²"
             if result.overridden[episode, k]:
                 u_txt += " (override)"
         ax.set_title(
@@ -165,94 +166,393 @@ def plot_snapshots(
         ax.set_ylabel("p2 (m)")
         ax.set_aspect("equal")
         ax.grid(alpha=0.3)
+    names = result.extra.get("agent_names", ("vehicle 1", "vehicle 2"))
     handles = [
-        Patch(fc="none", ec="red", lw=2, label="Bad = [L1,U1]x[L2,U2]"),
-        Line2D([], [], color="k", lw=1.6, label="Pre(q̂,Bad)_H slice"),
-        Line2D([], [], color="tab:green", lw=1.6, ls="--", label="Pre(q̂,Bad)_L slice"),
-        Patch(fc="#9ecae1", alpha=0.6, label="Ĉ_q̂ = Pre_L ∩ Pre_H"),
-        Line2D([], [], color="0.3", lw=1.4, ls=":", label=f"Ĉ_{result.estimate_names[0]} (no estimator)"),
-        Line2D([], [], marker="o", ls="", mfc="gold", mec="k", label="(p1,p2) outside Ĉ_q̂"),
-        Line2D([], [], marker="o", ls="", mfc="red", mec="k", label="(p1,p2) in Ĉ_q̂"),
+        Patch(fc="none", ec="red", lw=2, label="Bad: both in their conflict intervals [L1,U1] x [L2,U2]"),
+        Line2D([], [], color="k", lw=1.6,
+               label=f"Pre_H boundary: inside, even full throttle u_H cannot clear before {names[1]}"),
+        Line2D([], [], color="tab:green", lw=1.6, ls="--",
+               label=f"Pre_L boundary: inside, even full braking u_L cannot let {names[1]} pass first"),
+        Patch(fc="#9ecae1", alpha=0.6, label="capture set Ĉ_q̂ = Pre_L ∩ Pre_H: no input avoids Bad"),
+        Line2D([], [], color="0.3", lw=1.4, ls=":",
+               label=f"capture set without the estimator, Ĉ_{result.estimate_names[0]}"),
+        Line2D([], [], color="0.5", lw=0.8, label="(p1, p2) so far"),
+        Line2D([], [], marker="o", ls="", mfc="gold", mec="k", label="(p1, p2) now, outside Ĉ_q̂ (safe)"),
+        Line2D([], [], marker="o", ls="", mfc="red", mec="k", label="(p1, p2) now, in Ĉ_q̂"),
     ]
-    fig.legend(handles=handles, loc="lower center", ncol=4, fontsize=9, frameon=False)
-    fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.12, 1, 1))
+    fig.text(0.5, 0.995, "Slices at the current speeds (v1, v2) and estimate q̂; axes: positions "
+             "along each path (m)", ha="center", va="top", fontsize=10)
+    fig.legend(handles=handles, loc="lower center", ncol=2, fontsize=9, frameon=False)
+    fig.tight_layout(rect=(0, 0.13 if nrow > 1 else 0.26, 1, 0.975))
     return fig
 
 
-def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) -> Any:
-    """Positions, speeds, inputs (desired vs applied, overrides) and mode vs estimate over time.
+COLORS: tuple[str, ...] = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:brown", "tab:pink",
+                           "tab:olive", "tab:cyan")
 
-    ``title`` names the run (default: "supervised" / "no supervisor"). Returns the
-    ``matplotlib.figure.Figure`` (the application layer saves it).
+
+@dataclass(frozen=True)
+class AgentTrack:
+    """One human-driven agent of a recorded episode, as the figures need it.
+
+    ``zone`` is the agent's conflict interval on its own path, ``ego_zone`` the controlled
+    vehicle's interval for the same conflict; ``estimate`` indexes ``estimate_names`` per
+    sample, ``mode`` indexes ``mode_names`` per step.
     """
+
+    name: str
+    position: np.ndarray
+    speed: np.ndarray
+    zone: tuple[float, float]
+    ego_zone: tuple[float, float]
+    estimate: np.ndarray
+    estimate_names: tuple[str, ...]
+    mode: np.ndarray
+    mode_names: tuple[str, ...]
+
+
+@dataclass(frozen=True)
+class EpisodeView:
+    """A recorded episode in the form every figure reads (built by :func:`episode_view`)."""
+
+    time: np.ndarray
+    ego_name: str
+    ego_position: np.ndarray
+    ego_speed: np.ndarray
+    agents: tuple[AgentTrack, ...]
+    u_desired: np.ndarray
+    u_applied: np.ndarray
+    overridden: np.ndarray
+    u_bounds: tuple[float, float] | None
+    collision: bool
+    collision_time: float
+    min_separation: float
+    overrides: int
+    supervised: bool
+
+
+def episode_view(result: Any, episode: int = 0) -> EpisodeView:
+    """The figures' view of one recorded episode of a two-vehicle ``SimulationResult``."""
     _require_recorded(result)
-    plt = _pyplot()
-    t = result.time
-    ts = t[:-1]
     xs = result.states[episode]
-    fig, axes = plt.subplots(4, 1, figsize=(9, 10), sharex=True)
-    ax = axes[0]
-    (l1, h1), (l2, h2) = result.extra["conflict1"], result.extra["conflict2"]
-    for col, (lo, hi), color, name in ((0, (l1, h1), "tab:blue", "p1 (vehicle 1)"),
-                                       (2, (l2, h2), "tab:orange", "p2 (vehicle 2)")):
-        ax.plot(t, xs[:, col], color=color, label=name)
-        inside = np.where((xs[:, col] >= lo) & (xs[:, col] <= hi), xs[:, col], np.nan)
-        ax.plot(t, inside, color=color, lw=5, alpha=0.5)  # in its conflict interval
-    ax.axhspan(min(l1, l2), max(h1, h2), color="red", alpha=0.12, label="conflict interval")
-    if result.collision[episode]:
-        ax.axvline(result.collision_time[episode], color="red", ls=":", label="collision")
-    ax.set_ylabel("position (m)")
-    ax.legend(loc="upper left", fontsize=8)
-    ax.set_title(
-        f"{title or ('supervised' if result.supervised else 'no supervisor')}: collision="
-        f"{bool(result.collision[episode])}, overrides={int(result.overrides[episode])}, "
-        f"min separation={result.min_separation[episode]:.1f} m",
-        fontsize=10,
+    names = result.extra.get("agent_names", ("vehicle 1", "vehicle 2"))
+    agent = AgentTrack(
+        name=names[1], position=xs[:, 2], speed=xs[:, 3], zone=tuple(result.extra["conflict2"]),
+        ego_zone=tuple(result.extra["conflict1"]), estimate=result.estimates[episode],
+        estimate_names=tuple(result.estimate_names), mode=result.modes[episode],
+        mode_names=tuple(result.mode_names),
+    )
+    return EpisodeView(
+        time=result.time, ego_name=names[0], ego_position=xs[:, 0], ego_speed=xs[:, 1],
+        agents=(agent,), u_desired=result.u_desired[episode], u_applied=result.u_applied[episode],
+        overridden=result.overridden[episode], u_bounds=result.extra.get("u_bounds"),
+        collision=bool(result.collision[episode]), collision_time=float(result.collision_time[episode]),
+        min_separation=float(result.min_separation[episode]), overrides=int(result.overrides[episode]),
+        supervised=bool(result.supervised),
     )
 
+
+def _runs(mask: np.ndarray) -> list[tuple[int, int]]:
+    """Contiguous runs ``[a, b)`` of True in a boolean array."""
+    edges = np.flatnonzero(np.diff(np.concatenate([[0], mask.astype(np.int8), [0]])))
+    return list(zip(edges[::2].tolist(), edges[1::2].tolist(), strict=True))
+
+
+def _segments(values: np.ndarray) -> list[tuple[int, int, int]]:
+    """Runs ``(start, stop, value)`` of equal consecutive integers."""
+    if values.size == 0:
+        return []
+    cut = np.flatnonzero(np.diff(values)) + 1
+    starts = np.concatenate([[0], cut])
+    stops = np.concatenate([cut, [values.size]])
+    return [(int(a), int(b), int(values[a])) for a, b in zip(starts, stops, strict=True)]
+
+
+def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) -> Any:
+    """Positions, conflict windows, speeds, input and, per agent, estimate and true mode.
+
+    Works for any number of agents (``result`` a recorded ``SimulationResult`` or an
+    :class:`EpisodeView`). Panels: (1) positions along each path with each agent's conflict
+    interval as a band of its colour and the in-zone parts drawn thick; (2) conflict windows:
+    per agent, the times the controlled vehicle is in that conflict's interval and the times
+    the agent is in its own (a collision is both at once); (3) speeds; (4) desired and applied
+    input (m/s²), overrides shaded; (5) per agent, the estimate q̂ (upper bar) and the true
+    hidden mode (lower bar). ``title`` names the run. Returns the ``matplotlib.figure.Figure``.
+    """
+    view = result if isinstance(result, EpisodeView) else episode_view(result, episode)
+    plt = _pyplot()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch
+
+    t = view.time
+    ts = t[:-1]
+    n = len(view.agents)
+    fig, axes = plt.subplots(
+        5, 1, figsize=(9.5, 11.5 + 0.5 * n), sharex=True,
+        gridspec_kw={"height_ratios": [3, 0.6 + 0.5 * n, 2, 2, 0.6 + 0.7 * n]},
+    )
+    # (1) positions
+    ax = axes[0]
+    tracks = [(view.ego_name + " (controlled)", view.ego_position, None, COLORS[0])]
+    tracks += [(a.name, a.position, a.zone, COLORS[(i + 1) % len(COLORS)])
+               for i, a in enumerate(view.agents)]
+    for name, pos, _zone, color in tracks:
+        ax.plot(t, pos, color=color, label=name)
+    for a, (_, pos, zone, color) in zip(view.agents, tracks[1:], strict=True):
+        ax.axhspan(*zone, color=color, alpha=0.12, lw=0)
+        ax.plot(t, np.where((pos >= zone[0]) & (pos <= zone[1]), pos, np.nan), color=color, lw=5,
+                alpha=0.5)
+        ego_in = (view.ego_position >= a.ego_zone[0]) & (view.ego_position <= a.ego_zone[1])
+        ax.plot(t, np.where(ego_in, view.ego_position, np.nan), color=COLORS[0], lw=5, alpha=0.5)
+    if view.collision:
+        ax.axvline(view.collision_time, color="red", ls=":")
+    ax.set_ylabel("position along\nits path (m)")
+    extra = [Line2D([], [], color="0.4", lw=5, alpha=0.5, label="inside its conflict interval"),
+             Patch(fc="0.5", alpha=0.15, label="agent's conflict interval (band, agent's colour)")]
+    if view.collision:
+        extra.append(Line2D([], [], color="red", ls=":", label="collision"))
+    ax.legend(handles=[*ax.get_legend_handles_labels()[0], *extra], loc="upper left", fontsize=8)
+    head = title or ("supervised" if view.supervised else "no supervisor")
+    ax.set_title(f"{head}: {'COLLISION' if view.collision else 'no collision'}, "
+                 f"{view.overrides} overrides, min separation {view.min_separation:.2f} m", fontsize=10)
+
+    # (2) conflict windows
     ax = axes[1]
-    ax.plot(t, xs[:, 1], label="v1")
-    ax.plot(t, xs[:, 3], label="v2")
+    for i, a in enumerate(view.agents):
+        y = n - 1 - i
+        ego_in = (view.ego_position >= a.ego_zone[0]) & (view.ego_position <= a.ego_zone[1])
+        ag_in = (a.position >= a.zone[0]) & (a.position <= a.zone[1])
+        for lo, hi in _runs(ego_in[:-1]):
+            ax.barh(y + 0.17, t[hi] - t[lo], left=t[lo], height=0.3, color=COLORS[0])
+        for lo, hi in _runs(ag_in[:-1]):
+            ax.barh(y - 0.17, t[hi] - t[lo], left=t[lo], height=0.3, color=COLORS[(i + 1) % len(COLORS)])
+        for lo, hi in _runs(ego_in[:-1] & ag_in[:-1]):
+            ax.barh(y, t[hi] - t[lo], left=t[lo], height=0.75, color="none", ec="red", lw=1.5)
+    ax.set_yticks(range(n))
+    ax.set_yticklabels([a.name for a in reversed(view.agents)], fontsize=8)
+    ax.set_ylim(-0.6, n - 0.4)
+    ax.set_ylabel("conflict\nwindows")
+    ax.legend(handles=[Patch(fc=COLORS[0], label=f"{view.ego_name} in this conflict's interval"),
+                       Patch(fc="0.6", label="agent in its interval (agent's colour)"),
+                       Patch(fc="none", ec="red", label="both: collision")],
+              loc="upper right", fontsize=7, ncol=3)
+
+    # (3) speeds
+    ax = axes[2]
+    ax.plot(t, view.ego_speed, color=COLORS[0], label=view.ego_name)
+    for i, a in enumerate(view.agents):
+        ax.plot(t, a.speed, color=COLORS[(i + 1) % len(COLORS)], label=a.name)
     ax.set_ylabel("speed (m/s)")
     ax.legend(loc="upper left", fontsize=8)
 
-    ax = axes[2]
-    ov = result.overridden[episode]
-    # shade the overridden steps (contiguous runs) so short interventions stay visible
-    edges = np.flatnonzero(np.diff(np.concatenate([[0], ov.astype(np.int8), [0]])))
-    for j, (a, b) in enumerate(zip(edges[::2], edges[1::2], strict=True)):
-        ax.axvspan(t[a], t[b], color="red", alpha=0.15, lw=0, label="override" if j == 0 else None)
-    ax.step(ts, result.u_desired[episode], where="post", color="0.3", ls="--", label="desired u")
-    ax.step(ts, result.u_applied[episode], where="post", color="tab:blue", label="applied u")
-    u_lo, u_hi = result.extra.get("u_bounds", (None, None))
-    if u_lo is not None:
-        pad = 0.05 * (u_hi - u_lo)
-        ax.set_ylim(u_lo - pad, u_hi + pad)
-    ax.set_ylabel("input u")
+    # (4) input
+    ax = axes[3]
+    for j, (a0, b0) in enumerate(_runs(view.overridden)):
+        ax.axvspan(t[a0], t[b0], color="red", alpha=0.15, lw=0, label="override" if j == 0 else None)
+    ax.step(ts, view.u_desired, where="post", color="0.3", ls="--", label="desired u (driver)")
+    ax.step(ts, view.u_applied, where="post", color=COLORS[0], label="applied u")
+    if view.u_bounds is not None:
+        lo, hi = view.u_bounds
+        ax.set_ylim(lo - 0.05 * (hi - lo), hi + 0.05 * (hi - lo))
+    ax.set_ylabel("input u (m/s²)")
     ax.legend(loc="lower right", fontsize=8)
 
-    ax = axes[3]
-    n_est = len(result.estimate_names)
-    ax.step(t, result.estimates[episode], where="post", color="tab:purple", lw=2, label="estimate q̂")
-    # true mode drawn on the estimate axis: mode m lies in the estimates whose set contains it
-    sets = result.extra["estimate_sets"]
-    mode_level = np.array(
-        [max(j for j, q in enumerate(sets) if name in q) for name in result.mode_names], dtype=float
-    )
-    ax.step(ts, mode_level[result.modes[episode]], where="post", color="tab:orange", ls="--",
-            label="true mode (smallest estimate containing it)")
-    ax.set_yticks(range(n_est))
-    ax.set_yticklabels(result.estimate_names)
-    ax.set_ylim(-0.4, n_est - 0.6)
-    for j, name in enumerate(result.mode_names[1:]):
-        ts_sw = result.mode_switch_times[episode, j]
-        if np.isfinite(ts_sw):
-            ax.axvline(ts_sw, color="tab:orange", alpha=0.4, lw=0.8)
-            ax.text(ts_sw, n_est - 0.7, f" -> {name}", color="tab:orange", fontsize=8, va="top")
-    ax.set_ylabel("estimate")
+    # (5) estimates and true modes, one lane per agent; the sequence written out above each lane
+    ax = axes[4]
+    span = float(t[-1] - t[0]) or 1.0
+    for i, a in enumerate(view.agents):
+        y = n - 1 - i
+        color = COLORS[(i + 1) % len(COLORS)]
+        seq = []
+        for lo, hi, e in _segments(a.estimate):
+            right = t[min(hi, t.size - 1)]
+            ax.barh(y + 0.18, right - t[lo], left=t[lo], height=0.32, color="tab:purple",
+                    alpha=0.25 + 0.5 * (e / max(1, len(a.estimate_names) - 1)), ec="white")
+            if right - t[lo] > 0.06 * span:
+                ax.text(t[lo] + 0.005 * span, y + 0.18, a.estimate_names[e], va="center", fontsize=7)
+            seq.append(a.estimate_names[e] + (f" at {t[lo]:.1f} s" if lo else ""))
+        modes = []
+        for lo, hi, m in _segments(a.mode):
+            right = t[min(hi, ts.size)]
+            ax.barh(y - 0.18, right - t[lo], left=t[lo], height=0.32, color=color, alpha=0.6, ec="white")
+            if right - t[lo] > 0.03 * span:
+                ax.text(t[lo] + 0.005 * span, y - 0.18, a.mode_names[m], va="center", fontsize=7)
+            modes.append(a.mode_names[m] + (f" at {t[lo]:.1f} s" if lo else ""))
+        ax.text(t[0], y + 0.38, "q̂: " + " → ".join(seq) + ";   mode: " + " → ".join(modes),
+                va="bottom", fontsize=7)
+    ax.set_yticks(range(n))
+    ax.set_yticklabels([a.name for a in reversed(view.agents)], fontsize=8)
+    ax.set_ylim(-0.5, n - 0.05 + 0.35)
+    ax.set_ylabel("estimate q̂ /\ntrue mode")
     ax.set_xlabel("time (s)")
-    ax.legend(loc="center right", fontsize=8)
+    ax.legend(handles=[Patch(fc="tab:purple", alpha=0.5, label="estimate q̂ (upper bar, set of modes)"),
+                       Patch(fc="0.6", label="true hidden mode (lower bar, agent's colour)")],
+              loc="upper right", fontsize=7, ncol=2, framealpha=0.9)
     for a in axes:
         a.grid(alpha=0.3)
     fig.tight_layout()
+    return fig
+
+
+# --- top-down view ----------------------------------------------------------------------------
+
+
+@dataclass(frozen=True)
+class Lane:
+    """An agent's path in the plane, parametrised by arc length (its position coordinate, m).
+
+    ``points`` is a polyline (K, 2); ``s0`` the path coordinate at ``points[0]``. Vehicles are
+    drawn as ``length`` x ``width`` rectangles whose front is at the path coordinate.
+    """
+
+    name: str
+    points: np.ndarray
+    s0: float = 0.0
+    length: float = 4.5
+    width: float = 1.8
+
+    @staticmethod
+    def straight(name: str, start: Sequence[float], heading_deg: float, s0: float, extent: float,
+                 **size: float) -> Lane:
+        """A straight path of ``extent`` m from ``start`` (at coordinate ``s0``) along
+        ``heading_deg``; ``size``: vehicle ``length``, ``width``."""
+        h = np.deg2rad(heading_deg)
+        a = np.asarray(start, dtype=float)
+        return Lane(name, np.array([a, a + extent * np.array([np.cos(h), np.sin(h)])]), s0, **size)
+
+    @staticmethod
+    def turn(name: str, start: Sequence[float], heading_deg: float, s0: float, before: float,
+             radius: float, angle_deg: float, after: float, **size: float) -> Lane:
+        """Straight ``before`` m, a circular arc (``angle_deg`` > 0: left), straight ``after`` m."""
+        h = np.deg2rad(heading_deg)
+        a = np.asarray(start, dtype=float)
+        d = np.array([np.cos(h), np.sin(h)])
+        p1 = a + before * d
+        sign = 1.0 if angle_deg > 0 else -1.0
+        centre = p1 + sign * radius * np.array([-d[1], d[0]])
+        phi = np.linspace(0.0, np.deg2rad(abs(angle_deg)), 40)
+        start_ang = np.arctan2(p1[1] - centre[1], p1[0] - centre[0])
+        arc = centre + radius * np.column_stack([np.cos(start_ang + sign * phi),
+                                                 np.sin(start_ang + sign * phi)])
+        h2 = h + np.deg2rad(angle_deg)
+        end = arc[-1] + after * np.array([np.cos(h2), np.sin(h2)])
+        return Lane(name, np.vstack([a, arc, end]), s0, **size)
+
+    def _arclength(self) -> np.ndarray:
+        seg = np.linalg.norm(np.diff(self.points, axis=0), axis=1)
+        return self.s0 + np.concatenate([[0.0], np.cumsum(seg)])
+
+    def pose(self, s: Any) -> tuple[np.ndarray, np.ndarray]:
+        """Point(s) ``(..., 2)`` and heading(s) (rad) at path coordinate(s) ``s`` (extrapolated
+        along the end segments)."""
+        s = np.asarray(s, dtype=float)
+        cum = self._arclength()
+        j = np.clip(np.searchsorted(cum, s, side="right") - 1, 0, len(cum) - 2)
+        a, b = self.points[j], self.points[j + 1]
+        seg = np.maximum(cum[j + 1] - cum[j], 1e-12)
+        f = ((s - cum[j]) / seg)[..., None]
+        xy = a + f * (b - a)
+        return xy, np.arctan2(b[..., 1] - a[..., 1], b[..., 0] - a[..., 0])
+
+    def stretch(self, lo: float, hi: float, n: int = 60) -> np.ndarray:
+        """Polyline of the path between coordinates ``lo`` and ``hi``."""
+        return self.pose(np.linspace(lo, hi, n))[0]
+
+
+@dataclass(frozen=True)
+class RoadMap:
+    """Lanes of a scene (controlled vehicle first, then one per agent, same order as the scene),
+    the lane width and the window drawn (x_min, x_max, y_min, y_max)."""
+
+    lanes: tuple[Lane, ...]
+    lane_width: float
+    window: tuple[float, float, float, float]
+
+
+def _strip(xy: np.ndarray, width: float) -> np.ndarray:
+    """Polygon of a polyline thickened to ``width``."""
+    d = np.gradient(xy, axis=0)
+    nrm = np.column_stack([-d[:, 1], d[:, 0]]) / np.maximum(np.linalg.norm(d, axis=1), 1e-12)[:, None]
+    return np.vstack([xy + 0.5 * width * nrm, (xy - 0.5 * width * nrm)[::-1]])
+
+
+def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | None = None,
+                 episode: int = 0, title: str | None = None) -> Any:
+    """Top-down view of the roads with the vehicles drawn as rectangles at several instants.
+
+    Each panel shows the lanes (grey), the conflict zones on the controlled vehicle's path
+    (red: the part of its path where it can collide with an agent), and every vehicle as a
+    rectangle of its size at its position (front at the path coordinate). Vehicles outside the
+    window are marked by an arrow at the border with their distance to it. ``instants``
+    defaults to :func:`default_instants` (the snapshot times). Returns the Figure.
+    """
+    view = result if isinstance(result, EpisodeView) else episode_view(result, episode)
+    plt = _pyplot()
+    from matplotlib.lines import Line2D
+    from matplotlib.patches import Patch, Polygon
+
+    if len(roadmap.lanes) != len(view.agents) + 1:
+        raise field_error(ConfigError, "roadmap.lanes", f"must hold {len(view.agents) + 1} lanes "
+                          "(controlled vehicle first, then one per agent)", len(roadmap.lanes))
+    ks = list(default_instants(result, episode) if instants is None else instants)
+    steps = view.time.size - 1
+    x0, x1, y0, y1 = roadmap.window
+    ncol = min(3, len(ks))
+    nrow = int(np.ceil(len(ks) / ncol))
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 4.4 * nrow + 1.0), squeeze=False)
+    for ax in axes.flat[len(ks):]:
+        ax.set_visible(False)
+    positions = [view.ego_position] + [a.position for a in view.agents]
+    colors = [COLORS[i % len(COLORS)] for i in range(len(positions))]
+    names = [view.ego_name] + [a.name for a in view.agents]
+    for ax, k in zip(axes.flat, ks, strict=False):
+        k = min(max(int(k), 0), steps)
+        for lane in roadmap.lanes:
+            xy = lane.points
+            dense = lane.stretch(lane.s0, lane._arclength()[-1], 200) if len(xy) > 2 else xy
+            ax.add_patch(Polygon(_strip(dense, roadmap.lane_width), closed=True, fc="0.88", ec="0.75",
+                                 lw=0.5, zorder=0))
+            ax.plot(dense[:, 0], dense[:, 1], color="0.6", lw=0.6, ls=(0, (4, 4)), zorder=1)
+        ego = roadmap.lanes[0]
+        for a in view.agents:  # conflict zone of each agent on the controlled vehicle's path
+            seg = ego.stretch(*a.ego_zone)
+            ax.add_patch(Polygon(_strip(seg, roadmap.lane_width), closed=True, fc="red", alpha=0.18,
+                                 ec="red", lw=0.8, zorder=1))
+        for lane, pos, color in zip(roadmap.lanes, positions, colors, strict=True):
+            s = float(pos[k])
+            (cx, cy), h = lane.pose(s - 0.5 * lane.length)
+            inside = x0 <= cx <= x1 and y0 <= cy <= y1
+            if inside:
+                c, sn = np.cos(h), np.sin(h)
+                half = 0.5 * np.array([[1, 1], [-1, 1], [-1, -1], [1, -1]]) * [lane.length, lane.width]
+                corners = np.column_stack([cx + c * half[:, 0] - sn * half[:, 1],
+                                           cy + sn * half[:, 0] + c * half[:, 1]])
+                ax.add_patch(Polygon(corners, closed=True, fc=color, ec="k", lw=0.8, zorder=3))
+            else:  # arrow at the border, pointing from the border towards the vehicle
+                bx, by = float(np.clip(cx, x0, x1)), float(np.clip(cy, y0, y1))
+                dist = float(np.hypot(cx - bx, cy - by))
+                ux, uy = (cx - bx) / max(dist, 1e-9), (cy - by) / max(dist, 1e-9)
+                ax.annotate("", xy=(bx, by), xytext=(bx - 0.08 * (x1 - x0) * ux, by - 0.08 * (y1 - y0) * uy),
+                            arrowprops={"arrowstyle": "->", "color": color, "lw": 1.5}, zorder=3)
+                ax.text(bx - 0.12 * (x1 - x0) * ux, by - 0.12 * (y1 - y0) * uy, f"{dist:.0f} m",
+                        color=color, fontsize=7, ha="center", va="center", zorder=3)
+        u_txt = ""
+        if k < steps:
+            u_txt = f", u = {view.u_applied[k]:+.2f} m/s²" + (" (override)" if view.overridden[k] else "")
+        ax.set_title(f"t = {view.time[k]:.1f} s{u_txt}", fontsize=9)
+        ax.set_xlim(x0, x1)
+        ax.set_ylim(y0, y1)
+        ax.set_aspect("equal")
+        ax.set_xlabel("x (m)")
+        ax.set_ylabel("y (m)")
+    handles = [Patch(fc=c, ec="k", label=n + (" (controlled)" if i == 0 else ""))
+               for i, (c, n) in enumerate(zip(colors, names, strict=True))]
+    handles += [Patch(fc="0.88", ec="0.75", label="lane"),
+                Patch(fc="red", alpha=0.18, ec="red", label="conflict zone on the controlled vehicle's path"),
+                Line2D([], [], color="0.4", marker=r"$\rightarrow$", ls="", ms=10,
+                       label="vehicle outside the window: its distance to it")]
+    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.13, 1, 0.97 if title else 1))
     return fig

@@ -35,7 +35,7 @@ v1 = v2(t_k + h)). Write V(v0, α) for the exact speed after h under the constan
    produced by H it always holds for the true start mode, so on consistent data
    q̄_{k+1} = q̄_k ∩ {q' : v1 >= V(v0, β_{q'} − d̄)}. The lower bound V(v0, β_{q'} − d̄) decreases
    along the chain, so the set kept is an up-set of the chain: q̄_k is always closed under Reach
-   (Def. 5), i.e. one of {a,b,c}, {c,b}, {b}, the estimator modes of Sec. VIII. The rule emits
+   (Def. 5), i.e. one of {a,b,c}, {b,c}, {b}, the estimator modes of Sec. VIII. The rule emits
    y_b when c fails the test (then a fails too), y_cb when only a fails, ε otherwise; the
    estimator's R̂ intersects, since it never moves back up.
 5. Correctness (Def. 10 (i)): the true mode passes its test by step 3, and the guard band g of

@@ -94,6 +94,7 @@ def run_intersection(
             [("timeline.png", main, "supervisor + estimator"),
              ("timeline_no_supervisor.png", alone, "no supervisor"),
              ("timeline_no_estimator.png", frozen, "supervisor, estimate frozen at {a,b,c}")],
+            roadmap=ix.roadmap(p),
         )
     summary["figures"] = [w.name for w in written]
     target = write_json(folder / "summary.json", summary)
@@ -117,11 +118,19 @@ def run_intersection(
 
 
 def _run_figures(folder: Path, main: Any, capture: Any, timelines: list[tuple[str, Any, str]],
-                 extent: tuple[float, float, float, float] | None = None) -> list[Path]:
-    """Snapshots of the main run and one timeline per run (``hmhs.plot``); the written paths."""
-    from hmhs.plot import plot_snapshots, plot_timeline
+                 extent: tuple[float, float, float, float] | None = None,
+                 roadmap: Any = None) -> list[Path]:
+    """Snapshots (capture-set slices and, with a ``roadmap``, the top-down view, at the same
+    instants) of the main run and one timeline per run (``hmhs.plot``); the written paths."""
+    from hmhs.plot import default_instants, plot_snapshots, plot_timeline, plot_topdown
 
-    written = [save_figure(plot_snapshots(main, capture, extent=extent), folder / "snapshots.png")]
+    ks = default_instants(main)
+    written = [save_figure(plot_snapshots(main, capture, instants=ks, extent=extent),
+                           folder / "snapshots.png")]
+    if roadmap is not None:
+        written.append(save_figure(plot_topdown(main, roadmap, instants=ks,
+                                                title="top-down view at the snapshot times"),
+                                   folder / "topdown.png"))
     for name, result, title in timelines:
         written.append(save_figure(plot_timeline(result, title=title), folder / name))
     return written
@@ -153,6 +162,8 @@ def run_config(
 
     main = simulate(model.closed_loop(supervised=supervised), scenario)
     alone = simulate(model.closed_loop(supervised=False), scenario)
+    for res in (main, alone):
+        res.extra["agent_names"] = model.agent_names  # the file's names in the figures
     summary = main.summary()
     summary["initially_safe"] = bool(summary["initially_safe"])
     summary["scenario_file"] = {"name": model.name, "config": model.source}

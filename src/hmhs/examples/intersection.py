@@ -8,7 +8,7 @@ b (brake)} is hidden (Sec. IV-B):
 - vehicle 2, eq. (2): p̈2 = βq + d, |d| <= d̄, same saturation; R(a, σ) = c, R(c, σ) = b;
 - x = (p1, v1, p2, v2); Bad = {x : p1 in [L1, U1] and p2 in [L2, U2]}.
 
-The estimator of Sec. VIII has q̂1 = {a, b, c}, q̂2 = {c, b}, q̂3 = {b}; its events y_cb and y_b come
+The estimator of Sec. VIII has q̂1 = {a, b, c}, q̂2 = {b, c}, q̂3 = {b}; its events y_cb and y_b come
 from the average acceleration of vehicle 2 over a window T (:class:`MovingAverageRule`). It is
 acyclic, so Alg. 1 terminates (Thm. 3) and Ĉ_q̂ = Pre(Reach(q̂), Bad) (Lemma 1); each Pre is the
 exact order-preserving one of Prop. 15 (``hmhs.pre.order``).
@@ -34,6 +34,7 @@ from typing import TYPE_CHECKING, Any
 import numpy as np
 
 from hmhs import tolerances
+from hmhs.capture import describe_estimate
 from hmhs.detection import MovingAverageThresholdRule, SilentRule
 from hmhs.errors import ModelError, field_error
 
@@ -55,7 +56,9 @@ Y_B: str = "y_b"
 Q1: frozenset[str] = frozenset({"a", "b", "c"})
 Q2: frozenset[str] = frozenset({"c", "b"})
 Q3: frozenset[str] = frozenset({"b"})
-ESTIMATE_NAMES: dict[frozenset[str], str] = {Q1: "{a,b,c}", Q2: "{c,b}", Q3: "{b}"}
+#: Display names: one rule for every estimate label, modes in alphabetical order
+#: (``hmhs.capture.describe_estimate``; the paper writes q̂2 as {c, b}).
+ESTIMATE_NAMES: dict[frozenset[str], str] = {q: describe_estimate(q) for q in (Q1, Q2, Q3)}
 STATE_NAMES: tuple[str, str, str, str] = ("p1", "v1", "p2", "v2")
 
 
@@ -104,7 +107,7 @@ class IntersectionParams:
         When the paper's standing assumption d̄ < |βq| < 2 d̄ (q in {a, b}) fails but the event rule
         is still correct: ``beta_a == d_bar`` (a saturated-free mode a can then have zero
         acceleration), ``|beta_b| <= d_bar`` (mode b need not decelerate: y_b may never fire, the
-        estimate can stay at {c, b}, Assumption 2 fails), or ``|beta_q| >= 2 d_bar``.
+        estimate can stay at {b, c}, Assumption 2 fails), or ``|beta_q| >= 2 d_bar``.
 
     Notes
     -----
@@ -311,7 +314,7 @@ def accel_bounds(
 def estimator(params: IntersectionParams | None = None, *, validate: bool = True) -> Estimator:
     """The estimator Ĥ of Sec. VIII, validated against Def. 10 on :func:`system`.
 
-    Q̂ = (q̂1, q̂2, q̂3) = ({a,b,c}, {c,b}, {b}); Y = {y_cb, y_b} (ε implicit);
+    Q̂ = (q̂1, q̂2, q̂3) = ({a,b,c}, {b,c}, {b}); Y = {y_cb, y_b} (ε implicit);
     R̂(q̂1, y_cb) = q̂2, R̂(q̂1, y_b) = q̂3, R̂(q̂2, y_b) = q̂3 (every other pair stays). The initial
     estimate is q̂1 = Reach(q̄o).
     """
@@ -411,7 +414,7 @@ def capture_sets(params: IntersectionParams | None = None) -> Mapping[frozenset[
     Mapping[frozenset[str], OrderCaptureSet]
         q̂ -> Ĉ_q̂ (keys q̂1, q̂2, q̂3 as frozensets of mode names). Each value has
         ``contains(states (N, 4)) -> (N,)`` and ``pre_low`` / ``pre_high`` (the sets Pre_L, Pre_H of
-        Prop. 15, same ``contains``). Ĉ_{b} ⊆ Ĉ_{c,b} ⊆ Ĉ_{a,b,c} (Prop. 5 (iv)).
+        Prop. 15, same ``contains``). Ĉ_{b} ⊆ Ĉ_{b,c} ⊆ Ĉ_{a,b,c} (Prop. 5 (iv)).
     """
     from hmhs.capture import capture_sets as _capture_sets
 
@@ -478,6 +481,26 @@ def closed_loop(
     )
 
 
+def roadmap(params: IntersectionParams | None = None, half_window: float = 100.0) -> Any:
+    """Top-down geometry for ``hmhs.plot.plot_topdown``: two perpendicular roads.
+
+    Vehicle 1 drives east along y = 0, vehicle 2 north along x = 0; the crossing square is the
+    conflict box, so each road is as wide as the other vehicle's conflict interval is long
+    (Bad = both vehicles' fronts inside their intervals). Positions p_i map to x = p1 − c1 and
+    y = p2 − c2 with c_i the interval midpoints. The model's vehicles are points (the 50 m box
+    holds their extent), so the rectangles (12 m x 6 m) only mark where they are.
+    """
+    from hmhs.plot import Lane, RoadMap
+
+    p = _params(params)
+    c1, c2 = 0.5 * (p.L1 + p.U1), 0.5 * (p.L2 + p.U2)
+    size = {"length": 12.0, "width": 6.0}
+    lanes = (Lane.straight("vehicle 1", (-c1, 0.0), 0.0, 0.0, 2.0 * c1 + 2000.0, **size),
+             Lane.straight("vehicle 2", (0.0, -c2), 90.0, 0.0, 2.0 * c2 + 2000.0, **size))
+    h = float(half_window)
+    return RoadMap(lanes, max(p.U1 - p.L1, p.U2 - p.L2), (-h, h, -h, h))
+
+
 #: Default scenario of ``hmhs run intersection``; see :func:`default_scenario`.
 DEFAULT_INITIAL_STATE: tuple[float, float, float, float] = (290.0, 10.0, 60.0, 25.0)
 DEFAULT_SWITCH_TIMES: tuple[float, float] = (3.0, 5.0)
@@ -502,7 +525,7 @@ def default_scenario(duration: float = DEFAULT_DURATION, seed: int = 0) -> Scena
     1 is still in it). With it, under q̂1 = {a, b, c} vehicle 2 might keep accelerating at up to
     1 m/s², so the supervisor overrides early (it pushes vehicle 1 harder for ~2 s to keep the
     option of clearing the zone before vehicle 2's earliest arrival). The estimator rules out a
-    at ~4.9 s (q̂2 = {c, b}) and c at ~5.6 s (q̂3 = {b}); the capture set shrinks, the driver's
+    at ~4.9 s (q̂2 = {b, c}) and c at ~5.6 s (q̂3 = {b}); the capture set shrinks, the driver's
     own input stays admissible and vehicle 1 crosses first, without further overrides. With the
     estimate frozen at {a, b, c} (no estimator) the supervisor instead has to abort and brake
     vehicle 1 to let vehicle 2 pass (seed 0: 149 overrides instead of 21; vehicle 1 occupies the
