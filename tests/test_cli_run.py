@@ -34,7 +34,8 @@ def test_run_intersection_writes_summary_and_figures(tmp_path):
     t = summary["estimate_switch_times"]
     assert 0 == t["{a,b,c}"] < t["{b,c}"] < t["{b}"]
     assert sorted(summary["figures"]) == sorted(
-        ["snapshots.png", "timeline.png", "timeline_no_supervisor.png", "timeline_no_estimator.png"]
+        ["snapshots.png", "topdown.png", "timeline.png", "timeline_no_supervisor.png",
+         "timeline_no_estimator.png"]
     )
     for name in summary["figures"]:
         data = (out / name).read_bytes()
