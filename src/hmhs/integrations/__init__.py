@@ -1,0 +1,1 @@
+"""Integrations of hmhs with external simulators (SUMO: ``hmhs.integrations.sumo``)."""
