@@ -96,7 +96,9 @@ def read_vtypes(route_file: str | Path) -> dict[str, VehicleType]:
             try:
                 value = float(raw)  # type: ignore[arg-type]
             except (TypeError, ValueError):
-                raise field_error(ModelError, f"vType {vid}.{name}", "must be given as a number", raw) from None
+                raise field_error(
+                    ModelError, f"vType {vid}.{name}", "must be given as a number", raw
+                ) from None
             if not math.isfinite(value):
                 raise field_error(ModelError, f"vType {vid}.{name}", "must be finite", raw)
             vals[name] = value
@@ -144,7 +146,9 @@ def calibrate(types: Iterable[VehicleType], lane_speed: float) -> AgentCalibrati
         raise field_error(ModelError, "types", "must name at least one vehicle type", types)
     for t in types:
         if t.speedDev != 0:
-            raise field_error(ModelError, f"vType {t.id}.speedDev", "must be 0 (v_max from speedFactor)", t.speedDev)
+            raise field_error(
+                ModelError, f"vType {t.id}.speedDev", "must be 0 (v_max from speedFactor)", t.speedDev
+            )
         for name in ("accel", "decel", "emergencyDecel"):
             if not getattr(t, name) > 0:
                 raise field_error(ModelError, f"vType {t.id}.{name}", "must be > 0", getattr(t, name))

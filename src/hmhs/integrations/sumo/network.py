@@ -134,7 +134,9 @@ def _read_routes(route_file: Path) -> dict[str, tuple[str, ...]]:
 
 
 @functools.lru_cache(maxsize=4)
-def load_paths(net_file: str | Path = NET_FILE, route_file: str | Path = ROUTE_FILE) -> dict[str, RoutePath]:
+def load_paths(
+    net_file: str | Path = NET_FILE, route_file: str | Path = ROUTE_FILE
+) -> dict[str, RoutePath]:
     """Read the network (with ``sumolib``) and expand every route of ``route_file`` to a path.
 
     Single-lane edges only (the shipped scene); the lanes between two edges are the internal
@@ -162,7 +164,9 @@ def load_paths(net_file: str | Path = NET_FILE, route_file: str | Path = ROUTE_F
             nxt = net.getEdge(edges[k + 1]).getLane(0)
             via = [c.getViaLaneID() for c in lane.getOutgoing() if c.getToLane() is nxt]
             if not via:
-                raise field_error(ModelError, f"route {rid}.edges", f"{eid} is not connected to", edges[k + 1])
+                raise field_error(
+                    ModelError, f"route {rid}.edges", f"{eid} is not connected to", edges[k + 1]
+                )
             v = via[0]
             while v:  # follow internal lanes (left turns pass an internal junction)
                 internal = net.getLane(v)
@@ -258,7 +262,9 @@ def conflict_zone(
         return None
     for name, n, s in (("ego", n0, s0), ("foe", n1, s1)):
         if n[0] == 0 or n[-1] == s.size - 1:
-            raise field_error(ModelError, "reach", f"too small: the {name} zone touches the sampled range", reach)
+            raise field_error(
+                ModelError, "reach", f"too small: the {name} zone touches the sampled range", reach
+            )
     h2 = 0.5 * step
 
     def outward(lo: float, hi: float) -> tuple[float, float]:  # to the mm, never inward
