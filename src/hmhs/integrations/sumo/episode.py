@@ -1,0 +1,303 @@
+"""One SUMO episode of the four-way scene, driven through libsumo.
+
+The automated vehicle ("ego") is inserted with speed mode 0 (every SUMO safety check off for
+it: safe speed, maximum acceleration/deceleration, right of way) and its acceleration is set
+every step with ``vehicle.setAcceleration(ego, u, dt)``. With ``--step-method.ballistic`` SUMO
+then moves it exactly as hmhs' model does over a step with input held (``p' = p + v dt +
+u dt²/2``, ``v' = v + u dt``; checked in the tests to 1e-12 m), so the supervisor's sampled-time
+guarantee applies to the vehicle SUMO moves. The foes are SUMO's own drivers (Krauss, the vTypes
+of ``data/fourway.rou.xml``), one per foe route, each of a randomly drawn, hidden type.
+
+Measurements: after each step, each vehicle's path position (front bumper, ``network``) and
+speed as SUMO reports them; a measurement-error model (``measure``) may be applied on top.
+Collisions: SUMO's own junction collision check (``--collision.check-junctions``,
+``--collision.action warn``, ``--collision.mingap-factor 0``: physical overlap only); the episode
+records the first collision involving the ego and stops.
+
+libsumo runs one simulation per process: :class:`SumoSession` starts it once and reloads the
+network per episode (``simulation.load``, about 13 ms).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from collections.abc import Callable
+from dataclasses import dataclass, field
+from typing import Any, Protocol
+
+import numpy as np
+
+from hmhs.errors import ConfigError, field_error
+from hmhs.integrations.sumo.network import NET_FILE, ROUTE_FILE, RoutePath, load_paths
+
+__all__ = [
+    "EGO_ROUTE",
+    "FOE_ROUTES",
+    "EpisodeRecord",
+    "EpisodeSpec",
+    "NominalDriver",
+    "SumoSession",
+    "sample_episode",
+    "sumo_args",
+]
+
+EGO_ROUTE = "ego"
+#: Foe routes in agent order (agent 1, 2, 3 of the scene).
+FOE_ROUTES: tuple[str, ...] = ("cross_we", "cross_ew", "left_ns")
+
+
+def sumo_args(dt: float, seed: int, net: str | Any = NET_FILE, routes: str | Any = ROUTE_FILE) -> list[str]:
+    """The SUMO command line of an episode (headless ``sumo``; libsumo ignores the binary name)."""
+    return [
+        "sumo", "-n", str(net), "-r", str(routes),
+        "--step-length", repr(float(dt)),
+        "--step-method.ballistic", "true",
+        "--collision.check-junctions", "true",
+        "--collision.action", "warn",
+        "--collision.mingap-factor", "0",
+        "--seed", str(int(seed)),
+        "--no-step-log", "true", "--no-warnings", "true",
+        "--time-to-teleport", "-1",
+        "--insertion-checks", "none",  # insert at the sampled position and speed, as drawn
+    ]
+
+
+@dataclass(frozen=True)
+class EpisodeSpec:
+    """One episode of random traffic (all positions are path positions, m; speeds m/s).
+
+    ``foe_types[i]``, ``foe_pos[i]``, ``foe_speed[i]`` belong to ``FOE_ROUTES[i]``; ``seed`` is
+    SUMO's own random seed (dawdling, ``jmIgnoreFoeProb`` draws).
+    """
+
+    seed: int
+    ego_pos: float
+    ego_speed: float
+    foe_types: tuple[str, ...]
+    foe_pos: tuple[float, ...]
+    foe_speed: tuple[float, ...]
+    duration: float = 30.0
+
+
+def sample_episode(
+    rng: np.random.Generator, speed_factors: dict[str, float], duration: float = 30.0
+) -> EpisodeSpec:
+    """Random traffic: the ego 60-110 m before the junction at 8-13 m/s; each foe of a uniformly
+    drawn type (``speed_factors``: type id -> its ``speedFactor``), 40-140 m before the junction
+    at 0.6-1.0 of its desired speed (lane speed x speedFactor), so that arrivals at the junction
+    overlap with the ego's in most episodes."""
+    foe_types = sorted(speed_factors)
+    stop = 192.8  # junction entry on every route of the shipped network (network tests)
+    n = len(FOE_ROUTES)
+    types = tuple(str(foe_types[i]) for i in rng.integers(0, len(foe_types), n))
+    lane_speed = np.array([13.89, 13.89, 8.0])
+    return EpisodeSpec(
+        seed=int(rng.integers(1, 2**31 - 1)),
+        ego_pos=float(stop - rng.uniform(60.0, 110.0)),
+        ego_speed=float(rng.uniform(8.0, 13.0)),
+        foe_types=types,
+        foe_pos=tuple(float(x) for x in stop - rng.uniform(40.0, 140.0, n)),
+        foe_speed=tuple(
+            float(x) for x in lane_speed * [speed_factors[t] for t in types] * rng.uniform(0.6, 1.0, n)
+        ),
+        duration=float(duration),
+    )
+
+
+@dataclass(frozen=True)
+class NominalDriver:
+    """The ego's own driver: wants to cross briskly, ``u_d = clip(gain (v_des − v), u_low, u_high)``."""
+
+    v_des: float = 15.0
+    gain: float = 1.0
+    u_low: float = -6.0
+    u_high: float = 2.5
+
+    def __call__(self, v: float) -> float:
+        return float(min(self.u_high, max(self.u_low, self.gain * (self.v_des - v))))
+
+
+class Controller(Protocol):
+    """What an episode needs from a supervisor: the online controller of ``hmhs.scene``."""
+
+    def reset(self) -> None: ...
+
+    def step(self, x: np.ndarray, u_desired: float) -> Any: ...
+
+
+@dataclass
+class EpisodeRecord:
+    """Per-step arrays of one episode (step k: the state measured after SUMO step k).
+
+    ``x`` (steps, 2N+2): path positions and speeds as SUMO reports them, ego first;
+    ``u``/``u_desired``/``overridden``: the ego's applied and desired inputs; ``estimate``:
+    per step, the controller's joint estimate (None without supervisor); ``present``: which foes
+    are in the network; ``collision``: first collision involving the ego (SUMO's), or None;
+    ``crossing_time``: first time the ego's front is past every ego zone (None if never);
+    ``step_seconds``/``control_seconds``: wall time of SUMO's steps and of the controller.
+    """
+
+    spec: EpisodeSpec
+    dt: float
+    t: np.ndarray
+    x: np.ndarray
+    present: np.ndarray
+    u: np.ndarray
+    u_desired: np.ndarray
+    overridden: np.ndarray
+    estimate: list[Any]
+    extra: list[Any]
+    collision: dict[str, Any] | None
+    crossing_time: float | None
+    xy: np.ndarray
+    step_seconds: np.ndarray
+    control_seconds: np.ndarray
+    info: dict[str, Any] = field(default_factory=dict)
+
+    @property
+    def foe_accel(self) -> np.ndarray:
+        """Per-step accelerations of the foes, (v[k+1] − v[k]) / dt, shape (steps − 1, N)."""
+        v = self.x[:, 3::2]
+        return np.diff(v, axis=0) / self.dt
+
+
+class SumoSession:
+    """One libsumo simulation in this process, reused for many episodes.
+
+    Parameters
+    ----------
+    dt : float
+        SUMO's step length = the supervisor's sampling period (s).
+    clear_after : float
+        The episode ends once the ego's front is this far past its last zone (m).
+    """
+
+    _started = False
+
+    def __init__(self, dt: float = 0.1, clear_after: float = 10.0,
+                 zones_end: float | None = None) -> None:
+        if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
+            raise field_error(ConfigError, "dt", "must be a positive number", dt)
+        import libsumo
+
+        self._ts = libsumo
+        self.dt = float(dt)
+        self.paths: dict[str, RoutePath] = load_paths()
+        self.clear_after = float(clear_after)
+        self.zones_end = zones_end
+
+    def _load(self, seed: int) -> None:
+        args = sumo_args(self.dt, seed)
+        if SumoSession._started:
+            self._ts.simulation.load(args[1:])
+        else:
+            self._ts.start(args)
+            SumoSession._started = True
+
+    def run(
+        self,
+        spec: EpisodeSpec,
+        controller: Controller | None,
+        driver: NominalDriver,
+        *,
+        measure: Callable[[np.ndarray, int], np.ndarray] | None = None,
+        record_xy: bool = False,
+    ) -> EpisodeRecord:
+        """Run one episode; ``controller=None`` lets the nominal driver act unsupervised.
+
+        ``measure(x_true, k)`` returns the measured state (an error model); default: exact.
+        """
+        ts, dt = self._ts, self.dt
+        self._load(spec.seed)
+        ego_path = self.paths[EGO_ROUTE]
+        foe_paths = [self.paths[r] for r in FOE_ROUTES]
+        ids = ["ego"] + [f"foe{i}" for i in range(len(FOE_ROUTES))]
+        ts.vehicle.add("ego", EGO_ROUTE, typeID="ego", depart="now",
+                       departPos=repr(spec.ego_pos), departSpeed=repr(spec.ego_speed))
+        ts.vehicle.setSpeedMode("ego", 0)
+        for i, route in enumerate(FOE_ROUTES):
+            ts.vehicle.add(ids[i + 1], route, typeID=spec.foe_types[i], depart="now",
+                           departPos=repr(spec.foe_pos[i]), departSpeed=repr(spec.foe_speed[i]))
+        ts.simulationStep()  # inserts (vehicles do not move in their insertion step)
+        if controller is not None:
+            controller.reset()
+        zones_end = self.zones_end if self.zones_end is not None else ego_path.junction[1]
+        steps = int(round(spec.duration / dt))
+        n = len(ids)
+        x = np.full((steps + 1, 2 * n), np.nan)
+        xy = np.full((steps + 1, n, 3), np.nan) if record_xy else np.zeros((0, n, 3))
+        present = np.zeros((steps + 1, n - 1), dtype=bool)
+        u = np.full(steps, np.nan)
+        ud = np.full(steps, np.nan)
+        over = np.zeros(steps, dtype=bool)
+        est: list[Any] = []
+        extra: list[Any] = []
+        step_s = np.zeros(steps)
+        ctl_s = np.zeros(steps)
+        collision = None
+        crossing = None
+        last = np.zeros(2 * n)
+        paths = [ego_path, *foe_paths]
+
+        def read(k: int) -> bool:
+            alive = set(ts.vehicle.getIDList())
+            if "ego" not in alive:
+                return False
+            for j, vid in enumerate(ids):
+                if vid in alive:
+                    lane, pos = ts.vehicle.getLaneID(vid), ts.vehicle.getLanePosition(vid)
+                    last[2 * j] = paths[j].position(lane, pos)
+                    last[2 * j + 1] = ts.vehicle.getSpeed(vid)
+                    if j:
+                        present[k, j - 1] = True
+                    if record_xy:
+                        px, py = ts.vehicle.getPosition(vid)
+                        xy[k, j] = (px, py, ts.vehicle.getAngle(vid))
+                # a foe that has left the network keeps its last state (it is past its zone)
+            x[k] = last
+            return True
+
+        read(0)
+        k_end = steps
+        for k in range(steps):
+            xm = x[k] if measure is None else measure(x[k], k)
+            ud[k] = driver(float(xm[1]))
+            t0 = time.perf_counter()
+            if controller is None:
+                u[k] = ud[k]
+                est.append(None)
+                extra.append(None)
+            else:
+                res = controller.step(xm, ud[k])
+                u[k] = float(res.u)
+                over[k] = bool(res.overridden)
+                est.append(getattr(res, "estimate", None))
+                extra.append({a: getattr(res, a) for a in ("in_capture_set", "margin") if hasattr(res, a)})
+            t1 = time.perf_counter()
+            ts.vehicle.setAcceleration("ego", u[k], dt)
+            ts.simulationStep()
+            t2 = time.perf_counter()
+            ctl_s[k], step_s[k] = t1 - t0, t2 - t1
+            if not read(k + 1):
+                k_end = k + 1
+                break
+            if crossing is None and x[k + 1, 0] >= zones_end:
+                crossing = (k + 1) * dt
+            for c in ts.simulation.getCollisions():
+                if "ego" in (c.collider, c.victim):
+                    other = c.victim if c.collider == "ego" else c.collider
+                    collision = {
+                        "time": (k + 1) * dt, "with": other, "type": c.type, "lane": c.lane,
+                        "foe_type": spec.foe_types[ids.index(other) - 1] if other in ids[1:] else None,
+                    }
+                    break
+            if collision is not None or x[k + 1, 0] >= zones_end + self.clear_after:
+                k_end = k + 1
+                break
+        return EpisodeRecord(
+            spec=spec, dt=dt, t=np.arange(k_end + 1) * dt, x=x[: k_end + 1],
+            present=present[: k_end + 1], u=u[:k_end], u_desired=ud[:k_end], overridden=over[:k_end],
+            estimate=est[:k_end], extra=extra[:k_end], collision=collision, crossing_time=crossing,
+            xy=xy[: k_end + 1], step_seconds=step_s[:k_end], control_seconds=ctl_s[:k_end],
+        )
