@@ -1,0 +1,191 @@
+"""Figures of a SUMO episode (returned as matplotlib Figures; the application layer saves them).
+
+- :func:`snapshots`: top-down views in SUMO's coordinates (m), the road drawn from the lane and
+  junction shapes of the network, each vehicle as its rectangle (front bumper position, SUMO's
+  angle, length x width), at chosen times.
+- :func:`timelines`: speeds, the ego's desired and applied input with overrides, each foe's
+  distance to its conflict zone, and each foe's estimate over time.
+"""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+__all__ = ["snapshots", "timelines"]
+
+_EGO_COLOUR = "tab:red"
+_FOE_COLOURS = ("tab:blue", "tab:green", "tab:purple")
+
+
+def _lane_polygon(shape: np.ndarray, width: float) -> np.ndarray:
+    d = np.diff(shape, axis=0)
+    n = np.stack([-d[:, 1], d[:, 0]], axis=1) / np.linalg.norm(d, axis=1, keepdims=True)
+    normals = np.vstack([n[:1], 0.5 * (n[1:] + n[:-1]), n[-1:]]) * width / 2
+    return np.vstack([shape + normals, (shape - normals)[::-1]])
+
+
+def _road(ax: Any, net_file: str) -> None:
+    import sumolib
+    from matplotlib.patches import Polygon
+
+    net = sumolib.net.readNet(net_file, withInternal=True)
+    for j in net.getNodes():
+        shape = j.getShape()
+        if len(shape) >= 3:
+            ax.add_patch(Polygon(np.asarray(shape)[:, :2], closed=True, fc="0.75", ec="none", zorder=0))
+    for e in net.getEdges(withInternal=True):
+        for lane in e.getLanes():
+            shp = np.asarray(lane.getShape())[:, :2]
+            ax.add_patch(Polygon(_lane_polygon(shp, lane.getWidth()), closed=True, fc="0.75",
+                                 ec="none", zorder=0))
+            if not e.getID().startswith(":"):
+                ax.plot(shp[:, 0], shp[:, 1], color="white", lw=0.6, ls=(0, (4, 4)), zorder=1)
+
+
+def _vehicle(ax: Any, x: float, y: float, angle_deg: float, length: float, width: float,
+             colour: str, label: str | None) -> None:
+    from matplotlib.patches import Polygon
+
+    th = np.deg2rad(90.0 - angle_deg)  # SUMO: 0 deg = north, clockwise
+    d = np.array([np.cos(th), np.sin(th)])
+    n = np.array([-d[1], d[0]]) * width / 2
+    f = np.array([x, y])
+    b = f - d * length
+    ax.add_patch(Polygon([f + n, f - n, b - n, b + n], closed=True, fc=colour, ec="k", lw=0.6,
+                         zorder=3, label=label))
+
+
+def snapshots(
+    record: Any,
+    net_file: str,
+    times: Sequence[float],
+    names: Sequence[str],
+    zones: Sequence[Any],
+    paths: Sequence[Any],
+    *,
+    size: tuple[float, float] = (5.0, 1.8),
+    estimate_text: Sequence[str] | None = None,
+    title: str = "",
+) -> Any:
+    """Top-down snapshots of an episode with ``record.xy`` recorded (``record_xy=True``).
+
+    ``names[j]``: legend label of vehicle j (ego first); ``zones[i]``: conflict zone of foe i
+    (not drawn: the zones are intervals of front-bumper positions); ``paths[j]``: vehicle j's
+    route (drawn thin in its colour).
+    """
+    import matplotlib.pyplot as plt
+
+    k_idx = [int(min(round(t / record.dt), len(record.t) - 1)) for t in times]
+    cols = 2 if len(k_idx) == 4 else min(len(k_idx), 3)
+    rows = int(np.ceil(len(k_idx) / cols))
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.4 * rows + 0.6), squeeze=False)
+    colours = (_EGO_COLOUR, *_FOE_COLOURS)
+    half = 50.0  # the junction and its approaches; vehicles farther away are marked at the border
+    for a, k in zip(axes.flat, k_idx, strict=False):
+        _road(a, net_file)
+        for j, path in enumerate(paths):  # each vehicle's route, thin, in its colour
+            pts = path.points(np.linspace(0.0, path.length, 400))
+            a.plot(pts[:, 0], pts[:, 1], color=colours[j % len(colours)], lw=0.7, alpha=0.6, zorder=2)
+        for j in range(record.xy.shape[1]):
+            x, y, ang = record.xy[k, j]
+            if not np.isfinite(x):
+                continue
+            colour = colours[j % len(colours)]
+            _vehicle(a, x, y, ang, size[0], size[1], colour, names[j] if k == k_idx[0] else None)
+            speed = record.x[k, 2 * j + 1]
+            far = max(abs(x), abs(y)) > half - 3.0
+            where = (float(np.clip(x, -half + 3, half - 3)), float(np.clip(y, -half + 3, half - 3)))
+            if far:  # off the view: a marker at the border with its distance to the centre
+                a.plot(*where, marker="o", color=colour, ms=6, zorder=4)
+            a.annotate(f"{speed:.1f} m/s" + (f", {np.hypot(x, y):.0f} m out" if far else ""), where,
+                       xytext=(4, 4), textcoords="offset points", fontsize=7, zorder=4)
+        a.set_xlim(-half, half)
+        a.set_ylim(-half, half)
+        a.set_aspect("equal")
+        txt = f"t = {record.t[k]:.1f} s"
+        if estimate_text is not None and k < len(estimate_text):
+            txt += "\n" + estimate_text[k]
+        a.set_title(txt, fontsize=8)
+        a.set_xlabel("x (m, SUMO)")
+        a.set_ylabel("y (m, SUMO)")
+        a.tick_params(labelsize=7)
+    for a in list(axes.flat)[len(k_idx):]:
+        a.axis("off")
+    handles, labels = axes.flat[0].get_legend_handles_labels()
+    fig.legend(handles, labels, loc="lower center", ncol=min(len(labels), 5), fontsize=8, frameon=False)
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    return fig
+
+
+def timelines(
+    record: Any,
+    names: Sequence[str],
+    zones: Sequence[Any],
+    *,
+    estimate_codes: np.ndarray | None = None,
+    estimate_labels: Sequence[str] = (),
+    violations: np.ndarray | None = None,
+    title: str = "",
+) -> Any:
+    """Speeds, inputs with overrides, distance of each vehicle to its zone, estimates (if any)."""
+    import matplotlib.pyplot as plt
+
+    n_foe = len(names) - 1
+    panels = 4 if estimate_codes is not None else 3
+    fig, axes = plt.subplots(panels, 1, figsize=(8.5, 2.2 * panels + 0.6), sharex=True)
+    t, tu = record.t, record.t[:-1][: len(record.u)]
+    colours = (_EGO_COLOUR, *_FOE_COLOURS)
+    ax = axes[0]
+    for j, name in enumerate(names):
+        ax.plot(t, record.x[:, 2 * j + 1], color=colours[j], label=name)
+    ax.set_ylabel("speed (m/s)")
+    ax.legend(fontsize=7, ncol=4, loc="upper right")
+    ax = axes[1]
+    ax.step(tu, record.u, where="post", color=_EGO_COLOUR, label="applied")
+    ax.step(tu, record.u_desired, where="post", color="0.3", lw=0.9, ls="--",
+            label="desired (nominal driver)")
+    if np.any(record.overridden):
+        ax.fill_between(tu, 0, 1, where=record.overridden, step="post", color=_EGO_COLOUR, alpha=0.12,
+                        transform=ax.get_xaxis_transform(), label="overridden")
+    ax.set_ylabel("ego input (m/s²)")
+    ax.legend(fontsize=7, ncol=3, loc="lower right")
+    ax = axes[2]
+    for i, z in enumerate(zones):
+        ax.plot(t, record.x[:, 0] - z.ego[0], color=_EGO_COLOUR, lw=0.8, alpha=0.5 + 0.15 * i,
+                ls=("-", "--", ":")[i % 3])
+        ax.plot(t, record.x[:, 2 * (i + 1)] - z.agent[0], color=colours[i + 1], label=f"{names[i + 1]}")
+    ax.axhline(0.0, color="k", lw=0.6)
+    ax.set_ylim(-60, 25)
+    ax.set_ylabel("position − zone entry (m)")
+    ax.plot([], [], color=_EGO_COLOUR, lw=0.8, label="ego (one line per zone)")
+    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    if record.collision is not None:
+        for a in axes:
+            a.axvline(record.collision["time"], color="k", ls="--", lw=1)
+        axes[0].annotate(f"collision (SUMO) with {record.collision['with']}",
+                         (record.collision["time"], 0.9), xycoords=("data", "axes fraction"), fontsize=8)
+    if estimate_codes is not None:
+        ax = axes[3]
+        for i in range(n_foe):
+            ax.step(tu, estimate_codes[:, i] + 0.06 * i, where="post", color=colours[i + 1],
+                    label=names[i + 1])
+            if violations is not None and np.any(violations[:, i]):
+                kv = np.flatnonzero(violations[:, i])
+                ax.plot(tu[np.minimum(kv, len(tu) - 1)], estimate_codes[np.minimum(kv, len(tu) - 1), i],
+                        "x", color=colours[i + 1], ms=5)
+        ax.set_yticks(range(len(estimate_labels)))
+        ax.set_yticklabels(estimate_labels, fontsize=7)
+        ax.set_ylim(-0.5, len(estimate_labels) - 0.5)
+        ax.set_ylabel("estimate")
+        ax.plot([], [], "x", color="k", label="outside the model (monitor)")
+        ax.legend(fontsize=7, ncol=4, loc="upper right")
+    axes[-1].set_xlabel("time (s)")
+    if title:
+        fig.suptitle(title, fontsize=10)
+    fig.tight_layout()
+    return fig
