@@ -312,3 +312,29 @@ def test_cli_evaluate_bad_input_is_one_line_exit_2():
         out = _cli(*args)
         assert out.returncode == 2, args
         assert out.stderr.strip().count("\n") == 0 and out.stderr.startswith("error:")
+
+
+def test_reduced_campaign_orderings_carry_paired_intervals(campaign):
+    """Ordering checks are tri-state with a paired interval; the printed lines say which
+    neighbours the sample separates (2000 episodes, seed SEED)."""
+    from hmhs.campaign import report
+    from hmhs.campaign.stats import HOLDS, NOT_SIGNIFICANT, paired_difference
+
+    met = campaign.metrics
+    steps = campaign.spec.steps
+    du = {s: campaign.results[s]["abs_du"] / steps for s in SUPERVISORS}
+    for name, check in met["ordering_checks"].items():
+        assert check["status"] in (HOLDS, NOT_SIGNIFICANT, "contradicted"), name
+        lo, hi = check["ci"]
+        assert lo <= check["mean_difference"] <= hi and check["episodes"] == 2000
+    c = met["ordering_checks"]["estimator<unaware (mean_abs_u_minus_ud)"]
+    ref = paired_difference(du["estimator"], du["unaware"])
+    assert c["ci"] == [ref.low, ref.high] and c["status"] == ref.status(strict=True)
+    order = met["restrictiveness_order"]
+    assert [s["lower"] for s in met["restrictiveness"]] == order[:-1]
+    text = report.restrictiveness_lines(met)
+    assert text[0].startswith("restrictiveness (mean |u-ud|, ascending): " + order[0])
+    for name, check in met["ordering_checks"].items():
+        assert any(line.startswith(f"  check {name}: {check['status']} (") for line in text), name
+    lo, hi = met["supervisors"]["estimator"]["override_episode_share_ci95"]
+    assert lo <= met["supervisors"]["estimator"]["override_episode_share"] <= hi

@@ -86,11 +86,15 @@ def run_spec(
           f"spawn_key=(i,))), {where}")
     result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress)
     result.metrics.update(extra or {})
-    rows = report.campaign_rows(result.metrics)
-    report.print_table(rows, title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
-                                   f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s")
-    _echo("restrictiveness (mean |u-ud|, ascending): " + " < ".join(result.metrics["restrictiveness_order"]))
+    report.print_table(report.campaign_rows(result.metrics, compact=True),
+                       title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
+                             f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s",
+                       caption=report.COMPACT_KEY)
+    for line in report.restrictiveness_lines(result.metrics):
+        _echo(line)
     written = [report.write_json(folder / "metrics.json", result.metrics)]
+    (folder / "table.md").write_text(report.markdown_table(report.campaign_rows(result.metrics)) + "\n")
+    written.append(folder / "table.md")
     if figures:
         written += report.campaign_figures(result, folder)
     _echo(f"wrote {folder}/: " + ", ".join(p.name for p in written))

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 import json
 import math
+import textwrap
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -23,10 +24,18 @@ def _fmt(v: Any, digits: int = 4) -> str:
     return f"{v:.{digits}g}"
 
 
-def campaign_rows(metrics: Mapping[str, Any]) -> list[list[str]]:
-    """Rows of the comparison table (one per supervisor; header first)."""
+def _share_ci(share: float, ci: list[float] | None) -> str:
+    return f"{share:.3f}" if not ci else f"{share:.3f} ({ci[0]:.3f}-{ci[1]:.3f})"
+
+
+def campaign_rows(metrics: Mapping[str, Any], compact: bool = False) -> list[list[str]]:
+    """Rows of the comparison table (one per supervisor; header first).
+
+    ``compact``: the columns printed on a terminal (fits 100 columns; the key is
+    :data:`COMPACT_KEY`); otherwise every column (``table.md``, the report page).
+    """
     header = [
-        "supervisor", "collisions", "P(coll) 95% UB", "episodes overridden", "override steps",
+        "supervisor", "collisions", "P(coll) 95% UB", "episodes overridden (95% CI)", "override steps",
         "mean |u-ud|", "clear time, paired mean (s)", "min sep (m)", "est. correct", "mean |q̂|",
         "singleton delay median (s)",
     ]
@@ -38,7 +47,7 @@ def campaign_rows(metrics: Mapping[str, Any]) -> list[list[str]]:
             name,
             f"{m['collisions']}/{m['safe_start_episodes']}",
             _fmt(m["collision_rate_upper95"], 3),
-            f"{m['override_episode_share']:.4f}",
+            _share_ci(m["override_episode_share"], m.get("override_episode_share_ci95")),
             f"{m['override_step_share']:.5f}",
             f"{m['mean_abs_u_minus_ud']:.5f}",
             _fmt(m["clear_time_paired"]["mean"], 5),
@@ -47,26 +56,78 @@ def campaign_rows(metrics: Mapping[str, Any]) -> list[list[str]]:
             "-" if not e else f"{e['mean_estimate_size']:.4f}",
             _fmt(sing, 3),
         ])
+    if compact:
+        keep = [0, 1, 2, 3, 4, 5, 7, 9]
+        rows = [[r[i] for i in keep] for r in rows]
+        for r, m in zip(rows[1:], metrics["supervisors"].values(), strict=True):
+            r[3] = f"{m['override_episode_share']:.3f}"  # its interval: table.md
+        rows[0] = ["supervisor", "coll.", "P(coll) UB", "overridden episodes", "overr. steps",
+                   "|u-ud|", "min sep (m)", "|q̂|"]
     return rows
 
 
-def print_table(rows: list[list[str]], title: str | None = None) -> None:
-    """Print rows (header first) as a rich table on stdout."""
+#: The key printed under the compact table (``campaign_rows(..., compact=True)``).
+COMPACT_KEY = (
+    "coll.: collisions / episodes started outside the capture set; P(coll) UB: one-sided 95 % "
+    "Clopper-Pearson bound; overridden episodes: share (95 % Wilson interval in table.md); overr. steps: "
+    "share of "
+    "steps overridden; |u-ud|: mean |u - u_d| per step (m/s²); |q̂|: mean estimate size. "
+    "All columns: table.md and metrics.json."
+)
+
+
+def _ci(c: Mapping[str, Any]) -> str:
+    lo, hi = c["ci"]
+    return (f"Δ = {c['mean_difference']:.3g}, {100 * c['confidence']:g} % CI [{lo:.3g}, {hi:.3g}], "
+            f"{c['episodes']} paired episodes")
+
+
+def restrictiveness_lines(metrics: Mapping[str, Any]) -> list[str]:
+    """The measured ordering with its uncertainty, in words (one line each).
+
+    ``<`` between neighbours whose paired difference is significant, ``≈`` where the paired
+    confidence interval contains 0 (not significant at this sample size); then each ordering
+    check of the paper (``holds`` / ``contradicted`` / ``not significant``) with its interval.
+    """
+    order = metrics["restrictiveness_order"]
+    if not order:
+        return []
+    steps = metrics.get("restrictiveness") or []
+    text = order[0]
+    for s in steps:
+        text += (" < " if s["status"] == "holds" else " ≈ " if s["status"] == "not significant"
+                 else " > ") + s["higher"]
+    lines = [f"restrictiveness (mean |u-ud|, ascending): {text}"]
+    if any(s["status"] != "holds" for s in steps):
+        n = steps[0]["episodes"]
+        lines.append(f"  ≈: paired difference not significant at {100 * steps[0]['confidence']:g} % "
+                     f"with {n} episodes (more episodes may separate them)")
+    for name, c in (metrics.get("ordering_checks") or {}).items():
+        lines.append(textwrap.fill(f"check {name}: {c['status']} ({_ci(c)})", width=100,
+                                   initial_indent="  ", subsequent_indent="    "))
+    return lines
+
+
+def print_table(rows: list[list[str]], title: str | None = None, caption: str | None = None,
+                width: int = 100) -> None:
+    """Print rows (header first) as a rich table on stdout, at most ``width`` columns wide."""
     from rich.console import Console
     from rich.table import Table
 
-    table = Table(title=title)
-    for h in rows[0]:
-        table.add_column(h, overflow="fold")
+    table = Table(title=title, caption=caption, caption_justify="left")
+    for i, h in enumerate(rows[0]):
+        table.add_column(h, overflow="fold", no_wrap=i == 0)  # names whole, numbers fold
     for r in rows[1:]:
         table.add_row(*r)
-    Console(width=200).print(table)
+    Console(width=width).print(table)
 
 
 def markdown_table(rows: list[list[str]]) -> str:
     """The same rows as a Markdown table."""
-    lines = ["| " + " | ".join(rows[0]) + " |", "|" + "---|" * len(rows[0])]
-    lines += ["| " + " | ".join(r) + " |" for r in rows[1:]]
+    def cells(r: list[str]) -> str:
+        return "| " + " | ".join(c.replace("|", "\\|") for c in r) + " |"  # | inside a cell: \|
+
+    lines = [cells(rows[0]), "|" + "---|" * len(rows[0])] + [cells(r) for r in rows[1:]]
     return "\n".join(lines)
 
 

@@ -38,7 +38,13 @@ import numpy as np
 
 from hmhs.campaign.core import SUPERVISORS, assert_correct, check_supervisors, model_context, run_variant
 from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
-from hmhs.campaign.stats import clopper_pearson_upper
+from hmhs.campaign.stats import (
+    clopper_pearson_interval,
+    clopper_pearson_upper,
+    ordering_check,
+    restrictiveness,
+    wilson_interval,
+)
 from hmhs.campaign.store import ChunkStore, open_store
 from hmhs.errors import ConfigError, field_error
 
@@ -390,8 +396,10 @@ def supervisor_metrics(name: str, r: dict[str, np.ndarray], safe: np.ndarray, st
         "collisions": coll_safe,
         "collisions_all_starts": int(np.sum(r["collision"])),
         "collision_rate_upper95": clopper_pearson_upper(coll_safe, n_safe) if n_safe else None,
+        "collision_rate_ci95": list(clopper_pearson_interval(coll_safe, n_safe)) if n_safe else None,
         "episodes_with_override": int(np.sum(r["overrides"] > 0)),
         "override_episode_share": float(np.mean(r["overrides"] > 0)),
+        "override_episode_share_ci95": list(wilson_interval(int(np.sum(r["overrides"] > 0)), n)),
         "override_step_share": float(np.sum(r["overrides"]) / total_steps),
         "mean_abs_u_minus_ud": float(np.sum(r["abs_du"]) / total_steps),
         "cleared_share": float(np.mean(np.isfinite(r["clear_time"]))),
@@ -452,11 +460,14 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
         "supervisors": per,
         "restrictiveness_order": order,
     }
+    # the supervisors ran on the same episodes: paired intervals of per-episode mean |u - u_d|
+    du = {name: r["abs_du"] / spec.steps for name, r in results.items()}
+    out["restrictiveness"] = restrictiveness(du, order) if len(order) > 1 else []
     if {"oracle", "estimator", "unaware"} <= per.keys():
         key = "mean_abs_u_minus_ud"
         out["ordering_checks"] = {
-            f"oracle<=estimator ({key})": per["oracle"][key] <= per["estimator"][key],
-            f"estimator<unaware ({key})": per["estimator"][key] < per["unaware"][key],
+            f"oracle<=estimator ({key})": ordering_check(du["oracle"], du["estimator"], strict=False),
+            f"estimator<unaware ({key})": ordering_check(du["estimator"], du["unaware"], strict=True),
         }
     return out
 

@@ -1,6 +1,19 @@
-"""Exact binomial confidence bounds for campaign rates (Clopper–Pearson)."""
+"""Campaign statistics: binomial bounds for rates, paired comparisons of supervisors.
+
+- Clopper–Pearson (exact) bounds for collision rates, the safety claim;
+- Wilson intervals for descriptive shares (episodes with an override);
+- paired bootstrap intervals for differences of per-episode metrics between supervisors, which
+  run on the same episodes, and the tri-state verdict of an ordering claim (``holds``,
+  ``contradicted``, ``not significant`` at the sample size).
+"""
 
 from __future__ import annotations
+
+import math
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
 
 from hmhs.errors import ConfigError, field_error
 
@@ -47,3 +60,168 @@ def clopper_pearson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[
     lo = 0.0 if k == 0 else float(beta.ppf(a, k, n - k + 1))
     hi = 1.0 if k == n else float(beta.ppf(1.0 - a, k + 1, n - k))
     return lo, hi
+
+
+def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, float]:
+    """Two-sided Wilson score interval for a binomial proportion ``k / n``.
+
+    Narrower than Clopper–Pearson and with close to nominal (not guaranteed) coverage; used for
+    shares that are descriptive (e.g. the share of episodes with an override), while collision
+    rates, a safety claim, keep the exact Clopper–Pearson bounds.
+
+    Examples
+    --------
+    >>> lo, hi = wilson_interval(0, 10)
+    >>> lo, round(hi, 4)
+    (0.0, 0.2775)
+    >>> [round(v, 4) for v in wilson_interval(5, 10)]
+    [0.2366, 0.7634]
+    """
+    from scipy.stats import norm
+
+    _check(k, n, confidence)
+    z = float(norm.ppf(0.5 + confidence / 2.0))
+    p = k / n
+    denom = 1.0 + z * z / n
+    centre = (p + z * z / (2 * n)) / denom
+    half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / denom
+    return max(0.0, centre - half), min(1.0, centre + half)
+
+
+#: Outcomes of an ordering check (a claimed inequality between two supervisors' metrics).
+HOLDS, CONTRADICTED, NOT_SIGNIFICANT = "holds", "contradicted", "not significant"
+
+
+@dataclass(frozen=True)
+class PairedDifference:
+    """Mean of paired per-episode differences ``a_i − b_i`` with a bootstrap confidence interval.
+
+    Attributes
+    ----------
+    mean : float
+        Mean difference (equals ``mean(a) − mean(b)``).
+    low, high : float
+        Percentile-bootstrap confidence interval of the mean difference.
+    episodes : int
+        Number of pairs.
+    identical : bool
+        Every pair is equal (the interval is the point 0).
+    confidence, resamples, seed
+        How the interval was computed (reproducible: the resamples use ``seed``).
+    """
+
+    mean: float
+    low: float
+    high: float
+    episodes: int
+    identical: bool
+    confidence: float
+    resamples: int
+    seed: int
+
+    def status(self, strict: bool) -> str:
+        """Tri-state verdict on the claim ``a < b`` (``strict``) or ``a <= b``.
+
+        ``holds`` if the whole interval is below 0 (for ``<=`` also when every pair is equal),
+        ``contradicted`` if the whole interval is above 0, else ``not significant`` (at this
+        sample size and confidence).
+        """
+        if self.high < 0.0 or (not strict and self.identical):
+            return HOLDS
+        if self.low > 0.0:
+            return CONTRADICTED
+        return NOT_SIGNIFICANT
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready fields."""
+        return {
+            "mean_difference": self.mean, "ci": [self.low, self.high], "episodes": self.episodes,
+            "identical": self.identical, "confidence": self.confidence,
+            "method": f"paired percentile bootstrap, {self.resamples} resamples, seed {self.seed}",
+        }
+
+
+def paired_difference(
+    a: np.ndarray, b: np.ndarray, confidence: float = 0.95, resamples: int = 2000, seed: int = 0
+) -> PairedDifference:
+    """Paired comparison of two per-episode metrics measured on the same episodes.
+
+    The supervisors of a campaign run on the same episodes, so their per-episode values are
+    paired: the interval is that of the mean of ``a − b`` (percentile bootstrap over episodes,
+    ``resamples`` resamples drawn with ``numpy.random.default_rng(seed)``), much tighter than
+    two independent intervals when the episodes dominate the variance.
+
+    Parameters
+    ----------
+    a, b : array_like, shape (n,)
+        Finite per-episode values, pair ``i`` from episode ``i``.
+    confidence : float
+        Two-sided confidence level in (0, 1).
+    resamples : int
+        Bootstrap resamples (>= 100).
+    seed : int
+        Seed of the resampling.
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(1)
+    >>> base = rng.exponential(1.0, 400)              # per-episode variation shared by both
+    >>> d = paired_difference(base, base + 0.05 + rng.normal(0, 0.01, 400))
+    >>> round(d.mean, 2), d.status(strict=True)       # a < b although the two means' spreads overlap
+    (-0.05, 'holds')
+    >>> paired_difference(base, base).status(strict=False)
+    'holds'
+    """
+    a = np.asarray(a, dtype=float)
+    b = np.asarray(b, dtype=float)
+    if a.ndim != 1 or a.shape != b.shape or a.size < 2:
+        raise field_error(ConfigError, "a", "must be 1-D, of the shape of b, with >= 2 pairs",
+                          (a.shape, b.shape))
+    if not (np.all(np.isfinite(a)) and np.all(np.isfinite(b))):
+        raise field_error(ConfigError, "a", "must hold finite values only (and b)", "non-finite")
+    if not 0.0 < confidence < 1.0:
+        raise field_error(ConfigError, "confidence", "must lie in (0, 1)", confidence)
+    if int(resamples) != resamples or resamples < 100:
+        raise field_error(ConfigError, "resamples", "must be an integer >= 100", resamples)
+    d = a - b
+    n = d.size
+    mean = float(np.mean(d))
+    if np.all(d == d[0]):
+        return PairedDifference(mean, mean, mean, n, bool(d[0] == 0.0), confidence, int(resamples), seed)
+    rng = np.random.default_rng(seed)
+    means = np.empty(int(resamples))
+    # batches keep the index array near 4e6 entries however many episodes there are
+    per = max(1, 4_000_000 // n)
+    for s in range(0, int(resamples), per):
+        m = min(per, int(resamples) - s)
+        means[s:s + m] = d[rng.integers(0, n, size=(m, n))].mean(axis=1)
+    tail = (1.0 - confidence) / 2.0
+    lo, hi = np.quantile(means, [tail, 1.0 - tail])
+    return PairedDifference(mean, float(lo), float(hi), n, False, confidence, int(resamples), seed)
+
+
+def ordering_check(a: np.ndarray, b: np.ndarray, strict: bool, **kwargs: Any) -> dict[str, Any]:
+    """The claim ``mean(a) < mean(b)`` (``strict``) or ``<=`` checked on paired episodes.
+
+    Returns the JSON-ready :class:`PairedDifference` fields plus ``status`` (``holds``,
+    ``contradicted`` or ``not significant``) and ``holds`` (True only when the claim is
+    established; ``not significant`` is not a pass).
+    """
+    diff = paired_difference(a, b, **kwargs)
+    status = diff.status(strict)
+    return {"status": status, "holds": status == HOLDS, **diff.to_dict()}
+
+
+def restrictiveness(
+    per_episode: dict[str, np.ndarray], order: list[str], **kwargs: Any
+) -> list[dict[str, Any]]:
+    """Paired comparisons of neighbours in an ascending ``order`` of supervisors.
+
+    For each adjacent pair ``(s, t)`` of ``order`` (sorted by the mean of ``per_episode``), the
+    claim ``s < t`` checked by :func:`ordering_check`; ``status`` ``not significant`` means the
+    sample cannot tell the two apart.
+    """
+    return [
+        {"lower": s, "higher": t, **ordering_check(per_episode[s], per_episode[t], strict=True, **kwargs)}
+        for s, t in zip(order, order[1:], strict=False)
+    ]
