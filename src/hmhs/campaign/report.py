@@ -172,6 +172,16 @@ COLORS: dict[str, str] = {
 }
 
 
+#: Plain-words description of each supervisor, for legends.
+LABELS: dict[str, str] = {
+    "none": "none (driver alone)",
+    "unaware": "unaware (estimate fixed at {a,b,c})",
+    "estimator": "estimator (paper, Sec. VIII)",
+    "set-membership": "set-membership (exact Def. 7)",
+    "oracle": "oracle (true mode known)",
+}
+
+
 def campaign_figures(result: Any, out: Path) -> list[Path]:
     """Comparison figures of a campaign: override rates, separation histograms, time to singleton."""
     plt = _pyplot()
@@ -179,60 +189,104 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
     out.mkdir(parents=True, exist_ok=True)
     per = result.metrics["supervisors"]
     names = list(per)
+    n_ep = result.spec.episodes
     paths: list[Path] = []
 
-    fig, axes = plt.subplots(1, 3, figsize=(13, 3.8))
+    # --- restrictiveness: bars with their values (and 95 % intervals where they are binomial)
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    x = np.arange(len(names))
     for ax, key, label in zip(
         axes,
         ("override_episode_share", "override_step_share", "mean_abs_u_minus_ud"),
-        ("episodes with an override", "share of overridden steps", "mean |u − u_d|"),
+        ("share of episodes with an override", "share of overridden steps",
+         "mean |u − u_d| per step (m/s²)"),
         strict=True,
     ):
-        ax.bar(names, [per[n][key] for n in names], color=[COLORS.get(n, "tab:blue") for n in names])
-        ax.set_title(label)
-        ax.tick_params(axis="x", rotation=30)
-    fig.suptitle(f"Restrictiveness, {result.spec.episodes} episodes (seed {result.spec.seed})")
+        vals = np.array([per[n][key] for n in names], dtype=float)
+        tops = vals.copy()  # where the value labels go: above the bar or its interval
+        ax.bar(x, vals, color=[COLORS.get(n, "tab:blue") for n in names])
+        if key == "override_episode_share":
+            ci = np.array([per[n].get("override_episode_share_ci95") or [v, v]
+                           for n, v in zip(names, vals, strict=True)])
+            err = np.clip([vals - ci[:, 0], ci[:, 1] - vals], 0.0, None)  # rounding: never < 0
+            ax.errorbar(x, vals, yerr=err, fmt="none", ecolor="k", capsize=4, lw=1)
+            label += "\n(whiskers: 95 % Wilson interval)"
+            tops = np.maximum(vals, ci[:, 1])
+        for xi, v, top in zip(x, vals, tops, strict=True):
+            ax.annotate(f"{v:.3g}", (xi, top), xytext=(0, 2), textcoords="offset points",
+                        ha="center", va="bottom", fontsize=8)
+        ax.set_title(label, fontsize=10)
+        ax.set_xticks(x, names, rotation=25, ha="right")
+        ax.margins(y=0.15)
+    steps = result.metrics.get("restrictiveness") or []
+    ns = [f"{s['lower']} vs {s['higher']}" for s in steps if s["status"] != "holds"]
+    note = ("paired 95 % intervals (metrics.json): not significant: " + "; ".join(ns)) if ns else \
+        "every neighbour in the |u − u_d| ordering differs significantly (paired 95 % intervals)"
+    fig.suptitle(f"Restrictiveness on the same {n_ep} episodes (seed {result.spec.seed})\n{note}",
+                 fontsize=10)
     fig.tight_layout()
     paths.append(out / "override_rate.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
+    # --- separations: one panel per supervisor (identical distributions would hide each other)
     safe = result.episode["safe_start"]
-    fig, ax = plt.subplots(figsize=(7, 4))
-    bins = np.linspace(0.0, 100.0, 81)
-    for n in names:
+    lo_clip, hi_clip = -5.0, 100.0
+    bins = np.concatenate([[lo_clip], np.linspace(0.0, hi_clip, 51)])
+    fig, axes = plt.subplots(len(names), 1, figsize=(7.5, 1.3 + 1.25 * len(names)), sharex=True,
+                             sharey=True, squeeze=False)
+    for ax, n in zip(axes[:, 0], names, strict=True):
         s = result.results[n]["min_separation"][safe]
         coll = int(np.sum(s <= 0))
-        ax.hist(np.clip(s, -5.0, 100.0), bins=np.concatenate([[-5.0], bins]), histtype="step",
-                label=f"{n} ({coll} <= 0)", color=COLORS.get(n))
-    ax.set_yscale("log")
-    ax.set_xlabel("minimum separation (m, L∞ distance to the conflict box; clipped to 100)")
-    ax.set_ylabel("episodes")
-    ax.legend(fontsize=8)
+        ax.hist(np.clip(s, lo_clip, hi_clip - 1e-9), bins=bins, color=COLORS.get(n, "tab:blue"),
+                alpha=0.85)
+        ax.axvspan(lo_clip, 0.0, color="tab:red", alpha=0.12, lw=0)
+        ax.set_yscale("log")
+        ax.text(0.99, 0.9, f"{LABELS.get(n, n)}: {coll} of {s.size} collide (separation ≤ 0)",
+                transform=ax.transAxes, ha="right", va="top", fontsize=8)
+        ax.set_ylabel("episodes", fontsize=8)
+    axes[-1, 0].set_xlabel("minimum separation over the episode (m, L∞ distance to the conflict box);"
+                           " red band: collision;\nthe last bin also holds every separation ≥ 100 m,"
+                           " the first every one ≤ −5 m")
+    fig.suptitle(f"Minimum separation, {int(np.sum(safe))} episodes from outside the capture set",
+                 fontsize=10)
     fig.tight_layout()
     paths.append(out / "separation_hist.png")
     fig.savefig(paths[-1], dpi=110)
     plt.close(fig)
 
-    fig, ax = plt.subplots(figsize=(7, 4))
-    plotted = False
+    # --- time to singleton: cumulative share; supervisors whose estimate never becomes {b} are
+    # named in the caption instead of the legend (they have no curve)
+    fig, ax = plt.subplots(figsize=(7.5, 4.3))
+    never: list[str] = []
+    styles = ["-", "--", ":", "-."]
+    k = 0
     for n in names:
-        if n == "none" or per[n]["estimator"] is None:
+        if per[n]["estimator"] is None:
             continue
         r = result.results[n]
         reached = np.isfinite(r["b_time"])
-        delay = (r["singleton_time"] - r["b_time"])[reached]
-        delay = np.sort(delay[np.isfinite(delay)])
         if reached.sum() == 0:
             continue
+        delay = (r["singleton_time"] - r["b_time"])[reached]
+        delay = np.sort(delay[np.isfinite(delay)])
+        if delay.size == 0:
+            never.append(n)
+            continue
         frac = np.arange(1, delay.size + 1) / reached.sum()
-        ax.step(delay, frac, where="post", label=n, color=COLORS.get(n))
-        plotted = True
-    ax.set_xlabel("time from the switch to b until the estimate is {b} (s)")
-    ax.set_ylabel("share of episodes that reach b")
+        ax.step(np.r_[0.0, delay], np.r_[0.0, frac], where="post", color=COLORS.get(n),
+                ls=styles[k % len(styles)], lw=1.8, label=f"{LABELS.get(n, n)}: {frac[-1]:.0%} reach {{b}}")
+        k += 1
+    ax.set_xlabel("time from the true switch to b until the estimate is {b} (s, symlog)")
+    ax.set_ylabel("share of the episodes whose\nmode reaches b (cumulative)")
     ax.set_xscale("symlog", linthresh=0.1)
-    if plotted:
-        ax.legend(fontsize=8)
+    ax.set_ylim(0.0, 1.02)
+    ax.grid(alpha=0.3)
+    if k:
+        ax.legend(fontsize=8, loc="lower right")
+    if never:
+        ax.set_title("estimate never {b} (no curve): " + ", ".join(LABELS.get(n, n) for n in never),
+                     fontsize=9)
     fig.tight_layout()
     paths.append(out / "time_to_singleton.png")
     fig.savefig(paths[-1], dpi=110)
@@ -254,16 +308,48 @@ def falsification_rows(results: list[dict[str, Any]]) -> list[list[str]]:
 
 
 def falsification_figure(results: list[dict[str, Any]], out: Path) -> Path:
-    """Bar chart of the best objective (min separation found) per search."""
+    """Dot plot of each search: the smallest separation found, or the collision it found.
+
+    One row per search (supervisor and real disturbance bound); the right-hand column says what
+    the search found in words, and which rows are negative controls (expected to collide).
+    """
     plt = _pyplot()
     out = Path(out)
     out.mkdir(parents=True, exist_ok=True)
-    fig, ax = plt.subplots(figsize=(7, 3.8))
-    labels = [f"{r['supervisor']}\n×{r['disturbance_scale']:g}" for r in results]
-    vals = [r["best_objective"] for r in results]
-    ax.bar(labels, vals, color=["tab:red" if r["found"] else "tab:green" for r in results])
-    ax.axhline(0.0, color="k", lw=0.8)
-    ax.set_ylabel("smallest separation found (m; −1 = collision)")
+    n = len(results)
+    fig, ax = plt.subplots(figsize=(10, 1.4 + 0.42 * n))
+    y = np.arange(n)[::-1].astype(float)
+    best = [max(float(r["best_objective"]), 0.0) for r in results]
+    top = max([b for b in best if b > 0] + [0.01])
+    texts, colors = [], []
+    for yi, r, b in zip(y, results, best, strict=True):
+        control = r["supervisor"] == "none" or r["disturbance_scale"] > 1.0
+        if r["found"]:
+            ax.plot(0.0, yi, "X", color="tab:red", ms=9)
+            texts.append(f"collision: {r['collisions']} of {r['evaluations']} evaluations, first #"
+                         f"{r['first_collision_evaluation']}")
+        else:
+            ax.hlines(yi, 0.0, b, color="tab:green", lw=2)
+            ax.plot(b, yi, "o", color="tab:green", ms=8)
+            texts.append(f"no collision in {r['evaluations']} evaluations, closest "
+                         f"{r['best_objective']:.3g} m")
+        texts[-1] += " (negative control)" if control else ""
+        colors.append("tab:red" if r["found"] else "black")
+    ax.set_yticks(y, [f"{r['supervisor']}, d = {r['disturbance_scale']:g} × d̄" for r in results])
+    ax.set_xscale("symlog", linthresh=max(top / 10, 1e-4))
+    ax.set_xlim(-top / 20, top * 4)
+    ax.set_ylim(-0.6, n - 0.4)
+    ax.axvline(0.0, color="k", lw=0.8)
+    ax.grid(axis="x", alpha=0.3)
+    ax.set_xlabel("smallest separation found (m, L∞ distance to the conflict box; 0 = collision)")
+    ax.set_title("Falsification: green dot = no collision found (closest approach), red ✕ = collision "
+                 "found", fontsize=9)
+    right = ax.twinx()  # the verdicts as a second column of labels, kept inside the figure
+    right.set_ylim(ax.get_ylim())
+    right.set_yticks(y, texts, fontsize=8)
+    for lab, c in zip(right.get_yticklabels(), colors, strict=True):
+        lab.set_color(c)
+    right.tick_params(axis="y", length=0)
     fig.tight_layout()
     path = out / "falsification.png"
     fig.savefig(path, dpi=110)
