@@ -229,6 +229,21 @@ def figure(
         typer.echo(str(path))
 
 
+@app.command()
+def report(
+    folder: str = typer.Argument(..., help="A run, campaign or falsification output folder."),
+    out: str = typer.Option(None, "--out", help="HTML file to write (default: DIR/report.html)."),
+) -> None:
+    """One self-contained HTML page for a result folder: summary, figures, tables, parameters."""
+    from hmhs.app import report as page
+
+    try:
+        path = page.write_report(folder, out)
+    except HmhsError as exc:
+        fail(str(exc))
+    typer.echo(f"wrote {path}")
+
+
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 

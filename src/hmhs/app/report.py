@@ -1,0 +1,275 @@
+"""``hmhs report DIR``: one self-contained HTML page for a run, campaign or falsification folder.
+
+The page embeds every PNG of the folder as base64, the metrics as tables, the parameters and the
+provenance file (``provenance.json``) when present; it loads nothing from the network and runs no
+script, so it reads the same offline, attached to a mail or archived with the paper.
+
+Kinds of folder (recognised by the files they hold, several may be present):
+
+- ``summary.json`` (``hmhs run``): the run's scalars, its nested results, its parameters;
+- ``metrics.json`` (``hmhs evaluate``): the comparison table, the ordering with its paired
+  intervals, the campaign settings and model parameters;
+- ``falsification.json`` (``hmhs falsify``): one row per search.
+"""
+
+from __future__ import annotations
+
+import base64
+import html
+import json
+import math
+import os
+from collections.abc import Mapping
+from pathlib import Path
+from typing import Any
+
+from hmhs.errors import ConfigError, field_error
+
+#: The result files a report folder may hold, and what produces them.
+KINDS: dict[str, str] = {
+    "summary.json": "run (hmhs run)",
+    "metrics.json": "campaign (hmhs evaluate)",
+    "falsification.json": "falsification (hmhs falsify)",
+}
+PROVENANCE = "provenance.json"
+REPORT_NAME = "report.html"
+
+_CSS = """
+body { font-family: system-ui, -apple-system, "Segoe UI", sans-serif; margin: 2em auto;
+       max-width: 75em; padding: 0 1em; color: #222; line-height: 1.4; }
+h1 { font-size: 1.6em; } h2 { border-bottom: 1px solid #ccc; padding-bottom: .2em; margin-top: 1.6em; }
+table { border-collapse: collapse; margin: .6em 0 1.2em; font-size: .92em; }
+th, td { border: 1px solid #ccc; padding: .25em .6em; text-align: left; vertical-align: top; }
+th { background: #f2f2f2; } td.num { text-align: right; font-variant-numeric: tabular-nums; }
+figure { margin: 1em 0 2em; } figure img { max-width: 100%; border: 1px solid #ddd; }
+figcaption { font-size: .9em; color: #555; } pre { background: #f7f7f7; padding: .8em; overflow-x: auto; }
+.note { color: #555; font-size: .92em; }
+"""
+
+
+def _read_json(path: Path) -> Any:
+    try:
+        return json.loads(path.read_text(encoding="utf-8"))
+    except (OSError, UnicodeDecodeError) as exc:
+        raise field_error(ConfigError, "dir", f"cannot read {path.name}", str(exc)) from None
+    except json.JSONDecodeError as exc:
+        raise field_error(ConfigError, "dir", f"{path.name} is not valid JSON ({exc.msg}, line "
+                          f"{exc.lineno})", str(path)) from None
+
+
+def find_results(folder: str | Path) -> dict[str, Any]:
+    """The result files of ``folder`` (parsed), keyed by file name; checks the folder first.
+
+    Raises
+    ------
+    ConfigError
+        ``folder`` is not a readable folder, or holds none of :data:`KINDS`.
+    """
+    root = Path(folder)
+    if not root.is_dir():
+        raise field_error(ConfigError, "dir", "must be an existing folder", str(root))
+    found = {name: _read_json(root / name) for name in (*KINDS, PROVENANCE) if (root / name).is_file()}
+    if not set(found) & set(KINDS):
+        raise field_error(ConfigError, "dir", f"holds none of {list(KINDS)} (not a run, campaign or "
+                          "falsification folder)", str(root))
+    return found
+
+
+def _esc(v: Any) -> str:
+    return html.escape(str(v), quote=True)
+
+
+def _cell(v: Any) -> str:
+    if isinstance(v, bool) or v is None:
+        return f"<td>{_esc('-' if v is None else v)}</td>"
+    if isinstance(v, int):
+        return f'<td class="num">{v}</td>'
+    if isinstance(v, float):
+        return f'<td class="num">{v:.6g}</td>' if math.isfinite(v) else f"<td>{v}</td>"
+    if isinstance(v, (list, tuple)) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
+                                            for x in v) and len(v) <= 8:
+        return "<td>[" + ", ".join(f"{x:.6g}" for x in v) + "]</td>"
+    if isinstance(v, (dict, list, tuple)):
+        return f"<td><code>{_esc(json.dumps(v, separators=(', ', ': ')))}</code></td>"
+    return f"<td>{_esc(v)}</td>"
+
+
+def _table(rows: list[list[Any]], header: bool = True) -> str:
+    out = ["<table>"]
+    for i, r in enumerate(rows):
+        if header and i == 0:
+            out.append("<tr>" + "".join(f"<th>{_esc(c)}</th>" for c in r) + "</tr>")
+        else:
+            out.append("<tr>" + "".join(_cell(c) for c in r) + "</tr>")
+    out.append("</table>")
+    return "\n".join(out)
+
+
+def _flat(d: Mapping[str, Any], prefix: str = "") -> list[list[Any]]:
+    """Key/value rows of a nested mapping (dotted keys; lists kept whole)."""
+    rows: list[list[Any]] = []
+    for k, v in d.items():
+        key = f"{prefix}{k}"
+        if isinstance(v, Mapping) and v:
+            rows += _flat(v, key + ".")
+        else:
+            rows.append([key, v])
+    return rows
+
+
+def _kv(d: Mapping[str, Any]) -> str:
+    return _table([["field", "value"], *_flat(d)])
+
+
+def _figures(root: Path) -> list[str]:
+    out = []
+    for png in sorted(root.glob("*.png")):
+        data = base64.b64encode(png.read_bytes()).decode("ascii")
+        out.append(f'<figure><img alt="{_esc(png.stem)}" src="data:image/png;base64,{data}">'
+                   f"<figcaption>{_esc(png.name)}</figcaption></figure>")
+    return out
+
+
+def _run_section(s: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    scalars = {k: v for k, v in s.items() if not isinstance(v, (dict, list)) and k != "params"}
+    nested = {k: v for k, v in s.items() if isinstance(v, dict) and k != "params"}
+    parts = ["<h2>Run summary</h2>", _kv(scalars)]
+    for k, v in nested.items():
+        parts += [f"<h3>{_esc(k)}</h3>", _kv(v)]
+    lists = {k: v for k, v in s.items() if isinstance(v, list)}
+    if lists:
+        parts += ["<h3>other fields</h3>", _kv(lists)]
+    params = ["<h2>Run parameters</h2>", _kv(s["params"])] if isinstance(s.get("params"), Mapping) else []
+    return parts, params
+
+
+def _campaign_section(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    from hmhs.campaign import report as campaign_report
+
+    camp = dict(m.get("campaign", {}))
+    parts = ["<h2>Campaign: supervisors on the same episodes</h2>"]
+    try:
+        parts.append(_table(campaign_report.campaign_rows(m)))
+    except (KeyError, TypeError):  # a metrics file of another layout: its fields, unformatted
+        parts.append(_kv(m.get("supervisors", {})))
+    lines = campaign_report.restrictiveness_lines(m) if "restrictiveness_order" in m else []
+    if lines:
+        parts.append("<pre>" + _esc("\n".join(lines)) + "</pre>")
+    parts.append('<p class="note">P(coll) 95% UB: one-sided Clopper–Pearson bound on the collision '
+                 "rate from starts outside the capture set; episodes overridden: share with its 95 % "
+                 "Wilson interval; orderings: paired bootstrap intervals over the same episodes.</p>")
+    checks = m.get("ordering_checks") or {}
+    if checks:
+        rows = [["claim", "status", "mean difference", "95 % CI", "episodes"]]
+        rows += [[k, c.get("status"), c.get("mean_difference"), c.get("ci"), c.get("episodes")]
+                 for k, c in checks.items() if isinstance(c, Mapping)]
+        parts += ["<h3>Ordering checks</h3>", _table(rows)]
+    params = camp.pop("params", None)
+    dist = camp.pop("distribution", None)
+    camp.pop("chunk_seeds", None)
+    camp.pop("chunk_seconds", None)
+    settings = ["<h2>Campaign settings</h2>", _kv(camp)]
+    if isinstance(dist, Mapping):
+        settings += ["<h3>Episode distribution</h3>", _kv(dist)]
+    if isinstance(params, Mapping):
+        settings += ["<h3>Model parameters</h3>", _kv(params)]
+    extra = {k: v for k, v in m.items() if k not in ("campaign", "supervisors", "restrictiveness_order",
+                                                     "restrictiveness", "ordering_checks")}
+    if extra:
+        settings += ["<h3>other fields</h3>", _kv(extra)]
+    return parts, settings
+
+
+def _falsification_section(f: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    from hmhs.campaign import report as campaign_report
+
+    results = f.get("results", [])
+    parts = [f"<h2>Falsification (seed {_esc(f.get('seed', '-'))})</h2>"]
+    try:
+        parts.append(_table(campaign_report.falsification_rows(results)))
+    except (KeyError, TypeError):
+        parts.append(_kv({str(i): r for i, r in enumerate(results)}))
+    parts.append('<p class="note">Rows with d scale &gt; 1 (and the driver alone, none) are negative '
+                 "controls: they are expected to find a collision.</p>")
+    settings = []
+    if results and isinstance(results[0], Mapping):
+        budget = {k: results[0].get(k) for k in ("horizon", "segments", "budget") if k in results[0]}
+        settings = ["<h2>Falsification settings</h2>", _kv(budget)]
+    return parts, settings
+
+
+def render(folder: str | Path) -> str:
+    """The HTML page of a result folder, as a string (see the module docstring).
+
+    Raises
+    ------
+    ConfigError
+        Not a result folder, or a result file is not valid JSON.
+    """
+    from hmhs import __version__
+
+    root = Path(folder)
+    found = find_results(root)
+    kinds = [KINDS[k] for k in KINDS if k in found]
+    title = f"hmhs report: {root.resolve().name}"
+    body = [f"<h1>{_esc(title)}</h1>",
+            f'<p class="note">Folder <code>{_esc(root.resolve())}</code>: {_esc(", ".join(kinds))}. '
+            f"Written by hmhs {_esc(__version__)}; self-contained (figures embedded, no network).</p>"]
+    # results first, then the figures, then what produced them (settings, parameters, provenance)
+    settings: list[str] = []
+    for name, section in (("summary.json", _run_section), ("metrics.json", _campaign_section),
+                          ("falsification.json", _falsification_section)):
+        if name in found:
+            results, params = section(found[name])
+            body += results
+            settings += params
+    figs = _figures(root)
+    body += ["<h2>Figures</h2>", *(figs or ['<p class="note">No PNG figures in this folder.</p>'])]
+    body += settings
+    body.append("<h2>Provenance</h2>")
+    if PROVENANCE in found:
+        prov = found[PROVENANCE]
+        body.append(_kv(prov) if isinstance(prov, Mapping)
+                    else f"<pre>{_esc(json.dumps(prov, indent=2))}</pre>")
+    else:
+        body.append(f'<p class="note">No {PROVENANCE} in this folder.</p>')
+    for name in KINDS:
+        if name in found:
+            body.append(f"<details><summary>{_esc(name)} (raw)</summary><pre>"
+                        f"{_esc(json.dumps(found[name], indent=2))}</pre></details>")
+    return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
+            "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
+            f"<title>{_esc(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
+            + "\n".join(body) + "\n</body>\n</html>\n")
+
+
+def check_output(folder: str | Path, out: str | Path | None) -> Path:
+    """The page's path (default ``DIR/report.html``), checked writable before any work."""
+    target = Path(out) if out is not None else Path(folder) / REPORT_NAME
+    parent = target.parent
+    if target.is_dir():
+        raise field_error(ConfigError, "--out", "must be a file path, not a folder", str(target))
+    if not parent.is_dir():
+        raise field_error(ConfigError, "--out", "its folder must exist", str(parent))
+    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
+        raise field_error(ConfigError, "--out", "must be writable", str(target))
+    try:  # the only sure test (e.g. /proc passes os.access as root); the page overwrites it
+        with open(target, "a", encoding="utf-8"):
+            pass
+    except OSError as exc:
+        raise field_error(ConfigError, "--out", f"cannot write ({exc.strerror or type(exc).__name__})",
+                          str(target)) from None
+    return target
+
+
+def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
+    """Write the page of ``folder`` to ``out`` (default ``DIR/report.html``); return its path."""
+    find_results(folder)  # bad folder: one line before anything is written
+    target = check_output(folder, out)
+    page = render(folder)
+    try:
+        target.write_text(page, encoding="utf-8")
+    except OSError as exc:
+        raise field_error(ConfigError, "--out", f"cannot write ({exc.strerror or type(exc).__name__})",
+                          str(target)) from None
+    return target
