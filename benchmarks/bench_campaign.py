@@ -95,7 +95,10 @@ def validate(args: argparse.Namespace) -> None:
     report.write_json(out / "metrics.json", metrics)
     report.campaign_figures(ref, out)
     rows = report.campaign_rows(metrics)
-    report.print_table(rows, title=f"{args.episodes} episodes, seed {args.seed}")
+    report.print_table(report.campaign_rows(metrics, compact=True), caption=report.COMPACT_KEY,
+                       title=f"{args.episodes} episodes, seed {args.seed}")
+    for line in report.restrictiveness_lines(metrics):
+        print(line)
     (out / "table.md").write_text(report.markdown_table(rows) + "\n")
 
     fals = []

@@ -235,13 +235,9 @@ def report(
     out: str = typer.Option(None, "--out", help="HTML file to write (default: DIR/report.html)."),
 ) -> None:
     """One self-contained HTML page for a result folder: summary, figures, tables, parameters."""
-    from hmhs.app import report as page
+    from hmhs.app import report as body
 
-    try:
-        path = page.write_report(folder, out)
-    except HmhsError as exc:
-        fail(str(exc))
-    typer.echo(f"wrote {path}")
+    typer.echo(f"wrote {call(body.write_report, folder, out)}")
 
 
 def _one_line(text: object) -> str:

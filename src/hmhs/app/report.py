@@ -18,7 +18,6 @@ import base64
 import html
 import json
 import math
-import os
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -244,22 +243,11 @@ def render(folder: str | Path) -> str:
 
 
 def check_output(folder: str | Path, out: str | Path | None) -> Path:
-    """The page's path (default ``DIR/report.html``), checked writable before any work."""
-    target = Path(out) if out is not None else Path(folder) / REPORT_NAME
-    parent = target.parent
-    if target.is_dir():
-        raise field_error(ConfigError, "--out", "must be a file path, not a folder", str(target))
-    if not parent.is_dir():
-        raise field_error(ConfigError, "--out", "its folder must exist", str(parent))
-    if not os.access(parent, os.W_OK) or (target.exists() and not os.access(target, os.W_OK)):
-        raise field_error(ConfigError, "--out", "must be writable", str(target))
-    try:  # the only sure test (e.g. /proc passes os.access as root); the page overwrites it
-        with open(target, "a", encoding="utf-8"):
-            pass
-    except OSError as exc:
-        raise field_error(ConfigError, "--out", f"cannot write ({exc.strerror or type(exc).__name__})",
-                          str(target)) from None
-    return target
+    """The page's path (default ``DIR/report.html``), checked writable before any work
+    (:func:`hmhs.app.output.output_file`; an existing page is overwritten)."""
+    from hmhs.app.output import output_file
+
+    return output_file(Path(out) if out is not None else Path(folder) / REPORT_NAME, "--out", force=True)
 
 
 def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
