@@ -267,6 +267,31 @@ def capture_sets(
     Returns
     -------
     CaptureResult
+
+    Examples
+    --------
+    Example 2's system (see :class:`hmhs.model.HiddenModeSystem`) with the exact interval Pre:
+    once the estimate is ``{b}`` (drift to the right) every state left of the second unsafe
+    interval is captured; the three methods agree.
+
+    >>> from hmhs import Box, Estimator, HiddenModeSystem, capture_sets, interval_union
+    >>> from hmhs.pre.interval import IntervalMode, IntervalPre
+    >>> modes = {"a": IntervalMode(1.0, -0.1, 0.1), "b": IntervalMode(0.2, 0.15, 0.3)}
+    >>> h = HiddenModeSystem(
+    ...     modes=["a", "b"], events=["s"], transitions={("a", "s"): "b"},
+    ...     dynamics={q: (lambda m: lambda x, u, d: m.gain * u + d)(m) for q, m in modes.items()},
+    ...     state_dim=1, control_set=Box([-0.5], [0.5]),
+    ...     disturbance_set={q: Box([m.d_low], [m.d_high]) for q, m in modes.items()},
+    ...     unsafe=interval_union((0.0, 1.0), (3.0, 4.0)))
+    >>> ab, b = frozenset("ab"), frozenset("b")
+    >>> est = Estimator(modes=[ab, b], events=["y_b"], transitions={(ab, "y_b"): b}, system=h)
+    >>> pre = IntervalPre(modes, -0.5, 0.5)
+    >>> result = capture_sets(est, h.unsafe, pre)               # abstraction (Def. 21, Thm. 4)
+    >>> result[b].intervals()
+    [(-inf, 4.0)]
+    >>> all(capture_sets(est, h.unsafe, pre, method=m)[q] == result[q]
+    ...     for m in ("fixed_point", "lemma1") for q in (ab, b))
+    True
     """
     if method not in METHODS:
         raise field_error(EstimatorError, "method", f"must be one of {list(METHODS)}", method)

@@ -69,6 +69,22 @@ class Estimator:
     ------
     EstimatorError
         Naming the offending estimate or ``(estimate, event)`` pair.
+
+    Examples
+    --------
+    The intersection's estimator (Sec. VIII): ``{a,b,c} -> {b,c} -> {b}`` on the events
+    ``y_cb`` (vehicle 2 no longer accelerates) and ``y_b`` (it brakes).
+
+    >>> from hmhs import Estimator
+    >>> abc, bc, b = frozenset("abc"), frozenset("bc"), frozenset("b")
+    >>> est = Estimator(modes=[abc, bc, b], events=["y_cb", "y_b"],
+    ...                 transitions={(abc, "y_cb"): bc, (abc, "y_b"): b, (bc, "y_b"): b})
+    >>> sorted(est.update(abc, "y_cb"))
+    ['b', 'c']
+    >>> sorted(est.update(b, "y_cb"))                           # unlisted pairs keep the estimate
+    ['b']
+    >>> sorted(sorted(q) for q in est.successors(abc))
+    [['a', 'b', 'c'], ['b'], ['b', 'c']]
     """
 
     def __init__(

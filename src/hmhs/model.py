@@ -124,6 +124,23 @@ class HiddenModeSystem:
         On unknown modes or events in ``transitions``, missing or non-callable vector fields,
         dimension mismatches, empty or unbounded boxes, non-finite values; the message names the
         field and the constraint.
+
+    Examples
+    --------
+    Example 2's system on the line: in mode ``a`` the controller dominates, in ``b`` a drift to
+    the right wins; the event ``s`` switches ``a -> b``.
+
+    >>> from hmhs import Box, HiddenModeSystem, interval_union
+    >>> h = HiddenModeSystem(
+    ...     modes=["a", "b"], events=["s"], transitions={("a", "s"): "b"},
+    ...     dynamics={"a": lambda x, u, d: u + d, "b": lambda x, u, d: 0.2 * u + d},
+    ...     state_dim=1, control_set=Box([-0.5], [0.5]),
+    ...     disturbance_set={"a": Box([-0.1], [0.1]), "b": Box([0.15], [0.3])},
+    ...     unsafe=interval_union((0.0, 1.0), (3.0, 4.0)))
+    >>> sorted(h.reach({"a"})), sorted(h.reach({"b"}))        # Def. 5
+    (['a', 'b'], ['b'])
+    >>> h.successor("a", "s")
+    'b'
     """
 
     modes: tuple[str, ...]

@@ -258,6 +258,17 @@ class Box(Set):
     ----------
     lower, upper : array_like, shape (dim,)
         Bounds; NaN refused, ``lower[i] <= upper[i]`` required.
+
+    Examples
+    --------
+    >>> from hmhs import Box
+    >>> bad = Box([500.0, 500.0], [550.0, 550.0])              # the intersection's conflict box
+    >>> bad.contains([[510.0, 549.0], [560.0, 520.0]]).tolist()
+    [True, False]
+    >>> bad.volume(), bad.is_subset(Box([0.0, 0.0], [1e3, 1e3]))
+    (2500.0, True)
+    >>> (bad & Box([540.0, 0.0], [600.0, 505.0]))
+    Box(lower=[540.0, 500.0], upper=[550.0, 505.0])
     """
 
     __slots__ = ("_empty", "_lower", "_upper")
@@ -604,6 +615,17 @@ def interval_union(*intervals: tuple[float, float]) -> BoxUnion:
     ``interval_union((0, 1), (1, 2))`` equals ``interval_union((0, 2))``; no argument gives the
     empty subset of the line. Bounds may be ``±inf``; NaN or ``lo > hi`` raise ``SetError``
     naming ``intervals[i]``.
+
+    Examples
+    --------
+    >>> from hmhs import interval_union
+    >>> s = interval_union((0, 1), (0.5, 2), (3, 4))
+    >>> s.intervals()
+    [(0.0, 2.0), (3.0, 4.0)]
+    >>> s.contains([[1.5], [2.5]]).tolist()
+    [True, False]
+    >>> interval_union((0, 1), (1, 2)) == interval_union((0, 2))     # exact equality
+    True
     """
     boxes = []
     for i, iv in enumerate(intervals):

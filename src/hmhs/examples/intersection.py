@@ -415,6 +415,15 @@ def capture_sets(params: IntersectionParams | None = None) -> Mapping[frozenset[
         q̂ -> Ĉ_q̂ (keys q̂1, q̂2, q̂3 as frozensets of mode names). Each value has
         ``contains(states (N, 4)) -> (N,)`` and ``pre_low`` / ``pre_high`` (the sets Pre_L, Pre_H of
         Prop. 15, same ``contains``). Ĉ_{b} ⊆ Ĉ_{b,c} ⊆ Ĉ_{a,b,c} (Prop. 5 (iv)).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from hmhs.examples import intersection as ix
+    >>> sets = ix.capture_sets()
+    >>> x = np.array([408.0, 15.0, 398.0, 12.0])               # (p1, v1, p2, v2)
+    >>> {"".join(sorted(q)): bool(s.contains(x)) for q, s in sets.items()}
+    {'abc': True, 'bc': True, 'b': False}
     """
     from hmhs.capture import capture_sets as _capture_sets
 
@@ -428,6 +437,21 @@ def supervisor(params: IntersectionParams | None = None) -> OrderSupervisor:
     """The least restrictive supervisor of eq. (3)-(4), sampled at ``dt`` (``OrderSupervisor``).
 
     Keys are the estimator modes q̂ with vehicle 2's acceleration bounds of Reach(q̂) (Lemma 1).
+
+    Examples
+    --------
+    The state of :func:`capture_sets`' example is captured for ``{a,b,c}`` but not for ``{b}``:
+    with the mode unknown the driver's input is overridden, once vehicle 2 is known to brake it
+    passes.
+
+    >>> import numpy as np
+    >>> from hmhs.examples import intersection as ix
+    >>> sup = ix.supervisor()
+    >>> x = np.array([408.0, 15.0, 398.0, 12.0])
+    >>> sup.decide(frozenset("abc"), x, u_desired=0.3)
+    SupervisorDecision(u=1.0, overridden=True)
+    >>> sup.decide(frozenset("b"), x, u_desired=0.3)
+    SupervisorDecision(u=0.3, overridden=False)
     """
     from hmhs.supervisor.order import OrderSupervisor
 

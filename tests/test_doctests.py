@@ -1,0 +1,55 @@
+"""Run the ``Examples`` sections (doctests) of the package's docstrings.
+
+Every module of ``hmhs`` whose source holds a ``>>>`` prompt is collected (new examples run
+without registering them here); the main public API must have examples (``DOCUMENTED``).
+"""
+
+from __future__ import annotations
+
+import doctest
+import importlib
+import pkgutil
+from pathlib import Path
+
+import pytest
+
+import hmhs
+from tests.conftest import require_extra
+
+ROOT = Path(hmhs.__file__).parent
+
+#: Modules of the main public API that must carry runnable examples.
+DOCUMENTED = (
+    "hmhs.model", "hmhs.estimator", "hmhs.sets", "hmhs.capture", "hmhs.examples.intersection",
+    "hmhs.campaign.stats",
+)
+
+
+def _modules_with_examples() -> list[str]:
+    names = []
+    for info in pkgutil.walk_packages([str(ROOT)], prefix="hmhs."):
+        rel = Path(*info.name.split(".")[1:])
+        path = ROOT / rel / "__init__.py" if info.ispkg else ROOT / rel.with_suffix(".py")
+        if path.is_file() and ">>> " in path.read_text(encoding="utf-8"):
+            names.append(info.name)
+    return sorted(names)
+
+
+MODULES = _modules_with_examples()
+
+
+def test_main_api_has_examples():
+    missing = [m for m in DOCUMENTED if m not in MODULES]
+    assert not missing, f"no Examples section in {missing}"
+
+
+@pytest.mark.parametrize("name", MODULES)
+def test_doctests(name):
+    if name.startswith("hmhs.integrations."):  # optional engines: skip locally, fail in CI
+        engine = name.split(".")[2]
+        require_extra(name, extra={"gymnasium": "gym"}.get(engine, engine))
+    module = importlib.import_module(name)
+    result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE,
+                             raise_on_error=False, verbose=False)
+    assert result.failed == 0, f"{result.failed} of {result.attempted} examples failed in {name}"
+    assert result.attempted > 0
