@@ -53,7 +53,8 @@ nav:
   - API reference:
       - Overview: api/index.md
       - Models, estimators, sets: api/core.md
-      - Predecessor operators and capture sets: api/capture.md
+      - Kinematics, Pre and capture sets: api/capture.md
       - Supervisors and simulation: api/supervisor.md
       - Campaigns: api/campaign.md
       - Scenario files and examples: api/examples.md
+      - Application layer (commands): api/app.md
