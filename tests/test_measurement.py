@@ -271,3 +271,29 @@ def test_speed_error_is_validated():
         ix.MovingAverageRule(P, speed_error=-1.0)
     with pytest.raises(EstimatorError, match="^speed_error: must be finite and >= 0"):
         ix.set_membership_rule(P, speed_error=float("inf"))
+
+
+def test_error_setting_validates():
+    from hmhs.measurement import ErrorSetting
+
+    with pytest.raises(ModelError, match="^error_policy: must be one of"):
+        ErrorSetting(MeasurementModel(), policy="gaussian")
+    with pytest.raises(ModelError, match="^envelope.high: must be > envelope.low"):
+        ErrorSetting(MeasurementModel(), envelope=(1.0, -1.0))
+
+
+def test_falsification_with_errors_inside_the_bounds():
+    """Reduced falsifier (corners + Sobol): robust 0 collisions; ignoring the errors collides."""
+    from hmhs.campaign.falsify import FalsificationSpec, falsify
+    from hmhs.measurement import ErrorSetting
+
+    model = MeasurementModel(0.25, 0.05, 0.1, 0.1)
+    found = {}
+    for robust in (True, False):
+        setting = ErrorSetting(model, policy="bias", robust=robust, seed=SEED)
+        spec = FalsificationSpec(supervisor="estimator", corners=64, sobol=64, de_maxiter=0, seed=SEED,
+                                 horizon=25.0, margin_range=(1e-3, 2.0), measurement=setting)
+        res = falsify(spec)
+        found[robust] = res.collisions
+        assert res.to_dict()["measurement"]["robust"] is robust
+    assert found[True] == 0 and found[False] > 0, found

@@ -38,12 +38,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from hmhs import tolerances
 from hmhs.errors import ModelError, StateError, field_error
+from hmhs.kinematics import state_after
 
 __all__ = [
     "ERROR_POLICIES",
+    "ErrorSetting",
     "MeasurementModel",
     "Sensor",
     "SensorErrors",
@@ -238,6 +241,24 @@ def measurement_box(
     return lo, hi
 
 
+@njit(cache=True)
+def _propagate_kernel(prm, lo, hi, ulo, uhi, dt, out_lo, out_hi):
+    """Advance the corners of every box over ``S`` periods (``ulo``/``uhi``: ``(S, n, V)``)."""
+    n, nv = lo.shape[0], prm.shape[0]
+    for i in range(n):
+        for j in range(nv):
+            k1, k2, k3, vmin, vmax = prm[j, 0], prm[j, 1], prm[j, 2], prm[j, 3], prm[j, 4]
+            c = 2 * j
+            pl, vl, ph, vh = lo[i, c], lo[i, c + 1], hi[i, c], hi[i, c + 1]
+            for s in range(ulo.shape[0]):
+                dp, vl2 = state_after(k1 * ulo[s, i, j] - k3, k2, vl, vmin, vmax, dt)
+                pl, vl = pl + dp, vl2
+                dp, vh2 = state_after(k1 * uhi[s, i, j] - k3, k2, vh, vmin, vmax, dt)
+                ph, vh = ph + dp, vh2
+            out_lo[i, c], out_lo[i, c + 1] = pl, vl
+            out_hi[i, c], out_hi[i, c + 1] = max(ph, pl), max(vh, vl)
+
+
 def propagate_box(
     lo: np.ndarray,
     hi: np.ndarray,
@@ -246,31 +267,43 @@ def propagate_box(
     inputs_hi: np.ndarray,
     dt: float,
 ) -> tuple[np.ndarray, np.ndarray]:
-    """Image of the boxes ``[lo, hi]`` after one period ``dt`` (order preservation, module docstring).
+    """Image of the boxes ``[lo, hi]`` after ``S`` periods ``dt`` (order preservation, module docstring).
 
     Parameters
     ----------
     lo, hi : (batch, 2V) arrays
-        Lower and upper corners.
+        Lower and upper corners, speeds in ``[vmin, vmax]`` (as :func:`measurement_box` gives).
     dynamics : sequence of V ``LongitudinalDynamics``
-    inputs_lo, inputs_hi : (batch, V) arrays
-        Lowest and highest constant input of each vehicle over the period (equal for a known
+    inputs_lo, inputs_hi : (batch, V) or (S, batch, V) arrays
+        Lowest and highest constant input of each vehicle over each period (equal for a known
         input). A constant input is extremal: the comparison theorem bounds every measurable
         input signal with values in ``[u_lo, u_hi]`` by the constant extremes.
 
     Returns
     -------
-    (lo, hi) : (batch, 2V) arrays, the corners advanced exactly (``hmhs.kinematics.advance``).
+    (lo, hi) : (batch, 2V) arrays, the corners advanced exactly (closed forms of
+    ``hmhs.kinematics``; ``hi`` is kept ``>= lo`` against rounding when the box is a point).
     """
-    from hmhs.kinematics import advance
-
-    lo_n, hi_n = np.empty_like(lo), np.empty_like(hi)
-    t = np.full(lo.shape[0], float(dt))
-    for i, dyn in enumerate(dynamics):
-        c = 2 * i
-        lo_n[:, c], lo_n[:, c + 1] = advance(dyn, lo[:, c], lo[:, c + 1], inputs_lo[:, i], t)
-        hi_n[:, c], hi_n[:, c + 1] = advance(dyn, hi[:, c], hi[:, c + 1], inputs_hi[:, i], t)
-    return lo_n, hi_n
+    lo = np.ascontiguousarray(lo, dtype=np.float64)
+    hi = np.ascontiguousarray(hi, dtype=np.float64)
+    ulo = np.asarray(inputs_lo, dtype=np.float64)
+    uhi = np.asarray(inputs_hi, dtype=np.float64)
+    if ulo.ndim == 2:
+        ulo, uhi = ulo[None], uhi[None]
+    nv = len(dynamics)
+    if lo.ndim != 2 or lo.shape[1] != 2 * nv or hi.shape != lo.shape:
+        raise field_error(StateError, "box", f"lo and hi must have one shape (batch, {2 * nv})",
+                          (lo.shape, hi.shape))
+    if ulo.shape != (ulo.shape[0], lo.shape[0], nv) or uhi.shape != ulo.shape:
+        raise field_error(StateError, "inputs", f"must have shape (batch, {nv}) or (S, batch, {nv})",
+                          (ulo.shape, uhi.shape))
+    if not (np.all(np.isfinite(ulo)) and np.all(np.isfinite(uhi))):
+        raise field_error(StateError, "inputs", "must be finite")
+    prm = np.array([d.params for d in dynamics], dtype=np.float64)
+    out_lo, out_hi = np.empty_like(lo), np.empty_like(hi)
+    _propagate_kernel(prm, lo, hi, np.ascontiguousarray(ulo), np.ascontiguousarray(uhi), float(dt),
+                      out_lo, out_hi)
+    return out_lo, out_hi
 
 
 # ----------------------------------------------------------------------------------------------
@@ -368,3 +401,50 @@ class Sensor:
         self.reading = y
         self.k += 1
         return y
+
+
+@dataclass(frozen=True)
+class ErrorSetting:
+    """How a simulated run is sensed: the model, the error policy, and who knows about it.
+
+    Parameters
+    ----------
+    model : MeasurementModel
+    policy : str or None
+        One of :data:`ERROR_POLICIES`, or None for exact readings (delays only).
+    robust : bool
+        True: the robust supervisor and estimators (they know the bounds and delays). False: the
+        negative control, the exact supervisor and estimators fed the readings as states.
+    seed : int
+        Seed of the error sequences.
+    period : int or None
+        Square-wave period of ``adversarial`` in steps (None: twice the estimator's window for a
+        moving-average rule, 2 for a per-step rule).
+    envelope : (low, high) or None
+        Acceleration envelope of an agent outside the model; with it a :mod:`hmhs.monitor`
+        monitor watches the agent and the supervisor falls back to the envelope on a violation.
+    """
+
+    model: MeasurementModel
+    policy: str | None = "random"
+    robust: bool = True
+    seed: int = 0
+    period: int | None = None
+    envelope: tuple[float, float] | None = None
+
+    def __post_init__(self) -> None:
+        if not isinstance(self.model, MeasurementModel):
+            raise field_error(ModelError, "model", "must be a MeasurementModel", type(self.model).__name__)
+        if self.policy is not None and self.policy not in ERROR_POLICIES:
+            raise field_error(ModelError, "error_policy", f"must be one of {list(ERROR_POLICIES)}",
+                              self.policy)
+        if self.envelope is not None:
+            from hmhs.monitor import Envelope
+
+            env = Envelope(*self.envelope)
+            object.__setattr__(self, "envelope", (env.low, env.high))
+
+    def to_dict(self) -> dict[str, Any]:
+        """JSON-ready description."""
+        return {**self.model.to_dict(), "error_policy": self.policy, "robust": self.robust,
+                "error_seed": self.seed, "envelope": None if self.envelope is None else list(self.envelope)}

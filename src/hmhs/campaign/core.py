@@ -156,14 +156,15 @@ class Probe:
         return u, ov
 
 
-def _rule_factory(name: str, params: Any, est: Any, holder: list) -> Callable[[], Any]:
+def _rule_factory(name: str, params: Any, est: Any, holder: list,
+                  speed_error: float = 0.0) -> Callable[[], Any]:
     from hmhs.examples.intersection import MovingAverageRule, set_membership_rule
 
     def make() -> Any:
         if name == "estimator":
-            rule = MovingAverageRule(params, est)
+            rule = MovingAverageRule(params, est, speed_error=speed_error)
         elif name == "set-membership":
-            rule = set_membership_rule(params, est)
+            rule = set_membership_rule(params, est, speed_error=speed_error)
         else:
             rule = SilentRule()
         holder.append(rule)
@@ -183,6 +184,7 @@ def run_variant(
     *,
     disturbance_bound: float | None = None,
     seed: int = 0,
+    measurement: Any = None,
 ) -> dict[str, np.ndarray]:
     """Run one supervisor variant on a batch of episodes; per-episode measurements.
 
@@ -205,6 +207,8 @@ def run_variant(
         assume the model's d̄.
     seed : int
         Recorded in the simulation result.
+    measurement : hmhs.measurement.ErrorSetting, optional
+        Noisy, delayed sensing (``hmhs.supervisor.robust.MeasuredController``; docs/noise.md).
 
     Returns
     -------
@@ -220,9 +224,24 @@ def run_variant(
     n = initial_state.shape[0]
     holder: list = []
     inner = None if name == "none" else ctx.supervisor
+    rules = _rule_factory(name, ctx.params, loop.estimator, holder)
+    ctl = None
+    if measurement is not None and inner is not None:
+        from hmhs.examples.intersection import agents
+        from hmhs.supervisor.robust import measured_controller
+
+        p = ctx.params
+        ev = float(measurement.model.errors(2)[1][1]) if measurement.robust else 0.0
+        ctl = measured_controller(
+            ctx.supervisor, agents(p), measurement,
+            bands=[(b - p.d_bar, b + p.d_bar) for b in p.beta.values()],
+            window_steps=p.window_steps, per_step_rule=(name == "set-membership"),
+        )
+        inner = ctl
+        rules = ctl.rule_factory(_rule_factory(name, p, loop.estimator, holder, speed_error=ev))
     probe = Probe(ctx, inner, n, disturbance, oracle=(name == "oracle"))
     changes: dict[str, Any] = {
-        "rule_factory": _rule_factory(name, ctx.params, loop.estimator, holder),
+        "rule_factory": rules,
         "supervisor": probe,
     }
     if disturbance_bound is not None:
@@ -249,6 +268,8 @@ def run_variant(
         "singleton_time": probe.singleton_time,
         "b_time": res.mode_switch_times[:, 1].copy(),
         "inconsistent": np.asarray(inconsistent, dtype=bool).copy(),
+        # measurement errors: no admissible input for the first box (outside the safety claim)
+        "initial_infeasible": np.zeros(n, dtype=bool) if ctl is None else ctl.initial_infeasible.copy(),
     }
 
 

@@ -71,6 +71,9 @@ class FalsificationSpec:
     stop_at_first : bool
         Stop at the first collision (negative controls: time to find one).
     params : IntersectionParams
+    measurement : hmhs.measurement.ErrorSetting, optional
+        Noisy, delayed sensing (docs/noise.md); starts whose first consistent box admits no
+        input are not counterexamples.
     """
 
     supervisor: str = "estimator"
@@ -87,6 +90,7 @@ class FalsificationSpec:
     margin_range: tuple[float, float] = (1e-3, 2.0)
     stop_at_first: bool = False
     params: Any = field(default_factory=_default_params)
+    measurement: Any = None
 
     def __post_init__(self) -> None:
         if self.supervisor not in SUPERVISORS:
@@ -221,8 +225,9 @@ def evaluate(spec: FalsificationSpec, theta: np.ndarray) -> dict[str, np.ndarray
         res = run_variant(
             spec.supervisor, ctx, dec.initial_state[sl], dec.switch_times[sl], d, desired,
             spec.horizon, disturbance_bound=bound if spec.disturbance_scale != 1.0 else None,
-            seed=spec.seed,
+            seed=spec.seed, measurement=spec.measurement,
         )
+        safe[sl] &= ~res["initial_infeasible"]
         out["collision"][sl] = res["collision"]
         out["min_separation"][sl] = res["min_separation"]
     obj = np.where(out["collision"], -1.0, out["min_separation"])
@@ -264,6 +269,7 @@ class FalsificationResult:
         return {
             "supervisor": s.supervisor,
             "disturbance_scale": s.disturbance_scale,
+            "measurement": None if s.measurement is None else s.measurement.to_dict(),
             "horizon": s.horizon,
             "segments": s.segments,
             "seed": s.seed,

@@ -200,38 +200,39 @@ def _decide_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2, ud):
     if p1 > g[6] or p2 > g[13]:
         return ud, False, 0  # one vehicle is past its conflict interval: no collision possible
     t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
-    u, o = _decide_windows(g, tol, dt, p1, v1, p1, v1, t_a, t_b, ud)
+    u, o, _ = _decide_windows(g, tol, dt, p1, v1, p1, v1, t_a, t_b, ud)
     return u, o, 0
 
 
 @njit(cache=True)
 def _decide_windows(g, tol, dt, p1a, v1a, p1b, v1b, t_a, t_b, ud):
-    """``(u, overridden)`` from vehicle 2's window ``[tA, tB]``; plan AFTER is judged from
-    vehicle 1's state ``(p1a, v1a)``, plan BEFORE from ``(p1b, v1b)`` (see :func:`_thresholds`)."""
+    """``(u, overridden, feasible)`` from vehicle 2's window ``[tA, tB]``; plan AFTER is judged
+    from vehicle 1's state ``(p1a, v1a)``, plan BEFORE from ``(p1b, v1b)`` (see
+    :func:`_thresholds`); ``feasible``: some input is admissible (False: the eq. (4) fallback)."""
     atol, rtol = tol[0], tol[1]
     ul, uh = g[14], g[15]
     if _after_ok(g, atol, rtol, p1a, v1a, ud, dt, t_b) or _before_ok(
         g, atol, rtol, p1b, v1b, ud, dt, t_a
     ):
-        return ud, False
+        return ud, False, True
     has_after, u_star, has_before, u_2star = _thresholds(
         g, atol, rtol, p1a, v1a, p1b, v1b, dt, t_a, t_b
     )
     if has_after and has_before:
         # ud lies strictly between u* and u** (it is not admissible)
         if ud - u_star <= u_2star - ud:
-            return u_star, True
-        return u_2star, True
+            return u_star, True, True
+        return u_2star, True, True
     if has_after:
-        return u_star, True
+        return u_star, True, True
     if has_before:
-        return u_2star, True
+        return u_2star, True, True
     # no admissible input (x ∈ Ĉ): eq. (4) bang-bang, the input with the larger time separation
     sep_after = _plan_time(g, p1a, v1a, ul, dt, ul, g[5]) - t_b
     sep_before = t_a - _plan_time(g, p1b, v1b, uh, dt, uh, g[6])
     if sep_after >= sep_before:
-        return ul, True
-    return uh, True
+        return ul, True, False
+    return uh, True, False
 
 
 @njit(cache=True)

@@ -47,6 +47,7 @@ with that image; the estimate's bounds only shrink, Def. 10 (ii)) and no collisi
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable
 from typing import Any
 
@@ -57,7 +58,7 @@ from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
 
-__all__ = ["MeasuredController", "RobustOrderSupervisor"]
+__all__ = ["MeasuredController", "RobustOrderSupervisor", "measured_controller"]
 
 
 @njit(cache=True)
@@ -71,7 +72,13 @@ def _box_windows(g, a_low, a_high, p2lo, v2lo, p2hi, v2hi):
 
 
 @njit(cache=True)
-def _robust_batch(g, tol, dt, accel, idx, lo, hi, ud, out_u, out_o):
+def _lo_past(g, p1lo, p2lo):
+    """Some vehicle is past its conflict interval from every state of the box."""
+    return p1lo > g[6] or p2lo > g[13]
+
+
+@njit(cache=True)
+def _robust_batch(g, tol, dt, accel, idx, lo, hi, ud, out_u, out_o, out_f):
     for i in range(lo.shape[0]):
         j = idx[i]
         if j < 0 or j >= accel.shape[0]:
@@ -79,15 +86,35 @@ def _robust_batch(g, tol, dt, accel, idx, lo, hi, ud, out_u, out_o):
         u = ud[i]
         if not (u >= g[14] and u <= g[15]):
             return i, 4
-        if lo[i, 0] > g[6] or lo[i, 2] > g[13]:
+        if _lo_past(g, lo[i, 0], lo[i, 2]):
             out_u[i] = u  # past its conflict interval from every state of the box
             out_o[i] = False
+            out_f[i] = True
             continue
         t_a, t_b = _box_windows(g, accel[j, 0], accel[j, 1], lo[i, 2], lo[i, 3], hi[i, 2], hi[i, 3])
-        uu, o = _decide_windows(g, tol, dt, hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], t_a, t_b, u)
+        uu, o, f = _decide_windows(g, tol, dt, hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], t_a, t_b, u)
         out_u[i] = uu
         out_o[i] = o
+        out_f[i] = f
     return -1, 0
+
+
+@njit(cache=True)
+def _robust_one(g, tol, dt, a_low, a_high, p1lo, v1lo, p2lo, v2lo, p1hi, v1hi, p2hi, v2hi, ud):
+    """Scalar :func:`_robust_batch` (the box given by its corners): ``(u, overridden, code)``,
+    code 4 for ``ud`` outside ``[u_L, u_H]``, 6 for a box with ``lo > hi`` or non-finite corners."""
+    if not (ud >= g[14] and ud <= g[15]):
+        return ud, False, 4
+    if not (p1lo <= p1hi and v1lo <= v1hi and p2lo <= p2hi and v2lo <= v2hi):
+        return ud, False, 6
+    if not (math.isfinite(p1lo) and math.isfinite(p1hi)
+            and math.isfinite(p2lo) and math.isfinite(p2hi)):
+        return ud, False, 6
+    if _lo_past(g, p1lo, p2lo):
+        return ud, False, 0
+    t_a, t_b = _box_windows(g, a_low, a_high, p2lo, v2lo, p2hi, v2hi)
+    u, o, _ = _decide_windows(g, tol, dt, p1hi, v1hi, p1lo, v1lo, t_a, t_b, ud)
+    return u, o, 0
 
 
 @njit(cache=True)
@@ -95,7 +122,7 @@ def _robust_sets(g, tol, dt, accel, idx, lo, hi, out):
     """``(has_after, u*, has_before, u**)`` per box (rows of ``out``)."""
     for i in range(lo.shape[0]):
         j = idx[i]
-        if lo[i, 0] > g[6] or lo[i, 2] > g[13]:
+        if _lo_past(g, lo[i, 0], lo[i, 2]):
             out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0, g[15], 1.0, g[14]
             continue
         t_a, t_b = _box_windows(g, accel[j, 0], accel[j, 1], lo[i, 2], lo[i, 3], hi[i, 2], hi[i, 3])
@@ -131,6 +158,7 @@ class RobustOrderSupervisor:
             self.envelope_index = len(rows)
             rows.append((lo, hi))
         self._accel = np.array(rows, dtype=np.float64)
+        self._rows = [(float(a), float(b)) for a, b in rows]
         self._g = base._g
         self._tol = base._tol
         self.dt = base.dt
@@ -159,12 +187,34 @@ class RobustOrderSupervisor:
                               f"must be an integer array of shape ({lo.shape[0]},)", idx.shape)
         return idx.astype(np.int64), lo, hi
 
+    def decide(self, estimate: Any, lo: Any, hi: Any, u_desired: float) -> Any:
+        """Scalar fast path of :meth:`decide_box` for one box (``estimate``: a set of modes or
+        ``"envelope"``); returns a ``SupervisorDecision``."""
+        from hmhs.supervisor.order import SupervisorDecision
+
+        j = self.envelope_index if estimate == "envelope" else self.base._row(estimate)
+        if j < 0:
+            raise field_error(StateError, "estimate", "no envelope is configured", estimate)
+        p1l, v1l, p2l, v2l = self.base._state4(lo)
+        p1h, v1h, p2h, v2h = self.base._state4(hi)
+        a_low, a_high = self._rows[j]
+        u, o, code = _robust_one(self._g, self._tol, self.dt, a_low, a_high, p1l, v1l, p2l, v2l,
+                                 p1h, v1h, p2h, v2h, float(u_desired))
+        if code == 4:
+            raise field_error(StateError, "u_desired", "must be finite and in [u_low, u_high]",
+                              u_desired)
+        if code == 6:
+            raise field_error(StateError, "box", "must be finite and satisfy lo <= hi")
+        return SupervisorDecision(u, o)
+
     def decide_box(
-        self, estimate_index: Any, lo: Any, hi: Any, u_desired: Any
-    ) -> tuple[np.ndarray, np.ndarray]:
+        self, estimate_index: Any, lo: Any, hi: Any, u_desired: Any, feasible: bool = False
+    ) -> tuple[np.ndarray, ...]:
         """``(u, overridden)`` per box: ``u_desired`` if admissible from every state of the box.
 
         Speeds of ``lo``/``hi`` must already lie in ``[vmin, vmax]`` (``measurement_box`` clips).
+        With ``feasible=True`` also the array telling where some input was admissible (False:
+        the eq. (4) fallback decided).
         """
         idx, lo, hi = self._check(estimate_index, lo, hi)
         ud = np.ascontiguousarray(u_desired, dtype=np.float64)
@@ -172,14 +222,16 @@ class RobustOrderSupervisor:
             raise field_error(StateError, "u_desired", f"must have shape ({lo.shape[0]},)", ud.shape)
         out_u = np.empty(lo.shape[0])
         out_o = np.empty(lo.shape[0], dtype=np.bool_)
-        i, code = _robust_batch(self._g, self._tol, self.dt, self._accel, idx, lo, hi, ud, out_u, out_o)
+        out_f = np.empty(lo.shape[0], dtype=np.bool_)
+        i, code = _robust_batch(self._g, self._tol, self.dt, self._accel, idx, lo, hi, ud, out_u, out_o,
+                                out_f)
         if code == 5:
             raise field_error(StateError, f"estimate_index[{i}]", f"must be in [0, {len(self._accel) - 1}]",
                               int(idx[i]))
         if code == 4:
             raise field_error(StateError, f"u_desired[{i}]", "must be finite and in [u_low, u_high]",
                               float(ud[i]))
-        return out_u, out_o
+        return (out_u, out_o, out_f) if feasible else (out_u, out_o)
 
     def admissible_box(self, estimate_index: Any, lo: Any, hi: Any) -> np.ndarray:
         """``(N, 4)``: ``has_after, u*, has_before, u**`` of the robust admissible set per box."""
@@ -316,10 +368,14 @@ class MeasuredController:
     # --- filter -------------------------------------------------------------------------------
 
     def _propagate(self, lo, hi, u1, bounds):
+        """Boxes after ``S`` periods: ``u1`` ``(S, batch)`` known inputs of vehicle 1, ``bounds``
+        ``(S, batch, 2)`` vehicle 2's acceleration bounds per period."""
         from hmhs.measurement import propagate_box
 
-        ilo = np.column_stack([u1, bounds[:, 0]])
-        ihi = np.column_stack([u1, bounds[:, 1]])
+        u1 = np.asarray(u1, dtype=float).reshape(-1, self.batch)
+        b = np.asarray(bounds, dtype=float).reshape(-1, self.batch, 2)
+        ilo = np.stack([u1, b[..., 0]], axis=-1)
+        ihi = np.stack([u1, b[..., 1]], axis=-1)
         return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
 
     def flagged(self) -> np.ndarray:
@@ -344,12 +400,11 @@ class MeasuredController:
         lo, hi = measurement_box(y, self.e_p, self.e_v, self.dynamics)
         # from the reading's step j to now: the inputs and bounds of steps j..k-1
         lag = self.k - j
-        for s in range(lag):
-            pos = len(self._inputs) - lag + s
-            bounds = self._bounds[pos].copy()
+        if lag:
+            bounds = np.array(self._bounds[len(self._bounds) - lag:])
             if env >= 0:
-                bounds[flagged] = self.robust.accel[env]
-            lo, hi = self._propagate(lo, hi, self._inputs[pos], bounds)
+                bounds[:, flagged] = self.robust.accel[env]
+            lo, hi = self._propagate(lo, hi, self._inputs[len(self._inputs) - lag:], bounds)
         if self.lo is not None and self.use_robust:
             plo, phi = self._propagate(self.lo, self.hi, self._inputs[-1], self._bounds[-1])
             nlo, nhi = np.maximum(lo, plo), np.minimum(hi, phi)
@@ -390,14 +445,13 @@ class MeasuredController:
             self._queue = [ud.copy() for _ in range(self.a)]
         if self.use_robust:
             lo, hi = self.lo, self.hi
-            for q in self._queue:
-                lo, hi = self._propagate(lo, hi, q, bounds)
-                hi = np.maximum(hi, lo)
-            feasible = self.robust.has_admissible(idx, lo, hi)
+            if self._queue:
+                queued = np.broadcast_to(bounds, (self.a, *bounds.shape))
+                lo, hi = self._propagate(lo, hi, self._queue, queued)
+            u, ov, feasible = self.robust.decide_box(idx, lo, hi, ud, feasible=True)
             self.infeasible |= ~feasible
             if self.k == 0:
                 self.initial_infeasible = ~feasible
-            u, ov = self.robust.decide_box(idx, lo, hi, ud)
         else:
             y = self.clipped(self.reading)
             base_idx = np.minimum(idx, len(self.base.estimates) - 1)
@@ -411,3 +465,46 @@ class MeasuredController:
             self._bounds.pop(0)
         self.k += 1
         return applied, np.asarray(ov, dtype=bool)
+
+
+def measured_controller(
+    supervisor: OrderSupervisor,
+    dynamics: tuple[Any, Any],
+    setting: Any,
+    bands: Any = None,
+    window_steps: int = 1,
+    per_step_rule: bool = False,
+) -> MeasuredController:
+    """A :class:`MeasuredController` for an ``hmhs.measurement.ErrorSetting``.
+
+    Parameters
+    ----------
+    supervisor : OrderSupervisor
+    dynamics : (vehicle 1, vehicle 2) ``LongitudinalDynamics``
+    setting : ErrorSetting
+    bands : sequence of (low, high), optional
+        Vehicle 2's mode bands, for the monitor (required when ``setting.envelope`` is set).
+    window_steps : int
+        The moving-average window in steps (adversarial period and the monitor's window).
+    per_step_rule : bool
+        The estimator is a per-step rule (set membership): the adversarial period is 2 steps.
+    """
+    from hmhs.measurement import SensorErrors
+    from hmhs.monitor import ModelMonitor
+
+    model = setting.model
+    period = setting.period or (2 if per_step_rule else max(2 * int(window_steps), 2))
+    errors = None
+    if setting.policy is not None:
+        def errors(batch: int) -> SensorErrors:
+            return SensorErrors(model, 2, batch, setting.policy, np.random.default_rng(setting.seed), period)
+    monitor = None
+    if setting.envelope is not None:
+        if bands is None:
+            raise field_error(ModelError, "bands", "are required for the monitor when an envelope is set")
+        ev = float(model.errors(2)[1][1])
+
+        def monitor(batch: int) -> ModelMonitor:
+            return ModelMonitor(dynamics[1], bands, supervisor.dt, speed_error=ev, window=window_steps)
+    return MeasuredController(supervisor, model, dynamics, errors=errors, monitor=monitor,
+                              envelope=setting.envelope, robust=setting.robust)

@@ -1,0 +1,117 @@
+"""Decision latency with the measurement model vs without (issue 10), same run.
+
+    python benchmarks/bench_noise.py [--states 200000] [--repeat 5]
+
+Three numbers per side, measured in one process on the same states (record ``uptime`` with them;
+the machine is shared):
+
+1. kernel, per state: ``OrderSupervisor.decide_batch`` on exact states vs
+   ``RobustOrderSupervisor.decide_box`` on boxes (25 cm / 0.05 m/s around the same states);
+2. scalar call: ``OrderSupervisor.decide`` vs ``RobustOrderSupervisor.decide`` (one box);
+3. closed-loop step (1000 episodes in lockstep): ``simulate`` with the exact supervisor and
+   estimator vs the ``MeasuredController`` (random errors 25 cm / 0.05 m/s, measurement and
+   actuation delays 0.3 s: filter, propagation over the delays, robust decision), time per step.
+
+Prints one JSON object (ratios robust / exact; the target is <= 2).
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import os
+import time
+
+import numpy as np
+
+
+def _best(fn, repeat: int) -> float:
+    best = np.inf
+    for _ in range(repeat):
+        t = time.perf_counter()
+        fn()
+        best = min(best, time.perf_counter() - t)
+    return best
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--states", type=int, default=200_000)
+    ap.add_argument("--repeat", type=int, default=5)
+    ap.add_argument("--episodes", type=int, default=1000)
+    ap.add_argument("--steps", type=int, default=200)
+    ap.add_argument("--seed", type=int, default=20261216)
+    args = ap.parse_args()
+
+    from hmhs.examples import intersection as ix
+    from hmhs.measurement import ErrorSetting, MeasurementModel
+    from hmhs.supervisor.robust import RobustOrderSupervisor
+
+    rng = np.random.default_rng(args.seed)
+    p = ix.IntersectionParams()
+    sup = ix.supervisor(p)
+    rob = RobustOrderSupervisor(sup)
+    n = args.states
+    x = np.column_stack([rng.uniform(300, 500, n), rng.uniform(3, 28, n), rng.uniform(200, 500, n),
+                         rng.uniform(3, 28, n)])
+    err = np.array([0.25, 0.05, 0.25, 0.05])
+    lo, hi = x - err, x + err
+    idx = rng.integers(0, len(sup.estimates), n)
+    ud = rng.uniform(-1, 1, n)
+    sup.decide_batch(idx[:10], x[:10], ud[:10])
+    rob.decide_box(idx[:10], lo[:10], hi[:10], ud[:10])
+    t_exact = _best(lambda: sup.decide_batch(idx, x, ud), args.repeat) / n
+    t_box = _best(lambda: rob.decide_box(idx, lo, hi, ud), args.repeat) / n
+
+    m = 2000
+    ests = [sup.estimates[i] for i in idx[:m]]
+
+    def exact_calls():
+        for i in range(m):
+            sup.decide(ests[i], x[i], ud[i])
+
+    def robust_calls():
+        for i in range(m):
+            rob.decide(ests[i], lo[i], hi[i], ud[i])
+
+    exact_calls(), robust_calls()
+    s_exact = _best(exact_calls, args.repeat) / m
+    s_box = _best(robust_calls, args.repeat) / m
+
+    # closed loop
+    import dataclasses
+
+    from hmhs.campaign.core import model_context, run_variant
+    from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
+
+    ctx = model_context(p)
+    batch = sample_episodes(EpisodeDistribution(), p, args.episodes, args.steps, rng, ctx.capture_initial)
+    d = batch.w * p.d_bar
+    desired = desired_input(batch, p, 0.5, p.dt)
+    setting = ErrorSetting(MeasurementModel(0.25, 0.05, 0.3, 0.3), policy="random", seed=args.seed)
+
+    def loop(measurement):
+        return lambda: run_variant("estimator", ctx, batch.initial_state, batch.switch_times, d, desired,
+                                   args.steps * p.dt, measurement=measurement)
+
+    loop(None)()
+    loop(setting)()
+    rep = max(1, args.repeat // 2)
+    l_exact = _best(loop(None), rep) / args.steps
+    l_box = _best(loop(setting), rep) / args.steps
+    del dataclasses
+    out = {
+        "load_1min": os.getloadavg()[0],
+        "kernel_ns_per_state": {"exact": round(t_exact * 1e9, 1), "measured": round(t_box * 1e9, 1),
+                                "ratio": round(t_box / t_exact, 2)},
+        "scalar_us_per_call": {"exact": round(s_exact * 1e6, 2), "measured": round(s_box * 1e6, 2),
+                               "ratio": round(s_box / s_exact, 2)},
+        "closed_loop_ms_per_step": {"episodes": args.episodes, "exact": round(l_exact * 1e3, 2),
+                                    "measured": round(l_box * 1e3, 2), "ratio": round(l_box / l_exact, 2)},
+        "seed": args.seed,
+    }
+    print(json.dumps(out, indent=2))
+
+
+if __name__ == "__main__":
+    main()

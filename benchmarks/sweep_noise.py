@@ -1,0 +1,223 @@
+"""Sweeps for issue 10: the intersection closed loop under measurement errors and delays.
+
+    python benchmarks/sweep_noise.py --episodes 400 --out runs/noise-sweep
+
+Three parts, all on the same episodes (``hmhs.campaign`` distribution, fixed seed):
+
+0. (``--parts falsify``) falsification with errors inside the bounds, robust and ignoring them;
+1. safety: error levels 5 cm / 0.01 m/s, 25 cm / 0.05 m/s, 1 m / 0.1 m/s x delays 0 and 0.3 s
+   (measurement and actuation) x error policies (random, bias, adversarial) x estimators
+   (moving average, set membership): collisions of the robust supervisor + robust estimator
+   (from initially feasible boxes), true-mode exclusions, and the negative control (exact
+   supervisor and estimator fed the readings as if they were the state);
+2. cost against the error bound (no delay) and 3. against the delay (fixed bound): override
+   rate, crossing time of vehicle 1, and the estimate-shrink delay (time from the switch into b
+   to the estimate {b}), with the exact case as the reference.
+
+Writes ``sweep.json`` and ``cost_vs_error.png``, ``cost_vs_delay.png``; prints a table.
+"""
+
+from __future__ import annotations
+
+import argparse
+import json
+import time
+from pathlib import Path
+
+import numpy as np
+
+LEVELS = [(0.0, 0.0), (0.05, 0.01), (0.1, 0.02), (0.25, 0.05), (0.5, 0.05), (1.0, 0.1)]
+SAFETY_LEVELS = [(0.05, 0.01), (0.25, 0.05), (1.0, 0.1)]
+DELAYS = [0.0, 0.1, 0.2, 0.3]
+POLICIES = ("random", "bias", "adversarial")
+RULES = ("estimator", "set-membership")
+
+
+def _episodes(n: int, steps: int, seed: int):
+    from hmhs.campaign.core import model_context
+    from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
+    from hmhs.examples.intersection import IntersectionParams
+
+    p = IntersectionParams()
+    ctx = model_context(p)
+    batch = sample_episodes(EpisodeDistribution(), p, n, steps, np.random.default_rng(seed),
+                            ctx.capture_initial)
+    return p, ctx, batch, desired_input(batch, p, 0.5, p.dt)
+
+
+def _metrics(out: dict, steps: int, dt: float, ok: np.ndarray | None = None) -> dict:
+    """Per-configuration numbers; collisions and rates over the episodes ``ok`` (default: those
+    whose first consistent box admits an input)."""
+    ok = ~out["initial_infeasible"] if ok is None else ok
+    shrink = out["singleton_time"] - out["b_time"]
+    reached_b = np.isfinite(out["b_time"])
+    isolated = reached_b & np.isfinite(shrink)
+    clear = out["clear_time"]
+    return {
+        "episodes": int(ok.size),
+        "initially_infeasible": int((~ok).sum()),
+        "collisions": int(out["collision"][ok].sum()),
+        "collisions_all": int(out["collision"].sum()),
+        "true_mode_excluded_steps": int(out["violations"].sum()),
+        "override_rate": float(out["overrides"][ok].sum() / (ok.sum() * steps)),
+        "crossing_time": float(np.nanmean(clear[ok])) if np.any(np.isfinite(clear[ok])) else None,
+        "shrink_delay_median": float(np.median(shrink[isolated])) if isolated.any() else None,
+        "never_isolated": float(1 - isolated.sum() / max(reached_b.sum(), 1)),
+    }
+
+
+def _run(rule, ctx, batch, desired, steps, model, policy, robust, seed):
+    from hmhs.campaign.core import run_variant
+    from hmhs.measurement import ErrorSetting
+
+    setting = ErrorSetting(model, policy=policy, robust=robust, seed=seed)
+    d = batch.w * ctx.params.d_bar
+    return run_variant(rule, ctx, batch.initial_state, batch.switch_times, d, desired,
+                       steps * ctx.params.dt, measurement=setting, seed=seed)
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
+    ap.add_argument("--episodes", type=int, default=400)
+    ap.add_argument("--duration", type=float, default=40.0)
+    ap.add_argument("--seed", type=int, default=20261216)
+    ap.add_argument("--out", default="runs/noise-sweep")
+    ap.add_argument("--parts", default="safety,error,delay")
+    args = ap.parse_args()
+    from hmhs.measurement import MeasurementModel
+
+    out_dir = Path(args.out)
+    out_dir.mkdir(parents=True, exist_ok=True)
+    p, ctx, batch, desired = _episodes(args.episodes, round(args.duration / 0.1), args.seed)
+    steps = round(args.duration / p.dt)
+    print(f"seed {args.seed}, {args.episodes} episodes x {steps} steps", flush=True)
+    result: dict = {"seed": args.seed, "episodes": args.episodes, "steps": steps}
+    t0 = time.time()
+    parts = args.parts.split(",")
+    if "safety" in parts:
+        rows = []
+        for (ep, ev) in SAFETY_LEVELS:
+            for delay in (0.0, 0.3):
+                m = MeasurementModel(ep, ev, delay, delay)
+                for policy in POLICIES:
+                    for rule in RULES:
+                        row = {"position_error": ep, "speed_error": ev, "delay": delay,
+                               "policy": policy, "rule": rule}
+                        out = _run(rule, ctx, batch, desired, steps, m, policy, True, args.seed)
+                        row["robust"] = _metrics(out, steps, p.dt)
+                        ok = ~out["initial_infeasible"]
+                        out = _run(rule, ctx, batch, desired, steps, m, policy, False, args.seed)
+                        row["naive"] = _metrics(out, steps, p.dt, ok)
+                        rows.append(row)
+                        r, n = row["robust"], row["naive"]
+                        print(f"{ep:5.2f} m {ev:5.2f} m/s {delay:.1f} s {policy:11s} {rule:14s} "
+                              f"robust: {r['collisions']} coll ({r['initially_infeasible']} infeasible "
+                              f"starts), {r['true_mode_excluded_steps']} excl. | ignoring errors: "
+                              f"{n['collisions']} coll, {n['true_mode_excluded_steps']} excl.",
+                              flush=True)
+        result["safety"] = rows
+    if "error" in parts:
+        rows = []
+        for (ep, ev) in LEVELS:
+            for policy in ("random", "adversarial"):
+                for rule in RULES:
+                    out = _run(rule, ctx, batch, desired, steps, MeasurementModel(ep, ev), policy, True,
+                               args.seed)
+                    rows.append({"position_error": ep, "speed_error": ev, "policy": policy, "rule": rule,
+                                 **_metrics(out, steps, p.dt)})
+                    print("error", rows[-1], flush=True)
+        result["cost_vs_error"] = rows
+    if "delay" in parts:
+        rows = []
+        for delay in DELAYS:
+            for (ep, ev) in ((0.0, 0.0), (0.25, 0.05)):
+                for rule in RULES:
+                    m = MeasurementModel(ep, ev, delay, delay)
+                    out = _run(rule, ctx, batch, desired, steps, m, "random", True, args.seed)
+                    rows.append({"delay": delay, "position_error": ep, "speed_error": ev, "rule": rule,
+                                 **_metrics(out, steps, p.dt)})
+                    print("delay", rows[-1], flush=True)
+        result["cost_vs_delay"] = rows
+    if "falsify" in parts:
+        result["falsify"] = _falsify(args)
+    result["seconds"] = round(time.time() - t0, 1)
+    (out_dir / "sweep.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
+    _figures(result, out_dir)
+    print(f"wrote {out_dir} in {result['seconds']} s")
+
+
+def _falsify(args: argparse.Namespace) -> list[dict]:
+    """Falsification (corners, Sobol, differential evolution) with errors inside the bounds."""
+    from hmhs.campaign.falsify import FalsificationSpec, falsify
+    from hmhs.measurement import ErrorSetting, MeasurementModel
+
+    rows = []
+    for (ep, ev), delay in (((0.05, 0.01), 0.0), ((0.25, 0.05), 0.3), ((1.0, 0.1), 0.3)):
+        for policy in POLICIES:
+            for robust in (True, False):
+                setting = ErrorSetting(MeasurementModel(ep, ev, delay, delay), policy=policy,
+                                       robust=robust, seed=args.seed)
+                spec = FalsificationSpec(supervisor="estimator", corners=256, sobol=256, de_popsize=4,
+                                         de_maxiter=4, seed=args.seed, horizon=30.0,
+                                         margin_range=(1e-3, 4.0), measurement=setting,
+                                         stop_at_first=not robust)
+                res = falsify(spec)
+                row = {"position_error": ep, "speed_error": ev, "delay": delay, "policy": policy,
+                       "robust": robust, "evaluations": res.evaluations, "collisions": res.collisions,
+                       "first_collision_evaluation": res.first_collision_evaluation,
+                       "best_objective": res.best_objective, "seconds": round(res.seconds, 1)}
+                rows.append(row)
+                print("falsify", row, flush=True)
+    return rows
+
+
+def _figures(result: dict, out_dir: Path) -> None:
+    import matplotlib
+
+    matplotlib.use("Agg")
+    import matplotlib.pyplot as plt
+
+    panels = [("override_rate", "overridden steps (fraction)"),
+              ("crossing_time", "vehicle 1 clears the zone (s, mean)"),
+              ("shrink_delay_median", "estimate {b} after the switch to b (s, median)")]
+    names = {"estimator": "moving average", "set-membership": "set membership"}
+    if "cost_vs_error" in result:
+        rows = result["cost_vs_error"]
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+        for ax, (key, label) in zip(axes, panels, strict=True):
+            for rule in RULES:
+                for policy, style in (("random", "-o"), ("adversarial", "--s")):
+                    sel = [r for r in rows if r["rule"] == rule and r["policy"] == policy]
+                    x = [r["speed_error"] for r in sel]
+                    y = [np.nan if r[key] is None else r[key] for r in sel]
+                    ax.plot(x, y, style, label=f"{names[rule]}, {policy} errors")
+            ax.set_xlabel("speed error bound (m/s); position bound 5-10x (see table)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        fig.suptitle("What the measurement uncertainty costs (no delay)")
+        fig.tight_layout()
+        fig.savefig(out_dir / "cost_vs_error.png", dpi=120)
+        plt.close(fig)
+    if "cost_vs_delay" in result:
+        rows = result["cost_vs_delay"]
+        fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+        for ax, (key, label) in zip(axes, panels, strict=True):
+            for rule in RULES:
+                for (ep, ev), style in (((0.0, 0.0), "-o"), ((0.25, 0.05), "--s")):
+                    sel = [r for r in rows if r["rule"] == rule and r["position_error"] == ep]
+                    x = [r["delay"] for r in sel]
+                    y = [np.nan if r[key] is None else r[key] for r in sel]
+                    ax.plot(x, y, style, label=f"{names[rule]}, errors {ep} m / {ev} m/s")
+            ax.set_xlabel("measurement delay = actuation delay (s)")
+            ax.set_ylabel(label)
+            ax.grid(alpha=0.3)
+        axes[0].legend(fontsize=8)
+        fig.suptitle("What the delays cost (random errors)")
+        fig.tight_layout()
+        fig.savefig(out_dir / "cost_vs_delay.png", dpi=120)
+        plt.close(fig)
+
+
+if __name__ == "__main__":
+    main()
