@@ -76,6 +76,33 @@ def _run(rule, ctx, batch, desired, steps, model, policy, robust, seed):
                        steps * ctx.params.dt, measurement=setting, seed=seed)
 
 
+def _cost(ctx, batch, desired, steps, configs, seed, label) -> list[dict]:
+    """Cost rows on one common set of episodes: those whose first box admits an input in every
+    configuration of the part (so that no configuration loses its hardest episodes)."""
+    from hmhs.measurement import MeasurementModel
+
+    outs = {}
+    for rule in RULES:
+        for (ep, ev, delay, policy) in configs:
+            m = MeasurementModel(ep, ev, delay, delay)
+            key = (rule, ep, ev, delay, policy)
+            outs[key] = _run(rule, ctx, batch, desired, steps, m, policy, True, seed)
+        print(f"{label}: {rule} done", flush=True)
+    ok = np.logical_and.reduce([~o["initial_infeasible"] for o in outs.values()])
+    rows = []
+    for (rule, ep, ev, delay, policy), out in outs.items():
+        ref = outs.get((rule, 0.0, 0.0, 0.0, configs[0][3]))
+        row = {"rule": rule, "position_error": ep, "speed_error": ev, "delay": delay, "policy": policy,
+               "common_episodes": int(ok.sum()), **_metrics(out, steps, ctx.params.dt, ok)}
+        if ref is not None:
+            both = ok & np.isfinite(out["clear_time"]) & np.isfinite(ref["clear_time"])
+            row["crossing_delay_vs_exact"] = float(np.mean(out["clear_time"][both] - ref["clear_time"][both]))
+            row["collisions_all"] = int(out["collision"].sum())
+        rows.append(row)
+        print(label, {k: (round(v, 4) if isinstance(v, float) else v) for k, v in row.items()}, flush=True)
+    return rows
+
+
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.split("\n")[0])
     ap.add_argument("--episodes", type=int, default=400)
@@ -117,27 +144,11 @@ def main() -> None:
                               flush=True)
         result["safety"] = rows
     if "error" in parts:
-        rows = []
-        for (ep, ev) in LEVELS:
-            for policy in ("random", "adversarial"):
-                for rule in RULES:
-                    out = _run(rule, ctx, batch, desired, steps, MeasurementModel(ep, ev), policy, True,
-                               args.seed)
-                    rows.append({"position_error": ep, "speed_error": ev, "policy": policy, "rule": rule,
-                                 **_metrics(out, steps, p.dt)})
-                    print("error", rows[-1], flush=True)
-        result["cost_vs_error"] = rows
+        configs = [(ep, ev, 0.0, policy) for (ep, ev) in LEVELS for policy in POLICIES]
+        result["cost_vs_error"] = _cost(ctx, batch, desired, steps, configs, args.seed, "error")
     if "delay" in parts:
-        rows = []
-        for delay in DELAYS:
-            for (ep, ev) in ((0.0, 0.0), (0.25, 0.05)):
-                for rule in RULES:
-                    m = MeasurementModel(ep, ev, delay, delay)
-                    out = _run(rule, ctx, batch, desired, steps, m, "random", True, args.seed)
-                    rows.append({"delay": delay, "position_error": ep, "speed_error": ev, "rule": rule,
-                                 **_metrics(out, steps, p.dt)})
-                    print("delay", rows[-1], flush=True)
-        result["cost_vs_delay"] = rows
+        configs = [(ep, ev, delay, "random") for delay in DELAYS for (ep, ev) in ((0.0, 0.0), (0.25, 0.05))]
+        result["cost_vs_delay"] = _cost(ctx, batch, desired, steps, configs, args.seed, "delay")
     if "falsify" in parts:
         result["falsify"] = _falsify(args)
     result["seconds"] = round(time.time() - t0, 1)
@@ -177,43 +188,50 @@ def _figures(result: dict, out_dir: Path) -> None:
     matplotlib.use("Agg")
     import matplotlib.pyplot as plt
 
-    panels = [("override_rate", "overridden steps (fraction)"),
-              ("crossing_time", "vehicle 1 clears the zone (s, mean)"),
+    panels = [("override_rate", "overridden steps (fraction of all steps)"),
+              ("crossing_delay_vs_exact", "vehicle 1 clears the zone later by (s, mean)"),
               ("shrink_delay_median", "estimate {b} after the switch to b (s, median)")]
     names = {"estimator": "moving average", "set-membership": "set membership"}
+    colors = {"estimator": "tab:blue", "set-membership": "tab:red"}
+    styles = {"random": "-o", "bias": "--s", "adversarial": ":^"}
     if "cost_vs_error" in result:
         rows = result["cost_vs_error"]
-        fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+        labels = [f"{ep:g} m\n{ev:g} m/s" for ep, ev in LEVELS]
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
         for ax, (key, label) in zip(axes, panels, strict=True):
             for rule in RULES:
-                for policy, style in (("random", "-o"), ("adversarial", "--s")):
+                for policy in POLICIES:
                     sel = [r for r in rows if r["rule"] == rule and r["policy"] == policy]
-                    x = [r["speed_error"] for r in sel]
-                    y = [np.nan if r[key] is None else r[key] for r in sel]
-                    ax.plot(x, y, style, label=f"{names[rule]}, {policy} errors")
-            ax.set_xlabel("speed error bound (m/s); position bound 5-10x (see table)")
+                    y = [np.nan if r.get(key) is None else r[key] for r in sel]
+                    ax.plot(range(len(sel)), y, styles[policy], color=colors[rule],
+                            label=f"{names[rule]}, {policy} errors")
+            ax.set_xticks(range(len(LEVELS)), labels, fontsize=8)
+            ax.set_xlabel("error bound (position, speed), no delay")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
-        fig.suptitle("What the measurement uncertainty costs (no delay)")
+        axes[2].legend(fontsize=8)
+        n = rows[0]["common_episodes"]
+        fig.suptitle(f"What the measurement errors cost ({n} episodes feasible at every level)")
         fig.tight_layout()
         fig.savefig(out_dir / "cost_vs_error.png", dpi=120)
         plt.close(fig)
     if "cost_vs_delay" in result:
         rows = result["cost_vs_delay"]
-        fig, axes = plt.subplots(1, 3, figsize=(14, 4.2))
+        fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
         for ax, (key, label) in zip(axes, panels, strict=True):
             for rule in RULES:
                 for (ep, ev), style in (((0.0, 0.0), "-o"), ((0.25, 0.05), "--s")):
                     sel = [r for r in rows if r["rule"] == rule and r["position_error"] == ep]
                     x = [r["delay"] for r in sel]
-                    y = [np.nan if r[key] is None else r[key] for r in sel]
-                    ax.plot(x, y, style, label=f"{names[rule]}, errors {ep} m / {ev} m/s")
+                    y = [np.nan if r.get(key) is None else r[key] for r in sel]
+                    err = "exact readings" if ep == 0 else f"random errors {ep:g} m / {ev:g} m/s"
+                    ax.plot(x, y, style, color=colors[rule], label=f"{names[rule]}, {err}")
             ax.set_xlabel("measurement delay = actuation delay (s)")
             ax.set_ylabel(label)
             ax.grid(alpha=0.3)
-        axes[0].legend(fontsize=8)
-        fig.suptitle("What the delays cost (random errors)")
+        axes[2].legend(fontsize=8)
+        n = rows[0]["common_episodes"]
+        fig.suptitle(f"What the delays cost ({n} episodes feasible at every delay)")
         fig.tight_layout()
         fig.savefig(out_dir / "cost_vs_delay.png", dpi=120)
         plt.close(fig)
