@@ -66,7 +66,8 @@ def throughput(args: argparse.Namespace) -> None:
 
 
 def validate(args: argparse.Namespace) -> None:
-    from hmhs.campaign import CampaignSpec, report, run_campaign
+    from hmhs.app import campaign_report as report
+    from hmhs.campaign import CampaignSpec, run_campaign
     from hmhs.campaign.falsify import FalsificationSpec, falsify
 
     out = Path(args.out)

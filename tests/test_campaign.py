@@ -217,7 +217,7 @@ def test_reduced_campaign_restrictiveness_ordering(campaign):
 
 
 def test_report_table_json_and_figures(campaign, tmp_path):
-    from hmhs.campaign import report
+    from hmhs.app import campaign_report as report
 
     rows = report.campaign_rows(campaign.metrics)
     assert len(rows) == 1 + len(SUPERVISORS) and rows[1][0] == "none"
@@ -317,7 +317,7 @@ def test_cli_evaluate_bad_input_is_one_line_exit_2():
 def test_reduced_campaign_orderings_carry_paired_intervals(campaign):
     """Ordering checks are tri-state with a paired interval; the printed lines say which
     neighbours the sample separates (2000 episodes, seed SEED)."""
-    from hmhs.campaign import report
+    from hmhs.app import campaign_report as report
     from hmhs.campaign.stats import HOLDS, NOT_SIGNIFICANT, paired_difference
 
     met = campaign.metrics

@@ -11,6 +11,7 @@ and print. Modules:
 - :mod:`hmhs.app.falsify`: ``hmhs falsify``;
 - :mod:`hmhs.app.figure`: ``hmhs figure example3``;
 - :mod:`hmhs.app.files`: ``hmhs init``, ``hmhs check``, ``hmhs analyze``.
+- :mod:`hmhs.app.campaign_report`: campaign/falsification tables, metrics.json, figures;
 - :mod:`hmhs.app.report`: ``hmhs report DIR`` (one self-contained HTML page per result folder).
 
 Nothing in the library imports this package.

@@ -76,7 +76,7 @@ def run_spec(
 ) -> dict[str, Any]:
     """Run a checked ``CampaignSpec``, print the table, write ``metrics.json`` (+ figures) to a
     checked ``folder``; ``extra`` entries are added to the metrics."""
-    from hmhs.campaign import report
+    from hmhs.app import campaign_report as report
     from hmhs.campaign.runner import run_campaign
 
     where = "in process" if scheduler is None and workers == 0 else (

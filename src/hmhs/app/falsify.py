@@ -33,7 +33,7 @@ def falsify(
     specification and the output folder (default ``runs/<example>/falsify``) are checked before
     the first search starts.
     """
-    from hmhs.campaign import report
+    from hmhs.app import campaign_report as report
     from hmhs.campaign.core import check_supervisors
     from hmhs.campaign.falsify import FalsificationSpec
     from hmhs.campaign.falsify import falsify as run

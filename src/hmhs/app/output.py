@@ -4,7 +4,7 @@ A command that writes files calls :func:`output_folder` (a folder: ``--out``) or
 :func:`output_file` (one file: ``hmhs init``) right after its arguments are validated and before
 it simulates anything, so a bad path costs nothing and is reported as one line
 (``ConfigError``: the CLI prints it and exits 2). :func:`save_figure` and :func:`write_json` write
-into a folder checked that way (JSON: ``hmhs.campaign.report.write_json``, NaN/inf as null).
+into a folder checked that way (JSON: ``hmhs.app.campaign_report.write_json``, NaN/inf as null).
 """
 
 from __future__ import annotations

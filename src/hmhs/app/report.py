@@ -143,7 +143,7 @@ def _run_section(s: Mapping[str, Any]) -> tuple[list[str], list[str]]:
 
 
 def _campaign_section(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
-    from hmhs.campaign import report as campaign_report
+    from hmhs.app import campaign_report
 
     camp = dict(m.get("campaign", {}))
     parts = ["<h2>Campaign: supervisors on the same episodes</h2>"]
@@ -180,7 +180,7 @@ def _campaign_section(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
 
 
 def _falsification_section(f: Mapping[str, Any]) -> tuple[list[str], list[str]]:
-    from hmhs.campaign import report as campaign_report
+    from hmhs.app import campaign_report
 
     results = f.get("results", [])
     parts = [f"<h2>Falsification (seed {_esc(f.get('seed', '-'))})</h2>"]

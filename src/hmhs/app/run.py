@@ -52,7 +52,7 @@ def run_intersection(
     from rich.console import Console
     from rich.table import Table
 
-    from hmhs.campaign.report import write_json
+    from hmhs.app.campaign_report import write_json
     from hmhs.examples import intersection as ix
     from hmhs.simulate import simulate
 
@@ -152,7 +152,7 @@ def run_config(
     timelines to ``out`` (default ``runs/<name>``). Returns the line the CLI prints.
     """
     from hmhs import config
-    from hmhs.campaign.report import write_json
+    from hmhs.app.campaign_report import write_json
 
     model = config.load(path)
     scenario = model.scenario(duration=duration, seed=seed)  # validates the overrides

@@ -4,8 +4,8 @@
 - :mod:`hmhs.campaign.core`: the supervisor variants compared and the per-step probe;
 - :mod:`hmhs.campaign.runner`: deterministic chunks, Dask execution, metrics;
 - :mod:`hmhs.campaign.falsify`: corner, Sobol and differential-evolution collision search;
-- :mod:`hmhs.campaign.stats`: Clopper–Pearson bounds;
-- :mod:`hmhs.campaign.report`: table, metrics.json and comparison figures.
+- :mod:`hmhs.campaign.stats`: Clopper–Pearson and Wilson bounds, paired ordering checks;
+- (the table, metrics.json and comparison figures are written by :mod:`hmhs.app.campaign_report`).
 
 See ``docs/campaigns.md``.
 """

@@ -1,4 +1,8 @@
-"""Campaign and falsification reports: a printed table, JSON files and comparison figures."""
+"""Campaign and falsification output (application layer): printed tables, JSON files, figures.
+
+Moved from ``hmhs.campaign.report``: it prints and writes files, so it lives under the CLI with
+the command bodies (:mod:`hmhs.app.evaluate`, :mod:`hmhs.app.falsify`, :mod:`hmhs.app.report`).
+"""
 
 from __future__ import annotations
 
