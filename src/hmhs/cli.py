@@ -42,6 +42,16 @@ def _root(
     """Safety control of hidden mode hybrid systems (Verma & Del Vecchio)."""
 
 
+def _measurement(position_error: Any, speed_error: Any, measurement_delay: Any, actuation_delay: Any,
+                 error_policy: Any, ignore_errors: bool) -> Any:
+    """The --position-error ... options as an ``ErrorSetting`` (None when none is given); a bad
+    value fails with one line before any work."""
+    from hmhs.measurement import setting_from_options
+
+    return call(setting_from_options, position_error, speed_error, measurement_delay, actuation_delay,
+                error_policy, ignore_errors, dt=0.1)
+
+
 def fail(message: str) -> None:
     """Print ``message`` as one line on stderr and exit with status 2."""
     typer.echo(f"error: {' '.join(str(message).split())}", err=True)
@@ -130,6 +140,17 @@ def run_intersection(
     vmax: float = typer.Option(None, "--vmax", help="Upper speed bound, m/s (default 30)."),
     d_bar: float = typer.Option(None, "--d-bar", help="Disturbance bound (default 0.4)."),
     no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
+    position_error: float = typer.Option(None, "--position-error", help="Bound of every position reading "
+                                         "error, m (docs/noise.md)."),
+    speed_error: float = typer.Option(None, "--speed-error", help="Bound of every speed reading error, m/s."),
+    measurement_delay: float = typer.Option(None, "--measurement-delay", help="Sensing delay, s (multiple "
+                                            "of dt)."),
+    actuation_delay: float = typer.Option(None, "--actuation-delay", help="Actuation delay, s (multiple "
+                                          "of dt)."),
+    error_policy: str = typer.Option(None, "--error-policy", help="Simulated errors: random, bias or "
+                                     "adversarial (default random)."),
+    ignore_errors: bool = typer.Option(False, "--ignore-errors", help="Negative control: supervisor and "
+                                       "estimator treat readings as the state."),
 ) -> None:
     """The paper's intersection (Sec. VIII, Fig. 3): default scenario, summary and figures."""
     from hmhs.app import run
@@ -141,7 +162,9 @@ def run_intersection(
         if v is not None
     }
     typer.echo(call(run.run_intersection, out=out, seed=seed, duration=duration, overrides=overrides,
-                                    figures=not no_figures))
+                    figures=not no_figures,
+                    measurement=_measurement(position_error, speed_error, measurement_delay,
+                                             actuation_delay, error_policy, ignore_errors)))
 
 
 # --- validation campaigns (hmhs.campaign): evaluate, falsify ---------------------------------
@@ -170,6 +193,17 @@ def evaluate(
         None, "--disturbance-scale", help="Real disturbance bound / model bound (>1: negative control)."
     ),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+    position_error: float = typer.Option(None, "--position-error", help="Bound of every position reading "
+                                         "error, m (docs/noise.md)."),
+    speed_error: float = typer.Option(None, "--speed-error", help="Bound of every speed reading error, m/s."),
+    measurement_delay: float = typer.Option(None, "--measurement-delay", help="Sensing delay, s (multiple "
+                                            "of dt)."),
+    actuation_delay: float = typer.Option(None, "--actuation-delay", help="Actuation delay, s (multiple "
+                                          "of dt)."),
+    error_policy: str = typer.Option(None, "--error-policy", help="Simulated errors: random, bias or "
+                                     "adversarial (default random)."),
+    ignore_errors: bool = typer.Option(False, "--ignore-errors", help="Negative control: supervisor and "
+                                       "estimator treat readings as the state."),
 ) -> None:
     """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table).
 
@@ -187,6 +221,8 @@ def evaluate(
         out=out, workers=workers, scheduler=scheduler, progress=not no_progress,
         episodes=episodes, supervisors=supervisor, seed=seed, chunk_size=chunk_size,
         duration=duration, disturbance_scale=disturbance_scale,
+        measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
+                                 error_policy, ignore_errors),
     )
 
 
@@ -204,6 +240,17 @@ def falsify(
     horizon: float = typer.Option(40.0, "--horizon", help="Simulated time per candidate, s."),
     disturbance_scale: float = typer.Option(1.0, "--disturbance-scale", help="Real / model d bound."),
     no_controls: bool = typer.Option(False, "--no-controls", help="Skip the negative controls."),
+    position_error: float = typer.Option(None, "--position-error", help="Bound of every position reading "
+                                         "error, m (docs/noise.md)."),
+    speed_error: float = typer.Option(None, "--speed-error", help="Bound of every speed reading error, m/s."),
+    measurement_delay: float = typer.Option(None, "--measurement-delay", help="Sensing delay, s (multiple "
+                                            "of dt)."),
+    actuation_delay: float = typer.Option(None, "--actuation-delay", help="Actuation delay, s (multiple "
+                                          "of dt)."),
+    error_policy: str = typer.Option(None, "--error-policy", help="Simulated errors: random, bias or "
+                                     "adversarial (default random)."),
+    ignore_errors: bool = typer.Option(False, "--ignore-errors", help="Negative control: supervisor and "
+                                       "estimator treat readings as the state."),
 ) -> None:
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
     from hmhs.app import falsify as body
@@ -212,6 +259,8 @@ def falsify(
         body.falsify, example, supervisor=supervisor, out=out, seed=seed, corners=corners, sobol=sobol,
         de_popsize=de_popsize, de_maxiter=de_maxiter, horizon=horizon,
         disturbance_scale=disturbance_scale, negative_controls=not no_controls,
+        measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
+                                 error_policy, ignore_errors),
     )
 
 

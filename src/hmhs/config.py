@@ -256,6 +256,25 @@ class SupervisorConfig(_Strict):
     dt: Real
 
 
+def _bounds(value: Any) -> float | tuple[float, ...]:
+    """One error bound for every vehicle, or an array (controlled vehicle first)."""
+    if isinstance(value, list | tuple):
+        return tuple(_real(v) for v in value)
+    return _real(value)
+
+
+class MeasurementConfig(_Strict):
+    """``[measurement]``: error bounds, delays, simulated error policy, envelope (docs/noise.md)."""
+
+    position_error: Annotated[float | tuple[float, ...], BeforeValidator(_bounds)] = 0.0
+    speed_error: Annotated[float | tuple[float, ...], BeforeValidator(_bounds)] = 0.0
+    measurement_delay: Real = 0.0
+    actuation_delay: Real = 0.0
+    error_policy: Literal["random", "bias", "adversarial"] = "random"
+    ignore_errors: bool = False
+    envelope: Pair | None = None
+
+
 class ControlledDriver(_Strict):
     """Vehicle 1's driver: a constant desired input, or a schedule of ``[time, input]`` pairs."""
 
@@ -318,6 +337,7 @@ class ScenarioFile(_Strict):
     drivers: Drivers = Drivers()
     run: RunConfig
     campaign: CampaignConfig = CampaignConfig()
+    measurement: MeasurementConfig | None = None
 
 
 # --- pydantic errors -> one-line ConfigError ----------------------------------------------------
@@ -867,6 +887,20 @@ class ScenarioModel:
     mode_sequence: tuple[str, ...]
 
     @property
+    def measurement(self) -> Any:
+        """The ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent)."""
+        m = self.spec.measurement
+        if m is None:
+            return None
+        from hmhs.measurement import setting_from_options
+
+        return setting_from_options(
+            m.position_error, m.speed_error, m.measurement_delay, m.actuation_delay, m.error_policy,
+            m.ignore_errors, envelope=m.envelope, seed=self.spec.run.seed, dt=self.dt,
+            prefix="measurement.",
+        )
+
+    @property
     def name(self) -> str:
         return self.spec.name
 
@@ -896,14 +930,16 @@ class ScenarioModel:
         betas = [self.beta[q] for q in modes]
         return (min(betas) - self.d_bar, max(betas) + self.d_bar)
 
-    def rule(self) -> MovingAverageThresholdRule:
-        """A fresh detection rule (``estimator.rule``)."""
+    def rule(self, speed_error: float = 0.0) -> MovingAverageThresholdRule:
+        """A fresh detection rule (``estimator.rule``); thresholds lowered by ``2 ē_v / T`` for
+        speed readings with errors up to ``speed_error`` (docs/noise.md)."""
         r = self.spec.estimator.rule
         return MovingAverageThresholdRule(
             r.window,
             self.dt,
             [(self.estimator.event_index(e), t) for e, t in r.thresholds.items()],
             self.game.agent2.vmax,
+            speed_error=speed_error,
         )
 
     def pre_operator(self) -> Callable:
@@ -935,11 +971,12 @@ class ScenarioModel:
         return tuple(describe_estimate(q) for q in self.spec.estimator.modes)
 
     def closed_loop(self, *, supervised: bool | None = None) -> Any:
-        """The ``TwoVehicleLoop`` of ``hmhs.simulate`` (supervisor per ``run.supervised``)."""
+        """The ``TwoVehicleLoop`` of ``hmhs.simulate`` (supervisor per ``run.supervised``); with a
+        ``[measurement]`` table the supervisor senses through it (``MeasuredController``)."""
         from hmhs.simulate import TwoVehicleLoop
 
         sup = self.spec.run.supervised if supervised is None else bool(supervised)
-        return TwoVehicleLoop(
+        loop = TwoVehicleLoop(
             agent1=self.game.agent1,
             agent2=self.game.agent2,
             conflict1=self.game.conflict1,
@@ -955,6 +992,22 @@ class ScenarioModel:
             capture=self.capture_sets(),
             estimate_names=self.estimate_names,
         )
+        setting = self.measurement
+        if setting is None or not sup:
+            return loop
+        import dataclasses
+
+        from hmhs.supervisor.robust import measured_controller
+
+        u = self.spec.agents.uncontrolled
+        ctl = measured_controller(
+            loop.supervisor, (self.game.agent1, self.game.agent2), setting,
+            bands=[(m.beta - u.d_bar, m.beta + u.d_bar) for m in u.modes.values()],
+            window_steps=round(self.spec.estimator.rule.window / self.dt),
+        )
+        ev = float(setting.model.errors(2)[1][1]) if setting.robust else 0.0
+        return dataclasses.replace(loop, supervisor=ctl,
+                                   rule_factory=ctl.rule_factory(lambda: self.rule(speed_error=ev)))
 
     def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
         """The ``hmhs.simulate.Scenario`` of ``[run]`` and ``[drivers]`` (overrides optional)."""
@@ -1024,6 +1077,7 @@ class ScenarioModel:
             "duration": camp.duration,
             "supervisors": camp.supervisors,
             "disturbance_scale": camp.disturbance_scale,
+            "measurement": self.measurement,
         }
         unknown = sorted(set(overrides) - set(settings))
         if unknown:
@@ -1115,6 +1169,10 @@ def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
     if spec.supervisor.dt <= 0:
         raise _err("supervisor.dt", "must be > 0", spec.supervisor.dt)
     _check_estimator(spec, transitions)
+    if spec.measurement is not None and spec.measurement.envelope is not None:
+        lo, hi = spec.measurement.envelope
+        if not lo < hi:
+            raise _err("measurement.envelope", "must satisfy low < high", [lo, hi])
     seq = _check_run(spec, transitions)
 
     section = "agents"
@@ -1148,7 +1206,9 @@ def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
         raise
     except HmhsError as exc:  # a constraint not pre-checked above: keep the section in the path
         raise ConfigError(f"{section}: {' '.join(str(exc).split())}") from None
-    return ScenarioModel(spec, source, game, system, estimator, seq)
+    model = ScenarioModel(spec, source, game, system, estimator, seq)
+    model.measurement  # noqa: B018 -- validates [measurement] (delays against dt) now
+    return model
 
 
 # --- hmhs check -----------------------------------------------------------------------------------

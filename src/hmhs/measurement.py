@@ -52,6 +52,7 @@ __all__ = [
     "SensorErrors",
     "measurement_box",
     "propagate_box",
+    "setting_from_options",
 ]
 
 #: Error sequences :class:`SensorErrors` can produce (all within the bounds).
@@ -448,3 +449,48 @@ class ErrorSetting:
         """JSON-ready description."""
         return {**self.model.to_dict(), "error_policy": self.policy, "robust": self.robust,
                 "error_seed": self.seed, "envelope": None if self.envelope is None else list(self.envelope)}
+
+
+def setting_from_options(
+    position_error: Any = None,
+    speed_error: Any = None,
+    measurement_delay: Any = None,
+    actuation_delay: Any = None,
+    error_policy: str | None = None,
+    ignore_errors: bool = False,
+    envelope: Any = None,
+    seed: int = 0,
+    dt: float | None = None,
+    prefix: str = "--",
+) -> ErrorSetting | None:
+    """An :class:`ErrorSetting` from command-line or file options; None when none is given.
+
+    Every bad value raises ``ConfigError`` naming the option (``--speed-error: must be finite
+    and >= 0 (got -1.0)``); with ``dt`` the delays are checked to be multiples of it. Unset
+    bounds and delays are 0; the error policy defaults to ``random``.
+    """
+    from hmhs.errors import ConfigError
+
+    given = (position_error, speed_error, measurement_delay, actuation_delay, error_policy, envelope)
+    if all(v is None for v in given) and not ignore_errors:
+        return None
+    names = {"position_error": "position-error", "speed_error": "speed-error",
+             "measurement_delay": "measurement-delay", "actuation_delay": "actuation-delay",
+             "error_policy": "error-policy", "envelope.low": "envelope", "envelope.high": "envelope",
+             "envelope": "envelope"}
+    try:
+        model = MeasurementModel(
+            0.0 if position_error is None else position_error, 0.0 if speed_error is None else speed_error,
+            0.0 if measurement_delay is None else measurement_delay,
+            0.0 if actuation_delay is None else actuation_delay,
+        )
+        if dt is not None:
+            model.delay_steps(dt)
+        return ErrorSetting(model, policy=error_policy or "random", robust=not ignore_errors, seed=int(seed),
+                            envelope=None if envelope is None else tuple(envelope))
+    except ModelError as exc:
+        field, _, rest = str(exc).partition(": ")
+        head = field.split("[")[0]
+        opt = names.get(head, head)
+        opt = opt if prefix == "--" else head
+        raise ConfigError(f"{prefix}{opt}{field[len(head):]}: {rest}") from None

@@ -25,13 +25,16 @@ def falsify(
     disturbance_scale: float = 1.0,
     negative_controls: bool = True,
     stop_at_first: bool = False,
+    measurement: Any = None,
 ) -> list[dict[str, Any]]:
     """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
 
     The controls are the driver alone (``none``) and every selected supervisor under a real
     disturbance bound enlarged to 1.5 d̄; both stop at their first collision. Every search
     specification and the output folder (default ``runs/<example>/falsify``) are checked before
-    the first search starts.
+    the first search starts. With ``measurement`` (``hmhs.measurement.ErrorSetting``) every
+    search senses through it; the controls then add each supervisor with the same errors but
+    ignoring them (docs/noise.md), which must collide.
     """
     from hmhs.app import campaign_report as report
     from hmhs.campaign.core import check_supervisors
@@ -44,18 +47,24 @@ def falsify(
 
     params = IntersectionParams()
     names = check_supervisors(supervisor)
-    jobs: list[tuple[str, float, bool]] = [(n, disturbance_scale, stop_at_first) for n in names]
+    import dataclasses
+
+    m = measurement
+    jobs: list[tuple[str, float, bool, Any]] = [(n, disturbance_scale, stop_at_first, m) for n in names]
     if negative_controls:
-        if ("none", disturbance_scale, stop_at_first) not in jobs:
-            jobs.insert(0, ("none", 1.0, True))
-        jobs += [(n, 1.5, True) for n in names if n != "none" and disturbance_scale != 1.5]
+        if ("none", disturbance_scale, stop_at_first, m) not in jobs:
+            jobs.insert(0, ("none", 1.0, True, m))
+        jobs += [(n, 1.5, True, m) for n in names if n != "none" and disturbance_scale != 1.5]
+        if m is not None and m.robust:
+            ignored = dataclasses.replace(m, robust=False)
+            jobs += [(n, disturbance_scale, True, ignored) for n in names if n != "none"]
     specs = [
         FalsificationSpec(
             supervisor=name, disturbance_scale=scale, horizon=horizon, segments=segments,
             corners=corners, sobol=sobol, de_popsize=de_popsize, de_maxiter=de_maxiter, seed=seed,
-            stop_at_first=stop, params=params,
+            stop_at_first=stop, params=params, measurement=meas,
         )
-        for name, scale, stop in jobs
+        for name, scale, stop, meas in jobs
     ]
     folder = output_folder(default_out(example, "falsify") if out is None else out)
     _echo(f"falsification: seed {seed}, budget corners {corners} + sobol {sobol} + DE popsize "
@@ -64,6 +73,8 @@ def falsify(
     for spec in specs:
         results.append(run(spec).to_dict())
         r = results[-1]
+        if spec.measurement is not None and not spec.measurement.robust and spec.supervisor != "none":
+            r["supervisor"] = f"{spec.supervisor} (errors ignored)"
         _echo(f"  {spec.supervisor} (d x{spec.disturbance_scale:g}): {r['evaluations']} evaluations, "
               f"{r['collisions']} collisions, best {r['best_objective']:.4g} m, {r['seconds']:.1f} s")
     report.print_table(report.falsification_rows(results), title=f"{example}: falsification, seed {seed}")

@@ -27,12 +27,39 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
+def _measured_summary(ix: Any, p: Any, sc: Any, measurement: Any) -> dict[str, Any]:
+    """The measurement setting, the robust run's box feasibility and monitor record, and the same
+    errors ignored by the supervisor and estimator (the negative control, docs/noise.md)."""
+    import dataclasses
+
+    from hmhs.simulate import simulate
+
+    loop = ix.closed_loop(p, measurement=measurement)
+    simulate(loop, sc)
+    ctl = loop.supervisor
+    out: dict[str, Any] = {**measurement.to_dict(),
+                           "initially_infeasible": bool(ctl.initial_infeasible[0]),
+                           "infeasible_steps_seen": bool(ctl.infeasible[0])}
+    if ctl.monitor is not None:
+        mon = ctl.monitor
+        out["monitor"] = {"violated": bool(mon.violated[0]), "count": int(mon.count[0]),
+                          "first_time": float(mon.first_time[0]) if mon.violated[0] else None,
+                          "records": mon.records()[:50]}
+    if measurement.robust:
+        naive = dataclasses.replace(measurement, robust=False)
+        s = simulate(ix.closed_loop(p, measurement=naive), sc).summary()
+        out["errors_ignored"] = {k: s[k] for k in ("collision", "collision_time", "min_separation",
+                                                   "overrides")}
+    return out
+
+
 def run_intersection(
     out: str = "runs/intersection",
     seed: int = 0,
     duration: float | None = None,
     overrides: Mapping[str, float] | None = None,
     figures: bool = True,
+    measurement: Any = None,
 ) -> str:
     """Body of ``hmhs run intersection``: three runs, ``summary.json``, figures; returns a report.
 
@@ -65,13 +92,15 @@ def run_intersection(
     folder = output_folder(out)
 
     sc = ix.default_scenario(duration, seed)
-    main = simulate(ix.closed_loop(p), sc)
+    main = simulate(ix.closed_loop(p, measurement=measurement), sc)
     alone = simulate(ix.closed_loop(p, supervised=False), sc)
     frozen = simulate(ix.closed_loop(p, estimation=False), sc)
 
     summary = main.summary()
     summary["initially_safe"] = bool(summary["initially_safe"])
     summary["params"] = p.to_dict()
+    if measurement is not None:
+        summary["measurement"] = _measured_summary(ix, p, sc, measurement)
     summary["scenario"] = {
         "initial_state": list(ix.DEFAULT_INITIAL_STATE),
         "switch_times": {"a->c": ix.DEFAULT_SWITCH_TIMES[0], "c->b": ix.DEFAULT_SWITCH_TIMES[1]},
@@ -113,6 +142,14 @@ def run_intersection(
     console.print(table)
     est = ", ".join(f"{k} at {_fmt(v)} s" for k, v in summary["estimate_switch_times"].items())
     console.print(f"estimate: {est}")
+    if "measurement" in summary:
+        m = summary["measurement"]
+        line = (f"measurement: {m['position_error']} m / {m['speed_error']} m/s, delays "
+                f"{m['measurement_delay']} s + {m['actuation_delay']} s, {m['error_policy']} errors"
+                f"{'' if m['robust'] else ', IGNORED by supervisor and estimator'}")
+        if "errors_ignored" in m:
+            line += f"; the same errors ignored: collision {m['errors_ignored']['collision']}"
+        console.print(line)
     console.print(f"wrote {target}" + (f" and {len(written)} figures" if written else ""))
     return buf.getvalue().rstrip()
 

@@ -231,6 +231,9 @@ def run_variant(
         from hmhs.supervisor.robust import measured_controller
 
         p = ctx.params
+        # error sequences differ per chunk: their seed combines the setting's and the chunk's
+        mixed = np.random.SeedSequence([int(measurement.seed), int(seed)]).generate_state(1)[0]
+        measurement = dataclasses.replace(measurement, seed=int(mixed))
         ev = float(measurement.model.errors(2)[1][1]) if measurement.robust else 0.0
         ctl = measured_controller(
             ctx.supervisor, agents(p), measurement,

@@ -77,6 +77,9 @@ class CampaignSpec:
     disturbance_scale : float
         Real disturbance bound = scale × d̄ (> 1: the plant violates the model; a negative
         control). Correctness (Def. 10 (i)) is asserted only when scale <= 1.
+    measurement : hmhs.measurement.ErrorSetting, optional
+        Noisy, delayed sensing (docs/noise.md); collisions are then counted over the episodes
+        whose first consistent box admits an input (``safe_start_episodes``).
     """
 
     episodes: int
@@ -87,6 +90,7 @@ class CampaignSpec:
     distribution: EpisodeDistribution = field(default_factory=EpisodeDistribution)
     params: Any = field(default_factory=_default_params)
     disturbance_scale: float = 1.0
+    measurement: Any = None
 
     def __post_init__(self) -> None:
         for name in ("episodes", "chunk_size"):
@@ -165,6 +169,7 @@ def run_chunk(spec: CampaignSpec, index: int) -> dict[str, Any]:
             name, ctx, batch.initial_state, batch.switch_times, dist,
             desired_input(batch, params, spec.distribution.cruise_gain, params.dt), spec.duration,
             disturbance_bound=bound if scale != 1.0 else None, seed=seed,
+            measurement=spec.measurement,
         )
         if scale <= 1.0:
             assert_correct(name, res, f"chunk {index} (seed {seed})")
@@ -434,7 +439,9 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
     """JSON-ready metrics: per supervisor, plus the measured restrictiveness ordering."""
     safe = episode["safe_start"]
     per = {
-        name: supervisor_metrics(name, r, safe, spec.steps, spec.params.dt) for name, r in results.items()
+        name: supervisor_metrics(name, r, safe & ~r.get("initial_infeasible", False), spec.steps,
+                                 spec.params.dt)
+        for name, r in results.items()
     }
     # clearing times compared on the episodes every supervisor cleared (the means above are over
     # different episode sets: a supervisor that clears fewer episodes drops the slow ones)
@@ -452,6 +459,7 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
             "chunk_size": int(spec.chunk_size),
             "chunk_seeds": chunk_seeds,
             "disturbance_scale": float(spec.disturbance_scale),
+            "measurement": None if spec.measurement is None else spec.measurement.to_dict(),
             "supervisors": list(spec.supervisors),
             "distribution": spec.distribution.to_dict(),
             "params": spec.params.to_dict(),

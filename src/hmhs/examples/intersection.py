@@ -470,6 +470,7 @@ def closed_loop(
     *,
     supervised: bool = True,
     estimation: bool = True,
+    measurement: Any = None,
 ) -> TwoVehicleLoop:
     """Everything ``hmhs.simulate.simulate`` needs for this model.
 
@@ -481,13 +482,17 @@ def closed_loop(
     estimation : bool
         Run the moving-average detection rule (False: :class:`SilentRule`, the estimate stays
         at {a, b, c}).
+    measurement : hmhs.measurement.ErrorSetting, optional
+        Noisy, delayed sensing (docs/noise.md): the supervisor becomes a
+        ``hmhs.supervisor.robust.MeasuredController`` (``loop.supervisor``; robust, or ignoring
+        the errors for ``robust=False``) and the rule sees the readings.
     """
     from hmhs.simulate import TwoVehicleLoop
 
     p = _params(params)
     est = estimator(p)
     agent1, agent2 = agents(p)
-    return TwoVehicleLoop(
+    loop = TwoVehicleLoop(
         agent1=agent1,
         agent2=agent2,
         conflict1=(p.L1, p.U1),
@@ -503,6 +508,19 @@ def closed_loop(
         capture=capture_sets(p),
         estimate_names=tuple(ESTIMATE_NAMES[q] for q in est.modes),
     )
+    if measurement is None or not supervised:
+        return loop
+    import dataclasses
+
+    from hmhs.supervisor.robust import measured_controller
+
+    ctl = measured_controller(
+        loop.supervisor, (agent1, agent2), measurement,
+        bands=[(b - p.d_bar, b + p.d_bar) for b in p.beta.values()], window_steps=p.window_steps,
+    )
+    ev = float(measurement.model.errors(2)[1][1]) if measurement.robust else 0.0
+    inner = (lambda: MovingAverageRule(p, est, speed_error=ev)) if estimation else SilentRule
+    return dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(inner))
 
 
 def roadmap(params: IntersectionParams | None = None, half_window: float = 100.0) -> Any:
