@@ -297,3 +297,20 @@ def test_falsification_with_errors_inside_the_bounds():
         found[robust] = res.collisions
         assert res.to_dict()["measurement"]["robust"] is robust
     assert found[True] == 0 and found[False] > 0, found
+
+
+def test_committed_start_under_actuation_delay_is_not_feasible():
+    """Found by the falsifier: vehicle 2 still in its zone, vehicle 1 0.17 s from its zone at full
+    speed, 0.3 s of committed input. The first decision acts at 0.3 s, too late; such a start
+    must be flagged (not counted as a safe start), and no flagged-feasible start collides."""
+    from hmhs.simulate import Scenario, simulate
+
+    loop = ix.closed_loop(P)
+    model = MeasurementModel(0.0, 0.0, 0.0, 0.3)
+    ctl = MeasuredController(loop.supervisor, model, ix.agents(P))
+    run = dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(
+        lambda: ix.MovingAverageRule(P, loop.estimator)))
+    x0 = np.array([[495.0, 30.0, 544.99974749, 30.0], [300.0, 10.0, 100.0, 10.0]])
+    res = simulate(run, Scenario(initial_state=x0, duration=5.0, desired_input=1.0, disturbance=0.0))
+    assert res.collision.tolist() == [True, False]
+    assert ctl.initial_infeasible.tolist() == [True, False]

@@ -207,6 +207,17 @@ class RobustOrderSupervisor:
             raise field_error(StateError, "box", "must be finite and satisfy lo <= hi")
         return SupervisorDecision(u, o)
 
+    def prefix_ok(self, estimate_index: Any, lo: Any, hi: Any, u: Any, steps: int) -> np.ndarray:
+        """Whether "``u`` held for ``steps`` periods, then ``u_L`` (or ``u_H``) for ever" is
+        collision-free from every state of each box (the actuator's queue at the start of a run:
+        those inputs are committed before the first decision takes effect)."""
+        idx, lo, hi = self._check(estimate_index, lo, hi)
+        ud = np.ascontiguousarray(u, dtype=np.float64)
+        out_u, out_o, out_f = np.empty(lo.shape[0]), np.empty(lo.shape[0], dtype=np.bool_), \
+            np.empty(lo.shape[0], dtype=np.bool_)
+        _robust_batch(self._g, self._tol, steps * self.dt, self._accel, idx, lo, hi, ud, out_u, out_o, out_f)
+        return ~out_o
+
     def decide_box(
         self, estimate_index: Any, lo: Any, hi: Any, u_desired: Any, feasible: bool = False
     ) -> tuple[np.ndarray, ...]:
@@ -264,7 +275,11 @@ class MeasuredController:
     4. decision: the box is propagated over the actuation delay ``a`` (the queued inputs are
        known; vehicle 2 under its current bounds) and the robust supervisor decides for it; the
        input applied now is the one decided ``a`` steps ago (at the start: vehicle 1's desired
-       input of step 0, known to the supervisor).
+       input of step 0, known to the supervisor). A run is *initially feasible* when the first
+       decision box admits an input and, with ``a > 0``, the queued start ("desired input of
+       step 0 for ``a`` steps, then a constant extreme") is collision-free from every state of
+       the first box (:attr:`initial_infeasible` flags the others: no supervisor can act on
+       them before ``a dt``).
 
     ``robust=False`` is the negative control: the exact supervisor fed with the (clipped)
     reading as if it were the state, delays ignored.
@@ -452,6 +467,9 @@ class MeasuredController:
             self.infeasible |= ~feasible
             if self.k == 0:
                 self.initial_infeasible = ~feasible
+                if self.a:
+                    # the queued inputs act before the first decision: they must be safe too
+                    self.initial_infeasible |= ~self.robust.prefix_ok(idx, self.lo, self.hi, ud, self.a)
         else:
             y = self.clipped(self.reading)
             base_idx = np.minimum(idx, len(self.base.estimates) - 1)
