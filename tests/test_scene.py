@@ -12,10 +12,19 @@ from hmhs.errors import EstimatorError, ModelError, StateError
 from hmhs.examples import intersection as ix
 from hmhs.kinematics import LongitudinalDynamics
 from hmhs.scene import Agent, ConflictZone, Mode, MovingAverageDetection, Scene
-from hmhs.scenes import chain_agent, paper_intersection, random_scene
+from hmhs.examples.paper_scene import paper_intersection
+from hmhs.scenes import chain_agent, conflict_states, random_scene
 from hmhs.simulate import SceneScenario, simulate, simulate_scene
 
 SEED = 9
+
+
+def _generic(scene: Scene):
+    """The scene's supervisor with the Prop. 15 fast path switched off (the N-agent kernels)."""
+    sup = scene.supervisor_ignoring(())
+    assert sup._prop15 is not None
+    sup._prop15 = None
+    return sup
 
 
 def _paper_states(rng: np.random.Generator, n: int) -> np.ndarray:
@@ -36,11 +45,13 @@ def test_paper_scene_capture_sets_identical_to_prop15() -> None:
     x[4000:6000, 2] = 500.0
     scene = paper_intersection()
     old = ix.capture_sets()
+    generic = _generic(scene)
     for q in scene.estimators[0].modes:
         a = old[q].contains(x)
-        b = scene.capture_set((q,)).contains(x)
         assert 0.02 < a.mean() < 0.5  # the test is not vacuous
-        assert np.array_equal(a, b), (sorted(q), int(np.sum(a != b)))
+        for sup in (scene.supervisor(), generic):
+            b = sup.capture_set((q,)).contains(x)
+            assert np.array_equal(a, b), (sorted(q), int(np.sum(a != b)))
 
 
 def test_paper_scene_decisions_identical_to_order_supervisor() -> None:
@@ -50,7 +61,7 @@ def test_paper_scene_decisions_identical_to_order_supervisor() -> None:
     ud = rng.uniform(-1.0, 1.0, n)
     scene = paper_intersection()
     old = ix.supervisor()
-    new = scene.supervisor()
+    new = _generic(scene)
     assert new.estimates[0] == old.estimates
     for j, q in enumerate(old.estimates):
         idx = np.full(n, j)
@@ -58,8 +69,12 @@ def test_paper_scene_decisions_identical_to_order_supervisor() -> None:
         u2, o2 = new.decide_batch(idx[:, None], x, ud)
         assert 0.01 < o1.mean() < 0.5
         assert np.array_equal(u1, u2) and np.array_equal(o1, o2)
+        u3, o3 = scene.supervisor().decide_batch(idx[:, None], x, ud)
+        assert np.array_equal(u1, u3) and np.array_equal(o1, o3)
         for k in range(0, n, 499):
             assert old.decide(q, x[k], ud[k]) == new.decide((q,), x[k], ud[k])
+            d = new.decide_windows(*new.windows((q,), x[k]), x[k, :2], x[k, :2], ud[k])
+            assert (d.u, d.overridden) == (u1[k], o1[k])
 
 
 @pytest.mark.parametrize("variant", [{}, {"supervised": False}, {"estimation": False}])
@@ -157,18 +172,7 @@ def test_product_estimator_keeps_every_true_mode() -> None:
 
 
 def _initial_states(scene: Scene, rng: np.random.Generator, n: int) -> np.ndarray:
-    """Random states where every agent arrives near the time the ego does (real conflicts)."""
-    x = np.empty((n, scene.state_dim))
-    x[:, 0] = rng.uniform(0.0, 30.0, n)
-    x[:, 1] = rng.uniform(6.0, 18.0, n)
-    for i, a in enumerate(scene.agents):
-        z = a.zones[0]
-        t_ego = (z.ego[0] - x[:, 0]) / x[:, 1]
-        v = rng.uniform(4.0, 22.0, n)
-        t = t_ego * rng.uniform(0.6, 1.4, n)
-        x[:, 2 + 2 * i] = np.maximum(z.agent[0] - v * t, 0.0)
-        x[:, 3 + 2 * i] = v
-    return x
+    return conflict_states(scene, rng, n)
 
 
 def _adversary(scene: Scene, rng: np.random.Generator):
@@ -316,7 +320,7 @@ def test_switch_once_family_is_less_conservative_and_contains_constant_decisions
          r"^family: must be one of"),
         (lambda: paper_intersection().capture_set(({"a"},)), EstimatorError, r"^estimate\[0\]"),
         (lambda: paper_intersection().supervisor().decide((ix.Q1,), [1, 2, 3], 0.0), StateError,
-         r"^state: must have 4 entries"),
+         r"^state: must"),
         (lambda: paper_intersection().supervisor().decide((ix.Q1,), [1, 50, 3, 4], 0.0),
          StateError, r"^state\[1\]: speed must be"),
         (lambda: paper_intersection().supervisor().decide((ix.Q1,), [1, 5, 3, 4], 7.0),

@@ -28,7 +28,7 @@ def paper_intersection(params: Any = None, **overrides: float) -> Scene:
 
     Examples
     --------
-    >>> from hmhs.scenes import paper_intersection
+    >>> from hmhs.examples.paper_scene import paper_intersection
     >>> s = paper_intersection(dt=0.05)
     >>> s.dt, s.agents[0].name, s.plan_family
     (0.05, 'vehicle2', 'constant')

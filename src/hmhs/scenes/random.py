@@ -70,3 +70,23 @@ def random_scene(seed: int, n_agents: int, *, dt: float = 0.1, window: float = 1
         at = zones[-1].ego[1] + float(rng.uniform(30.0, 70.0))
     return Scene(ego, (-2.0, 1.5), tuple(agents), dt=dt, window=window, family=family,
                  name=f"random-{seed}-{n_agents}")
+
+
+def conflict_states(scene: Scene, rng: np.random.Generator, n: int) -> np.ndarray:
+    """Random states ``(n, 2N+2)`` where every agent reaches its first zone within ±40 % of the
+    time the ego (at its current speed) reaches it: states with real conflicts.
+
+    The ego starts in ``[0, 30]`` m at 6-18 m/s; agent speeds are 4-22 m/s (clipped to each
+    vehicle's bounds).
+    """
+    x = np.empty((n, scene.state_dim))
+    x[:, 0] = rng.uniform(0.0, 30.0, n)
+    x[:, 1] = np.clip(rng.uniform(6.0, 18.0, n), scene.ego.vmin, scene.ego.vmax)
+    for i, a in enumerate(scene.agents):
+        z = a.zones[0]
+        t_ego = (z.ego[0] - x[:, 0]) / x[:, 1]
+        v = np.clip(rng.uniform(4.0, 22.0, n), a.dynamics.vmin, a.dynamics.vmax)
+        t = t_ego * rng.uniform(0.6, 1.4, n)
+        x[:, 2 + 2 * i] = np.maximum(z.agent[0] - v * t, 0.0)
+        x[:, 3 + 2 * i] = v
+    return x

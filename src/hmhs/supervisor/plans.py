@@ -197,31 +197,32 @@ def _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, u1, t1, u2
     return True
 
 
+# per-zone flags of the two constant continuations (bits of ``fl``)
+_AL, _BL, _AH, _BH = 1, 2, 4, 8
+
+
 @njit(cache=True)
-def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, S, dt, lo, hi):
+def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, S, dt, lo, hi,
+               fl):
     """Smallest feasible plan index ``j`` of sub-family ``fam`` (switch-once), or -1.
 
-    Per active zone: ``alpha`` = largest ``j`` with AFTER (down-set in ``j``), ``beta`` = smallest
-    ``j`` with BEFORE (up-set); bisection on each. Feasible ``j``: ``j <= alpha_z`` or
-    ``j >= beta_z`` for every zone; the smallest is 0 or one of the ``beta_z``. Each candidate is
-    re-checked directly (``_plan_ok``) before it is returned. ``lo``, ``hi``: scratch (Z,) int.
+    Per active zone: ``alpha`` = largest ``j`` with AFTER (a down-set in ``j``), ``beta`` =
+    smallest ``j`` with BEFORE (an up-set); the endpoints ``j = 0`` (``u_L`` forever) and
+    ``j = S+1`` (``u_H`` forever) are the constant continuations, already in ``fl``; the rest by
+    bisection. Feasible ``j``: ``j <= alpha_z`` or ``j >= beta_z`` for every zone; the smallest is
+    0 or one of the ``beta_z``. Each candidate is re-checked directly (``_plan_ok``) before it is
+    returned. ``lo``, ``hi``: scratch (Z,) int.
     """
     atol, rtol = tol[0], tol[1]
     top = S + 1
     for z in range(zones.shape[0]):
         lo[z] = top  # free zone: every j satisfies it
         hi[z] = 0
-        if not act[z]:
-            continue
+        if not act[z] or fl[z] & _AH or fl[z] & _BL:
+            continue  # the most aggressive plan enters after, or the least one clears first
         zl, zh = zones[z, 0], zones[z, 1]
-        u1, t1, u2 = _plan_of(e, fam, top, S, dt)
-        if _after(e, zl, pa, va, u0, t0, u1, t1, u2, t_out[z], m, atol, rtol):
-            continue  # even the most aggressive plan enters after the agent
-        u1, t1, u2 = _plan_of(e, fam, 0, S, dt)
-        if _before(e, zh, pb, vb, u0, t0, u1, t1, u2, t_in[z], m, atol, rtol):
-            continue  # even the least aggressive plan clears the zone first
-        # alpha: largest j with AFTER (AFTER(top) is false)
-        if _after(e, zl, pa, va, u0, t0, u1, t1, u2, t_out[z], m, atol, rtol):
+        alpha = -1
+        if fl[z] & _AL:  # largest j with AFTER; AFTER(top) is false
             good, bad = 0, top
             while bad - good > 1:
                 mid = (good + bad) // 2
@@ -231,11 +232,8 @@ def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, 
                 else:
                     bad = mid
             alpha = good
-        else:
-            alpha = -1
-        # beta: smallest j with BEFORE (BEFORE(0) is false)
-        u1, t1, u2 = _plan_of(e, fam, top, S, dt)
-        if _before(e, zh, pb, vb, u0, t0, u1, t1, u2, t_in[z], m, atol, rtol):
+        beta = top + 1
+        if fl[z] & _BH:  # smallest j with BEFORE; BEFORE(0) is false
             good, bad = top, 0
             while good - bad > 1:
                 mid = (good + bad) // 2
@@ -245,8 +243,6 @@ def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, 
                 else:
                     bad = mid
             beta = good
-        else:
-            beta = top + 1
         lo[z] = alpha
         hi[z] = beta
     # candidates: j = 0, then every beta_z
@@ -272,25 +268,49 @@ def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, 
 
 @njit(cache=True)
 def _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind, S, dt,
-                lo, hi):
+                lo, hi, fl):
     """``(ok, fam, j)``: "``u0`` for ``t0``, then a plan of the family" is feasible; the witness.
 
-    ``kind = 0``: constants (with one zone, only the non-dominated "L: AFTER", "H: BEFORE");
-    ``kind = 1``: switch-once (constants first).
+    ``kind = 0``: constants (with one zone, only the non-dominated "L: AFTER", "H: BEFORE", as
+    :mod:`hmhs.supervisor.order`); ``kind = 1``: switch-once. Every plan of both families is
+    between the constants in aggressiveness, so a zone where neither "u_L forever: AFTER" nor
+    "u_H forever: BEFORE" holds rejects every plan at once.
     """
     ul, uh = e[_E_UL], e[_E_UH]
-    only_l, only_h = 0, 0
+    atol, rtol = tol[0], tol[1]
     if kind == 0 and zones.shape[0] == 1:
-        only_l, only_h = 1, 2
-    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, uh, 0.0, ul, m, only_l):
+        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, uh, 0.0, ul, m, 1):
+            return True, 0, 0
+        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, ul, 0.0, uh, m, 2):
+            return True, 1, S + 1
+        return False, -1, -1
+    # the common case first: a constant continuation works (no flags needed)
+    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, uh, 0.0, ul, m, 0):
         return True, 0, 0
-    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, ul, 0.0, uh, m, only_h):
+    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, ul, 0.0, uh, m, 0):
         return True, 1, S + 1
     if kind == 0:
         return False, -1, -1
+    for z in range(zones.shape[0]):
+        fl[z] = 0
+        if not act[z]:
+            continue
+        zl, zh = zones[z, 0], zones[z, 1]
+        f = 0
+        if _after(e, zl, pa, va, u0, t0, uh, 0.0, ul, t_out[z], m, atol, rtol):
+            f |= _AL
+        if _before(e, zh, pb, vb, u0, t0, ul, 0.0, uh, t_in[z], m, atol, rtol):
+            f |= _BH
+        if f == 0:
+            return False, -1, -1
+        if _before(e, zh, pb, vb, u0, t0, uh, 0.0, ul, t_in[z], m, atol, rtol):
+            f |= _BL
+        if _after(e, zl, pa, va, u0, t0, ul, 0.0, uh, t_out[z], m, atol, rtol):
+            f |= _AH
+        fl[z] = f
     for fam in range(2):
         j = _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, S, dt,
-                       lo, hi)
+                       lo, hi, fl)
         if j >= 0:
             return True, fam, j
     return False, -1, -1
@@ -308,8 +328,8 @@ def _active(zones, t_in, pb, act):
 
 
 @njit(cache=True)
-def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi, good, bad,
-            ud, below, res):
+def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi, fl, good,
+            bad, ud, below, res):
     """Admissible end of a bisection between an admissible ``good`` and ``bad`` on the predicate
     "admissible and on the ``below`` (``u < ud``) / above side of ``ud``"."""
     while abs(bad - good) > res:
@@ -318,7 +338,7 @@ def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi
             break
         side = mid < ud if below else mid > ud
         if side and _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, mid, dt, 2.0,
-                                kind, S, dt, lo, hi)[0]:
+                                kind, S, dt, lo, hi, fl)[0]:
             good = mid
         else:
             bad = mid
@@ -326,26 +346,27 @@ def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi
 
 
 @njit(cache=True)
-def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo, hi):
+def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo, hi,
+                 fl):
     """``(u, overridden)`` from the windows and the two ego states (module docstring)."""
     if _active(zones, t_in, pb, act) == 0:
         return ud, False
     if _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ud, dt, 2.0, kind, S, dt,
-                   lo, hi)[0]:
+                   lo, hi, fl)[0]:
         return ud, False
     ul, uh = e[_E_UL], e[_E_UH]
     has_low = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ul, dt, 2.0, kind, S,
-                          dt, lo, hi)[0]
+                          dt, lo, hi, fl)[0]
     u_star = ul
     if has_low:
         u_star = _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                         ul, uh, ud, True, res)
+                         fl, ul, uh, ud, True, res)
     has_high = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt, 2.0, kind,
-                           S, dt, lo, hi)[0]
+                           S, dt, lo, hi, fl)[0]
     u_2star = uh
     if has_high:
         u_2star = _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                          uh, ul, ud, False, res)
+                          fl, uh, ul, ud, False, res)
     if has_low and has_high:
         if ud - u_star <= u_2star - ud:
             return u_star, True
@@ -387,7 +408,7 @@ def _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, u1, t1, u2):
 
 
 @njit(cache=True)
-def _margin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo, hi):
+def _margin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo, hi, fl):
     """Slack (s) of the best known plan "u, then π": the witness of admissibility if any, else
     the better of the two constant continuations (negative: no feasible plan)."""
     if _active(zones, t_in, pb, act) == 0:
@@ -396,7 +417,7 @@ def _margin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo,
     best = max(_slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, uh, 0.0, ul),
                _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, ul, 0.0, uh))
     ok, fam, j = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, 2.0, kind,
-                             S, dt, lo, hi)
+                             S, dt, lo, hi, fl)
     if ok:
         u1, t1, u2 = _plan_of(e, fam, j, S, dt)
         best = max(best, _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, u1, t1, u2))
@@ -464,6 +485,7 @@ def _decide_chunk(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud
     act = np.empty(nz, dtype=np.bool_)
     lo = np.empty(nz, dtype=np.int64)
     hi = np.empty(nz, dtype=np.int64)
+    fl = np.empty(nz, dtype=np.int64)
     for k in range(start, stop):
         codes[k] = 0
         bad = _check_est(acc_n, est[k])
@@ -481,7 +503,7 @@ def _decide_chunk(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud
             continue
         _windows(agents, zone_agent, zones, acc, est[k], x, t_in, t_out)
         uu, oo = _decide_core(e, tol, zones, t_in, t_out, x[0], x[1], x[0], x[1], u, dt,
-                              kind, S, res, act, lo, hi)
+                              kind, S, res, act, lo, hi, fl)
         out_u[k] = uu
         out_o[k] = oo
 
@@ -507,7 +529,7 @@ def _decide_batch(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud
 
 @njit(cache=True)
 def _decide_one(e, agents, tol, zone_agent, zones, acc, est, x, ud, dt, kind, S, res, t_in,
-                t_out, act, lo, hi):
+                t_out, act, lo, hi, fl):
     code = _validate(e, agents, tol, x)
     if code != 0:
         return math.nan, False, code
@@ -515,7 +537,7 @@ def _decide_one(e, agents, tol, zone_agent, zones, acc, est, x, ud, dt, kind, S,
         return math.nan, False, 999
     _windows(agents, zone_agent, zones, acc, est, x, t_in, t_out)
     u, o = _decide_core(e, tol, zones, t_in, t_out, x[0], x[1], x[0], x[1], ud, dt, kind, S, res,
-                        act, lo, hi)
+                        act, lo, hi, fl)
     return u, o, 0
 
 
@@ -561,6 +583,7 @@ def _contains_chunk(e, agents, tol, zone_agent, zones, acc, est, states, kind, S
     act = np.empty(nz, dtype=np.bool_)
     lo = np.empty(nz, dtype=np.int64)
     hi = np.empty(nz, dtype=np.int64)
+    fl = np.empty(nz, dtype=np.int64)
     for k in range(start, stop):
         x[:] = states[k]
         codes[k] = _validate(e, agents, tol, x)
@@ -574,7 +597,7 @@ def _contains_chunk(e, agents, tol, zone_agent, zones, acc, est, states, kind, S
             out[k] = False
             continue
         ok = _admissible(e, tol, zones, act, t_in, t_out, x[0], x[1], x[0], x[1], e[_E_UL],
-                         0.0, 1.0, kind, S, dt, lo, hi)[0]
+                         0.0, 1.0, kind, S, dt, lo, hi, fl)[0]
         out[k] = not ok
 
 
@@ -652,8 +675,8 @@ class PlanSupervisor:
         Horizon (s) of the switch-once family: ``S = ceil(horizon / dt)`` switch steps.
     u_resolution : float, optional
         Bisection resolution of the override (relative to ``u_H − u_L``); default ``REL_TOL``
-        for ``"constant"`` (as :class:`~hmhs.supervisor.order.OrderSupervisor`), ``1e-6`` for
-        ``"switch-once"``.
+        for ``"constant"`` (as :class:`~hmhs.supervisor.order.OrderSupervisor`), ``1e-4`` for
+        ``"switch-once"`` (each bisection step there is a plan search).
     """
 
     def __init__(
@@ -728,7 +751,7 @@ class PlanSupervisor:
         self._index = [{q: j for j, q in enumerate(keys)} for keys in estimates]
         self._kind = FAMILIES.index(family)
         if u_resolution is None:
-            u_resolution = REL_TOL if family == "constant" else 1e-6
+            u_resolution = REL_TOL if family == "constant" else 1e-4
         self._res = float(u_resolution) * (uh - ul)
         self._e = np.array([*ego.params, ul, uh])
         self._agents = np.array([a.params for a in agents], dtype=np.float64).reshape(-1, 5)
@@ -739,8 +762,22 @@ class PlanSupervisor:
         self._acc_n = np.array([len(r) for r in rows], dtype=np.int64)
         nz = len(zones)
         self._scratch = (np.empty(nz), np.empty(nz), np.empty(nz, dtype=np.bool_),
-                         np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64))
+                         np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64),
+                         np.empty(nz, dtype=np.int64))
         self._sets: dict[tuple[int, ...], PlanCaptureSet] = {}
+        # N = 1, one zone, constant family, no stopping vehicle: this is Prop. 15 exactly, and
+        # the two-agent kernels (one fused pass, two array arguments) are the fastest form of it
+        # (tests check the generic kernels against them: identical decisions and sets)
+        self._prop15 = None
+        if (family == "constant" and len(agents) == 1 and nz == 1 and ego.vmin > 0
+                and agents[0].vmin > 0 and u_resolution == REL_TOL):
+            from hmhs.pre.order import TwoAgentGame
+            from hmhs.supervisor.order import OrderSupervisor
+
+            z = zones[0]
+            game = TwoAgentGame(ego, ul, uh, z.ego, agents[0], z.other)
+            self._prop15 = OrderSupervisor(game, dict(zip(estimates[0], rows[0], strict=True)),
+                                           dt)
 
     # --- helpers ---------------------------------------------------------------------------
 
@@ -813,6 +850,8 @@ class PlanSupervisor:
     def decide(self, estimate: Sequence[Iterable[str]], state: Any, u_desired: float
                ) -> SupervisorDecision:
         """The input to hold for the next ``dt`` (module docstring)."""
+        if self._prop15 is not None and type(estimate) is tuple and len(estimate) == 1:
+            return self._prop15.decide(estimate[0], state, u_desired)  # Prop. 15 fast path
         est = self.estimate_index(estimate)
         x = self._state(state)
         x0 = x.copy()
@@ -849,11 +888,11 @@ class PlanSupervisor:
         ul, uh = self.u_bounds
         if not ul <= ud <= uh:
             self._raise(999, np.zeros(1), ud)
-        t1, t2, act, lo, hi = self._scratch
+        t1, t2, act, lo, hi, fl = self._scratch
         u, o = _decide_core(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, ud, self.dt,
-                            self._kind, self.horizon_steps, self._res, act, lo, hi)
+                            self._kind, self.horizon_steps, self._res, act, lo, hi, fl)
         mg = _margin(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, u, self.dt,
-                     self._kind, self.horizon_steps, act, lo, hi)
+                     self._kind, self.horizon_steps, act, lo, hi, fl)
         return PlanDecision(float(u), bool(o), float(mg))
 
     def _ego_state(self, value: Any, field: str) -> tuple[float, float]:
@@ -901,6 +940,8 @@ class PlanSupervisor:
         ud = np.ascontiguousarray(u_desired, dtype=np.float64)
         if ud.shape != (n,):
             raise field_error(StateError, "u_desired", f"must have shape ({n},)", ud.shape)
+        if self._prop15 is not None:
+            return self._prop15.decide_batch(idx[:, 0], x, ud)
         out_u = np.empty(n)
         out_o = np.empty(n, dtype=np.bool_)
         codes = np.empty(n, dtype=np.int64)
@@ -944,6 +985,8 @@ class PlanCaptureSet(Set):
         if arr.ndim == 0 or arr.shape[-1] != s.state_dim:
             raise field_error(StateError, "states", f"must have shape (..., {s.state_dim})",
                               arr.shape)
+        if s._prop15 is not None:
+            return s._prop15.capture_set(s.estimates[0][self._est[0]]).contains(arr)
         shape = arr.shape[:-1]
         flat = np.ascontiguousarray(arr.reshape(-1, s.state_dim))
         out = np.empty(flat.shape[0], dtype=np.bool_)
