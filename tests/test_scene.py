@@ -10,9 +10,9 @@ import pytest
 
 from hmhs.errors import EstimatorError, ModelError, StateError
 from hmhs.examples import intersection as ix
+from hmhs.examples.paper_scene import paper_intersection
 from hmhs.kinematics import LongitudinalDynamics
 from hmhs.scene import Agent, ConflictZone, Mode, MovingAverageDetection, Scene
-from hmhs.examples.paper_scene import paper_intersection
 from hmhs.scenes import chain_agent, conflict_states, random_scene
 from hmhs.simulate import SceneScenario, simulate, simulate_scene
 
