@@ -31,6 +31,7 @@ from __future__ import annotations
 
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
+from functools import lru_cache
 from typing import TYPE_CHECKING, Any, Protocol
 
 import numpy as np
@@ -416,23 +417,13 @@ class Scene:
     @property
     def systems(self) -> tuple[HiddenModeSystem, ...]:
         """Per-agent hidden mode systems ``H_i`` on ``(p_i, v_i)`` (Def. 1-4)."""
-        return self._cached("systems", lambda: tuple(_agent_system(a) for a in self.agents))
+        return tuple(_agent_parts(a)[0] for a in self.agents)
 
     @property
     def estimators(self) -> tuple[Estimator, ...]:
         """Per-agent estimators, validated against Def. 10 on :attr:`systems` (and the
         detection thresholds against Def. 10 (i), :class:`MovingAverageDetection`)."""
-
-        def make() -> tuple[Estimator, ...]:
-            out = []
-            for a, sys_ in zip(self.agents, self.systems, strict=True):
-                est = _agent_estimator(a, sys_)
-                if isinstance(a.detection, MovingAverageDetection):
-                    _check_thresholds(a, sys_, est)
-                out.append(est)
-            return tuple(out)
-
-        return self._cached("estimators", make)
+        return tuple(_agent_parts(a)[1] for a in self.agents)
 
     @property
     def initial_estimate(self) -> JointEstimate:
@@ -452,14 +443,7 @@ class Scene:
     @property
     def accel_bounds(self) -> tuple[dict[frozenset[str], tuple[float, float]], ...]:
         """Per agent, ``q̂ -> (a_low, a_high)`` of ``Reach(q̂)`` (Lemma 1), estimator order."""
-
-        def make() -> tuple[dict[frozenset[str], tuple[float, float]], ...]:
-            return tuple(
-                {q: a.accel_bounds(sys_.reach(q)) for q in est.modes}
-                for a, sys_, est in zip(self.agents, self.systems, self.estimators, strict=True)
-            )
-
-        return self._cached("accel", make)
+        return tuple(dict(_agent_parts(a)[2]) for a in self.agents)
 
     def detection_rule(self, agent: int) -> DetectionRule:
         """A fresh detection rule for agent ``agent`` sampled at this scene's ``dt``."""
@@ -567,6 +551,29 @@ class Scene:
 
 
 # --- helpers -----------------------------------------------------------------------------------
+
+
+def _agent_parts(a: Agent) -> tuple[HiddenModeSystem, Estimator, tuple]:
+    try:
+        hash(a)
+    except TypeError:  # a custom, unhashable detection spec: no caching
+        return _agent_parts_uncached(a)
+    return _agent_parts_cached(a)
+
+
+def _agent_parts_uncached(a: Agent) -> tuple[HiddenModeSystem, Estimator, tuple]:
+    """System, validated estimator and Lemma 1 bounds of one agent, cached by its (frozen,
+    hashable) spec: integrations rebuild scenes as vehicles come and go, mostly with agents seen
+    before."""
+    sys_ = _agent_system(a)
+    est = _agent_estimator(a, sys_)
+    if isinstance(a.detection, MovingAverageDetection):
+        _check_thresholds(a, sys_, est)
+    bounds = tuple((q, a.accel_bounds(sys_.reach(q))) for q in est.modes)
+    return sys_, est, bounds
+
+
+_agent_parts_cached = lru_cache(maxsize=4096)(_agent_parts_uncached)
 
 
 def _agent_system(a: Agent) -> HiddenModeSystem:

@@ -147,9 +147,38 @@ def plan_time(e, p, v, u0, t0, u1, t1, u2, x, past):
 
 
 @njit(cache=True)
-def _after(e, zl, pa, va, u0, t0, u1, t1, u2, t_out, m, atol, rtol):
+def _ptime(e, p, v, c0, t0, d0, v1, u1, t1, u2, x, past):
+    """:func:`plan_time` with the first segment's end state ``(p + d0, v1)`` given (it is the
+    same for every zone and plan of one decision), and the first segment's closed form skipped
+    when ``x`` lies beyond ``p + d0`` (it cannot be reached in that segment)."""
+    k1, k2, k3, vmin, vmax = e[0], e[1], e[2], e[3], e[4]
+    rel = x - p
+    if rel <= d0:
+        t = _seg_time(c0, k2, v, vmin, vmax, rel, past)
+        if t <= t0:
+            return t
+    rel = rel - d0
+    base = t0
+    vn = v1
+    if t1 > 0.0:
+        c = k1 * u1 - k3
+        if t1 == _INF:
+            return base + _seg_time(c, k2, vn, vmin, vmax, rel, past)
+        dp, v2 = state_after(c, k2, vn, vmin, vmax, t1)
+        if rel <= dp:
+            t = _seg_time(c, k2, vn, vmin, vmax, rel, past)
+            if t <= t1:
+                return base + t
+        rel = rel - dp
+        base = base + t1
+        vn = v2
+    return base + _seg_time(k1 * u2 - k3, k2, vn, vmin, vmax, rel, past)
+
+
+@njit(cache=True)
+def _after(e, zl, pa, va, c0, t0, d0, v1, u1, t1, u2, t_out, m, atol, rtol):
     """AFTER: the ego enters ``Z0`` (at ``zl``) after the agent's latest exit, or never."""
-    e_in = plan_time(e, pa, va, u0, t0, u1, t1, u2, zl, False)
+    e_in = _ptime(e, pa, va, c0, t0, d0, v1, u1, t1, u2, zl, False)
     if e_in == _INF:
         return True
     if t_out == _INF:
@@ -158,9 +187,9 @@ def _after(e, zl, pa, va, u0, t0, u1, t1, u2, t_out, m, atol, rtol):
 
 
 @njit(cache=True)
-def _before(e, zh, pb, vb, u0, t0, u1, t1, u2, t_in, m, atol, rtol):
+def _before(e, zh, pb, vb, c0, t0, d0, v1, u1, t1, u2, t_in, m, atol, rtol):
     """BEFORE: the ego leaves ``Z0`` (at ``zh``) before the agent's earliest entry."""
-    e_out = plan_time(e, pb, vb, u0, t0, u1, t1, u2, zh, True)
+    e_out = _ptime(e, pb, vb, c0, t0, d0, v1, u1, t1, u2, zh, True)
     if e_out == _INF:
         return False
     return t_in > e_out + m * nb_guard(e_out, atol, rtol)
@@ -181,16 +210,17 @@ def _plan_of(e, fam, j, S, dt):
 
 
 @njit(cache=True)
-def _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, u1, t1, u2, m, only):
+def _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, u1,
+             t1, u2, m, only):
     """Plan feasible on every active zone; ``only``: 0 both orders, 1 AFTER only, 2 BEFORE only."""
     atol, rtol = tol[0], tol[1]
     for z in range(zones.shape[0]):
         if not act[z]:
             continue
-        if only != 2 and _after(e, zones[z, 0], pa, va, u0, t0, u1, t1, u2, t_out[z], m,
+        if only != 2 and _after(e, zones[z, 0], pa, va, c0, t0, d0a, v1a, u1, t1, u2, t_out[z], m,
                                 atol, rtol):
             continue
-        if only != 1 and _before(e, zones[z, 1], pb, vb, u0, t0, u1, t1, u2, t_in[z], m,
+        if only != 1 and _before(e, zones[z, 1], pb, vb, c0, t0, d0b, v1b, u1, t1, u2, t_in[z], m,
                                  atol, rtol):
             continue
         return False
@@ -202,8 +232,8 @@ _AL, _BL, _AH, _BH = 1, 2, 4, 8
 
 
 @njit(cache=True)
-def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, S, dt, lo, hi,
-               fl):
+def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, m,
+               fam, S, dt, lo, hi, fl):
     """Smallest feasible plan index ``j`` of sub-family ``fam`` (switch-once), or -1.
 
     Per active zone: ``alpha`` = largest ``j`` with AFTER (a down-set in ``j``), ``beta`` =
@@ -227,7 +257,7 @@ def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, 
             while bad - good > 1:
                 mid = (good + bad) // 2
                 a1, b1, a2 = _plan_of(e, fam, mid, S, dt)
-                if _after(e, zl, pa, va, u0, t0, a1, b1, a2, t_out[z], m, atol, rtol):
+                if _after(e, zl, pa, va, c0, t0, d0a, v1a, a1, b1, a2, t_out[z], m, atol, rtol):
                     good = mid
                 else:
                     bad = mid
@@ -238,7 +268,7 @@ def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, 
             while good - bad > 1:
                 mid = (good + bad) // 2
                 a1, b1, a2 = _plan_of(e, fam, mid, S, dt)
-                if _before(e, zh, pb, vb, u0, t0, a1, b1, a2, t_in[z], m, atol, rtol):
+                if _before(e, zh, pb, vb, c0, t0, d0b, v1b, a1, b1, a2, t_in[z], m, atol, rtol):
                     good = mid
                 else:
                     bad = mid
@@ -260,8 +290,8 @@ def _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, 
                 break
         if ok:
             u1, t1, u2 = _plan_of(e, fam, j, S, dt)
-            if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, u1, t1, u2,
-                        m, 0):
+            if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                        v1b, u1, t1, u2, m, 0):
                 return j
     return -1
 
@@ -278,16 +308,27 @@ def _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind
     """
     ul, uh = e[_E_UL], e[_E_UH]
     atol, rtol = tol[0], tol[1]
+    # the first segment ("u0 for t0") ends in the same state for every zone and plan
+    c0 = e[0] * u0 - e[2]
+    d0a, v1a = state_after(c0, e[1], va, e[3], e[4], t0)
+    if pb == pa and vb == va:
+        d0b, v1b = d0a, v1a
+    else:
+        d0b, v1b = state_after(c0, e[1], vb, e[3], e[4], t0)
     if kind == 0 and zones.shape[0] == 1:
-        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, uh, 0.0, ul, m, 1):
+        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                uh, 0.0, ul, m, 1):
             return True, 0, 0
-        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, ul, 0.0, uh, m, 2):
+        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                ul, 0.0, uh, m, 2):
             return True, 1, S + 1
         return False, -1, -1
     # the common case first: a constant continuation works (no flags needed)
-    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, uh, 0.0, ul, m, 0):
+    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                uh, 0.0, ul, m, 0):
         return True, 0, 0
-    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, ul, 0.0, uh, m, 0):
+    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                ul, 0.0, uh, m, 0):
         return True, 1, S + 1
     if kind == 0:
         return False, -1, -1
@@ -297,20 +338,20 @@ def _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind
             continue
         zl, zh = zones[z, 0], zones[z, 1]
         f = 0
-        if _after(e, zl, pa, va, u0, t0, uh, 0.0, ul, t_out[z], m, atol, rtol):
+        if _after(e, zl, pa, va, c0, t0, d0a, v1a, uh, 0.0, ul, t_out[z], m, atol, rtol):
             f |= _AL
-        if _before(e, zh, pb, vb, u0, t0, ul, 0.0, uh, t_in[z], m, atol, rtol):
+        if _before(e, zh, pb, vb, c0, t0, d0b, v1b, ul, 0.0, uh, t_in[z], m, atol, rtol):
             f |= _BH
         if f == 0:
             return False, -1, -1
-        if _before(e, zh, pb, vb, u0, t0, uh, 0.0, ul, t_in[z], m, atol, rtol):
+        if _before(e, zh, pb, vb, c0, t0, d0b, v1b, uh, 0.0, ul, t_in[z], m, atol, rtol):
             f |= _BL
-        if _after(e, zl, pa, va, u0, t0, ul, 0.0, uh, t_out[z], m, atol, rtol):
+        if _after(e, zl, pa, va, c0, t0, d0a, v1a, ul, 0.0, uh, t_out[z], m, atol, rtol):
             f |= _AH
         fl[z] = f
     for fam in range(2):
-        j = _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, fam, S, dt,
-                       lo, hi, fl)
+        j = _family_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                       v1b, m, fam, S, dt, lo, hi, fl)
         if j >= 0:
             return True, fam, j
     return False, -1, -1
