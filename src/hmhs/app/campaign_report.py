@@ -29,7 +29,7 @@ def _fmt(v: Any, digits: int = 4) -> str:
 
 
 def _share_ci(share: float, ci: list[float] | None) -> str:
-    return f"{share:.3f}" if not ci else f"{share:.3f} ({ci[0]:.3f}-{ci[1]:.3f})"
+    return f"{share:.3f}" if not ci else f"{share:.3f} ({ci[0]:.3g}-{ci[1]:.3g})"  # 0/n: (0-0.000192)
 
 
 def campaign_rows(metrics: Mapping[str, Any], compact: bool = False) -> list[list[str]]:
@@ -65,7 +65,7 @@ def campaign_rows(metrics: Mapping[str, Any], compact: bool = False) -> list[lis
         rows = [[r[i] for i in keep] for r in rows]
         for r, m in zip(rows[1:], metrics["supervisors"].values(), strict=True):
             r[3] = f"{m['override_episode_share']:.3f}"  # its interval: table.md
-        rows[0] = ["supervisor", "coll.", "P(coll) UB", "overridden episodes", "overr. steps",
+        rows[0] = ["supervisor", "coll.", "P(coll) UB", "overr. episodes", "overr. steps",
                    "|u-ud|", "min sep (m)", "|q̂|"]
     return rows
 
@@ -73,8 +73,8 @@ def campaign_rows(metrics: Mapping[str, Any], compact: bool = False) -> list[lis
 #: The key printed under the compact table (``campaign_rows(..., compact=True)``).
 COMPACT_KEY = (
     "coll.: collisions / episodes started outside the capture set; P(coll) UB: one-sided 95 % "
-    "Clopper-Pearson bound; overridden episodes: share (95 % Wilson interval in table.md); overr. steps: "
-    "share of "
+    "Clopper-Pearson bound; overr. episodes: share of episodes overridden (95 % Wilson interval in "
+    "table.md); overr. steps: share of "
     "steps overridden; |u-ud|: mean |u - u_d| per step (m/s²); |q̂|: mean estimate size. "
     "All columns: table.md and metrics.json."
 )
@@ -217,15 +217,15 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
             label += "\n(whiskers: 95 % Wilson interval)"
             tops = np.maximum(vals, ci[:, 1])
         for xi, v, top in zip(x, vals, tops, strict=True):
-            ax.annotate(f"{v:.3g}", (xi, top), xytext=(0, 2), textcoords="offset points",
+            ax.annotate(f"{v:.4g}", (xi, top), xytext=(0, 2), textcoords="offset points",
                         ha="center", va="bottom", fontsize=8)
         ax.set_title(label, fontsize=10)
         ax.set_xticks(x, names, rotation=25, ha="right")
         ax.margins(y=0.15)
     steps = result.metrics.get("restrictiveness") or []
     ns = [f"{s['lower']} vs {s['higher']}" for s in steps if s["status"] != "holds"]
-    note = ("paired 95 % intervals (metrics.json): not significant: " + "; ".join(ns)) if ns else \
-        "every neighbour in the |u − u_d| ordering differs significantly (paired 95 % intervals)"
+    note = ("mean |u − u_d|, paired 95 % intervals (metrics.json): not significant: " + "; ".join(ns)) \
+        if ns else "every neighbour in the |u − u_d| ordering differs significantly (paired 95 % intervals)"
     fig.suptitle(f"Restrictiveness on the same {n_ep} episodes (seed {result.spec.seed})\n{note}",
                  fontsize=10)
     fig.tight_layout()
