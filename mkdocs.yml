@@ -47,6 +47,7 @@ nav:
   - Guides:
       - From the paper to the code: method.md
       - Architecture: architecture.md
+      - Scenes (N agents): scene.md
       - Scenario files: scenarios.md
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md
@@ -54,7 +55,7 @@ nav:
       - Overview: api/index.md
       - Models, estimators, sets: api/core.md
       - Kinematics, Pre and capture sets: api/capture.md
-      - Supervisors and simulation: api/supervisor.md
+      - Scenes, supervisors and simulation: api/supervisor.md
       - Campaigns: api/campaign.md
       - Scenario files and examples: api/examples.md
       - Application layer (commands): api/app.md

@@ -21,7 +21,7 @@ ROOT = Path(hmhs.__file__).parent
 #: Modules of the main public API that must carry runnable examples.
 DOCUMENTED = (
     "hmhs.model", "hmhs.estimator", "hmhs.sets", "hmhs.capture", "hmhs.examples.intersection",
-    "hmhs.campaign.stats",
+    "hmhs.campaign.stats", "hmhs.scene",
 )
 
 

@@ -21,8 +21,8 @@ Examples
 >>> human = Agent("west", car, modes=(Mode("go", 0.5), Mode("stop", -0.5)), d_bar=0.3,
 ...               zones=(ConflictZone(ego=(100.0, 110.0), agent=(50.0, 60.0)),))
 >>> scene = Scene(ego=car, u_bounds=(-1.0, 1.0), agents=(human,), dt=0.1)
->>> scene.initial_estimate
-(frozenset({'go', 'stop'}),)
+>>> [sorted(q) for q in scene.initial_estimate]     # sorted: a frozenset's repr order varies
+[['go', 'stop']]
 >>> bool(scene.capture_set(scene.initial_estimate).contains([0.0, 10.0, 0.0, 10.0]))
 False
 """
