@@ -58,7 +58,8 @@ from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
 
-__all__ = ["MeasuredController", "RobustOrderSupervisor", "measured_controller"]
+__all__ = ["MeasuredController", "RobustOrderSupervisor", "measured_controller", "scene_box_windows",
+           "scene_decide_box"]
 
 
 @njit(cache=True)
@@ -526,3 +527,74 @@ def measured_controller(
             return ModelMonitor(dynamics[1], bands, supervisor.dt, speed_error=ev, window=window_steps)
     return MeasuredController(supervisor, model, dynamics, errors=errors, monitor=monitor,
                               envelope=setting.envelope, robust=setting.robust)
+
+
+# ----------------------------------------------------------------------------------------------
+# N agents (hmhs.scene): the same corner argument, one window per zone
+# ----------------------------------------------------------------------------------------------
+
+
+@njit(cache=True)
+def _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out):
+    """Per zone, the agent's window over its box: entry ``t_in`` from the upper corner under the
+    top of its bounds, exit ``t_out`` from the lower corner under the bottom
+    (``kinematics.band_window`` with a corner per time; identical to it for a point box)."""
+    for z in range(zones.shape[0]):
+        i = zone_agent[z]
+        k1, k2, k3, vmin, vmax = agents[i, 0], agents[i, 1], agents[i, 2], agents[i, 3], agents[i, 4]
+        plo, vlo, phi, vhi = lo[2 + 2 * i], lo[3 + 2 * i], hi[2 + 2 * i], hi[3 + 2 * i]
+        if plo > zones[z, 3]:
+            t_in[z], t_out[z] = math.inf, -math.inf  # past the zone from every state of the box
+            continue
+        t_in[z] = time_to(k1 * bounds[i, 1] - k3, k2, vhi, vmin, vmax, zones[z, 2] - phi)
+        t_out[z] = time_past(k1 * bounds[i, 0] - k3, k2, vlo, vmin, vmax, zones[z, 3] - plo)
+
+
+def scene_box_windows(
+    supervisor: Any, estimate: Any, lo: Any, hi: Any, bounds: Any = None
+) -> tuple[np.ndarray, np.ndarray]:
+    """Per-zone agent windows ``(t_in, t_out)`` valid for every state of the box ``[lo, hi]``.
+
+    Parameters
+    ----------
+    supervisor : hmhs.supervisor.plans.PlanSupervisor
+        The scene's supervisor (``scene.supervisor()``).
+    estimate : joint estimate (one set of modes per agent)
+    lo, hi : (2N+2,) arrays
+        Corners of the consistent box (speeds in range, ``lo <= hi``).
+    bounds : (N, 2) array, optional
+        Acceleration bounds per agent instead of those of the estimate (e.g. an envelope for a
+        flagged agent).
+    """
+    lo = np.ascontiguousarray(lo, dtype=np.float64).reshape(-1)
+    hi = np.ascontiguousarray(hi, dtype=np.float64).reshape(-1)
+    if lo.shape != (supervisor.state_dim,) or hi.shape != lo.shape or np.any(lo > hi):
+        raise field_error(StateError, "box", f"lo, hi must be {supervisor.state_dim} numbers, lo <= hi",
+                          (lo.shape, hi.shape))
+    if bounds is None:
+        est = supervisor.estimate_index(estimate)
+        bounds = np.array([supervisor._acc[i, r] for i, r in enumerate(est)], dtype=np.float64)
+    bounds = np.ascontiguousarray(bounds, dtype=np.float64).reshape(-1, 2)
+    nz = len(supervisor.zones)
+    t_in, t_out = np.empty(nz), np.empty(nz)
+    _box_zone_windows(supervisor._agents, supervisor._za, supervisor._zones, bounds, lo, hi, t_in, t_out)
+    return t_in, t_out
+
+
+def scene_decide_box(supervisor: Any, estimate: Any, lo: Any, hi: Any, u_desired: float,
+                     bounds: Any = None) -> Any:
+    """Robust decision of the N-agent supervisor for the box ``[lo, hi]`` (a ``PlanDecision``).
+
+    Every constraint of a plan is "ego entry after the agent's latest exit" (AFTER) or "ego exit
+    before the agent's earliest entry" (BEFORE) for one zone; the ego's times are nonincreasing
+    in the ego state, the agent's in the agent state (order preservation, module docstring), so
+    the plan is feasible from the whole box iff every AFTER constraint holds with the ego's upper
+    corner and the agent's lower one, and every BEFORE constraint with the ego's lower corner and
+    the agent's upper one. ``PlanSupervisor.decide_windows`` takes exactly these: the windows of
+    :func:`scene_box_windows` and the two ego corners. For a point box it is
+    ``PlanSupervisor.decide_full``.
+    """
+    lo = np.asarray(lo, dtype=float).reshape(-1)
+    hi = np.asarray(hi, dtype=float).reshape(-1)
+    t_in, t_out = scene_box_windows(supervisor, estimate, lo, hi, bounds)
+    return supervisor.decide_windows(t_in, t_out, (lo[0], lo[1]), (hi[0], hi[1]), u_desired)
