@@ -63,3 +63,34 @@ def test_readme_python_block_runs(capsys):
     for code in blocks:
         exec(compile(code, "README.md", "exec"), {"__name__": "readme"})  # noqa: S102
     assert capsys.readouterr().out.strip()
+
+
+def _references() -> list[tuple[str, str]]:
+    refs = set()
+    for page in PAGES:
+        for name in re.findall(r"`(hmhs(?:\.[A-Za-z_]\w*)+)`", page.read_text(encoding="utf-8")):
+            refs.add((page.name, name))
+    return sorted(refs)
+
+
+REFERENCES = _references()
+
+
+@pytest.mark.parametrize(("page", "name"), REFERENCES, ids=[f"{p}:{n}" for p, n in REFERENCES])
+def test_documented_python_names_exist(page, name):
+    """A `hmhs.x.y` name in the docs is a module or an attribute of one (no stale paths)."""
+    import importlib
+
+    parts = name.split(".")
+    obj, i = None, len(parts)
+    while i > 0:
+        try:
+            obj = importlib.import_module(".".join(parts[:i]))
+            break
+        except ModuleNotFoundError as exc:
+            if not (exc.name or "").startswith("hmhs"):
+                pytest.skip(f"{name} needs {exc.name} (an optional engine)")
+            i -= 1
+    for attr in parts[i:]:
+        assert hasattr(obj, attr), f"{page}: {name}: {'.'.join(parts[:i])} has no {attr!r}"
+        obj = getattr(obj, attr)
