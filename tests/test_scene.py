@@ -294,6 +294,16 @@ def test_decide_windows_zero_error_is_plain_decision() -> None:
         d1 = sup.decide(est, x[k], ud)
         d2 = sup.decide_windows(t_in, t_out, x[k, :2], x[k, :2], ud)
         assert (d1.u, d1.overridden) == (d2.u, d2.overridden)
+    idx = np.zeros((x.shape[0], 3), dtype=np.int64)
+    ud = rng.uniform(-2, 1.5, x.shape[0])
+    t_in, t_out = sup.windows_batch(idx, x)
+    u1, o1 = sup.decide_batch(idx, x, ud)
+    u2, o2, m2 = sup.decide_windows_batch(t_in, t_out, x[:, :2], x[:, :2], ud, margin=True)
+    assert np.array_equal(u1, u2) and np.array_equal(o1, o2) and o1.any()
+    # robust use: a worse corner for each constraint can only refuse more
+    u3, o3, _ = sup.decide_windows_batch(t_in - 0.5, t_out + 0.5, x[:, :2] - [1.0, 0.0],
+                                         x[:, :2] + [1.0, 0.0], ud)
+    assert np.all(o3[o1]) and o3.sum() > o1.sum()
 
 
 def test_switch_once_family_is_less_conservative_and_contains_constant_decisions() -> None:

@@ -370,16 +370,30 @@ def _active(zones, t_in, pb, act):
 
 @njit(cache=True)
 def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi, fl, good,
-            bad, ud, below, res):
-    """Admissible end of a bisection between an admissible ``good`` and ``bad`` on the predicate
-    "admissible and on the ``below`` (``u < ud``) / above side of ``ud``"."""
+            bad, ud, below, res, fam, j):
+    """Admissible end of a bisection between an admissible ``good`` (witness plan ``fam, j``)
+    and ``bad`` on the predicate "admissible and on the ``below`` (``u < ud``) / above side of
+    ``ud``". Switch-once: the witness of ``good`` is tried first (one plan instead of a search)."""
     while abs(bad - good) > res:
         mid = 0.5 * (good + bad)
         if mid == good or mid == bad:
             break
         side = mid < ud if below else mid > ud
-        if side and _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, mid, dt, 2.0,
-                                kind, S, dt, lo, hi, fl)[0]:
+        ok = False
+        if side:
+            if kind == 1 and fam >= 0:
+                c0 = e[0] * mid - e[2]
+                d0a, v1a = state_after(c0, e[1], va, e[3], e[4], dt)
+                d0b, v1b = state_after(c0, e[1], vb, e[3], e[4], dt)
+                u1, t1, u2 = _plan_of(e, fam, j, S, dt)
+                ok = _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, dt, d0a, v1a,
+                              d0b, v1b, u1, t1, u2, 2.0, 0)
+            if not ok:
+                ok, f2, j2 = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, mid, dt,
+                                         2.0, kind, S, dt, lo, hi, fl)
+                if ok:
+                    fam, j = f2, j2
+        if ok:
             good = mid
         else:
             bad = mid
@@ -396,18 +410,18 @@ def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, re
                    lo, hi, fl)[0]:
         return ud, False
     ul, uh = e[_E_UL], e[_E_UH]
-    has_low = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ul, dt, 2.0, kind, S,
-                          dt, lo, hi, fl)[0]
+    has_low, fam_l, j_l = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ul, dt,
+                                      2.0, kind, S, dt, lo, hi, fl)
     u_star = ul
     if has_low:
         u_star = _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                         fl, ul, uh, ud, True, res)
-    has_high = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt, 2.0, kind,
-                           S, dt, lo, hi, fl)[0]
+                         fl, ul, uh, ud, True, res, fam_l, j_l)
+    has_high, fam_h, j_h = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt,
+                                       2.0, kind, S, dt, lo, hi, fl)
     u_2star = uh
     if has_high:
         u_2star = _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                          fl, uh, ul, ud, False, res)
+                          fl, uh, ul, ud, False, res, fam_h, j_h)
     if has_low and has_high:
         if ud - u_star <= u_2star - ud:
             return u_star, True
@@ -566,6 +580,24 @@ def _decide_batch(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud
         _decide_batch_par(*args)
     else:
         _decide_chunk(*args, 0, states.shape[0])
+
+
+@njit(cache=True)
+def _decide_windows_batch(e, tol, zones, t_in, t_out, eb, ea, ud, dt, kind, S, res, out_u, out_o,
+                          out_m, margin):
+    nz = zones.shape[0]
+    act = np.empty(nz, dtype=np.bool_)
+    lo = np.empty(nz, dtype=np.int64)
+    hi = np.empty(nz, dtype=np.int64)
+    fl = np.empty(nz, dtype=np.int64)
+    for k in range(ud.shape[0]):
+        u, o = _decide_core(e, tol, zones, t_in[k], t_out[k], eb[k, 0], eb[k, 1], ea[k, 0],
+                            ea[k, 1], ud[k], dt, kind, S, res, act, lo, hi, fl)
+        out_u[k] = u
+        out_o[k] = o
+        if margin:
+            out_m[k] = _margin(e, tol, zones, t_in[k], t_out[k], eb[k, 0], eb[k, 1], ea[k, 0],
+                               ea[k, 1], u, dt, kind, S, act, lo, hi, fl)
 
 
 @njit(cache=True)
@@ -935,6 +967,52 @@ class PlanSupervisor:
         mg = _margin(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, u, self.dt,
                      self._kind, self.horizon_steps, act, lo, hi, fl)
         return PlanDecision(float(u), bool(o), float(mg))
+
+    def decide_windows_batch(self, t_in: Any, t_out: Any, ego_before: Any, ego_after: Any,
+                             u_desired: Any, *, margin: bool = False
+                             ) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+        """Vectorised :meth:`decide_windows`: ``(u, overridden, margin or None)``, shape ``(n,)``.
+
+        Parameters
+        ----------
+        t_in, t_out : (n, Z) float
+        ego_before, ego_after : (n, 2) float
+            ``(p, v)`` per state (speeds within the ego's bounds, clipped within the slack).
+        u_desired : (n,) float
+        margin : bool
+            Also return the margin of each applied input (costs one more plan search).
+        """
+        nz = len(self.zones)
+        ti = np.ascontiguousarray(t_in, dtype=np.float64)
+        to = np.ascontiguousarray(t_out, dtype=np.float64)
+        ud = np.ascontiguousarray(u_desired, dtype=np.float64).reshape(-1)
+        n = ud.shape[0]
+        if ti.shape != (n, nz) or to.shape != (n, nz) or np.isnan(ti).any() or np.isnan(to).any():
+            raise field_error(StateError, "t_in, t_out", f"must be non-NaN arrays of shape ({n}, {nz})",
+                              (ti.shape, to.shape))
+        ul, uh = self.u_bounds
+        bad = ~((ud >= ul) & (ud <= uh))
+        if bad.any():
+            self._raise(999, np.zeros(1), float(ud[bad][0]))
+        ego = []
+        for name, arr in (("ego_before", ego_before), ("ego_after", ego_after)):
+            a = np.array(arr, dtype=np.float64)
+            if a.shape != (n, 2) or not np.isfinite(a).all():
+                raise field_error(StateError, name, f"must be finite, shape ({n}, 2)", a.shape)
+            slack = self._tol[2]
+            if ((a[:, 1] < self.ego.vmin - slack) | (a[:, 1] > self.ego.vmax + slack)).any():
+                k = int(np.flatnonzero((a[:, 1] < self.ego.vmin - slack)
+                                       | (a[:, 1] > self.ego.vmax + slack))[0])
+                raise speed_error(f"{name}[{k}, 1]", self.ego, float(a[k, 1]))
+            a[:, 1] = np.clip(a[:, 1], self.ego.vmin, self.ego.vmax)
+            ego.append(a)
+        out_u = np.empty(n)
+        out_o = np.empty(n, dtype=np.bool_)
+        out_m = np.empty(n)
+        _decide_windows_batch(self._e, self._tol, self._zones, ti, to, ego[0], ego[1], ud, self.dt,
+                              self._kind, self.horizon_steps, self._res, out_u, out_o, out_m,
+                              bool(margin))
+        return out_u, out_o, (out_m if margin else None)
 
     def _ego_state(self, value: Any, field: str) -> tuple[float, float]:
         try:
