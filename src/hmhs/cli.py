@@ -167,20 +167,36 @@ def run_intersection(
                                              actuation_delay, error_policy, ignore_errors)))
 
 
+@run_app.command("four-way")
+def run_four_way(
+    out: str = typer.Option("runs/four-way", "--out", help="Output folder."),
+    seed: int = typer.Option(0, "--seed", help="Seed of the agents' random disturbances."),
+    duration: float = typer.Option(30.0, "--duration", help="Simulated time, s."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
+) -> None:
+    """An unsignalised four-way intersection: the automated vehicle crosses two lanes of cross
+    traffic and meets an oncoming left-turner (3 human drivers, 3 conflict zones)."""
+    from hmhs.app import run
+
+    typer.echo(call(run.run_four_way, out=out, seed=seed, duration=duration, figures=not no_figures))
+
+
 # --- validation campaigns (hmhs.campaign): evaluate, falsify ---------------------------------
 
 
 @app.command()
 def evaluate(
-    example: str = typer.Argument(None, help="Shipped scenario: intersection (or give --config FILE)."),
+    example: str = typer.Argument(None, help="Shipped scenario: intersection or four-way (or give "
+                                             "--config FILE)."),
     config_file: str = typer.Option(
         None, "--config", help="Scenario file (TOML) with a \\[campaign] table."  # \\[: not rich markup
     ),
     episodes: int = typer.Option(None, "--episodes", help="Number of episodes (default: the file's; "
                                                           "intersection: 10000)."),
     supervisor: str = typer.Option(
-        None, "--supervisor", help="all, none, unaware, estimator, set-membership or oracle "
-                                   "(default: the file's; all)."
+        None, "--supervisor", help="all, or comma-separated names: none, unaware, estimator, "
+                                   "set-membership, oracle; scenes also ignore:AGENT (negative "
+                                   "control). Default: the file's; all."
     ),
     out: str = typer.Option(None, "--out", help="Folder for metrics.json and figures "
                                                 "(default: runs/<name>/evaluate)."),
@@ -228,8 +244,9 @@ def evaluate(
 
 @app.command()
 def falsify(
-    example: str = typer.Argument(..., help="Model: intersection."),
-    supervisor: str = typer.Option("all", "--supervisor", help="all or one supervisor name."),
+    example: str = typer.Argument(..., help="Model: intersection or four-way."),
+    supervisor: str = typer.Option("all", "--supervisor", help="all or supervisor names "
+                                                               "(comma-separated)."),
     out: str = typer.Option(None, "--out", help="Folder for falsification.json and a figure "
                                                 "(default: runs/<model>/falsify)."),
     seed: int = typer.Option(0, "--seed", help="Search seed."),

@@ -41,20 +41,25 @@ def default_instants(result: Any, episode: int = 0, count: int = 6) -> list[int]
     """
     _require_recorded(result)
     dt, steps = result.dt, result.steps
-    # in order of priority: start, estimate switches, first override, vehicle 1 entering and
-    # leaving its conflict interval, last override
-    picks: list[int] = [0]
-    for t in result.estimate_switch_times[episode, 1:]:
-        if np.isfinite(t):
-            picks.append(round(t / dt))
     ov = np.flatnonzero(result.overridden[episode])
+    if "conflict1" in result.extra:
+        lo1, hi1 = result.extra["conflict1"]
+    else:  # a scene: from the first zone's start to the last zone's end on the ego's path
+        lo1, hi1 = min(z[1][0] for z in result.zones), max(z[1][1] for z in result.zones)
+    p1 = result.states[episode, :, 0]
+    # in order of priority: start, first override, the controlled vehicle entering and leaving
+    # the conflict intervals, estimate switches, last override
+    picks: list[int] = [0]
     if ov.size:
         picks.append(int(ov[0]))
-    lo1, hi1 = result.extra["conflict1"]
-    p1 = result.states[episode, :, 0]
     for k in (np.flatnonzero(p1 >= lo1), np.flatnonzero(p1 > hi1)):
         if k.size:
             picks.append(int(k[0]))
+    switches = result.estimate_switch_times
+    rows = [s[episode, 1:] for s in switches] if isinstance(switches, tuple) else [switches[episode, 1:]]
+    for t in np.sort(np.concatenate(rows)):
+        if np.isfinite(t):
+            picks.append(round(t / dt))
     if ov.size:
         picks.append(int(ov[-1]) + 1)
     chosen: list[int] = []
@@ -232,9 +237,29 @@ class EpisodeView:
 
 
 def episode_view(result: Any, episode: int = 0) -> EpisodeView:
-    """The figures' view of one recorded episode of a two-vehicle ``SimulationResult``."""
+    """The figures' view of one recorded episode: a two-vehicle ``SimulationResult`` or an
+    N-agent ``SceneResult`` (``hmhs.simulate.simulate_scene``; an agent with several zones is
+    shown once per zone)."""
     _require_recorded(result)
     xs = result.states[episode]
+    if hasattr(result, "zones") and hasattr(result, "agent_names"):  # SceneResult
+        tracks = []
+        for i, ego_zone, zone in result.zones:
+            tracks.append(AgentTrack(
+                name=result.agent_names[i], position=xs[:, 2 + 2 * i], speed=xs[:, 3 + 2 * i],
+                zone=tuple(zone), ego_zone=tuple(ego_zone), estimate=result.estimates[episode, :, i],
+                estimate_names=tuple(result.estimate_names[i]), mode=result.modes[episode, :, i],
+                mode_names=tuple(result.mode_names[i]),
+            ))
+        return EpisodeView(
+            time=result.time, ego_name=result.extra.get("ego_name", "ego"), ego_position=xs[:, 0],
+            ego_speed=xs[:, 1], agents=tuple(tracks), u_desired=result.u_desired[episode],
+            u_applied=result.u_applied[episode], overridden=result.overridden[episode],
+            u_bounds=result.extra.get("u_bounds"), collision=bool(result.collision[episode]),
+            collision_time=float(result.collision_time[episode]),
+            min_separation=float(result.min_separation[episode]),
+            overrides=int(result.overrides[episode]), supervised=bool(result.supervised),
+        )
     names = result.extra.get("agent_names", ("vehicle 1", "vehicle 2"))
     agent = AgentTrack(
         name=names[1], position=xs[:, 2], speed=xs[:, 3], zone=tuple(result.extra["conflict2"]),
@@ -499,7 +524,7 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
     x0, x1, y0, y1 = roadmap.window
     ncol = min(3, len(ks))
     nrow = int(np.ceil(len(ks) / ncol))
-    fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 4.4 * nrow + 1.0), squeeze=False)
+    fig, axes = plt.subplots(nrow, ncol, figsize=(4.4 * ncol, 4.7 * nrow + 1.0), squeeze=False)
     for ax in axes.flat[len(ks):]:
         ax.set_visible(False)
     positions = [view.ego_position] + [a.position for a in view.agents]
@@ -554,5 +579,5 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
     fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, frameon=False)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.13, 1, 0.97 if title else 1))
+    fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.13, 1, 0.97 if title else 1), h_pad=2.0)
     return fig

@@ -8,7 +8,7 @@ from hmhs.app.evaluate import _echo, default_out
 from hmhs.app.output import output_folder
 from hmhs.errors import ConfigError, field_error
 
-EXAMPLES: tuple[str, ...] = ("intersection",)
+EXAMPLES: tuple[str, ...] = ("intersection", "four-way")
 
 
 def falsify(
@@ -30,7 +30,8 @@ def falsify(
     """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
 
     The controls are the driver alone (``none``) and every selected supervisor under a real
-    disturbance bound enlarged to 1.5 d̄; both stop at their first collision. Every search
+    disturbance bound enlarged to 1.5 d̄ (scenes: the supervisor ignoring one agent,
+    ``ignore:<agent>``, for every agent); they stop at their first collision. Every search
     specification and the output folder (default ``runs/<example>/falsify``) are checked before
     the first search starts. With ``measurement`` (``hmhs.measurement.ErrorSetting``) every
     search senses through it; the controls then add each supervisor with the same errors but
@@ -43,10 +44,17 @@ def falsify(
 
     if example not in EXAMPLES:
         raise field_error(ConfigError, "example", f"must be one of {list(EXAMPLES)}", example)
-    from hmhs.examples.intersection import IntersectionParams
+    if example == "four-way":
+        from hmhs.campaign.core import check_scene_supervisors
+        from hmhs.examples import four_way as fw
 
-    params = IntersectionParams()
-    names = check_supervisors(supervisor)
+        params: Any = fw.campaign_model()
+        names = check_scene_supervisors(supervisor, params.scene)
+    else:
+        from hmhs.examples.intersection import IntersectionParams
+
+        params = IntersectionParams()
+        names = check_supervisors(supervisor)
     import dataclasses
 
     m = measurement
@@ -54,15 +62,20 @@ def falsify(
     if negative_controls:
         if ("none", disturbance_scale, stop_at_first, m) not in jobs:
             jobs.insert(0, ("none", 1.0, True, m))
-        jobs += [(n, 1.5, True, m) for n in names if n != "none" and disturbance_scale != 1.5]
+        if example == "four-way":
+            jobs += [(f"ignore:{a.name}", 1.0, True, m) for a in params.scene.agents
+                     if f"ignore:{a.name}" not in names]
+        else:
+            jobs += [(n, 1.5, True, m) for n in names if n != "none" and disturbance_scale != 1.5]
         if m is not None and m.robust:
             ignored = dataclasses.replace(m, robust=False)
             jobs += [(n, disturbance_scale, True, ignored) for n in names if n != "none"]
+    extra = {"batch": 1024} if example == "four-way" else {}  # (B, N, S) arrays per batch
     specs = [
         FalsificationSpec(
             supervisor=name, disturbance_scale=scale, horizon=horizon, segments=segments,
             corners=corners, sobol=sobol, de_popsize=de_popsize, de_maxiter=de_maxiter, seed=seed,
-            stop_at_first=stop, params=params, measurement=meas,
+            stop_at_first=stop, params=params, measurement=meas, **extra,
         )
         for name, scale, stop, meas in jobs
     ]

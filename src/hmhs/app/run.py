@@ -231,3 +231,73 @@ def run_config(
         f"(without supervisor: {'collision' if a['collision'] else 'no collision'}, "
         f"{a['min_separation']:.3f} m); wrote {target}"
     )
+
+
+def run_four_way(out: str = "runs/four-way", seed: int = 0, duration: float | None = None,
+                 figures: bool = True) -> str:
+    """Body of ``hmhs run four-way``: the four-way scene (3 agents) supervised with the
+    estimators, without the supervisor and with the estimates frozen; ``summary.json``, the
+    timelines and the top-down view at the snapshot times. Returns the report."""
+    from rich.console import Console
+    from rich.table import Table
+
+    from hmhs.campaign.report import write_json
+    from hmhs.examples import four_way as fw
+    from hmhs.simulate import simulate_scene
+
+    duration = fw.DEFAULT_DURATION if duration is None else duration
+    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+        raise field_error(ConfigError, "--seed", "must be a nonnegative integer", seed)
+    scene = fw.scene()
+    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= scene.dt):
+        raise field_error(ConfigError, "--duration", f"must be finite and >= dt = {scene.dt!r}", duration)
+    folder = output_folder(out)
+    sc = fw.default_scenario(duration, seed)
+    runs = {
+        "supervisor + estimators": simulate_scene(scene.closed_loop(), sc),
+        "no supervisor": simulate_scene(scene.closed_loop(supervised=False), sc),
+        "estimates frozen": simulate_scene(scene.closed_loop(estimation=False), sc),
+    }
+    for r in runs.values():
+        r.extra["ego_name"] = "ego (automated)"
+    main = runs["supervisor + estimators"]
+    summary = main.summary()
+    summary["initially_safe"] = bool(summary["initially_safe"])
+    summary["scene"] = {"name": scene.name, "agents": [a.name for a in scene.agents],
+                        "zones": [{"agent": scene.agents[i].name, "ego": list(z.ego),
+                                   "agent_interval": list(z.agent)} for i, z in scene.zones]}
+    summary["scenario"] = {"initial_state": list(fw.DEFAULT_INITIAL_STATE),
+                           "switch_times": [list(t) for t in fw.DEFAULT_SWITCH_TIMES],
+                           "desired_input": fw.DEFAULT_DESIRED_INPUT,
+                           "disturbance": "uniform on [-d_bar, d_bar], per step and agent",
+                           "duration": float(duration)}
+    for key, name in (("without_supervisor", "no supervisor"), ("without_estimator", "estimates frozen")):
+        s = runs[name].summary()
+        summary[key] = {k: s[k] for k in ("collision", "collision_time", "overrides", "min_separation")
+                        if k in s}
+    written: list[Path] = []
+    if figures:
+        from hmhs.plot import default_instants, plot_timeline, plot_topdown
+
+        ks = default_instants(main)
+        written.append(save_figure(plot_topdown(main, fw.roadmap(), instants=ks,
+                                                title="four-way: top-down view at the snapshot times"),
+                                   folder / "topdown.png"))
+        for fname, name in (("timeline.png", "supervisor + estimators"),
+                            ("timeline_no_supervisor.png", "no supervisor"),
+                            ("timeline_no_estimator.png", "estimates frozen")):
+            written.append(save_figure(plot_timeline(runs[name], title=f"four-way, {name}"),
+                                       folder / fname))
+    summary["figures"] = [w.name for w in written]
+    target = write_json(folder / "summary.json", summary)
+    table = Table(title=f"four-way (3 agents), seed {seed}, {summary['steps']} steps of {scene.dt} s")
+    for col in ("run", "collision", "overrides", "min sep (m)"):
+        table.add_column(col)
+    for name, r in runs.items():
+        table.add_row(name, _fmt(bool(r.collision[0])), _fmt(int(r.overrides[0])),
+                      _fmt(float(r.min_separation[0])))
+    buf = StringIO()
+    console = Console(file=buf, width=120)
+    console.print(table)
+    console.print(f"wrote {target}" + (f" and {len(written)} figures" if written else ""))
+    return buf.getvalue().rstrip()

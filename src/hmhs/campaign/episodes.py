@@ -185,57 +185,8 @@ def _held(rng: np.random.Generator, n: int, steps: int, p_switch: float, values:
     return np.take_along_axis(values, np.minimum(seg, values.shape[1] - 1), axis=1)
 
 
-def sample_episodes(
-    dist: EpisodeDistribution,
-    params: Any,
-    n: int,
-    steps: int,
-    rng: np.random.Generator,
-    capture_initial: Any | None = None,
-) -> EpisodeBatch:
-    """Draw ``n`` episodes of ``steps`` sampling periods from ``dist``.
-
-    Parameters
-    ----------
-    dist : EpisodeDistribution
-    params : IntersectionParams
-        Model (speed limits, inputs, dt).
-    n, steps : int
-        Episodes and steps per episode.
-    rng : numpy.random.Generator
-        The only source of randomness (chunk seed).
-    capture_initial : Set, optional
-        Ĉ of the initial estimate; required when ``dist.safe_start`` (initial states are
-        rejection-sampled outside it).
-
-    Raises
-    ------
-    ConfigError
-        Speed ranges outside [vmin, vmax], or rejection sampling that finds no safe state.
-    """
-    p = params
-    for name in ("v1", "v2"):
-        lo, hi = getattr(dist, name)
-        if lo < p.vmin or hi > p.vmax:
-            raise field_error(ConfigError, name, f"must lie in [vmin, vmax] = [{p.vmin}, {p.vmax}]",
-                              getattr(dist, name))
-    boxes = np.array([dist.p1, dist.v1, dist.p2, dist.v2])
-    x0 = np.empty((0, 4))
-    tries = 0
-    while x0.shape[0] < n:
-        m = max(2 * (n - x0.shape[0]), 64)
-        cand = boxes[:, 0] + rng.random((m, 4)) * (boxes[:, 1] - boxes[:, 0])
-        if dist.safe_start:
-            if capture_initial is None:
-                raise field_error(ConfigError, "capture_initial", "is required when safe_start is set")
-            cand = cand[~np.asarray(capture_initial.contains(cand), dtype=bool)]
-        x0 = np.concatenate([x0, cand])
-        tries += 1
-        if tries > 50 and x0.shape[0] == 0:
-            raise field_error(ConfigError, "EpisodeDistribution", "no initial state outside the capture set")
-    x0 = x0[:n]
-
-    # hidden driver: initial mode, then the remaining switches of the chain
+def _hidden(rng: np.random.Generator, dist: EpisodeDistribution, n: int) -> np.ndarray:
+    """One agent's hidden driver: initial mode, then the remaining switches of a -> c -> b."""
     q0 = rng.choice(3, size=n, p=np.array(dist.initial_mode_weights) / sum(dist.initial_mode_weights))
     delay_ac = rng.uniform(*dist.switch_ac, n)
     delay_cb = rng.uniform(*dist.switch_cb_delay, n)
@@ -245,10 +196,12 @@ def sample_episodes(
     t_ac = np.where(q0 == 0, start_a, 0.0)
     t_cb = np.where(never_cb, np.inf, t_ac + delay_cb)  # inf + delay = inf: never leaves a
     t_cb = np.where(q0 == 2, 0.0, t_cb)
-    switch = np.column_stack([t_ac, t_cb])
+    return np.column_stack([t_ac, t_cb])
 
-    # disturbance profiles
-    dt = p.dt
+
+def _profiles(rng: np.random.Generator, dist: EpisodeDistribution, n: int, steps: int,
+              dt: float) -> tuple[np.ndarray, np.ndarray]:
+    """One agent's normalised disturbance rows (n, steps) in [−1, 1] and profile indices (n,)."""
     prof = _choice(rng, dist.disturbance_weights, DISTURBANCE_PROFILES, n)
     p_switch = min(1.0, dt / dist.hold_mean)
     t = np.arange(steps) * dt
@@ -263,15 +216,97 @@ def sample_episodes(
     phase = rng.uniform(0.0, 2 * np.pi, n)
     sine = np.sin(2 * np.pi * t[None, :] / period[:, None] + phase[:, None])
     w = np.where((prof == 4)[:, None], sine, w)
+    return np.clip(w, -1.0, 1.0), prof
 
-    # driver 1
+
+def sample_episodes(
+    dist: EpisodeDistribution,
+    params: Any,
+    n: int,
+    steps: int,
+    rng: np.random.Generator,
+    capture_initial: Any | None = None,
+) -> EpisodeBatch:
+    """Draw ``n`` episodes of ``steps`` sampling periods from ``dist``.
+
+    Parameters
+    ----------
+    dist : EpisodeDistribution
+    params : IntersectionParams or CampaignScene
+        Model (speed limits, inputs, dt). With a :class:`hmhs.campaign.core.CampaignScene` of
+        N agents every agent gets its own hidden driver and disturbance profile (drawn in agent
+        order, after the initial states); for N = 1 the draws are exactly those of the
+        two-vehicle model, so a campaign of the paper's scene sees the same episodes.
+    n, steps : int
+        Episodes and steps per episode.
+    rng : numpy.random.Generator
+        The only source of randomness (chunk seed).
+    capture_initial : Set, optional
+        Ĉ of the initial (joint) estimate; required when ``dist.safe_start`` (initial states are
+        rejection-sampled outside it).
+
+    Returns
+    -------
+    EpisodeBatch
+        Two-vehicle model: initial_state (n, 4), switch_times (n, 2), w (n, S), profile (n,).
+        Scene of N agents: (n, 2N+2), (n, N, 2), (n, N, S), (n, N).
+
+    Raises
+    ------
+    ConfigError
+        Speed ranges outside [vmin, vmax], or rejection sampling that finds no safe state.
+    """
+    from hmhs.campaign.core import CampaignScene
+
+    p = params
+    scene = isinstance(p, CampaignScene)
+    if scene:
+        boxes = p.boxes(dist)
+        dyns = [p.scene.ego] + [a.dynamics for a in p.scene.agents]
+        limits = [(d.vmin, d.vmax) for d in dyns]
+        n_agents = p.scene.n_agents
+    else:
+        boxes = np.array([dist.p1, dist.v1, dist.p2, dist.v2])
+        limits = [(p.vmin, p.vmax)] * 2
+        n_agents = 1
+    for j, (vmin, vmax) in enumerate(limits):
+        lo, hi = boxes[2 * j + 1]
+        if lo < vmin or hi > vmax:
+            name = ("v1", "v2")[j] if boxes.shape[0] == 4 else f"speeds[{j}]"
+            raise field_error(ConfigError, name, f"must lie in [vmin, vmax] = [{vmin}, {vmax}]",
+                              (float(lo), float(hi)))
+    dim = boxes.shape[0]
+    x0 = np.empty((0, dim))
+    tries = 0
+    while x0.shape[0] < n:
+        m = max(2 * (n - x0.shape[0]), 64)
+        cand = boxes[:, 0] + rng.random((m, dim)) * (boxes[:, 1] - boxes[:, 0])
+        if dist.safe_start:
+            if capture_initial is None:
+                raise field_error(ConfigError, "capture_initial", "is required when safe_start is set")
+            cand = cand[~np.asarray(capture_initial.contains(cand), dtype=bool)]
+        x0 = np.concatenate([x0, cand])
+        tries += 1
+        if tries > 50 and x0.shape[0] == 0:
+            raise field_error(ConfigError, "EpisodeDistribution", "no initial state outside the capture set")
+    x0 = x0[:n]
+
+    switch = np.stack([_hidden(rng, dist, n) for _ in range(n_agents)], axis=1)  # (n, N, 2)
+    drawn = [_profiles(rng, dist, n, steps, p.dt) for _ in range(n_agents)]
+    w = np.stack([d[0] for d in drawn], axis=1)  # (n, N, S)
+    prof = np.stack([d[1] for d in drawn], axis=1)  # (n, N)
+    if not scene:
+        switch, w, prof = switch[:, 0], w[:, 0], prof[:, 0]
+
+    # driver 1 (the controlled vehicle)
+    p_switch = min(1.0, p.dt / dist.hold_mean)
     drv = _choice(rng, dist.driver_weights, DRIVER_POLICIES, n)
     value = np.where(
         drv == 0, rng.uniform(p.u_low, p.u_high, n), rng.uniform(*dist.cruise_speed, n)
     )
     profile = _held(rng, n, steps, p_switch, rng.uniform(p.u_low, p.u_high, (n, steps)))
     return EpisodeBatch(
-        initial_state=x0, switch_times=switch, w=np.clip(w, -1.0, 1.0), driver=drv,
+        initial_state=x0, switch_times=switch, w=w, driver=drv,
         driver_value=value, driver_profile=profile, profile=prof,
     )
 

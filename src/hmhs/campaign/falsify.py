@@ -23,6 +23,14 @@ closed-loop simulation; batches are vectorised (``hmhs.campaign.core.run_variant
 Negative controls: with no supervisor, and with the real disturbance bound enlarged beyond the
 model (``disturbance_scale`` > 1: the supervisor and the estimators still assume d̄), the search
 must find collisions; the result reports after how many evaluations and seconds.
+
+Scenes (``params = CampaignScene``, N agents): θ holds the ego's position and speed, every
+agent's speed and position (uniform in the boxes), which agent j is put just outside the
+capture set of the initial joint estimate along its own position (as p2 above, either side, a
+margin), each agent's switch times a -> c and c -> b (the adversary times every switch), K
+disturbance segments per agent (bang-bang at the corners: adversarial agents) and K input
+segments of the ego: D = 5 + 4N + K (N + 1). The scene's negative control is the supervisor
+``ignore:<agent>`` (it ignores that agent's zones); the enlarged disturbance is not available.
 """
 
 from __future__ import annotations
@@ -77,6 +85,7 @@ class FalsificationSpec:
     """
 
     supervisor: str = "estimator"
+    # (scenes: also "ignore:<agent>", checked against the scene below)
     disturbance_scale: float = 1.0
     horizon: float = 40.0
     segments: int = 6
@@ -93,7 +102,7 @@ class FalsificationSpec:
     measurement: Any = None
 
     def __post_init__(self) -> None:
-        if self.supervisor not in SUPERVISORS:
+        if self.supervisor not in SUPERVISORS and not str(self.supervisor).startswith("ignore:"):
             raise field_error(
                 ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", self.supervisor
             )
@@ -118,13 +127,36 @@ class FalsificationSpec:
         if self.margin_range[0] <= 0:
             raise field_error(ConfigError, "margin_range", "must be > 0 (capture sets are closed)",
                               self.margin_range)
-        if self.p1_range[1] >= self.params.L1:
+        from hmhs.campaign.core import CampaignScene
+
+        if isinstance(self.params, CampaignScene):
+            if self.params.positions is None:
+                raise field_error(ConfigError, "params.positions",
+                                  "must be given to falsify a scene (the search box)")
+            if self.disturbance_scale != 1.0:
+                raise field_error(ConfigError, "disturbance_scale",
+                                  "must be 1 for a scene (its negative control is ignore:<agent>)",
+                                  self.disturbance_scale)
+            from hmhs.campaign.core import check_scene_supervisors
+
+            check_scene_supervisors(self.supervisor, self.params.scene)
+        elif self.p1_range[1] >= self.params.L1:
             raise field_error(
                 ConfigError, "p1_range", f"must end before L1 = {self.params.L1}", self.p1_range
             )
 
     @property
+    def scene(self) -> bool:
+        """True when the model is a scene (``CampaignScene``)."""
+        from hmhs.campaign.core import CampaignScene
+
+        return isinstance(self.params, CampaignScene)
+
+    @property
     def dim(self) -> int:
+        if self.scene:
+            n = self.params.scene.n_agents
+            return 5 + 4 * n + int(self.segments) * (n + 1)
         return _BASE + 2 * int(self.segments)
 
     @property
@@ -138,23 +170,41 @@ def _boundary_p2(capture: Any, p1: np.ndarray, v1: np.ndarray, v2: np.ndarray, a
 
     Returns ``(p2, has)``: ``has`` is False where no grid point is captured (then p2 = lo).
     """
-    n = p1.shape[0]
-    grid = np.linspace(lo, hi, 257)
-    pts = np.empty((n, grid.size, 4))
-    pts[..., 0], pts[..., 1], pts[..., 2], pts[..., 3] = p1[:, None], v1[:, None], grid[None, :], v2[:, None]
+    x = np.column_stack([p1, v1, np.zeros_like(p1), v2])
+    return _boundary(capture, x, np.full(p1.shape[0], 2), ahead, lo, hi)
+
+
+def _boundary(capture: Any, x: np.ndarray, col: np.ndarray, ahead: np.ndarray, lo: Any,
+              hi: Any) -> tuple[np.ndarray, np.ndarray]:
+    """Per row of states ``x``, a value of coordinate ``col[row]`` just outside the captured
+    interval of that coordinate (the other coordinates fixed): behind it or ahead of it.
+
+    Returns ``(value, has)``; ``has`` is False where no grid point is captured (value = lo).
+    The section is an interval for an agent's position (the window conditions are monotone in
+    it, order preservation); its ends are found by a 257-point scan and 60 bisections.
+    """
+    n = x.shape[0]
+    rows = np.arange(n)
+    lo = np.broadcast_to(np.asarray(lo, dtype=float), (n,))
+    hi = np.broadcast_to(np.asarray(hi, dtype=float), (n,))
+    grid = lo[:, None] + np.linspace(0.0, 1.0, 257)[None, :] * (hi - lo)[:, None]
+    pts = np.repeat(x[:, None, :], grid.shape[1], axis=1)
+    pts[rows, :, col] = grid
     inside = np.asarray(capture.contains(pts), dtype=bool)
     has = inside.any(axis=1)
+    m = grid.shape[1]
     first = np.argmax(inside, axis=1)
-    last = grid.size - 1 - np.argmax(inside[:, ::-1], axis=1)
+    last = m - 1 - np.argmax(inside[:, ::-1], axis=1)
     # bisection between a captured grid point and its non-captured neighbour (or the range end)
-    p_in = np.where(ahead, grid[last], grid[first])
-    p_out = np.where(ahead, grid[np.minimum(last + 1, grid.size - 1)], grid[np.maximum(first - 1, 0)])
-    edge = np.where(ahead, last == grid.size - 1, first == 0)
+    p_in = np.where(ahead, grid[rows, last], grid[rows, first])
+    p_out = np.where(ahead, grid[rows, np.minimum(last + 1, m - 1)], grid[rows, np.maximum(first - 1, 0)])
+    edge = np.where(ahead, last == m - 1, first == 0)
     p_out = np.where(edge, np.where(ahead, hi + 1.0, lo - 1.0), p_out)
+    probe = x.copy()
     for _ in range(60):
         mid = 0.5 * (p_in + p_out)
-        x = np.column_stack([p1, v1, mid, v2])
-        c = np.asarray(capture.contains(x), dtype=bool)
+        probe[rows, col] = mid
+        c = np.asarray(capture.contains(probe), dtype=bool)
         p_in = np.where(c, mid, p_in)
         p_out = np.where(c, p_out, mid)
     return np.where(has, p_out, lo), has
@@ -171,12 +221,47 @@ class Decoded:
     u: np.ndarray  # (B, K) driver-input segments
 
 
+def _decode_scene(spec: FalsificationSpec, th: np.ndarray) -> Decoded:
+    """θ -> episodes of a scene of N agents (layout in the module docstring, "Scenes")."""
+    p = spec.params
+    ctx = model_context(p)
+    n_ag = p.scene.n_agents
+    box = p.boxes(None)  # (2N+2, 2)
+    b = th.shape[0]
+    x = np.empty((b, 2 * n_ag + 2))
+    x[:, 0] = box[0, 0] + th[:, 0] * (box[0, 1] - box[0, 0])
+    x[:, 1] = box[1, 0] + th[:, 1] * (box[1, 1] - box[1, 0])
+    for i in range(n_ag):
+        pr, vr = box[2 + 2 * i], box[3 + 2 * i]
+        x[:, 3 + 2 * i] = vr[0] + th[:, 2 + i] * (vr[1] - vr[0])
+        x[:, 2 + 2 * i] = pr[0] + th[:, 2 + n_ag + i] * (pr[1] - pr[0])
+    j = np.minimum((th[:, 2 + 2 * n_ag] * n_ag).astype(int), n_ag - 1)  # agent put at the boundary
+    ahead = th[:, 3 + 2 * n_ag] >= 0.5
+    margin = spec.margin_range[0] + th[:, 4 + 2 * n_ag] * (spec.margin_range[1] - spec.margin_range[0])
+    col = 2 + 2 * j
+    span = box[col, 1] - box[col, 0]
+    edge, has = _boundary(ctx.capture_initial, x, col, ahead, box[col, 0] - span, box[col, 1] + span)
+    rows = np.arange(b)
+    x[rows, col] = np.where(has, np.where(ahead, edge + margin, edge - margin), x[rows, col])
+    dt = p.dt
+    base = 5 + 2 * n_ag
+    t_ac = np.round(th[:, base:base + 2 * n_ag:2] * spec.horizon / dt) * dt
+    t_cb = t_ac + np.round(th[:, base + 1:base + 2 * n_ag:2] * spec.horizon / dt) * dt
+    k = int(spec.segments)
+    off = 5 + 4 * n_ag
+    w = (2.0 * th[:, off:off + k * n_ag] - 1.0).reshape(b, n_ag, k)
+    u = p.u_low + th[:, off + k * n_ag:off + k * (n_ag + 1)] * (p.u_high - p.u_low)
+    return Decoded(th, x, np.stack([t_ac, t_cb], axis=2), w, u)
+
+
 def decode(spec: FalsificationSpec, theta: np.ndarray) -> Decoded:
     """Map θ ∈ [0, 1]^D (rows) to episodes (module docstring)."""
     p = spec.params
     th = np.clip(np.atleast_2d(np.asarray(theta, dtype=float)), 0.0, 1.0)
     if th.shape[1] != spec.dim:
         raise field_error(ConfigError, "theta", f"must have {spec.dim} columns", th.shape)
+    if spec.scene:
+        return _decode_scene(spec, th)
     ctx = model_context(p)
     p1 = spec.p1_range[0] + th[:, 0] * (spec.p1_range[1] - spec.p1_range[0])
     v1 = p.vmin + th[:, 1] * (p.vmax - p.vmin)
@@ -216,7 +301,7 @@ def evaluate(spec: FalsificationSpec, theta: np.ndarray) -> dict[str, np.ndarray
     out["safe_start"] = safe
     for start in range(0, n, spec.batch):
         sl = slice(start, min(n, start + spec.batch))
-        d = bound * dec.w[sl][:, seg]
+        d = bound * dec.w[sl][..., seg]  # scenes: (B, N, S) with bound (N, 1)
         rows = np.ascontiguousarray(dec.u[sl][:, seg].T)
 
         def desired(t: float, x: np.ndarray, rows: np.ndarray = rows) -> np.ndarray:
@@ -238,6 +323,14 @@ def evaluate(spec: FalsificationSpec, theta: np.ndarray) -> dict[str, np.ndarray
 def _corner_points(spec: FalsificationSpec, n: int, rng: np.random.Generator) -> np.ndarray:
     """``n`` lattice points: extremes of every coordinate, switch times on a coarse step grid."""
     k = int(spec.segments)
+    if spec.scene:
+        na = spec.params.scene.n_agents
+        levels = [np.array([0.0, 0.5, 1.0])] * (2 + 2 * na)  # ego p, v; agent speeds, positions
+        levels += [np.linspace(0.0, 1.0, na, endpoint=False) + 0.5 / na]  # agent at the boundary
+        levels += [np.array([0.0, 1.0]), np.array([0.0])]  # side, smallest margin
+        levels += [np.linspace(0.0, 1.0, 5)] * (2 * na)  # switch times (adversarial timing)
+        levels += [np.array([0.0, 1.0])] * (k * (na + 1))  # bang-bang agents, extreme inputs
+        return np.column_stack([lv[rng.integers(0, lv.size, n)] for lv in levels])
     levels: list[np.ndarray] = [np.array([0.0, 0.5, 1.0])] * 3  # p1, v1, v2
     levels += [np.array([0.0, 1.0]), np.array([0.0])]  # side, smallest margin
     levels += [np.linspace(0.0, 1.0, 5)] * 2  # switch times (step boundaries after rounding)
@@ -370,8 +463,9 @@ def falsify(spec: FalsificationSpec) -> FalsificationResult:
         best = {
             "theta": [float(v) for v in dec.theta[0]],
             "initial_state": [float(v) for v in dec.initial_state[0]],
-            "switch_times": [float(v) for v in dec.switch_times[0]],
-            "disturbance_segments": [float(v) for v in dec.w[0] * spec.disturbance_scale * spec.params.d_bar],
+            "switch_times": np.asarray(dec.switch_times[0]).tolist(),
+            "disturbance_segments": np.asarray(
+                dec.w[0] * spec.disturbance_scale * spec.params.d_bar).tolist(),
             "input_segments": [float(v) for v in dec.u[0]],
         }
     return FalsificationResult(

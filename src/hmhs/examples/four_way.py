@@ -1,0 +1,187 @@
+"""An unsignalised four-way intersection: the automated vehicle crosses two lanes of cross traffic
+and meets one oncoming left-turner (3 human-driven vehicles, 3 conflict zones).
+
+Geometry (right-hand traffic, metres, the junction centred at the origin, two roads of two lanes
+of width ``LANE = 3.5`` m; every path coordinate is the position of the vehicle's front):
+
+- ``ego`` (automated, controlled) drives north in the lane x = +1.75, path coordinate
+  ``s = y + 100``;
+- ``eastbound`` (cross traffic from the west, near lane y = −1.75), ``s = x + 100``;
+- ``westbound`` (cross traffic from the east, far lane y = +1.75), ``s = 100 − x``;
+- ``left-turner`` (oncoming, from the north in the lane x = −1.75) turns left into the eastbound
+  lane of the east road: straight to y = 7 (the junction edge), a quarter circle of radius 8.75 m
+  centred at (7, 7), then straight east.
+
+Every vehicle is a 4.5 m x 1.8 m rectangle (:data:`LENGTH`, :data:`WIDTH`). The conflict zone
+of each agent is derived from this geometry, not chosen (:func:`derive_zone`): the set of path
+coordinates ``(s_ego, s_agent)`` at which the two rectangles overlap, bounded by a box
+``ConflictZone(ego=(lo, hi), agent=(lo, hi))`` and widened by one grid step each side (the set
+is scanned on a grid of ``ZONE_STEP``; a point of the set lies within one step of a grid point
+of it, so the widened box contains the whole set). The numbers shipped in ``four-way.toml``
+are these boxes rounded outwards to 0.1 m (``tests/test_four_way.py`` recomputes them).
+
+Drivers: each human driver has the paper's hidden modes a (accelerate), c (coast), b (brake) on
+the chain a -> c -> b with the estimator of Sec. VIII and its moving-average events; the cross
+traffic drives up to 14 m/s (50 km/h), the left-turner up to 10 m/s; nobody drives slower than
+1 m/s (a human driver that stops in the junction would block it forever: see docs/scenarios.md).
+The automated vehicle can stop (``vmin = 0``), brakes at up to 3 m/s² and accelerates at up to
+1.5 m/s².
+"""
+
+from __future__ import annotations
+
+from functools import lru_cache
+from typing import Any
+
+import numpy as np
+
+#: Lane width (m), vehicle length and width (m).
+LANE: float = 3.5
+LENGTH: float = 4.5
+WIDTH: float = 1.8
+#: Distance (m) of every path's start from the junction centre.
+APPROACH: float = 100.0
+#: Grid step (m) of the zone derivation.
+ZONE_STEP: float = 0.05
+AGENTS: tuple[str, str, str] = ("eastbound", "westbound", "left-turner")
+
+
+def lanes() -> tuple[Any, ...]:
+    """The four paths as ``hmhs.plot.Lane`` (ego first, then the agents in scene order)."""
+    from hmhs.plot import Lane
+
+    h = 0.5 * LANE
+    size = {"length": LENGTH, "width": WIDTH}
+    far = 2 * APPROACH + 100.0
+    edge = 2 * LANE  # the junction box is |x|, |y| <= 7 m
+    radius = edge + h  # from x = -1.75 (southbound lane) to y = -1.75 (eastbound lane)
+    return (
+        Lane.straight("ego", (h, -APPROACH), 90.0, 0.0, far, **size),
+        Lane.straight("eastbound", (-APPROACH, -h), 0.0, 0.0, far, **size),
+        Lane.straight("westbound", (APPROACH, h), 180.0, 0.0, far, **size),
+        Lane.turn("left-turner", (-h, APPROACH), 270.0, 0.0, APPROACH - edge, radius, 90.0,
+                  APPROACH + 100.0, **size),
+    )
+
+
+def _corners(xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
+    """Corners (..., 4, 2) of rectangles whose front centre is ``xy`` along ``heading``."""
+    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
+    along = np.array([0.0, 0.0, -LENGTH, -LENGTH])
+    across = np.array([0.5, -0.5, -0.5, 0.5]) * WIDTH
+    x = xy[..., 0:1] + c * along - s * across
+    y = xy[..., 1:2] + s * along + c * across
+    return np.stack([x, y], axis=-1)
+
+
+def _overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
+    """Separating-axis test for convex quadrilaterals ``a``, ``b`` (..., 4, 2): True if they
+    intersect (touching counts)."""
+    out = np.ones(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]), dtype=bool)
+    for poly in (a, b):
+        edges = np.roll(poly, -1, axis=-2) - poly
+        normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)  # (..., 4, 2)
+        for k in range(4):
+            n = normals[..., k, :][..., None, :]
+            pa = np.sum(a * n, axis=-1)
+            pb = np.sum(b * n, axis=-1)
+            out &= ~((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1)))
+    return out
+
+
+def derive_zone(agent: int, step: float = ZONE_STEP) -> tuple[tuple[float, float], tuple[float, float]]:
+    """The conflict zone of agent ``agent`` (0, 1, 2) from the geometry (module docstring).
+
+    Returns ``((ego_lo, ego_hi), (agent_lo, agent_hi))``: the bounding box of the path
+    coordinates at which the two rectangles overlap, widened by ``step`` on every side.
+    """
+    paths = lanes()
+    ego, other = paths[0], paths[1 + agent]
+    # the overlap set lies where both fronts are within LENGTH + the junction of the centre
+    reach = 2 * LANE + LENGTH + LANE
+    s_e = np.arange(APPROACH - reach, APPROACH + reach, step)
+    s_a = np.arange(APPROACH - reach - 15.0, APPROACH + reach + 15.0, step)
+    pe = _corners(*ego.pose(s_e))
+    pa = _corners(*other.pose(s_a))
+    hit = _overlap(pe[:, None], pa[None, :])
+    if not hit.any():
+        raise ValueError(f"agent {agent}: the paths never overlap")  # geometry bug, not input
+    ie, ia = np.nonzero(hit)
+    return ((float(s_e[ie.min()] - step), float(s_e[ie.max()] + step)),
+            (float(s_a[ia.min()] - step), float(s_a[ia.max()] + step)))
+
+
+def roadmap() -> Any:
+    """Top-down geometry for ``hmhs.plot.plot_topdown`` (window ±45 m around the junction)."""
+    from hmhs.plot import RoadMap
+
+    return RoadMap(lanes(), LANE, (-45.0, 45.0, -45.0, 45.0))
+
+
+#: The conflict zones of :func:`derive_zone`, rounded outwards to 0.1 m: (ego, agent) per agent.
+ZONES: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
+    ((97.3, 103.7), (100.8, 107.2)),  # eastbound: near lane of the cross road
+    ((100.8, 107.2), (97.3, 103.7)),  # westbound: far lane
+    ((97.3, 106.7), (98.8, 106.9)),  # left-turner: its arc crosses the ego's lane
+)
+#: Speed limits (m/s) and drivers' modes: (vmin, vmax, (β_a, β_c, β_b), d̄) per agent.
+DRIVERS: tuple[tuple[float, float, tuple[float, float, float], float], ...] = (
+    (1.0, 14.0, (0.6, 0.0, -0.6), 0.4),
+    (1.0, 14.0, (0.6, 0.0, -0.6), 0.4),
+    (1.0, 10.0, (0.5, 0.0, -0.5), 0.3),
+)
+#: The automated vehicle: speeds [0, 14] m/s (it can stop), input [−3, 1.5] m/s².
+EGO_SPEEDS: tuple[float, float] = (0.0, 14.0)
+U_BOUNDS: tuple[float, float] = (-3.0, 1.5)
+DT: float = 0.1
+WINDOW: float = 1.0
+#: Campaign boxes of the initial states (ego first): positions (m) and speeds (m/s).
+POSITIONS: tuple[tuple[float, float], ...] = ((0.0, 85.0), (0.0, 90.0), (0.0, 90.0), (0.0, 90.0))
+SPEEDS: tuple[tuple[float, float], ...] = ((2.0, 14.0), (1.0, 14.0), (1.0, 14.0), (1.0, 10.0))
+
+
+@lru_cache(maxsize=8)
+def scene(dt: float = DT, family: str | None = None) -> Any:
+    """The four-way scene (``hmhs.scene.Scene``, N = 3, 3 conflict zones)."""
+    from hmhs.kinematics import LongitudinalDynamics
+    from hmhs.scene import ConflictZone, Scene
+    from hmhs.scenes import chain_agent
+
+    agents = tuple(
+        chain_agent(name, LongitudinalDynamics(vmin, vmax), beta, d_bar,
+                    (ConflictZone(ego=ego, agent=agent),))
+        for name, (vmin, vmax, beta, d_bar), (ego, agent) in zip(AGENTS, DRIVERS, ZONES, strict=True)
+    )
+    return Scene(LongitudinalDynamics(*EGO_SPEEDS), U_BOUNDS, agents, dt=dt, window=WINDOW,
+                 family=family, name="four-way")
+
+
+def campaign_model(dt: float = DT) -> Any:
+    """The scene with the campaign's initial-state boxes (``hmhs.campaign.core.CampaignScene``)."""
+    from hmhs.campaign.core import CampaignScene
+
+    return CampaignScene(scene(dt), POSITIONS, SPEEDS)
+
+
+#: Default run of ``hmhs run four-way``: (p, v) of the ego, eastbound, westbound, left-turner.
+#: Found by a seeded search (seed 3) for a start outside the capture set from which the
+#: driver alone collides: the ego wants 0.5 m/s² and, unsupervised, meets the westbound car.
+DEFAULT_INITIAL_STATE: tuple[float, ...] = (47.0, 11.0, 41.0, 10.5, 64.0, 6.5, 62.0, 6.0)
+#: Each driver's switches a -> c, c -> b (s).
+DEFAULT_SWITCH_TIMES: tuple[tuple[float, float], ...] = ((4.0, 9.0), (5.5, 10.0), (7.0, 10.0))
+DEFAULT_DESIRED_INPUT: float = 0.5
+DEFAULT_DURATION: float = 30.0
+
+
+def default_scenario(duration: float = DEFAULT_DURATION, seed: int = 0) -> Any:
+    """The default scenario of ``hmhs run four-way`` (``hmhs.simulate.SceneScenario``)."""
+    from hmhs.simulate import SceneScenario
+
+    return SceneScenario(DEFAULT_INITIAL_STATE, switch_times=DEFAULT_SWITCH_TIMES,
+                         duration=float(duration), desired_input=DEFAULT_DESIRED_INPUT,
+                         disturbance="uniform", seed=int(seed))
+
+
+#: ``hmhs evaluate four-way`` defaults (the one place they live; options override them).
+CAMPAIGN: dict[str, Any] = {"episodes": 10000, "seed": 0, "chunk_size": 2000, "duration": 60.0,
+                            "supervisors": "all", "disturbance_scale": 1.0}
