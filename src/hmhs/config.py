@@ -397,9 +397,9 @@ def _unwrap(annotation: Any) -> list[Any]:
     return []
 
 
-def _allowed_keys(loc: Sequence[Any]) -> list[str]:
+def _allowed_keys(loc: Sequence[Any], root: type[BaseModel] | None = None) -> list[str]:
     """Keys allowed in the table at ``loc`` (for 'did you mean' on a typo)."""
-    current: list[type[BaseModel]] = [ScenarioFile]
+    current: list[type[BaseModel]] = [root or ScenarioFile]
     for part in loc:
         if isinstance(part, int):
             continue
@@ -416,7 +416,7 @@ def _allowed_keys(loc: Sequence[Any]) -> list[str]:
     return keys
 
 
-def _from_validation(exc: ValidationError) -> ConfigError:
+def _from_validation(exc: ValidationError, root: type[BaseModel] | None = None) -> ConfigError:
     errors = exc.errors(include_url=False)
     # a typo shows up twice (unknown key + missing key): name the typo, with its suggestion
     first = next((e for e in errors if e["type"] == "extra_forbidden"), errors[0])
@@ -424,7 +424,7 @@ def _from_validation(exc: ValidationError) -> ConfigError:
     kind = first["type"]
     value: object = _Short(first.get("input"))
     if kind == "extra_forbidden":
-        allowed = _allowed_keys(loc[:-1])
+        allowed = _allowed_keys(loc[:-1], root)
         close = difflib.get_close_matches(str(loc[-1]), allowed, n=1)
         hint = f"; did you mean {close[0]!r}?" if close else f"; allowed: {sorted(set(allowed))}"
         constraint = "unknown key" + hint
@@ -488,8 +488,15 @@ def _toml(text: str, source: str) -> dict[str, Any]:
         raise _err(source, "TOML syntax error: nested too deeply") from None
 
 
-def from_dict(data: Mapping[str, Any], source: str | None = None) -> ScenarioModel:
-    """Validate a scenario given as a mapping (the parsed TOML) and build its objects."""
+def from_dict(data: Mapping[str, Any], source: str | None = None) -> ScenarioModel | SceneModel:
+    """Validate a scenario given as a mapping (the parsed TOML) and build its objects.
+
+    A file whose ``agents`` is an array of tables (``[[agents]]``) is a scene file of N agents
+    (:class:`SceneFile`, built into a :class:`SceneModel` holding an ``hmhs.scene.Scene``);
+    otherwise it is the two-agent format (:class:`ScenarioFile`).
+    """
+    if isinstance(data, Mapping) and isinstance(data.get("agents"), list):
+        return build_scene(parse_scene(data), source=source)
     return build(parse(data), source=source)
 
 
@@ -1208,6 +1215,244 @@ def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
         raise ConfigError(f"{section}: {' '.join(str(exc).split())}") from None
     model = ScenarioModel(spec, source, game, system, estimator, seq)
     model.measurement  # noqa: B018 -- validates [measurement] (delays against dt) now
+    return model
+
+
+# --- scene files: one controlled vehicle and N agents (hmhs.scene.Scene) -------------------------
+
+
+class SceneEgo(_Strict):
+    """The controlled vehicle of a scene file: ``p̈ = k1 u − k2 v² − k3``, ``u ∈ [u_low, u_high]``."""
+
+    name: Name = "ego"
+    vmin: Real
+    vmax: Real
+    k1: Real = 1.0
+    k2: Real = 0.0
+    k3: Real = 0.0
+    u_low: Real
+    u_high: Real
+
+
+class SceneZone(_Strict):
+    """One conflict zone: an interval on the ego's path times one on the agent's path (m)."""
+
+    ego: Pair
+    agent: Pair
+
+
+class SceneAgent(_Strict):
+    """One human-driven agent: its modes form the chain of the table's order (q0 -> q1 -> ...),
+    its estimator is Sec. VIII's for that chain (the suffixes {q_j, ...}; event ``y_<suffix>``
+    rules out the modes before it) and its moving-average ``thresholds`` name those events."""
+
+    name: Name
+    vmin: Real
+    vmax: Real
+    d_bar: Real
+    modes: dict[Name, Real]
+    zones: tuple[SceneZone, ...]
+    thresholds: dict[Name, Real]
+
+
+class SceneSettings(_Strict):
+    dt: Real
+    window: Real = 1.0
+    family: Literal["constant", "switch-once"] | None = None
+
+
+class SceneRun(_Strict):
+    initial_state: tuple[Real, ...]
+    switch_times: tuple[tuple[Time, ...], ...] = ()
+    desired_input: Real = 0.0
+    disturbance: Disturbance = "uniform"
+    duration: Real = 60.0
+    seed: Int = 0
+
+
+class SceneCampaign(_Strict):
+    episodes: Int = 1000
+    seed: Int = 0
+    chunk_size: Int = 2000
+    duration: Real = 60.0
+    supervisors: Annotated[str | tuple[str, ...], BeforeValidator(_supervisors)] = "all"
+    positions: tuple[Pair, ...]
+    speeds: tuple[Pair, ...]
+    distribution: dict[Name, Any] = {}
+
+
+class SceneFile(_Strict):
+    """Root of a scene file (``[[agents]]``; docs/scenarios.md, "Scene files")."""
+
+    name: Name
+    description: Name = ""
+    scene: SceneSettings
+    ego: SceneEgo
+    agents: tuple[SceneAgent, ...]
+    run: SceneRun
+    campaign: SceneCampaign
+
+
+def parse_scene(data: Mapping[str, Any]) -> SceneFile:
+    """Stage 1 for scene files: types and shapes (one-line ``ConfigError`` with the path)."""
+    try:
+        return SceneFile.model_validate(dict(data))
+    except ValidationError as exc:
+        raise _from_validation(exc, SceneFile) from None
+
+
+def _suffix_event(modes: Sequence[str]) -> str:
+    return "y_" + "".join(modes)
+
+
+@dataclass(frozen=True)
+class SceneModel:
+    """A validated scene file and its :class:`hmhs.scene.Scene` (``scene``)."""
+
+    spec: SceneFile
+    source: str | None
+    scene: Any
+
+    @property
+    def name(self) -> str:
+        return self.spec.name
+
+    @property
+    def dt(self) -> float:
+        return float(self.scene.dt)
+
+    def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
+        """The ``hmhs.simulate.SceneScenario`` of ``[run]`` (overrides optional, validated)."""
+        from hmhs.simulate import SceneScenario
+
+        run = self.spec.run
+        if duration is not None:
+            d = _real_option("duration", duration)
+            if d < self.dt:
+                raise _err("duration", f"must be >= scene.dt = {self.dt!r}", d)
+        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+            raise _err("seed", "must be a nonnegative integer", seed)
+        return SceneScenario(
+            run.initial_state, switch_times=[tuple(t) for t in run.switch_times] or None,
+            duration=float(run.duration if duration is None else duration),
+            desired_input=run.desired_input, disturbance=run.disturbance,
+            seed=int(run.seed if seed is None else seed),
+        )
+
+    def campaign_model(self) -> Any:
+        """``hmhs.campaign.core.CampaignScene`` of the scene and ``[campaign]``'s boxes."""
+        from hmhs.campaign.core import CampaignScene
+
+        c = self.spec.campaign
+        return CampaignScene(self.scene, c.positions, c.speeds)
+
+    def campaign_spec(self, **overrides: Any) -> Any:
+        """``CampaignSpec`` of ``[campaign]`` (keyword overrides as for two-agent files)."""
+        from hmhs.campaign.core import check_scene_supervisors
+        from hmhs.campaign.episodes import EpisodeDistribution
+        from hmhs.campaign.runner import CampaignSpec
+
+        c = self.spec.campaign
+        settings = {"episodes": c.episodes, "seed": c.seed, "chunk_size": c.chunk_size,
+                    "duration": c.duration, "supervisors": c.supervisors, "disturbance_scale": 1.0}
+        unknown = sorted(set(overrides) - set(settings))
+        if unknown:
+            raise _err(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
+        settings.update({k: v for k, v in overrides.items() if v is not None})
+        if float(settings["disturbance_scale"]) != 1.0:
+            raise _err("--disturbance-scale", "must be 1 for a scene (its negative control is "
+                       "--supervisor ignore:<agent>)", settings["disturbance_scale"])
+        spec = CampaignSpec(distribution=EpisodeDistribution(**_tuples(c.distribution)),
+                            params=self.campaign_model(), **settings)
+        check_scene_supervisors(spec.supervisors, self.scene)
+        return spec
+
+
+def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
+    """Stage 2 for scene files: cross-field checks, then the ``Scene`` (its own validation, Def. 10
+    thresholds included, reported with the dotted path of the agent)."""
+    from hmhs.kinematics import LongitudinalDynamics
+    from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
+
+    e = spec.ego
+    if not e.vmin < e.vmax:
+        raise _err("ego.vmax", f"must be > vmin = {e.vmin!r}", e.vmax)
+    if not e.u_low < e.u_high:
+        raise _err("ego.u_high", f"must be > u_low = {e.u_low!r}", e.u_high)
+    if not spec.agents:
+        raise _err("agents", "must hold at least one agent")
+    names = [a.name for a in spec.agents]
+    if len(set(names)) != len(names):
+        raise _err("agents", "agent names must be unique", names)
+    try:
+        ego = LongitudinalDynamics(e.vmin, e.vmax, k1=e.k1, k2=e.k2, k3=e.k3)
+    except HmhsError as exc:
+        raise ConfigError(f"ego: {' '.join(str(exc).split())}") from None
+    agents = []
+    for i, a in enumerate(spec.agents):
+        where = f"agents[{i}]"
+        if not a.zones:
+            raise _err(f"{where}.zones", "must hold at least one zone")
+        for j, z in enumerate(a.zones):
+            _interval(f"{where}.zones[{j}].ego", z.ego)
+            _interval(f"{where}.zones[{j}].agent", z.agent)
+        chain = list(a.modes)
+        if not chain:
+            raise _err(f"{where}.modes", "must define at least one mode")
+        suffixes = [frozenset(chain[j:]) for j in range(len(chain))]
+        events = [_suffix_event(chain[j:]) for j in range(1, len(chain))]
+        for ev in a.thresholds:
+            if ev not in events:
+                raise _err(f"{where}.thresholds.{ev}", f"unknown event; events are {events}")
+        trans = {}
+        for j in range(len(chain)):
+            for k in range(j + 1, len(chain)):
+                if _suffix_event(chain[k:]) in a.thresholds:
+                    trans[(suffixes[j], _suffix_event(chain[k:]))] = suffixes[k]
+        try:
+            agents.append(Agent(
+                a.name, LongitudinalDynamics(a.vmin, a.vmax), tuple(Mode(q, b) for q, b in a.modes.items()),
+                a.d_bar, tuple(ConflictZone(ego=z.ego, agent=z.agent) for z in a.zones),
+                transitions={(chain[j], "sigma"): chain[j + 1] for j in range(len(chain) - 1)},
+                estimator=EstimatorSpec(tuple(suffixes), tuple(ev for ev in events if ev in a.thresholds),
+                                        trans),
+                detection=MovingAverageDetection(dict(a.thresholds)) if a.thresholds else None,
+            ))
+        except HmhsError as exc:
+            raise ConfigError(f"{where}: {' '.join(str(exc).split())}") from None
+    try:
+        scene = Scene(ego, (e.u_low, e.u_high), tuple(agents), dt=spec.scene.dt, window=spec.scene.window,
+                      family=spec.scene.family, name=spec.name)
+        scene.estimators  # noqa: B018 - builds and checks every estimator (Def. 10) now
+        for i in range(len(agents)):
+            scene.detection_rule(i)  # thresholds against Def. 10 (i)
+    except HmhsError as exc:
+        raise ConfigError(f"scene: {' '.join(str(exc).split())}") from None
+    dim = 2 * len(agents) + 2
+    run = spec.run
+    if len(run.initial_state) != dim:
+        raise _err("run.initial_state", f"must hold {dim} numbers (p, v of the ego, then of each agent)",
+                   list(run.initial_state))
+    if run.switch_times and len(run.switch_times) != len(agents):
+        raise _err("run.switch_times", f"must hold one list per agent ({len(agents)})", len(run.switch_times))
+    if run.duration < spec.scene.dt:
+        raise _err("run.duration", f"must be >= scene.dt = {spec.scene.dt!r}", run.duration)
+    try:
+        x0 = scene.check_state(np.array(run.initial_state), "run.initial_state")
+    except HmhsError as exc:
+        raise ConfigError(" ".join(str(exc).split())) from None
+    del x0
+    c = spec.campaign
+    for name in ("positions", "speeds"):
+        if len(getattr(c, name)) != len(agents) + 1:
+            raise _err(f"campaign.{name}", f"must hold {len(agents) + 1} ranges (ego first)",
+                       len(getattr(c, name)))
+    model = SceneModel(spec, source, scene)
+    try:
+        model.campaign_model()
+        model.campaign_spec()
+    except HmhsError as exc:
+        raise ConfigError(f"campaign.{' '.join(str(exc).split())}") from None
     return model
 
 

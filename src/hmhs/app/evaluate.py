@@ -53,46 +53,15 @@ def evaluate(
     """
     from hmhs import config
 
-    if not is_file and source in SCENES:
-        spec, name = scene_spec(source, **overrides), source
-        extra = {"scenario": {"name": source, "scene": source}}
-    else:
-        model = config.load(source if is_file else config.example_path(source))
-        spec, name = model.campaign_spec(**overrides), model.name
-        extra = {"scenario": {"name": model.name, "config": model.source}}
+    model = config.load(source if is_file else config.example_path(source))
+    spec, name = model.campaign_spec(**overrides), model.name
+    extra = {"scenario": {"name": model.name, "config": model.source}}
     check_execution(workers, scheduler)
     folder = output_folder(default_out(name, "evaluate") if out is None else out)
     return run_spec(
         spec, str(source), folder, workers=workers, scheduler=scheduler, progress=progress,
         figures=figures, extra=extra,
     )
-
-
-#: Built-in scenes of N agents (``hmhs evaluate NAME``): their campaign models and defaults.
-SCENES: tuple[str, ...] = ("four-way",)
-
-
-def scene_spec(name: str, **overrides: Any) -> Any:
-    """The ``CampaignSpec`` of a built-in scene: its defaults, overridden where not None."""
-    from hmhs.campaign.core import check_scene_supervisors
-    from hmhs.campaign.runner import CampaignSpec
-    from hmhs.examples import four_way as fw
-
-    if name not in SCENES:
-        raise field_error(ConfigError, "example", f"must be one of {list(SCENES)}", name)
-    unknown = sorted(set(overrides) - set(fw.CAMPAIGN))
-    if unknown:
-        raise field_error(ConfigError, unknown[0],
-                          f"is not a campaign setting; settings are {sorted(fw.CAMPAIGN)}")
-    settings = {**fw.CAMPAIGN, **{k: v for k, v in overrides.items() if v is not None}}
-    if float(settings["disturbance_scale"]) != 1.0:
-        raise field_error(ConfigError, "--disturbance-scale",
-                          "must be 1 for a scene (its negative control is --supervisor ignore:<agent>)",
-                          settings["disturbance_scale"])
-    model = fw.campaign_model()
-    spec = CampaignSpec(params=model, **settings)
-    check_scene_supervisors(spec.supervisors, model.scene)
-    return spec
 
 
 def run_spec(

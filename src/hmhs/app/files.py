@@ -33,12 +33,31 @@ def check(file: str) -> list[str]:
     from hmhs import config
 
     model = config.load(file)
+    if isinstance(model, config.SceneModel):
+        return _check_scene(model, file)
     report = config.check(model)
     lines = [f"{model.name}: valid scenario file ({file})"]
     lines += [f"  {line}" for line in report.lines()]
     if not report.ok:
         lines.append("  note: a premise of Thm. 5 is not established: the supervisor is safe but may be "
                      "conservative (weak equivalence, Prop. 4)")
+    return lines
+
+
+def _check_scene(model: object, file: str) -> list[str]:
+    """``hmhs check`` of a scene file: what building the scene established."""
+    import numpy as np
+
+    scene = model.scene  # type: ignore[attr-defined]
+    x0 = np.array(model.spec.run.initial_state)  # type: ignore[attr-defined]
+    inside = bool(scene.capture_set(scene.initial_estimate).contains(x0[None, :])[0])
+    lines = [f"{model.name}: valid scene file ({file})",  # type: ignore[attr-defined]
+             f"  agents: {scene.n_agents} ({', '.join(a.name for a in scene.agents)}), "
+             f"{len(scene.zones)} conflict zones, dt {scene.dt} s, plan family {scene.plan_family}",
+             "  Def. 10 per agent (structure, (ii), reset, initial estimate, moving-average "
+             "thresholds (i)): ok; the joint estimator is their product (docs/scene.md)",
+             f"  run.initial_state in the capture set of the initial joint estimate: "
+             f"{'yes: no input can guarantee safety from it' if inside else 'no: a safe start'}"]
     return lines
 
 

@@ -192,6 +192,11 @@ def run_config(
     from hmhs.app.campaign_report import write_json
 
     model = config.load(path)
+    if isinstance(model, config.SceneModel):  # a scene file of N agents
+        if supervised is False:
+            raise field_error(ConfigError, "--no-supervisor", "is not available for scene files "
+                              "(the run always includes the unsupervised comparison)")
+        return run_scene(model, out, seed=seed, duration=duration, figures=figures)
     scenario = model.scenario(duration=duration, seed=seed)  # validates the overrides
     folder = output_folder(Path("runs") / model.name if out is None else out)
 
@@ -235,42 +240,46 @@ def run_config(
 
 def run_four_way(out: str = "runs/four-way", seed: int = 0, duration: float | None = None,
                  figures: bool = True) -> str:
-    """Body of ``hmhs run four-way``: the four-way scene (3 agents) supervised with the
-    estimators, without the supervisor and with the estimates frozen; ``summary.json``, the
-    timelines and the top-down view at the snapshot times. Returns the report."""
+    """Body of ``hmhs run four-way``: :func:`run_scene` on the shipped ``four-way.toml`` with the
+    junction's top-down geometry (``hmhs.examples.four_way``)."""
+    from hmhs.examples import four_way as fw
+
+    return run_scene(fw.model(), out, seed=seed, duration=duration, figures=figures,
+                     roadmap=fw.roadmap())
+
+
+def run_scene(model: Any, out: str | None = None, *, seed: int | None = None,
+              duration: float | None = None, figures: bool = True, roadmap: Any = None) -> str:
+    """A scene file's run (N agents) supervised with the estimators, without the supervisor and
+    with the estimates frozen: ``summary.json``, the timelines and, with a ``roadmap``, the
+    top-down view at the snapshot times. Returns the report."""
     from rich.console import Console
     from rich.table import Table
 
     from hmhs.campaign.report import write_json
-    from hmhs.examples import four_way as fw
     from hmhs.simulate import simulate_scene
 
-    duration = fw.DEFAULT_DURATION if duration is None else duration
-    if isinstance(seed, bool) or not isinstance(seed, int) or seed < 0:
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
         raise field_error(ConfigError, "--seed", "must be a nonnegative integer", seed)
-    scene = fw.scene()
-    if not (isinstance(duration, int | float) and math.isfinite(duration) and duration >= scene.dt):
-        raise field_error(ConfigError, "--duration", f"must be finite and >= dt = {scene.dt!r}", duration)
-    folder = output_folder(out)
-    sc = fw.default_scenario(duration, seed)
+    if duration is not None and not (isinstance(duration, int | float) and math.isfinite(duration)):
+        raise field_error(ConfigError, "--duration", "must be a finite number", duration)
+    sc = model.scenario(duration=duration, seed=seed)  # validates the overrides
+    scene = model.scene
+    folder = output_folder(Path("runs") / model.name if out is None else out)
     runs = {
         "supervisor + estimators": simulate_scene(scene.closed_loop(), sc),
         "no supervisor": simulate_scene(scene.closed_loop(supervised=False), sc),
         "estimates frozen": simulate_scene(scene.closed_loop(estimation=False), sc),
     }
     for r in runs.values():
-        r.extra["ego_name"] = "ego (automated)"
+        r.extra["ego_name"] = model.spec.ego.name
     main = runs["supervisor + estimators"]
     summary = main.summary()
     summary["initially_safe"] = bool(summary["initially_safe"])
-    summary["scene"] = {"name": scene.name, "agents": [a.name for a in scene.agents],
+    summary["scene"] = {"name": model.name, "config": model.source,
+                        "agents": [a.name for a in scene.agents],
                         "zones": [{"agent": scene.agents[i].name, "ego": list(z.ego),
                                    "agent_interval": list(z.agent)} for i, z in scene.zones]}
-    summary["scenario"] = {"initial_state": list(fw.DEFAULT_INITIAL_STATE),
-                           "switch_times": [list(t) for t in fw.DEFAULT_SWITCH_TIMES],
-                           "desired_input": fw.DEFAULT_DESIRED_INPUT,
-                           "disturbance": "uniform on [-d_bar, d_bar], per step and agent",
-                           "duration": float(duration)}
     for key, name in (("without_supervisor", "no supervisor"), ("without_estimator", "estimates frozen")):
         s = runs[name].summary()
         summary[key] = {k: s[k] for k in ("collision", "collision_time", "overrides", "min_separation")
@@ -279,18 +288,20 @@ def run_four_way(out: str = "runs/four-way", seed: int = 0, duration: float | No
     if figures:
         from hmhs.plot import default_instants, plot_timeline, plot_topdown
 
-        ks = default_instants(main)
-        written.append(save_figure(plot_topdown(main, fw.roadmap(), instants=ks,
-                                                title="four-way: top-down view at the snapshot times"),
-                                   folder / "topdown.png"))
+        if roadmap is not None:
+            ks = default_instants(main)
+            fig = plot_topdown(main, roadmap, instants=ks,
+                               title=f"{model.name}: top-down view at the snapshot times")
+            written.append(save_figure(fig, folder / "topdown.png"))
         for fname, name in (("timeline.png", "supervisor + estimators"),
                             ("timeline_no_supervisor.png", "no supervisor"),
                             ("timeline_no_estimator.png", "estimates frozen")):
-            written.append(save_figure(plot_timeline(runs[name], title=f"four-way, {name}"),
+            written.append(save_figure(plot_timeline(runs[name], title=f"{model.name}, {name}"),
                                        folder / fname))
     summary["figures"] = [w.name for w in written]
     target = write_json(folder / "summary.json", summary)
-    table = Table(title=f"four-way (3 agents), seed {seed}, {summary['steps']} steps of {scene.dt} s")
+    table = Table(title=f"{model.name} ({scene.n_agents} agents), seed {summary['seed']}, "
+                        f"{summary['steps']} steps of {scene.dt} s")
     for col in ("run", "collision", "overrides", "min sep (m)"):
         table.add_column(col)
     for name, r in runs.items():

@@ -18,7 +18,7 @@ coordinates ``(s_ego, s_agent)`` at which the two rectangles overlap, bounded by
 ``ConflictZone(ego=(lo, hi), agent=(lo, hi))`` and widened by one grid step each side (the set
 is scanned on a grid of ``ZONE_STEP``; a point of the set lies within one step of a grid point
 of it, so the widened box contains the whole set). The numbers shipped in ``four-way.toml``
-are these boxes rounded outwards to 0.1 m (``tests/test_four_way.py`` recomputes them).
+are these boxes rounded outwards to 0.1 m (``tests/test_scene_campaign.py`` recomputes them).
 
 Drivers: each human driver has the paper's hidden modes a (accelerate), c (coast), b (brake) on
 the chain a -> c -> b with the estimator of Sec. VIII and its moving-average events; the cross
@@ -118,70 +118,25 @@ def roadmap() -> Any:
     return RoadMap(lanes(), LANE, (-45.0, 45.0, -45.0, 45.0))
 
 
-#: The conflict zones of :func:`derive_zone`, rounded outwards to 0.1 m: (ego, agent) per agent.
-ZONES: tuple[tuple[tuple[float, float], tuple[float, float]], ...] = (
-    ((97.3, 103.7), (100.8, 107.2)),  # eastbound: near lane of the cross road
-    ((100.8, 107.2), (97.3, 103.7)),  # westbound: far lane
-    ((97.3, 106.7), (98.8, 106.9)),  # left-turner: its arc crosses the ego's lane
-)
-#: Speed limits (m/s) and drivers' modes: (vmin, vmax, (β_a, β_c, β_b), d̄) per agent.
-DRIVERS: tuple[tuple[float, float, tuple[float, float, float], float], ...] = (
-    (1.0, 14.0, (0.6, 0.0, -0.6), 0.4),
-    (1.0, 14.0, (0.6, 0.0, -0.6), 0.4),
-    (1.0, 10.0, (0.5, 0.0, -0.5), 0.3),
-)
-#: The automated vehicle: speeds [0, 14] m/s (it can stop), input [−3, 1.5] m/s².
-EGO_SPEEDS: tuple[float, float] = (0.0, 14.0)
-U_BOUNDS: tuple[float, float] = (-3.0, 1.5)
-DT: float = 0.1
-WINDOW: float = 1.0
-#: Campaign boxes of the initial states (ego first): positions (m) and speeds (m/s).
-POSITIONS: tuple[tuple[float, float], ...] = ((0.0, 85.0), (0.0, 90.0), (0.0, 90.0), (0.0, 90.0))
-SPEEDS: tuple[tuple[float, float], ...] = ((2.0, 14.0), (1.0, 14.0), (1.0, 14.0), (1.0, 10.0))
+@lru_cache(maxsize=2)
+def model() -> Any:
+    """The shipped scene file ``four-way.toml`` (``hmhs.config.SceneModel``): the one place the
+    scene's numbers, its default run and its campaign settings live."""
+    from hmhs import config
+
+    return config.load(config.example_path("four-way"))
 
 
-@lru_cache(maxsize=8)
-def scene(dt: float = DT, family: str | None = None) -> Any:
+def scene() -> Any:
     """The four-way scene (``hmhs.scene.Scene``, N = 3, 3 conflict zones)."""
-    from hmhs.kinematics import LongitudinalDynamics
-    from hmhs.scene import ConflictZone, Scene
-    from hmhs.scenes import chain_agent
-
-    agents = tuple(
-        chain_agent(name, LongitudinalDynamics(vmin, vmax), beta, d_bar,
-                    (ConflictZone(ego=ego, agent=agent),))
-        for name, (vmin, vmax, beta, d_bar), (ego, agent) in zip(AGENTS, DRIVERS, ZONES, strict=True)
-    )
-    return Scene(LongitudinalDynamics(*EGO_SPEEDS), U_BOUNDS, agents, dt=dt, window=WINDOW,
-                 family=family, name="four-way")
+    return model().scene
 
 
-def campaign_model(dt: float = DT) -> Any:
+def campaign_model() -> Any:
     """The scene with the campaign's initial-state boxes (``hmhs.campaign.core.CampaignScene``)."""
-    from hmhs.campaign.core import CampaignScene
-
-    return CampaignScene(scene(dt), POSITIONS, SPEEDS)
+    return model().campaign_model()
 
 
-#: Default run of ``hmhs run four-way``: (p, v) of the ego, eastbound, westbound, left-turner.
-#: Found by a seeded search (seed 3) for a start outside the capture set from which the
-#: driver alone collides: the ego wants 0.5 m/s² and, unsupervised, meets the westbound car.
-DEFAULT_INITIAL_STATE: tuple[float, ...] = (47.0, 11.0, 41.0, 10.5, 64.0, 6.5, 62.0, 6.0)
-#: Each driver's switches a -> c, c -> b (s).
-DEFAULT_SWITCH_TIMES: tuple[tuple[float, float], ...] = ((4.0, 9.0), (5.5, 10.0), (7.0, 10.0))
-DEFAULT_DESIRED_INPUT: float = 0.5
-DEFAULT_DURATION: float = 30.0
-
-
-def default_scenario(duration: float = DEFAULT_DURATION, seed: int = 0) -> Any:
-    """The default scenario of ``hmhs run four-way`` (``hmhs.simulate.SceneScenario``)."""
-    from hmhs.simulate import SceneScenario
-
-    return SceneScenario(DEFAULT_INITIAL_STATE, switch_times=DEFAULT_SWITCH_TIMES,
-                         duration=float(duration), desired_input=DEFAULT_DESIRED_INPUT,
-                         disturbance="uniform", seed=int(seed))
-
-
-#: ``hmhs evaluate four-way`` defaults (the one place they live; options override them).
-CAMPAIGN: dict[str, Any] = {"episodes": 10000, "seed": 0, "chunk_size": 2000, "duration": 60.0,
-                            "supervisors": "all", "disturbance_scale": 1.0}
+def default_scenario(duration: float | None = None, seed: int | None = None) -> Any:
+    """The default run of ``hmhs run four-way`` (the file's ``[run]``)."""
+    return model().scenario(duration=duration, seed=seed)
