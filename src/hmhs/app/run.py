@@ -256,7 +256,7 @@ def run_scene(model: Any, out: str | None = None, *, seed: int | None = None,
     from rich.console import Console
     from rich.table import Table
 
-    from hmhs.campaign.report import write_json
+    from hmhs.app.campaign_report import write_json
     from hmhs.simulate import simulate_scene
 
     if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
