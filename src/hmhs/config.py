@@ -454,8 +454,10 @@ def _err(path: str, constraint: str, value: object = None) -> ConfigError:
 # --- reading -------------------------------------------------------------------------------------
 
 
-def parse(data: Mapping[str, Any]) -> ScenarioFile:
+def parse(data: Mapping[str, Any]) -> ScenarioFile | SceneFile:
     """Validate the types and shapes of a scenario mapping (stage 1 of 2; see :func:`build`).
+
+    A mapping whose ``agents`` is an array of tables is a scene file (:func:`parse_scene`).
 
     Raises
     ------
@@ -464,6 +466,8 @@ def parse(data: Mapping[str, Any]) -> ScenarioFile:
     """
     if not isinstance(data, Mapping):
         raise _err("<file>", "must be a table of sections", type(data).__name__)
+    if isinstance(data.get("agents"), list):
+        return parse_scene(data)
     try:
         return ScenarioFile.model_validate(dict(data))
     except ValidationError as exc:
@@ -495,9 +499,10 @@ def from_dict(data: Mapping[str, Any], source: str | None = None) -> ScenarioMod
     (:class:`SceneFile`, built into a :class:`SceneModel` holding an ``hmhs.scene.Scene``);
     otherwise it is the two-agent format (:class:`ScenarioFile`).
     """
-    if isinstance(data, Mapping) and isinstance(data.get("agents"), list):
-        return build_scene(parse_scene(data), source=source)
-    return build(parse(data), source=source)
+    spec = parse(data)
+    if isinstance(spec, SceneFile):
+        return build_scene(spec, source=source)
+    return build(spec, source=source)
 
 
 def loads(text: str, source: str = "<string>") -> ScenarioModel:
