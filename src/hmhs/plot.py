@@ -318,7 +318,9 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
     )
     # (1) positions
     ax = axes[0]
-    tracks = [(view.ego_name + " (controlled)", view.ego_position, None, COLORS[0])]
+    ego_label = view.ego_name if "automated" in view.ego_name or "controlled" in view.ego_name \
+        else view.ego_name + " (controlled)"
+    tracks = [(ego_label, view.ego_position, None, COLORS[0])]
     tracks += [(a.name, a.position, a.zone, COLORS[(i + 1) % len(COLORS)])
                for i, a in enumerate(view.agents)]
     for name, pos, _zone, color in tracks:
@@ -570,7 +572,8 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
         ax.set_aspect("equal")
         ax.set_xlabel("x (m)")
         ax.set_ylabel("y (m)")
-    handles = [Patch(fc=c, ec="k", label=n + (" (controlled)" if i == 0 else ""))
+    handles = [Patch(fc=c, ec="k", label=n + (" (controlled)" if i == 0 and "automated" not in n
+                                               and "controlled" not in n else ""))
                for i, (c, n) in enumerate(zip(colors, names, strict=True))]
     handles += [Patch(fc="0.88", ec="0.75", label="lane"),
                 Patch(fc="red", alpha=0.18, ec="red", label="conflict zone on the controlled vehicle's path"),
