@@ -42,8 +42,12 @@ def paper():
 
 def test_shipped_examples_are_listed_and_valid():
     names = config.example_names()
-    assert {"intersection", "crossing"} <= set(names)
+    assert {"intersection", "crossing", "four-way"} <= set(names)
     for name in names:
+        if name == "four-way":  # a scene file: tests/test_scene_campaign.py
+            assert isinstance(config.parse(tomllib.loads(config.example_path(name).read_text())),
+                              config.SceneFile)
+            continue
         model = config.load(config.example_path(name))
         assert model.name == name
         assert config.check(model).ok
