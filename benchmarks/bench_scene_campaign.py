@@ -36,9 +36,8 @@ def emit(kind: str, **data) -> None:
 
 
 def random_model(seed: int, n: int):
-    from hmhs.scenes import random_scene
-
     from hmhs.campaign.core import CampaignScene
+    from hmhs.scenes import random_scene
 
     scene = random_scene(seed, n)
     first = min(z.ego[0] for _, z in scene.zones)

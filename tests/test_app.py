@@ -62,8 +62,6 @@ def test_init_refuses_a_folder_and_an_existing_file(tmp_path, capsys, monkeypatc
 
 @pytest.mark.parametrize("name", config.example_names())
 def test_init_example_writes_the_shipped_file(tmp_path, capsys, monkeypatch, name):
-    if name == "four-way":
-        pytest.importorskip("hmhs.scene")  # scene files build an hmhs.scene.Scene
     monkeypatch.chdir(tmp_path)
     code, out, err = cli(capsys, monkeypatch, "init", "--example", name)
     assert code == 0, err

@@ -11,16 +11,13 @@ import sys
 import numpy as np
 import pytest
 
-pytest.importorskip("hmhs.scene")  # until hmhs.scene is on main (scene-core); then always runs
-
-from hmhs.examples.paper_scene import paper_intersection  # noqa: E402
-
-from hmhs.campaign.core import CampaignScene  # noqa: E402
-from hmhs.campaign.falsify import FalsificationSpec, falsify  # noqa: E402
-from hmhs.campaign.runner import CampaignSpec, run_campaign  # noqa: E402
-from hmhs.cli import main  # noqa: E402
-from hmhs.errors import ConfigError  # noqa: E402
-from hmhs.examples import four_way as fw  # noqa: E402
+from hmhs.campaign.core import CampaignScene
+from hmhs.campaign.falsify import FalsificationSpec, falsify
+from hmhs.campaign.runner import CampaignSpec, run_campaign
+from hmhs.cli import main
+from hmhs.errors import ConfigError
+from hmhs.examples import four_way as fw
+from hmhs.examples.paper_scene import paper_intersection
 
 
 def test_paper_scene_campaign_metrics_equal_the_two_vehicle_campaign():

@@ -234,6 +234,9 @@ def run_variant(
             raise field_error(ConfigError, "disturbance_scale",
                               "must be 1 for a scene (its negative control is ignore:<agent>)",
                               disturbance_bound)
+        if measurement is not None:
+            raise field_error(ConfigError, "measurement",
+                              "is not available for scene campaigns yet (two-vehicle model only)")
         return run_scene_variant(name, ctx, initial_state, switch_times, disturbance, desired,
                                  duration, seed=seed)
     if name not in SUPERVISORS:
