@@ -611,4 +611,5 @@ def run_scene_variant(
         "singleton_time": probe.singleton_time,
         "b_time": probe.b_time,
         "inconsistent": np.zeros(n, dtype=bool),
+        "initial_infeasible": np.zeros(n, dtype=bool),  # no measurement errors in scene campaigns
     }
