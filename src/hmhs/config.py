@@ -1358,6 +1358,8 @@ class SceneModel:
         from hmhs.campaign.runner import CampaignSpec
 
         c = self.spec.campaign
+        if overrides.pop("measurement", None) is not None:
+            raise _err("measurement", "is not available for scene files yet (two-agent files only)")
         settings = {"episodes": c.episodes, "seed": c.seed, "chunk_size": c.chunk_size,
                     "duration": c.duration, "supervisors": c.supervisors, "disturbance_scale": 1.0}
         unknown = sorted(set(overrides) - set(settings))
