@@ -1,7 +1,7 @@
 """Random scenes (tests, benchmarks, campaigns): N agents crossing the ego's path.
 
 Every agent has the three modes of Sec. IV-B (a: accelerate, c: coast, b: brake; chain
-a -> c -> b), an estimator like Sec. VIII's (``{a,b,c} -> {c,b} -> {b}``) and the moving-average
+a -> c -> b), an estimator like Sec. VIII's (``{a,b,c} -> {b,c} -> {b}``) and the moving-average
 events y_cb (threshold 0) and y_b (threshold −d̄); the accelerations are drawn so that the
 thresholds satisfy Def. 10 (i) (``β_a >= d̄``, ``β_c >= 0``), which the scene checks when built.
 """
@@ -25,7 +25,7 @@ def chain_agent(name: str, dynamics: LongitudinalDynamics, beta: tuple[float, fl
         zones, transitions={("a", "sigma"): "c", ("c", "sigma"): "b"},
         estimator=EstimatorSpec((Q1, Q2, Q3), ("y_cb", "y_b"),
                                 {(Q1, "y_cb"): Q2, (Q1, "y_b"): Q3, (Q2, "y_b"): Q3},
-                                names=("{a,b,c}", "{c,b}", "{b}")),
+                                names=("{a,b,c}", "{b,c}", "{b}")),
         detection=MovingAverageDetection({"y_cb": 0.0, "y_b": -d_bar}),
     )
 
