@@ -48,6 +48,7 @@ nav:
       - From the paper to the code: method.md
       - Architecture: architecture.md
       - Scenes (N agents): scene.md
+      - Measurement errors and delays: noise.md
       - Scenario files: scenarios.md
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md

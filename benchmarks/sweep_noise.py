@@ -183,6 +183,29 @@ def _falsify(args: argparse.Namespace) -> list[dict]:
 
 
 def _figures(result: dict, out_dir: Path) -> None:
+    names = {"estimator": "moving average", "set-membership": "set membership"}
+    colors = {"estimator": "tab:blue", "set-membership": "tab:red"}
+    if "cost_vs_error" in result:
+        styles = {"random": "-o", "bias": "--s", "adversarial": ":^"}
+        series = [(f"{names[rule]}, {policy} errors", colors[rule], styles[policy],
+                   lambda r, rule=rule, policy=policy: r["rule"] == rule and r["policy"] == policy)
+                  for rule in RULES for policy in POLICIES]
+        _panels(result["cost_vs_error"], series, None, [f"{ep:g} m\n{ev:g} m/s" for ep, ev in LEVELS],
+                "error bound (position, speed), no delay", "What the measurement errors cost",
+                out_dir / "cost_vs_error.png")
+    if "cost_vs_delay" in result:
+        series = [(f"{names[rule]}, "
+                   + ("exact readings" if ep == 0 else f"random errors {ep:g} m / {ev:g} m/s"),
+                   colors[rule], "-o" if ep == 0 else "--s",
+                   lambda r, rule=rule, ep=ep: r["rule"] == rule and r["position_error"] == ep)
+                  for rule in RULES for (ep, ev) in ((0.0, 0.0), (0.25, 0.05))]
+        _panels(result["cost_vs_delay"], series, "delay", None,
+                "measurement delay = actuation delay (s)", "What the delays cost",
+                out_dir / "cost_vs_delay.png")
+
+
+def _panels(rows, series, xkey, xticks, xlabel, title, path) -> None:
+    """Three panels (override share, crossing delay, estimate-shrink delay), one line per series."""
     import matplotlib
 
     matplotlib.use("Agg")
@@ -191,50 +214,24 @@ def _figures(result: dict, out_dir: Path) -> None:
     panels = [("override_rate", "overridden steps (fraction of all steps)"),
               ("crossing_delay_vs_exact", "vehicle 1 clears the zone later by (s, mean)"),
               ("shrink_delay_median", "estimate {b} after the switch to b (s, median)")]
-    names = {"estimator": "moving average", "set-membership": "set membership"}
-    colors = {"estimator": "tab:blue", "set-membership": "tab:red"}
-    styles = {"random": "-o", "bias": "--s", "adversarial": ":^"}
-    if "cost_vs_error" in result:
-        rows = result["cost_vs_error"]
-        labels = [f"{ep:g} m\n{ev:g} m/s" for ep, ev in LEVELS]
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-        for ax, (key, label) in zip(axes, panels, strict=True):
-            for rule in RULES:
-                for policy in POLICIES:
-                    sel = [r for r in rows if r["rule"] == rule and r["policy"] == policy]
-                    y = [np.nan if r.get(key) is None else r[key] for r in sel]
-                    ax.plot(range(len(sel)), y, styles[policy], color=colors[rule],
-                            label=f"{names[rule]}, {policy} errors")
-            ax.set_xticks(range(len(LEVELS)), labels, fontsize=8)
-            ax.set_xlabel("error bound (position, speed), no delay")
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-        axes[2].legend(fontsize=8)
-        n = rows[0]["common_episodes"]
-        fig.suptitle(f"What the measurement errors cost ({n} episodes feasible at every level)")
-        fig.tight_layout()
-        fig.savefig(out_dir / "cost_vs_error.png", dpi=120)
-        plt.close(fig)
-    if "cost_vs_delay" in result:
-        rows = result["cost_vs_delay"]
-        fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
-        for ax, (key, label) in zip(axes, panels, strict=True):
-            for rule in RULES:
-                for (ep, ev), style in (((0.0, 0.0), "-o"), ((0.25, 0.05), "--s")):
-                    sel = [r for r in rows if r["rule"] == rule and r["position_error"] == ep]
-                    x = [r["delay"] for r in sel]
-                    y = [np.nan if r.get(key) is None else r[key] for r in sel]
-                    err = "exact readings" if ep == 0 else f"random errors {ep:g} m / {ev:g} m/s"
-                    ax.plot(x, y, style, color=colors[rule], label=f"{names[rule]}, {err}")
-            ax.set_xlabel("measurement delay = actuation delay (s)")
-            ax.set_ylabel(label)
-            ax.grid(alpha=0.3)
-        axes[2].legend(fontsize=8)
-        n = rows[0]["common_episodes"]
-        fig.suptitle(f"What the delays cost ({n} episodes feasible at every delay)")
-        fig.tight_layout()
-        fig.savefig(out_dir / "cost_vs_delay.png", dpi=120)
-        plt.close(fig)
+    fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
+    for ax, (key, label) in zip(axes, panels, strict=True):
+        for name, color, style, keep in series:
+            sel = [r for r in rows if keep(r)]
+            x = range(len(sel)) if xkey is None else [r[xkey] for r in sel]
+            y = [np.nan if r.get(key) is None else r[key] for r in sel]
+            ax.plot(x, y, style, color=color, label=name)
+        if xticks is not None:
+            ax.set_xticks(range(len(xticks)), xticks, fontsize=8)
+        ax.set_xlabel(xlabel)
+        ax.set_ylabel(label)
+        ax.grid(alpha=0.3)
+    axes[2].legend(fontsize=8)
+    fig.suptitle(f"{title} ({rows[0]['common_episodes']} episodes feasible in every configuration; "
+                 "no point: b never isolated)")
+    fig.tight_layout()
+    fig.savefig(path, dpi=120)
+    plt.close(fig)
 
 
 if __name__ == "__main__":

@@ -124,6 +124,6 @@ def test_envelope_keeps_runs_safe_where_it_can():
     ok = ~ctl.infeasible
     assert ok.sum() >= 40
     assert not np.any(res.collision[ok])
-    # without the monitor the same drivers collide
+    # without the monitor the same drivers collide in some of those same episodes
     res0, ctl0, _ = _out_of_model_runs(monitor=False)
-    assert res0.collision.sum() > res.collision.sum()
+    assert res0.collision[ok].sum() > 0

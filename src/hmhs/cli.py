@@ -8,7 +8,7 @@ Commands are registered on ``app`` below, one function each.
 from __future__ import annotations
 
 import sys
-from typing import Any
+from typing import Annotated, Any
 
 import typer
 
@@ -40,6 +40,21 @@ def _root(
     ),
 ) -> None:
     """Safety control of hidden mode hybrid systems (Verma & Del Vecchio)."""
+
+
+# measurement options of run / evaluate / falsify (docs/noise.md), declared once
+PositionError = Annotated[float | None, typer.Option(
+    "--position-error", help="Bound of every position reading error, m (docs/noise.md).")]
+SpeedError = Annotated[float | None, typer.Option(
+    "--speed-error", help="Bound of every speed reading error, m/s.")]
+MeasurementDelay = Annotated[float | None, typer.Option(
+    "--measurement-delay", help="Sensing delay, s (multiple of dt).")]
+ActuationDelay = Annotated[float | None, typer.Option(
+    "--actuation-delay", help="Actuation delay, s (multiple of dt).")]
+ErrorPolicy = Annotated[str | None, typer.Option(
+    "--error-policy", help="Simulated errors: random, bias or adversarial (default random).")]
+IgnoreErrors = Annotated[bool, typer.Option(
+    "--ignore-errors", help="Negative control: supervisor and estimator treat readings as the state.")]
 
 
 def _measurement(position_error: Any, speed_error: Any, measurement_delay: Any, actuation_delay: Any,
@@ -140,17 +155,12 @@ def run_intersection(
     vmax: float = typer.Option(None, "--vmax", help="Upper speed bound, m/s (default 30)."),
     d_bar: float = typer.Option(None, "--d-bar", help="Disturbance bound (default 0.4)."),
     no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
-    position_error: float = typer.Option(None, "--position-error", help="Bound of every position reading "
-                                         "error, m (docs/noise.md)."),
-    speed_error: float = typer.Option(None, "--speed-error", help="Bound of every speed reading error, m/s."),
-    measurement_delay: float = typer.Option(None, "--measurement-delay", help="Sensing delay, s (multiple "
-                                            "of dt)."),
-    actuation_delay: float = typer.Option(None, "--actuation-delay", help="Actuation delay, s (multiple "
-                                          "of dt)."),
-    error_policy: str = typer.Option(None, "--error-policy", help="Simulated errors: random, bias or "
-                                     "adversarial (default random)."),
-    ignore_errors: bool = typer.Option(False, "--ignore-errors", help="Negative control: supervisor and "
-                                       "estimator treat readings as the state."),
+    position_error: PositionError = None,
+    speed_error: SpeedError = None,
+    measurement_delay: MeasurementDelay = None,
+    actuation_delay: ActuationDelay = None,
+    error_policy: ErrorPolicy = None,
+    ignore_errors: IgnoreErrors = False,
 ) -> None:
     """The paper's intersection (Sec. VIII, Fig. 3): default scenario, summary and figures."""
     from hmhs.app import run
@@ -209,17 +219,12 @@ def evaluate(
         None, "--disturbance-scale", help="Real disturbance bound / model bound (>1: negative control)."
     ),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
-    position_error: float = typer.Option(None, "--position-error", help="Bound of every position reading "
-                                         "error, m (docs/noise.md)."),
-    speed_error: float = typer.Option(None, "--speed-error", help="Bound of every speed reading error, m/s."),
-    measurement_delay: float = typer.Option(None, "--measurement-delay", help="Sensing delay, s (multiple "
-                                            "of dt)."),
-    actuation_delay: float = typer.Option(None, "--actuation-delay", help="Actuation delay, s (multiple "
-                                          "of dt)."),
-    error_policy: str = typer.Option(None, "--error-policy", help="Simulated errors: random, bias or "
-                                     "adversarial (default random)."),
-    ignore_errors: bool = typer.Option(False, "--ignore-errors", help="Negative control: supervisor and "
-                                       "estimator treat readings as the state."),
+    position_error: PositionError = None,
+    speed_error: SpeedError = None,
+    measurement_delay: MeasurementDelay = None,
+    actuation_delay: ActuationDelay = None,
+    error_policy: ErrorPolicy = None,
+    ignore_errors: IgnoreErrors = False,
 ) -> None:
     """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table).
 
@@ -257,17 +262,12 @@ def falsify(
     horizon: float = typer.Option(40.0, "--horizon", help="Simulated time per candidate, s."),
     disturbance_scale: float = typer.Option(1.0, "--disturbance-scale", help="Real / model d bound."),
     no_controls: bool = typer.Option(False, "--no-controls", help="Skip the negative controls."),
-    position_error: float = typer.Option(None, "--position-error", help="Bound of every position reading "
-                                         "error, m (docs/noise.md)."),
-    speed_error: float = typer.Option(None, "--speed-error", help="Bound of every speed reading error, m/s."),
-    measurement_delay: float = typer.Option(None, "--measurement-delay", help="Sensing delay, s (multiple "
-                                            "of dt)."),
-    actuation_delay: float = typer.Option(None, "--actuation-delay", help="Actuation delay, s (multiple "
-                                          "of dt)."),
-    error_policy: str = typer.Option(None, "--error-policy", help="Simulated errors: random, bias or "
-                                     "adversarial (default random)."),
-    ignore_errors: bool = typer.Option(False, "--ignore-errors", help="Negative control: supervisor and "
-                                       "estimator treat readings as the state."),
+    position_error: PositionError = None,
+    speed_error: SpeedError = None,
+    measurement_delay: MeasurementDelay = None,
+    actuation_delay: ActuationDelay = None,
+    error_policy: ErrorPolicy = None,
+    ignore_errors: IgnoreErrors = False,
 ) -> None:
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
     from hmhs.app import falsify as body
