@@ -49,6 +49,7 @@ nav:
       - Architecture: architecture.md
       - Scenes (N agents): scene.md
       - Measurement errors and delays: noise.md
+      - Measurement errors and delays: noise.md
       - Scenario files: scenarios.md
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md
