@@ -60,6 +60,7 @@ def test_page_is_self_contained_and_complete(folders, kind):
     if kind == "run":
         s = json.loads((folder / "summary.json").read_text())
         assert "Run summary" in html and f'<td class="num">{s["overrides"]}</td>' in html
+        assert f"{s['overrides']} overrides, minimum separation" in html
         assert "Run parameters" in html and "d_bar" in html
     elif kind == "campaign":
         assert "Campaign: supervisors on the same episodes" in html and "Ordering checks" in html

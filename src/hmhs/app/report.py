@@ -78,6 +78,10 @@ def _esc(v: Any) -> str:
     return html.escape(str(v), quote=True)
 
 
+def _num(v: Any) -> str:
+    return f"{v:.3g}" if isinstance(v, (int, float)) and not isinstance(v, bool) else "-"
+
+
 def _cell(v: Any) -> str:
     if isinstance(v, bool) or v is None:
         return f"<td>{_esc('-' if v is None else v)}</td>"
@@ -132,7 +136,16 @@ def _figures(root: Path) -> list[str]:
 def _run_section(s: Mapping[str, Any]) -> tuple[list[str], list[str]]:
     scalars = {k: v for k, v in s.items() if not isinstance(v, (dict, list)) and k != "params"}
     nested = {k: v for k, v in s.items() if isinstance(v, dict) and k != "params"}
-    parts = ["<h2>Run summary</h2>", _kv(scalars)]
+    parts = ["<h2>Run summary</h2>"]
+    if {"collision", "overrides", "min_separation"} <= s.keys():  # the run in one sentence
+        alone = s.get("without_supervisor") or {}
+        line = (f"{'COLLISION' if s['collision'] else 'No collision'}, {s['overrides']} overrides, "
+                f"minimum separation {_num(s['min_separation'])} m")
+        if "collision" in alone:
+            line += (f"; without the supervisor: {'collision' if alone['collision'] else 'no collision'}"
+                     f" (minimum separation {_num(alone.get('min_separation'))} m)")
+        parts.append(f"<p><strong>{_esc(line)}.</strong></p>")
+    parts.append(_kv(scalars))
     for k, v in nested.items():
         parts += [f"<h3>{_esc(k)}</h3>", _kv(v)]
     lists = {k: v for k, v in s.items() if isinstance(v, list)}
