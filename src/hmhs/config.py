@@ -183,10 +183,9 @@ class _Strict(BaseModel):
 # --- the file's schema ------------------------------------------------------------------------
 
 
-class ControlledAgent(_Strict):
-    """Vehicle 1 (controlled): ``p̈1 = k1 u − k2 v1² − k3``, speed in ``[vmin, vmax]`` (eq. (1))."""
+class _ControlledVehicle(_Strict):
+    """``p̈ = k1 u − k2 v² − k3``, speed in ``[vmin, vmax]``, ``u ∈ [u_low, u_high]`` (eq. (1))."""
 
-    name: Name = "vehicle 1"
     vmin: Real
     vmax: Real
     k1: Real = 1.0
@@ -194,6 +193,12 @@ class ControlledAgent(_Strict):
     k3: Real = 0.0
     u_low: Real
     u_high: Real
+
+
+class ControlledAgent(_ControlledVehicle):
+    """Vehicle 1 (controlled) of a two-agent file, with its conflict interval ``[L1, U1]``."""
+
+    name: Name = "vehicle 1"
     conflict: Pair
 
 
@@ -1226,17 +1231,10 @@ def build(spec: ScenarioFile, source: str | None = None) -> ScenarioModel:
 # --- scene files: one controlled vehicle and N agents (hmhs.scene.Scene) -------------------------
 
 
-class SceneEgo(_Strict):
-    """The controlled vehicle of a scene file: ``p̈ = k1 u − k2 v² − k3``, ``u ∈ [u_low, u_high]``."""
+class SceneEgo(_ControlledVehicle):
+    """The controlled vehicle of a scene file (its zones are listed per agent)."""
 
     name: Name = "ego"
-    vmin: Real
-    vmax: Real
-    k1: Real = 1.0
-    k2: Real = 0.0
-    k3: Real = 0.0
-    u_low: Real
-    u_high: Real
 
 
 class SceneZone(_Strict):

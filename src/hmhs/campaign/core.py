@@ -281,6 +281,15 @@ def run_variant(
     clear[late] = res.steps * res.dt
     rule = holder[0] if holder else None
     inconsistent = getattr(rule, "inconsistent", np.zeros(n, dtype=bool))
+    # measurement errors: no admissible input for the first box (outside the safety claim)
+    infeasible = np.zeros(n, dtype=bool) if ctl is None else ctl.initial_infeasible.copy()
+    return _variant_result(res, probe, clear, res.mode_switch_times[:, 1].copy(), inconsistent,
+                           infeasible)
+
+
+def _variant_result(res: Any, probe: Any, clear: np.ndarray, b_time: np.ndarray,
+                    inconsistent: np.ndarray, infeasible: np.ndarray) -> dict[str, np.ndarray]:
+    """The per-episode arrays of :func:`run_variant` from a simulation result and its probe."""
     return {
         "collision": res.collision.copy(),
         "min_separation": res.min_separation.copy(),
@@ -290,10 +299,9 @@ def run_variant(
         "violations": probe.violations,
         "size_sum": probe.size_sum,
         "singleton_time": probe.singleton_time,
-        "b_time": res.mode_switch_times[:, 1].copy(),
+        "b_time": b_time,
         "inconsistent": np.asarray(inconsistent, dtype=bool).copy(),
-        # measurement errors: no admissible input for the first box (outside the safety claim)
-        "initial_infeasible": np.zeros(n, dtype=bool) if ctl is None else ctl.initial_infeasible.copy(),
+        "initial_infeasible": infeasible,
     }
 
 
@@ -600,16 +608,5 @@ def run_scene_variant(
     clear = probe.clear_time.copy()
     late = np.isnan(clear) & (res.final_state[:, 0] > ctx.clear_position)
     clear[late] = res.steps * res.dt
-    return {
-        "collision": res.collision.copy(),
-        "min_separation": res.min_separation.copy(),
-        "overrides": res.overrides.copy(),
-        "abs_du": probe.abs_du,
-        "clear_time": clear,
-        "violations": probe.violations,
-        "size_sum": probe.size_sum,
-        "singleton_time": probe.singleton_time,
-        "b_time": probe.b_time,
-        "inconsistent": np.zeros(n, dtype=bool),
-        "initial_infeasible": np.zeros(n, dtype=bool),  # no measurement errors in scene campaigns
-    }
+    none = np.zeros(n, dtype=bool)  # inconsistency flags not collected; no measurement errors
+    return _variant_result(res, probe, clear, probe.b_time, none, none.copy())
