@@ -15,6 +15,8 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.app.output import save_figure
+
 
 def _fmt(v: Any, digits: int = 4) -> str:
     if v is None:
@@ -229,9 +231,7 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
     fig.suptitle(f"Restrictiveness on the same {n_ep} episodes (seed {result.spec.seed})\n{note}",
                  fontsize=10)
     fig.tight_layout()
-    paths.append(out / "override_rate.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "override_rate.png"))
 
     # --- separations: one panel per supervisor (identical distributions would hide each other)
     safe = result.episode["safe_start"]
@@ -255,9 +255,7 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
     fig.suptitle(f"Minimum separation, {int(np.sum(safe))} episodes from outside the capture set",
                  fontsize=10)
     fig.tight_layout()
-    paths.append(out / "separation_hist.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "separation_hist.png"))
 
     # --- time to singleton: cumulative share; supervisors whose estimate never becomes {b} are
     # named in the caption instead of the legend (they have no curve)
@@ -292,9 +290,7 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
         ax.set_title("estimate never {b} (no curve): " + ", ".join(LABELS.get(n, n) for n in never),
                      fontsize=9)
     fig.tight_layout()
-    paths.append(out / "time_to_singleton.png")
-    fig.savefig(paths[-1], dpi=110)
-    plt.close(fig)
+    paths.append(save_figure(fig, out / "time_to_singleton.png"))
     return paths
 
 
@@ -355,7 +351,4 @@ def falsification_figure(results: list[dict[str, Any]], out: Path) -> Path:
         lab.set_color(c)
     right.tick_params(axis="y", length=0)
     fig.tight_layout()
-    path = out / "falsification.png"
-    fig.savefig(path, dpi=110)
-    plt.close(fig)
-    return path
+    return save_figure(fig, out / "falsification.png")
