@@ -64,7 +64,7 @@ def test_ego_moves_exactly_as_the_sampled_model(session):
 def test_sumo_detects_the_collision_with_a_driver_who_ignores_the_right_of_way(session):
     # the ego keeps 13 m/s, blind; the foe from the west ignores the right of way
     r = session.run(_spec("ignore_foe", foe_pos=(87.0, 20.0, 20.0)), _Open(np.zeros(200)), NominalDriver())
-    assert r.collision is not None and r.collision["with"] == "foe0"
+    assert r.collision is not None and r.collision["with"] == "foe1"
     assert r.collision["foe_type"] == "ignore_foe"
 
 

@@ -306,6 +306,41 @@ def report(
     typer.echo(f"wrote {call(body.write_report, folder, out)}")
 
 
+# --- SUMO (hmhs.integrations.sumo, extra hmhs[sumo]): bodies in hmhs.app.sumo ----------------
+
+sumo_app = typer.Typer(help="The hmhs supervisor in SUMO traffic (libsumo; pip install 'hmhs[sumo]').")
+app.add_typer(sumo_app, name="sumo")
+
+
+@sumo_app.command("run")
+def sumo_run(
+    out: str = typer.Option("runs/sumo", "--out", help="Output folder (summary.json, figures)."),
+    duration: float = typer.Option(30.0, "--duration", help="Simulated time, s."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
+) -> None:
+    """One SUMO episode of the four-way junction: hmhs, mode-unaware and no supervisor."""
+    from hmhs.app import sumo as body
+
+    typer.echo(call(body.run, out=out, duration=duration, figures=not no_figures))
+
+
+@sumo_app.command("evaluate")
+def sumo_evaluate(
+    episodes: int = typer.Option(2000, "--episodes", help="Episodes of random traffic."),
+    workers: int = typer.Option(0, "--workers", help="LocalCluster of N process workers (0: in process)."),
+    out: str = typer.Option("runs/sumo/evaluate", "--out", help="Folder for metrics.json and a figure."),
+    seed: int = typer.Option(0, "--seed", help="Campaign seed (chunk seeds derive from it)."),
+    chunk_size: int = typer.Option(50, "--chunk-size", help="Episodes per chunk."),
+    duration: float = typer.Option(30.0, "--duration", help="Simulated time per episode, s."),
+    no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+) -> None:
+    """Campaign in SUMO: collisions (SUMO's), overrides, crossing time, model violations."""
+    from hmhs.app import sumo as body
+
+    typer.echo(call(body.evaluate, episodes=episodes, workers=workers, out=out, seed=seed,
+                    chunk_size=chunk_size, duration=duration, progress=not no_progress))
+
+
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 

@@ -10,9 +10,10 @@ and print. Modules:
 - :mod:`hmhs.app.evaluate`: ``hmhs evaluate`` (Monte Carlo campaigns);
 - :mod:`hmhs.app.falsify`: ``hmhs falsify``;
 - :mod:`hmhs.app.figure`: ``hmhs figure example3``;
-- :mod:`hmhs.app.files`: ``hmhs init``, ``hmhs check``, ``hmhs analyze``.
+- :mod:`hmhs.app.files`: ``hmhs init``, ``hmhs check``, ``hmhs analyze``;
 - :mod:`hmhs.app.campaign_report`: campaign/falsification tables, metrics.json, figures;
-- :mod:`hmhs.app.report`: ``hmhs report DIR`` (one self-contained HTML page per result folder).
+- :mod:`hmhs.app.report`: ``hmhs report DIR`` (one self-contained HTML page per result folder);
+- :mod:`hmhs.app.sumo`: ``hmhs sumo run``, ``hmhs sumo evaluate`` (extra ``hmhs[sumo]``).
 
 Nothing in the library imports this package.
 """

@@ -212,7 +212,7 @@ class SumoSession:
         self._load(spec.seed)
         ego_path = self.paths[EGO_ROUTE]
         foe_paths = [self.paths[r] for r in FOE_ROUTES]
-        ids = ["ego"] + [f"foe{i}" for i in range(len(FOE_ROUTES))]
+        ids = ["ego"] + [f"foe{i + 1}" for i in range(len(FOE_ROUTES))]  # foe1.. = agents 1..N
         ts.vehicle.add("ego", EGO_ROUTE, typeID="ego", depart="now",
                        departPos=repr(spec.ego_pos), departSpeed=repr(spec.ego_speed))
         ts.vehicle.setSpeedMode("ego", 0)
@@ -273,7 +273,8 @@ class SumoSession:
                 u[k] = float(res.u)
                 over[k] = bool(res.overridden)
                 est.append(getattr(res, "estimate", None))
-                extra.append({a: getattr(res, a) for a in ("in_capture_set", "margin") if hasattr(res, a)})
+                keys = ("in_capture", "margin", "flags", "delta")
+                extra.append({a: getattr(res, a) for a in keys if hasattr(res, a)})
             t1 = time.perf_counter()
             ts.vehicle.setAcceleration("ego", u[k], dt)
             ts.simulationStep()

@@ -18,6 +18,9 @@ __all__ = ["snapshots", "timelines"]
 
 _EGO_COLOUR = "tab:red"
 _FOE_COLOURS = ("tab:blue", "tab:green", "tab:purple")
+#: Speed-label offsets (points) per vehicle, in different directions so that labels of vehicles
+#: close together inside the junction do not overlap.
+_LABEL_OFFSETS = ((6, -12), (-6, -14), (6, 9), (-6, 9))
 
 
 def _lane_polygon(shape: np.ndarray, width: float) -> np.ndarray:
@@ -100,14 +103,18 @@ def snapshots(
             where = (float(np.clip(x, -half + 3, half - 3)), float(np.clip(y, -half + 3, half - 3)))
             if far:  # off the view: a marker at the border with its distance to the centre
                 a.plot(*where, marker="o", color=colour, ms=6, zorder=4)
+            off = _LABEL_OFFSETS[j % len(_LABEL_OFFSETS)]
+            if far:  # label towards the centre, so that it stays inside the view
+                off = (-8 if where[0] > 0 else 8, -12 if where[1] > 0 else 9)
             a.annotate(f"{speed:.1f} m/s" + (f", {np.hypot(x, y):.0f} m out" if far else ""), where,
-                       xytext=(4, 4), textcoords="offset points", fontsize=7, zorder=4)
+                       xytext=off, textcoords="offset points", fontsize=7, zorder=4,
+                       color=colour if colour != _EGO_COLOUR else "k", ha="left" if off[0] >= 0 else "right")
         a.set_xlim(-half, half)
         a.set_ylim(-half, half)
         a.set_aspect("equal")
         txt = f"t = {record.t[k]:.1f} s"
-        if estimate_text is not None and k < len(estimate_text):
-            txt += "\n" + estimate_text[k]
+        if estimate_text is not None and len(estimate_text):
+            txt += "\n" + estimate_text[min(k, len(estimate_text) - 1)]
         a.set_title(txt, fontsize=8)
         a.set_xlabel("x (m, SUMO)")
         a.set_ylabel("y (m, SUMO)")
@@ -137,14 +144,15 @@ def timelines(
 
     n_foe = len(names) - 1
     panels = 4 if estimate_codes is not None else 3
-    fig, axes = plt.subplots(panels, 1, figsize=(8.5, 2.2 * panels + 0.6), sharex=True)
+    fig, axes = plt.subplots(panels, 1, figsize=(11.0, 2.2 * panels + 0.6), sharex=True)
     t, tu = record.t, record.t[:-1][: len(record.u)]
     colours = (_EGO_COLOUR, *_FOE_COLOURS)
     ax = axes[0]
     for j, name in enumerate(names):
         ax.plot(t, record.x[:, 2 * j + 1], color=colours[j], label=name)
     ax.set_ylabel("speed (m/s)")
-    ax.legend(fontsize=7, ncol=4, loc="upper right")
+    outside = {"fontsize": 7, "loc": "upper left", "bbox_to_anchor": (1.01, 1.0), "borderaxespad": 0.0}
+    ax.legend(**outside)
     ax = axes[1]
     ax.step(tu, record.u, where="post", color=_EGO_COLOUR, label="applied")
     ax.step(tu, record.u_desired, where="post", color="0.3", lw=0.9, ls="--",
@@ -153,7 +161,7 @@ def timelines(
         ax.fill_between(tu, 0, 1, where=record.overridden, step="post", color=_EGO_COLOUR, alpha=0.12,
                         transform=ax.get_xaxis_transform(), label="overridden")
     ax.set_ylabel("ego input (m/s²)")
-    ax.legend(fontsize=7, ncol=3, loc="lower right")
+    ax.legend(**outside)
     ax = axes[2]
     for i, z in enumerate(zones):
         ax.plot(t, record.x[:, 0] - z.ego[0], color=_EGO_COLOUR, lw=0.8, alpha=0.5 + 0.15 * i,
@@ -161,14 +169,14 @@ def timelines(
         ax.plot(t, record.x[:, 2 * (i + 1)] - z.agent[0], color=colours[i + 1], label=f"{names[i + 1]}")
     ax.axhline(0.0, color="k", lw=0.6)
     ax.set_ylim(-60, 25)
-    ax.set_ylabel("position − zone entry (m)")
+    ax.set_ylabel("position − zone\nentry (m)")
     ax.plot([], [], color=_EGO_COLOUR, lw=0.8, label="ego (one line per zone)")
-    ax.legend(fontsize=7, ncol=2, loc="lower right")
+    ax.legend(**outside)
     if record.collision is not None:
         for a in axes:
             a.axvline(record.collision["time"], color="k", ls="--", lw=1)
-        axes[0].annotate(f"collision (SUMO) with {record.collision['with']}",
-                         (record.collision["time"], 0.9), xycoords=("data", "axes fraction"), fontsize=8)
+        axes[0].annotate(f" collision (SUMO) with {record.collision['with']}",
+                         (record.collision["time"], 0.05), xycoords=("data", "axes fraction"), fontsize=8)
     if estimate_codes is not None:
         ax = axes[3]
         for i in range(n_foe):
@@ -183,7 +191,7 @@ def timelines(
         ax.set_ylim(-0.5, len(estimate_labels) - 0.5)
         ax.set_ylabel("estimate")
         ax.plot([], [], "x", color="k", label="outside the model (monitor)")
-        ax.legend(fontsize=7, ncol=4, loc="upper right")
+        ax.legend(**outside)
     axes[-1].set_xlabel("time (s)")
     if title:
         fig.suptitle(title, fontsize=10)

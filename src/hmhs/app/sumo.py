@@ -1,0 +1,277 @@
+"""Bodies of ``hmhs sumo run`` and ``hmhs sumo evaluate``: SUMO episodes, summary/metrics, figures.
+
+Both check their arguments and the output folder before starting SUMO
+(:func:`hmhs.app.output.output_folder`), then drive libsumo through
+``hmhs.integrations.sumo`` and write ``summary.json`` / ``metrics.json`` and PNG figures.
+"""
+
+from __future__ import annotations
+
+import math
+import os
+import time
+from typing import Any
+
+import numpy as np
+
+from hmhs.app.output import output_folder, save_figure
+from hmhs.errors import ConfigError, field_error
+
+#: The episode of ``hmhs sumo run``: a driver who ignores the right of way arrives from the west
+#: together with the ego (unsupervised they collide), a yielding driver from the east, a calm
+#: left-turner from the north.
+DEFAULT_EPISODE: dict[str, Any] = {
+    "seed": 7, "ego_pos": 100.0, "ego_speed": 12.0,
+    "foe_types": ("ignore_foe", "brisk_yield", "calm_yield"),
+    "foe_pos": (97.0, 95.0, 150.0), "foe_speed": (13.0, 12.0, 6.0),
+}
+NAMES: tuple[str, ...] = ("ego (hmhs)", "foe1: cross W-E", "foe2: cross E-W", "foe3: left turn")
+ESTIMATE_LABELS: tuple[str, ...] = ("{go, yield}", "{yield}", "{go}", "envelope (flagged)")
+
+
+def _check_int(name: str, value: Any, low: int) -> int:
+    if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
+        raise field_error(ConfigError, name, f"must be an integer >= {low}", value)
+    return int(value)
+
+
+def _check_duration(value: Any) -> float:
+    try:
+        d = float(value)
+    except (TypeError, ValueError):
+        raise field_error(ConfigError, "--duration", "must be a number of seconds", value) from None
+    if not (math.isfinite(d) and 1.0 <= d <= 600.0):
+        raise field_error(ConfigError, "--duration", "must be in [1, 600] s", value)
+    return d
+
+
+def _require_libsumo() -> None:
+    try:
+        import libsumo  # noqa: F401
+        import sumolib  # noqa: F401
+    except ImportError:
+        raise field_error(ConfigError, "sumo", "libsumo/sumolib not installed (pip install 'hmhs[sumo]')",
+                          None) from None
+
+
+def _estimate_codes(record: Any, violations_mask: np.ndarray) -> np.ndarray:
+    n = record.x.shape[1] // 2 - 1
+    codes = np.zeros((len(record.u), n))
+    for k, e in enumerate(record.estimate):
+        if e is None:
+            continue
+        for i in range(n):
+            s = frozenset(e[i])
+            codes[k, i] = {frozenset({"go", "yield"}): 0, frozenset({"yield"}): 1,
+                           frozenset({"go"}): 2}.get(s, 3)
+    return codes
+
+
+def _snapshot_times(record: Any, zones: Any) -> list[float]:
+    p = record.x[:, 0]
+    enter = np.flatnonzero(p >= min(z.ego[0] for z in zones))
+    t_end = float(record.t[-1])
+    t_in = float(record.t[enter[0]]) if enter.size else 0.6 * t_end
+    if record.collision is not None:
+        t_in = float(record.collision["time"])
+    return sorted({0.0, max(0.0, t_in - 2.5), t_in, t_end})
+
+
+def _summary(record: Any, setup: Any) -> dict[str, Any]:
+    from hmhs.integrations.sumo.supervision import violations
+
+    v = violations(record, setup)
+    n = len(setup.zones)
+    switch: dict[str, float | None] = {}
+    for i in range(len(setup.zones)):
+        ks = [k for k, e in enumerate(record.estimate)
+              if e is not None and frozenset(e[i]) != {"go", "yield"}]
+        switch[NAMES[i + 1]] = None if not ks else float(record.t[ks[0]])
+    return {
+        "collision": record.collision,
+        "crossing_time": record.crossing_time,
+        "steps": int(len(record.u)),
+        "override_steps": int(np.count_nonzero(record.overridden)),
+        "mean_abs_correction": float(np.mean(np.abs(record.u - record.u_desired))) if len(record.u) else 0.0,
+        "estimate_first_change": switch,
+        "model_violation_steps": {NAMES[i + 1]: int(v["steps"][i]) for i in range(n)},
+        "model_violation_steps_all_modes": {NAMES[i + 1]: int(v["hull_steps"][i]) for i in range(n)},
+        "foes_flagged": {NAMES[i + 1]: bool(v["flagged"][i]) for i in range(n)},
+        "control_seconds_per_step": float(record.control_seconds.mean()) if len(record.u) else None,
+        "sumo_seconds_per_step": float(record.step_seconds.mean()) if len(record.u) else None,
+    }
+
+
+def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) -> str:
+    """Body of ``hmhs sumo run``: the default episode with hmhs, mode-unaware and no supervisor.
+
+    Writes ``summary.json`` (the three runs, the scene's zones and calibrated modes, the episode)
+    and, with ``figures``, ``snapshots_<run>.png`` (top-down, SUMO's coordinates) and
+    ``timeline_<run>.png`` for each run. Returns the printed report.
+    """
+    from hmhs.campaign.report import write_json
+    from hmhs.integrations.sumo import figures as fig
+    from hmhs.integrations.sumo.episode import FOE_ROUTES, EpisodeSpec, SumoSession
+    from hmhs.integrations.sumo.network import NET_FILE
+    from hmhs.integrations.sumo.supervision import fourway_setup, violations
+
+    duration = _check_duration(duration)
+    folder = output_folder(out)
+    _require_libsumo()
+    setup = fourway_setup(0.1)
+    session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
+    spec = EpisodeSpec(duration=duration, **DEFAULT_EPISODE)
+    runs: dict[str, Any] = {}
+    records = {}
+    for kind in ("hmhs", "unaware", "none"):
+        rec = session.run(spec, setup.controller(kind), setup.driver, measure=setup.measure, record_xy=True)
+        records[kind] = rec
+        runs[kind] = _summary(rec, setup)
+    summary = {
+        "episode": {**DEFAULT_EPISODE, "duration": duration},
+        "scene": setup.describe(),
+        "runs": runs,
+    }
+    write_json(folder / "summary.json", summary)
+    written = ["summary.json"]
+    if figures:
+        paths = [setup.paths["ego"], *(setup.paths[r] for r in FOE_ROUTES)]
+        titles = {"hmhs": "hmhs supervisor (estimates of the foes' modes)",
+                  "unaware": "mode-unaware supervisor (estimates frozen at {go, yield})",
+                  "none": "no supervisor (the nominal driver alone)"}
+        for kind, rec in records.items():
+            names = (f"ego ({kind})", *NAMES[1:])
+            est = None
+            if kind != "none":
+                est = [", ".join(f"{i + 1}:{'/'.join(sorted(e[i]))}" for i in range(len(FOE_ROUTES)))
+                       if e is not None else "" for e in rec.estimate]
+                est = [f"estimates {s}" for s in est]
+            f = fig.snapshots(rec, str(NET_FILE), _snapshot_times(rec, setup.zones), names, setup.zones,
+                              paths, estimate_text=est, title=f"SUMO four-way junction: {titles[kind]}")
+            save_figure(f, folder / f"snapshots_{kind}.png")
+            mask = violations(rec, setup)["mask"]
+            f = fig.timelines(rec, names, setup.zones,
+                              estimate_codes=None if kind == "none" else _estimate_codes(rec, mask),
+                              estimate_labels=ESTIMATE_LABELS, violations=mask,
+                              title=f"SUMO episode: {titles[kind]}")
+            save_figure(f, folder / f"timeline_{kind}.png")
+            written += [f"snapshots_{kind}.png", f"timeline_{kind}.png"]
+    lines = [f"SUMO four-way episode ({duration:g} s simulated), results in {folder}:"]
+    for kind, r in runs.items():
+        col = r["collision"]
+        hit = "none" if col is None else f"with {col['with']} ({col['foe_type']}) at {col['time']:.1f} s"
+        crossed = "-" if r["crossing_time"] is None else f"{r['crossing_time']:.1f} s"
+        lines.append(
+            f"  {kind:8s} collision: {hit}; crossed: {crossed}"
+            f"; overridden steps: {r['override_steps']}/{r['steps']}"
+        )
+    lines.append("  wrote " + ", ".join(written))
+    return "\n".join(lines)
+
+
+def evaluate(
+    episodes: int = 2000,
+    workers: int = 0,
+    out: str = "runs/sumo/evaluate",
+    seed: int = 0,
+    chunk_size: int = 50,
+    duration: float = 30.0,
+    progress: bool = True,
+    scheduler: str | None = None,
+) -> str:
+    """Body of ``hmhs sumo evaluate``: a campaign on Dask chunks; ``metrics.json``, a figure, a table."""
+    from hmhs.campaign.report import write_json
+    from hmhs.campaign.runner import execute
+    from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk
+
+    episodes = _check_int("--episodes", episodes, 1)
+    workers = _check_int("--workers", workers, 0)
+    seed = _check_int("--seed", seed, 0)
+    chunk_size = _check_int("--chunk-size", chunk_size, 1)
+    duration = _check_duration(duration)
+    spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration)
+    folder = output_folder(out)
+    _require_libsumo()
+    load0 = os.getloadavg()
+    t0 = time.perf_counter()
+    chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler, progress=progress,
+                     label="SUMO chunks")
+    wall = time.perf_counter() - t0
+    metrics = campaign_metrics(spec, chunks)
+    metrics["wall_seconds"] = wall
+    metrics["workers"] = workers
+    metrics["episodes_per_second"] = episodes / wall
+    metrics["load_average_before"] = list(load0)
+    metrics["load_average_after"] = list(os.getloadavg())
+    write_json(folder / "metrics.json", metrics)
+    arrays = {"foe_types": np.concatenate([c["episode"]["foe_types"] for c in chunks]),
+              "sumo_seed": np.concatenate([c["episode"]["sumo_seed"] for c in chunks])}
+    for name in spec.supervisors:  # per-episode results, to re-analyse without re-running SUMO
+        for key in chunks[0]["results"][name]:
+            arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
+    np.savez_compressed(folder / "episodes.npz", type_names=np.array(chunks[0]["type_names"]), **arrays)
+    save_figure(_campaign_figure(metrics), folder / "campaign.png")
+    lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
+             f"({episodes / wall:.1f} episodes/s; load {load0[0]:.1f}); results in {folder}"]
+    lines.append(f"  {'supervisor':10s} {'collisions':>10s} {'95% upper':>9s} {'crossed':>8s} "
+                 f"{'cross t med':>11s} {'overr. %':>8s} {'outside model':>13s}")
+    for name, m in metrics["supervisors"].items():
+        ct = m["crossing_time"]["median"]
+        lines.append(f"  {name:10s} {m['collisions']:10d} {m['collision_rate_upper95']:9.4f} "
+                     f"{m['crossed']:8d} {'-' if ct is None else format(ct, '.2f'):>11s} "
+                     f"{100 * m['override_share']:8.2f} "
+                     f"{m['model_violations']['steps_outside_estimate']:13d}")
+    if "intent_saves" in metrics:
+        s = metrics["intent_saves"]
+        saved = s["crossing_time_saved"]
+        lines.append(f"  knowing the intent (hmhs vs unaware, {s['paired_episodes']} paired episodes): "
+                     f"crossing time saved mean {_fmt_s(saved['mean'])}, median {_fmt_s(saved['median'])}, "
+                     f"override steps {s['override_steps']['unaware']} -> {s['override_steps']['hmhs']}")
+    return "\n".join(lines)
+
+
+def _fmt_s(v: float | None) -> str:
+    return "-" if v is None else f"{v:.2f} s"
+
+
+def _campaign_figure(metrics: dict[str, Any]) -> Any:
+    import matplotlib.pyplot as plt
+
+    sups = list(metrics["supervisors"])
+    types = list(metrics["foe_type_counts"])
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    ax = axes[0]
+    bottom = np.zeros(len(sups))
+    for t in types:
+        vals = np.array([metrics["supervisors"][s]["collisions_by_foe_type"][t] for s in sups])
+        ax.bar(sups, vals, bottom=bottom, label=t)
+        bottom += vals
+    for i, s in enumerate(sups):
+        ax.annotate(str(metrics["supervisors"][s]["collisions"]), (i, bottom[i]), ha="center", va="bottom")
+    ax.set_ylabel(f"collisions detected by SUMO (of {metrics['episodes']} episodes)")
+    ax.yaxis.get_major_locator().set_params(integer=True)
+    ax.set_title("collisions, by type of the foe hit", fontsize=9)
+    ax.legend(fontsize=7, title="foe type", title_fontsize=7)
+    ax = axes[1]
+    for i, s in enumerate(sups):
+        share = 100 * metrics["supervisors"][s]["override_share"]
+        ax.bar(s, share, color="tab:gray")
+        ax.annotate(f"{share:.1f} %", (i, share), ha="center", va="bottom")
+    ax.set_ylabel("overridden steps (% of ego steps)")
+    ax.set_title("how often the supervisor changed the driver's input", fontsize=9)
+    ax = axes[2]
+    m = metrics["supervisors"].get("hmhs") or next(iter(metrics["supervisors"].values()))
+    bt = m["model_violations"]["by_foe_type"]
+    share_est = [100 * bt[t]["outside_estimate"] / max(bt[t]["foe_steps"], 1) for t in types]
+    share_all = [100 * bt[t]["outside_all_modes"] / max(bt[t]["foe_steps"], 1) for t in types]
+    xs = np.arange(len(types))
+    ax.bar(xs - 0.2, share_est, 0.4,
+           label="outside the bounds the supervisor used\n(estimate; envelope once flagged)")
+    ax.bar(xs + 0.2, share_all, 0.4, label="outside every mode (go or yield)")
+    ax.set_xticks(xs)
+    ax.set_xticklabels(types, fontsize=8)
+    ax.set_ylabel("steps outside the calibrated model (%)")
+    ax.set_title("SUMO drivers outside the calibrated model (hmhs runs)", fontsize=9)
+    ax.legend(fontsize=7)
+    fig.tight_layout()
+    return fig

@@ -1,0 +1,227 @@
+"""SUMO campaigns: many episodes of random traffic, on the campaign's deterministic Dask chunks.
+
+Chunk i draws its episodes from ``numpy.random.default_rng(chunk_seed(seed, i))``
+(``hmhs.campaign.runner``) and runs every selected supervisor on the same episodes (same
+initial states, same foe types, same SUMO seed, so SUMO's traffic is the same until the ego's
+behaviour differs). One libsumo simulation per worker process (libsumo allows one per process),
+reloaded per episode. Results per episode, reassembled in chunk order: identical for any number
+of workers.
+
+Supervisors: ``hmhs`` (the scene's supervisor with its estimators), ``unaware`` (the same
+supervisor with every estimate frozen at all modes: the mode-unaware one), ``none`` (the nominal
+driver alone).
+"""
+
+from __future__ import annotations
+
+import math
+import time
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hmhs.errors import ConfigError, field_error
+
+__all__ = ["SUPERVISORS", "SumoCampaignSpec", "episode_row", "run_chunk"]
+
+SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor")
+#: What a campaign runs unless told otherwise.
+DEFAULT_SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none")
+
+
+@dataclass(frozen=True)
+class SumoCampaignSpec:
+    """What a SUMO campaign runs (``episodes`` episodes in chunks of ``chunk_size``)."""
+
+    episodes: int
+    seed: int = 0
+    chunk_size: int = 50
+    duration: float = 30.0
+    dt: float = 0.1
+    supervisors: tuple[str, ...] = DEFAULT_SUPERVISORS
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise field_error(ConfigError, name, "must be a positive integer", v)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+        if not (math.isfinite(self.duration) and self.duration > self.dt):
+            raise field_error(ConfigError, "duration", f"must be > dt = {self.dt!r} (s)", self.duration)
+        sup = tuple(self.supervisors)
+        bad = [s for s in sup if s not in SUPERVISORS]
+        if not sup or bad:
+            raise field_error(ConfigError, "supervisors", f"must be names from {list(SUPERVISORS)}", sup)
+        object.__setattr__(self, "supervisors", sup)
+
+    @property
+    def chunks(self) -> int:
+        return math.ceil(self.episodes / self.chunk_size)
+
+    def chunk_sizes(self) -> list[int]:
+        full, rest = divmod(self.episodes, self.chunk_size)
+        return [self.chunk_size] * full + ([rest] if rest else [])
+
+
+def episode_row(record: Any, setup: Any) -> dict[str, Any]:
+    """Per-episode metrics of one record (collision as SUMO detects it, crossing, overrides, model)."""
+    from hmhs.integrations.sumo.supervision import violations
+
+    col = record.collision
+    steps = len(record.u)
+    viol = violations(record, setup)
+    return {
+        "collision": col is not None,
+        # index of the foe hit, 0-based (-1: none, -2: a vehicle that is not a foe)
+        "collision_with": -1 if col is None else (
+            int(col["with"][3:]) - 1 if col["with"].startswith("foe") else -2
+        ),
+        "crossed": record.crossing_time is not None,
+        "crossing_time": np.nan if record.crossing_time is None else float(record.crossing_time),
+        "steps": steps,
+        "override_steps": int(np.count_nonzero(record.overridden)),
+        "mean_abs_correction": float(np.mean(np.abs(record.u - record.u_desired))) if steps else 0.0,
+        "violation_steps": viol["steps"],           # (N,) steps outside every mode of the estimate
+        "violation_hull_steps": viol["hull_steps"],  # (N,) steps outside the hull of all modes
+        "violation_open_steps": viol["open_steps"],  # (N,) of those, while the ego had not cleared
+        "flagged": viol["flagged"],                  # (N,) the monitor flagged the foe
+        "control_seconds": float(record.control_seconds.sum()),
+        "sumo_seconds": float(record.step_seconds.sum()),
+        "captured_steps": int(sum(1 for e in record.extra if e and e.get("in_capture"))),
+    }
+
+
+def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
+    """Draw chunk ``index`` and run every supervisor of ``spec`` on it (a Dask task)."""
+    from hmhs.campaign.runner import chunk_seed
+    from hmhs.integrations.sumo.episode import SumoSession, sample_episode
+    from hmhs.integrations.sumo.supervision import fourway_setup
+
+    start, cpu = time.perf_counter(), time.process_time()
+    if not 0 <= index < spec.chunks:
+        raise field_error(ConfigError, "index", f"must be in [0, {spec.chunks - 1}]", index)
+    setup = fourway_setup(spec.dt)
+    session = SumoSession(dt=spec.dt, zones_end=setup.zones_end)
+    seed = chunk_seed(spec.seed, index)
+    rng = np.random.default_rng(seed)
+    n = spec.chunk_sizes()[index]
+    episodes = [sample_episode(rng, setup.speed_factors, spec.duration) for _ in range(n)]
+    results: dict[str, dict[str, np.ndarray]] = {}
+    for name in spec.supervisors:
+        rows = []
+        for ep in episodes:
+            ctl = setup.controller(name)
+            rec = session.run(ep, ctl, setup.driver, measure=setup.measure)
+            rows.append(episode_row(rec, setup))
+        results[name] = {k: np.array([r[k] for r in rows]) for k in rows[0]}
+    types = sorted(setup.speed_factors)
+    return {
+        "index": int(index),
+        "seed": seed,
+        "size": n,
+        "episode": {
+            "foe_types": np.array([[types.index(t) for t in ep.foe_types] for ep in episodes]),
+            "sumo_seed": np.array([ep.seed for ep in episodes]),
+        },
+        "type_names": types,
+        "results": results,
+        "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - cpu,
+    }
+
+
+def _stats(x: np.ndarray) -> dict[str, float | None]:
+    x = np.asarray(x, dtype=float)
+    x = x[np.isfinite(x)]
+    if x.size == 0:
+        return {"n": 0, "mean": None, "median": None, "p90": None}
+    return {"n": int(x.size), "mean": float(x.mean()), "median": float(np.median(x)),
+            "p90": float(np.percentile(x, 90))}
+
+
+def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> dict[str, Any]:
+    """Metrics of a SUMO campaign from its chunks (in index order).
+
+    Per supervisor: collisions as SUMO detected them (count, rate, one-sided 95 % Clopper-Pearson
+    upper bound; by foe type), crossings and crossing time, overridden steps, steps where SUMO's
+    drivers left the calibrated model (outside the estimate's modes; outside every mode; while
+    the conflict was open), and the controller's and SUMO's time per step. Paired comparisons of
+    ``hmhs`` against ``unaware`` (what knowing the intent saves) on the episodes both crossed
+    without collision.
+    """
+    from hmhs.campaign.stats import clopper_pearson_upper
+
+    types = chunks[0]["type_names"]
+    foe_types = np.concatenate([c["episode"]["foe_types"] for c in chunks])
+    n = int(foe_types.shape[0])
+    res = {name: {k: np.concatenate([c["results"][name][k] for c in chunks])
+                  for k in chunks[0]["results"][name]} for name in spec.supervisors}
+    out: dict[str, Any] = {
+        "episodes": n,
+        "seed": spec.seed,
+        "chunk_size": spec.chunk_size,
+        "chunk_seeds": [c["seed"] for c in chunks],
+        "duration": spec.duration,
+        "dt": spec.dt,
+        "foe_type_counts": {t: int((foe_types == i).sum()) for i, t in enumerate(types)},
+        "supervisors": {},
+    }
+    for name, r in res.items():
+        col = r["collision"].astype(bool)
+        k = int(col.sum())
+        hit_type = np.where(col & (r["collision_with"] >= 0),
+                            foe_types[np.arange(n), np.clip(r["collision_with"], 0, None)], -1)
+        steps = int(r["steps"].sum())
+        viol, hull, open_ = r["violation_steps"], r["violation_hull_steps"], r["violation_open_steps"]
+        by_type = {}
+        for i, t in enumerate(types):
+            m = foe_types == i
+            by_type[t] = {"foe_steps": int((m * r["steps"][:, None]).sum()),
+                          "outside_estimate": int(viol[m].sum()), "outside_all_modes": int(hull[m].sum()),
+                          "outside_while_open": int(open_[m].sum()),
+                          "foes_with_violation": int((viol[m] > 0).sum()), "foes": int(m.sum())}
+        out["supervisors"][name] = {
+            "collisions": k,
+            "collision_rate": k / n,
+            "collision_rate_upper95": clopper_pearson_upper(k, n),
+            "collisions_by_foe_type": {t: int((hit_type == i).sum()) for i, t in enumerate(types)},
+            "crossed": int(r["crossed"].sum()),
+            "crossing_time": _stats(np.where(col, np.nan, r["crossing_time"])),
+            "steps": steps,
+            "override_steps": int(r["override_steps"].sum()),
+            "override_share": float(r["override_steps"].sum() / max(steps, 1)),
+            "episodes_with_override": int((r["override_steps"] > 0).sum()),
+            "mean_abs_correction": float(
+                np.average(r["mean_abs_correction"], weights=np.maximum(r["steps"], 1))
+            ),
+            "model_violations": {
+                "steps_outside_estimate": int(viol.sum()),
+                "steps_outside_all_modes": int(hull.sum()),
+                "steps_outside_while_conflict_open": int(open_.sum()),
+                "episodes_with_violation": int((viol.sum(axis=1) > 0).sum()),
+                "collisions_in_episodes_with_violation": int((col & (viol.sum(axis=1) > 0)).sum()),
+                "foes_flagged_by_monitor": int(r["flagged"].sum()),
+                "by_foe_type": by_type,
+            },
+            "captured_steps": int(r["captured_steps"].sum()),
+            "control_seconds_per_step": float(r["control_seconds"].sum() / max(steps, 1)),
+            "sumo_seconds_per_step": float(r["sumo_seconds"].sum() / max(steps, 1)),
+        }
+    if "hmhs" in res and "unaware" in res:
+        a, b = res["hmhs"], res["unaware"]
+        ok = a["crossed"] & b["crossed"] & ~a["collision"] & ~b["collision"]
+        d = b["crossing_time"][ok] - a["crossing_time"][ok]
+        out["intent_saves"] = {
+            "paired_episodes": int(ok.sum()),
+            "crossing_time_saved": _stats(d),
+            "share_faster": float((d > 1e-9).mean()) if d.size else None,
+            "share_slower": float((d < -1e-9).mean()) if d.size else None,
+            "override_steps_saved": int(b["override_steps"][ok].sum() - a["override_steps"][ok].sum()),
+            "override_steps": {"hmhs": int(a["override_steps"][ok].sum()),
+                               "unaware": int(b["override_steps"][ok].sum())},
+        }
+    out["seconds"] = float(sum(c["seconds"] for c in chunks))
+    out["cpu_seconds"] = float(sum(c["cpu_seconds"] for c in chunks))
+    return out

@@ -1,0 +1,145 @@
+"""SUMO integration with the hmhs supervisor, on the real engine (libsumo; seconds).
+
+Skips on a developer machine without libsumo; fails in CI (HMHS_REQUIRE_EXTRAS=1).
+"""
+
+from __future__ import annotations
+
+import json
+
+import numpy as np
+import pytest
+
+from tests.conftest import require_extra
+
+require_extra("libsumo", extra="sumo")
+
+from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk  # noqa: E402
+from hmhs.integrations.sumo.episode import EpisodeSpec, SumoSession  # noqa: E402
+from hmhs.integrations.sumo.supervision import (  # noqa: E402
+    fourway_setup,
+    stop_overshoot,
+    violations,
+)
+
+#: The episode of ``hmhs sumo run``: a driver who ignores the right of way from the west.
+SPEC = EpisodeSpec(seed=7, ego_pos=100.0, ego_speed=12.0,
+                   foe_types=("ignore_foe", "brisk_yield", "calm_yield"),
+                   foe_pos=(97.0, 95.0, 150.0), foe_speed=(13.0, 12.0, 6.0), duration=20.0)
+
+
+@pytest.fixture(scope="module")
+def setup():
+    return fourway_setup(0.1)
+
+
+@pytest.fixture(scope="module")
+def session(setup):
+    return SumoSession(dt=setup.dt, zones_end=setup.zones_end)
+
+
+def test_scene_is_calibrated_and_zones_come_from_the_geometry(setup):
+    scene = setup.scene
+    assert scene.n_agents == 3 and scene.dt == 0.1
+    assert scene.initial_estimate == (frozenset({"go", "yield"}),) * 3
+    b = scene.accel_bounds[0]
+    assert b[frozenset({"go", "yield"})] == pytest.approx((-4.5, 2.6))
+    assert b[frozenset({"yield"})] == pytest.approx((-4.5, -0.6))
+    assert b[frozenset({"go", "yield", "envelope"})] == pytest.approx((-9.0, 2.6))
+    gap = stop_overshoot(-6.0, 0.1) * 2
+    assert gap == pytest.approx(0.015)
+    assert setup.zones[0].ego[0] == pytest.approx(196.525 - gap)
+
+
+def test_unsupervised_collides_and_hmhs_does_not_as_sumo_sees_it(setup, session):
+    alone = session.run(SPEC, None, setup.driver)
+    assert alone.collision is not None and alone.collision["with"] == "foe1"
+    r = session.run(SPEC, setup.controller("hmhs"), setup.driver)
+    assert r.collision is None and r.crossing_time is not None
+    assert r.overridden.any()
+    # the yielders are recognised: some estimate shrinks to {yield}
+    assert any(e[1] == frozenset({"yield"}) for e in r.estimate)
+    # every foe that left the bounds the supervisor used was flagged by the online monitor
+    # (here the calm left-turner sets off again while the ego has not yet cleared its zone)
+    v = violations(r, setup)
+    assert np.all(v["flagged"][v["steps"] > 0])
+    # the ego SUMO moved is the model's up to the derived stop overshoot
+    assert max(abs(e["delta"]) for e in r.extra) <= setup.gap + 1e-9
+
+
+def test_sumo_stopping_step_overshoots_the_model_by_at_most_the_bound(session, setup):
+    class Brake:
+        def reset(self):
+            pass
+
+        def step(self, x, u_desired):
+            class R:
+                u, overridden = -6.0, False
+
+            return R()
+
+    spec = EpisodeSpec(seed=1, ego_pos=150.0, ego_speed=2.1, foe_types=("calm_yield",) * 3,
+                       foe_pos=(20.0, 20.0, 20.0), foe_speed=(5.0, 5.0, 5.0), duration=1.0)
+    r = session.run(spec, Brake(), setup.driver)
+    p, v = r.x[:, 0], r.x[:, 1]
+    k = int(np.flatnonzero(v == 0.0)[0])  # the step in which the ego came to a standstill
+    sumo = p[k] - p[k - 1]
+    model = v[k - 1] ** 2 / 12.0
+    assert sumo == pytest.approx(v[k - 1] * 0.05, abs=1e-9)  # SUMO: the average speed over the step
+    assert 0.0 <= sumo - model <= stop_overshoot(-6.0, 0.1) + 1e-12
+
+
+def test_campaign_chunks_are_deterministic_and_metrics_complete():
+    spec = SumoCampaignSpec(episodes=3, seed=5, chunk_size=2, duration=12.0)
+    a = [run_chunk(spec, i) for i in range(spec.chunks)]
+    b = run_chunk(spec, 1)
+    for name in spec.supervisors:
+        for key, val in a[1]["results"][name].items():
+            if key.endswith("seconds"):  # wall times
+                continue
+            np.testing.assert_array_equal(val, b["results"][name][key], err_msg=f"{name}.{key}")
+    m = campaign_metrics(spec, a)
+    assert m["episodes"] == 3 and set(m["supervisors"]) == {"hmhs", "unaware", "none"}
+    json.dumps(m, default=float)  # serialisable
+    assert m["supervisors"]["none"]["override_steps"] == 0
+
+
+def _cli(capsys, monkeypatch, *args):
+    import sys
+
+    from hmhs.cli import main
+
+    monkeypatch.setattr(sys, "argv", ["hmhs", *args])
+    with pytest.raises(SystemExit) as info:
+        main()
+    out = capsys.readouterr()
+    return int(info.value.code or 0), out.out, out.err
+
+
+def test_cli_sumo_run_writes_summary_and_figures(tmp_path, capsys, monkeypatch):
+    code, out, err = _cli(capsys, monkeypatch, "sumo", "run", "--out", str(tmp_path), "--duration", "12")
+    assert code == 0, err
+    summary = json.loads((tmp_path / "summary.json").read_text())
+    assert summary["runs"]["none"]["collision"]["with"] == "foe1"
+    assert summary["runs"]["hmhs"]["collision"] is None
+    for kind in ("hmhs", "unaware", "none"):
+        for what in ("snapshots", "timeline"):
+            assert (tmp_path / f"{what}_{kind}.png").stat().st_size > 10_000
+    assert "hmhs" in out and "collision" in out
+
+
+@pytest.mark.parametrize("args, field", [
+    (["sumo", "run", "--duration", "0"], "--duration"),
+    (["sumo", "evaluate", "--episodes", "0"], "--episodes"),
+    (["sumo", "evaluate", "--workers", "-1"], "--workers"),
+])
+def test_cli_sumo_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, args, field):
+    code, _, err = _cli(capsys, monkeypatch, *args, "--out", str(tmp_path / "o"))
+    assert code == 2 and err.count("\n") == 1 and field in err
+
+
+def test_cli_sumo_unwritable_out_exits_2_before_sumo(tmp_path, capsys, monkeypatch):
+    f = tmp_path / "file"
+    f.write_text("x")
+    code, _, err = _cli(capsys, monkeypatch, "sumo", "run", "--out", str(f / "sub"))
+    assert code == 2 and "--out" in err and not (tmp_path / "file" / "sub").exists()
