@@ -7,9 +7,10 @@ the ego's nominal driver, and :meth:`FourwaySetup.controller` for the three supe
 campaign.
 
 :func:`violations` checks the calibration on a recorded episode: a foe's step from speed ``v0``
-to ``v1`` is tested with ``hmhs.monitor.ModelMonitor`` (per-step test: ``v1`` must lie between the
-speeds the lowest and highest acceleration of the band reach from ``v0`` in ``dt``, saturation
-included, within the guard band and the speed error bound; exact for SUMO's ballistic update).
+to ``v1`` is tested as in the per-step test of ``hmhs.monitor.ModelMonitor`` (:class:`EstimateMonitor`:
+``v1`` must lie between the speeds the lowest and highest acceleration of the band reach from
+``v0`` in ``dt``, saturation included, within the guard band and the speed error bound; exact
+for SUMO's ballistic update).
 A step is a violation of the estimate if it fails the test with the acceleration bounds the
 supervisor used for that step (``scene.accel_bounds`` of the estimate: the bounds of
 ``Reach(q̂)``, Lemma 1), and a violation of every mode if it fails with their hull too (e.g.
@@ -34,6 +35,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs import tolerances
 from hmhs.errors import ConfigError, ModelError, field_error
 from hmhs.integrations.sumo.calibration import FOE_TYPES, AgentCalibration, calibrate, read_vtypes
 from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES, NominalDriver
@@ -56,41 +58,54 @@ MODES: tuple[str, ...] = ("go", "yield")
 class EstimateMonitor:
     """Per-step test of every foe's speed reading against the bounds of each estimate.
 
-    One :class:`hmhs.monitor.ModelMonitor` per estimator mode ``q̂`` (bands: the bounds
-    ``scene.accel_bounds[i][q̂]`` the supervisor uses, window 1: the per-step test), batched over
-    the foes. :meth:`update` returns, per estimator mode, which foes' last step failed that
-    estimate's test; the caller reads the entry of the estimate that was in force for the step.
+    The per-step test of :class:`hmhs.monitor.ModelMonitor` (same semantics: a reading ``v1``
+    after ``v0`` fits the band ``[lo, hi]`` iff it lies between the speeds
+    ``hmhs.kinematics.advance`` reaches from ``v0`` in ``dt`` under ``lo`` and under ``hi``,
+    saturation included, widened by the speed error bound and the guard band of
+    ``hmhs.tolerances``), evaluated for every foe and every estimator mode ``q̂`` of the scene
+    (bands ``scene.accel_bounds[i][q̂]``, the bounds the supervisor uses) in ONE vectorised
+    ``advance`` call per step (``ModelMonitor`` holds one band set and would need one call per
+    estimate, three times the cost at this step rate). :meth:`update` returns, per estimator
+    mode, which foes' last step failed; the caller reads the entry of the estimate in force.
     Needs every foe to share its dynamics and bounds (true for the four-way scene: all foes are
     calibrated from the same types), else ``ModelError``.
     """
 
     def __init__(self, scene: Any, speed_error: float = 0.0) -> None:
-        from hmhs.monitor import ModelMonitor
-
         first = scene.agents[0]
         for i, a in enumerate(scene.agents):
             if a.dynamics != first.dynamics or scene.accel_bounds[i] != scene.accel_bounds[0]:
                 raise field_error(ModelError, f"agents[{i}]", "must share dynamics and bounds with agents[0]",
                                   a.name)
         self.n = scene.n_agents
-        self.monitors = {
-            q: ModelMonitor(first.dynamics, [b], scene.dt, speed_error=speed_error, window=1)
-            for q, b in scene.accel_bounds[0].items()
-        }
+        self.dt = float(scene.dt)
+        self.dynamics = first.dynamics
+        self.estimates = tuple(scene.accel_bounds[0])
+        lo = np.array([scene.accel_bounds[0][q][0] for q in self.estimates])
+        hi = np.array([scene.accel_bounds[0][q][1] for q in self.estimates])
+        self._u = np.concatenate([np.repeat(lo, self.n), np.repeat(hi, self.n)])
+        self.speed_error = float(speed_error)
+        self.guard = tolerances.guard(float(first.dynamics.vmax), atol=tolerances.EVENT_GUARD)
         self.reset()
 
     def reset(self) -> None:
-        for m in self.monitors.values():
-            m.reset(self.n)
+        self._prev: np.ndarray | None = None
 
-    def update(self, speeds: np.ndarray, time: float) -> dict[frozenset[str], np.ndarray]:
+    def update(self, speeds: np.ndarray, time: float = 0.0) -> dict[frozenset[str], np.ndarray]:
         """Feed the foes' speed readings of one step; per estimate, the foes whose step failed."""
-        out = {}
-        for q, m in self.monitors.items():
-            before = m.count.copy()
-            m.update(speeds, time)
-            out[q] = m.count > before
-        return out
+        from hmhs.kinematics import advance
+
+        v = np.asarray(speeds, dtype=float).reshape(self.n)
+        prev, self._prev = self._prev, v.copy()
+        if prev is None:
+            return {q: np.zeros(self.n, dtype=bool) for q in self.estimates}
+        dyn, e, m = self.dynamics, self.speed_error, len(self.estimates)
+        v_lo = np.tile(np.clip(prev - e, dyn.vmin, dyn.vmax), m)
+        v_hi = np.tile(np.clip(prev + e, dyn.vmin, dyn.vmax), m)
+        reach = advance(dyn, 0.0, np.concatenate([v_lo, v_hi]), self._u, self.dt)[1]
+        low, high = reach[: m * self.n].reshape(m, self.n), reach[m * self.n :].reshape(m, self.n)
+        bad = (v < low - e - self.guard) | (v > high + e + self.guard)
+        return {q: bad[j] for j, q in enumerate(self.estimates)}
 
 
 #: Estimate of a flagged foe: every mode plus the envelope mode (never reached in the model).
