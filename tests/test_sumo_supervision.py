@@ -117,7 +117,7 @@ def _cli(capsys, monkeypatch, *args):
 
 
 def test_cli_sumo_run_writes_summary_and_figures(tmp_path, capsys, monkeypatch):
-    code, out, err = _cli(capsys, monkeypatch, "sumo", "run", "--out", str(tmp_path), "--duration", "12")
+    code, out, err = _cli(capsys, monkeypatch, "sumo", "run", "--out", str(tmp_path), "--duration", "10")
     assert code == 0, err
     summary = json.loads((tmp_path / "summary.json").read_text())
     assert summary["runs"]["none"]["collision"]["with"] == "foe1"

@@ -333,12 +333,13 @@ def sumo_evaluate(
     chunk_size: int = typer.Option(50, "--chunk-size", help="Episodes per chunk."),
     duration: float = typer.Option(30.0, "--duration", help="Simulated time per episode, s."),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
 ) -> None:
     """Campaign in SUMO: collisions (SUMO's), overrides, crossing time, model violations."""
     from hmhs.app import sumo as body
 
     typer.echo(call(body.evaluate, episodes=episodes, workers=workers, out=out, seed=seed,
-                    chunk_size=chunk_size, duration=duration, progress=not no_progress))
+                    chunk_size=chunk_size, duration=duration, progress=not no_progress, resume=resume))
 
 
 def _one_line(text: object) -> str:

@@ -178,11 +178,18 @@ def evaluate(
     duration: float = 30.0,
     progress: bool = True,
     scheduler: str | None = None,
+    resume: bool = False,
 ) -> str:
-    """Body of ``hmhs sumo evaluate``: a campaign on Dask chunks; ``metrics.json``, a figure, a table."""
+    """Body of ``hmhs sumo evaluate``: a campaign on Dask chunks; ``metrics.json``, a figure, a table.
+
+    Every chunk is persisted as it finishes in ``<out>/chunks`` (``hmhs.campaign.store``);
+    ``resume=True`` reopens that store and runs only the missing chunks (same specification
+    required), so an interrupted campaign ends with the same metrics.
+    """
     from hmhs.campaign.report import write_json
     from hmhs.campaign.runner import execute
-    from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk
+    from hmhs.campaign.store import open_store
+    from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk, type_names
 
     episodes = _check_int("--episodes", episodes, 1)
     workers = _check_int("--workers", workers, 0)
@@ -194,8 +201,9 @@ def evaluate(
     _require_libsumo()
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler, progress=progress,
-                     label="SUMO chunks")
+    with open_store(folder / "chunks", spec, kind="sumo-evaluate", chunks=spec.chunks, resume=resume) as st:
+        chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler,
+                         progress=progress, label="SUMO chunks", store=st)
     wall = time.perf_counter() - t0
     metrics = campaign_metrics(spec, chunks)
     metrics["wall_seconds"] = wall
@@ -209,7 +217,7 @@ def evaluate(
     for name in spec.supervisors:  # per-episode results, to re-analyse without re-running SUMO
         for key in chunks[0]["results"][name]:
             arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
-    np.savez_compressed(folder / "episodes.npz", type_names=np.array(chunks[0]["type_names"]), **arrays)
+    np.savez_compressed(folder / "episodes.npz", type_names=np.array(type_names()), **arrays)
     save_figure(_campaign_figure(metrics), folder / "campaign.png")
     lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
              f"({episodes / wall:.1f} episodes/s; load {load0[0]:.1f}); results in {folder}"]

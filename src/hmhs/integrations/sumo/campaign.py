@@ -23,7 +23,7 @@ import numpy as np
 
 from hmhs.errors import ConfigError, field_error
 
-__all__ = ["SUPERVISORS", "SumoCampaignSpec", "episode_row", "run_chunk"]
+__all__ = ["SUPERVISORS", "SumoCampaignSpec", "campaign_metrics", "episode_row", "run_chunk", "type_names"]
 
 SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor")
 #: What a campaign runs unless told otherwise.
@@ -93,6 +93,13 @@ def episode_row(record: Any, setup: Any) -> dict[str, Any]:
     }
 
 
+def type_names() -> list[str]:
+    """Foe type names in the order of the integer codes of ``episode.foe_types``."""
+    from hmhs.integrations.sumo.calibration import FOE_TYPES
+
+    return sorted(FOE_TYPES)
+
+
 def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     """Draw chunk ``index`` and run every supervisor of ``spec`` on it (a Dask task)."""
     from hmhs.campaign.runner import chunk_seed
@@ -116,7 +123,7 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
             rec = session.run(ep, ctl, setup.driver, measure=setup.measure)
             rows.append(episode_row(rec, setup))
         results[name] = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    types = sorted(setup.speed_factors)
+    types = type_names()
     return {
         "index": int(index),
         "seed": seed,
@@ -125,7 +132,6 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
             "foe_types": np.array([[types.index(t) for t in ep.foe_types] for ep in episodes]),
             "sumo_seed": np.array([ep.seed for ep in episodes]),
         },
-        "type_names": types,
         "results": results,
         "seconds": time.perf_counter() - start,
         "cpu_seconds": time.process_time() - cpu,
@@ -153,7 +159,7 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
     """
     from hmhs.campaign.stats import clopper_pearson_upper
 
-    types = chunks[0]["type_names"]
+    types = type_names()
     foe_types = np.concatenate([c["episode"]["foe_types"] for c in chunks])
     n = int(foe_types.shape[0])
     res = {name: {k: np.concatenate([c["results"][name][k] for c in chunks])

@@ -100,9 +100,9 @@ class EstimateMonitor:
         if prev is None:
             return {q: np.zeros(self.n, dtype=bool) for q in self.estimates}
         dyn, e, m = self.dynamics, self.speed_error, len(self.estimates)
-        v_lo = np.tile(np.clip(prev - e, dyn.vmin, dyn.vmax), m)
-        v_hi = np.tile(np.clip(prev + e, dyn.vmin, dyn.vmax), m)
-        reach = advance(dyn, 0.0, np.concatenate([v_lo, v_hi]), self._u, self.dt)[1]
+        v_lo = np.clip(prev - e, dyn.vmin, dyn.vmax)
+        v_hi = np.clip(prev + e, dyn.vmin, dyn.vmax)
+        reach = advance(dyn, 0.0, np.concatenate([v_lo] * m + [v_hi] * m), self._u, self.dt)[1]
         low, high = reach[: m * self.n].reshape(m, self.n), reach[m * self.n :].reshape(m, self.n)
         bad = (v < low - e - self.guard) | (v > high + e + self.guard)
         return {q: bad[j] for j, q in enumerate(self.estimates)}
