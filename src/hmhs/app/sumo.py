@@ -109,7 +109,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) ->
     and, with ``figures``, ``snapshots_<run>.png`` (top-down, SUMO's coordinates) and
     ``timeline_<run>.png`` for each run. Returns the printed report.
     """
-    from hmhs.campaign.report import write_json
+    from hmhs.app.campaign_report import write_json
     from hmhs.integrations.sumo import figures as fig
     from hmhs.integrations.sumo.episode import FOE_ROUTES, EpisodeSpec, SumoSession
     from hmhs.integrations.sumo.network import NET_FILE
@@ -186,7 +186,7 @@ def evaluate(
     ``resume=True`` reopens that store and runs only the missing chunks (same specification
     required), so an interrupted campaign ends with the same metrics.
     """
-    from hmhs.campaign.report import write_json
+    from hmhs.app.campaign_report import write_json
     from hmhs.campaign.runner import execute
     from hmhs.campaign.store import open_store
     from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk, type_names
