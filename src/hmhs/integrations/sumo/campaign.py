@@ -23,7 +23,15 @@ import numpy as np
 
 from hmhs.errors import ConfigError, field_error
 
-__all__ = ["SUPERVISORS", "SumoCampaignSpec", "campaign_metrics", "episode_row", "run_chunk", "type_names"]
+__all__ = [
+    "SUPERVISORS",
+    "SumoCampaignSpec",
+    "campaign_metrics",
+    "chunk_episodes",
+    "episode_row",
+    "run_chunk",
+    "type_names",
+]
 
 SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor")
 #: What a campaign runs unless told otherwise.
@@ -100,10 +108,21 @@ def type_names() -> list[str]:
     return sorted(FOE_TYPES)
 
 
+def chunk_episodes(spec: SumoCampaignSpec, index: int) -> list[Any]:
+    """The episodes of chunk ``index`` (drawn from its seed exactly as :func:`run_chunk` does)."""
+    from hmhs.campaign.runner import chunk_seed
+    from hmhs.integrations.sumo.episode import sample_episode
+    from hmhs.integrations.sumo.supervision import fourway_setup
+
+    setup = fourway_setup(spec.dt)
+    rng = np.random.default_rng(chunk_seed(spec.seed, index))
+    return [sample_episode(rng, setup.speed_factors, spec.duration) for _ in range(spec.chunk_sizes()[index])]
+
+
 def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     """Draw chunk ``index`` and run every supervisor of ``spec`` on it (a Dask task)."""
     from hmhs.campaign.runner import chunk_seed
-    from hmhs.integrations.sumo.episode import SumoSession, sample_episode
+    from hmhs.integrations.sumo.episode import SumoSession
     from hmhs.integrations.sumo.supervision import fourway_setup
 
     start, cpu = time.perf_counter(), time.process_time()
@@ -112,9 +131,8 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     setup = fourway_setup(spec.dt)
     session = SumoSession(dt=spec.dt, zones_end=setup.zones_end)
     seed = chunk_seed(spec.seed, index)
-    rng = np.random.default_rng(seed)
     n = spec.chunk_sizes()[index]
-    episodes = [sample_episode(rng, setup.speed_factors, spec.duration) for _ in range(n)]
+    episodes = chunk_episodes(spec, index)
     results: dict[str, dict[str, np.ndarray]] = {}
     for name in spec.supervisors:
         rows = []
@@ -194,7 +212,13 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
             "collision_rate_upper95": clopper_pearson_upper(k, n),
             "collisions_by_foe_type": {t: int((hit_type == i).sum()) for i, t in enumerate(types)},
             "crossed": int(r["crossed"].sum()),
+            "not_crossed_without_collision": int((~r["crossed"] & ~col).sum()),
             "crossing_time": _stats(np.where(col, np.nan, r["crossing_time"])),
+            # episodes without collision, not crossed within the duration counted as the duration
+            # (a lower bound of their crossing time): comparable across supervisors
+            "crossing_time_censored": _stats(
+                np.where(col, np.nan, np.where(r["crossed"], r["crossing_time"], spec.duration))
+            ),
             "steps": steps,
             "override_steps": int(r["override_steps"].sum()),
             "override_share": float(r["override_steps"].sum() / max(steps, 1)),
@@ -219,7 +243,13 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
         a, b = res["hmhs"], res["unaware"]
         ok = a["crossed"] & b["crossed"] & ~a["collision"] & ~b["collision"]
         d = b["crossing_time"][ok] - a["crossing_time"][ok]
+        both = ~a["collision"] & ~b["collision"]
+        cens = {k: np.where(v["crossed"], v["crossing_time"], spec.duration)[both]
+                for k, v in (("a", a), ("b", b))}
         out["intent_saves"] = {
+            "episodes_crossed": {"hmhs": int(a["crossed"].sum()), "unaware": int(b["crossed"].sum())},
+            "paired_censored_episodes": int(both.sum()),
+            "crossing_time_saved_censored": _stats(cens["b"] - cens["a"]),
             "paired_episodes": int(ok.sum()),
             "crossing_time_saved": _stats(d),
             "share_faster": float((d > 1e-9).mean()) if d.size else None,
@@ -228,6 +258,17 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
             "override_steps": {"hmhs": int(a["override_steps"][ok].sum()),
                                "unaware": int(b["override_steps"][ok].sum())},
         }
+    idx = np.concatenate([np.full(c["size"], c["index"]) for c in chunks])
+    pos = np.concatenate([np.arange(c["size"]) for c in chunks])
+    out["collision_episodes"] = {  # where to look: chunk index, position in the chunk, foe hit
+        name: [{"chunk": int(idx[j]), "episode": int(pos[j]), "foe": int(r["collision_with"][j]) + 1,
+                "foe_type": (types[int(foe_types[j, r["collision_with"][j]])]
+                             if r["collision_with"][j] >= 0 else None),
+                "flagged": r["flagged"][j].tolist(), "violation_steps": r["violation_steps"][j].tolist(),
+                "captured_steps": int(r["captured_steps"][j])}
+               for j in np.flatnonzero(r["collision"])[:50]]
+        for name, r in res.items() if name != "none"
+    }
     out["seconds"] = float(sum(c["seconds"] for c in chunks))
     out["cpu_seconds"] = float(sum(c["cpu_seconds"] for c in chunks))
     return out
