@@ -143,3 +143,8 @@ def test_cli_sumo_unwritable_out_exits_2_before_sumo(tmp_path, capsys, monkeypat
     f.write_text("x")
     code, _, err = _cli(capsys, monkeypatch, "sumo", "run", "--out", str(f / "sub"))
     assert code == 2 and "--out" in err and not (tmp_path / "file" / "sub").exists()
+
+
+def test_cli_sumo_help_names_the_extra(capsys, monkeypatch):
+    code, out, _ = _cli(capsys, monkeypatch, "sumo", "--help")
+    assert code == 0 and "hmhs[sumo]" in out  # not eaten as rich markup

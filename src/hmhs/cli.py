@@ -308,7 +308,8 @@ def report(
 
 # --- SUMO (hmhs.integrations.sumo, extra hmhs[sumo]): bodies in hmhs.app.sumo ----------------
 
-sumo_app = typer.Typer(help="The hmhs supervisor in SUMO traffic (libsumo; pip install 'hmhs[sumo]').")
+# \\[: not rich markup
+sumo_app = typer.Typer(help="The hmhs supervisor in SUMO traffic (libsumo; pip install 'hmhs\\[sumo]').")
 app.add_typer(sumo_app, name="sumo")
 
 
