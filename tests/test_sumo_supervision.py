@@ -105,15 +105,9 @@ def test_campaign_chunks_are_deterministic_and_metrics_complete():
 
 
 def _cli(capsys, monkeypatch, *args):
-    import sys
+    from tests.test_app import cli  # the suite's one CLI runner
 
-    from hmhs.cli import main
-
-    monkeypatch.setattr(sys, "argv", ["hmhs", *args])
-    with pytest.raises(SystemExit) as info:
-        main()
-    out = capsys.readouterr()
-    return int(info.value.code or 0), out.out, out.err
+    return cli(capsys, monkeypatch, *args)
 
 
 def test_cli_sumo_run_writes_summary_and_figures(tmp_path, capsys, monkeypatch):
