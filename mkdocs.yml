@@ -7,6 +7,7 @@ strict: true
 use_directory_urls: false
 theme:
   name: mkdocs
+  highlightjs: false   # no CDN: the site reads offline (checked in headless Chromium)
 validation:
   nav:
     omitted_files: info
