@@ -50,7 +50,9 @@ nav:
       - Architecture: architecture.md
       - Scenes (N agents): scene.md
       - Measurement errors and delays: noise.md
+      - SUMO integration: sumo.md
       - Measurement errors and delays: noise.md
+      - SUMO integration: sumo.md
       - Scenario files: scenarios.md
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md
@@ -62,3 +64,4 @@ nav:
       - Campaigns: api/campaign.md
       - Scenario files and examples: api/examples.md
       - Application layer (commands): api/app.md
+      - Integrations (SUMO): api/integrations.md
