@@ -545,7 +545,7 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
             seg = ego.stretch(*a.ego_zone)
             ax.add_patch(Polygon(_strip(seg, roadmap.lane_width), closed=True, fc="red", alpha=0.18,
                                  ec="red", lw=0.8, zorder=1))
-        for lane, pos, color in zip(roadmap.lanes, positions, colors, strict=True):
+        for j, (lane, pos, color) in enumerate(zip(roadmap.lanes, positions, colors, strict=True)):
             s = float(pos[k])
             (cx, cy), h = lane.pose(s - 0.5 * lane.length)
             inside = x0 <= cx <= x1 and y0 <= cy <= y1
@@ -561,8 +561,10 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
                 ux, uy = (cx - bx) / max(dist, 1e-9), (cy - by) / max(dist, 1e-9)
                 ax.annotate("", xy=(bx, by), xytext=(bx - 0.08 * (x1 - x0) * ux, by - 0.08 * (y1 - y0) * uy),
                             arrowprops={"arrowstyle": "->", "color": color, "lw": 1.5}, zorder=3)
-                ax.text(bx - 0.12 * (x1 - x0) * ux, by - 0.12 * (y1 - y0) * uy, f"{dist:.0f} m",
-                        color=color, fontsize=7, ha="center", va="center", zorder=3)
+                # labels of vehicles leaving through the same border point are stacked
+                shift = 0.045 * (y1 - y0) * (j % 3 - 1) if abs(ux) >= abs(uy) else 0.0
+                ax.text(bx - 0.12 * (x1 - x0) * ux, by - 0.12 * (y1 - y0) * uy + shift,
+                        f"{dist:.0f} m", color=color, fontsize=7, ha="center", va="center", zorder=3)
         u_txt = ""
         if k < steps:
             u_txt = f", u = {view.u_applied[k]:+.2f} m/s²" + (" (override)" if view.overridden[k] else "")
@@ -579,8 +581,10 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
                 Patch(fc="red", alpha=0.18, ec="red", label="conflict zone on the controlled vehicle's path"),
                 Line2D([], [], color="0.4", marker=r"$\rightarrow$", ls="", ms=10,
                        label="vehicle outside the window: its distance to it")]
-    fig.legend(handles=handles, loc="lower center", ncol=3, fontsize=8, frameon=False)
+    fig.legend(handles=handles, loc="lower center", ncol=3 if ncol >= 2 else 1, fontsize=8,
+               frameon=False)
     if title:
         fig.suptitle(title, fontsize=10)
-    fig.tight_layout(rect=(0, 0.07 if nrow > 1 else 0.13, 1, 0.97 if title else 1), h_pad=2.0)
+    bottom = (0.07 if nrow > 1 else 0.13) if ncol >= 2 else 0.04 * len(handles)
+    fig.tight_layout(rect=(0, bottom, 1, 0.97 if title else 1), h_pad=2.0)
     return fig
