@@ -23,6 +23,7 @@ from collections.abc import Callable, Iterable, Iterator, Mapping, Sequence
 from dataclasses import dataclass, field
 
 import networkx as nx
+import numpy as np
 
 from hmhs.errors import EstimatorError, NonTerminationError, field_error
 from hmhs.estimator import Estimate, Estimator, _fmt
@@ -146,6 +147,7 @@ def algorithm1(
     unsafe: Set,
     pre: PreOperator,
     max_iterations: int = 200,
+    advice: str | None = None,
 ) -> tuple[dict[object, Set], list[TraceStep]]:
     """Alg. 1, generic: iterate ``S^{k+1} = G(S^k)`` from ``S⁰ = ∅`` to its fixed point (Thm. 1).
 
@@ -163,6 +165,8 @@ def algorithm1(
         ``pre(modes, target) -> Set``.
     max_iterations : int
         Bound on the number of applications of ``G``.
+    advice : str, optional
+        What the :class:`NonTerminationError` suggests (default: the abstraction, Prop. 11).
 
     Returns
     -------
@@ -195,9 +199,10 @@ def algorithm1(
         if current is not None and not changed:
             return nxt, trace
         current = nxt
+    if advice is None:
+        advice = "use method='abstraction', which always terminates (Prop. 11, Thm. 4)"
     raise NonTerminationError(
-        f"max_iterations: Alg. 1 reached no fixed point within {max_iterations} steps; "
-        "use method='abstraction', which always terminates (Prop. 11, Thm. 4)"
+        f"max_iterations: Alg. 1 reached no fixed point within {max_iterations} steps; {advice}"
     )
 
 
@@ -298,8 +303,14 @@ def capture_sets(
     verdict = termination_check(estimator)
     if method == "fixed_point":
         succ = {q: estimator.successors(q) for q in estimator.modes}
+        advice = (
+            "use method='abstraction', which always terminates (Prop. 11, Thm. 4)"
+            if not verdict.terminates
+            else "every kernel set has a maximal element (Thm. 3), so pre is not monotone or not "
+            "idempotent; check it with hmhs.capture.check_pre, or raise max_iterations"
+        )
         sets, trace = algorithm1(
-            estimator.modes, succ, {q: q for q in estimator.modes}, unsafe, pre, max_iterations
+            estimator.modes, succ, {q: q for q in estimator.modes}, unsafe, pre, max_iterations, advice
         )
         return CaptureResult(method, dict(sets), trace, verdict)
     if method == "abstraction":
@@ -307,7 +318,12 @@ def capture_sets(
         modes_of = dict(zip(abst.kernels, abst.modes, strict=True))
         # Hᵃ is acyclic up to self-loops, so this needs at most (longest path + 2) steps.
         bound = len(abst.kernels) + 2
-        sets_a, trace = algorithm1(abst.kernels, abst.successors, modes_of, unsafe, pre, bound)
+        advice = (
+            "on the abstraction this only happens when pre is not monotone in the target or "
+            "not idempotent (Pre(q, Pre(q, S)) != Pre(q, S), Prop. 5); check pre with "
+            "hmhs.capture.check_pre (a grid Pre is idempotent on its own GridCapture results)"
+        )
+        sets_a, trace = algorithm1(abst.kernels, abst.successors, modes_of, unsafe, pre, bound, advice)
         sets = {q: sets_a[abst.kernel_of[q]] for q in estimator.modes}
         return CaptureResult(method, sets, trace, verdict)
     system = system if system is not None else estimator.system
@@ -316,6 +332,46 @@ def capture_sets(
     sets = {q: pre(system.reach(q), unsafe) for q in estimator.modes}
     step = TraceStep(1, dict(sets), frozenset(estimator.modes))
     return CaptureResult(method, sets, [step], verdict)
+
+
+@dataclass(frozen=True)
+class PreCheck:
+    """Outcome of :func:`check_pre`: which Prop. 5 properties held on the probe."""
+
+    contains_target: bool
+    monotone_in_target: bool
+    monotone_in_modes: bool
+    idempotent: bool
+
+    @property
+    def ok(self) -> bool:
+        return self.contains_target and self.monotone_in_target and self.monotone_in_modes and self.idempotent
+
+
+def check_pre(
+    pre: PreOperator, modes: Iterable[str], bigger_modes: Iterable[str], target: Set, bigger_target: Set
+) -> PreCheck:
+    """Probe the properties Alg. 1's termination and Thm. 4 / Lemma 1 rely on (Prop. 5).
+
+    ``S ⊆ Pre(q̂, S)``; ``Pre(q̂, S) ⊆ Pre(q̂, S')`` for ``S ⊆ S'``; ``Pre(q̂, S) ⊆ Pre(q̂', S)``
+    for ``q̂ ⊆ q̂'``; ``Pre(q̂, Pre(q̂, S) ∪ S) = Pre(q̂, S)``. ``target ⊆ bigger_target`` and
+    ``modes ⊆ bigger_modes`` are the caller's promise. Inclusions are decided with the sets'
+    exact ``is_subset`` (GridSets: node masks).
+    """
+    q, q2 = frozenset(modes), frozenset(bigger_modes)
+    p = pre(q, target)
+    return PreCheck(
+        contains_target=bool(target.is_subset(p)) if not hasattr(p, "mask") else _grid_contains(p, target),
+        monotone_in_target=bool(p.is_subset(pre(q, bigger_target))),
+        monotone_in_modes=bool(p.is_subset(pre(q2, target))),
+        idempotent=bool(pre(q, target.union(p)).equals(p)),
+    )
+
+
+def _grid_contains(p: Set, target: Set) -> bool:
+    """``target`` ⊆ ``p`` at the nodes of the GridSet ``p``."""
+    nodes = p.grid.nodes()  # type: ignore[attr-defined]
+    return bool(np.all(~target.contains(nodes) | p.contains(nodes)))
 
 
 def describe_estimate(estimate: Iterable[str]) -> str:

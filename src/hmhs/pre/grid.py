@@ -80,6 +80,7 @@ from __future__ import annotations
 import dataclasses
 import itertools
 import math
+import warnings
 from collections.abc import Callable, Iterable, Sequence
 from dataclasses import dataclass, field
 from typing import Any
@@ -87,10 +88,12 @@ from typing import Any
 import numpy as np
 from numba import njit
 
-from hmhs.errors import ConfigError, ModelError, SetError, StateError, field_error
+from hmhs.errors import ConfigError, ModelError, SetError, field_error
 from hmhs.sets import Box, BoxUnion, Grid, GridSet, IntersectionSet, Set, UnionSet
 
 __all__ = [
+    "GridCapture",
+    "GridEdgeWarning",
     "GridPre",
     "GridPreSettings",
     "grid_pre",
@@ -98,9 +101,13 @@ __all__ = [
     "target_cells",
 ]
 
+class GridEdgeWarning(UserWarning):
+    """A grid capture set fills the grid, or touches a grid face that is not a state bound."""
+
+
 _SAFE_EXIT = 1  # block piece entirely beyond a safe exit face: the state is safe for ever
 _UNSAFE_EXIT = 2  # block piece (partly) beyond a face not declared safe: captured
-_ENCLOSURES = ("lipschitz", "monotone")
+_ENCLOSURES = ("auto", "lipschitz", "monotone")
 
 
 # ----------------------------------------------------------------------------------------------
@@ -125,8 +132,12 @@ class GridPreSettings:
         Tube boxes per step for the test "the trajectory hits S between samples" (>= 1).
     integration_steps : int
         RK4 steps per substep of the monotone enclosure (>= 1).
-    enclosure : {"lipschitz", "monotone"}
+    enclosure : {"auto", "lipschitz", "monotone"}
         How the one-step reachable set of a cell is over-approximated (module docstring).
+        ``"auto"`` (default): ``"lipschitz"`` when ``lipschitz`` or ``mixture_resolution > 1`` is
+        given, else ``"monotone"`` when ``f`` passes the cooperativity probe (it needs no
+        Lipschitz constant, so saturations written with ``np.where`` are fine), else
+        ``"lipschitz"``; the operator's ``settings.enclosure`` says which.
     lipschitz : array (n, n), optional
         Nonnegative Lipschitz matrix of ``f`` in ``x`` (``enclosure="lipschitz"``); ``None``
         estimates it from differences between neighbouring nodes.
@@ -159,7 +170,7 @@ class GridPreSettings:
     control_samples: int | tuple[int, ...] = 3
     substeps: int = 4
     integration_steps: int = 4
-    enclosure: str = "lipschitz"
+    enclosure: str = "auto"
     lipschitz: np.ndarray | None = field(default=None, compare=False)
     mixture_resolution: int = 1
     blocks: tuple[tuple[int, ...], ...] | None = None
@@ -167,6 +178,8 @@ class GridPreSettings:
     state_bounds: Box | None = field(default=None, compare=False)
     tolerance: float | str = "auto"
     max_sweeps: int = 100_000
+    hold_horizon: float | None = None
+    hold_substeps: int = 100
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, Grid):
@@ -179,7 +192,7 @@ class GridPreSettings:
         if not cs_t or any(isinstance(c, bool) or not isinstance(c, int) or c < 1 for c in cs_t):
             raise field_error(ConfigError, "control_samples", "must be integers >= 1", cs)
         object.__setattr__(self, "control_samples", cs_t if len(cs_t) > 1 else cs_t[0])
-        for name in ("substeps", "integration_steps", "mixture_resolution", "max_sweeps"):
+        for name in ("substeps", "integration_steps", "mixture_resolution", "max_sweeps", "hold_substeps"):
             v = getattr(self, name)
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
                 raise field_error(ConfigError, name, "must be an integer >= 1", v)
@@ -214,6 +227,19 @@ class GridPreSettings:
                 )
             if self.state_bounds.is_empty():
                 raise field_error(ConfigError, "state_bounds", "must be non-empty")
+        if self.hold_horizon is not None and not (
+            isinstance(self.hold_horizon, int | float)
+            and not isinstance(self.hold_horizon, bool)
+            and math.isfinite(self.hold_horizon)
+            and self.hold_horizon > 0
+        ):
+            raise field_error(
+                ConfigError, "hold_horizon", "must be a finite float > 0 or None", self.hold_horizon
+            )
+        if self.hold_horizon is not None and self.enclosure == "lipschitz":
+            raise field_error(
+                ConfigError, "hold_horizon", "the hold certificate needs enclosure='monotone'", self.enclosure
+            )
         if self.tolerance != "auto" and not (
             isinstance(self.tolerance, int | float) and math.isfinite(self.tolerance) and self.tolerance >= 0
         ):
@@ -277,6 +303,76 @@ def _target_parts(target: Set, grid: Grid) -> tuple[list[Box], np.ndarray | None
     if mask:
         m = np.logical_or.reduce(mask)
     return boxes, m
+
+
+class GridCapture(GridSet):
+    """A set-sound ``Pre(modes, target)`` computed by one grid operator, with its provenance.
+
+    Fed back as (part of) a target of the *same* operator, for modes ``q̂ ⊇`` its modes ``q̂'``
+    and a tube target that contains the one it was computed for, it is tested at the sampling
+    instants only (its cells start captured), not along the tubes. Sound because the true
+    ``Pre`` is monotone in the modes and the target and idempotent (Prop. 5):
+    ``Pre(q̂', T_G) ⊆ Pre(q̂, T)`` for ``T_G ⊆ T``, so ``Pre(q̂, T ∪ Pre(q̂', T_G)) = Pre(q̂, T)``.
+    The grid operator becomes idempotent on its own results, and Lemma 1 and the abstraction
+    give the same grid sets on acyclic estimators (docs/grid.md, "one fixed point"). Set algebra is :class:`~hmhs.sets.GridSet`'s (a union of two of them is a
+    plain GridSet, which is tested along the tubes: sound, less tight).
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        mask: Any,
+        token: object,
+        modes: frozenset[str],
+        tube_boxes: tuple[Box, ...],
+        tube_mask: np.ndarray | None,
+    ) -> None:
+        super().__init__(grid, mask)
+        self.token = token
+        self.modes = modes
+        self.tube_boxes = tube_boxes
+        self.tube_mask = tube_mask
+
+
+def _box_within(inner: Box, boxes: Sequence[Box]) -> bool:
+    return any(np.all(b.lower <= inner.lower) and np.all(inner.upper <= b.upper) for b in boxes)
+
+
+def _split_target(
+    target: Set, grid: Grid, token: object, modes: frozenset[str]
+) -> tuple[list[Box], np.ndarray | None]:
+    """The target parts tested along the tubes: exact boxes and one grid mask.
+
+    Own earlier results (:class:`GridCapture` of this operator and these modes, whose tube
+    target is inside this one) are left out: they are tested at the samples only (the captured
+    cells start from :func:`target_cells`, which includes them).
+    """
+    parts: list[Set] = []
+
+    def walk(s: Set) -> None:
+        if isinstance(s, UnionSet):
+            for part in s.sets:
+                walk(part)
+        else:
+            parts.append(s)
+
+    walk(target)
+    own = [
+        p for p in parts if isinstance(p, GridCapture) and p.token is token and p.modes <= modes
+    ]
+    rest = [p for p in parts if not any(p is o for o in own)]
+    boxes, mask = _target_parts(UnionSet(*rest) if len(rest) > 1 else rest[0], grid) if rest else ([], None)
+    keep_out = []
+    for o in own:
+        ok = all(_box_within(b, boxes) for b in o.tube_boxes)
+        if o.tube_mask is not None:
+            ok = ok and mask is not None and bool(np.all(o.tube_mask <= mask))
+        if not ok:
+            keep_out.append(o)
+    for o in keep_out:  # not provably inside: tested along the tubes like any grid target
+        m = np.asarray(o.mask, dtype=bool)
+        mask = m if mask is None else (mask | m)
+    return boxes, mask
 
 
 def target_cells(target: Set, grid: Grid, state_bounds: Box | None = None) -> np.ndarray:
@@ -447,6 +543,17 @@ class GridPre:
         self._cur_tol = np.zeros((1, n))  # successor inflation (nu, n) of the current call
         self._cur_tube_tol = np.zeros((1, n))  # tube inflation (nu, n) of the current call
         self.stats: dict[str, Any] = {}
+        self._token = object()  # identifies this operator's results (GridCapture)
+        if settings.enclosure == "auto":
+            given_lip = settings.lipschitz is not None or settings.mixture_resolution > 1
+            self.settings = dataclasses.replace(settings, enclosure="lipschitz" if given_lip else "monotone")
+            if not given_lip:
+                try:
+                    self._probe()
+                except ConfigError as exc:
+                    if "cooperative" not in str(exc) or settings.hold_horizon is not None:
+                        raise
+                    self.settings = dataclasses.replace(settings, enclosure="lipschitz")
         self._probe()
         self._u_dep, self._w_dep = self._dependence()
 
@@ -623,11 +730,19 @@ class GridPre:
             hi = fhi if hi is None else np.maximum(hi, fhi)
         return np.stack([lo, hi])
 
-    def _pass_monotone(self, axes, nodes, r0, verts, on_tube, controls, steps=None):
-        """Monotone (Kamke) enclosure, RK4 over the step; calls ``on_tube(k, boxes)``."""
+    def _pass_monotone(
+        self, axes, nodes, r0, verts, on_tube, controls, steps=None, horizon=None, substeps=None,
+        on_corners=None,
+    ):
+        """Monotone (Kamke) enclosure, RK4 over the step; calls ``on_tube(k, boxes)``.
+
+        ``horizon``/``substeps`` override ``dt``/``substeps`` (the hold certificate integrates
+        over its own horizon); ``on_corners(k, x)`` receives the corners ``(2, nu, nb, db)`` at
+        the end of substep ``k``.
+        """
         s = self.settings
-        K, M = s.substeps, steps or s.integration_steps
-        hs = s.dt / (K * M)
+        K, M = substeps or s.substeps, steps or s.integration_steps
+        hs = (horizon or s.dt) / (K * M)
         sb_lo, sb_hi = self._bounds(axes)
         nu = controls.shape[0]
         x = np.stack([np.clip(nodes - r0, sb_lo, sb_hi), np.clip(nodes + r0, sb_lo, sb_hi)])
@@ -652,6 +767,8 @@ class GridPre:
                 x, g0 = xn, g1
             box = np.stack([np.clip(t_lo, sb_lo, sb_hi), np.clip(t_hi, sb_lo, sb_hi)], axis=-1)
             on_tube(k, np.moveaxis(box, 0, 1)[:, :, None])  # (nb, nu, 1, db, 2)
+            if on_corners is not None:
+                on_corners(k, x)
         succ = np.stack([x[0], x[1]], axis=-1)  # (nu, nb, db, 2)
         return np.moveaxis(succ, 0, 1)[:, :, None]
 
@@ -664,7 +781,14 @@ class GridPre:
             raise field_error(
                 ConfigError,
                 "dt",
-                "must satisfy dt * spectral_radius(L) < 1 for the Lipschitz enclosure",
+                "must satisfy dt * spectral_radius(L) < 1 for the Lipschitz enclosure"
+                + (
+                    " (L estimated from node differences: a discontinuous f, e.g. a saturation "
+                    "written with np.where, makes it ~jump/spacing; for a cooperative f use "
+                    "enclosure='auto' or 'monotone', which need no Lipschitz constant)"
+                    if s.lipschitz is None
+                    else ""
+                ),
                 s.dt,
             )
         x = self._embed(axes, nodes)
@@ -934,10 +1058,118 @@ class GridPre:
 
     def _prepare(self, modes: frozenset[str], target: Set, point: bool):
         g = self.settings.grid
-        boxes, mask = _target_parts(target, g)
+        boxes, mask = _split_target(target, g, self._token, modes)
         blocks = self._enclose(modes, point, boxes, mask)
         tube_bad = self._tube_bad(blocks, len(boxes), mask is not None, mask)
-        return blocks, tube_bad
+        # per (node, control) status for the kernels: 0 = check the successor, 1 = the tube may
+        # meet the target, 2 = the hold certificate proves the sample safe for ever
+        status = tube_bad.astype(np.int8)
+        if self.settings.hold_horizon is not None:
+            nodes = g.nodes().reshape(-1, g.dim)
+            r0 = np.zeros(g.dim) if point else g.spacing / 2
+            hold = self.hold_certificate(modes, nodes, r0, self.controls, boxes, mask)
+            status[hold & ~tube_bad] = 2
+        return blocks, status
+
+    def hold_certificate(
+        self,
+        modes: frozenset[str],
+        nodes: np.ndarray,
+        r0: np.ndarray,
+        controls: np.ndarray,
+        boxes: list[Box],
+        mask: np.ndarray | None,
+    ) -> np.ndarray:
+        """Which controls, held *for ever* from the boxes ``nodes ± r0``, provably avoid the target.
+
+        The exit-time certificate that removes the drift near rest (docs/grid.md, "hold
+        certificate"): the monotone (Kamke) enclosure of the box is integrated with the control
+        held for ``hold_horizon`` seconds in ``hold_substeps`` tube boxes. The control is
+        certified when, at the end of some substep ``k``, the enclosure box ``B_k`` (inflated by
+        its integration-error estimate, clipped to ``state_bounds``) is *robustly invariant*
+        (its lower corner a sub-equilibrium, ``min_w f(B_k.lo, u, w) >= 0``, and its upper
+        corner a super-equilibrium, ``max_w f(B_k.hi, u, w) <= 0``, componentwise: for a
+        cooperative ``f`` every solution from ``B_k`` then stays in ``B_k``, Kamke) and meets
+        no target, and the tube boxes of the substeps ``0..k`` meet no target either. No
+        re-gridding happens, so no drift. Integration error: twice the change of the corners
+        when the RK4 steps are doubled (or the numeric ``tolerance``), per node, control,
+        substep and axis; the tube boxes are inflated by the larger error of their two ends.
+
+        Parameters
+        ----------
+        modes : frozenset of str
+        nodes : array (N, n)
+            Box centres (grid nodes or a measured state).
+        r0 : array (n,)
+            Box half-widths (``spacing / 2`` for cells, 0 for points).
+        controls : array (nu, m)
+        boxes, mask
+            The target (exact boxes, grid mask), as split by ``_target_parts``.
+
+        Returns
+        -------
+        bool array (N, nu)
+        """
+        tube, inv_box, invariant = self._hold_flow(modes, nodes, r0, controls)
+        hit_tube = self._box_hits(tube, boxes, mask)  # (S, N, nu)
+        ok = invariant & ~self._box_hits(inv_box, boxes, mask)  # (S, N, nu)
+        clear = np.logical_and.accumulate(~hit_tube, axis=0)
+        return np.any(ok & clear, axis=0)
+
+    def _hold_flow(self, modes, nodes, r0, controls):
+        """Target-independent part of :meth:`hold_certificate` (memoised for grid nodes)."""
+        key = (modes, nodes.tobytes(), r0.tobytes(), controls.tobytes())
+        cache = self.__dict__.setdefault("_hold_cache", {})
+        if key in cache:
+            return cache[key]
+        s = self.settings
+        g = s.grid
+        axes = tuple(range(g.dim))
+        verts = self._vertices(modes)
+        S, T = s.hold_substeps, float(s.hold_horizon)
+        sb_lo, sb_hi = self._bounds(axes)
+        runs = []
+        for steps in (s.integration_steps, 2 * s.integration_steps):
+            corners: list[np.ndarray] = []
+            tubes: list[np.ndarray] = []
+            self._pass_monotone(
+                axes, nodes, r0, verts, lambda k, t, tubes=tubes: tubes.append(t[:, :, 0]), controls,
+                steps=steps, horizon=T, substeps=S,
+                on_corners=lambda k, x, corners=corners: corners.append(x.copy()),
+            )
+            runs.append((np.stack(corners), np.stack(tubes)))  # (S, 2, nu, N, n), (S, N, nu, n, 2)
+        (c1, _), (c2, tube) = runs
+        if s.tolerance == "auto":
+            err = 2.0 * np.abs(c2 - c1)  # (S, 2, nu, N, n)
+        else:
+            err = np.full(c2.shape, float(s.tolerance))
+        e_end = np.maximum(err[:, 0], err[:, 1])  # (S, nu, N, n)
+        e_start = np.concatenate([np.zeros_like(e_end[:1]), e_end[:-1]])
+        e_tube = np.moveaxis(np.maximum(e_start, e_end), 1, 2)[..., None]  # (S, N, nu, n, 1)
+        tube = np.clip(tube + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
+        lo = np.clip(c2[:, 0] - err[:, 0], sb_lo, sb_hi)  # (S, nu, N, n)
+        hi = np.clip(c2[:, 1] + err[:, 1], sb_lo, sb_hi)
+        nu, N = controls.shape[0], nodes.shape[0]
+        pair = np.stack([lo, hi]).transpose(0, 2, 1, 3, 4).reshape(2, nu, S * N, g.dim)
+        env = self._envelope(axes, verts, controls, pair).reshape(2, nu, S, N, g.dim)
+        invariant = np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)  # (nu, S, N)
+        inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 1, 2)  # (S, N, nu, n, 2)
+        out = (tube, inv_box, np.moveaxis(invariant, 0, 2))
+        if nodes.shape[0] > 1:  # grid passes are reused by Alg. 1; single states are not
+            cache[key] = out
+        return out
+
+    def _box_hits(self, box: np.ndarray, boxes: list[Box], mask: np.ndarray | None) -> np.ndarray:
+        """Boxes ``(..., n, 2)`` that meet the target (Box parts exactly, grid parts by cells)."""
+        g = self.settings.grid
+        hit = np.zeros(box.shape[:-2], dtype=bool)
+        for b in boxes:
+            hit |= np.all((box[..., 0] <= b.upper) & (box[..., 1] >= b.lower), axis=-1)
+        if mask is not None:
+            _, lo_i, hi_i, outside = self._windows(tuple(range(g.dim)), box)
+            cnt = _box_counts(_prefix_sum(mask), np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
+            hit |= (cnt > 0) & ~outside
+        return hit
 
     def _solve(self, modes: frozenset[str], target: Set) -> np.ndarray:
         g = self.settings.grid
@@ -948,14 +1180,58 @@ class GridPre:
             raise field_error(
                 ConfigError, "max_sweeps", "the grid fixed point was not reached within max_sweeps", sweeps
             )
-        self.stats = {"sweeps": int(sweeps)}
+        self.stats = {"sweeps": int(sweeps), "exits": self._exits(blocks, tube_bad)}
         return captured
 
-    def __call__(self, modes: Iterable[str], target: Set) -> GridSet:
+    def _exits(self, blocks: list[_Block], status: np.ndarray) -> np.ndarray:
+        """Nodes with a control sample whose tube avoids the target but whose successor leaves
+        the grid cover (so the edge, not the target, decides that sample)."""
+        g = self.settings.grid
+        idx = np.indices(g.shape).reshape(g.dim, -1)
+        out = np.zeros(status.shape, dtype=bool)
+        for b in blocks:
+            flat = np.ravel_multi_index(tuple(idx[a] for a in b.axes), b.shape)
+            out |= np.any(b.unsafe_exit, axis=2)[flat]
+        return np.any(out & (status == 0), axis=1).reshape(g.shape)
+
+    def __call__(self, modes: Iterable[str], target: Set) -> GridCapture:
         """``Pre(modes, target)`` as a set-sound GridSet (every cell that may be captured)."""
         key = self._check_modes(modes)
-        captured = self._solve(key, target)
-        return GridSet(self.settings.grid, captured.reshape(self.settings.grid.shape))
+        g = self.settings.grid
+        captured = self._solve(key, target).reshape(g.shape)
+        self._warn_edges(key, captured, target_cells(target, g, self.settings.state_bounds))
+        boxes, mask = _split_target(target, g, self._token, key)
+        return GridCapture(g, captured, self._token, key, tuple(boxes), mask)
+
+    def _warn_edges(self, modes: frozenset[str], captured: np.ndarray, target: np.ndarray) -> None:
+        """Warn when the result fills the grid or reaches a face beyond which states exist."""
+        g = self.settings.grid
+        label = "{" + ",".join(sorted(modes)) + "}"
+        if captured.all() and not target.all():
+            warnings.warn(
+                f"Pre({label}, target) fills the grid: every cell is captured. Typical cause: the "
+                "re-gridding drift of slow or resting states (no cell certified safe); set "
+                "hold_horizon (certifies 'hold a control for ever', e.g. brake and stay), declare "
+                "safe_states (exits), or check that some state can avoid the target",
+                GridEdgeWarning,
+                stacklevel=3,
+            )
+            return
+        exits = self.stats.get("exits")
+        if exits is None:
+            return
+        edge = captured & ~target & exits
+        if edge.any():
+            where = np.unravel_index(np.flatnonzero(edge)[0], g.shape)
+            x = [float(g.axes[a][i]) for a, i in enumerate(where)]
+            warnings.warn(
+                f"Pre({label}, target) touches the grid edge: {int(edge.sum())} captured cells "
+                f"(e.g. the node {x}) have a successor leaving the grid, which counts as captured; "
+                "they may be captured only because of the edge: enlarge the grid or declare "
+                "safe_states beyond it",
+                GridEdgeWarning,
+                stacklevel=3,
+            )
 
     def node_level(self, modes: Iterable[str], target: Set, cells: GridSet | None = None) -> GridSet:
         """``Pre(modes, target)`` refined at the nodes: sound at every node (not between them).
@@ -977,96 +1253,6 @@ class GridPre:
         out = np.zeros(g.size, dtype=np.bool_)
         _node_kernel(*self._kernel_args(blocks), tube_bad, captured, out)
         return GridSet(g, out.reshape(g.shape))
-
-    def admissible(
-        self,
-        modes: Iterable[str],
-        capture: GridSet,
-        x: Any,
-        controls: Any = None,
-        target: Set | None = None,
-    ) -> np.ndarray:
-        """Which inputs, held for ``dt`` from the point ``x``, keep the state out of ``capture``.
-
-        For the grid supervisor (Thm. 2 on the grid): input ``u`` is admissible when, for every
-        disturbance and mode signal inside ``modes``, the tube over ``[0, dt]`` avoids ``target``
-        (default: the system's ``Bad``; Box parts exactly, grid parts by cells) and the state at
-        ``dt`` lies in cells outside ``capture`` or in a declared safe state. Then the state after
-        the step is again in a safe cell, so a certified input exists at the next step.
-
-        Parameters
-        ----------
-        modes : iterable of str
-            The current estimate q̂ (its modes switch arbitrarily, Def. 10 (iii)).
-        capture : GridSet
-            A set-sound capture set on the settings grid (from :meth:`__call__`).
-        x : array (n,)
-            The current state.
-        controls : array (k, m), optional
-            Inputs to test (default: :attr:`controls`).
-        target : Set, optional
-            What the tube must avoid (default ``system.unsafe``).
-
-        Returns
-        -------
-        bool array (k,)
-        """
-        key = self._check_modes(modes)
-        g = self.settings.grid
-        if not isinstance(capture, GridSet) or capture.grid != g:
-            raise field_error(SetError, "capture", "must be a GridSet on the settings grid", capture)
-        x = np.asarray(x, dtype=float)
-        if x.shape != (g.dim,) or not np.all(np.isfinite(x)):
-            raise field_error(StateError, "x", f"must be one finite state of shape ({g.dim},)", x.shape)
-        ctl = self.controls if controls is None else np.atleast_2d(np.asarray(controls, dtype=float))
-        if ctl.shape[1:] != (self.system.control_dim,) or not np.all(np.isfinite(ctl)):
-            raise field_error(
-                StateError, "controls", f"must have shape (k, {self.system.control_dim})", ctl.shape
-            )
-        boxes, tmask = _target_parts(self.system.unsafe if target is None else target, g)
-        axes = tuple(range(g.dim))
-        verts = self._vertices(key)
-        shape = np.asarray(g.shape, dtype=np.int64)
-        tsum = _prefix_sum(tmask) if tmask is not None else None
-        blo = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
-        bhi = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
-        bad = np.zeros(ctl.shape[0], dtype=bool)
-        # per-sample inflation for the control samples, the largest one for any other input
-        t_succ, t_tube = self.tolerance_vector(key)
-        match = [np.flatnonzero(np.all(self.controls == c, axis=1)) for c in ctl]
-        pick = lambda t: np.stack([t[m[0]] if m.size else t.max(axis=0) for m in match])  # noqa: E731
-        tol_succ, tol_tube = pick(t_succ), pick(t_tube)  # (k, n)
-        tol = tol_tube[None, :, None, :, None] * np.array([-1.0, 1.0])
-        tol_s = tol_succ[None, :, None, :, None] * np.array([-1.0, 1.0])
-
-        def on_tube(k, tube):
-            tube = tube + tol
-            if boxes:
-                lo = tube[..., 0][..., None, :]
-                hi = tube[..., 1][..., None, :]
-                hit = np.all((lo <= bhi) & (hi >= blo), axis=-1)  # (1, k, P, nbox)
-                bad[:] |= np.any(hit, axis=(0, 2, 3))
-            if tsum is not None:
-                _, lo_i, hi_i, outside = self._windows(axes, tube)
-                cnt = _box_counts(tsum, shape, lo_i, hi_i)
-                bad[:] |= np.any((cnt > 0) & ~outside, axis=(0, 2))
-
-        r0 = np.zeros(g.dim)
-        if self.settings.enclosure == "monotone":
-            succ = self._pass_monotone(axes, x[None], r0, verts, on_tube, ctl)
-        else:
-            succ = self._pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
-        beyond, lo, hi, _ = self._windows(axes, succ, tol_succ[None, :, None, :])
-        cnt = _box_counts(_prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
-        safe_in = np.zeros(beyond.shape, dtype=bool)
-        sb_lo, sb_hi = self._bounds(axes)
-        infl = np.clip(succ + tol_s, sb_lo[:, None], sb_hi[:, None])
-        for sb in self.settings.safe_states:
-            safe_in |= _inside(
-                infl[..., 0], infl[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float)
-            )
-        piece_ok = safe_in | (~beyond & (cnt == 0))
-        return (~bad & np.all(piece_ok, axis=2))[0]
 
     def with_step(self, dt: float, substeps: int | None = None) -> GridPre:
         """The same operator with another step ``dt`` (e.g. a supervisor's sampling period)."""
@@ -1344,8 +1530,11 @@ def _some_control_safe(
     for b in range(ndim.size):
         bflat[b] = _block_flat(idx, axes, ndim, bshape, b)
     for iu in range(tube_bad.shape[1]):
-        if tube_bad[flat, iu]:
+        st = tube_bad[flat, iu]
+        if st == 1:  # the tube may meet the target
             continue
+        if st == 2:  # hold certificate: this sample held for ever is safe
+            return True
         if _control_ok(iu, bflat, combo, lo, hi, shape, axes, ndim, npieces, unsafe_exit,
                        s_lo, s_hi, safe_in, captured):
             return True

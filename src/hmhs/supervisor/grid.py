@@ -29,11 +29,111 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.errors import ConfigError, StateError, field_error
-from hmhs.pre.grid import GridPre
-from hmhs.sets import GridSet
+from hmhs.errors import ConfigError, SetError, StateError, field_error
+from hmhs.pre.grid import GridPre, _box_counts, _inside, _prefix_sum, _target_parts
+from hmhs.sets import GridSet, Set
 
-__all__ = ["GridDecision", "GridSupervisor"]
+__all__ = ["GridDecision", "GridSupervisor", "admissible"]
+
+
+def admissible(
+    pre: GridPre,
+    modes: Iterable[str],
+    capture: GridSet,
+    x: Any,
+    controls: Any = None,
+    target: Set | None = None,
+    hold: bool = True,
+) -> np.ndarray:
+    """Which inputs, held for ``dt`` from the point ``x``, keep the state out of ``capture``.
+
+    For the grid supervisor (Thm. 2 on the grid): input ``u`` is admissible when, for every
+    disturbance and mode signal inside ``modes``, the tube over ``[0, dt]`` avoids ``target``
+    (default: the system's ``Bad``; Box parts exactly, grid parts by cells) and the state at
+    ``dt`` lies in cells outside ``capture`` or in a declared safe state. Then the state after
+    the step is again in a safe cell, so a certified input exists at the next step.
+
+    Parameters
+    ----------
+    modes : iterable of str
+        The current estimate q̂ (its modes switch arbitrarily, Def. 10 (iii)).
+    capture : GridSet
+        A set-sound capture set on the settings grid (from ``pre(modes, target)``).
+    x : array (n,)
+        The current state.
+    controls : array (k, m), optional
+        Inputs to test (default: ``pre.controls``).
+    target : Set, optional
+        What the tube must avoid (default ``system.unsafe``).
+    hold : bool
+        With ``pre.settings.hold_horizon`` set, an input is also admissible when holding it
+        *for ever* from ``x`` is certified safe (:meth:`GridPre.hold_certificate` from the point).
+
+    Returns
+    -------
+    bool array (k,)
+    """
+    key = pre._check_modes(modes)
+    g = pre.settings.grid
+    if not isinstance(capture, GridSet) or capture.grid != g:
+        raise field_error(SetError, "capture", "must be a GridSet on the settings grid", capture)
+    x = np.asarray(x, dtype=float)
+    if x.shape != (g.dim,) or not np.all(np.isfinite(x)):
+        raise field_error(StateError, "x", f"must be one finite state of shape ({g.dim},)", x.shape)
+    ctl = pre.controls if controls is None else np.atleast_2d(np.asarray(controls, dtype=float))
+    if ctl.shape[1:] != (pre.system.control_dim,) or not np.all(np.isfinite(ctl)):
+        raise field_error(
+            StateError, "controls", f"must have shape (k, {pre.system.control_dim})", ctl.shape
+        )
+    boxes, tmask = _target_parts(pre.system.unsafe if target is None else target, g)
+    axes = tuple(range(g.dim))
+    verts = pre._vertices(key)
+    shape = np.asarray(g.shape, dtype=np.int64)
+    tsum = _prefix_sum(tmask) if tmask is not None else None
+    blo = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
+    bhi = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
+    bad = np.zeros(ctl.shape[0], dtype=bool)
+    # per-sample inflation for the control samples, the largest one for any other input
+    t_succ, t_tube = pre.tolerance_vector(key)
+    match = [np.flatnonzero(np.all(pre.controls == c, axis=1)) for c in ctl]
+    pick = lambda t: np.stack([t[m[0]] if m.size else t.max(axis=0) for m in match])  # noqa: E731
+    tol_succ, tol_tube = pick(t_succ), pick(t_tube)  # (k, n)
+    tol = tol_tube[None, :, None, :, None] * np.array([-1.0, 1.0])
+    tol_s = tol_succ[None, :, None, :, None] * np.array([-1.0, 1.0])
+
+    def on_tube(k, tube):
+        tube = tube + tol
+        if boxes:
+            lo = tube[..., 0][..., None, :]
+            hi = tube[..., 1][..., None, :]
+            hit = np.all((lo <= bhi) & (hi >= blo), axis=-1)  # (1, k, P, nbox)
+            bad[:] |= np.any(hit, axis=(0, 2, 3))
+        if tsum is not None:
+            _, lo_i, hi_i, outside = pre._windows(axes, tube)
+            cnt = _box_counts(tsum, shape, lo_i, hi_i)
+            bad[:] |= np.any((cnt > 0) & ~outside, axis=(0, 2))
+
+    r0 = np.zeros(g.dim)
+    if pre.settings.enclosure == "monotone":
+        succ = pre._pass_monotone(axes, x[None], r0, verts, on_tube, ctl)
+    else:
+        succ = pre._pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
+    beyond, lo, hi, _ = pre._windows(axes, succ, tol_succ[None, :, None, :])
+    cnt = _box_counts(_prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
+    safe_in = np.zeros(beyond.shape, dtype=bool)
+    sb_lo, sb_hi = pre._bounds(axes)
+    infl = np.clip(succ + tol_s, sb_lo[:, None], sb_hi[:, None])
+    for sb in pre.settings.safe_states:
+        safe_in |= _inside(
+            infl[..., 0], infl[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float)
+        )
+    piece_ok = safe_in | (~beyond & (cnt == 0))
+    ok = (~bad & np.all(piece_ok, axis=2))[0]
+    if hold:
+        ok |= hold_admissible(pre, key, x, ctl, target)
+    return ok
+
+
 
 
 @dataclass(frozen=True)
@@ -113,25 +213,48 @@ class GridSupervisor:
         n = self.pre.settings.grid.dim
         if x.shape != (n,) or not np.all(np.isfinite(x)):
             raise field_error(StateError, "x", f"must be one finite state of shape ({n},)", x.tolist())
+        cand = np.vstack([ud[None], self.pre.controls])
+        ok = admissible(self._short, estimate, cap, x, controls=cand, hold=False)
+        held = np.zeros_like(ok)
+        if self.pre.settings.hold_horizon is not None:
+            held = hold_admissible(self._short, estimate, x, cand) & ~ok
+        if ok[0] or held[0]:
+            # a hold-certified input becomes the plan to fall back on (safe for ever when held)
+            self._plan = (ud.copy(), np.inf) if held[0] else None
+            return GridDecision(ud, False, True, np.inf if held[0] else 0.0)
         if self._plan is not None:
             u, left = self._plan
             left -= self.dt
             self._plan = (u, left) if left > 1e-12 * self.pre.settings.dt else None
             return GridDecision(u.copy(), bool(np.any(u != ud)), True, max(left, 0.0))
-        cand = np.vstack([ud[None], self.pre.controls])
-        ok = self._short.admissible(estimate, cap, x, controls=cand)
-        if ok[0]:
-            return GridDecision(ud, False, True)
         samples = self.pre.controls
         order = np.argsort(np.linalg.norm(samples - ud, axis=1), kind="stable")
         for i in order:
-            if ok[1 + i]:
-                return GridDecision(samples[i].copy(), True, True)
+            if ok[1 + i] or held[1 + i]:
+                self._plan = (samples[i].copy(), np.inf) if held[1 + i] else None
+                return GridDecision(samples[i].copy(), True, True, np.inf if held[1 + i] else 0.0)
         if self._short is not self.pre:
-            full = self.pre.admissible(estimate, cap, x)
+            full = admissible(self.pre, estimate, cap, x, hold=False)
             for i in order:
                 if full[i]:
                     left = self.pre.settings.dt - self.dt
                     self._plan = (samples[i].copy(), left) if left > 0 else None
                     return GridDecision(samples[i].copy(), True, True, left)
         return GridDecision(samples[order[0]].copy(), True, False)
+
+
+def hold_admissible(
+    pre: GridPre, modes: Iterable[str], x: Any, controls: Any, target: Set | None = None
+) -> np.ndarray:
+    """Which ``controls``, held for ever from the point ``x``, are certified to avoid ``target``.
+
+    :meth:`GridPre.hold_certificate` from a point (default target: the system's ``Bad``);
+    all False when ``pre.settings.hold_horizon`` is None.
+    """
+    key = pre._check_modes(modes)
+    ctl = np.atleast_2d(np.asarray(controls, dtype=float))
+    if pre.settings.hold_horizon is None:
+        return np.zeros(ctl.shape[0], dtype=bool)
+    boxes, tmask = _target_parts(pre.system.unsafe if target is None else target, pre.settings.grid)
+    x = np.asarray(x, dtype=float)
+    return pre.hold_certificate(key, x[None], np.zeros(x.shape[0]), ctl, boxes, tmask)[0]

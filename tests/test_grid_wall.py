@@ -1,0 +1,131 @@
+"""Issue 14: the wall model (two hidden modes, saturated speed, {a,b} -> {b}) on the grid Pre.
+
+Reproduction: plain cell abstractions drift near rest and capture every node. The hold
+certificate (docs/grid.md) gives sound and tight sets without hand-written safe states,
+cross-checked against the analytic stopping-distance sets for several parameter sets.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmhs.capture import capture_sets
+from hmhs.errors import ConfigError
+from hmhs.pre.grid import GridEdgeWarning, GridPre, GridPreSettings
+from hmhs.sets import Box
+from hmhs.supervisor.grid import GridSupervisor
+from tests.wall_model import AB, INF, B, WallParams, exact_wall, iou, wall_estimator, wall_grid, wall_system
+
+PARAMS = [
+    WallParams(),
+    WallParams(wall=20.0, vmax=8.0, u_low=-1.0, beta_a=0.3, beta_b=-0.2, d_bar=0.1),
+    WallParams(wall=40.0, vmax=12.0, u_low=-3.0, u_high=2.0, beta_a=1.0, beta_b=0.0, d_bar=0.5),
+]
+
+
+def settings(p: WallParams, shape=(41, 15), hold=True, dt=1.0) -> GridPreSettings:
+    return GridPreSettings(
+        grid=wall_grid(p, shape),
+        dt=dt,
+        substeps=8,
+        state_bounds=Box([-INF, 0.0], [INF, p.vmax]),
+        hold_horizon=2.0 * p.vmax / p.decel({"a", "b"}) if hold else None,
+        hold_substeps=60,
+    )
+
+
+def test_without_hold_the_drift_captures_every_node_and_warns():
+    p = PARAMS[0]
+    s = wall_system(p)
+    for dt in (0.1, 2.0):
+        op = GridPre(s, settings(p, (25, 9), hold=False, dt=dt))
+        assert op.settings.enclosure == "monotone"  # "auto" on a cooperative f with np.where
+        with pytest.warns(GridEdgeWarning, match="fills the grid"):
+            res = capture_sets(wall_estimator(s), s.unsafe, op)
+        assert res[AB].mask.all() and res[B].mask.all()
+        assert exact_wall(p, op.settings.grid, AB).mean() < 0.7  # the true set is much smaller
+
+
+def test_lipschitz_refusal_names_the_discontinuity():
+    p = PARAMS[0]
+    st = GridPreSettings(grid=wall_grid(p, (25, 9)), dt=2.0, enclosure="lipschitz")
+    with pytest.raises(ConfigError, match="np.where"):
+        GridPre(wall_system(p), st)({"b"}, wall_system(p).unsafe)
+
+
+@pytest.mark.parametrize("k", range(len(PARAMS)))
+def test_hold_certificate_sound_and_tight_on_the_wall(k):
+    p = PARAMS[k]
+    s = wall_system(p)
+    op = GridPre(s, settings(p))
+    res = capture_sets(wall_estimator(s), s.unsafe, op)
+    g = op.settings.grid
+    targets = {B: s.unsafe, AB: s.unsafe | res[B]}
+    for q in (AB, B):
+        exact = exact_wall(p, g, q)
+        cells = res[q].mask
+        nodes = op.node_level(q, targets[q], cells=res[q]).mask
+        print(k, sorted(q), "cells IoU", iou(exact, cells), "nodes IoU", iou(exact, nodes))
+        assert not np.any(exact & ~cells), "cell set misses an analytically captured node"
+        assert not np.any(exact & ~nodes), "node set misses an analytically captured node"
+        assert iou(exact, nodes) >= 0.9
+        assert iou(exact, cells) >= 0.8
+        assert not cells.all()
+
+
+def test_pre_is_idempotent_on_its_own_results():
+    p = PARAMS[0]
+    s = wall_system(p)
+    op = GridPre(s, settings(p, (25, 9)))
+    once = op(B, s.unsafe)
+    twice = op(B, s.unsafe | once)
+    assert np.array_equal(once.mask, twice.mask)
+    # a foreign GridSet (no provenance) is tested along the tubes: sound, may only grow
+    from hmhs.sets import GridSet
+
+    plain = op(B, s.unsafe | GridSet(once.grid, once.mask))
+    assert np.all(once.mask <= plain.mask)
+
+
+def _drive(sup, x0, steps, rng, p):
+    """Reckless driver (full throttle), worst-case-ish random disturbances, fine Euler."""
+    f = wall_system(p).dynamics["a"]
+    x = np.asarray(x0, float)
+    max_p, decisions = x[0], []
+    for _ in range(steps):
+        dec = sup.decide(AB, x, [p.u_high])
+        decisions.append(dec)
+        for _ in range(10):
+            d = p.d_bar if rng.random() < 0.8 else -p.d_bar
+            x = x + 0.02 * f(x[None], dec.u[None], np.array([[d]]))[0]
+            x[1] = min(max(x[1], 0.0), p.vmax)
+            max_p = max(max_p, x[0])
+    return max_p, decisions
+
+
+def test_supervisor_on_hold_sets_passes_the_driver_with_margin_and_never_hits():
+    p = PARAMS[0]
+    s = wall_system(p)
+    op = GridPre(s, settings(p))
+    res = capture_sets(wall_estimator(s), s.unsafe, op)
+    sup = GridSupervisor(op, dict(res), dt=0.2)
+    rng = np.random.default_rng(14)
+    print("seed 14")
+    # analytic margin: stopping point at least 2 cells + the distance of one period at full
+    # throttle before the wall -> the driver's input must pass
+    a = p.decel(AB)
+    h = op.settings.grid.spacing
+    for x in rng.uniform([0.0, 0.0], [p.wall, p.vmax], size=(60, 2)):
+        v1 = min(x[1] + 0.2 * (p.u_high + p.beta_a + p.d_bar), p.vmax)
+        p1 = x[0] + 0.2 * v1
+        if p1 + v1**2 / (2 * a) < p.wall - 2 * h[0] - v1 * h[1] / a:
+            sup.reset()
+            dec = sup.decide(AB, x, [p.u_high])
+            assert not dec.overridden, x
+    for x0 in ([0.0, 0.0], [10.0, 5.0]):
+        sup.reset()
+        max_p, decs = _drive(sup, x0, 120, rng, p)
+        assert max_p < p.wall
+        assert all(d.certified for d in decs)
+        assert any(d.overridden for d in decs) and not decs[0].overridden
