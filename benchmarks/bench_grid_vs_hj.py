@@ -34,14 +34,15 @@ import time
 import numpy as np
 
 P_RANGE = (300.0, 650.0)
-V_RANGE = (0.0, 30.0)
+V_RANGE = [0.0, 30.0]  # --vrange replaces it (the child processes get it through args)
 
 
-def _grid(npos: int, nvel: int):
+def _grid(npos: int, nvel: int, vrange=None):
     from hmhs.sets import Grid
 
-    lo = [P_RANGE[0], V_RANGE[0], P_RANGE[0], V_RANGE[0]]
-    hi = [P_RANGE[1], V_RANGE[1], P_RANGE[1], V_RANGE[1]]
+    v = V_RANGE if vrange is None else vrange
+    lo = [P_RANGE[0], v[0], P_RANGE[0], v[0]]
+    hi = [P_RANGE[1], v[1], P_RANGE[1], v[1]]
     return Grid(lo, hi, (npos, nvel, npos, nvel))
 
 
@@ -75,7 +76,7 @@ def run_exact(shape, out: str, args) -> dict:
     from hmhs.examples import intersection as ix
 
     p = ix.IntersectionParams()
-    grid = _grid(*shape)
+    grid = _grid(*shape, args.vrange)
     t0 = time.perf_counter()
     sets = ix.capture_sets(p)
     nodes = grid.nodes()
@@ -92,7 +93,7 @@ def run_grid(shape, out: str, args) -> dict:
     from hmhs.pre.grid import GridPre
 
     sys_ = ix.system()
-    grid = _grid(*shape)
+    grid = _grid(*shape, args.vrange)
     t0 = time.perf_counter()
     op = GridPre(sys_, grid_settings(grid, args.dt, args.substeps, args.controls))
     cells = op(ix.Q1, sys_.unsafe)
@@ -101,7 +102,7 @@ def run_grid(shape, out: str, args) -> dict:
     wall = time.perf_counter() - t0
     np.save(out, nodes.mask)
     np.save(out.replace(".npy", "_cells.npy"), cells.mask)
-    return {"wall": wall, "wall_cells": t_cells, "sweeps": op.stats.get("sweeps")}
+    return {"wall": wall, "wall_cells": t_cells, "sweeps": cells.stats.get("sweeps")}
 
 
 def run_hj(shape, out: str, args) -> dict:
@@ -150,7 +151,18 @@ def run_hj(shape, out: str, args) -> dict:
             a1 = max(abs(p.k1 * p.u_low - p.k3), abs(p.k1 * p.u_high)) + p.k2 * v1**2
             return jnp.array([jnp.abs(v1), a1, jnp.abs(v2), max(abs(a_lo), abs(a_hi))])
 
-    grid_h = _grid(*shape)
+    return _hj_solve(Intersection(), shape, out, args)
+
+
+def _hj_solve(dynamics, shape, out: str, args) -> dict:
+    """Backward reachable tube of Bad over ``args.horizon`` on the benchmark grid (both set-ups)."""
+    import hj_reachability as hj
+    import jax.numpy as jnp
+
+    from hmhs.examples import intersection as ix
+
+    p = ix.IntersectionParams()
+    grid_h = _grid(*shape, args.vrange)
     t0 = time.perf_counter()
     hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
         hj.sets.Box(jnp.array(grid_h.lower), jnp.array(grid_h.upper)), grid_h.shape
@@ -162,14 +174,77 @@ def run_hj(shape, out: str, args) -> dict:
     settings = hj.SolverSettings.with_accuracy(
         args.hj_accuracy, hamiltonian_postprocessor=hj.solver.backwards_reachable_tube
     )
-    values = hj.step(settings, Intersection(), hgrid, 0.0, l_x, -args.horizon, progress_bar=False)
+    values = hj.step(settings, dynamics, hgrid, 0.0, l_x, -args.horizon, progress_bar=False)
     mask = np.asarray(values) <= 0.0
     wall = time.perf_counter() - t0
     np.save(out, mask)
     return {"wall": wall}
 
 
-RUNNERS = {"exact": run_exact, "grid": run_grid, "hj": run_hj}
+def run_hj_affine(shape, out: str, args) -> dict:
+    """An independent hj_reachability set-up: ``ControlAndDisturbanceAffineDynamics``.
+
+    ``ẋ = f(x) + G_u u + G_d a2`` with ``f = (v1, −k2 v1² − k3, v2, 0)``, ``G_u = k1 e2``,
+    ``G_d = e4``; the speed saturation of eq. (1)-(2) is written as *state-dependent input
+    boxes*: at ``v1 <= vmin`` the controls are cut to those with ``v̇1 >= 0`` (``u >= (k2 v1² +
+    k3) / k1``), at ``v1 >= vmax`` to ``v̇1 <= 0``, and likewise ``a2 >= 0`` at ``v2 <= vmin``,
+    ``a2 <= 0`` at ``v2 >= vmax``: the same sets of reachable velocities as the saturated field,
+    so the same game as :func:`run_hj`, coded without its ``where``-saturation or its own
+    bang-bang rule (hj's affine extreme points over the state's box).
+    """
+    import jax
+
+    jax.config.update("jax_enable_x64", False)
+    import hj_reachability as hj
+    import jax.numpy as jnp
+
+    from hmhs.examples import intersection as ix
+
+    p = ix.IntersectionParams()
+    betas = list(p.beta.values())
+    a_lo, a_hi = min(betas) - p.d_bar, max(betas) + p.d_bar
+
+    class AffineIntersection(hj.dynamics.ControlAndDisturbanceAffineDynamics):
+        def __init__(self):
+            super().__init__(
+                "max",
+                "min",
+                hj.sets.Box(jnp.array([p.u_low]), jnp.array([p.u_high])),
+                hj.sets.Box(jnp.array([a_lo]), jnp.array([a_hi])),
+            )
+
+        def open_loop_dynamics(self, state, time):
+            p1, v1, p2, v2 = state
+            return jnp.array([v1, -p.k2 * v1**2 - p.k3, v2, 0.0])
+
+        def control_jacobian(self, state, time):
+            return jnp.array([[0.0], [p.k1], [0.0], [0.0]])
+
+        def disturbance_jacobian(self, state, time):
+            return jnp.array([[0.0], [0.0], [0.0], [1.0]])
+
+        def _boxes(self, state):
+            _, v1, _, v2 = state
+            drag = (p.k2 * v1**2 + p.k3) / p.k1  # the input with v̇1 = 0
+            u_lo = jnp.where(v1 <= p.vmin, jnp.clip(drag, p.u_low, p.u_high), p.u_low)
+            u_hi = jnp.where(v1 >= p.vmax, jnp.clip(drag, p.u_low, p.u_high), p.u_high)
+            d_lo = jnp.where(v2 <= p.vmin, jnp.clip(0.0, a_lo, a_hi), a_lo)
+            d_hi = jnp.where(v2 >= p.vmax, jnp.clip(0.0, a_lo, a_hi), a_hi)
+            return (
+                hj.sets.Box(jnp.array([u_lo]), jnp.array([u_hi])),
+                hj.sets.Box(jnp.array([d_lo]), jnp.array([d_hi])),
+            )
+
+        def optimal_control_and_disturbance(self, state, time, grad_value):
+            ubox, dbox = self._boxes(state)
+            cdir = grad_value @ self.control_jacobian(state, time)  # control maximises
+            ddir = -(grad_value @ self.disturbance_jacobian(state, time))  # a2 minimises
+            return ubox.extreme_point(cdir), dbox.extreme_point(ddir)
+
+    return _hj_solve(AffineIntersection(), shape, out, args)
+
+
+RUNNERS = {"exact": run_exact, "grid": run_grid, "hj": run_hj, "hj_affine": run_hj_affine}
 
 
 def _child(name, shape, out, args, queue):
@@ -187,6 +262,10 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--controls", type=int, default=3, help="grid Pre control samples")
     ap.add_argument("--horizon", type=float, default=30.0, help="hj_reachability horizon (s)")
     ap.add_argument("--hj-accuracy", default="medium", choices=["low", "medium", "high", "very_high"])
+    ap.add_argument(
+        "--vrange", nargs=2, type=float, default=list(V_RANGE), metavar=("VLO", "VHI"),
+        help="speed axis of the grid (m/s); [2, 30] puts the lowest node at vmin",
+    )
     args = ap.parse_args(argv)
     methods = ["exact"] + [m for m in args.methods if m != "exact"]
     ctx = mp.get_context("spawn")
@@ -196,8 +275,10 @@ def main(argv: list[str] | None = None) -> int:
             out = os.path.join(tmp, f"{name}.npy")
             queue = ctx.Queue()
             proc = ctx.Process(target=_child, args=(name, tuple(args.shape), out, args, queue))
+            load0 = os.getloadavg()[0]
             proc.start()
             info = queue.get()
+            info["load"] = (load0, os.getloadavg()[0])
             proc.join()
             info["mask"] = np.load(out)
             if name == "grid":
@@ -205,7 +286,7 @@ def main(argv: list[str] | None = None) -> int:
             results[name] = info
             print(f"# {name}: done in {info['wall']:.1f} s", file=sys.stderr)
     exact = results["exact"]["mask"]
-    grid = _grid(*args.shape)
+    grid = _grid(*args.shape, args.vrange)
     from hmhs.examples.intersection import IntersectionParams
 
     vmin = IntersectionParams().vmin
@@ -228,7 +309,7 @@ def main(argv: list[str] | None = None) -> int:
                 (name + label, wall, info["rss_mib"], int(m.sum()), iou, miss, miss / max(1, e.sum()))
             )
     shape = f"{args.shape[0]}x{args.shape[1]}x{args.shape[0]}x{args.shape[1]}"
-    print(f"\nĈ_{{a,b,c}} of the intersection on a {shape} grid, p in {P_RANGE}, v in {V_RANGE}")
+    print(f"\nĈ_{{a,b,c}} of the intersection on a {shape} grid, p in {P_RANGE}, v in {args.vrange}")
     print(
         f"grid: dt={args.dt} s, substeps={args.substeps}, controls={args.controls}; "
         f"hj: accuracy={args.hj_accuracy}, horizon={args.horizon} s; {os.cpu_count()} CPUs"
@@ -236,14 +317,23 @@ def main(argv: list[str] | None = None) -> int:
     print(f"scored nodes (v >= vmin): {int(phys.sum())}, exactly captured: {int(e.sum())}\n")
     print(
         f"| {'method':<22} | {'wall (s)':>8} | {'peak RSS (MiB)':>14} | {'captured':>9} | "
-        f"{'IoU vs exact':>12} | {'missed':>7} | {'missed %':>8} |"
+        f"{'IoU vs exact':>12} | {'missed':>7} | {'missed %':>8} | {'load (start, end)':>17} |"
     )
-    print(f"|{'-' * 24}|{'-' * 10}|{'-' * 16}|{'-' * 11}|{'-' * 14}|{'-' * 9}|{'-' * 10}|")
+    print(f"|{'-' * 24}|{'-' * 10}|{'-' * 16}|{'-' * 11}|{'-' * 14}|{'-' * 9}|{'-' * 10}|{'-' * 19}|")
     for name, wall, rss, count, iou, miss, share in rows:
+        la = results[name.split(" ")[0]]["load"]
         print(
             f"| {name:<22} | {wall:8.2f} | {rss:14.0f} | {count:9d} | {iou:12.4f} | {miss:7d} | "
-            f"{100 * share:7.3f}% |"
+            f"{100 * share:7.3f}% | {la[0]:7.2f}, {la[1]:7.2f} |"
         )
+    if "hj" in results and "hj_affine" in results:
+        diff = np.count_nonzero((results["hj"]["mask"] ^ results["hj_affine"]["mask"]) & phys)
+        print(f"\nhj vs hj_affine (independent set-up): {diff} scored nodes differ")
+    if "grid" in results:
+        for other in ("hj", "hj_affine"):
+            if other in results:
+                ratio = results[other]["wall"] / results["grid"]["wall"]
+                print(f"same-run wall-time ratio {other} / grid (node level): {ratio:.1f}x")
     return 0
 
 

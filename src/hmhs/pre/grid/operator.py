@@ -1,0 +1,793 @@
+"""The grid predecessor operator ``GridPre`` (Def. 17) over a frozen ``GridPreSettings``."""
+
+from __future__ import annotations
+
+import dataclasses
+import itertools
+import warnings
+from collections.abc import Callable, Iterable, Sequence
+from typing import Any
+
+import numpy as np
+
+from hmhs.errors import ConfigError, ModelError, SetError, field_error
+from hmhs.pre.grid.enclosures import _Block, _inside, _kuhn_simplices, _lipschitz_box_bits
+from hmhs.pre.grid.kernels import (
+    _box_counts,
+    _node_kernel,
+    _pack,
+    _pad_stack,
+    _prefix_sum,
+    _sweep_kernel,
+    _tube_kernel,
+)
+from hmhs.pre.grid.settings import GridPreSettings
+from hmhs.pre.grid.targets import GridCapture, _split_target, target_cells
+from hmhs.sets import Box, GridSet, Set
+
+
+class GridEdgeWarning(UserWarning):
+    """A grid capture set fills the grid, or touches a grid face that is not a state bound."""
+
+
+
+
+class GridPre:
+    """Grid predecessor operator of one system: ``pre(modes, target) -> GridSet`` (Def. 17).
+
+    Call it as the ``pre`` of :func:`hmhs.capture.capture_sets` (Alg. 1, abstraction, Lemma 1):
+    the returned sets are sound as *sets* (the true ``Pre`` lies in the union of the marked
+    cells), so they can be fed back as targets. :meth:`node_level` gives the tighter node-wise
+    result for reports (sound on nodes only).
+
+    Parameters
+    ----------
+    system : HiddenModeSystem
+        Provides ``f(x, q, u, d)``, ``U`` and the per-mode ``D`` (Def. 1).
+    settings : GridPreSettings
+
+    Raises
+    ------
+    ConfigError
+        When a structural premise of the chosen enclosure fails a probe (blocks not decoupled,
+        ``f`` not cooperative for ``"monotone"``, ``f`` not monotone/affine in ``d``), or ``dt`` is
+        too long for the Lipschitz bound.
+    """
+
+    def __init__(self, system: Any, settings: GridPreSettings) -> None:
+        if not isinstance(settings, GridPreSettings):
+            raise field_error(ConfigError, "settings", "must be a GridPreSettings", type(settings).__name__)
+        if system.state_dim != settings.grid.dim:
+            raise field_error(
+                ConfigError,
+                "settings.grid",
+                f"must have dimension state_dim={system.state_dim}",
+                settings.grid.dim,
+            )
+        self.system = system
+        self.settings = settings
+        self.controls = settings.control_grid(system.control_set)
+        n = system.state_dim
+        self.blocks = settings.blocks if settings.blocks is not None else (tuple(range(n)),)
+        self._lip: np.ndarray | None = None
+        self._tol_cache: dict[frozenset[str], np.ndarray] = {}
+        self._token = object()  # identifies this operator's results (GridCapture)
+        if settings.enclosure == "auto":
+            given_lip = settings.lipschitz is not None or settings.mixture_resolution > 1
+            self.settings = dataclasses.replace(settings, enclosure="lipschitz" if given_lip else "monotone")
+            if not given_lip:
+                try:
+                    self._probe()
+                except ConfigError as exc:
+                    if "cooperative" not in str(exc) or settings.hold_horizon is not None:
+                        raise
+                    self.settings = dataclasses.replace(settings, enclosure="lipschitz")
+        self._probe()
+        self._u_dep, self._w_dep = self._dependence()
+
+    # -- model access -------------------------------------------------------------------------
+
+    def _vertices(self, modes: frozenset[str]) -> list[tuple[str, np.ndarray]]:
+        """(mode, vertex of D_mode) pairs: the extreme disturbance/mode values of f̂ (Def. 10)."""
+        out = []
+        for q in sorted(modes):
+            box = self.system.disturbance_for(q)
+            axes = [sorted({float(lo), float(hi)}) for lo, hi in zip(box.lower, box.upper, strict=True)]
+            out.extend((q, np.asarray(c, dtype=float)) for c in itertools.product(*axes))
+        return out
+
+    def _check_modes(self, modes: Iterable[str]) -> frozenset[str]:
+        key = frozenset([modes] if isinstance(modes, str) else modes)
+        if not key or not key <= set(self.system.modes):
+            raise field_error(
+                ModelError, "modes", f"must be a non-empty subset of {list(self.system.modes)}", sorted(key)
+            )
+        return key
+
+    def _field(self, q: str, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
+        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], d.shape[:-1])
+        xb = np.broadcast_to(x, shape + x.shape[-1:])
+        ub = np.broadcast_to(u, shape + u.shape[-1:])
+        db = np.broadcast_to(d, shape + d.shape[-1:])
+        return np.broadcast_to(self.system.vector_field(q, xb, ub, db), xb.shape).astype(float)
+
+    def _bounds(self, axes: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        sb = self.settings.state_bounds
+        if sb is None:
+            return np.full(len(axes), -np.inf), np.full(len(axes), np.inf)
+        return (np.asarray(sb.lower, dtype=float)[list(axes)], np.asarray(sb.upper, dtype=float)[list(axes)])
+
+    def _embed(self, axes: Sequence[int], xb: np.ndarray) -> np.ndarray:
+        """Full states from block coordinates (other coordinates at a reference point)."""
+        g = self.settings.grid
+        ref = (g.lower + g.upper) / 2
+        if self.settings.state_bounds is not None:
+            ref = np.clip(ref, self.settings.state_bounds.lower, self.settings.state_bounds.upper)
+        x = np.broadcast_to(ref, xb.shape[:-1] + (g.dim,)).copy()
+        x[..., list(axes)] = xb
+        return x
+
+    # -- structural probes ----------------------------------------------------------------------
+
+    def _probe(self) -> None:
+        """Check the declared structure on random states (fixed seed): blocks, cooperativity, d."""
+        rng = np.random.default_rng(12345)
+        g = self.settings.grid
+        n = g.dim
+        x = g.lower + rng.random((48, n)) * (g.upper - g.lower)
+        lo_b, hi_b = self._bounds(range(n))
+        x = np.clip(x, lo_b, hi_b)
+        verts = self._vertices(frozenset(self.system.modes))
+        tol = 1e-9
+        for u in self.controls:
+            for q, d in verts:
+                f0 = self._field(q, x, u, d)
+                if len(self.blocks) > 1:
+                    for b in self.blocks:
+                        other = [a for a in range(n) if a not in b]
+                        y = x.copy()
+                        y[:, other] = (
+                            g.lower[other] + rng.random((x.shape[0], len(other))) * (g.upper - g.lower)[other]
+                        )
+                        y = np.clip(y, lo_b, hi_b)
+                        f1 = self._field(q, y, u, d)
+                        if not np.allclose(f0[:, list(b)], f1[:, list(b)], rtol=1e-12, atol=tol):
+                            raise field_error(
+                                ConfigError,
+                                "blocks",
+                                f"f on block {b} depends on other coordinates",
+                                self.blocks,
+                            )
+                if self.settings.enclosure == "monotone":
+                    for j in range(n):
+                        y = x.copy()
+                        y[:, j] += g.spacing[j] * 1e-3
+                        df = self._field(q, y, u, d) - f0
+                        df[:, j] = 0.0
+                        if np.any(df < -tol * (1 + np.abs(f0))):
+                            raise field_error(
+                                ConfigError,
+                                "enclosure",
+                                f"'monotone' needs a cooperative f (df_i/dx_j >= 0, i != j); fails for "
+                                f"x{j + 1} in mode {q!r}",
+                            )
+            for q in self.system.modes:
+                box = self.system.disturbance_for(q)
+                qv = [d for qq, d in verts if qq == q]
+                fv = np.stack([self._field(q, x, u, d) for d in qv])
+                lam = rng.random(box.dim)
+                dmid = box.lower + lam * (box.upper - box.lower)
+                fm = self._field(q, x, u, dmid)
+                if self.settings.enclosure == "lipschitz" and self.settings.mixture_resolution > 1:
+                    # the lattice cover needs conv(V) ⊇ f(x, D): multilinear = f (affine in d)
+                    w = np.ones(len(qv))
+                    for i, d in enumerate(qv):
+                        for a in range(box.dim):
+                            if box.upper[a] > box.lower[a]:
+                                w[i] *= lam[a] if d[a] == box.upper[a] else 1 - lam[a]
+                    if not np.allclose(np.tensordot(w, fv, axes=1), fm, rtol=1e-9, atol=tol):
+                        raise field_error(
+                            ConfigError, "mixture_resolution", f"> 1 needs f affine in d; fails in mode {q!r}"
+                        )
+                lo, hi = fv.min(axis=0), fv.max(axis=0)
+                if np.any(fm < lo - tol * (1 + np.abs(lo))) or np.any(fm > hi + tol * (1 + np.abs(hi))):
+                    raise field_error(
+                        ConfigError,
+                        "disturbance_set",
+                        f"f must be monotone in d (extremes at the vertices of D); fails in mode {q!r}",
+                    )
+
+    def _dependence(self) -> tuple[list[bool], list[bool]]:
+        """Per block: does ``f`` on the block vary with the control, with the mode/disturbance?
+
+        Evaluated on every block node for every control sample and every (mode, vertex of D);
+        a block with no variation is integrated once (e.g. the uncontrolled vehicle ignores
+        ``u``, the controlled one ignores ``d``). Only used when there are several blocks.
+        """
+        if len(self.blocks) == 1:
+            return [True], [True]
+        g = self.settings.grid
+        verts = self._vertices(frozenset(self.system.modes))
+        u_dep, w_dep = [], []
+        for axes in self.blocks:
+            mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
+            lo_b, hi_b = self._bounds(axes)
+            nodes = np.clip(np.stack(mesh, axis=-1).reshape(-1, len(axes)), lo_b, hi_b)
+            x = self._embed(axes, nodes)
+            vals = np.stack(
+                [np.stack([self._field(q, x, u, d)[:, list(axes)] for q, d in verts]) for u in self.controls]
+            )  # (nu, nw, nb, db)
+            u_dep.append(bool(np.any(vals != vals[:1])))
+            w_dep.append(bool(np.any(vals != vals[:, :1])))
+        return u_dep, w_dep
+
+    def lipschitz_matrix(self) -> np.ndarray:
+        """The Lipschitz matrix of the lipschitz enclosure (given, or estimated once).
+
+        The estimate is the largest difference quotient ``|f_i(x + h_j e_j) − f_i(x)| / h_j`` over
+        neighbouring nodes, all modes, vertices of ``D`` and control samples (exact for
+        piecewise-affine ``f`` with kinks on nodes; an estimate otherwise).
+        """
+        if self.settings.lipschitz is not None:
+            return np.asarray(self.settings.lipschitz)
+        if self._lip is None:
+            g = self.settings.grid
+            nodes = g.nodes().reshape(-1, g.dim)
+            lip = np.zeros((g.dim, g.dim))
+            for u in self.controls:
+                for q, d in self._vertices(frozenset(self.system.modes)):
+                    f = self._field(q, nodes, u, d).reshape(*g.shape, g.dim)
+                    for j in range(g.dim):
+                        df = np.abs(np.diff(f, axis=j)) / g.spacing[j]
+                        lip[:, j] = np.maximum(lip[:, j], df.reshape(-1, g.dim).max(axis=0))
+            self._lip = lip
+        return self._lip
+
+    # -- enclosures ---------------------------------------------------------------------------
+
+    def _envelope(self, axes, verts, controls, x_pair: np.ndarray) -> np.ndarray:
+        """Kamke envelopes: ``[min_w f(x_lo, w), max_w f(x_hi, w)]`` on the block, (2, nu, nb, db)."""
+        x = self._embed(axes, x_pair)[:, :, None]  # (2, nu, 1, nb, n)
+        u = controls[None, :, None, None, :]
+        lo = hi = None
+        for q in sorted({q for q, _ in verts}):
+            ds = np.stack([d for qq, d in verts if qq == q])[None, None, :, None, :]
+            f = self._field(q, x, u, ds)[..., list(axes)]  # (2, nu, nd, nb, db)
+            flo, fhi = f[0].min(axis=1), f[1].max(axis=1)
+            lo = flo if lo is None else np.minimum(lo, flo)
+            hi = fhi if hi is None else np.maximum(hi, fhi)
+        return np.stack([lo, hi])
+
+    def _pass_monotone(
+        self, axes, nodes, r0, verts, on_tube, controls, steps=None, horizon=None, substeps=None,
+        on_corners=None,
+    ):
+        """Monotone (Kamke) enclosure, RK4 over the step; calls ``on_tube(k, boxes)``.
+
+        ``horizon``/``substeps`` override ``dt``/``substeps`` (the hold certificate integrates
+        over its own horizon); ``on_corners(k, x)`` receives the corners ``(2, nu, nb, db)`` at
+        the end of substep ``k``.
+        """
+        s = self.settings
+        K, M = substeps or s.substeps, steps or s.integration_steps
+        hs = (horizon or s.dt) / (K * M)
+        sb_lo, sb_hi = self._bounds(axes)
+        nu = controls.shape[0]
+        x = np.stack([np.clip(nodes - r0, sb_lo, sb_hi), np.clip(nodes + r0, sb_lo, sb_hi)])
+        x = np.broadcast_to(x[:, None], (2, nu) + nodes.shape).copy()  # (2, nu, nb, db)
+        g0 = self._envelope(axes, verts, controls, x)
+        for k in range(K):
+            t_lo, t_hi = x[0].copy(), x[1].copy()
+            for _ in range(M):
+                # stages clipped to the invariant box: f is not meant to be used beyond it
+                k1 = g0
+                k2 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k1, sb_lo, sb_hi))
+                k3 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k2, sb_lo, sb_hi))
+                k4 = self._envelope(axes, verts, controls, np.clip(x + hs * k3, sb_lo, sb_hi))
+                xn = np.clip(x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4), sb_lo, sb_hi)
+                g1 = self._envelope(axes, verts, controls, xn)
+                # tent bound: excursion beyond the endpoints with derivative in [a, b] (samples)
+                a, b = np.minimum(k1, g1), np.maximum(k1, g1)
+                span = np.where(b - a > 0, b - a, 1.0)
+                exc = np.where((a < 0) & (b > 0), hs * b * (-a) / span, 0.0)
+                t_lo = np.minimum(t_lo, np.minimum(x[0], xn[0]) - exc[0])
+                t_hi = np.maximum(t_hi, np.maximum(x[1], xn[1]) + exc[1])
+                x, g0 = xn, g1
+            box = np.stack([np.clip(t_lo, sb_lo, sb_hi), np.clip(t_hi, sb_lo, sb_hi)], axis=-1)
+            on_tube(k, np.moveaxis(box, 0, 1)[:, :, None])  # (nb, nu, 1, db, 2)
+            if on_corners is not None:
+                on_corners(k, x)
+        succ = np.stack([x[0], x[1]], axis=-1)  # (nu, nb, db, 2)
+        return np.moveaxis(succ, 0, 1)[:, :, None]
+
+    def _pass_lipschitz(self, axes, nodes, r0, verts, on_tube, controls, box_bounds=None):
+        """Lipschitz enclosure with a lattice cover of conv(V); calls ``on_tube(k, boxes)``."""
+        s = self.settings
+        K = s.substeps
+        lip = self.lipschitz_matrix()[np.ix_(axes, axes)]
+        if np.max(np.abs(np.linalg.eigvals(s.dt * lip))) >= 1:
+            raise field_error(
+                ConfigError,
+                "dt",
+                "must satisfy dt * spectral_radius(L) < 1 for the Lipschitz enclosure"
+                + (
+                    " (L estimated from node differences: a discontinuous f, e.g. a saturation "
+                    "written with np.where, makes it ~jump/spacing; for a cooperative f use "
+                    "enclosure='auto' or 'monotone', which need no Lipschitz constant)"
+                    if s.lipschitz is None
+                    else ""
+                ),
+                s.dt,
+            )
+        x = self._embed(axes, nodes)
+        plos, phis = [], []
+        for u in controls:
+            vals = np.stack([self._field(q, x, u, d)[..., list(axes)] for q, d in verts], axis=1)
+            fabs = np.abs(vals).max(axis=1)
+            radius = np.linalg.solve(np.eye(len(axes)) - s.dt * lip, (r0 + s.dt * fabs).T).T
+            err = radius @ lip.T  # bound on |f(y) - f(node)| along the tube
+            k, m = s.mixture_resolution, vals.shape[1]
+            if k == 1 or m == 1:
+                plo, phi = vals.min(axis=1, keepdims=True), vals.max(axis=1, keepdims=True)
+            else:
+                pts = np.einsum("psm,nmd->npsd", self._kuhn(m, k), vals)  # small simplices
+                plo, phi = pts.min(axis=2), pts.max(axis=2)
+            plos.append(plo - err[:, None, :])
+            phis.append(phi + err[:, None, :])
+        plo = np.stack(plos, axis=1)  # (nb, nu, P, db)
+        phi = np.stack(phis, axis=1)
+        sb_lo, sb_hi = self._bounds(axes)
+        bounded = bool(np.any(np.isfinite(sb_lo)) or np.any(np.isfinite(sb_hi)))
+
+        def clip(a):
+            return np.clip(a, sb_lo, sb_hi) if bounded else a
+
+        c_lo = (nodes - r0)[:, None, None, :]
+        c_hi = (nodes + r0)[:, None, None, :]
+        if box_bounds is not None:
+            # fast path for Box targets: the substeps j whose tube box meets a box form an
+            # interval (the box ends move monotonically in j), computed in closed form with a
+            # rounding slack towards more hits; clipping to state_bounds is skipped (it only
+            # shrinks boxes)
+            blo, bhi, tol_t = box_bounds
+            on_tube(None, _lipschitz_box_bits(c_lo - tol_t, c_hi + tol_t, plo, phi, blo, bhi, s.dt / K, K))
+            return np.stack([clip(c_lo + s.dt * plo), clip(c_hi + s.dt * phi)], axis=-1)
+        t = np.linspace(0.0, s.dt, K + 1)
+        for j in range(K):
+            lo = c_lo + np.minimum(t[j] * plo, t[j + 1] * plo)
+            hi = c_hi + np.maximum(t[j] * phi, t[j + 1] * phi)
+            on_tube(j, np.stack([clip(lo), clip(hi)], axis=-1))
+        return np.stack([clip(c_lo + s.dt * plo), clip(c_hi + s.dt * phi)], axis=-1)
+
+    def tolerance_vector(self, modes: Iterable[str]) -> tuple[np.ndarray, np.ndarray]:
+        """Inflation ``(successor, tube)`` per control sample and axis, each ``(nu, n)``.
+
+        ``"auto"`` with the monotone enclosure: the node enclosures (successor and every tube
+        box, at most 2048 nodes per block) are recomputed with twice the RK4 steps; twice the
+        largest change per control sample and axis is used (an a-posteriori estimate of the
+        integration error, also at the kinks of saturated fields, where RK4 is first order).
+        """
+        key = self._check_modes(modes)
+        s = self.settings
+        n = s.grid.dim
+        nu = self.controls.shape[0]
+        if s.tolerance != "auto":
+            return np.full((nu, n), float(s.tolerance)), np.full((nu, n), float(s.tolerance))
+        if s.enclosure != "monotone":
+            return np.zeros((nu, n)), np.zeros((nu, n))
+        if key in self._tol_cache:
+            return self._tol_cache[key]
+        g = s.grid
+        verts = self._vertices(key)
+        tol_s, tol_t = np.zeros((nu, n)), np.zeros((nu, n))
+        for bi, axes in enumerate(self.blocks):
+            mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
+            nodes = np.stack(mesh, axis=-1).reshape(-1, len(axes))
+            if nodes.shape[0] > 2048:
+                nodes = nodes[np.linspace(0, nodes.shape[0] - 1, 2048).astype(int)]
+            controls = self.controls if self._u_dep[bi] else self.controls[:1]
+            bverts = verts if self._w_dep[bi] else verts[:1]
+            runs = []
+            for steps in (s.integration_steps, 2 * s.integration_steps):
+                tubes: list[np.ndarray] = []
+                succ = self._pass_monotone(
+                    axes,
+                    nodes,
+                    np.zeros(len(axes)),
+                    bverts,
+                    lambda k, t, tubes=tubes: tubes.append(t),
+                    controls,
+                    steps,
+                )
+                runs.append(
+                    np.concatenate([succ[..., None, :, :]] + [t[..., None, :, :] for t in tubes], axis=-3)
+                )
+            diff = np.abs(runs[0] - runs[1])  # (nb, nu', 1, 1 + K, db, 2): successor, then tubes
+            ds = 2.0 * diff[:, :, :, 0].max(axis=(0, 2, 4))  # (nu', db)
+            dt_ = 2.0 * diff.max(axis=(0, 2, 3, 5))
+            tol_s[:, list(axes)] = np.broadcast_to(ds, (nu, len(axes)))
+            tol_t[:, list(axes)] = np.broadcast_to(dt_, (nu, len(axes)))
+        self._tol_cache[key] = (tol_s, tol_t)
+        return tol_s, tol_t
+
+    def _kuhn(self, m: int, k: int) -> np.ndarray:
+        cache = self.__dict__.setdefault("_kuhn_cache", {})
+        if (m, k) not in cache:
+            cache[(m, k)] = _kuhn_simplices(m, k)
+        return cache[(m, k)]
+
+    def _windows(self, axes, boxes, tol=0.0):
+        """Cell windows of boxes (..., db, 2): (beyond-cover flag, i_lo, i_hi, wholly-outside flag)."""
+        g = self.settings.grid
+        ax = list(axes)
+        x0, h = g.lower[ax], g.spacing[ax]
+        n = np.asarray([g.shape[a] for a in axes])
+        with np.errstate(invalid="ignore", over="ignore"):
+            i_lo = np.floor((boxes[..., 0] - tol - x0) / h + 0.5)
+            i_hi = np.maximum(np.ceil((boxes[..., 1] + tol - x0) / h - 0.5), i_lo)
+        beyond = np.any((i_lo < 0) | (i_hi > n - 1), axis=-1)
+        outside = np.any((i_lo > n - 1) | (i_hi < 0), axis=-1)
+        i_lo = np.clip(np.nan_to_num(i_lo, nan=0.0), 0, n - 1).astype(np.int32)
+        i_hi = np.clip(np.nan_to_num(i_hi, nan=0.0), 0, n - 1).astype(np.int32)
+        return beyond, i_lo, i_hi, outside
+
+    def _enclose(self, modes: frozenset[str], point: bool, boxes: list[Box], mask: np.ndarray | None):
+        """Per block: successor windows, safe-state bits and tube-vs-target hits (one pass)."""
+        s = self.settings
+        g = s.grid
+        verts = self._vertices(modes)
+        nu = self.controls.shape[0]
+        tol_s_all, tol_t_all = self.tolerance_vector(modes)  # (nu, n) successor / tube inflation
+        blo_all = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
+        bhi_all = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
+        psum = _prefix_sum(mask) if mask is not None else None
+        single = len(self.blocks) == 1
+        out = []
+        for axes in self.blocks:
+            ax = list(axes)
+            shape = tuple(g.shape[a] for a in axes)
+            mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
+            nodes = np.stack(mesh, axis=-1).reshape(-1, len(axes))
+            r0 = np.zeros(len(axes)) if point else g.spacing[ax] / 2
+            bits: list[np.ndarray] = []
+            wins: list[tuple[np.ndarray, np.ndarray]] = []
+            mask_bad = np.zeros((nodes.shape[0], nu), dtype=bool) if (single and mask is not None) else None
+
+            def on_tube(k, tube, ax=ax, wins=wins, bits=bits, mask_bad=mask_bad, axes=axes):
+                # (nu, db) -> broadcast over (nb, nu, P, db, 2)
+                tol_b = tol_t_all[:, ax][None, :, None, :, None] * np.array([-1.0, 1.0])
+                tube = tube + tol_b if np.any(tol_b) else tube
+                if boxes:
+                    lo = tube[..., 0][..., None, :]  # (nb, nu, P, 1, db)
+                    hi = tube[..., 1][..., None, :]
+                    bits.append(np.all((lo <= bhi_all[:, ax]) & (hi >= blo_all[:, ax]), axis=-1))
+                if mask is not None:
+                    _, lo_i, hi_i, outside = self._windows(axes, tube)
+                    if single:
+                        cnt = _box_counts(psum, np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
+                        mask_bad |= np.any((cnt > 0) & ~outside, axis=2)
+                    else:
+                        hi_i = np.where(outside[..., None], -1, hi_i)  # empty window
+                        wins.append((lo_i, hi_i))
+
+            bi = self.blocks.index(axes)
+            controls = self.controls if self._u_dep[bi] else self.controls[:1]
+            bverts = verts if self._w_dep[bi] else verts[:1]
+
+            def widen(k, tube, on_tube=on_tube):  # a control-free block: same tube for every u
+                on_tube(k, np.broadcast_to(tube, (tube.shape[0], nu) + tube.shape[2:]))
+
+            cb = on_tube if self._u_dep[bi] else widen
+            if s.enclosure == "monotone":
+                succ = self._pass_monotone(axes, nodes, r0, bverts, cb, controls)
+            elif boxes and mask is None:
+
+                def keep_bits(_, allk, bits=bits, nu=nu):
+                    bits.append(np.broadcast_to(allk, (allk.shape[0], nu) + allk.shape[2:]))
+
+                tol_t = tol_t_all[: controls.shape[0], ax][None, :, None, :]
+                succ = self._pass_lipschitz(
+                    axes, nodes, r0, bverts, keep_bits, controls, (blo_all[:, ax], bhi_all[:, ax], tol_t)
+                )
+            else:
+                succ = self._pass_lipschitz(axes, nodes, r0, bverts, cb, controls)
+            succ = np.broadcast_to(succ, (succ.shape[0], nu) + succ.shape[2:])
+            tol_succ = tol_s_all[:, ax][None, :, None, :]
+            beyond, s_lo, s_hi, _ = self._windows(axes, succ, tol_succ)
+            if s.safe_states:
+                sb_lo, sb_hi = self._bounds(axes)
+                infl = np.clip(
+                    succ + tol_succ[..., None] * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None]
+                )
+                safe_in = np.stack(
+                    [
+                        _inside(
+                            infl[..., 0],
+                            infl[..., 1],
+                            np.asarray(sb.lower, float)[ax],
+                            np.asarray(sb.upper, float)[ax],
+                        )
+                        for sb in s.safe_states
+                    ],
+                    axis=-1,
+                )
+            else:
+                safe_in = np.zeros(succ.shape[:3] + (0,), dtype=bool)
+            blk = _Block(axes, shape, nodes, succ.shape[2], succ, beyond, s_lo, s_hi, safe_in)
+            if boxes:
+                # (nb, nu, P, nbox, K): per-substep list, or one array from the fast path
+                allk = bits[0] if (len(bits) == 1 and bits[0].ndim == 5) else np.stack(bits, axis=-1)
+                packed = np.packbits(allk, axis=-1)
+                pad = (-packed.shape[-1]) % 8
+                packed = np.concatenate([packed, np.zeros(packed.shape[:-1] + (pad,), np.uint8)], axis=-1)
+                blk.box_bits = np.ascontiguousarray(packed).view(np.uint64)
+            if mask is not None:
+                if single:
+                    blk.mask_bad = mask_bad
+                else:
+                    blk.win_lo = np.stack([w[0] for w in wins], axis=3)
+                    blk.win_hi = np.stack([w[1] for w in wins], axis=3)
+            out.append(blk)
+        return out
+
+    # -- the operator -------------------------------------------------------------------------
+
+    def _tube_bad(
+        self, blocks: list[_Block], nbox: int, use_mask: bool, mask: np.ndarray | None
+    ) -> np.ndarray:
+        """(N, nu) bool: some piece combination's tube may meet the target during the step."""
+        g = self.settings.grid
+        nu = self.controls.shape[0]
+        packs = _pack(blocks)
+        out = np.zeros((g.size, nu), dtype=np.bool_)
+        if nbox:
+            bits = _pad_stack([b.box_bits for b in blocks])
+        else:
+            bits = np.zeros((len(blocks), 1, 1, 1, 0, 1), dtype=np.uint64)
+        multi_mask = use_mask and len(blocks) > 1
+        if multi_mask:
+            w_lo = _pad_stack([b.win_lo for b in blocks])
+            w_hi = _pad_stack([b.win_hi for b in blocks])
+            psum = _prefix_sum(mask)
+        else:
+            w_lo = w_hi = np.zeros((len(blocks), 1, 1, 1, 1, 1), dtype=np.int32)
+            psum = np.zeros(1, dtype=np.int64)
+        shape = np.asarray(g.shape, dtype=np.int64)
+        geo = (shape, packs["axes"], packs["ndim"], packs["bshape"], packs["npieces"])
+        _tube_kernel(geo, (bits, nbox, multi_mask, psum, w_lo, w_hi), out)
+        if use_mask and len(blocks) == 1:
+            out |= blocks[0].mask_bad
+        return out
+
+    def _kernel_pack(self, blocks: list[_Block]) -> tuple:
+        packs = _pack(blocks)
+        return (
+            np.asarray(self.settings.grid.shape, dtype=np.int64),
+            packs["axes"],
+            packs["ndim"],
+            packs["bshape"],
+            packs["npieces"],
+            packs["unsafe_exit"],
+            packs["s_lo"],
+            packs["s_hi"],
+            packs["safe_in"],
+        )
+
+    def _prepare(self, modes: frozenset[str], target: Set, point: bool):
+        g = self.settings.grid
+        boxes, mask = _split_target(target, g, self._token, modes)
+        blocks = self._enclose(modes, point, boxes, mask)
+        tube_bad = self._tube_bad(blocks, len(boxes), mask is not None, mask)
+        # per (node, control) status for the kernels: 0 = check the successor, 1 = the tube may
+        # meet the target, 2 = the hold certificate proves the sample safe for ever
+        status = tube_bad.astype(np.int8)
+        if self.settings.hold_horizon is not None:
+            nodes = g.nodes().reshape(-1, g.dim)
+            r0 = np.zeros(g.dim) if point else g.spacing / 2
+            hold = self.hold_certificate(modes, nodes, r0, self.controls, boxes, mask)
+            status[hold & ~tube_bad] = 2
+        return blocks, status
+
+    def hold_certificate(
+        self,
+        modes: frozenset[str],
+        nodes: np.ndarray,
+        r0: np.ndarray,
+        controls: np.ndarray,
+        boxes: list[Box],
+        mask: np.ndarray | None,
+    ) -> np.ndarray:
+        """Which controls, held *for ever* from the boxes ``nodes ± r0``, provably avoid the target.
+
+        The exit-time certificate that removes the drift near rest (docs/grid.md, "hold
+        certificate"): the monotone (Kamke) enclosure of the box is integrated with the control
+        held for ``hold_horizon`` seconds in ``hold_substeps`` tube boxes. The control is
+        certified when, at the end of some substep ``k``, the enclosure box ``B_k`` (inflated by
+        its integration-error estimate, clipped to ``state_bounds``) is *robustly invariant*
+        (its lower corner a sub-equilibrium, ``min_w f(B_k.lo, u, w) >= 0``, and its upper
+        corner a super-equilibrium, ``max_w f(B_k.hi, u, w) <= 0``, componentwise: for a
+        cooperative ``f`` every solution from ``B_k`` then stays in ``B_k``, Kamke) and meets
+        no target, and the tube boxes of the substeps ``0..k`` meet no target either. No
+        re-gridding happens, so no drift. Integration error: twice the change of the corners
+        when the RK4 steps are doubled (or the numeric ``tolerance``), per node, control,
+        substep and axis; the tube boxes are inflated by the larger error of their two ends.
+
+        Parameters
+        ----------
+        modes : frozenset of str
+        nodes : array (N, n)
+            Box centres (grid nodes or a measured state).
+        r0 : array (n,)
+            Box half-widths (``spacing / 2`` for cells, 0 for points).
+        controls : array (nu, m)
+        boxes, mask
+            The target (exact boxes, grid mask), as split by ``_target_parts``.
+
+        Returns
+        -------
+        bool array (N, nu)
+        """
+        tube, inv_box, invariant = self._hold_flow(modes, nodes, r0, controls)
+        hit_tube = self._box_hits(tube, boxes, mask)  # (S, N, nu)
+        ok = invariant & ~self._box_hits(inv_box, boxes, mask)  # (S, N, nu)
+        clear = np.logical_and.accumulate(~hit_tube, axis=0)
+        return np.any(ok & clear, axis=0)
+
+    def _hold_flow(self, modes, nodes, r0, controls):
+        """Target-independent part of :meth:`hold_certificate` (memoised for grid nodes)."""
+        key = (modes, nodes.tobytes(), r0.tobytes(), controls.tobytes())
+        cache = self.__dict__.setdefault("_hold_cache", {})
+        if key in cache:
+            return cache[key]
+        s = self.settings
+        g = s.grid
+        axes = tuple(range(g.dim))
+        verts = self._vertices(modes)
+        S, T = s.hold_substeps, float(s.hold_horizon)
+        sb_lo, sb_hi = self._bounds(axes)
+        runs = []
+        for steps in (s.integration_steps, 2 * s.integration_steps):
+            corners: list[np.ndarray] = []
+            tubes: list[np.ndarray] = []
+            self._pass_monotone(
+                axes, nodes, r0, verts, lambda k, t, tubes=tubes: tubes.append(t[:, :, 0]), controls,
+                steps=steps, horizon=T, substeps=S,
+                on_corners=lambda k, x, corners=corners: corners.append(x.copy()),
+            )
+            runs.append((np.stack(corners), np.stack(tubes)))  # (S, 2, nu, N, n), (S, N, nu, n, 2)
+        (c1, _), (c2, tube) = runs
+        if s.tolerance == "auto":
+            err = 2.0 * np.abs(c2 - c1)  # (S, 2, nu, N, n)
+        else:
+            err = np.full(c2.shape, float(s.tolerance))
+        e_end = np.maximum(err[:, 0], err[:, 1])  # (S, nu, N, n)
+        e_start = np.concatenate([np.zeros_like(e_end[:1]), e_end[:-1]])
+        e_tube = np.moveaxis(np.maximum(e_start, e_end), 1, 2)[..., None]  # (S, N, nu, n, 1)
+        tube = np.clip(tube + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
+        lo = np.clip(c2[:, 0] - err[:, 0], sb_lo, sb_hi)  # (S, nu, N, n)
+        hi = np.clip(c2[:, 1] + err[:, 1], sb_lo, sb_hi)
+        nu, N = controls.shape[0], nodes.shape[0]
+        pair = np.stack([lo, hi]).transpose(0, 2, 1, 3, 4).reshape(2, nu, S * N, g.dim)
+        env = self._envelope(axes, verts, controls, pair).reshape(2, nu, S, N, g.dim)
+        invariant = np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)  # (nu, S, N)
+        inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 1, 2)  # (S, N, nu, n, 2)
+        out = (tube, inv_box, np.moveaxis(invariant, 0, 2))
+        if nodes.shape[0] > 1:  # grid passes are reused by Alg. 1; single states are not
+            cache[key] = out
+        return out
+
+    def _box_hits(self, box: np.ndarray, boxes: list[Box], mask: np.ndarray | None) -> np.ndarray:
+        """Boxes ``(..., n, 2)`` that meet the target (Box parts exactly, grid parts by cells)."""
+        g = self.settings.grid
+        hit = np.zeros(box.shape[:-2], dtype=bool)
+        for b in boxes:
+            hit |= np.all((box[..., 0] <= b.upper) & (box[..., 1] >= b.lower), axis=-1)
+        if mask is not None:
+            _, lo_i, hi_i, outside = self._windows(tuple(range(g.dim)), box)
+            cnt = _box_counts(_prefix_sum(mask), np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
+            hit |= (cnt > 0) & ~outside
+        return hit
+
+    def _solve(self, modes: frozenset[str], target: Set) -> tuple[np.ndarray, dict[str, Any]]:
+        g = self.settings.grid
+        blocks, tube_bad = self._prepare(modes, target, point=False)
+        captured = target_cells(target, g, self.settings.state_bounds).reshape(-1).copy()
+        sweeps = _sweep_kernel(self._kernel_pack(blocks), tube_bad, captured, self.settings.max_sweeps)
+        if sweeps >= self.settings.max_sweeps:
+            raise field_error(
+                ConfigError, "max_sweeps", "the grid fixed point was not reached within max_sweeps", sweeps
+            )
+        return captured, {"sweeps": int(sweeps), "exits": self._exits(blocks, tube_bad)}
+
+    def _exits(self, blocks: list[_Block], status: np.ndarray) -> np.ndarray:
+        """Nodes with a control sample whose tube avoids the target but whose successor leaves
+        the grid cover (so the edge, not the target, decides that sample)."""
+        g = self.settings.grid
+        idx = np.indices(g.shape).reshape(g.dim, -1)
+        out = np.zeros(status.shape, dtype=bool)
+        for b in blocks:
+            flat = np.ravel_multi_index(tuple(idx[a] for a in b.axes), b.shape)
+            out |= np.any(b.unsafe_exit, axis=2)[flat]
+        return np.any(out & (status == 0), axis=1).reshape(g.shape)
+
+    def __call__(self, modes: Iterable[str], target: Set) -> GridCapture:
+        """``Pre(modes, target)`` as a set-sound GridSet (every cell that may be captured)."""
+        key = self._check_modes(modes)
+        g = self.settings.grid
+        captured, stats = self._solve(key, target)
+        captured = captured.reshape(g.shape)
+        self._warn_edges(key, captured, target_cells(target, g, self.settings.state_bounds), stats["exits"])
+        boxes, mask = _split_target(target, g, self._token, key)
+        out = GridCapture(g, captured, self._token, key, tuple(boxes), mask)
+        out.stats = {"sweeps": stats["sweeps"]}
+        return out
+
+    def _warn_edges(
+        self, modes: frozenset[str], captured: np.ndarray, target: np.ndarray, exits: np.ndarray
+    ) -> None:
+        """Warn when the result fills the grid or reaches a face beyond which states exist."""
+        g = self.settings.grid
+        label = "{" + ",".join(sorted(modes)) + "}"
+        if captured.all() and not target.all():
+            warnings.warn(
+                f"Pre({label}, target) fills the grid: every cell is captured. Typical cause: the "
+                "re-gridding drift of slow or resting states (no cell certified safe); set "
+                "hold_horizon (certifies 'hold a control for ever', e.g. brake and stay), declare "
+                "safe_states (exits), or check that some state can avoid the target",
+                GridEdgeWarning,
+                stacklevel=3,
+            )
+            return
+        edge = captured & ~target & exits
+        if edge.any():
+            where = np.unravel_index(np.flatnonzero(edge)[0], g.shape)
+            x = [float(g.axes[a][i]) for a, i in enumerate(where)]
+            warnings.warn(
+                f"Pre({label}, target) touches the grid edge: {int(edge.sum())} captured cells "
+                f"(e.g. the node {x}) have a successor leaving the grid, which counts as captured; "
+                "they may be captured only because of the edge: enlarge the grid or declare "
+                "safe_states beyond it",
+                GridEdgeWarning,
+                stacklevel=3,
+            )
+
+    def node_level(self, modes: Iterable[str], target: Set, cells: GridSet | None = None) -> GridSet:
+        """``Pre(modes, target)`` refined at the nodes: sound at every node (not between them).
+
+        One more game step from each node *point* against the set-sound cell result ``cells``
+        (computed when not given): a node is left out when some control sample keeps its tube
+        off ``target`` and its successor in safe cells. Use it for reports and comparisons; feed
+        :meth:`__call__`'s sets to Alg. 1.
+        """
+        key = self._check_modes(modes)
+        g = self.settings.grid
+        if cells is None:
+            captured = self._solve(key, target)[0]
+        else:
+            if not isinstance(cells, GridSet) or cells.grid != g:
+                raise field_error(SetError, "cells", "must be a GridSet on the settings grid", cells)
+            captured = np.asarray(cells.mask, dtype=bool).reshape(-1).copy()
+        blocks, tube_bad = self._prepare(key, target, point=True)
+        out = np.zeros(g.size, dtype=np.bool_)
+        _node_kernel(self._kernel_pack(blocks), tube_bad, captured, out)
+        return GridSet(g, out.reshape(g.shape))
+
+    def with_step(self, dt: float, substeps: int | None = None) -> GridPre:
+        """The same operator with another step ``dt`` (e.g. a supervisor's sampling period)."""
+        settings = dataclasses.replace(self.settings, dt=dt, substeps=substeps or self.settings.substeps)
+        return GridPre(self.system, settings)
+
+
+
+
+def grid_pre_operator(system: Any, settings: GridPreSettings) -> Callable[[frozenset[str], Set], GridSet]:
+    """A ``pre(modes, target) -> GridSet`` callable for :func:`hmhs.capture.capture_sets`."""
+    return GridPre(system, settings)
+
+
+def grid_pre(
+    system: Any, modes: Iterable[str], target: Set, settings: GridPreSettings, node_level: bool = False
+) -> GridSet:
+    """``Pre(modes, target)`` on the grid (set-sound; ``node_level=True``: node-sound, tighter)."""
+    op = GridPre(system, settings)
+    return op.node_level(modes, target) if node_level else op(modes, target)

@@ -1,0 +1,148 @@
+"""Targets of the grid Pre: exact boxes and grid masks, outward rounding, provenance (``GridCapture``)."""
+
+from __future__ import annotations
+
+from collections.abc import Sequence
+from typing import Any
+
+import numpy as np
+
+from hmhs.errors import SetError, field_error
+from hmhs.sets import Box, BoxUnion, Grid, GridSet, IntersectionSet, Set, UnionSet
+
+
+def _target_parts(target: Set, grid: Grid) -> tuple[list[Box], np.ndarray | None]:
+    """Split ``target`` into exact boxes and one grid mask (union of the GridSet parts)."""
+    boxes: list[Box] = []
+    mask: list[np.ndarray] = []
+
+    def walk(s: Set) -> None:
+        if isinstance(s, Box):
+            if not s.is_empty():
+                boxes.append(s)
+        elif isinstance(s, BoxUnion):
+            boxes.extend(b for b in s.boxes if not b.is_empty())
+        elif isinstance(s, GridSet):
+            if s.grid != grid:
+                raise field_error(SetError, "target.grid", f"must equal the settings grid {grid!r}", s.grid)
+            if s.outside:
+                raise field_error(
+                    SetError, "target.outside", "grid targets must not contain points beyond the grid"
+                )
+            mask.append(np.asarray(s.mask, dtype=bool))
+        elif isinstance(s, UnionSet):
+            for part in s.sets:
+                walk(part)
+        else:
+            kind = "IntersectionSet" if isinstance(s, IntersectionSet) else type(s).__name__
+            raise field_error(
+                SetError, "target", "grid Pre needs a Box, BoxUnion, GridSet or a union of these", kind
+            )
+
+    if not isinstance(target, Set) or target.dim != grid.dim:
+        raise field_error(SetError, "target", f"must be a Set of dimension {grid.dim}", target)
+    walk(target)
+    m = None
+    if mask:
+        m = np.logical_or.reduce(mask)
+    return boxes, m
+
+
+class GridCapture(GridSet):
+    """A set-sound ``Pre(modes, target)`` computed by one grid operator, with its provenance.
+
+    Fed back as (part of) a target of the *same* operator, for modes ``q̂ ⊇`` its modes ``q̂'``
+    and a tube target that contains the one it was computed for, it is tested at the sampling
+    instants only (its cells start captured), not along the tubes. Sound because the true
+    ``Pre`` is monotone in the modes and the target and idempotent (Prop. 5):
+    ``Pre(q̂', T_G) ⊆ Pre(q̂, T)`` for ``T_G ⊆ T``, so ``Pre(q̂, T ∪ Pre(q̂', T_G)) = Pre(q̂, T)``.
+    The grid operator becomes idempotent on its own results, and Lemma 1 and the abstraction
+    give the same grid sets on acyclic estimators (docs/grid.md, "one fixed point"). "Sound"
+    here means: the result contains the true ``Pre`` of the true sets that the GridCaptures
+    over-approximate (what Alg. 1 needs), not of the GridCapture cells read as a literal set.
+    Set algebra is :class:`~hmhs.sets.GridSet`'s (a union of two of them is a plain GridSet,
+    which is tested along the tubes: sound, less tight).
+    """
+
+    def __init__(
+        self,
+        grid: Grid,
+        mask: Any,
+        token: object,
+        modes: frozenset[str],
+        tube_boxes: tuple[Box, ...],
+        tube_mask: np.ndarray | None,
+    ) -> None:
+        super().__init__(grid, mask)
+        self.token = token
+        self.modes = modes
+        self.tube_boxes = tube_boxes
+        self.tube_mask = tube_mask
+        self.stats: dict[str, Any] = {}  # e.g. the sweeps of the fixed point
+
+
+def _box_within(inner: Box, boxes: Sequence[Box]) -> bool:
+    return any(np.all(b.lower <= inner.lower) and np.all(inner.upper <= b.upper) for b in boxes)
+
+
+def _split_target(
+    target: Set, grid: Grid, token: object, modes: frozenset[str]
+) -> tuple[list[Box], np.ndarray | None]:
+    """The target parts tested along the tubes: exact boxes and one grid mask.
+
+    Own earlier results (:class:`GridCapture` of this operator and these modes, whose tube
+    target is inside this one) are left out: they are tested at the samples only (the captured
+    cells start from :func:`target_cells`, which includes them).
+    """
+    parts: list[Set] = []
+
+    def walk(s: Set) -> None:
+        if isinstance(s, UnionSet):
+            for part in s.sets:
+                walk(part)
+        else:
+            parts.append(s)
+
+    walk(target)
+    own = [
+        p for p in parts if isinstance(p, GridCapture) and p.token is token and p.modes <= modes
+    ]
+    rest = [p for p in parts if not any(p is o for o in own)]
+    boxes, mask = _target_parts(UnionSet(*rest) if len(rest) > 1 else rest[0], grid) if rest else ([], None)
+    keep_out = []
+    for o in own:
+        ok = all(_box_within(b, boxes) for b in o.tube_boxes)
+        if o.tube_mask is not None:
+            ok = ok and mask is not None and bool(np.all(o.tube_mask <= mask))
+        if not ok:
+            keep_out.append(o)
+    for o in keep_out:  # not provably inside: tested along the tubes like any grid target
+        m = np.asarray(o.mask, dtype=bool)
+        mask = m if mask is None else (mask | m)
+    return boxes, mask
+
+
+def target_cells(target: Set, grid: Grid, state_bounds: Box | None = None) -> np.ndarray:
+    """Cells whose closed box ``node ± h/2`` meets ``target`` (outward rounding), ``grid.shape``.
+
+    Box parts are rounded exactly; GridSet parts on the same grid are taken as they are.
+    """
+    boxes, mask = _target_parts(target, grid)
+    out = np.zeros(grid.shape, dtype=bool) if mask is None else mask.copy()
+    x0, h, shape = grid.lower, grid.spacing, np.asarray(grid.shape)
+    for b in boxes:
+        lo, hi = b.lower.astype(float), b.upper.astype(float)
+        if state_bounds is not None:
+            lo = np.maximum(lo, state_bounds.lower)
+            hi = np.minimum(hi, state_bounds.upper)
+            if np.any(lo > hi):
+                continue
+        with np.errstate(invalid="ignore", over="ignore"):
+            i_lo = np.ceil((lo - x0) / h - 0.5)
+            i_hi = np.floor((hi - x0) / h + 0.5)
+        i_lo = np.clip(np.nan_to_num(i_lo, nan=0, neginf=0, posinf=shape), 0, shape).astype(int)
+        i_hi = np.clip(np.nan_to_num(i_hi, nan=-1, neginf=-1, posinf=shape - 1), -1, shape - 1).astype(int)
+        if np.any(i_lo > i_hi):
+            continue
+        out[tuple(slice(a, b_ + 1) for a, b_ in zip(i_lo, i_hi, strict=True))] = True
+    return out
