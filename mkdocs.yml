@@ -56,6 +56,7 @@ nav:
       - Scenario files: scenarios.md
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md
+      - Your own model in 30 lines: tutorial-own-model.md
   - API reference:
       - Overview: api/index.md
       - Models, estimators, sets: api/core.md
