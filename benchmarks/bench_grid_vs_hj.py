@@ -105,6 +105,24 @@ def run_grid(shape, out: str, args) -> dict:
     return {"wall": wall, "wall_cells": t_cells, "sweeps": cells.stats.get("sweeps")}
 
 
+def _a2_range(p):
+    """Vehicle 2's acceleration range under {a,b,c} (f̂ of Def. 10: one connected interval)."""
+    betas = list(p.beta.values())
+    return min(betas) - p.d_bar, max(betas) + p.d_bar
+
+
+def _hj_spaces(p):
+    """hj control and disturbance boxes (the game's data, shared by both hj set-ups)."""
+    import hj_reachability as hj
+    import jax.numpy as jnp
+
+    a_lo, a_hi = _a2_range(p)
+    return (
+        hj.sets.Box(jnp.array([p.u_low]), jnp.array([p.u_high])),
+        hj.sets.Box(jnp.array([a_lo]), jnp.array([a_hi])),
+    )
+
+
 def run_hj(shape, out: str, args) -> dict:
     import jax
     import jax.numpy as jnp
@@ -115,19 +133,13 @@ def run_hj(shape, out: str, args) -> dict:
     from hmhs.examples import intersection as ix
 
     p = ix.IntersectionParams()
-    betas = list(p.beta.values())
-    a_lo, a_hi = min(betas) - p.d_bar, max(betas) + p.d_bar  # f̂ of {a,b,c}: a connected interval
+    a_lo, a_hi = _a2_range(p)
 
     class Intersection(hj.dynamics.Dynamics):
         """x = (p1, v1, p2, v2); eq. (1)-(2) with speed saturation; u maximises, a2 minimises."""
 
         def __init__(self):
-            super().__init__(
-                "max",
-                "min",
-                hj.sets.Box(jnp.array([p.u_low]), jnp.array([p.u_high])),
-                hj.sets.Box(jnp.array([a_lo]), jnp.array([a_hi])),
-            )
+            super().__init__("max", "min", *_hj_spaces(p))
 
         @staticmethod
         def _sat(v, a):
@@ -201,17 +213,11 @@ def run_hj_affine(shape, out: str, args) -> dict:
     from hmhs.examples import intersection as ix
 
     p = ix.IntersectionParams()
-    betas = list(p.beta.values())
-    a_lo, a_hi = min(betas) - p.d_bar, max(betas) + p.d_bar
+    a_lo, a_hi = _a2_range(p)
 
     class AffineIntersection(hj.dynamics.ControlAndDisturbanceAffineDynamics):
         def __init__(self):
-            super().__init__(
-                "max",
-                "min",
-                hj.sets.Box(jnp.array([p.u_low]), jnp.array([p.u_high])),
-                hj.sets.Box(jnp.array([a_lo]), jnp.array([a_hi])),
-            )
+            super().__init__("max", "min", *_hj_spaces(p))
 
         def open_loop_dynamics(self, state, time):
             p1, v1, p2, v2 = state
