@@ -191,8 +191,12 @@ class GridSupervisor:
         """Forget a committed plan (new episode)."""
         self._plan = None
 
+    @staticmethod
+    def _key(estimate: Iterable[str]) -> frozenset[str]:
+        return frozenset(estimate)
+
     def _capture(self, estimate: Iterable[str]) -> GridSet:
-        key = frozenset(estimate)
+        key = self._key(estimate)
         if key not in self.capture:
             raise field_error(
                 ConfigError,
@@ -217,7 +221,10 @@ class GridSupervisor:
         ok = admissible(self._short, estimate, cap, x, controls=cand, hold=False)
         held = np.zeros_like(ok)
         if self.pre.settings.hold_horizon is not None:
-            held = hold_admissible(self._short, estimate, x, cand) & ~ok
+            # held for ever, so against every mode the system can reach (Def. 5), not only the
+            # current estimate: the plan may outlive estimate changes (Def. 10 (ii))
+            reach = self.pre.system.reach(self._key(estimate))
+            held = hold_admissible(self._short, reach, x, cand) & ~ok
         if ok[0] or held[0]:
             # a hold-certified input becomes the plan to fall back on (safe for ever when held)
             self._plan = (ud.copy(), np.inf) if held[0] else None
