@@ -303,3 +303,38 @@ def test_execute_is_generic_over_specs_and_chunk_functions(tmp_path):
 def _squares(spec: dict, i: int) -> dict:
     x = np.arange(spec["n"], dtype=float) + 0 * i
     return {"index": i, "y": spec["scale"] * x**2 if i == 2 else x}
+
+
+def test_falsification_interrupted_then_resumed_replays_to_the_same_result(tmp_path, monkeypatch):
+    from hmhs.campaign import falsify as fz
+
+    spec = fz.FalsificationSpec(supervisor="estimator", corners=32, sobol=32, de_popsize=2, de_maxiter=2,
+                                horizon=10.0, seed=SEED)
+    ref = fz.falsify(spec).to_dict()
+    real = fz.evaluate
+    calls = {"n": 0}
+
+    def interrupting(s, theta):
+        if calls["n"] == 3:
+            raise KeyboardInterrupt
+        calls["n"] += 1
+        return real(s, theta)
+
+    monkeypatch.setattr(fz, "evaluate", interrupting)
+    with st.open_store(tmp_path, spec, kind="falsify") as store, pytest.raises(KeyboardInterrupt):
+        fz.falsify(spec, store=store)
+    monkeypatch.setattr(fz, "evaluate", real)
+    with st.open_store(tmp_path, spec, kind="falsify", resume=True) as store:
+        assert store.completed() == [0, 1, 2]
+        res = fz.falsify(spec, store=store).to_dict()
+    for r in (ref, res):
+        r.pop("seconds"), r.pop("first_collision_seconds")
+        for s in r["stages"]:
+            s.pop("seconds")
+    assert json.dumps(res, sort_keys=True) == json.dumps(ref, sort_keys=True)
+    # a stored batch computed for other candidates is refused, not silently reused
+    other = fz.FalsificationSpec(supervisor="estimator", corners=32, sobol=32, de_popsize=2, de_maxiter=2,
+                                 horizon=10.0, seed=SEED + 1)
+    with st.open_store(tmp_path, spec, kind="falsify", resume=True) as store:
+        with pytest.raises(StoreError, match="other candidates"):
+            fz.falsify(other, store=store)

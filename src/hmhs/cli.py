@@ -225,6 +225,10 @@ def evaluate(
     actuation_delay: ActuationDelay = None,
     error_policy: ErrorPolicy = None,
     ignore_errors: IgnoreErrors = False,
+    resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run stored in --out "
+                                                        "(same metrics as an uninterrupted run)."),
+    listen: str = typer.Option("127.0.0.1", "--listen", help="Host the --workers LocalCluster (scheduler, "
+                               "workers, dashboard) binds to; 0.0.0.0 exposes it, unauthenticated."),
 ) -> None:
     """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table).
 
@@ -244,6 +248,7 @@ def evaluate(
         duration=duration, disturbance_scale=disturbance_scale,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                  error_policy, ignore_errors),
+        resume=resume, listen=listen,
     )
 
 
@@ -268,6 +273,7 @@ def falsify(
     actuation_delay: ActuationDelay = None,
     error_policy: ErrorPolicy = None,
     ignore_errors: IgnoreErrors = False,
+    resume: bool = typer.Option(False, "--resume", help="Continue the interrupted search stored in --out."),
 ) -> None:
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
     from hmhs.app import falsify as body
@@ -278,6 +284,7 @@ def falsify(
         disturbance_scale=disturbance_scale, negative_controls=not no_controls,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                  error_policy, ignore_errors),
+        resume=resume,
     )
 
 

@@ -13,6 +13,7 @@ from pathlib import Path
 from typing import Any
 
 from hmhs.app.output import output_folder
+from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
 
@@ -33,6 +34,7 @@ def check_execution(workers: Any, scheduler: str | None) -> None:
         raise field_error(ConfigError, "--scheduler", "must be a scheduler address", scheduler)
 
 
+@recorded("evaluate")
 def evaluate(
     source: str,
     *,
@@ -42,6 +44,8 @@ def evaluate(
     scheduler: str | None = None,
     progress: bool = True,
     figures: bool = True,
+    resume: bool = False,
+    listen: str = "127.0.0.1",
     **overrides: Any,
 ) -> dict[str, Any]:
     """Run a campaign: ``source`` names a shipped scenario (``intersection``) or, with
@@ -50,6 +54,8 @@ def evaluate(
 
     Checks everything (file, settings, execution options, output folder) before the banner;
     prints the comparison table, writes ``metrics.json`` and the figures; returns the metrics.
+    Chunks are stored in ``OUT/chunks`` as they finish; ``resume`` continues an interrupted run
+    (``hmhs.app.runs.open_chunks``); ``provenance.json`` records what ran.
     """
     from hmhs import config
 
@@ -61,6 +67,7 @@ def evaluate(
     return run_spec(
         spec, str(source), folder, workers=workers, scheduler=scheduler, progress=progress,
         figures=figures, extra=extra,
+        resume=resume, listen=listen,
     )
 
 
@@ -74,18 +81,34 @@ def run_spec(
     progress: bool = True,
     figures: bool = True,
     extra: dict[str, Any] | None = None,
+    resume: bool = False,
+    listen: str = "127.0.0.1",
 ) -> dict[str, Any]:
     """Run a checked ``CampaignSpec``, print the table, write ``metrics.json`` (+ figures) to a
     checked ``folder``; ``extra`` entries are added to the metrics."""
     from hmhs.app import campaign_report as report
-    from hmhs.campaign.runner import run_campaign
+    from hmhs.campaign.runner import check_listen, chunk_seed, run_campaign
+
+    check_listen(listen)
+    store = open_chunks(folder, spec, kind="evaluate", chunks=spec.chunks, resume=resume)
+    record = record_run(
+        folder, spec, resume=resume,
+        seeds={"campaign": spec.seed, "chunks": [chunk_seed(spec.seed, i) for i in range(spec.chunks)]},
+        execution={"workers": workers, "scheduler": scheduler, "listen": listen, "resume": resume},
+        **(extra or {}),
+    )
 
     where = "in process" if scheduler is None and workers == 0 else (
         f"scheduler {scheduler}" if scheduler else f"LocalCluster({workers} workers)")
     _echo(f"campaign ({label}): {spec.episodes} episodes x {spec.steps} steps, {spec.chunks} chunks "
           f"of {spec.chunk_size}, seed {spec.seed} (chunk i: SeedSequence({spec.seed}, "
           f"spawn_key=(i,))), {where}")
-    result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress)
+    with store:
+        if resume:
+            _echo(f"resuming {store.folder}: {len(store.completed())} of {spec.chunks} chunks stored")
+        result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress,
+                              store=store, listen=listen)
+        store.mark_complete()
     result.metrics.update(extra or {})
     report.print_table(report.campaign_rows(result.metrics, compact=True),
                        title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
@@ -98,5 +121,7 @@ def run_spec(
     written.append(folder / "table.md")
     if figures:
         written += report.campaign_figures(result, folder)
-    _echo(f"wrote {folder}/: " + ", ".join(p.name for p in written))
+    record["outputs"] = [p.name for p in written] + ["chunks/"]
+    _echo(f"wrote {folder}/: " + ", ".join(p.name for p in written) + f", chunks/ ({spec.chunks} chunks), "
+          "provenance.json")
     return result.metrics

@@ -6,11 +6,13 @@ from typing import Any
 
 from hmhs.app.evaluate import _echo, default_out
 from hmhs.app.output import output_folder
+from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
 EXAMPLES: tuple[str, ...] = ("intersection", "four-way")
 
 
+@recorded("falsify")
 def falsify(
     example: str,
     supervisor: str = "all",
@@ -26,6 +28,7 @@ def falsify(
     negative_controls: bool = True,
     stop_at_first: bool = False,
     measurement: Any = None,
+    resume: bool = False,
 ) -> list[dict[str, Any]]:
     """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
 
@@ -35,7 +38,9 @@ def falsify(
     specification and the output folder (default ``runs/<example>/falsify``) are checked before
     the first search starts. With ``measurement`` (``hmhs.measurement.ErrorSetting``) every
     search senses through it; the controls then add each supervisor with the same errors but
-    ignoring them (docs/noise.md), which must collide.
+    ignoring them (docs/noise.md), which must collide. Each search stores its evaluated batches in
+    ``OUT/chunks/job<k>-<supervisor>-x<scale>`` as they finish; ``resume`` replays the stored batches
+    and continues (same candidates, same results as an uninterrupted search).
     """
     from hmhs.app import campaign_report as report
     from hmhs.campaign.core import check_supervisors
@@ -80,11 +85,20 @@ def falsify(
         for name, scale, stop, meas in jobs
     ]
     folder = output_folder(default_out(example, "falsify") if out is None else out)
+    names_of = [f"job{k}-{s.supervisor}-x{s.disturbance_scale:g}"
+                + ("" if s.measurement is None or s.measurement.robust else "-errors-ignored")
+                for k, s in enumerate(specs)]
+    stores = [open_chunks(folder, s, kind="falsify", chunks=None, resume=resume, name=n)
+              for s, n in zip(specs, names_of, strict=True)]
+    record = record_run(folder, {n: s for n, s in zip(names_of, specs, strict=True)}, resume=resume,
+                        seeds={"search": seed}, negative_controls=negative_controls)
     _echo(f"falsification: seed {seed}, budget corners {corners} + sobol {sobol} + DE popsize "
           f"{de_popsize} x maxiter {de_maxiter}, horizon {horizon:g} s, {segments} segments")
     results: list[dict[str, Any]] = []
-    for spec in specs:
-        results.append(run(spec).to_dict())
+    for spec, store in zip(specs, stores, strict=True):
+        with store:
+            results.append(run(spec, store=store).to_dict())
+            store.mark_complete()
         r = results[-1]
         if spec.measurement is not None and not spec.measurement.robust and spec.supervisor != "none":
             r["supervisor"] = f"{spec.supervisor} (errors ignored)"
@@ -93,5 +107,6 @@ def falsify(
     report.print_table(report.falsification_rows(results), title=f"{example}: falsification, seed {seed}")
     path = report.write_json(folder / "falsification.json", {"seed": seed, "results": results})
     fig = report.falsification_figure(results, folder)
-    _echo(f"wrote {path}, {fig}")
+    record["outputs"] = [path.name, fig.name, "chunks/"]
+    _echo(f"wrote {path}, {fig}, chunks/, provenance.json")
     return results

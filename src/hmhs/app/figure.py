@@ -13,6 +13,7 @@ from typing import Any
 import numpy as np
 
 from hmhs.app.output import output_folder, save_figure
+from hmhs.app.runs import record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
 FIGURES: tuple[str, ...] = ("example3",)
@@ -24,6 +25,7 @@ _LAYERS: tuple[tuple[str, str, str], ...] = (
 )
 
 
+@recorded("figure")
 def figure(name: str, out: str, u_min: float = 0.05, *, progress: bool = True,
            settings: Any = None) -> list[Path]:
     """Reproduce Fig. 2: ``fig2.png`` (Def. 17 reading, grid sets and analytic boundaries) and
@@ -48,6 +50,7 @@ def figure(name: str, out: str, u_min: float = 0.05, *, progress: bool = True,
         raise field_error(ConfigError, "--u-min", "must be in (0, 1]", u_min)
     folder = output_folder(out)
     settings = ex.grid_settings() if settings is None else settings
+    record_run(folder, {"figure": name, "u_min": u_min, "grid": settings})
     g = settings.grid
     xs, ys = g.axes
     extent = (xs[0], xs[-1], ys[0], ys[-1])

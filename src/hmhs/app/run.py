@@ -14,6 +14,7 @@ from pathlib import Path
 from typing import Any
 
 from hmhs.app.output import output_folder, save_figure
+from hmhs.app.runs import record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
 
@@ -53,6 +54,7 @@ def _measured_summary(ix: Any, p: Any, sc: Any, measurement: Any) -> dict[str, A
     return out
 
 
+@recorded("run intersection")
 def run_intersection(
     out: str = "runs/intersection",
     seed: int = 0,
@@ -90,6 +92,7 @@ def run_intersection(
     if not (math.isfinite(duration) and duration >= p.dt):
         raise field_error(ConfigError, "--duration", f"must be finite and >= dt = {p.dt!r}", duration)
     folder = output_folder(out)
+    record_run(folder, {"params": p, "duration": duration, "seed": seed}, seeds={"disturbance": seed})
 
     sc = ix.default_scenario(duration, seed)
     main = simulate(ix.closed_loop(p, measurement=measurement), sc)
@@ -173,6 +176,7 @@ def _run_figures(folder: Path, main: Any, capture: Any, timelines: list[tuple[st
     return written
 
 
+@recorded("run --config")
 def run_config(
     path: str,
     out: str | None = None,
@@ -199,6 +203,9 @@ def run_config(
         return run_scene(model, out, seed=seed, duration=duration, figures=figures)
     scenario = model.scenario(duration=duration, seed=seed)  # validates the overrides
     folder = output_folder(Path("runs") / model.name if out is None else out)
+    record_run(folder, {"config": str(path), "scenario": model.name, "duration": duration, "seed": seed,
+                        "supervised": supervised, "file_text": Path(path).read_text(encoding="utf-8")},
+               seeds={"disturbance": seed}, source=model.source)
 
     from hmhs.simulate import simulate
 

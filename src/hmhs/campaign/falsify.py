@@ -43,6 +43,7 @@ from typing import Any
 import numpy as np
 
 from hmhs.campaign.core import SUPERVISORS, model_context, run_variant
+from hmhs.campaign.store import cached
 from hmhs.errors import ConfigError, field_error
 
 _BASE = 7
@@ -383,8 +384,13 @@ class FalsificationResult:
         }
 
 
-def falsify(spec: FalsificationSpec) -> FalsificationResult:
+def falsify(spec: FalsificationSpec, store: Any = None) -> FalsificationResult:
     """Search for a collision: corners, then Sobol points, then differential evolution.
+
+    With ``store`` (a :class:`hmhs.campaign.store.ChunkStore`), every evaluated batch is
+    persisted as it finishes, and batches already stored are read back instead of simulated
+    (:func:`hmhs.campaign.store.cached`): the search is deterministic given its seed and the
+    results, so a resumed search proposes the same candidates and ends with the same result.
 
     Returns
     -------
@@ -397,12 +403,13 @@ def falsify(spec: FalsificationSpec) -> FalsificationResult:
 
     t0 = time.perf_counter()
     rng = np.random.default_rng(spec.seed)
-    state: dict[str, Any] = {"evals": 0, "collisions": 0, "first": None, "first_s": None,
+    state: dict[str, Any] = {"batches": 0, "evals": 0, "collisions": 0, "first": None, "first_s": None,
                              "best": math.inf, "best_theta": None}
     stages: list[dict[str, Any]] = []
 
     def run(theta: np.ndarray) -> np.ndarray:
-        res = evaluate(spec, theta)
+        res = cached(store, state["batches"], theta, lambda: evaluate(spec, theta))
+        state["batches"] += 1
         obj = res["objective"]
         hits = np.flatnonzero(res["collision"] & res["safe_start"])
         if hits.size and state["first"] is None:

@@ -270,7 +270,7 @@ def execute(
     """
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
         raise field_error(ConfigError, "workers", "must be an integer >= 0", workers)
-    _check_listen(listen)
+    check_listen(listen)
     results: list[dict[str, Any] | None] = [None] * n_chunks
     todo = list(range(n_chunks)) if store is None else store.missing(n_chunks)
     done = n_chunks - len(todo)
@@ -336,7 +336,7 @@ def execute(
     return finish()
 
 
-def _check_listen(listen: Any) -> None:
+def check_listen(listen: Any) -> None:
     bracketed = isinstance(listen, str) and listen.startswith("[") and listen.endswith("]")
     if not isinstance(listen, str) or not listen.strip() or "://" in listen or (
             ":" in listen and not bracketed) or " " in listen:
@@ -557,6 +557,7 @@ __all__ = [
     "CampaignSpec",
     "campaign_metrics",
     "campaign_store",
+    "check_listen",
     "chunk_seed",
     "execute",
     "replace_spec",

@@ -359,6 +359,16 @@ class ChunkStore:
             )
         return chunk
 
+    @property
+    def complete(self) -> bool:
+        """Whether :meth:`mark_complete` was called (the run that wrote it finished)."""
+        return bool(self.manifest.get("complete"))
+
+    def mark_complete(self) -> None:
+        """Record in the manifest that the run finished (a later fresh run may replace it)."""
+        self.manifest["complete"] = True
+        atomic_write(self.folder / MANIFEST, json.dumps(self.manifest, indent=1, allow_nan=True).encode())
+
     def read_all(self, total: int | None = None) -> list[dict[str, Any]]:
         """Every chunk ``0 .. total-1`` in index order (``StoreError`` if one is missing)."""
         missing = self.missing(total)
@@ -366,6 +376,37 @@ class ChunkStore:
             raise StoreError(f"store: {self.folder} lacks chunks {missing[:10]} of {total or self.chunks}")
         n = self.chunks if total is None else total
         return [self.read(i) for i in range(int(n))]  # type: ignore[arg-type]
+
+
+def cached(store: ChunkStore | None, index: int, key: np.ndarray,
+           compute: Any) -> dict[str, Any]:
+    """Chunk ``index`` of a sequential computation: read back if stored, else computed and stored.
+
+    For searches whose next batch depends on the previous results (falsification: corners,
+    Sobol, differential evolution): replaying the search with the stored results of its first
+    batches reproduces exactly the candidates it proposed, so a resumed search continues with the
+    same candidates and ends with the same results. ``key`` (the batch's candidates, rows) is
+    stored with the result and must match bit for bit when read back.
+
+    Raises
+    ------
+    StoreError
+        The stored chunk was computed for other candidates (the search did not replay: the code
+        or the specification changed).
+    """
+    key = np.asarray(key)
+    if store is None:
+        return dict(compute())
+    if store.path(index).exists():
+        chunk = store.read(index)
+        old = chunk["key"]
+        if old.shape != key.shape or old.dtype != key.dtype or old.tobytes() != key.tobytes():
+            raise StoreError(f"resume: chunk {index} of {store.folder} was computed for other candidates "
+                             "(the search does not replay; was hmhs changed?)")
+        return chunk["value"]
+    value = dict(compute())
+    store.write(index, {"key": key, "value": value})
+    return value
 
 
 def _lock(folder: Path) -> int:
@@ -390,6 +431,7 @@ def open_store(
     kind: str,
     chunks: int | None = None,
     resume: bool = False,
+    replace: bool = False,
 ) -> ChunkStore:
     """Create a chunk store for ``spec`` in ``folder``, or reopen one to resume it.
 
@@ -405,6 +447,8 @@ def open_store(
         Number of chunks of the campaign (known for Monte Carlo, not for a search).
     resume : bool
         Reopen an existing store (its chunks are kept); a fresh folder is created as usual.
+    replace : bool
+        Without ``resume``: delete an existing store's chunks and start afresh.
 
     Raises
     ------
@@ -428,24 +472,18 @@ def open_store(
                 stored = json.loads(manifest_path.read_text(encoding="utf-8"))
             except (OSError, ValueError) as exc:
                 raise StoreError(f"resume: cannot read {manifest_path} ({exc})") from None
-            if not resume:
+            if resume:
+                _check_same(target, stored, given)
+                return ChunkStore(target, stored, lock_fd)
+            if not replace:
                 raise StoreError(
                     f"out: {str(target)!r} already holds the chunks of a {stored.get('kind', '?')} run "
                     "(resume it, or choose another folder)"
                 )
-            if stored.get("format") != FORMAT:
-                raise StoreError(f"resume: {manifest_path} has format {stored.get('format')!r}, "
-                                 f"this hmhs reads {FORMAT!r}")
-            for key in ("kind", "chunks"):
-                if stored.get(key) != given[key]:
-                    raise StoreError(f"resume: {str(target)!r} was written for another specification: "
-                                     f"{key} is {stored.get(key)!r} there, {given[key]!r} here")
-            diff = first_difference(stored["spec"], record)
-            if diff is not None:
-                where, a, b = diff
-                raise StoreError(f"resume: {str(target)!r} was written for another specification: "
-                                 f"{where} is {_short(a)} there, {_short(b)} here")
-            return ChunkStore(target, stored, lock_fd)
+            for entry in os.scandir(target):
+                if _CHUNK.match(entry.name):
+                    os.unlink(entry.path)
+            manifest_path.unlink()
         if any(_CHUNK.match(e.name) for e in os.scandir(target)):
             raise StoreError(f"out: {str(target)!r} holds chunk files but no {MANIFEST}")
         atomic_write(manifest_path, json.dumps(given, indent=1, allow_nan=True).encode())
@@ -453,6 +491,21 @@ def open_store(
     except BaseException:
         os.close(lock_fd)
         raise
+
+
+def _check_same(target: Path, stored: Mapping[str, Any], given: Mapping[str, Any]) -> None:
+    if stored.get("format") != FORMAT:
+        raise StoreError(f"resume: {target / MANIFEST} has format {stored.get('format')!r}, "
+                         f"this hmhs reads {FORMAT!r}")
+    for key in ("kind", "chunks"):
+        if stored.get(key) != given[key]:
+            raise StoreError(f"resume: {str(target)!r} was written for another specification: "
+                             f"{key} is {stored.get(key)!r} there, {given[key]!r} here")
+    diff = first_difference(stored["spec"], given["spec"])
+    if diff is not None:
+        where, a, b = diff
+        raise StoreError(f"resume: {str(target)!r} was written for another specification: "
+                         f"{where} is {_short(a)} there, {_short(b)} here")
 
 
 def _short(value: Any, limit: int = 60) -> str:
@@ -466,6 +519,7 @@ __all__ = [
     "FORMAT",
     "ChunkStore",
     "atomic_write",
+    "cached",
     "check_folder",
     "chunk_table",
     "first_difference",
