@@ -66,28 +66,40 @@ _CHUNK = re.compile(r"^chunk-(\d{6,})\.parquet$")
 _META_KEY = b"hmhs"
 
 
-def spec_record(spec: Any) -> Any:
+def spec_record(spec: Any, *, strict: bool = True) -> Any:
     """A JSON-ready record of a specification (dataclasses, ``to_dict()`` objects, containers).
 
     Dataclasses become dicts of their fields (recursively), objects with ``to_dict()`` their
-    dict, tuples and lists lists, NumPy scalars Python numbers. Two specifications with equal
-    records describe the same campaign; :func:`spec_hash` fingerprints it.
+    dict, tuples and lists lists, NumPy arrays and scalars lists and Python numbers. Two
+    specifications with equal records describe the same campaign; :func:`spec_hash`
+    fingerprints it. Any other object raises ``TypeError`` when ``strict`` (a store must be able
+    to compare it); otherwise (provenance) it is recorded as its type and attributes, or its repr.
     """
+    def rec(v: Any) -> Any:
+        return spec_record(v, strict=strict)
+
     if hasattr(spec, "to_dict") and callable(spec.to_dict) and not isinstance(spec, type):
-        return spec_record(spec.to_dict())
+        return rec(spec.to_dict())
     if dataclasses.is_dataclass(spec) and not isinstance(spec, type):
-        return {f.name: spec_record(getattr(spec, f.name)) for f in dataclasses.fields(spec)}
+        return {f.name: rec(getattr(spec, f.name)) for f in dataclasses.fields(spec)}
     if isinstance(spec, Mapping):
-        return {str(k): spec_record(v) for k, v in spec.items()}
-    if isinstance(spec, (list, tuple)):
-        return [spec_record(v) for v in spec]
+        return {str(k): rec(v) for k, v in spec.items()}
+    if isinstance(spec, (list, tuple, set, frozenset)):
+        items = sorted(spec, key=repr) if isinstance(spec, (set, frozenset)) else spec
+        return [rec(v) for v in items]
     if isinstance(spec, np.ndarray):
-        return spec_record(spec.tolist())
+        return rec(spec.tolist())
     if isinstance(spec, np.generic):
         return spec.item()
     if spec is None or isinstance(spec, (bool, int, float, str)):
         return spec
-    raise TypeError(f"spec_record: cannot record a {type(spec).__name__}")
+    if strict:
+        raise TypeError(f"spec_record: cannot record a {type(spec).__name__}")
+    attrs = getattr(spec, "__dict__", None)
+    if attrs:
+        public = {k: rec(v) for k, v in attrs.items() if not k.startswith("_")}
+        return {"type": type(spec).__qualname__, **public}
+    return repr(spec)
 
 
 def _canonical(record: Any) -> str:
