@@ -93,7 +93,7 @@ def test_evaluate_interrupted_by_sigint_then_resumed_is_bit_identical(tmp_path, 
     assert not (out / "metrics.json").exists()
     # without --resume the interrupted run is not discarded
     again = _cli(*EVAL, "--out", str(out))
-    assert again.returncode == 2 and "interrupted evaluate run" in again.stderr and "--resume" in again.stderr
+    assert again.returncode == 2 and "interrupted campaign run" in again.stderr and "--resume" in again.stderr
     assert again.stderr.count("\n") == 1
     # another specification is refused, naming the field
     other = _cli(*EVAL[:-3], "--seed", str(SEED + 1), "--no-progress", "--out", str(out), "--resume")

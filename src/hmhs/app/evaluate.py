@@ -90,7 +90,7 @@ def run_spec(
     from hmhs.campaign.runner import check_listen, chunk_seed, run_campaign
 
     check_listen(listen)
-    store = open_chunks(folder, spec, kind="evaluate", chunks=spec.chunks, resume=resume)
+    store = open_chunks(folder, spec, kind="campaign", chunks=spec.chunks, resume=resume)
     record = record_run(
         folder, spec, resume=resume,
         seeds={"campaign": spec.seed, "chunks": [chunk_seed(spec.seed, i) for i in range(spec.chunks)]},

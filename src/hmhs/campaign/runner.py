@@ -26,11 +26,12 @@ processes are killed (they are ours), and futures on an external scheduler are c
 
 from __future__ import annotations
 
+import contextlib
 import dataclasses
 import math
 import os
 import time
-from collections.abc import Callable
+from collections.abc import Callable, Iterator
 from dataclasses import dataclass, field
 from typing import Any
 
@@ -165,6 +166,7 @@ def run_chunk(spec: CampaignSpec, index: int) -> dict[str, Any]:
         "results": {},
     }
     for name in spec.supervisors:
+        _STOP.check()  # a Ctrl-C swallowed inside a kernel's first compilation still stops here
         res = run_variant(
             name, ctx, batch.initial_state, batch.switch_times, dist,
             desired_input(batch, params, spec.distribution.cruise_gain, params.dt), spec.duration,
@@ -287,53 +289,126 @@ def execute(
         return results if store is None else store.read_all(n_chunks)  # type: ignore[return-value]
 
     folder = None if store is None else store.folder
-    with _progress(n_chunks, progress, label) as bar:
-        job = bar.add_task(label, total=n_chunks, completed=done)
-        if scheduler is None and workers == 0:
-            try:
+    try:
+        with _stop_signals() as stop, _progress(n_chunks, progress, label) as bar:
+            job = bar.add_task(label, total=n_chunks, completed=done)
+            if scheduler is None and workers == 0:
                 for i in todo:
-                    keep(i, task(spec, i))
+                    chunk = task(spec, i)
+                    keep(i, chunk)
                     bar.advance(job)
-            except KeyboardInterrupt:
-                raise CampaignInterrupted(done, n_chunks, folder) from None
-            return finish()
-        from distributed import Client, LocalCluster, as_completed
-
-        cluster = None
-        if scheduler is not None:
-            try:
-                client = Client(scheduler, timeout=30)
-            except (OSError, TimeoutError) as exc:
-                raise field_error(
-                    ConfigError, "scheduler", f"cannot connect to a Dask scheduler ({exc})", scheduler
-                ) from None
-        else:
-            # thread workers talk over inproc:// (no socket); process workers over TCP on `listen`
-            cluster = LocalCluster(
-                n_workers=int(workers), threads_per_worker=1, processes=processes,
-                host=listen if processes else None, dashboard_address=f"{listen}:0", silence_logs=40,
-            )
-            client = Client(cluster)
-        futures: list[Any] = []
-        try:
-            futures = [client.submit(task, spec, i, pure=False) for i in todo]
-            where = {f.key: i for i, f in zip(todo, futures, strict=True)}
-            for fut in as_completed(futures):
-                keep(where[fut.key], fut.result())
-                fut.release()
-                bar.advance(job)
-        except KeyboardInterrupt:
-            if cluster is not None and processes:
-                _kill_local_workers(cluster)
-            else:
-                try:
-                    client.cancel(futures, force=True)
-                except Exception:  # noqa: BLE001 - best effort while stopping
-                    pass
-            raise CampaignInterrupted(done, n_chunks, folder) from None
-        finally:
-            _close_quietly(client, cluster)
+                    stop.check()
+                return finish()
+            _run_on_dask(task, spec, todo, keep, bar, job, stop, workers=workers, scheduler=scheduler,
+                         processes=processes, listen=listen)
+    except KeyboardInterrupt:
+        raise CampaignInterrupted(done, n_chunks, folder) from None
     return finish()
+
+
+def local_cluster(workers: int, *, processes: bool = True, listen: str = "127.0.0.1") -> Any:
+    """The ``distributed.LocalCluster`` campaigns start: N single-thread workers, bound to ``listen``.
+
+    Scheduler, workers and dashboard listen on ``listen`` only (default 127.0.0.1; the dashboard
+    port is free-chosen). Thread workers (``processes=False``) talk over ``inproc://`` and open
+    no socket but the dashboard's.
+    """
+    from distributed import LocalCluster
+
+    check_listen(listen)
+    return LocalCluster(
+        n_workers=int(workers), threads_per_worker=1, processes=processes,
+        host=listen if processes else None, dashboard_address=f"{listen}:0", silence_logs=40,
+    )
+
+
+def _run_on_dask(task: Any, spec: Any, todo: list[int], keep: Callable[[int, Any], None], bar: Any,
+                 job: Any, stop: _Stop, *, workers: int, scheduler: str | None, processes: bool,
+                 listen: str) -> None:
+    from distributed import Client, as_completed
+
+    cluster = None
+    if scheduler is not None:
+        try:
+            client = Client(scheduler, timeout=30)
+        except (OSError, TimeoutError) as exc:
+            raise field_error(
+                ConfigError, "scheduler", f"cannot connect to a Dask scheduler ({exc})", scheduler
+            ) from None
+    else:
+        cluster = local_cluster(workers, processes=processes, listen=listen)
+        client = Client(cluster)
+    futures: list[Any] = []
+    try:
+        futures = [client.submit(task, spec, i, pure=False) for i in todo]
+        where = {f.key: i for i, f in zip(todo, futures, strict=True)}
+        for fut in as_completed(futures):
+            keep(where[fut.key], fut.result())
+            fut.release()
+            bar.advance(job)
+            stop.check()
+    except KeyboardInterrupt:
+        if cluster is not None and processes:
+            _kill_local_workers(cluster)
+        else:
+            try:
+                client.cancel(futures, force=True)
+            except Exception:  # noqa: BLE001 - best effort while stopping
+                pass
+        raise
+    finally:
+        _close_quietly(client, cluster)
+
+
+class _Stop:
+    """Whether SIGINT/SIGTERM arrived while a campaign ran (see :func:`_stop_signals`)."""
+
+    requested = False
+
+    def check(self) -> None:
+        if self.requested:
+            raise KeyboardInterrupt
+
+
+_STOP = _Stop()
+
+
+@contextlib.contextmanager
+def _stop_signals() -> Iterator[_Stop]:
+    """Remember SIGINT/SIGTERM in a flag, then let the current handler act (main thread only).
+
+    A ``KeyboardInterrupt`` raised while numba loads or compiles a kernel can be swallowed (numba
+    prints it and goes on: measured on the first chunk). The flag makes sure the campaign still
+    stops: it is checked after every chunk and between the supervisors of a chunk
+    (:func:`run_chunk`). Ignored signals (``SIG_IGN``) stay ignored.
+    """
+    import signal
+    import threading
+
+    _STOP.requested = False
+    if threading.current_thread() is not threading.main_thread():
+        yield _STOP
+        return
+    old: dict[int, Any] = {}
+    for sig in (signal.SIGINT, signal.SIGTERM):
+        prev = signal.getsignal(sig)
+        if prev in (signal.SIG_IGN, None) or (sig == signal.SIGTERM and prev == signal.SIG_DFL):
+            continue
+
+        def handler(signum: int, frame: Any, prev: Any = prev) -> None:
+            _STOP.requested = True
+            if callable(prev):
+                prev(signum, frame)
+            raise KeyboardInterrupt
+
+        old[sig] = prev
+        signal.signal(sig, handler)
+    try:
+        yield _STOP
+    finally:
+        for sig, prev in old.items():
+            signal.signal(sig, prev)
+        _STOP.requested = False
 
 
 def check_listen(listen: Any) -> None:
