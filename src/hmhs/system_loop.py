@@ -118,7 +118,7 @@ class LoopResult:
         if ref.shape != (n,):
             raise field_error(ConfigError, "at", f"must give all {n} coordinates", ref.shape)
         if ax is None:
-            fig, ax = plt.subplots(figsize=(7.0, 4.6))
+            fig, ax = plt.subplots(figsize=(9.5, 4.6))
         else:
             fig = ax.figure
         names = self.system.state_names
@@ -162,7 +162,8 @@ class LoopResult:
         ax.set_ylabel(names[j])
         others = [f"{names[a]} = {ref[a]:g}" for a in range(n) if a not in (i, j)]
         ax.set_title("closed loop" + (f" (slice at {', '.join(others)})" if others else ""))
-        ax.legend(handles=handles, loc="best", fontsize=8, framealpha=0.9)
+        # outside the axes: the sets fill the plot and a legend inside would hide them
+        ax.legend(handles=handles, loc="upper left", bbox_to_anchor=(1.02, 1.0), fontsize=8)
         fig.tight_layout()
         return fig
 
