@@ -1,0 +1,1 @@
+"""hmhs around Gymnasium / highway-env (``pip install hmhs[gym]``); see docs/gymnasium.md."""

@@ -1,0 +1,193 @@
+"""Mode bands of highway-env's drivers, from the environment's own driver-model parameters.
+
+highway-env's other vehicles are ``IDMVehicle`` s. Their longitudinal command each substep is
+
+    a = clip(COMFORT_ACC_MAX (1 - (max(v, 0) / v_target)^DELTA) - COMFORT_ACC_MAX (d*/d)^2,
+             -ACC_MAX, ACC_MAX)
+
+with ``v_target`` clipped to ``[0, lane.speed_limit]``; the road's regulation sets ``v_target`` to
+0 (yield) or back to the speed limit every ``REGULATION_FREQUENCY``-th of a second, depending on
+predicted conflicts; a crashed vehicle brakes with ``a = -v``. Hence, whatever the hidden state
+(free driving, following a leader, yielding, and the switches between them, which happen several
+times per policy period and so are arbitrary at the supervisor's time scale: Reach of any estimate
+is every mode, Lemma 1):
+
+* ``a <= a_hi = min(ACC_MAX, COMFORT_ACC_MAX)`` (the interaction term is <= 0);
+* ``a >= a_lo = -ACC_MAX`` (clip); a crashed vehicle brakes with ``a = -v`` and covers at most
+  ``v`` more metres: the shield treats it as an obstacle there;
+* ``v <= vmax = max(speed limits of its lanes, its speed when first seen)`` (for ``v >= v_target``
+  the free term is <= 0, and Euler does not overshoot the target from below because
+  ``v + h COMFORT_ACC_MAX (1 - (v/v_t)^DELTA)`` is increasing in ``v`` for the parameters used).
+
+What the model does not cover, and :func:`record` measures on real episodes: speeds below 0 (a
+vehicle stopped close behind a leader reverses: the interaction term stays at ``-ACC_MAX``), the
+position jump of a collision (``impact``), lateral offsets and heading errors of the footprint
+(which size :class:`~hmhs.integrations.gymnasium.geometry.ZoneMargins`), and the ratio of path
+progress to speed.
+"""
+
+from __future__ import annotations
+
+from dataclasses import dataclass
+
+import numpy as np
+
+from hmhs.integrations.gymnasium.geometry import Path
+
+
+@dataclass(frozen=True)
+class DriverBand:
+    """Acceleration band and top speed of one of the environment's drivers (module docstring)."""
+
+    a_lo: float
+    a_hi: float
+    vmax: float
+
+
+def driver_band(vehicle: object, path: Path) -> DriverBand:
+    """The band of an ``IDMVehicle`` on ``path``, from its own class parameters (module docstring)."""
+    acc_max = float(vehicle.ACC_MAX)
+    comfort = float(vehicle.COMFORT_ACC_MAX)
+    limits = [float(lane.speed_limit) for lane in path.lanes if getattr(lane, "speed_limit", None) is not None]
+    vmax = max(limits + [float(vehicle.speed)]) if limits else max(float(vehicle.speed), 40.0)
+    return DriverBand(a_lo=-acc_max, a_hi=min(acc_max, comfort), vmax=vmax)
+
+
+def canonical_route(vehicle: object) -> list:
+    """The vehicle's remaining route, starting with its current lane."""
+    route = list(getattr(vehicle, "route", None) or [vehicle.lane_index])
+    lane = vehicle.lane_index
+    if route[0][:2] != lane[:2]:
+        route = [lane] + [r for r in route if r[:2] != lane[:2]]
+    return route
+
+
+@dataclass
+class Record:
+    """Per-substep samples of every vehicle (arrays of equal length)."""
+
+    episode: np.ndarray
+    vehicle: np.ndarray
+    ego: np.ndarray
+    curved: np.ndarray
+    s: np.ndarray
+    lat: np.ndarray
+    heading_error: np.ndarray
+    speed: np.ndarray
+    accel: np.ndarray
+    progress_ratio: np.ndarray
+    crashed: np.ndarray
+    lane_from: np.ndarray
+    lane_lon: np.ndarray
+    region: np.ndarray
+    distance: np.ndarray
+    ext_inner: np.ndarray
+    ext_outer: np.ndarray
+
+
+def _curve_relation(path: Path, vehicle: object, s: float) -> tuple[str, float, float, float]:
+    """Region ("inside", "after", "before", "far") and distance to the nearest curve, and the body's
+    excess extent on that curve's inner and outer side (:func:`.geometry.footprint_extent`)."""
+    from hmhs.integrations.gymnasium.geometry import footprint_extent
+
+    lat_left, heading = path.offset_left(vehicle.position, s)
+    herr = (vehicle.heading - heading + np.pi) % (2 * np.pi) - np.pi
+    left, right, _ = footprint_extent(lat_left, herr, float(vehicle.LENGTH), float(vehicle.WIDTH))
+    best = ("far", np.inf, float(max(left, right)), float(max(left, right)))
+    for start, end, turn in path.curves:
+        if start <= s <= end:
+            cand = ("inside", s - start)
+        elif s > end:
+            cand = ("after", s - end)
+        else:
+            cand = ("before", start - s)
+        if cand[0] == "inside" or cand[1] < best[1]:
+            inner, outer = (left, right) if turn > 0 else (right, left)
+            best = (cand[0], float(cand[1]), float(inner), float(outer))
+            if cand[0] == "inside":
+                break
+    return best
+
+
+def record(env: object, episodes: int, seed: int, policy=None) -> Record:
+    """Run ``episodes`` episodes and sample every vehicle at every simulation substep.
+
+    The road's ``step`` is wrapped on the instance for the duration of an episode (the environment
+    is otherwise untouched). Path coordinates are taken on each vehicle's route fixed when first
+    seen, exactly as the shield does.
+    """
+    from highway_env.road.lane import CircularLane
+
+    u = env.unwrapped
+    rng = np.random.default_rng(seed)
+    rows: list[tuple] = []
+    for ep in range(episodes):
+        env.reset(seed=seed + ep)
+        road = u.road
+        paths: dict[int, tuple[object, Path, list]] = {}
+        orig = road.step
+
+        def step(dt, road=road, orig=orig, ep=ep, paths=paths):
+            before = {}
+            for v in road.vehicles:
+                if id(v) not in paths or paths[id(v)][0] is not v:
+                    p = Path.from_route(road.network, canonical_route(v))
+                    paths[id(v)] = (v, p, [0])
+                before[id(v)] = (v.speed, paths[id(v)][1].locate(v.position, paths[id(v)][2][0])[0])
+            orig(dt)
+            for v in road.vehicles:
+                if id(v) not in before:
+                    continue
+                _, p, hint = paths[id(v)]
+                s, lat, j = p.locate(v.position, hint[0])
+                hint[0] = j
+                lane = p.lanes[j]
+                lon = s - p._starts[j]
+                herr = (v.heading - lane.heading_at(lon) + np.pi) % (2 * np.pi) - np.pi
+                v0, s_prev = before[id(v)]
+                ratio = (s - s_prev) / (v0 * dt) if v0 > 0.5 else np.nan
+                region, dist, inner, outer = _curve_relation(p, v, s)
+                rows.append((ep, id(v), v in u.controlled_vehicles, isinstance(lane, CircularLane), s, lat,
+                             herr, v.speed, (v.speed - v0) / dt, ratio, v.crashed, p.lane_ids[j][0], lon,
+                             region, dist, inner, outer))
+
+        road.step = step
+        done = False
+        while not done:
+            action = policy(rng) if policy is not None else u.action_space.sample()
+            _, _, term, trunc, _ = env.step(action)
+            done = term or trunc
+        road.step = orig
+    cols = list(zip(*rows, strict=True)) if rows else [()] * 17
+    return Record(*(np.asarray(c) for c in cols))
+
+
+def summarize(rec: Record) -> dict[str, float]:
+    """Extremes of a :class:`Record` for the drivers that are not crashed (the margins' evidence)."""
+    out: dict[str, float] = {}
+    for who, m_who in (("agent", ~rec.ego.astype(bool)), ("ego", rec.ego.astype(bool))):
+        ok = m_who & ~rec.crashed.astype(bool)
+        for kind, m_kind in (("straight", ~rec.curved.astype(bool)), ("curve", rec.curved.astype(bool))):
+            m = ok & m_kind
+            if not m.any():
+                continue
+            out[f"{who}.{kind}.max_abs_lat"] = float(np.abs(rec.lat[m]).max())
+            out[f"{who}.{kind}.max_abs_heading_error_deg"] = float(np.degrees(np.abs(rec.heading_error[m]).max()))
+            r = rec.progress_ratio[m]
+            r = r[np.isfinite(r)]
+            if r.size:
+                out[f"{who}.{kind}.progress_ratio_min"] = float(r.min())
+                out[f"{who}.{kind}.progress_ratio_max"] = float(r.max())
+        out[f"{who}.speed_min"] = float(rec.speed[ok].min())
+        out[f"{who}.speed_max"] = float(rec.speed[ok].max())
+        out[f"{who}.accel_min"] = float(rec.accel[ok].min())
+        out[f"{who}.accel_max"] = float(rec.accel[ok].max())
+    # largest backward move of an agent after it was at its furthest point (reversing)
+    back = 0.0
+    agent = ~rec.ego.astype(bool) & ~rec.crashed.astype(bool)
+    for key in np.unique(np.stack([rec.episode[agent], rec.vehicle[agent]], 1), axis=0):
+        m = agent & (rec.episode == key[0]) & (rec.vehicle == key[1])
+        s = rec.s[m]
+        back = max(back, float(np.max(np.maximum.accumulate(s) - s)))
+    out["agent.max_reverse_m"] = back
+    return out

@@ -1,0 +1,466 @@
+"""``SafetyShield``: hmhs's least-restrictive supervision around a highway-env environment.
+
+Each policy step the shield
+
+1. reads the vehicles from ``env.unwrapped.road``; the controlled vehicle's path is its route fixed
+   at reset, an agent's path its route when first seen (vehicles are tracked by identity as they
+   come and go);
+2. maps every vehicle whose path meets the ego's to an agent with conflict zones from the lane
+   geometry (:mod:`.geometry`), except a vehicle *behind* the ego on a lane of the ego's path (a
+   follower: the order on a shared lane cannot change by the ego's choice, and highway-env's IDM
+   keeps the follower behind; a rear-end crash by it is reported as "not modelled");
+3. gives each agent the acceleration band of the environment's own driver model
+   (:mod:`.calibration`) and computes its occupancy window of each zone (:mod:`.plans`);
+4. accepts the agent's action iff "this action for one period, then brake for ever" or "..., then
+   go for ever" is feasible against every window, simulated with the environment's own low-level
+   controller (:mod:`.plans`: exact in highway-env's sampled time, closed under tails, so an
+   admissible action exists at the next step whenever one exists now and the model holds), and
+   otherwise applies the admissible action nearest to it (discrete meta-actions: by the mean
+   acceleration the controller would produce over the period; continuous: nearest on a grid);
+5. after the step, checks every modelled agent against the model (speed band, position inside the
+   envelope predicted from the previous step, lateral offset and heading within the zone margins)
+   and records the violations: they explain a crash the shield could not prevent.
+
+The supervisor's period is the policy period ``T = simulation_frequency / policy_frequency``
+substeps; the meta-action's target speed and the continuous action's acceleration are set at the
+first substep and held (``AbstractEnv._simulate``); the ego's realised acceleration is therefore
+not the mean acceleration the action is ranked by: the plans use the realised speeds exactly.
+
+``info["shield"]`` holds ``overridden``, the desired and the applied action, ``margin`` (seconds
+of slack of the best feasible plan of the applied action; ``inf`` when no zone is entered),
+``admissible`` (False when no action was admissible: the state was in the capture set),
+``agents`` (per modelled vehicle: its band and estimate), and the model violations of the step.
+"""
+
+from __future__ import annotations
+
+import time
+from dataclasses import dataclass, field
+from functools import lru_cache
+
+import numpy as np
+
+from hmhs.errors import ConfigError, field_error
+from hmhs.integrations.gymnasium.calibration import DriverBand, canonical_route, driver_band
+from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes, footprint_extent
+from hmhs.integrations.gymnasium.plans import (
+    AccelerationEgo,
+    MetaActionEgo,
+    agent_envelope,
+    agent_windows,
+    plan_positions,
+    plans_feasible,
+)
+
+try:
+    import gymnasium
+except ImportError as exc:  # pragma: no cover - exercised only without the extra
+    raise ImportError("hmhs.integrations.gymnasium needs the 'gym' extra: pip install 'hmhs[gym]'") from exc
+
+
+@dataclass(frozen=True)
+class ShieldSettings:
+    """Model allowances of the shield (all measured with :func:`.calibration.record`; see docs).
+
+    Parameters
+    ----------
+    margins : ZoneMargins
+        Footprint allowances of the conflict zones.
+    rho_ego, rho_agent : (float, float)
+        Band of path progress per unit speed (curvature x lateral offset, heading error).
+    eps_ego, eps_agent : float
+        Progress deficit at low speed [m/s] (sideways motion while the steering saturates).
+    reverse : float
+        How far an agent may roll back behind its furthest point [m] (stopped IDM vehicles
+        reverse when the leader is close): a zone counts as passed only beyond it.
+    horizon : int
+        Plan horizon in policy periods.
+    grid : int
+        Candidate accelerations for continuous actions (plus the desired one).
+    v_go : float
+        Speed of the continuous "go" rule [m/s].
+    tol_speed : float
+        Tolerance of the speed checks of the monitor [m/s].
+    """
+
+    margins: ZoneMargins = field(default_factory=ZoneMargins)
+    rho_ego: tuple[float, float] = (0.95, 1.08)
+    rho_agent: tuple[float, float] = (0.95, 1.12)
+    eps_ego: float = 0.2
+    eps_agent: float = 0.5
+    reverse: float = 1.5
+    horizon: int = 15
+    grid: int = 41
+    v_go: float = 10.0
+    tol_speed: float = 1e-6
+
+    def __post_init__(self) -> None:
+        for name in ("rho_ego", "rho_agent"):
+            lo, hi = getattr(self, name)
+            if not 0 < lo <= 1 <= hi:
+                raise field_error(ConfigError, name, "must satisfy 0 < lo <= 1 <= hi", (lo, hi))
+        for name in ("eps_ego", "eps_agent", "reverse", "tol_speed"):
+            if not getattr(self, name) >= 0:
+                raise field_error(ConfigError, name, "must be >= 0", getattr(self, name))
+        if self.horizon < 1:
+            raise field_error(ConfigError, "horizon", "must be >= 1", self.horizon)
+        if self.grid < 2:
+            raise field_error(ConfigError, "grid", "must be >= 2", self.grid)
+
+
+@lru_cache(maxsize=512)
+def _boxes(ego: Path, agent: Path, margins: ZoneMargins, ego_dims: tuple, agent_dims: tuple) -> np.ndarray:
+    # Path equality is by lane ids (the lanes of one road network); cached per process.
+    return conflict_boxes(ego, agent, margins, ego_dims=ego_dims, agent_dims=agent_dims)
+
+
+@dataclass
+class _Agent:
+    vehicle: object
+    path: Path
+    band: DriverBand
+    boxes: np.ndarray
+    hint: int = 0
+    s: float = 0.0
+    s_max: float = -np.inf
+    v: float = 0.0
+    estimate: frozenset = frozenset()
+    modelled: bool = False
+    seen: bool = False
+    violations: list = field(default_factory=list)
+
+
+class SafetyShield(gymnasium.Wrapper):
+    """Filter an agent's actions in a highway-env intersection with hmhs's supervisor.
+
+    Parameters
+    ----------
+    env : gymnasium.Env
+        A highway-env environment (``intersection-v0`` and relatives) with one controlled vehicle
+        and a longitudinal action space: ``DiscreteMetaAction`` (``longitudinal=True``,
+        ``lateral=False``) or ``ContinuousAction`` (``longitudinal=True``, ``lateral=False``).
+    settings : ShieldSettings, optional
+        Model allowances.
+
+    Examples
+    --------
+    >>> import gymnasium as gym, highway_env  # doctest: +SKIP
+    >>> env = SafetyShield(gym.make("intersection-v0"))  # doctest: +SKIP
+    >>> obs, info = env.reset(seed=0)  # doctest: +SKIP
+    >>> obs, r, term, trunc, info = env.step(2)  # doctest: +SKIP
+    >>> info["shield"]["overridden"]  # doctest: +SKIP
+    False
+    """
+
+    MODES = ("free", "follow", "yield")
+
+    def __init__(self, env: gymnasium.Env, settings: ShieldSettings | None = None, *, enforce: bool = True) -> None:
+        super().__init__(env)
+        self.settings = settings or ShieldSettings()
+        self.enforce = bool(enforce)
+        self._agents: dict[int, _Agent] = {}
+        self._ego_path: Path | None = None
+        self._ego_hint = 0
+        self._model: MetaActionEgo | AccelerationEgo | None = None
+
+    # ------------------------------------------------------------------ set-up
+    def _ego_model(self) -> MetaActionEgo | AccelerationEgo:
+        u = self.env.unwrapped
+        cfg = u.config
+        n = int(cfg["simulation_frequency"] // cfg["policy_frequency"])
+        h = 1.0 / cfg["simulation_frequency"]
+        at = u.action_type
+        name = type(at).__name__
+        if getattr(at, "lateral", False) or not getattr(at, "longitudinal", True):
+            raise field_error(ConfigError, "env.action", "must be longitudinal only (lateral=False)",
+                              cfg["action"])
+        if name == "DiscreteMetaAction":
+            ego = u.vehicle
+            return MetaActionEgo(tuple(float(x) for x in ego.target_speeds), 1.0 / float(ego.KP_A), h, n)
+        if name == "ContinuousAction":
+            lo, hi = at.acceleration_range
+            return AccelerationEgo(float(lo), float(hi), self.settings.v_go, h, n)
+        raise field_error(ConfigError, "env.action.type", "must be DiscreteMetaAction or ContinuousAction", name)
+
+    def reset(self, **kwargs):
+        obs, info = self.env.reset(**kwargs)
+        u = self.env.unwrapped
+        if len(u.controlled_vehicles) != 1:
+            raise field_error(ConfigError, "env.controlled_vehicles", "must be 1", len(u.controlled_vehicles))
+        self._model = self._ego_model()
+        ego = u.vehicle
+        route = getattr(ego, "route", None) or [ego.lane_index]
+        self._ego_path = Path.from_route(u.road.network, route)
+        self._ego_hint = 0
+        self._agents = {}
+        self._before_step = {}
+        self._last_violations = []
+        self._admissible = True
+        self.decision_seconds = self.env_seconds = 0.0
+        self._observe()
+        info = dict(info)
+        info["shield"] = self._summary(None, None, False, True, np.inf, [])
+        return obs, info
+
+    # ------------------------------------------------------------- observation
+    def _observe(self) -> None:
+        u = self.env.unwrapped
+        road = u.road
+        ego = u.vehicle
+        s0, _, self._ego_hint = self._ego_path.locate(ego.position, self._ego_hint)
+        self._ego_s = s0
+        dims = (float(ego.LENGTH), float(ego.WIDTH))
+        seen = set()
+        ego_lanes = {lid[:2]: j for j, lid in enumerate(self._ego_path.lane_ids)}
+        for v in road.vehicles:
+            if v is ego:
+                continue
+            key = id(v)
+            seen.add(key)
+            ag = self._agents.get(key)
+            if ag is None or ag.vehicle is not v:
+                path = Path.from_route(road.network, canonical_route(v))
+                boxes = _boxes(self._ego_path, path, self.settings.margins, dims, (float(v.LENGTH), float(v.WIDTH)))
+                ag = _Agent(v, path, driver_band(v, path), boxes, estimate=frozenset(self.MODES))
+                self._agents[key] = ag
+            ag.s, _, ag.hint = ag.path.locate(v.position, ag.hint)
+            ag.s_max = max(ag.s_max, ag.s)
+            if np.isfinite(ag.s_max) and self._period is not None and ag.seen:
+                ag.estimate = self._estimate((float(v.speed) - ag.v) / self._period)
+            ag.seen = True
+            ag.v = float(v.speed)
+            ag.modelled = ag.boxes.shape[0] > 0 and not self._follower(v, ego, ego_lanes)
+        for key in [k for k in self._agents if k not in seen]:
+            del self._agents[key]
+
+    @staticmethod
+    def _estimate(mean_accel: float) -> frozenset:
+        """Modes that, held for the whole period, could produce the observed mean acceleration.
+
+        free driving: ``[0, a_hi]`` (below the target speed the IDM free term is >= 0); yielding:
+        ``[-ACC_MAX, 0]``; following a leader: the whole band. The regulation re-decides yielding
+        several times per period, so every mode is reachable from every estimate (Lemma 1):
+        the estimate informs, the supervision uses the band of all modes.
+        """
+        modes = {"follow"}
+        if mean_accel >= -1e-9:
+            modes.add("free")
+        if mean_accel <= 1e-9:
+            modes.add("yield")
+        return frozenset(modes)
+
+    @property
+    def _period(self) -> float | None:
+        return None if self._model is None else self._model.n * self._model.h
+
+    def _follower(self, v, ego, ego_lanes) -> bool:
+        j = ego_lanes.get(v.lane_index[:2])
+        if j is None:
+            return False
+        if j < self._ego_hint:
+            return True
+        if j > self._ego_hint:
+            return False
+        lane = self._ego_path.lanes[j]
+        return lane.local_coordinates(v.position)[0] < lane.local_coordinates(ego.position)[0]
+
+    def _windows(self) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """Zones of the modelled agents, their windows and owners (agent number per zone)."""
+        st = self.settings
+        boxes, tin, tout, owner = [], [], [], []
+        for g, ag in enumerate(a for a in self._agents.values() if a.modelled):
+            b = ag.boxes
+            ahi = b[:, 3] + st.reverse
+            if ag.vehicle.crashed:
+                # a crashed vehicle brakes with a = -v (Euler: it covers at most v more metres)
+                # and stays: an obstacle on [s - reverse, s + v] for ever
+                hit = (b[:, 2] <= ag.s + max(ag.v, 0.0)) & (ahi >= ag.s)
+                t_in = np.where(hit, 0.0, np.inf)
+                t_out = np.where(hit, np.inf, -np.inf)
+            else:
+                t_in, t_out = agent_windows(ag.s, ag.v, ag.band.vmax, ag.band.a_lo, ag.band.a_hi, b[:, 2], ahi,
+                                            st.rho_agent, st.eps_agent)
+                past = ag.s_max - st.reverse > ahi
+                t_in = np.where(past, np.inf, t_in)
+                t_out = np.where(past, -np.inf, t_out)
+            boxes.append(b)
+            tin.append(t_in)
+            tout.append(t_out)
+            owner.append(np.full(b.shape[0], g))
+        if not boxes:
+            return np.zeros((0, 5)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
+        return np.concatenate(boxes), np.concatenate(tin), np.concatenate(tout), np.concatenate(owner)
+
+    # ---------------------------------------------------------------- decision
+    def _candidates(self, action) -> tuple[list, np.ndarray, int]:
+        """Candidate actions, their ranking accelerations and the index of the desired one."""
+        ego = self.env.unwrapped.vehicle
+        m = self._model
+        if isinstance(m, MetaActionEgo):
+            acc = m.accelerations(float(ego.speed), float(ego.target_speed))
+            return list(range(len(m.actions))), acc, int(action)
+        at = self.env.unwrapped.action_type
+        lo, hi = at.acceleration_range
+        a_des = float(np.interp(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], -1, 1), [-1, 1], [lo, hi]))
+        floor = m.floor(float(ego.speed))
+        grid = np.unique(np.concatenate([np.linspace(floor, hi, self.settings.grid), [max(a_des, floor)]]))
+        cands = [np.array([np.interp(a, [lo, hi], [-1, 1])], dtype=np.float32) for a in grid]
+        return cands, grid, int(np.argmin(np.abs(grid - a_des))) if a_des >= floor else -1
+
+    def _plans(self, accs: np.ndarray):
+        ego = self.env.unwrapped.vehicle
+        m = self._model
+        v0 = float(ego.speed)
+        H = self.settings.horizon
+        if isinstance(m, MetaActionEgo):
+            brake = m.speeds(v0, float(ego.target_speed), m.actions, "SLOWER", H)
+            go = m.speeds(v0, float(ego.target_speed), m.actions, "FASTER", H)
+        else:
+            brake = m.speeds(v0, accs, "brake", H)
+            go = m.speeds(v0, accs, "go", H)
+        return v0, brake, go
+
+    def decide(self, action):
+        """The action to apply for ``action`` now, and the decision record (no env step)."""
+        st = self.settings
+        boxes, t_in, t_out, owner = self._windows()
+        cands, accs, want = self._candidates(action)
+        v0, brake, go = self._plans(accs)
+        h = self._model.h
+        ok_b, slack_b = plans_feasible(v0, brake, self._ego_s, h, boxes, t_in, t_out, st.rho_ego,
+                                       self._model.tail(brake[:, -1]), st.eps_ego, owner)
+        ok_g, slack_g = plans_feasible(v0, go, self._ego_s, h, boxes, t_in, t_out, st.rho_ego, None,
+                                       st.eps_ego, owner)
+        ok = ok_b | ok_g
+        margin = np.maximum(np.where(ok_b, slack_b, -np.inf), np.where(ok_g, slack_g, -np.inf))
+        a_des = accs[want] if want >= 0 else None
+        if want >= 0 and ok[want]:
+            pick, admissible = want, True
+        elif ok.any():
+            target = a_des if a_des is not None else accs.min()
+            idx = np.nonzero(ok)[0]
+            pick, admissible = int(idx[np.argmin(np.abs(accs[idx] - target))]), True
+        else:
+            pick, admissible = int(np.argmin(accs)), False  # strongest braking
+        self._last_plan = (v0, brake[pick], go[pick], ok_b[pick], ok_g[pick])
+        return cands[pick], pick != want, admissible, float(margin[pick]) if admissible else -np.inf
+
+    # -------------------------------------------------------------------- step
+    def step(self, action):
+        t0 = time.perf_counter()
+        applied, overridden, admissible, margin = self.decide(action)
+        if not self.enforce:  # observe only: the shield's verdict is recorded, the agent acts
+            applied = action
+        self.decision_seconds = time.perf_counter() - t0
+        before = {k: (a.s, a.v, a.band) for k, a in self._agents.items() if a.modelled}
+        self._before_step = {k: (a.vehicle, a.modelled, a.boxes.shape[0] > 0, bool(a.vehicle.crashed))
+                             for k, a in self._agents.items()}
+        self._admissible = admissible
+        ego_before = (self._ego_s,)
+        t1 = time.perf_counter()
+        obs, reward, terminated, truncated, info = self.env.step(applied)
+        self.env_seconds = time.perf_counter() - t1
+        t2 = time.perf_counter()
+        self._observe()
+        violations = self._monitor(before, ego_before)
+        self._last_violations = violations
+        info = dict(info)
+        info["shield"] = self._summary(action, applied, overridden, admissible, margin, violations)
+        self.decision_seconds += time.perf_counter() - t2
+        return obs, reward, terminated, truncated, info
+
+    def classify_crash(self) -> list[tuple[str, str]]:
+        """Why the ego crashed in the last step: one ``(class, detail)`` per crash partner.
+
+        Partners are the vehicles that became crashed in that step within contact distance of the
+        ego. Classes: ``"not modelled: follower"`` (behind the ego on its lane),
+        ``"not modelled: no conflict zone"`` (its path never meets the ego's footprint zones),
+        ``"not modelled: new"`` (appeared after the decision), ``"model violation"`` (modelled,
+        and the monitor recorded a violation by it or by the ego), ``"no admissible action"``
+        (modelled, no action was admissible at the decision), ``"unexplained"`` otherwise.
+        """
+        u = self.env.unwrapped
+        ego = u.vehicle
+        if not ego.crashed:
+            return []
+        out = []
+        reach = float(np.hypot(ego.LENGTH, ego.WIDTH)) + 1.0
+        ego_viol = any(v["vehicle"] == "ego" for v in self._last_violations)
+        for v in u.road.vehicles:
+            if v is ego or not v.crashed or np.linalg.norm(v.position - ego.position) > reach:
+                continue
+            prev = self._before_step.get(id(v))
+            if prev is None or prev[0] is not v:
+                out.append(("not modelled: new", type(v).__name__))
+                continue
+            _, modelled, has_zone, was_crashed = prev
+            if not modelled:
+                out.append(("not modelled: follower" if has_zone else "not modelled: no conflict zone", ""))
+            elif self.violations_of(v) or ego_viol:
+                detail = "; ".join(sum(self.violations_of(v), [])) or "ego off its predicted path"
+                out.append(("model violation", detail[:300]))
+            elif not self._admissible:
+                out.append(("no admissible action", ""))
+            else:
+                out.append(("unexplained", ""))
+        return out or [("unexplained", "no partner within contact distance")]
+
+    def _monitor(self, before, ego_before) -> list[dict]:
+        """Model checks of the last period (module docstring, item 5)."""
+        st = self.settings
+        m = self._model
+        T = m.n * m.h
+        out = []
+        for key, (s, v, band) in before.items():
+            ag = self._agents.get(key)
+            if ag is None:
+                continue
+            lo, hi = agent_envelope(s, v, band.vmax, band.a_lo, band.a_hi, T, st.rho_agent, st.eps_agent)
+            veh = ag.vehicle
+            what = []
+            if ag.v > band.vmax + st.tol_speed:
+                what.append(f"speed {ag.v:.3f} > vmax {band.vmax:.3f}")
+            if ag.s > float(hi) + 1e-6:
+                what.append(f"ahead of its envelope by {ag.s - float(hi):.3f} m")
+            if ag.s < float(lo) - st.reverse - 1e-6:
+                what.append(f"behind its envelope by {float(lo) - ag.s:.3f} m")
+            lat_left, lane_heading = ag.path.offset_left(veh.position, ag.s)
+            herr = (veh.heading - lane_heading + np.pi) % (2 * np.pi) - np.pi
+            ext_l, ext_r, ext_long = footprint_extent(lat_left, herr, float(veh.LENGTH), float(veh.WIDTH))
+            allow_l, allow_r = (float(x[0]) for x in st.margins.ext_lat(ag.path, np.array([ag.s])))
+            if ext_l > allow_l + 1e-9:
+                what.append(f"footprint {float(ext_l):.3f} m left of its lane > {allow_l:.3f}")
+            if ext_r > allow_r + 1e-9:
+                what.append(f"footprint {float(ext_r):.3f} m right of its lane > {allow_r:.3f}")
+            if ext_long > st.margins.ext_long + 1e-9:
+                what.append(f"footprint {float(ext_long):.3f} m along its lane > {st.margins.ext_long:.3f}")
+            if veh.crashed:
+                what.append("crashed")
+            if what:
+                ag.violations.append(what)
+                out.append({"vehicle": key, "what": what})
+        # the ego against the applied plan
+        v0, brake, _, _, _ = self._last_plan
+        lo, hi = plan_positions(v0, brake[None, : m.n], ego_before[0], m.h, st.rho_ego, st.eps_ego)
+        if not (lo[0, -1] - 1e-6 <= self._ego_s <= hi[0, -1] + 1e-6):
+            out.append({"vehicle": "ego", "what": [f"path coordinate {self._ego_s:.3f} outside "
+                                                   f"[{lo[0, -1]:.3f}, {hi[0, -1]:.3f}]"]})
+        return out
+
+    def _summary(self, action, applied, overridden, admissible, margin, violations) -> dict:
+        agents = {k: {"s": a.s, "v": a.v, "band": (a.band.a_lo, a.band.a_hi), "vmax": a.band.vmax,
+                      "estimate": tuple(sorted(a.estimate))}
+                  for k, a in self._agents.items() if a.modelled}
+        return {"overridden": bool(overridden), "desired": action, "applied": applied,
+                "admissible": bool(admissible), "margin": float(margin), "agents": agents,
+                "violations": violations, "ego_s": self._ego_s}
+
+    # ----------------------------------------------------------- diagnostics
+    def modelled(self) -> dict[int, bool]:
+        """Whether each current vehicle (by ``id``) is modelled, as of the last observation."""
+        return {k: a.modelled for k, a in self._agents.items()}
+
+    def violations_of(self, vehicle: object) -> list:
+        """The model violations recorded for ``vehicle`` while it was modelled."""
+        ag = self._agents.get(id(vehicle))
+        return [] if ag is None or ag.vehicle is not vehicle else list(ag.violations)
