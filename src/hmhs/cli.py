@@ -350,6 +350,31 @@ def sumo_evaluate(
                     chunk_size=chunk_size, duration=duration, progress=not no_progress, resume=resume))
 
 
+# --- Gymnasium safety shield (hmhs[gym]; body in hmhs.app.shield) ----------------------------
+
+shield_app = typer.Typer(help="The Gymnasium / highway-env safety shield (needs hmhs[gym]).")
+app.add_typer(shield_app, name="shield")
+
+
+@shield_app.command("evaluate")
+def shield_evaluate(
+    episodes: int = typer.Option(1000, "--episodes", help="Episodes per (policy, shield) variant."),
+    workers: int = typer.Option(0, "--workers", help="Start a LocalCluster of N workers (0: in process)."),
+    out: str = typer.Option(..., "--out", help="Folder for metrics.json, summary.md, episodes.jsonl, figures."),
+    seed: int = typer.Option(0, "--seed", help="Seed (chunk seeds derive from it)."),
+    chunk_size: int = typer.Option(25, "--chunk-size", help="Episodes per chunk."),
+    env_id: str = typer.Option("intersection-v0", "--env", help="highway-env environment id."),
+    no_render: bool = typer.Option(False, "--no-render", help="Skip the rendered episode."),
+    no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+) -> None:
+    """Random and aggressive policies with and without the shield: crashes, overrides, reward, time."""
+    from hmhs.app import shield as body
+
+    m = call(body.evaluate, episodes, workers=workers, out=out, seed=seed, chunk_size=chunk_size,
+             env_id=env_id, render=not no_render, progress=not no_progress)
+    typer.echo(body._table(m))
+
+
 def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 

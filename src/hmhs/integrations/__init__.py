@@ -1,1 +1,2 @@
-"""Integrations of hmhs with external simulators (SUMO: ``hmhs.integrations.sumo``)."""
+"""Integrations of hmhs with external simulators (SUMO: ``hmhs.integrations.sumo``; Gymnasium /
+highway-env: ``hmhs.integrations.gymnasium``)."""

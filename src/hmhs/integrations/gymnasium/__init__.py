@@ -1,1 +1,13 @@
-"""hmhs around Gymnasium / highway-env (``pip install hmhs[gym]``); see docs/gymnasium.md."""
+"""hmhs around Gymnasium / highway-env (``pip install 'hmhs[gym]'``); see docs/gymnasium.md.
+
+:class:`SafetyShield` wraps an ``intersection-v0``-like environment and filters the agent's
+longitudinal actions with a least-restrictive supervisor built from the lane geometry
+(:mod:`.geometry`), the environment's own driver model (:mod:`.calibration`) and exact plans in
+the environment's sampled time (:mod:`.plans`).
+"""
+
+from hmhs.integrations.gymnasium.calibration import DriverBand, driver_band
+from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes
+from hmhs.integrations.gymnasium.shield import SafetyShield, ShieldSettings
+
+__all__ = ["DriverBand", "Path", "SafetyShield", "ShieldSettings", "ZoneMargins", "conflict_boxes", "driver_band"]

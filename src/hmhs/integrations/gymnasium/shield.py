@@ -195,6 +195,7 @@ class SafetyShield(gymnasium.Wrapper):
         self._agents = {}
         self._before_step = {}
         self._last_violations = []
+        self._earlier_violations = []
         self._admissible = True
         self.decision_seconds = self.env_seconds = 0.0
         self._observe()
@@ -362,6 +363,7 @@ class SafetyShield(gymnasium.Wrapper):
         self.env_seconds = time.perf_counter() - t1
         t2 = time.perf_counter()
         self._observe()
+        self._earlier_violations = self._earlier_violations + self._last_violations
         violations = self._monitor(before, ego_before)
         self._last_violations = violations
         info = dict(info)
@@ -372,12 +374,13 @@ class SafetyShield(gymnasium.Wrapper):
     def classify_crash(self) -> list[tuple[str, str]]:
         """Why the ego crashed in the last step: one ``(class, detail)`` per crash partner.
 
-        Partners are the vehicles that became crashed in that step within contact distance of the
-        ego. Classes: ``"not modelled: follower"`` (behind the ego on its lane),
-        ``"not modelled: no conflict zone"`` (its path never meets the ego's footprint zones),
-        ``"not modelled: new"`` (appeared after the decision), ``"model violation"`` (modelled,
-        and the monitor recorded a violation by it or by the ego), ``"no admissible action"``
-        (modelled, no action was admissible at the decision), ``"unexplained"`` otherwise.
+        Partners are the crashed vehicles within contact distance of the ego. Classes:
+        ``"not modelled: follower"`` (behind the ego on a lane of its path),
+        ``"not modelled: no conflict zone"`` (its path never meets the ego's zones),
+        ``"not modelled: new"`` (appeared after the decision); for a modelled partner:
+        ``"modelled: shield off"`` (the shield only observed), ``"model violation"`` (the monitor
+        recorded a violation by it, or by the ego, before the crash step), ``"no admissible
+        action"`` (no action was admissible at the decision), ``"unexplained"`` otherwise.
         """
         u = self.env.unwrapped
         ego = u.vehicle
@@ -385,7 +388,7 @@ class SafetyShield(gymnasium.Wrapper):
             return []
         out = []
         reach = float(np.hypot(ego.LENGTH, ego.WIDTH)) + 1.0
-        ego_viol = any(v["vehicle"] == "ego" for v in self._last_violations)
+        ego_viol = [w for v in self._earlier_violations if v["vehicle"] == "ego" for w in v["what"]]
         for v in u.road.vehicles:
             if v is ego or not v.crashed or np.linalg.norm(v.position - ego.position) > reach:
                 continue
@@ -393,17 +396,23 @@ class SafetyShield(gymnasium.Wrapper):
             if prev is None or prev[0] is not v:
                 out.append(("not modelled: new", type(v).__name__))
                 continue
-            _, modelled, has_zone, was_crashed = prev
+            _, modelled, has_zone, _ = prev
             if not modelled:
                 out.append(("not modelled: follower" if has_zone else "not modelled: no conflict zone", ""))
-            elif self.violations_of(v) or ego_viol:
-                detail = "; ".join(sum(self.violations_of(v), [])) or "ego off its predicted path"
-                out.append(("model violation", detail[:300]))
+                continue
+            if not self.enforce:
+                out.append(("modelled: shield off", ""))
+                continue
+            ag = self._agents.get(id(v))
+            history = ag.violations[:-1] if ag is not None and ag.vehicle is v else []
+            earlier = [w for step in history for w in step if w != "crashed"]
+            if earlier or ego_viol:
+                out.append(("model violation", "; ".join(earlier + ego_viol)[:300]))
             elif not self._admissible:
                 out.append(("no admissible action", ""))
             else:
                 out.append(("unexplained", ""))
-        return out or [("unexplained", "no partner within contact distance")]
+        return out or [("unexplained", "no crashed vehicle within contact distance")]
 
     def _monitor(self, before, ego_before) -> list[dict]:
         """Model checks of the last period (module docstring, item 5)."""

@@ -1,0 +1,326 @@
+"""``hmhs shield evaluate``: policies with and without the Gymnasium safety shield.
+
+Episodes are split into chunks as in the campaigns (:func:`hmhs.campaign.runner.execute`, Dask
+``LocalCluster`` for ``--workers N``): chunk ``i`` draws its episode seeds from
+``chunk_seed(seed, i)``, and every episode is run four times on the same environment seed (the
+same initial traffic): random and aggressive policy, each with the shield enforcing and with the
+shield only observing (it then still classifies crashes and counts the steps it would have
+overridden). The random policy draws its desired actions from the episode seed, so both runs of it
+see the same desired sequence.
+"""
+
+from __future__ import annotations
+
+import json
+import os
+import time
+from dataclasses import asdict, dataclass
+from pathlib import Path
+from typing import Any
+
+import numpy as np
+
+from hmhs.errors import ConfigError, field_error
+
+POLICIES = ("random", "aggressive")
+VARIANTS = tuple((p, s) for p in POLICIES for s in (False, True))
+MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")
+
+
+@dataclass(frozen=True)
+class ShieldEvalSpec:
+    """What ``hmhs shield evaluate`` runs (episodes, seed, chunking, environment id)."""
+
+    episodes: int
+    seed: int = 0
+    chunk_size: int = 25
+    env_id: str = "intersection-v0"
+
+    def __post_init__(self) -> None:
+        for name in ("episodes", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise field_error(ConfigError, name, "must be a positive integer", v)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+
+    @property
+    def chunks(self) -> int:
+        return -(-self.episodes // self.chunk_size)
+
+    def chunk_sizes(self) -> list[int]:
+        full, rest = divmod(self.episodes, self.chunk_size)
+        return [self.chunk_size] * full + ([rest] if rest else [])
+
+
+def _make_env(env_id: str, render: bool = False):
+    # pygame without a display; not "dummy": highway-env switches its renderer off for that one
+    os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+    import warnings
+
+    import gymnasium as gym
+    import highway_env  # noqa: F401  (registers the environments)
+
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        return gym.make(env_id, render_mode="rgb_array" if render else None)
+
+
+def _policy_action(policy: str, env, rng: np.random.Generator):
+    space = env.action_space
+    if policy == "aggressive":  # always the fastest action
+        return 2 if hasattr(space, "n") else np.ones(space.shape, dtype=np.float32)
+    if hasattr(space, "n"):
+        return int(rng.integers(space.n))
+    return rng.uniform(-1, 1, size=space.shape).astype(np.float32)
+
+
+def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict[str, Any]:
+    """One episode of ``policy`` on ``env`` (a :class:`SafetyShield`) from environment ``seed``."""
+    rng = np.random.default_rng(seed)
+    _, info = env.reset(seed=int(seed))
+    u = env.unwrapped
+    period = 1.0 / u.config["policy_frequency"]
+    out = {"reward": 0.0, "steps": 0, "overrides": 0, "no_admissible": 0, "violations": 0,
+           "env_seconds": 0.0, "shield_seconds": 0.0, "arrived": False, "time_to_goal": np.nan,
+           "crashed": False, "crash": "", "min_margin": np.inf}
+    if frames is not None:
+        frames.append((env.render(), 0.0, None, None, False))
+    done = False
+    while not done:
+        desired = _policy_action(policy, env, rng)
+        _, reward, terminated, truncated, info = env.step(desired)
+        sh = info["shield"]
+        out["reward"] += float(reward)
+        out["steps"] += 1
+        out["overrides"] += int(sh["overridden"])
+        out["no_admissible"] += int(not sh["admissible"])
+        out["violations"] += len(sh["violations"])
+        out["env_seconds"] += env.env_seconds
+        out["shield_seconds"] += env.decision_seconds
+        if np.isfinite(sh["margin"]):
+            out["min_margin"] = min(out["min_margin"], sh["margin"])
+        if frames is not None:
+            frames.append((env.render(), out["steps"] * period, sh["desired"], sh["applied"], sh["overridden"]))
+        if not out["arrived"] and u.has_arrived(u.vehicle):
+            out["arrived"] = True
+            out["time_to_goal"] = out["steps"] * period
+        if u.vehicle.crashed:
+            out["crashed"] = True
+            out["crash"] = "|".join(sorted({c for c, _ in env.classify_crash()}))
+        done = terminated or truncated
+    return out
+
+
+def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
+    """Chunk ``index``: its episodes, each under every (policy, shield) variant (a Dask task)."""
+    from hmhs.campaign.runner import chunk_seed
+    from hmhs.integrations.gymnasium import SafetyShield
+
+    start, cpu = time.perf_counter(), time.process_time()
+    seed = chunk_seed(spec.seed, index)
+    n = spec.chunk_sizes()[index]
+    seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=n)
+    envs = {enforce: SafetyShield(_make_env(spec.env_id), enforce=enforce) for enforce in (False, True)}
+    rows = []
+    for k, s in enumerate(seeds):
+        for policy, enforce in VARIANTS:
+            r = run_episode(envs[enforce], policy, int(s))
+            r.update(policy=policy, shield=enforce, episode=int(index * spec.chunk_size + k), seed=int(s))
+            rows.append(r)
+    for env in envs.values():
+        env.close()
+    return {"index": index, "seed": seed, "rows": rows, "seconds": time.perf_counter() - start,
+            "cpu_seconds": time.process_time() - cpu}
+
+
+@dataclass(frozen=True)
+class _ChunkJob:
+    spec: ShieldEvalSpec
+    folder: str
+
+
+def _chunk_file(folder: Path, index: int) -> Path:
+    return Path(folder) / "chunks" / f"chunk-{index:05d}.json"
+
+
+def run_chunk_to_file(job: _ChunkJob, index: int) -> dict[str, Any]:
+    """Run chunk ``index`` unless its file exists; write it atomically (resume after a stop)."""
+    path = _chunk_file(Path(job.folder), index)
+    if path.exists():
+        return json.loads(path.read_text())
+    result = run_chunk(job.spec, index)
+    tmp = path.with_suffix(".tmp")
+    tmp.write_text(json.dumps(_clean(result)))
+    os.replace(tmp, path)
+    return result
+
+
+def _clean(o: Any) -> Any:
+    if isinstance(o, dict):
+        return {k: _clean(v) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [_clean(v) for v in o]
+    if isinstance(o, (np.floating, float)):
+        return None if not np.isfinite(o) else float(o)
+    if isinstance(o, np.integer):
+        return int(o)
+    if isinstance(o, np.bool_):
+        return bool(o)
+    return o
+
+
+def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
+    """Metrics per variant from the episode rows (module docstring of :mod:`hmhs.app.shield`)."""
+    from hmhs.campaign.stats import clopper_pearson_upper
+
+    out: dict[str, Any] = {}
+    by = {(p, s): [r for r in rows if r["policy"] == p and r["shield"] == s] for p, s in VARIANTS}
+    for (policy, shield), rs in by.items():
+        n = len(rs)
+        crashed = np.array([r["crashed"] for r in rs])
+        classes: dict[str, int] = {}
+        modelled = 0
+        for r in rs:
+            if r["crashed"]:
+                for c in r["crash"].split("|"):
+                    classes[c] = classes.get(c, 0) + 1
+                modelled += any(c in MODELLED for c in r["crash"].split("|"))
+        steps = sum(r["steps"] for r in rs)
+        arrived = np.array([r["arrived"] for r in rs])
+        ttg = np.array([r["time_to_goal"] for r in rs], dtype=float)
+        out[f"{policy}/{'shield' if shield else 'none'}"] = {
+            "episodes": n,
+            "crashes": int(crashed.sum()),
+            "crash_rate": float(crashed.mean()),
+            "crashes_modelled": int(modelled),
+            "crash_rate_modelled": modelled / n,
+            "crash_rate_modelled_upper95": clopper_pearson_upper(int(modelled), n),
+            "crashes_not_modelled": int(crashed.sum() - modelled),
+            "crash_classes": classes,
+            "steps": int(steps),
+            "override_rate": sum(r["overrides"] for r in rs) / steps,
+            "no_admissible_rate": sum(r["no_admissible"] for r in rs) / steps,
+            "violation_records": int(sum(r["violations"] for r in rs)),
+            "reward_mean": float(np.mean([r["reward"] for r in rs])),
+            "arrival_rate": float(arrived.mean()),
+            "time_to_goal_mean": float(np.nanmean(ttg)) if arrived.any() else None,
+            "env_ms_per_step": 1e3 * sum(r["env_seconds"] for r in rs) / steps,
+            "shield_ms_per_step": 1e3 * sum(r["shield_seconds"] for r in rs) / steps,
+        }
+    for policy in POLICIES:
+        a, b = by[(policy, False)], by[(policy, True)]
+        both = [(x["time_to_goal"], y["time_to_goal"]) for x, y in zip(a, b, strict=True)
+                if x["arrived"] and y["arrived"]]
+        ra = np.array([x["reward"] for x in a])
+        rb = np.array([y["reward"] for y in b])
+        out[f"{policy}/cost"] = {
+            "reward_difference_mean": float(np.mean(rb - ra)),
+            "time_to_goal_difference_mean": float(np.mean([y - x for x, y in both])) if both else None,
+            "episodes_both_arrived": len(both),
+            "arrival_rate_difference": float(np.mean([y["arrived"] for y in b]) - np.mean([x["arrived"] for x in a])),
+        }
+    return out
+
+
+def _table(m: dict[str, Any]) -> str:
+    lines = ["| policy | shield | episodes | crash rate | crashes vs modelled (95% upper) | not modelled | "
+             "override rate | reward | arrival rate | time to goal [s] |",
+             "|---|---|---|---|---|---|---|---|---|---|"]
+    for policy, shield in VARIANTS:
+        r = m[f"{policy}/{'shield' if shield else 'none'}"]
+        ttg = "-" if r["time_to_goal_mean"] is None else f"{r['time_to_goal_mean']:.2f}"
+        lines.append(f"| {policy} | {'on' if shield else 'off'} | {r['episodes']} | {r['crash_rate']:.4f} | "
+                     f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
+                     f"{r['crashes_not_modelled']} | {r['override_rate']:.3f} | {r['reward_mean']:.3f} | "
+                     f"{r['arrival_rate']:.3f} | {ttg} |")
+    return "\n".join(lines) + "\n"
+
+
+def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 8) -> list[Path]:
+    """Render one shielded episode offscreen: a PNG strip of ``count`` frames and an animated GIF."""
+    import matplotlib.pyplot as plt
+    from PIL import Image
+
+    from hmhs.integrations.gymnasium import SafetyShield
+
+    env = SafetyShield(_make_env(env_id, render=True))
+    frames: list = []
+    result = run_episode(env, policy, seed, frames)
+    env.close()
+    labels = ("SLOWER", "IDLE", "FASTER")
+
+    def name(a):
+        return labels[int(a)] if isinstance(a, (int, np.integer)) else f"{float(np.ravel(a)[0]):+.2f}"
+
+    pick = np.unique(np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int))
+    fig, axes = plt.subplots(1, len(pick), figsize=(2.6 * len(pick), 3.6))
+    for ax, i in zip(np.atleast_1d(axes), pick, strict=True):
+        img, t, desired, applied, overridden = frames[i]
+        ax.imshow(img)
+        ax.set_xticks([])
+        ax.set_yticks([])
+        if desired is None:
+            ax.set_title(f"t = {t:.0f} s (start)", fontsize=9)
+        else:
+            verdict = f"shield: {name(applied)}" if overridden else "shield: accepted"
+            ax.set_title(f"t = {t:.0f} s\nagent: {name(desired)}\n{verdict}", fontsize=9,
+                         color="firebrick" if overridden else "black")
+    outcome = "crashed" if result["crashed"] else ("arrived" if result["arrived"] else "time limit")
+    fig.suptitle(f"{env_id}, {policy} policy with the hmhs shield (seed {seed}): {outcome}. "
+                 "Controlled vehicle in green, yielding vehicles in highway-env's yielding colour.", fontsize=10)
+    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    strip = out / "shield_episode.png"
+    fig.savefig(strip, dpi=110)
+    plt.close(fig)
+    gif = out / "shield_episode.gif"
+    images = [Image.fromarray(f[0]) for f in frames]
+    images[0].save(gif, save_all=True, append_images=images[1:], duration=700, loop=0)
+    return [strip, gif]
+
+
+def evaluate(episodes: int, *, workers: int = 0, out: str, seed: int = 0, chunk_size: int = 25,
+             env_id: str = "intersection-v0", render: bool = True, progress: bool = True) -> dict[str, Any]:
+    """Body of ``hmhs shield evaluate``: run, then write metrics.json, episodes.jsonl, summary.md, figures."""
+    from hmhs.app.output import output_folder
+    from hmhs.campaign.runner import execute
+
+    spec = ShieldEvalSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, env_id=env_id)
+    if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
+        raise field_error(ConfigError, "--workers", "must be an integer >= 0", workers)
+    try:
+        import highway_env  # noqa: F401
+    except ImportError:
+        raise field_error(ConfigError, "hmhs[gym]", "highway-env is not installed (pip install 'hmhs[gym]')") from None
+    folder = output_folder(out)
+    start = time.perf_counter()
+    load0 = os.getloadavg()
+    (folder / "chunks").mkdir(exist_ok=True)
+    manifest = folder / "chunks" / "spec.json"
+    if manifest.exists() and json.loads(manifest.read_text()) != asdict(spec):
+        raise field_error(ConfigError, "--out", "holds chunks of a different evaluation (other episodes, seed, "
+                          "chunk size or environment); use another folder", str(folder))
+    manifest.write_text(json.dumps(asdict(spec)))
+    chunks = execute(run_chunk_to_file, _ChunkJob(spec, str(folder)), spec.chunks, workers=workers,
+                     progress=progress, label="shield chunks")
+    rows = [r for c in chunks for r in c["rows"]]
+    for r in rows:  # chunk files store inf/NaN as null
+        r["time_to_goal"] = np.nan if r["time_to_goal"] is None else r["time_to_goal"]
+        r["min_margin"] = np.inf if r["min_margin"] is None else r["min_margin"]
+    m = metrics(rows)
+    m["spec"] = asdict(spec)
+    m["wall_seconds"] = time.perf_counter() - start
+    m["cpu_seconds"] = float(sum(c["cpu_seconds"] for c in chunks))
+    m["load_average_start_end"] = [load0, os.getloadavg()]
+    m["chunk_seeds"] = [c["seed"] for c in chunks]
+    with open(folder / "episodes.jsonl", "w") as fh:
+        for r in rows:
+            fh.write(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v)
+                                 for k, v in r.items()}) + "\n")
+    from hmhs.campaign.report import write_json
+
+    write_json(folder / "metrics.json", m)
+    (folder / "summary.md").write_text(_table(m))
+    if render:
+        m["figures"] = [str(p) for p in render_episode(env_id, int(seed) + 7, "aggressive", folder)]
+    return m
