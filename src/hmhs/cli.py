@@ -360,7 +360,7 @@ app.add_typer(shield_app, name="shield")
 def shield_evaluate(
     episodes: int = typer.Option(1000, "--episodes", help="Episodes per (policy, shield) variant."),
     workers: int = typer.Option(0, "--workers", help="Start a LocalCluster of N workers (0: in process)."),
-    out: str = typer.Option(..., "--out", help="Folder for metrics.json, summary.md, episodes.jsonl, figures."),
+    out: str = typer.Option(..., "--out", help="Folder for metrics.json, summary.md, episodes, figures."),
     seed: int = typer.Option(0, "--seed", help="Seed (chunk seeds derive from it)."),
     chunk_size: int = typer.Option(25, "--chunk-size", help="Episodes per chunk."),
     env_id: str = typer.Option("intersection-v0", "--env", help="highway-env environment id."),

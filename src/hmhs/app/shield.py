@@ -81,9 +81,20 @@ def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict
     _, info = env.reset(seed=int(seed))
     u = env.unwrapped
     period = 1.0 / u.config["policy_frequency"]
-    out = {"reward": 0.0, "steps": 0, "overrides": 0, "no_admissible": 0, "violations": 0,
-           "env_seconds": 0.0, "shield_seconds": 0.0, "arrived": False, "time_to_goal": np.nan,
-           "crashed": False, "crash": "", "min_margin": np.inf}
+    out = {
+        "reward": 0.0,
+        "steps": 0,
+        "overrides": 0,
+        "no_admissible": 0,
+        "violations": 0,
+        "env_seconds": 0.0,
+        "shield_seconds": 0.0,
+        "arrived": False,
+        "time_to_goal": np.nan,
+        "crashed": False,
+        "crash": "",
+        "min_margin": np.inf,
+    }
     if frames is not None:
         frames.append((env.render(), 0.0, None, None, False))
     done = False
@@ -101,7 +112,9 @@ def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict
         if np.isfinite(sh["margin"]):
             out["min_margin"] = min(out["min_margin"], sh["margin"])
         if frames is not None:
-            frames.append((env.render(), out["steps"] * period, sh["desired"], sh["applied"], sh["overridden"]))
+            frames.append(
+                (env.render(), out["steps"] * period, sh["desired"], sh["applied"], sh["overridden"])
+            )
         if not out["arrived"] and u.has_arrived(u.vehicle):
             out["arrived"] = True
             out["time_to_goal"] = out["steps"] * period
@@ -130,8 +143,13 @@ def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
             rows.append(r)
     for env in envs.values():
         env.close()
-    return {"index": index, "seed": seed, "rows": rows, "seconds": time.perf_counter() - start,
-            "cpu_seconds": time.process_time() - cpu}
+    return {
+        "index": index,
+        "seed": seed,
+        "rows": rows,
+        "seconds": time.perf_counter() - start,
+        "cpu_seconds": time.process_time() - cpu,
+    }
 
 
 @dataclass(frozen=True)
@@ -210,30 +228,39 @@ def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
         }
     for policy in POLICIES:
         a, b = by[(policy, False)], by[(policy, True)]
-        both = [(x["time_to_goal"], y["time_to_goal"]) for x, y in zip(a, b, strict=True)
-                if x["arrived"] and y["arrived"]]
+        both = [
+            (x["time_to_goal"], y["time_to_goal"])
+            for x, y in zip(a, b, strict=True)
+            if x["arrived"] and y["arrived"]
+        ]
         ra = np.array([x["reward"] for x in a])
         rb = np.array([y["reward"] for y in b])
         out[f"{policy}/cost"] = {
             "reward_difference_mean": float(np.mean(rb - ra)),
             "time_to_goal_difference_mean": float(np.mean([y - x for x, y in both])) if both else None,
             "episodes_both_arrived": len(both),
-            "arrival_rate_difference": float(np.mean([y["arrived"] for y in b]) - np.mean([x["arrived"] for x in a])),
+            "arrival_rate_difference": float(
+                np.mean([y["arrived"] for y in b]) - np.mean([x["arrived"] for x in a])
+            ),
         }
     return out
 
 
 def _table(m: dict[str, Any]) -> str:
-    lines = ["| policy | shield | episodes | crash rate | crashes vs modelled (95% upper) | not modelled | "
-             "override rate | reward | arrival rate | time to goal [s] |",
-             "|---|---|---|---|---|---|---|---|---|---|"]
+    lines = [
+        "| policy | shield | episodes | crash rate | crashes vs modelled (95% upper) | not modelled | "
+        "override rate | reward | arrival rate | time to goal [s] |",
+        "|---|---|---|---|---|---|---|---|---|---|",
+    ]
     for policy, shield in VARIANTS:
         r = m[f"{policy}/{'shield' if shield else 'none'}"]
         ttg = "-" if r["time_to_goal_mean"] is None else f"{r['time_to_goal_mean']:.2f}"
-        lines.append(f"| {policy} | {'on' if shield else 'off'} | {r['episodes']} | {r['crash_rate']:.4f} | "
-                     f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
-                     f"{r['crashes_not_modelled']} | {r['override_rate']:.3f} | {r['reward_mean']:.3f} | "
-                     f"{r['arrival_rate']:.3f} | {ttg} |")
+        lines.append(
+            f"| {policy} | {'on' if shield else 'off'} | {r['episodes']} | {r['crash_rate']:.4f} | "
+            f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
+            f"{r['crashes_not_modelled']} | {r['override_rate']:.3f} | {r['reward_mean']:.3f} | "
+            f"{r['arrival_rate']:.3f} | {ttg} |"
+        )
     return "\n".join(lines) + "\n"
 
 
@@ -264,11 +291,17 @@ def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 
             ax.set_title(f"t = {t:.0f} s (start)", fontsize=9)
         else:
             verdict = f"shield: {name(applied)}" if overridden else "shield: accepted"
-            ax.set_title(f"t = {t:.0f} s\nagent: {name(desired)}\n{verdict}", fontsize=9,
-                         color="firebrick" if overridden else "black")
+            ax.set_title(
+                f"t = {t:.0f} s\nagent: {name(desired)}\n{verdict}",
+                fontsize=9,
+                color="firebrick" if overridden else "black",
+            )
     outcome = "crashed" if result["crashed"] else ("arrived" if result["arrived"] else "time limit")
-    fig.suptitle(f"{env_id}, {policy} policy with the hmhs shield (seed {seed}): {outcome}. "
-                 "Controlled vehicle in green, yielding vehicles in highway-env's yielding colour.", fontsize=10)
+    fig.suptitle(
+        f"{env_id}, {policy} policy with the hmhs shield (seed {seed}): {outcome}. "
+        "Controlled vehicle in green, yielding vehicles in highway-env's yielding colour.",
+        fontsize=10,
+    )
     fig.tight_layout(rect=(0, 0, 1, 0.9))
     strip = out / "shield_episode.png"
     fig.savefig(strip, dpi=110)
@@ -279,8 +312,17 @@ def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 
     return [strip, gif]
 
 
-def evaluate(episodes: int, *, workers: int = 0, out: str, seed: int = 0, chunk_size: int = 25,
-             env_id: str = "intersection-v0", render: bool = True, progress: bool = True) -> dict[str, Any]:
+def evaluate(
+    episodes: int,
+    *,
+    workers: int = 0,
+    out: str,
+    seed: int = 0,
+    chunk_size: int = 25,
+    env_id: str = "intersection-v0",
+    render: bool = True,
+    progress: bool = True,
+) -> dict[str, Any]:
     """Body of ``hmhs shield evaluate``: run, then write metrics.json, episodes.jsonl, summary.md, figures."""
     from hmhs.app.output import output_folder
     from hmhs.campaign.runner import execute
@@ -291,18 +333,31 @@ def evaluate(episodes: int, *, workers: int = 0, out: str, seed: int = 0, chunk_
     try:
         import highway_env  # noqa: F401
     except ImportError:
-        raise field_error(ConfigError, "hmhs[gym]", "highway-env is not installed (pip install 'hmhs[gym]')") from None
+        raise field_error(
+            ConfigError, "hmhs[gym]", "highway-env is not installed (pip install 'hmhs[gym]')"
+        ) from None
     folder = output_folder(out)
     start = time.perf_counter()
     load0 = os.getloadavg()
     (folder / "chunks").mkdir(exist_ok=True)
     manifest = folder / "chunks" / "spec.json"
     if manifest.exists() and json.loads(manifest.read_text()) != asdict(spec):
-        raise field_error(ConfigError, "--out", "holds chunks of a different evaluation (other episodes, seed, "
-                          "chunk size or environment); use another folder", str(folder))
+        raise field_error(
+            ConfigError,
+            "--out",
+            "holds chunks of a different evaluation (other episodes, seed, "
+            "chunk size or environment); use another folder",
+            str(folder),
+        )
     manifest.write_text(json.dumps(asdict(spec)))
-    chunks = execute(run_chunk_to_file, _ChunkJob(spec, str(folder)), spec.chunks, workers=workers,
-                     progress=progress, label="shield chunks")
+    chunks = execute(
+        run_chunk_to_file,
+        _ChunkJob(spec, str(folder)),
+        spec.chunks,
+        workers=workers,
+        progress=progress,
+        label="shield chunks",
+    )
     rows = [r for c in chunks for r in c["rows"]]
     for r in rows:  # chunk files store inf/NaN as null
         r["time_to_goal"] = np.nan if r["time_to_goal"] is None else r["time_to_goal"]
@@ -315,8 +370,12 @@ def evaluate(episodes: int, *, workers: int = 0, out: str, seed: int = 0, chunk_
     m["chunk_seeds"] = [c["seed"] for c in chunks]
     with open(folder / "episodes.jsonl", "w") as fh:
         for r in rows:
-            fh.write(json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v)
-                                 for k, v in r.items()}) + "\n")
+            fh.write(
+                json.dumps(
+                    {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
+                )
+                + "\n"
+            )
     from hmhs.campaign.report import write_json
 
     write_json(folder / "metrics.json", m)

@@ -10,4 +10,12 @@ from hmhs.integrations.gymnasium.calibration import DriverBand, driver_band
 from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes
 from hmhs.integrations.gymnasium.shield import SafetyShield, ShieldSettings
 
-__all__ = ["DriverBand", "Path", "SafetyShield", "ShieldSettings", "ZoneMargins", "conflict_boxes", "driver_band"]
+__all__ = [
+    "DriverBand",
+    "Path",
+    "SafetyShield",
+    "ShieldSettings",
+    "ZoneMargins",
+    "conflict_boxes",
+    "driver_band",
+]

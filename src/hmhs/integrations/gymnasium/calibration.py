@@ -48,7 +48,9 @@ def driver_band(vehicle: object, path: Path) -> DriverBand:
     """The band of an ``IDMVehicle`` on ``path``, from its own class parameters (module docstring)."""
     acc_max = float(vehicle.ACC_MAX)
     comfort = float(vehicle.COMFORT_ACC_MAX)
-    limits = [float(lane.speed_limit) for lane in path.lanes if getattr(lane, "speed_limit", None) is not None]
+    limits = [
+        float(lane.speed_limit) for lane in path.lanes if getattr(lane, "speed_limit", None) is not None
+    ]
     vmax = max(limits + [float(vehicle.speed)]) if limits else max(float(vehicle.speed), 40.0)
     return DriverBand(a_lo=-acc_max, a_hi=min(acc_max, comfort), vmax=vmax)
 
@@ -147,9 +149,27 @@ def record(env: object, episodes: int, seed: int, policy=None) -> Record:
                 v0, s_prev = before[id(v)]
                 ratio = (s - s_prev) / (v0 * dt) if v0 > 0.5 else np.nan
                 region, dist, inner, outer = _curve_relation(p, v, s)
-                rows.append((ep, id(v), v in u.controlled_vehicles, isinstance(lane, CircularLane), s, lat,
-                             herr, v.speed, (v.speed - v0) / dt, ratio, v.crashed, p.lane_ids[j][0], lon,
-                             region, dist, inner, outer))
+                rows.append(
+                    (
+                        ep,
+                        id(v),
+                        v in u.controlled_vehicles,
+                        isinstance(lane, CircularLane),
+                        s,
+                        lat,
+                        herr,
+                        v.speed,
+                        (v.speed - v0) / dt,
+                        ratio,
+                        v.crashed,
+                        p.lane_ids[j][0],
+                        lon,
+                        region,
+                        dist,
+                        inner,
+                        outer,
+                    )
+                )
 
         road.step = step
         done = False
@@ -172,7 +192,9 @@ def summarize(rec: Record) -> dict[str, float]:
             if not m.any():
                 continue
             out[f"{who}.{kind}.max_abs_lat"] = float(np.abs(rec.lat[m]).max())
-            out[f"{who}.{kind}.max_abs_heading_error_deg"] = float(np.degrees(np.abs(rec.heading_error[m]).max()))
+            out[f"{who}.{kind}.max_abs_heading_error_deg"] = float(
+                np.degrees(np.abs(rec.heading_error[m]).max())
+            )
             r = rec.progress_ratio[m]
             r = r[np.isfinite(r)]
             if r.size:

@@ -55,8 +55,9 @@ class Path:
 
     def __post_init__(self) -> None:
         if not self.lanes or len(self.lanes) != len(self.lane_ids):
-            raise field_error(ModelError, "path.lanes", "must be a non-empty list matching lane_ids",
-                              len(self.lanes))
+            raise field_error(
+                ModelError, "path.lanes", "must be a non-empty list matching lane_ids", len(self.lanes)
+            )
         lengths = np.array([float(lane.length) for lane in self.lanes])
         object.__setattr__(self, "_starts", np.concatenate(([0.0], np.cumsum(lengths)[:-1])))
         object.__setattr__(self, "_lengths", lengths)
@@ -84,7 +85,9 @@ class Path:
         for j, lane in enumerate(self.lanes):
             if np.isfinite(_lane_radius(lane)):
                 dh = (lane.heading_at(self._lengths[j]) - lane.heading_at(0.0) + np.pi) % (2 * np.pi) - np.pi
-                out.append((float(self._starts[j]), float(self._starts[j] + self._lengths[j]), 1 if dh > 0 else -1))
+                out.append(
+                    (float(self._starts[j]), float(self._starts[j] + self._lengths[j]), 1 if dh > 0 else -1)
+                )
         return out
 
     def lane_of(self, s: np.ndarray) -> np.ndarray:
@@ -181,8 +184,15 @@ class ZoneMargins:
     """
 
     inner_inside: tuple = ((2.0, 0.5), (4.0, 0.8), (8.0, 1.2), (16.0, 1.6), (np.inf, 1.15))
-    inner_after: tuple = ((2.0, 1.6), (4.0, 1.1), (8.0, 0.8), (12.0, 0.45), (16.0, 0.25), (20.0, 0.15),
-                          (30.0, 0.1))
+    inner_after: tuple = (
+        (2.0, 1.6),
+        (4.0, 1.1),
+        (8.0, 0.8),
+        (12.0, 0.45),
+        (16.0, 0.25),
+        (20.0, 0.15),
+        (30.0, 0.1),
+    )
     inner_before: tuple = ((3.0, 0.45),)
     outer_inside: tuple = ((2.0, 0.35), (4.0, 0.55), (8.0, 0.65), (np.inf, 0.85))
     outer_after: tuple = ((2.0, 0.45), (4.0, 0.35), (8.0, 0.15))
@@ -211,11 +221,22 @@ class ZoneMargins:
                 d = np.array([float(x) for x, _ in table])
                 e = np.array([float(y) for _, y in table])
             except (TypeError, ValueError):
-                raise field_error(ModelError, f"margins.{name}", "must be pairs (distance, allowance)",
-                                  table) from None
-            if d.size == 0 or np.any(np.diff(d) <= 0) or d[0] <= 0 or np.any(~np.isfinite(e)) or np.any(e < 0):
-                raise field_error(ModelError, f"margins.{name}",
-                                  "must have increasing distances > 0 and finite allowances >= 0", table)
+                raise field_error(
+                    ModelError, f"margins.{name}", "must be pairs (distance, allowance)", table
+                ) from None
+            if (
+                d.size == 0
+                or np.any(np.diff(d) <= 0)
+                or d[0] <= 0
+                or np.any(~np.isfinite(e))
+                or np.any(e < 0)
+            ):
+                raise field_error(
+                    ModelError,
+                    f"margins.{name}",
+                    "must have increasing distances > 0 and finite allowances >= 0",
+                    table,
+                )
 
     @property
     def widest(self) -> float:
@@ -229,7 +250,9 @@ class ZoneMargins:
         for start, end, turn in path.curves:
             for side in ("inner", "outer"):
                 parts = (
-                    np.where((s >= start) & (s <= end), _steps(getattr(self, side + "_inside"), s - start), np.nan),
+                    np.where(
+                        (s >= start) & (s <= end), _steps(getattr(self, side + "_inside"), s - start), np.nan
+                    ),
                     np.where(s > end, _steps(getattr(self, side + "_after"), s - end), np.nan),
                     np.where(s < start, _steps(getattr(self, side + "_before"), start - s), np.nan),
                 )
@@ -243,8 +266,9 @@ class ZoneMargins:
         return left, right
 
 
-def footprint_extent(lat_left: np.ndarray, heading_error: np.ndarray, length: float = 5.0,
-                     width: float = 2.0) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+def footprint_extent(
+    lat_left: np.ndarray, heading_error: np.ndarray, length: float = 5.0, width: float = 2.0
+) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
     """Excess ``(left, right, long)`` of a body's lane-frame extent over the nominal rectangle.
 
     ``lat_left`` is the centre's offset to the left of the lane centre line, ``heading_error`` the
@@ -273,8 +297,14 @@ def _overlap(c1, h1, l1, w1, c2, h2, l2, w2) -> np.ndarray:
     return ok
 
 
-def conflict_boxes(ego: Path, agent: Path, margins: ZoneMargins, *, ego_dims: tuple[float, float] = (5.0, 2.0),
-                   agent_dims: tuple[float, float] = (5.0, 2.0)) -> np.ndarray:
+def conflict_boxes(
+    ego: Path,
+    agent: Path,
+    margins: ZoneMargins,
+    *,
+    ego_dims: tuple[float, float] = (5.0, 2.0),
+    agent_dims: tuple[float, float] = (5.0, 2.0),
+) -> np.ndarray:
     """Conflict zones between two paths, as an array of boxes ``(elo, ehi, alo, ahi)`` [m].
 
     Parameters
@@ -321,8 +351,11 @@ def conflict_boxes(ego: Path, agent: Path, margins: ZoneMargins, *, ego_dims: tu
         left, right = m.ext_lat(path, s)
         n = np.stack([-np.sin(h), np.cos(h)], -1)
         centre = x + n * ((left - right) / 2)[:, None]  # shift towards the wider side
-        return (centre, np.full(s.size, dims[0] / 2 + m.ext_long + grow),
-                dims[1] / 2 + (left + right) / 2 + grow)
+        return (
+            centre,
+            np.full(s.size, dims[0] / 2 + m.ext_long + grow),
+            dims[1] / 2 + (left + right) / 2 + grow,
+        )
 
     xe, le, we = rect(ego, se, xe, he, ego_dims)
     xa, la, wa = rect(agent, sa, xa, ha, agent_dims)
@@ -357,6 +390,13 @@ def conflict_boxes(ego: Path, agent: Path, margins: ZoneMargins, *, ego_dims: tu
             continue
         ii, jj = np.nonzero(sub)
         shared = bool(np.all(ids_e[sel[ii]] == ids_a[jj]))
-        boxes.append((lo_e - m.sweep_ego, hi_e, sa[cols].min() - m.ds / 2 - m.sweep_agent,
-                      sa[cols].max() + m.ds / 2, float(shared)))
+        boxes.append(
+            (
+                lo_e - m.sweep_ego,
+                hi_e,
+                sa[cols].min() - m.ds / 2 - m.sweep_agent,
+                sa[cols].max() + m.ds / 2,
+                float(shared),
+            )
+        )
     return np.array(boxes, dtype=float).reshape(-1, 5)

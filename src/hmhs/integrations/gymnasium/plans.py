@@ -53,17 +53,26 @@ def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_i
         # the low-speed deficit eps lasts at most until the lower trajectory stops (v / |a_lo|),
         # so it shifts the exit point by at most eps * v / |a_lo|
         shift = eps * vi / -a_lo[i] if a_lo[i] < 0.0 else np.inf
-        _, t_out = band_window(prm_lo, s[i], rho_lo * vi, alo[i], ahi[i] + shift, rho_lo * a_lo[i],
-                               rho_lo * a_hi[i])
+        _, t_out = band_window(
+            prm_lo, s[i], rho_lo * vi, alo[i], ahi[i] + shift, rho_lo * a_lo[i], rho_lo * a_hi[i]
+        )
         if s[i] > ahi[i]:
             t_in, t_out = np.inf, -np.inf
         out_in[i] = t_in
         out_out[i] = t_out
 
 
-def agent_windows(s: np.ndarray, v: np.ndarray, vmax: np.ndarray, a_lo: np.ndarray, a_hi: np.ndarray,
-                  alo: np.ndarray, ahi: np.ndarray, rho: tuple[float, float] = (1.0, 1.0),
-                  eps: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def agent_windows(
+    s: np.ndarray,
+    v: np.ndarray,
+    vmax: np.ndarray,
+    a_lo: np.ndarray,
+    a_hi: np.ndarray,
+    alo: np.ndarray,
+    ahi: np.ndarray,
+    rho: tuple[float, float] = (1.0, 1.0),
+    eps: float = 0.0,
+) -> tuple[np.ndarray, np.ndarray]:
     """Occupancy windows ``[t_in, t_out]`` of agent intervals ``[alo, ahi]`` (module docstring).
 
     :func:`hmhs.kinematics.band_window` (``vmin = 0``: a vehicle that can stop before leaving has
@@ -81,7 +90,9 @@ def agent_windows(s: np.ndarray, v: np.ndarray, vmax: np.ndarray, a_lo: np.ndarr
     >>> float(t_in[0]), float(t_out[0])
     (2.0, inf)
     """
-    arrs = np.broadcast_arrays(*(np.atleast_1d(np.asarray(x, dtype=float)) for x in (s, v, vmax, a_lo, a_hi, alo, ahi)))
+    arrs = np.broadcast_arrays(
+        *(np.atleast_1d(np.asarray(x, dtype=float)) for x in (s, v, vmax, a_lo, a_hi, alo, ahi))
+    )
     flat = [np.ascontiguousarray(x).ravel() for x in arrs]
     out_in = np.empty(flat[0].size)
     out_out = np.empty(flat[0].size)
@@ -89,8 +100,16 @@ def agent_windows(s: np.ndarray, v: np.ndarray, vmax: np.ndarray, a_lo: np.ndarr
     return out_in.reshape(arrs[0].shape), out_out.reshape(arrs[0].shape)
 
 
-def agent_envelope(s: np.ndarray, v: np.ndarray, vmax: float, a_lo: float, a_hi: float, t: float,
-                   rho: tuple[float, float] = (1.0, 1.0), eps: float = 0.0) -> tuple[float, float]:
+def agent_envelope(
+    s: np.ndarray,
+    v: np.ndarray,
+    vmax: float,
+    a_lo: float,
+    a_hi: float,
+    t: float,
+    rho: tuple[float, float] = (1.0, 1.0),
+    eps: float = 0.0,
+) -> tuple[float, float]:
     """Lowest and highest path coordinate the agent can have after ``t`` seconds (the monitor's test)."""
     v = max(float(v), 0.0)
     top = max(float(vmax), v)
@@ -119,7 +138,9 @@ class MetaActionEgo:
 
     def __post_init__(self) -> None:
         if len(self.target_speeds) < 2 or np.any(np.diff(self.target_speeds) <= 0):
-            raise field_error(ModelError, "target_speeds", "must be >= 2 increasing speeds", self.target_speeds)
+            raise field_error(
+                ModelError, "target_speeds", "must be >= 2 increasing speeds", self.target_speeds
+            )
         for name in ("tau", "h"):
             if not getattr(self, name) > 0:
                 raise field_error(ModelError, name, "must be > 0", getattr(self, name))
@@ -150,7 +171,9 @@ class MetaActionEgo:
             out[..., k] = v
         return out
 
-    def speeds(self, v0: float, target0: float, first: tuple[str, ...], rule: str, periods: int) -> np.ndarray:
+    def speeds(
+        self, v0: float, target0: float, first: tuple[str, ...], rule: str, periods: int
+    ) -> np.ndarray:
         """Speeds at the instants ``h, 2h, ..., periods * T`` for each first action, then ``rule``.
 
         Returns shape ``(len(first), periods * n)``.
@@ -199,8 +222,9 @@ class AccelerationEgo:
 
     def __post_init__(self) -> None:
         if not self.a_min < 0 < self.a_max:
-            raise field_error(ModelError, "acceleration_range", "must satisfy a_min < 0 < a_max",
-                              (self.a_min, self.a_max))
+            raise field_error(
+                ModelError, "acceleration_range", "must satisfy a_min < 0 < a_max", (self.a_min, self.a_max)
+            )
         if not self.v_go > 0:
             raise field_error(ModelError, "v_go", "must be > 0", self.v_go)
 
@@ -243,8 +267,9 @@ class AccelerationEgo:
         return v * (np.floor(v / (-self.a_min * T)) + 1.0) * T
 
 
-def plan_positions(v0: float, speeds: np.ndarray, s0: float, h: float, rho: tuple[float, float],
-                   eps: float = 0.0) -> tuple[np.ndarray, np.ndarray]:
+def plan_positions(
+    v0: float, speeds: np.ndarray, s0: float, h: float, rho: tuple[float, float], eps: float = 0.0
+) -> tuple[np.ndarray, np.ndarray]:
     """Lowest and highest ego path coordinate at the instants ``h .. K h`` (Euler sums of ``v0, v_1, ...``).
 
     Each substep advances the coordinate by ``h`` times a rate in ``[rho_lo v - eps, rho_hi v]``.
@@ -255,10 +280,19 @@ def plan_positions(v0: float, speeds: np.ndarray, s0: float, h: float, rho: tupl
     return np.maximum.accumulate(lo, axis=1), s0 + h * np.cumsum(rho[1] * v, axis=1)
 
 
-def plans_feasible(v0: float, speeds: np.ndarray, s0: float, h: float, boxes: np.ndarray,
-                   t_in: np.ndarray, t_out: np.ndarray, rho: tuple[float, float],
-                   tail: np.ndarray | None, eps: float = 0.0, owner: np.ndarray | None = None
-                   ) -> tuple[np.ndarray, np.ndarray]:
+def plans_feasible(
+    v0: float,
+    speeds: np.ndarray,
+    s0: float,
+    h: float,
+    boxes: np.ndarray,
+    t_in: np.ndarray,
+    t_out: np.ndarray,
+    rho: tuple[float, float],
+    tail: np.ndarray | None,
+    eps: float = 0.0,
+    owner: np.ndarray | None = None,
+) -> tuple[np.ndarray, np.ndarray]:
     """Which plans avoid every zone during its window (module docstring).
 
     Parameters
@@ -309,15 +343,18 @@ def plans_feasible(v0: float, speeds: np.ndarray, s0: float, h: float, boxes: np
     # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
     late = t_out > t[-1] + TIME_ATOL
     end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
-    conflict |= (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
+    conflict |= (
+        (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
+    )
     touched = in_box.any(axis=1)  # (P, B)
     first = t[np.argmax(in_box, axis=1)]
     last = t[K - 1 - np.argmax(in_box[:, ::-1], axis=1)]
     counts = np.ones((P, B), dtype=bool)
     shared = boxes[:, 4] > 0.5
     if owner is not None and shared.any():
-        passed = np.isfinite(t_in)[None, :] & ((touched & (last < t_in[None, :] - TIME_ATOL))
-                                               | (~touched & (s0 > boxes[None, :, 1])))
+        passed = np.isfinite(t_in)[None, :] & (
+            (touched & (last < t_in[None, :] - TIME_ATOL)) | (~touched & (s0 > boxes[None, :, 1]))
+        )
         for g in np.unique(owner[shared]):
             merge = (owner == g) & ~shared
             before = passed[:, merge].all(axis=1) if merge.any() else np.zeros(P, dtype=bool)

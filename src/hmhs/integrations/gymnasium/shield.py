@@ -154,7 +154,9 @@ class SafetyShield(gymnasium.Wrapper):
 
     MODES = ("free", "follow", "yield")
 
-    def __init__(self, env: gymnasium.Env, settings: ShieldSettings | None = None, *, enforce: bool = True) -> None:
+    def __init__(
+        self, env: gymnasium.Env, settings: ShieldSettings | None = None, *, enforce: bool = True
+    ) -> None:
         super().__init__(env)
         self.settings = settings or ShieldSettings()
         self.enforce = bool(enforce)
@@ -172,15 +174,18 @@ class SafetyShield(gymnasium.Wrapper):
         at = u.action_type
         name = type(at).__name__
         if getattr(at, "lateral", False) or not getattr(at, "longitudinal", True):
-            raise field_error(ConfigError, "env.action", "must be longitudinal only (lateral=False)",
-                              cfg["action"])
+            raise field_error(
+                ConfigError, "env.action", "must be longitudinal only (lateral=False)", cfg["action"]
+            )
         if name == "DiscreteMetaAction":
             ego = u.vehicle
             return MetaActionEgo(tuple(float(x) for x in ego.target_speeds), 1.0 / float(ego.KP_A), h, n)
         if name == "ContinuousAction":
             lo, hi = at.acceleration_range
             return AccelerationEgo(float(lo), float(hi), self.settings.v_go, h, n)
-        raise field_error(ConfigError, "env.action.type", "must be DiscreteMetaAction or ContinuousAction", name)
+        raise field_error(
+            ConfigError, "env.action.type", "must be DiscreteMetaAction or ContinuousAction", name
+        )
 
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
@@ -197,7 +202,7 @@ class SafetyShield(gymnasium.Wrapper):
         self._last_violations = []
         self._earlier_violations = []
         self._admissible = True
-        self.decision_seconds = self.env_seconds = 0.0
+        self.decision_seconds = self.env_seconds = self.decision_cpu = self.env_cpu = 0.0
         self._observe()
         info = dict(info)
         info["shield"] = self._summary(None, None, False, True, np.inf, [])
@@ -221,7 +226,9 @@ class SafetyShield(gymnasium.Wrapper):
             ag = self._agents.get(key)
             if ag is None or ag.vehicle is not v:
                 path = Path.from_route(road.network, canonical_route(v))
-                boxes = _boxes(self._ego_path, path, self.settings.margins, dims, (float(v.LENGTH), float(v.WIDTH)))
+                boxes = _boxes(
+                    self._ego_path, path, self.settings.margins, dims, (float(v.LENGTH), float(v.WIDTH))
+                )
                 ag = _Agent(v, path, driver_band(v, path), boxes, estimate=frozenset(self.MODES))
                 self._agents[key] = ag
             ag.s, _, ag.hint = ag.path.locate(v.position, ag.hint)
@@ -279,8 +286,17 @@ class SafetyShield(gymnasium.Wrapper):
                 t_in = np.where(hit, 0.0, np.inf)
                 t_out = np.where(hit, np.inf, -np.inf)
             else:
-                t_in, t_out = agent_windows(ag.s, ag.v, ag.band.vmax, ag.band.a_lo, ag.band.a_hi, b[:, 2], ahi,
-                                            st.rho_agent, st.eps_agent)
+                t_in, t_out = agent_windows(
+                    ag.s,
+                    ag.v,
+                    ag.band.vmax,
+                    ag.band.a_lo,
+                    ag.band.a_hi,
+                    b[:, 2],
+                    ahi,
+                    st.rho_agent,
+                    st.eps_agent,
+                )
                 past = ag.s_max - st.reverse > ahi
                 t_in = np.where(past, np.inf, t_in)
                 t_out = np.where(past, -np.inf, t_out)
@@ -302,7 +318,9 @@ class SafetyShield(gymnasium.Wrapper):
             return list(range(len(m.actions))), acc, int(action)
         at = self.env.unwrapped.action_type
         lo, hi = at.acceleration_range
-        a_des = float(np.interp(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], -1, 1), [-1, 1], [lo, hi]))
+        a_des = float(
+            np.interp(np.clip(np.asarray(action, dtype=float).reshape(-1)[0], -1, 1), [-1, 1], [lo, hi])
+        )
         floor = m.floor(float(ego.speed))
         grid = np.unique(np.concatenate([np.linspace(floor, hi, self.settings.grid), [max(a_des, floor)]]))
         cands = [np.array([np.interp(a, [lo, hi], [-1, 1])], dtype=np.float32) for a in grid]
@@ -328,10 +346,22 @@ class SafetyShield(gymnasium.Wrapper):
         cands, accs, want = self._candidates(action)
         v0, brake, go = self._plans(accs)
         h = self._model.h
-        ok_b, slack_b = plans_feasible(v0, brake, self._ego_s, h, boxes, t_in, t_out, st.rho_ego,
-                                       self._model.tail(brake[:, -1]), st.eps_ego, owner)
-        ok_g, slack_g = plans_feasible(v0, go, self._ego_s, h, boxes, t_in, t_out, st.rho_ego, None,
-                                       st.eps_ego, owner)
+        ok_b, slack_b = plans_feasible(
+            v0,
+            brake,
+            self._ego_s,
+            h,
+            boxes,
+            t_in,
+            t_out,
+            st.rho_ego,
+            self._model.tail(brake[:, -1]),
+            st.eps_ego,
+            owner,
+        )
+        ok_g, slack_g = plans_feasible(
+            v0, go, self._ego_s, h, boxes, t_in, t_out, st.rho_ego, None, st.eps_ego, owner
+        )
         ok = ok_b | ok_g
         margin = np.maximum(np.where(ok_b, slack_b, -np.inf), np.where(ok_g, slack_g, -np.inf))
         a_des = accs[want] if want >= 0 else None
@@ -348,20 +378,24 @@ class SafetyShield(gymnasium.Wrapper):
 
     # -------------------------------------------------------------------- step
     def step(self, action):
-        t0 = time.perf_counter()
+        t0, c0 = time.perf_counter(), time.process_time()
         applied, overridden, admissible, margin = self.decide(action)
         if not self.enforce:  # observe only: the shield's verdict is recorded, the agent acts
             applied = action
         self.decision_seconds = time.perf_counter() - t0
+        self.decision_cpu = time.process_time() - c0
         before = {k: (a.s, a.v, a.band) for k, a in self._agents.items() if a.modelled}
-        self._before_step = {k: (a.vehicle, a.modelled, a.boxes.shape[0] > 0, bool(a.vehicle.crashed))
-                             for k, a in self._agents.items()}
+        self._before_step = {
+            k: (a.vehicle, a.modelled, a.boxes.shape[0] > 0, bool(a.vehicle.crashed))
+            for k, a in self._agents.items()
+        }
         self._admissible = admissible
         ego_before = (self._ego_s,)
-        t1 = time.perf_counter()
+        t1, c1 = time.perf_counter(), time.process_time()
         obs, reward, terminated, truncated, info = self.env.step(applied)
         self.env_seconds = time.perf_counter() - t1
-        t2 = time.perf_counter()
+        self.env_cpu = time.process_time() - c1
+        t2, c2 = time.perf_counter(), time.process_time()
         self._observe()
         self._earlier_violations = self._earlier_violations + self._last_violations
         violations = self._monitor(before, ego_before)
@@ -369,6 +403,7 @@ class SafetyShield(gymnasium.Wrapper):
         info = dict(info)
         info["shield"] = self._summary(action, applied, overridden, admissible, margin, violations)
         self.decision_seconds += time.perf_counter() - t2
+        self.decision_cpu += time.process_time() - c2
         return obs, reward, terminated, truncated, info
 
     def classify_crash(self) -> list[tuple[str, str]]:
@@ -452,17 +487,36 @@ class SafetyShield(gymnasium.Wrapper):
         v0, brake, _, _, _ = self._last_plan
         lo, hi = plan_positions(v0, brake[None, : m.n], ego_before[0], m.h, st.rho_ego, st.eps_ego)
         if not (lo[0, -1] - 1e-6 <= self._ego_s <= hi[0, -1] + 1e-6):
-            out.append({"vehicle": "ego", "what": [f"path coordinate {self._ego_s:.3f} outside "
-                                                   f"[{lo[0, -1]:.3f}, {hi[0, -1]:.3f}]"]})
+            out.append(
+                {
+                    "vehicle": "ego",
+                    "what": [f"path coordinate {self._ego_s:.3f} outside [{lo[0, -1]:.3f}, {hi[0, -1]:.3f}]"],
+                }
+            )
         return out
 
     def _summary(self, action, applied, overridden, admissible, margin, violations) -> dict:
-        agents = {k: {"s": a.s, "v": a.v, "band": (a.band.a_lo, a.band.a_hi), "vmax": a.band.vmax,
-                      "estimate": tuple(sorted(a.estimate))}
-                  for k, a in self._agents.items() if a.modelled}
-        return {"overridden": bool(overridden), "desired": action, "applied": applied,
-                "admissible": bool(admissible), "margin": float(margin), "agents": agents,
-                "violations": violations, "ego_s": self._ego_s}
+        agents = {
+            k: {
+                "s": a.s,
+                "v": a.v,
+                "band": (a.band.a_lo, a.band.a_hi),
+                "vmax": a.band.vmax,
+                "estimate": tuple(sorted(a.estimate)),
+            }
+            for k, a in self._agents.items()
+            if a.modelled
+        }
+        return {
+            "overridden": bool(overridden),
+            "desired": action,
+            "applied": applied,
+            "admissible": bool(admissible),
+            "margin": float(margin),
+            "agents": agents,
+            "violations": violations,
+            "ego_s": self._ego_s,
+        }
 
     # ----------------------------------------------------------- diagnostics
     def modelled(self) -> dict[int, bool]:

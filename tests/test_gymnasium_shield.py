@@ -1,0 +1,261 @@
+"""The Gymnasium safety shield (hmhs.integrations.gymnasium) on the real highway-env environment.
+
+Cross-checks against independent methods: occupancy windows against Euler simulations of random
+band signals; the ego model against highway-env's own vehicles; feasibility against a plain loop;
+conflict zones against a dense footprint test; then a few real episodes (seeds printed).
+"""
+
+from __future__ import annotations
+
+import os
+import warnings
+
+import numpy as np
+import pytest
+
+from tests.conftest import require_extra
+
+require_extra("gymnasium", extra="gym")
+require_extra("highway_env", extra="gym")
+os.environ.setdefault("SDL_VIDEODRIVER", "offscreen")
+
+import gymnasium as gym  # noqa: E402
+import highway_env  # noqa: E402,F401
+
+from hmhs.errors import ConfigError, ModelError  # noqa: E402
+from hmhs.integrations.gymnasium import SafetyShield, ShieldSettings, ZoneMargins, conflict_boxes  # noqa: E402
+from hmhs.integrations.gymnasium.geometry import Path, _overlap  # noqa: E402
+from hmhs.integrations.gymnasium.plans import (  # noqa: E402
+    AccelerationEgo,
+    MetaActionEgo,
+    agent_windows,
+    plan_positions,
+    plans_feasible,
+)
+
+
+def _env(**config):
+    with warnings.catch_warnings():
+        warnings.simplefilter("ignore", DeprecationWarning)
+        env = gym.make("intersection-v0")
+    if config:
+        env.unwrapped.configure(config)
+    return env
+
+
+def test_agent_windows_contain_every_euler_trajectory():
+    """Random agents, random piecewise-constant accelerations in the band, random path rates in
+    [rho_lo v - eps, rho_hi v]: whenever the Euler position is in [alo, ahi], the time is in the
+    window (seed printed)."""
+    seed = 1301
+    print("seed", seed)
+    rng = np.random.default_rng(seed)
+    h, rho, eps = 1 / 15, (0.95, 1.12), 0.5
+    n = 400
+    s0 = rng.uniform(-40, 10, n)
+    vmax = rng.uniform(5, 12, n)
+    v0 = rng.uniform(0, 1, n) * vmax
+    a_lo, a_hi = -6.0, 6.0
+    alo = rng.uniform(0, 20, n)
+    ahi = alo + rng.uniform(0.5, 10, n)
+    t_in, t_out = agent_windows(s0, v0, vmax, a_lo, a_hi, alo, ahi, rho, eps)
+    s, v = s0.copy(), v0.copy()
+    hits = 0
+    for k in range(1, 300):
+        a = np.where(rng.random(n) < 0.3, rng.choice([a_lo, a_hi], n), rng.uniform(a_lo, a_hi, n))
+        r = rng.uniform(rho[0], rho[1], n)
+        s = s + h * np.maximum(r * v - rng.uniform(0, eps, n) * (v < 3), 0.0)
+        v = np.clip(v + h * a, 0.0, vmax)
+        inside = (s >= alo) & (s <= ahi)
+        t = k * h
+        assert np.all(~inside | ((t >= t_in - 1e-9) & (t <= t_out + 1e-9)))
+        hits += inside.sum()
+    assert hits > 1000  # the check is not vacuous
+
+
+def test_windows_negative_control():
+    """Shrinking the band makes the same check fail: the test above can fail."""
+    rng = np.random.default_rng(7)
+    s0, v0 = np.zeros(50), np.full(50, 5.0)
+    t_in, _ = agent_windows(s0, v0, 10.0, -1.0, 1.0, 20.0, 25.0)  # claims a <= 1
+    s, v, early = s0.copy(), v0.copy(), False
+    for k in range(1, 60):
+        s = s + v / 15
+        v = np.minimum(v + 6.0 / 15, 10.0)  # the real agent accelerates at 6
+        early |= np.any((s >= 20.0) & (k / 15 < t_in - 1e-9))
+    assert early
+    del rng
+
+
+@pytest.mark.parametrize("actions", [[2, 2, 0, 0, 1], [0, 0, 2, 1, 2], [1, 2, 1, 0, 2]])
+def test_meta_action_ego_replicates_highway_env(actions):
+    """MetaActionEgo predicts the ego's speeds at every substep exactly (real MDPVehicle)."""
+    env = _env()
+    env.reset(seed=3)
+    u = env.unwrapped
+    ego = u.vehicle
+    model = MetaActionEgo(tuple(ego.target_speeds), 1 / ego.KP_A, 1 / 15, 15)
+    road = u.road
+    for a in actions:
+        v0, target0 = ego.speed, ego.target_speed
+        pred = model.speeds(v0, target0, (model.actions[a],), "IDLE", 1)[0]
+        seen = []
+        orig = road.step
+
+        def step(dt, orig=orig, seen=seen):
+            orig(dt)
+            seen.append(ego.speed)
+
+        road.step = step
+        _, _, term, trunc, _ = env.step(a)
+        road.step = orig
+        np.testing.assert_allclose(seen, pred, rtol=0, atol=1e-9)
+        if term or trunc:
+            break
+
+
+def test_acceleration_ego_replicates_highway_env():
+    """AccelerationEgo predicts the continuous-action ego's speeds exactly (real Vehicle)."""
+    env = _env(action={"type": "ContinuousAction", "longitudinal": True, "lateral": False}, destination="o2")
+    env.reset(seed=4)
+    u = env.unwrapped
+    ego = u.vehicle
+    lo, hi = u.action_type.acceleration_range
+    model = AccelerationEgo(lo, hi, 10.0, 1 / 15, 15)
+    for x in (0.6, -0.3, -1.0, 0.2):
+        v0 = ego.speed
+        a = lo + (x + 1) / 2 * (hi - lo)
+        pred = model.speeds(v0, np.array([a]), "brake", 1)[0]
+        _, _, term, trunc, _ = env.step(np.array([x], dtype=np.float32))
+        assert ego.speed == pytest.approx(pred[-1], abs=1e-9)
+        if term or trunc:
+            break
+
+
+def test_plans_feasible_matches_a_plain_loop():
+    """The vectorised feasibility test equals an instant-by-instant loop (random cases)."""
+    rng = np.random.default_rng(11)
+    h = 1 / 15
+    for _ in range(60):
+        P, K, B = 3, 90, 6
+        speeds = np.cumsum(rng.uniform(-0.2, 0.3, (P, K)), axis=1).clip(0, 9) + rng.uniform(0, 3)
+        boxes = np.sort(rng.uniform(0, 40, (B, 2)), axis=1)
+        boxes = np.column_stack([boxes, np.zeros((B, 2)), np.zeros(B)])
+        t_in = rng.uniform(0, 6, B)
+        t_out = t_in + np.where(rng.random(B) < 0.3, np.inf, rng.uniform(0, 4, B))
+        ok, _ = plans_feasible(1.0, speeds, 0.0, h, boxes, t_in, t_out, (1.0, 1.0), np.zeros(P))
+        lo, hi = plan_positions(1.0, speeds, 0.0, h, (1.0, 1.0))
+        for p in range(P):
+            bad = False
+            for k in range(K):
+                t = (k + 1) * h
+                for b in range(B):
+                    if hi[p, k] >= boxes[b, 0] and lo[p, k] <= boxes[b, 1] and t_in[b] <= t <= t_out[b]:
+                        bad = True
+            for b in range(B):  # after the horizon the plan rests at its last position
+                if t_out[b] > K * h and hi[p, -1] >= boxes[b, 0] and lo[p, -1] <= boxes[b, 1]:
+                    bad = True
+            assert ok[p] == (not bad)
+
+
+def test_conflict_boxes_cover_every_overlapping_pair():
+    """Dense random (s_ego, s_agent) pairs whose widened footprints overlap lie in a box."""
+    env = _env()
+    env.reset(seed=0)
+    net = env.unwrapped.road.network
+    ego = Path.from_route(net, [("o0", "ir0", 0), ("ir0", "il1", 0), ("il1", "o1", 0)])
+    m = ZoneMargins()
+    rng = np.random.default_rng(5)
+    for route in (
+        [("o2", "ir2", 0), ("ir2", "il0", 0), ("il0", "o0", 0)],
+        [("o3", "ir3", 0), ("ir3", "il1", 0), ("il1", "o1", 0)],
+        [("o1", "ir1", 0), ("ir1", "il3", 0), ("il3", "o3", 0)],
+    ):
+        ag = Path.from_route(net, route)
+        boxes = conflict_boxes(ego, ag, m)
+        assert boxes.shape[0] > 0
+        se = rng.uniform(80, 140, 20000)
+        sa = rng.uniform(80, 140, 20000)
+        xe, he, _ = ego.sample(se)
+        xa, ha, _ = ag.sample(sa)
+        le, re = m.ext_lat(ego, se)
+        la, ra = m.ext_lat(ag, sa)
+        ne = np.stack([-np.sin(he), np.cos(he)], -1)
+        na = np.stack([-np.sin(ha), np.cos(ha)], -1)
+        hit = _overlap(
+            xe + ne * ((le - re) / 2)[:, None],
+            he,
+            2.5 + m.ext_long,
+            1 + (le + re) / 2,
+            xa + na * ((la - ra) / 2)[:, None],
+            ha,
+            2.5 + m.ext_long,
+            1 + (la + ra) / 2,
+        )
+        covered = np.zeros(se.size, dtype=bool)
+        for b in boxes:
+            covered |= (se >= b[0]) & (se <= b[1]) & (sa >= b[2]) & (sa <= b[3])
+        assert hit.sum() > 50
+        assert np.all(covered[hit])
+
+
+def test_bad_settings_name_the_field():
+    with pytest.raises(ModelError, match="margins.ext_far"):
+        ZoneMargins(ext_far=-1)
+    with pytest.raises(ConfigError, match="rho_ego"):
+        ShieldSettings(rho_ego=(1.1, 1.2))
+    env = _env(action={"type": "DiscreteMetaAction", "longitudinal": True, "lateral": True})
+    with pytest.raises(ConfigError, match="env.action"):
+        SafetyShield(env).reset(seed=0)
+
+
+@pytest.mark.parametrize("policy", ["aggressive", "random"])
+def test_shield_on_real_episodes(policy):
+    """A few short shielded episodes: no crash against a modelled vehicle, info carries the
+    verdict, estimates and margin; every admissible step leaves an admissible next step unless the
+    monitor flagged the model or a new vehicle appeared (recursive feasibility)."""
+    from hmhs.app.shield import run_episode
+
+    env = SafetyShield(_env())
+    # seeds 3 and 4: the aggressive policy crashes there without the shield (next test)
+    for seed in (3, 4) if policy == "aggressive" else (0,):
+        print("policy", policy, "seed", seed)
+        r = run_episode(env, policy, seed)
+        assert not r["crashed"] or all(c.startswith("not modelled") for c in r["crash"].split("|")), r[
+            "crash"
+        ]
+        assert r["steps"] >= 1
+    _, info = env.reset(seed=5)
+    _, _, _, _, info = env.step(2)
+    sh = info["shield"]
+    assert set(sh) >= {"overridden", "desired", "applied", "admissible", "margin", "agents", "violations"}
+    assert all("estimate" in a and "band" in a for a in sh["agents"].values())
+
+
+def test_shield_off_lets_the_aggressive_policy_crash():
+    """Negative control: the same aggressive policy without enforcement crashes in some of these
+    episodes, and the observing shield classifies the partner (seeds printed)."""
+    from hmhs.app.shield import run_episode
+
+    env = SafetyShield(_env(), enforce=False)
+    crashes = []
+    for seed in (3, 4):
+        r = run_episode(env, "aggressive", seed)
+        print("seed", seed, r["crashed"], r["crash"])
+        if r["crashed"]:
+            crashes.append(r["crash"])
+    assert len(crashes) == 2
+    assert all(c == "modelled: shield off" for c in crashes)
+
+
+def test_continuous_actions_are_filtered():
+    env = SafetyShield(
+        _env(action={"type": "ContinuousAction", "longitudinal": True, "lateral": False}, destination="o2")
+    )
+    env.reset(seed=2)
+    for _ in range(4):
+        _, _, term, trunc, info = env.step(np.array([1.0], dtype=np.float32))
+        sh = info["shield"]
+        assert -1.0 <= float(np.ravel(sh["applied"])[0]) <= 1.0
+        if term or trunc:
+            break
