@@ -57,6 +57,7 @@ nav:
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md
       - Your own model in 30 lines: tutorial-own-model.md
+      - Gymnasium safety shield: gymnasium.md
   - API reference:
       - Overview: api/index.md
       - Models, estimators, sets: api/core.md

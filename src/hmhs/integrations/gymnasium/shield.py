@@ -422,11 +422,17 @@ class SafetyShield(gymnasium.Wrapper):
         if not ego.crashed:
             return []
         out = []
-        reach = float(np.hypot(ego.LENGTH, ego.WIDTH)) + 1.0
         ego_viol = [w for v in self._earlier_violations if v["vehicle"] == "ego" for w in v["what"]]
-        for v in u.road.vehicles:
-            if v is ego or not v.crashed or np.linalg.norm(v.position - ego.position) > reach:
-                continue
+        # partners: vehicles crashed in this step (after a crash they brake, the impact pushes them
+        # apart: up to several metres from the ego), else any crashed one within contact distance
+        reach = float(np.hypot(ego.LENGTH, ego.WIDTH)) + 1.0
+        fresh = [v for v in u.road.vehicles if v is not ego and v.crashed
+                 and np.linalg.norm(v.position - ego.position) <= 3 * reach
+                 and not (id(v) in self._before_step and self._before_step[id(v)][0] is v
+                          and self._before_step[id(v)][3])]
+        near = [v for v in u.road.vehicles if v is not ego and v.crashed
+                and np.linalg.norm(v.position - ego.position) <= reach]
+        for v in fresh or near:
             prev = self._before_step.get(id(v))
             if prev is None or prev[0] is not v:
                 out.append(("not modelled: new", type(v).__name__))
