@@ -259,3 +259,55 @@ def test_continuous_actions_are_filtered():
         assert -1.0 <= float(np.ravel(sh["applied"])[0]) <= 1.0
         if term or trunc:
             break
+
+
+@pytest.mark.parametrize(
+    ("args", "field"),
+    [
+        (["--episodes", "0"], "episodes"),
+        (["--chunk-size", "0"], "chunk_size"),
+        (["--workers", "-1"], "--workers"),
+        (["--out", "/proc/hmhs-shield"], "--out"),
+    ],
+)
+def test_shield_evaluate_bad_input_one_line_exit_2(args, field, tmp_path):
+    """Bad arguments: one line naming the field, exit 2, before any episode runs."""
+    from typer.testing import CliRunner
+
+    from hmhs.cli import app
+
+    base = {"--out": str(tmp_path / "o"), "--episodes": "1"}
+    for k, v in zip(args[::2], args[1::2], strict=True):
+        base[k] = v
+    argv = ["shield", "evaluate", "--no-render", "--no-progress"] + [x for kv in base.items() for x in kv]
+    res = CliRunner().invoke(app, argv)
+    assert res.exit_code == 2, res.output
+    lines = [x for x in res.output.strip().splitlines() if x.strip()]
+    assert len(lines) == 1 and field in lines[0], res.output
+    assert not (tmp_path / "o" / "chunks").exists() or field == "--out"
+
+
+def test_metrics_count_crash_classes_and_costs():
+    """metrics() on hand-made rows: crash classes, modelled counts, paired costs."""
+    from hmhs.app.shield import metrics
+
+    def row(policy, shield, crashed=False, crash="", arrived=False, ttg=np.nan, reward=1.0, steps=10, ovr=0):
+        return {"policy": policy, "shield": shield, "crashed": crashed, "crash": crash, "arrived": arrived,
+                "time_to_goal": ttg, "reward": reward, "steps": steps, "overrides": ovr, "no_admissible": 0,
+                "violations": 0, "env_seconds": 1.0, "shield_seconds": 0.1}
+
+    rows = []
+    for k in range(4):
+        rows += [row("random", False, crashed=k == 0, crash="modelled: shield off" if k == 0 else "",
+                     arrived=k > 0, ttg=9.0, reward=2.0),
+                 row("random", True, arrived=k > 1, ttg=11.0, reward=1.0, ovr=5),
+                 row("aggressive", False, crashed=True, crash="not modelled: follower", reward=0.0),
+                 row("aggressive", True, crashed=k == 3, crash="model violation" if k == 3 else "", ovr=10)]
+    m = metrics(rows)
+    assert m["random/none"]["crashes_modelled"] == 1 and m["random/none"]["crash_rate"] == 0.25
+    assert m["aggressive/none"]["crashes_not_modelled"] == 4 and m["aggressive/none"]["crashes_modelled"] == 0
+    assert m["aggressive/shield"]["crash_classes"] == {"model violation": 1}
+    assert m["random/shield"]["override_rate"] == 0.5
+    assert m["random/cost"]["time_to_goal_difference_mean"] == 2.0
+    assert m["random/cost"]["episodes_both_arrived"] == 2
+    assert m["random/cost"]["reward_difference_mean"] == -1.0

@@ -50,9 +50,10 @@ def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_i
         prm_hi[0], prm_hi[1], prm_hi[2], prm_hi[3], prm_hi[4] = 1.0, 0.0, 0.0, 0.0, rho_hi * max(vmax[i], vi)
         prm_lo[0], prm_lo[1], prm_lo[2], prm_lo[3], prm_lo[4] = 1.0, 0.0, 0.0, 0.0, rho_lo * max(vmax[i], vi)
         t_in, _ = band_window(prm_hi, s[i], rho_hi * vi, alo[i], ahi[i], rho_hi * a_lo[i], rho_hi * a_hi[i])
-        # the low-speed deficit eps lasts at most until the lower trajectory stops (v / |a_lo|),
-        # so it shifts the exit point by at most eps * v / |a_lo|
-        shift = eps * vi / -a_lo[i] if a_lo[i] < 0.0 else np.inf
+        # the low-speed deficit eps lasts at most until the lower trajectory stops (v / |a_lo| <=
+        # vmax / |a_lo|), so it shifts the exit point by at most eps * vmax / |a_lo|: a constant,
+        # so that a later window lies inside the earlier one shifted (recursive feasibility)
+        shift = eps * max(vmax[i], vi) / -a_lo[i] if a_lo[i] < 0.0 else np.inf
         _, t_out = band_window(
             prm_lo, s[i], rho_lo * vi, alo[i], ahi[i] + shift, rho_lo * a_lo[i], rho_lo * a_hi[i]
         )

@@ -470,6 +470,8 @@ class SafetyShield(gymnasium.Wrapper):
             what = []
             if ag.v > band.vmax + st.tol_speed:
                 what.append(f"speed {ag.v:.3f} > vmax {band.vmax:.3f}")
+            if ag.v > v + band.a_hi * T + st.tol_speed:
+                what.append(f"speed rose by {ag.v - v:.3f} > a_hi T = {band.a_hi * T:.3f}")
             if ag.s > float(hi) + 1e-6:
                 what.append(f"ahead of its envelope by {ag.s - float(hi):.3f} m")
             if ag.s < float(lo) - st.reverse - 1e-6:
