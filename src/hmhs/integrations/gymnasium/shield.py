@@ -144,12 +144,12 @@ class SafetyShield(gymnasium.Wrapper):
 
     Examples
     --------
-    >>> import gymnasium as gym, highway_env  # doctest: +SKIP
-    >>> env = SafetyShield(gym.make("intersection-v0"))  # doctest: +SKIP
-    >>> obs, info = env.reset(seed=0)  # doctest: +SKIP
-    >>> obs, r, term, trunc, info = env.step(2)  # doctest: +SKIP
-    >>> info["shield"]["overridden"]  # doctest: +SKIP
-    False
+    >>> import gymnasium as gym, highway_env
+    >>> env = SafetyShield(gym.make("intersection-v0"))
+    >>> obs, info = env.reset(seed=0)
+    >>> obs, reward, terminated, truncated, info = env.step(2)  # FASTER
+    >>> sorted(info["shield"])
+    ['admissible', 'agents', 'applied', 'desired', 'ego_s', 'margin', 'overridden', 'violations']
     """
 
     MODES = ("free", "follow", "yield")
