@@ -299,7 +299,7 @@ def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 
     outcome = "crashed" if result["crashed"] else ("arrived" if result["arrived"] else "time limit")
     fig.suptitle(
         f"{env_id}, {policy} policy with the hmhs shield (seed {seed}): {outcome}. "
-        "Controlled vehicle in green, yielding vehicles in highway-env's yielding colour.",
+        "Controlled vehicle green, the other vehicles blue; the frames are the policy steps shown.",
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.9))
