@@ -51,8 +51,6 @@ nav:
       - Scenes (N agents): scene.md
       - Measurement errors and delays: noise.md
       - SUMO integration: sumo.md
-      - Measurement errors and delays: noise.md
-      - SUMO integration: sumo.md
       - Scenario files: scenarios.md
       - Validation campaigns: campaigns.md
       - Grid capture sets (tutorial): grid.md
