@@ -20,6 +20,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.campaign.runner import ChunkedSpec
 from hmhs.errors import ConfigError, field_error
 
 POLICIES = ("random", "aggressive")
@@ -28,7 +29,7 @@ MODELLED = ("modelled: shield off", "model violation", "no admissible action", "
 
 
 @dataclass(frozen=True)
-class ShieldEvalSpec:
+class ShieldEvalSpec(ChunkedSpec):
     """What ``hmhs shield evaluate`` runs (episodes, seed, chunking, environment id)."""
 
     episodes: int
@@ -37,20 +38,8 @@ class ShieldEvalSpec:
     env_id: str = "intersection-v0"
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "chunk_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise field_error(ConfigError, name, "must be a positive integer", v)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+        self._check_chunking()
 
-    @property
-    def chunks(self) -> int:
-        return -(-self.episodes // self.chunk_size)
-
-    def chunk_sizes(self) -> list[int]:
-        full, rest = divmod(self.episodes, self.chunk_size)
-        return [self.chunk_size] * full + ([rest] if rest else [])
 
 
 def _make_env(env_id: str, render: bool = False):

@@ -56,8 +56,35 @@ def _default_params() -> Any:
     return IntersectionParams()
 
 
+class ChunkedSpec:
+    """The part every chunked campaign specification shares (``episodes`` in chunks of
+    ``chunk_size``, one ``seed``): validation and the chunk layout. Mixed into frozen dataclasses
+    (:class:`CampaignSpec`, the SUMO and shield campaign specifications), so that the chunk seeds
+    and sizes of every campaign follow one rule."""
+
+    episodes: int
+    chunk_size: int
+    seed: int
+
+    def _check_chunking(self) -> None:
+        for name in ("episodes", "chunk_size"):
+            v = getattr(self, name)
+            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
+                raise field_error(ConfigError, name, "must be a positive integer", v)
+        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
+            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+
+    @property
+    def chunks(self) -> int:
+        return -(-int(self.episodes) // int(self.chunk_size))
+
+    def chunk_sizes(self) -> list[int]:
+        n, c = int(self.episodes), int(self.chunk_size)
+        return [min(c, n - i * c) for i in range(self.chunks)]
+
+
 @dataclass(frozen=True)
-class CampaignSpec:
+class CampaignSpec(ChunkedSpec):
     """What a campaign runs.
 
     Parameters
@@ -94,12 +121,7 @@ class CampaignSpec:
     measurement: Any = None
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "chunk_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise field_error(ConfigError, name, "must be a positive integer", v)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+        self._check_chunking()
         object.__setattr__(self, "supervisors", check_supervisors(self.supervisors))
         d = float(self.duration)
         if not (math.isfinite(d) and d >= self.params.dt):
@@ -112,16 +134,8 @@ class CampaignSpec:
                               type(self.distribution).__name__)
 
     @property
-    def chunks(self) -> int:
-        return -(-int(self.episodes) // int(self.chunk_size))
-
-    @property
     def steps(self) -> int:
         return round(self.duration / self.params.dt)
-
-    def chunk_sizes(self) -> list[int]:
-        n, c = int(self.episodes), int(self.chunk_size)
-        return [min(c, n - i * c) for i in range(self.chunks)]
 
 
 def chunk_seed(seed: int, index: int) -> int:

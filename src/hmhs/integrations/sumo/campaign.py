@@ -21,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.campaign.runner import ChunkedSpec
 from hmhs.errors import ConfigError, field_error
 
 __all__ = [
@@ -39,7 +40,7 @@ DEFAULT_SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none")
 
 
 @dataclass(frozen=True)
-class SumoCampaignSpec:
+class SumoCampaignSpec(ChunkedSpec):
     """What a SUMO campaign runs (``episodes`` episodes in chunks of ``chunk_size``)."""
 
     episodes: int
@@ -50,12 +51,7 @@ class SumoCampaignSpec:
     supervisors: tuple[str, ...] = DEFAULT_SUPERVISORS
 
     def __post_init__(self) -> None:
-        for name in ("episodes", "chunk_size"):
-            v = getattr(self, name)
-            if isinstance(v, bool) or not isinstance(v, (int, np.integer)) or v < 1:
-                raise field_error(ConfigError, name, "must be a positive integer", v)
-        if isinstance(self.seed, bool) or not isinstance(self.seed, (int, np.integer)) or self.seed < 0:
-            raise field_error(ConfigError, "seed", "must be a non-negative integer", self.seed)
+        self._check_chunking()
         if not (math.isfinite(self.duration) and self.duration > self.dt):
             raise field_error(ConfigError, "duration", f"must be > dt = {self.dt!r} (s)", self.duration)
         sup = tuple(self.supervisors)
@@ -64,13 +60,6 @@ class SumoCampaignSpec:
             raise field_error(ConfigError, "supervisors", f"must be names from {list(SUPERVISORS)}", sup)
         object.__setattr__(self, "supervisors", sup)
 
-    @property
-    def chunks(self) -> int:
-        return math.ceil(self.episodes / self.chunk_size)
-
-    def chunk_sizes(self) -> list[int]:
-        full, rest = divmod(self.episodes, self.chunk_size)
-        return [self.chunk_size] * full + ([rest] if rest else [])
 
 
 def episode_row(record: Any, setup: Any) -> dict[str, Any]:
