@@ -37,6 +37,7 @@ from typing import TYPE_CHECKING, Any, Protocol
 import numpy as np
 
 from hmhs import tolerances
+from hmhs.capture import describe_estimate as _fmt
 from hmhs.errors import EstimatorError, ModelError, StateError, field_error
 from hmhs.kinematics import LongitudinalDynamics, check_finite, check_interval
 
@@ -58,10 +59,6 @@ __all__ = [
 ]
 
 JointEstimate = tuple[frozenset[str], ...]
-
-
-def _fmt(q: Iterable[str]) -> str:
-    return "{" + ",".join(sorted(q)) + "}"
 
 
 @dataclass(frozen=True)

@@ -30,13 +30,14 @@ capped at 0 (the continuous-time minimum is then <= 0).
 from __future__ import annotations
 
 import math
-from collections.abc import Callable, Mapping, Sequence
+from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
 from typing import Any
 
 import numpy as np
 
 from hmhs import tolerances
+from hmhs.capture import describe_estimate
 from hmhs.errors import ConfigError, StateError, field_error
 
 DisturbancePolicy = str | float | Callable[[float, np.ndarray, np.ndarray], Any]
@@ -432,7 +433,7 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
 
     sup = loop.supervisor
     est = loop.estimator
-    est_names = loop.estimate_names or tuple(_estimate_name(q) for q in est.modes)
+    est_names = loop.estimate_names or tuple(describe_estimate(q) for q in est.modes)
     if sup is not None:
         sup_index = {q: i for i, q in enumerate(sup.estimates)}
         est_to_sup = np.array([sup_index[q] for q in est.modes], dtype=np.int64)
@@ -561,10 +562,6 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
         result.u_desired, result.u_applied, result.overridden = ud_rec, ua_rec, ov_rec
         result.disturbance = d_rec
     return result
-
-
-def _estimate_name(q: frozenset[str] | Sequence[str]) -> str:
-    return "{" + ",".join(sorted(q)) + "}"
 
 
 # ================================================================================================
