@@ -43,13 +43,18 @@ every step and no collision with any agent happens, at or between the samples (r
 feasibility: each agent's window after a step lies inside its old window shifted by ``dt``, and
 the tail of the chosen plan is in ``F``).
 
-Decision: ``u_d`` passes iff admissible; otherwise the admissible input found by bisection on the
-braking side (``u < u_d``) and on the accelerating side (``u > u_d``), the nearer one (ties
-braking); each returned input is verified admissible. For one zone with ``"constant"`` this is
-the nearest admissible input (the admissible set is ``[u_L, u*] ∪ [u**, u_H]``); for several zones
-the admissible set may have gaps and the bisection returns an admissible boundary point on each
-side, not necessarily the nearest. No admissible input (the state is in the capture set): eq. (4)
-fallback, ``u_L`` if "brake and let every agent pass" has the larger time separation than
+Decision: ``u_d`` passes iff admissible; otherwise the nearest admissible input, verified
+admissible. For one active zone the admissible set is ``[u_L, u*] ∪ [u**, u_H]`` (for each plan,
+AFTER holds on a down-set of the first input and BEFORE on an up-set, and ``u_L``/``u_H`` start
+every plan's tail), so bisection from each bound gives ``u*`` and ``u**`` (ties braking). For
+several active zones the admissible set is a union of intervals with gaps; a scan outward from
+``u_d`` on both sides at once (step ``(u_H - u_L)/_SCAN``) brackets the first admissible point
+and bisection refines it: any admissible input nearer by more than one step lies in an island
+narrower than one step (tests/test_plans_nearest.py). The scan runs only when a bound is
+admissible, as along every in-model run from outside the capture set (recursive feasibility).
+No admissible bound (the state is in the capture set or, in a few states no in-model run
+reaches, admissible inputs exist only strictly inside the bounds): eq. (4) fallback, ``u_L`` if
+"brake and let every agent pass" has the larger time separation than
 "accelerate and clear every zone first", else ``u_H``.
 
 Robust use (measurement errors): the kernels take the ego state used for the BEFORE constraints
@@ -229,6 +234,8 @@ def _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, 
 
 # per-zone flags of the two constant continuations (bits of ``fl``)
 _AL, _BL, _AH, _BH = 1, 2, 4, 8
+# scan points per side of the override with two or more active zones (bracket width (u_H-u_L)/_SCAN)
+_SCAN = 32
 
 
 @njit(cache=True)
@@ -404,7 +411,8 @@ def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi
 def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo, hi,
                  fl):
     """``(u, overridden)`` from the windows and the two ego states (module docstring)."""
-    if _active(zones, t_in, pb, act) == 0:
+    n_act = _active(zones, t_in, pb, act)
+    if n_act == 0:
         return ud, False
     if _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ud, dt, 2.0, kind, S, dt,
                    lo, hi, fl)[0]:
@@ -412,16 +420,57 @@ def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, re
     ul, uh = e[_E_UL], e[_E_UH]
     has_low, fam_l, j_l = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ul, dt,
                                       2.0, kind, S, dt, lo, hi, fl)
+    has_high, fam_h, j_h = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt,
+                                       2.0, kind, S, dt, lo, hi, fl)
+    # brackets [good, bad] per side: good admissible (its witness plan), bad past the boundary
+    # (the bisection's predicate is "admissible and on this side of ud"). One active zone: the
+    # admissible set is [u_L, u*] ∪ [u**, u_H] (order preservation: module docstring), so the
+    # brackets are the bounds, as in supervisor.order (identical decisions for N = 1).
+    g_l, b_l, g_h, b_h = ul, uh, uh, ul
+    if n_act >= 2 and (has_low or has_high):
+        # Several zones: the admissible set is a union of intervals and may have gaps, and an
+        # island may lie on a side whose end is not admissible. Scan outward from ud on both
+        # sides at once, step (u_H - u_L)/_SCAN, and stop at the first round with a hit: the
+        # input returned is then the nearest admissible one up to one step (islands narrower
+        # than a step between two scan points may be missed). Without an admissible end the
+        # state is outside the guarantee (along an in-model run from outside the capture set
+        # the first input of the witness plan's tail, u_L or u_H, stays admissible) and eq. (4)
+        # applies below.
+        step = (uh - ul) / _SCAN
+        hit_l = False
+        hit_h = False
+        k = 1
+        while not (hit_l or hit_h) and k <= _SCAN:
+            u = max(ud - k * step, ul)
+            if u < ud:
+                if u == ul:
+                    ok, f2, j2 = has_low, fam_l, j_l
+                else:
+                    ok, f2, j2 = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
+                                             dt, 2.0, kind, S, dt, lo, hi, fl)
+                if ok:
+                    g_l, b_l, fam_l, j_l, hit_l = u, ud - (k - 1) * step, f2, j2, True
+            u = min(ud + k * step, uh)
+            if u > ud:
+                if u == uh:
+                    ok, f2, j2 = has_high, fam_h, j_h
+                else:
+                    ok, f2, j2 = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
+                                             dt, 2.0, kind, S, dt, lo, hi, fl)
+                if ok:
+                    g_h, b_h, fam_h, j_h, hit_h = u, ud + (k - 1) * step, f2, j2, True
+            k += 1
+        # a side without a hit in the rounds scanned is farther than the hit: drop it
+        has_low = hit_l
+        has_high = hit_h
     u_star = ul
     if has_low:
         u_star = _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                         fl, ul, uh, ud, True, res, fam_l, j_l)
-    has_high, fam_h, j_h = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt,
-                                       2.0, kind, S, dt, lo, hi, fl)
+                         fl, g_l, b_l, ud, True, res, fam_l, j_l)
     u_2star = uh
     if has_high:
         u_2star = _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                          fl, uh, ul, ud, False, res, fam_h, j_h)
+                          fl, g_h, b_h, ud, False, res, fam_h, j_h)
     if has_low and has_high:
         if ud - u_star <= u_2star - ud:
             return u_star, True
