@@ -120,6 +120,19 @@ def test_cli_sumo_run_writes_summary_and_figures(tmp_path, capsys, monkeypatch):
         for what in ("snapshots", "timeline"):
             assert (tmp_path / f"{what}_{kind}.png").stat().st_size > 10_000
     assert "hmhs" in out and "collision" in out
+    prov = json.loads((tmp_path / "provenance.json").read_text())
+    assert prov["command"] == "sumo run" and prov["status"] == "completed"
+    assert prov["seeds"] == {"sumo": 7} and "summary.json" in prov["outputs"]
+
+
+def test_cli_sumo_evaluate_writes_provenance(tmp_path, capsys, monkeypatch):
+    code, out, err = _cli(capsys, monkeypatch, "sumo", "evaluate", "--episodes", "1", "--duration", "3",
+                          "--seed", "4", "--out", str(tmp_path))
+    assert code == 0, err
+    prov = json.loads((tmp_path / "provenance.json").read_text())
+    assert prov["command"] == "sumo evaluate" and prov["status"] == "completed"
+    assert prov["seeds"]["campaign"] == 4 and len(prov["seeds"]["chunks"]) == 1
+    assert prov["parameters"]["episodes"] == 1 and "metrics.json" in prov["outputs"]
 
 
 @pytest.mark.parametrize("args, field", [
@@ -142,3 +155,70 @@ def test_cli_sumo_unwritable_out_exits_2_before_sumo(tmp_path, capsys, monkeypat
 def test_cli_sumo_help_names_the_extra(capsys, monkeypatch):
     code, out, _ = _cli(capsys, monkeypatch, "sumo", "--help")
     assert code == 0 and "hmhs[sumo]" in out  # not eaten as rich markup
+
+
+def _campaign_episode(chunk, index):
+    """Episode ``index`` of chunk ``chunk`` of the campaigns of docs/sumo.md (seed 20261216,
+    chunks of 25: the chunk seeds do not depend on the number of episodes)."""
+    from hmhs.integrations.sumo.campaign import chunk_episodes
+
+    return chunk_episodes(SumoCampaignSpec(episodes=2000, seed=20261216, chunk_size=25, duration=20.0),
+                          chunk)[index]
+
+
+def test_keep_clear_window_moves_the_stop_before_the_zone_of_a_yielder(setup):
+    """A foe estimated {yield} that stops before its zone keeps the zone active with the window
+    [max(H, t_in under {go, yield}), inf). The supervisor must stop the ego for the oncoming
+    left-turner (foe 3, zone from 197.11 m); without the rule it brakes to a stop inside the zone
+    of the stopped yielder foe 1 (from 196.51 m), with the rule before it."""
+    from hmhs.integrations.sumo.supervision import FallbackController
+
+    scene = setup.scene
+    sup = scene.supervisor()
+    z1, z3 = setup.zones[0].ego[0], setup.zones[2].ego[0]
+    assert z1 < z3
+    # ego 180 m at 14 m/s (full braking stops it at 196.33 m); foe 1 stopped at its line; foe 2
+    # past its zone; foe 3 turning 12 m before its zone at 8 m/s
+    x = np.array([180.0, 14.0, 192.7, 0.0, 300.0, 10.0, 185.0, 8.0])
+    y, both = frozenset({"yield"}), frozenset({"go", "yield"})
+    rows = sup.estimate_index((y, both, both))
+    on = FallbackController(scene, setup.ego_vmax, gap=setup.gap, keep_clear=True)
+    off = FallbackController(scene, setup.ego_vmax, gap=setup.gap, keep_clear=False)
+    t_in, t_out = on.windows(rows, x.copy())
+    t_in0, _ = sup.windows(scene.initial_estimate, x)
+    assert t_in[0] == pytest.approx(max(scene.horizon, t_in0[0])) and t_out[0] == np.inf
+    assert off.windows(rows, x.copy())[0][0] == np.inf
+
+    def stop_point(u):  # u for one step, then full braking
+        v1 = x[1] + u * 0.1
+        return x[0] + x[1] * 0.1 + 0.5 * u * 0.01 + v1 ** 2 / 12.0
+
+    d_on = sup.decide_windows(*on.windows(rows, x.copy()), (x[0], x[1]), (x[0], x[1]), 2.5)
+    d_off = sup.decide_windows(*off.windows(rows, x.copy()), (x[0], x[1]), (x[0], x[1]), 2.5)
+    assert d_on.overridden and d_off.overridden
+    assert z1 < stop_point(d_off.u) <= z3 + 1e-9
+    assert stop_point(d_on.u) <= z1 + 1e-9
+
+
+def test_replayed_collision_now_stops_before_the_yielders_zone(setup, session):
+    """The collision of the first 2000-episode campaign (chunk 1, episode 17: the ego stopped in
+    the zone of a stopped yielder, which then set off): with the keep-clear rule the ego is
+    never at rest inside the zone of a foe that has not passed it, and nothing collides."""
+    from hmhs.integrations.sumo.campaign import rest_in_open_zone
+
+    r = session.run(_campaign_episode(1, 17), setup.controller("hmhs"), setup.driver)
+    assert r.collision is None
+    assert r.x[:, 1].min() == 0.0  # it does stop
+    assert rest_in_open_zone(r, setup) == 0
+    # the yielder did set off again once the ego had stopped before its zone (flagged)
+    assert r.extra[-1]["flags"][0]
+
+
+def test_stop_guard_keeps_the_state_out_of_the_capture_set(setup, session):
+    """Chunk 1, episode 21: without the stop guard, rounding of the model's ego position after a
+    braking decision at the edge of the zone put the state into the capture set with no foe
+    outside its model (and SUMO's ignorer then hit the ego). Now: no step in the capture set
+    without a flagged foe, no collision."""
+    r = session.run(_campaign_episode(1, 21), setup.controller("hmhs"), setup.driver)
+    assert r.collision is None
+    assert not any(e["in_capture"] and not e["flags"].any() for e in r.extra)

@@ -15,6 +15,7 @@ from typing import Any
 import numpy as np
 
 from hmhs.app.output import output_folder, save_figure
+from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
 #: The episode of ``hmhs sumo run``: a driver who ignores the right of way arrives from the west
@@ -102,12 +103,14 @@ def _summary(record: Any, setup: Any) -> dict[str, Any]:
     }
 
 
+@recorded("sumo run")
 def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) -> str:
     """Body of ``hmhs sumo run``: the default episode with hmhs, mode-unaware and no supervisor.
 
     Writes ``summary.json`` (the three runs, the scene's zones and calibrated modes, the episode)
     and, with ``figures``, ``snapshots_<run>.png`` (top-down, SUMO's coordinates) and
-    ``timeline_<run>.png`` for each run. Returns the printed report.
+    ``timeline_<run>.png`` for each run; ``provenance.json`` records what ran. Returns the printed
+    report.
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.integrations.sumo import figures as fig
@@ -118,9 +121,11 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) ->
     duration = _check_duration(duration)
     folder = output_folder(out)
     _require_libsumo()
+    spec = EpisodeSpec(duration=duration, **DEFAULT_EPISODE)
+    record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures)},
+                        seeds={"sumo": spec.seed}, sumo=_sumo_version())
     setup = fourway_setup(0.1)
     session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
-    spec = EpisodeSpec(duration=duration, **DEFAULT_EPISODE)
     runs: dict[str, Any] = {}
     records = {}
     for kind in ("hmhs", "unaware", "none"):
@@ -156,6 +161,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) ->
                               title=f"SUMO episode: {titles[kind]}")
             save_figure(f, folder / f"timeline_{kind}.png")
             written += [f"snapshots_{kind}.png", f"timeline_{kind}.png"]
+    record["outputs"] = written
     lines = [f"SUMO four-way episode ({duration:g} s simulated), results in {folder}:"]
     for kind, r in runs.items():
         col = r["collision"]
@@ -165,10 +171,11 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) ->
             f"  {kind:8s} collision: {hit}; crossed: {crossed}"
             f"; overridden steps: {r['override_steps']}/{r['steps']}"
         )
-    lines.append("  wrote " + ", ".join(written))
+    lines.append("  wrote " + ", ".join(written) + ", provenance.json")
     return "\n".join(lines)
 
 
+@recorded("sumo evaluate")
 def evaluate(
     episodes: int = 2000,
     workers: int = 0,
@@ -184,11 +191,11 @@ def evaluate(
 
     Every chunk is persisted as it finishes in ``<out>/chunks`` (``hmhs.campaign.store``);
     ``resume=True`` reopens that store and runs only the missing chunks (same specification
-    required), so an interrupted campaign ends with the same metrics.
+    required), so an interrupted campaign ends with the same metrics; ``provenance.json`` records
+    what ran (``hmhs.app.runs``: a resumed run keeps the earlier attempts).
     """
     from hmhs.app.campaign_report import write_json
-    from hmhs.campaign.runner import execute
-    from hmhs.campaign.store import open_store
+    from hmhs.campaign.runner import chunk_seed, execute
     from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk, type_names
 
     episodes = _check_int("--episodes", episodes, 1)
@@ -201,9 +208,16 @@ def evaluate(
     _require_libsumo()
     load0 = os.getloadavg()
     t0 = time.perf_counter()
-    with open_store(folder / "chunks", spec, kind="sumo-evaluate", chunks=spec.chunks, resume=resume) as st:
+    store = open_chunks(folder, spec, kind="sumo-evaluate", chunks=spec.chunks, resume=resume)
+    record = record_run(
+        folder, spec, resume=resume,
+        seeds={"campaign": spec.seed, "chunks": [chunk_seed(spec.seed, i) for i in range(spec.chunks)]},
+        execution={"workers": workers, "scheduler": scheduler, "resume": resume}, sumo=_sumo_version(),
+    )
+    with store as st:
         chunks = execute(run_chunk, spec, spec.chunks, workers=workers, scheduler=scheduler,
                          progress=progress, label="SUMO chunks", store=st)
+        st.mark_complete()
     wall = time.perf_counter() - t0
     metrics = campaign_metrics(spec, chunks)
     metrics["wall_seconds"] = wall
@@ -219,6 +233,7 @@ def evaluate(
             arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
     np.savez_compressed(folder / "episodes.npz", type_names=np.array(type_names()), **arrays)
     save_figure(_campaign_figure(metrics), folder / "campaign.png")
+    record["outputs"] = ["metrics.json", "episodes.npz", "campaign.png", "chunks/"]
     lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
              f"({episodes / wall:.1f} episodes/s; load {load0[0]:.1f}); results in {folder}"]
     lines.append(f"  {'supervisor':10s} {'collisions':>10s} {'95% upper':>9s} {'crossed':>8s} "
@@ -236,6 +251,16 @@ def evaluate(
                      f"crossing time saved mean {_fmt_s(saved['mean'])}, median {_fmt_s(saved['median'])}, "
                      f"override steps {s['override_steps']['unaware']} -> {s['override_steps']['hmhs']}")
     return "\n".join(lines)
+
+
+def _sumo_version() -> str | None:
+    """libsumo's version string (provenance)."""
+    try:
+        import libsumo
+
+        return str(libsumo.getVersion()[1])
+    except Exception:  # noqa: BLE001 - provenance must not fail a run
+        return None
 
 
 def _fmt_s(v: float | None) -> str:

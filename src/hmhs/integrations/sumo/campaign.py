@@ -87,7 +87,22 @@ def episode_row(record: Any, setup: Any) -> dict[str, Any]:
         "control_seconds": float(record.control_seconds.sum()),
         "sumo_seconds": float(record.step_seconds.sum()),
         "captured_steps": int(sum(1 for e in record.extra if e and e.get("in_capture"))),
+        "captured_unflagged_steps": int(sum(1 for e in record.extra
+                                            if e and e.get("in_capture") and not np.any(e.get("flags")))),
+        "rest_in_open_zone_steps": rest_in_open_zone(record, setup),
     }
+
+
+def rest_in_open_zone(record: Any, setup: Any) -> int:
+    """Steps where the ego (SUMO's position) is at rest inside the ego interval of a zone (before
+    the stop widening) whose foe has not passed its own interval: what the keep-clear rule of
+    ``supervision.FallbackController`` is for."""
+    x = record.x
+    rest = x[:, 1] == 0.0
+    out = np.zeros(x.shape[0], dtype=bool)
+    for i, z in enumerate(setup.zones):
+        out |= rest & (x[:, 0] > z.ego[0] + setup.gap) & (x[:, 0] < z.ego[1]) & (x[:, 2 + 2 * i] < z.agent[1])
+    return int(out.sum())
 
 
 def type_names() -> list[str]:
@@ -225,6 +240,11 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
                 "by_foe_type": by_type,
             },
             "captured_steps": int(r["captured_steps"].sum()),
+            "episodes_captured": int((r["captured_steps"] > 0).sum()),
+            # in the capture set with no foe flagged: the guarantee says never
+            "captured_unflagged_steps": int(r["captured_unflagged_steps"].sum()),
+            "rest_in_open_zone_steps": int(r["rest_in_open_zone_steps"].sum()),
+            "episodes_with_rest_in_open_zone": int((r["rest_in_open_zone_steps"] > 0).sum()),
             "control_seconds_per_step": float(r["control_seconds"].sum() / max(steps, 1)),
             "sumo_seconds_per_step": float(r["sumo_seconds"].sum() / max(steps, 1)),
         }

@@ -34,12 +34,15 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
+from numba import njit
 
 from hmhs import tolerances
-from hmhs.errors import ConfigError, ModelError, field_error
+from hmhs.errors import ConfigError, ModelError, StateError, field_error
 from hmhs.integrations.sumo.calibration import FOE_TYPES, AgentCalibration, calibrate, read_vtypes
 from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES, NominalDriver
 from hmhs.integrations.sumo.network import ROUTE_FILE, RoutePath, Zone, conflict_zone, load_paths
+from hmhs.kinematics import kernel_tolerances, state_after
+from hmhs.supervisor.plans import PlanDecision
 
 __all__ = [
     "EstimateMonitor",
@@ -63,10 +66,12 @@ class EstimateMonitor:
     ``hmhs.kinematics.advance`` reaches from ``v0`` in ``dt`` under ``lo`` and under ``hi``,
     saturation included, widened by the speed error bound and the guard band of
     ``hmhs.tolerances``), evaluated for every foe and every estimator mode ``q̂`` of the scene
-    (bands ``scene.accel_bounds[i][q̂]``, the bounds the supervisor uses) in ONE vectorised
-    ``advance`` call per step (``ModelMonitor`` holds one band set and would need one call per
-    estimate, three times the cost at this step rate). :meth:`update` returns, per estimator
-    mode, which foes' last step failed; the caller reads the entry of the estimate in force.
+    (bands ``scene.accel_bounds[i][q̂]``, the bounds the supervisor uses) in one call per step
+    (``ModelMonitor`` holds one band set and would need one call per estimate).
+    :meth:`update` returns, per estimator mode, which foes' last step failed; the caller reads
+    the entry of the estimate in force.
+    One numba kernel per step (``hmhs.kinematics.state_after`` per foe and band, the closed form
+    ``advance`` evaluates).
     Needs every foe to share its dynamics and bounds (true for the four-way scene: all foes are
     calibrated from the same types), else ``ModelError``.
     """
@@ -81,9 +86,9 @@ class EstimateMonitor:
         self.dt = float(scene.dt)
         self.dynamics = first.dynamics
         self.estimates = tuple(scene.accel_bounds[0])
-        lo = np.array([scene.accel_bounds[0][q][0] for q in self.estimates])
-        hi = np.array([scene.accel_bounds[0][q][1] for q in self.estimates])
-        self._u = np.concatenate([np.repeat(lo, self.n), np.repeat(hi, self.n)])
+        self._lo = np.array([scene.accel_bounds[0][q][0] for q in self.estimates])
+        self._hi = np.array([scene.accel_bounds[0][q][1] for q in self.estimates])
+        self._prm = np.array(first.dynamics.params, dtype=np.float64)
         self.speed_error = float(speed_error)
         self.guard = tolerances.guard(float(first.dynamics.vmax), atol=tolerances.EVENT_GUARD)
         self.reset()
@@ -93,20 +98,38 @@ class EstimateMonitor:
 
     def update(self, speeds: np.ndarray, time: float = 0.0) -> dict[frozenset[str], np.ndarray]:
         """Feed the foes' speed readings of one step; per estimate, the foes whose step failed."""
-        from hmhs.kinematics import advance
-
-        v = np.asarray(speeds, dtype=float).reshape(self.n)
-        prev, self._prev = self._prev, v.copy()
-        if prev is None:
-            return {q: np.zeros(self.n, dtype=bool) for q in self.estimates}
-        dyn, e, m = self.dynamics, self.speed_error, len(self.estimates)
-        v_lo = np.clip(prev - e, dyn.vmin, dyn.vmax)
-        v_hi = np.clip(prev + e, dyn.vmin, dyn.vmax)
-        reach = advance(dyn, 0.0, np.concatenate([v_lo] * m + [v_hi] * m), self._u, self.dt)[1]
-        low, high = reach[: m * self.n].reshape(m, self.n), reach[m * self.n :].reshape(m, self.n)
-        bad = (v < low - e - self.guard) | (v > high + e + self.guard)
+        bad = self.update_rows(speeds)
         return {q: bad[j] for j, q in enumerate(self.estimates)}
 
+    def update_rows(self, speeds: np.ndarray) -> np.ndarray:
+        """:meth:`update` as a bool array ``(estimates, N)`` (rows in :attr:`estimates` order)."""
+        v = np.asarray(speeds, dtype=float).reshape(self.n)
+        prev, self._prev = self._prev, v.copy()
+        out = np.zeros((len(self.estimates), self.n), dtype=np.bool_)
+        if prev is not None:
+            _band_test(self._prm, prev, v, self._lo, self._hi, self.dt, self.speed_error,
+                       self.guard, out)
+        return out
+
+
+@njit(cache=True)
+def _band_test(prm, prev, v, lo, hi, dt, e, guard, out):
+    """``out[j, i]``: foe ``i``'s step ``prev[i] -> v[i]`` leaves band ``j`` (``lo[j], hi[j]``):
+    ``v[i]`` is not between the speeds ``hmhs.kinematics.state_after`` reaches in ``dt`` from
+    ``prev[i] ∓ e`` under the band's bottom and top (saturated), widened by ``e + guard``."""
+    k1, k2, k3, vmin, vmax = prm[0], prm[1], prm[2], prm[3], prm[4]
+    for i in range(v.shape[0]):
+        v_lo = min(max(prev[i] - e, vmin), vmax)
+        v_hi = min(max(prev[i] + e, vmin), vmax)
+        for j in range(lo.shape[0]):
+            low = state_after(k1 * lo[j] - k3, k2, v_lo, vmin, vmax, dt)[1]
+            high = state_after(k1 * hi[j] - k3, k2, v_hi, vmin, vmax, dt)[1]
+            out[j, i] = v[i] < low - e - guard or v[i] > high + e + guard
+
+
+#: Position guard (m) of the decision's stop points (:class:`FallbackController`): far above the
+#: rounding of the model's ego position (about 1e-13 m here), far below the zones' widening (15 mm).
+STOP_GUARD = 1e-6
 
 #: Estimate of a flagged foe: every mode plus the envelope mode (never reached in the model).
 ENVELOPE = "envelope"
@@ -152,6 +175,8 @@ class FourwaySetup:
         return {
             "dt": self.dt,
             "window": self.window,
+            "plan_family": self.scene.plan_family,
+            "keep_clear_window_s": self.scene.horizon,
             "ego": {"u_bounds": list(self.scene.u_bounds), "vmax": self.ego_vmax,
                     "nominal": {"v_des": self.driver.v_des, "gain": self.driver.gain}},
             "foes": [
@@ -165,7 +190,8 @@ class FourwaySetup:
 
 
 def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float,
-                u_bounds: tuple[float, float], estimation: bool = True) -> Any:
+                u_bounds: tuple[float, float], estimation: bool = True,
+                family: str = "constant") -> Any:
     """The hmhs scene of the four-way SUMO junction (``hmhs.scene.Scene``, N = 3).
 
     Each foe: modes ``go``, ``yield`` and ``envelope`` (β chosen so that the hull of the three
@@ -175,6 +201,8 @@ def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float
     moving-average event ``y_yield`` when the average acceleration over the window is below the
     bottom of ``go`` (``β_go − d̄``: in ``go`` the average cannot be lower, Def. 10 (i); the
     scene checks it). ``estimation=False``: no detection (the mode-unaware supervisor).
+    ``family``: the supervisor's plan family; ``constant`` (brake to a stop, or go and clear),
+    which with the keep-clear rule of :class:`FallbackController` never rests inside a zone.
     """
     from hmhs.kinematics import LongitudinalDynamics
     from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
@@ -200,7 +228,8 @@ def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float
             detection=MovingAverageDetection({"y_yield": c.band("go")[0]}) if estimation else None,
         ))
     return Scene(ego=LongitudinalDynamics(vmin=0.0, vmax=ego_vmax), u_bounds=u_bounds, agents=tuple(agents),
-                 dt=dt, window=window, name="sumo-fourway" if estimation else "sumo-fourway-unaware")
+                 dt=dt, window=window, family=family,
+                 name="sumo-fourway" if estimation else "sumo-fourway-unaware")
 
 
 def stop_overshoot(u_low: float, dt: float) -> float:
@@ -216,13 +245,40 @@ def stop_overshoot(u_low: float, dt: float) -> float:
 
 
 class FallbackController:
-    """The scene's online controller plus the estimate-aware monitor (module docstring).
+    """The scene's estimators and supervisor for SUMO, with the estimate-aware monitor and the
+    keep-clear rule (module docstring).
 
-    ``step(x, u_desired)`` returns the scene controller's step (``u``, ``overridden``,
-    ``estimate``, ``in_capture``, ``margin``) with the flagged foes' estimates replaced by the
-    envelope estimate, and ``flags`` (per foe: flagged so far). The applied input is also capped
-    so that the ego's speed stays at most ``vmax`` (SUMO does not saturate a vehicle in speed
-    mode 0; the model does).
+    ``step(x, u_desired)`` returns ``u``, ``overridden``, ``estimate`` (flagged foes: the
+    envelope estimate), ``in_capture`` (no admissible input: the supervisor fell back to eq. (4)),
+    ``margin`` (s), ``flags`` (per foe: flagged so far) and ``delta``. The applied input is also
+    capped so that the ego's speed stays at most ``vmax`` (SUMO does not saturate a vehicle in
+    speed mode 0; the model does).
+
+    Keep-clear (``keep_clear=True``): a zone whose foe, by its estimate, stops before it (window
+    ``t_in = t_out = inf``, e.g. ``{yield}``) is not dropped; it gets the window
+    ``[max(H, t_in^0), inf)`` instead, ``H`` the scene's horizon and ``t_in^0`` the foe's entry
+    time under its initial estimate. A plan then either never enters that zone or leaves it
+    within that time: the ego never comes to rest inside the zone of a foe that has not passed
+    it. SUMO's yielders wait for a vehicle that is crossing, but accept the gap when the vehicle
+    they yield to stands still (the replayed collisions: "yields, then goes"); with the rule the
+    ego is at rest only before such a zone, where a foe that sets off again is harmless (it is
+    flagged at its first step and the ego stays behind it). Soundness of the decision is
+    unchanged: the window is constant while the foe keeps yielding and contains the foe's true
+    window (empty), so it shrinks by at least ``dt`` per step as recursive feasibility needs
+    (``hmhs.supervisor.plans``); ``t_in^0`` keeps the window inside the one of the coarser
+    estimate, so refining ``{go, yield} -> {yield}`` never enlarges the capture set. Used with
+    the ``constant`` plan family (brake to a stop, or go and clear): ``switch-once`` plans
+    "brake, wait, then go" could still rest inside such a zone for up to ``H``.
+
+    Stop guard: the plan family's "brake to a stop before the zone" has no slack in position (a
+    plan that stops exactly at the zone's start is feasible, one that stops 1e-14 m later is
+    not), and the nearest admissible input on the braking side is exactly such a plan. Rounding
+    of the next state then loses it (seen in SUMO: the state fell into the capture set without
+    any foe leaving its model). So the input is chosen with the AFTER constraints tested
+    ``STOP_GUARD`` ahead of the ego (``decide_windows``' robust form, ego_after); if nothing
+    passes that test, full braking ``u_L`` when it passes the plain test (the tail of the plan
+    chosen before, which kept ``STOP_GUARD`` of slack), else the plain decision. Every applied
+    input passes the plain test unless no input does (then eq. (4), ``in_capture``).
 
     The ego SUMO moves is the model's ego plus an offset ``Δ >= 0`` that grows only in steps
     where the ego comes to a standstill (:func:`stop_overshoot`). The controller tracks the
@@ -233,19 +289,46 @@ class FallbackController:
     counts the steps where ``Δ > gap`` (then no guarantee is claimed).
     """
 
-    def __init__(self, scene: Any, ego_vmax: float, monitor: bool = True, gap: float = 0.0) -> None:
+    def __init__(self, scene: Any, ego_vmax: float, monitor: bool = True, gap: float = 0.0,
+                 keep_clear: bool = True) -> None:
+        from hmhs.estimator import OnlineEstimate
+
         self.scene = scene
         self.gap = float(gap)
-        self.ctl = scene.controller()
         self.sup = scene.supervisor()
+        ests = scene.estimators
+        n = scene.n_agents
+        # agents with one estimator and one detection rule (the four-way scene: every foe is
+        # calibrated from the same types) run as one batch of n, else one estimator each
+        same = all(a.detection == scene.agents[0].detection and a.estimator == scene.agents[0].estimator
+                   and np.array_equal(e.transition_table, ests[0].transition_table)
+                   for a, e in zip(scene.agents, ests, strict=True))
+        self._online = ([OnlineEstimate(ests[0], scene.detection_rule(0), batch=n)] if same else
+                        [OnlineEstimate(e, scene.detection_rule(i), batch=1) for i, e in enumerate(ests)])
+        self._modes = [tuple(e.modes) for e in ests]
+        self._agents = np.arange(n)
+        # estimator mode j of agent i -> its row in the supervisor's bounds (the same sets)
+        m = max(len(e.modes) for e in ests)
+        self._rows = np.zeros((n, m), dtype=np.int64)
+        for i, e in enumerate(ests):
+            self._rows[i, : len(e.modes)] = [self.sup.estimates[i].index(q) for q in e.modes]
+        dyn = [scene.ego, *(a.dynamics for a in scene.agents)]
+        self._vmin = np.array([d.vmin for d in dyn])
+        self._vmax = np.array([d.vmax for d in dyn])
+        self._slack = kernel_tolerances(*dyn)[2:]
         self.monitor = monitor
         self._mon = EstimateMonitor(scene) if monitor else None
         self.ego_vmax = float(ego_vmax)
         self.full = frozenset((*MODES, ENVELOPE))
+        self._full_row = np.array([self.sup.estimate_index([self.full] * scene.n_agents)], dtype=np.int64)[0]
+        self._init_row = self.sup.estimate_index(scene.initial_estimate)
+        self.keep_clear = bool(keep_clear)
+        self.horizon = float(scene.horizon)
         self.reset()
 
     def reset(self) -> None:
-        self.ctl.reset()
+        for o in self._online:
+            o.reset()
         n = self.scene.n_agents
         self.flags = np.zeros(n, dtype=bool)
         self.flag_times: list[float | None] = [None] * n
@@ -253,6 +336,7 @@ class FallbackController:
         self.k = 0
         self._prev_x: np.ndarray | None = None
         self._prev_est: tuple[frozenset[str], ...] | None = None
+        self._prev_idx: np.ndarray | None = None
         self._prev_u = 0.0
         if self._mon is not None:
             self._mon.reset()
@@ -260,10 +344,62 @@ class FallbackController:
         self.delta = 0.0
         self.max_delta = 0.0
         self.gap_exceeded = 0
+        self.keep_clear_steps = 0
+        self.guard_steps = 0
+
+    def _estimate(self, x: np.ndarray) -> np.ndarray:
+        """Feed the foes' speeds to the detection rules (Def. 10); estimator mode per foe."""
+        v = x[3::2]
+        if len(self._online) == 1:
+            return self._online[0].update(v).copy()
+        return np.array([int(o.update(v[i : i + 1])[0]) for i, o in enumerate(self._online)])
+
+    def _checked(self, x: np.ndarray) -> np.ndarray:
+        """The measured state, finite, speeds clipped to the vehicles' ranges within the kernels'
+        slack (as ``PlanSupervisor`` validates), else ``StateError``."""
+        if x.shape != (self.scene.state_dim,) or not np.isfinite(x).all():
+            raise field_error(StateError, "x_measured", f"must be {self.scene.state_dim} finite numbers",
+                              x.tolist())
+        v = x[1::2]
+        bad = (v < self._vmin - self._slack) | (v > self._vmax + self._slack)
+        if bad.any():
+            j = int(np.flatnonzero(bad)[0])
+            raise field_error(StateError, f"x_measured[{2 * j + 1}]",
+                              f"speed must be in [{self._vmin[j]}, {self._vmax[j]}]", float(v[j]))
+        x[1::2] = np.clip(v, self._vmin, self._vmax)
+        return x
+
+    def windows(self, rows: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per-zone windows ``(t_in, t_out)`` for the estimate rows ``rows`` at the (validated)
+        state ``x``, with the keep-clear windows (class docstring)."""
+        t_in, t_out = self.sup.windows_batch(np.stack([rows, self._init_row]), np.stack([x, x]))
+        ti, to = t_in[0], t_out[0]
+        if self.keep_clear:
+            stops = (ti == np.inf) & (to == np.inf)  # the foe stops before the zone
+            if stops.any():
+                ti = ti.copy()
+                to = to.copy()
+                ti[stops] = np.maximum(self.horizon, t_in[1][stops])
+                self.keep_clear_steps += 1
+        return ti, to
+
+    def _decide(self, t_in: np.ndarray, t_out: np.ndarray, x: np.ndarray, u_desired: float) -> Any:
+        """The decision with a stop guard (class docstring): first with the AFTER constraints
+        tested ``STOP_GUARD`` ahead of the ego (a plan that brakes to a stop before a zone must
+        stop that far before it); if no input passes that test, full braking if it passes the
+        plain test, else the plain decision (its eq. (4) fallback included)."""
+        sup, p, v = self.sup, x[0], x[1]
+        d = sup.decide_windows(t_in, t_out, (p, v), (p + STOP_GUARD, v), u_desired)
+        if d.margin >= 0.0:
+            return d
+        self.guard_steps += 1
+        ul = sup.u_bounds[0]
+        d = sup.decide_windows(t_in, t_out, (p, v), (p, v), ul)
+        if not d.overridden and d.margin >= 0.0:
+            return PlanDecision(ul, ul != u_desired, d.margin)
+        return sup.decide_windows(t_in, t_out, (p, v), (p, v), u_desired)
 
     def step(self, x: np.ndarray, u_desired: float) -> Any:
-        from hmhs.scene import ControllerStep
-
         x = np.array(x, dtype=float)
         if self._prev_x is not None:  # SUMO's ego displacement against the model's (exact but at stops)
             v0, u0, dt = self._prev_x[1], self._prev_u, self.scene.dt
@@ -274,24 +410,28 @@ class FallbackController:
                 self.gap_exceeded += 1
         x_sumo = x.copy()
         x[0] -= self.delta
+        x = self._checked(x)
         if self._mon is not None:
-            bad = self._mon.update(x[3::2], self.k * self.scene.dt)
-            if self._prev_est is not None:
-                for i in range(self.scene.n_agents):
-                    if not self.flags[i] and bad[self._prev_est[i]][i]:
-                        self.flags[i] = True
-                        self.flag_times[i] = self.k * self.scene.dt
-        res = self.ctl.step(x, u_desired)
-        est = res.estimate
+            bad = self._mon.update_rows(x[3::2])
+            if self._prev_idx is not None:
+                new = ~self.flags & bad[self._prev_idx, self._agents]
+                for i in np.flatnonzero(new):
+                    self.flags[i] = True
+                    self.flag_times[i] = self.k * self.scene.dt
+        idx = self._estimate(x)
+        rows = self._rows[self._agents, idx]
+        est = tuple(self._modes[i][j] for i, j in enumerate(idx))
+        self._prev_idx = idx
         if self.flags.any():
+            rows = np.where(self.flags, self._full_row, rows)
             est = tuple(self.full if f else q for f, q in zip(self.flags, est, strict=True))
-            d = self.sup.decide_full(est, x, u_desired)
-            inside = bool(self.sup.capture_set(est).contains(x))
-            for i in np.flatnonzero(self.flags):
-                if self.flag_captured[i] is None:
-                    self.flag_captured[i] = inside
-            res = ControllerStep(d.u, d.overridden, est, inside, d.margin)
-        u = float(res.u)
+        t_in, t_out = self.windows(rows, x)
+        d = self._decide(t_in, t_out, x, u_desired)
+        inside = d.margin < 0.0
+        for i in np.flatnonzero(self.flags):
+            if self.flag_captured[i] is None:
+                self.flag_captured[i] = inside
+        u = float(d.u)
         v = float(x[1])
         dt = self.scene.dt
         cap = (self.ego_vmax - v) / dt
@@ -300,7 +440,7 @@ class FallbackController:
             self.capped += 1
         self._prev_x, self._prev_est, self._prev_u = x_sumo, est, u
         self.k += 1
-        return _Step(u, res.overridden, est, res.in_capture, res.margin, self.flags.copy(), self.delta)
+        return _Step(u, d.overridden, est, inside, d.margin, self.flags.copy(), self.delta)
 
 
 @dataclass(frozen=True)
