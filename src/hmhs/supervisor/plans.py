@@ -100,7 +100,10 @@ __all__ = [
     "PlanDecision",
     "PlanSupervisor",
     "Zone",
+    "decide_kernel",
+    "margin_kernel",
     "plan_time",
+    "windows_kernel",
 ]
 
 _INF = math.inf
@@ -908,6 +911,16 @@ class PlanSupervisor:
         """``2 N + 2``: ``(p0, v0, p1, v1, ..., pN, vN)``."""
         return 2 * len(self.agents) + 2
 
+    def kernel_arrays(self) -> dict[str, Any]:
+        """The packed arguments of :func:`windows_kernel`, :func:`decide_kernel` and
+        :func:`margin_kernel` (for a caller that fuses the decision into its own numba kernel,
+        e.g. ``hmhs.integrations.sumo``): ``e`` (ego parameters and input bounds), ``agents``,
+        ``tol``, ``zone_agent``, ``zones``, ``acc`` (bounds per agent and estimate row),
+        ``kind`` (family code), ``horizon_steps`` and ``resolution`` (of the bisection)."""
+        return {"e": self._e, "agents": self._agents, "tol": self._tol, "zone_agent": self._za,
+                "zones": self._zones, "acc": self._acc, "kind": self._kind,
+                "horizon_steps": self.horizon_steps, "resolution": self._res}
+
     def estimate_index(self, estimate: Sequence[Iterable[str]]) -> np.ndarray:
         """Per-agent row indices (into :attr:`estimates`) of a joint estimate."""
         if isinstance(estimate, (str, frozenset, set)) or len(estimate) != len(self.agents):
@@ -1129,6 +1142,17 @@ class PlanSupervisor:
         if key not in self._sets:
             self._sets[key] = PlanCaptureSet(self, np.array(key, dtype=np.int64))
         return self._sets[key]
+
+
+#: Public names of the kernels behind :meth:`PlanSupervisor.windows` (``windows_kernel(agents,
+#: zone_agent, zones, acc, est_rows, x, t_in, t_out)``) and :meth:`PlanSupervisor.decide_windows`
+#: (``decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u_desired, dt, kind, S, res, act,
+#: lo, hi, fl) -> (u, overridden)``, ``margin_kernel(..., u, dt, kind, S, act, lo, hi, fl)``);
+#: arguments from :meth:`PlanSupervisor.kernel_arrays`, scratch arrays of length Z. Unvalidated:
+#: the caller passes finite states with speeds in range and ``u_desired`` in the input bounds.
+windows_kernel = _windows
+decide_kernel = _decide_core
+margin_kernel = _margin
 
 
 class PlanCaptureSet(Set):
