@@ -7,7 +7,9 @@ Usage::
 1. ``--episodes`` episodes of random traffic in this process with the hmhs supervisor: per step,
    the wall time of ``controller.step`` (estimators + supervisor decision) against the wall time of
    ``libsumo.simulationStep`` (SUMO's own step) and of the state readout through libsumo (getters).
-   Goal of the issue: supervisor <= 20 % of SUMO's step time.
+   Goal of the issue: supervisor <= 20 % of SUMO's step time. Then the same episodes again with
+   the controller's parts timed (state check, monitor, detection + estimator, windows, decision;
+   "rest" = the Python glue of ``step``; each timer adds about 0.3 us).
 2. ``--campaign`` episodes x 3 supervisors on a LocalCluster of ``--workers`` process workers
    (the campaign's Dask chunks): wall time and episodes/s (one "episode" = all three supervisors
    on it, plus per supervisor-episode).
@@ -60,6 +62,49 @@ def per_step(episodes: int, seed: int) -> dict[str, float]:
     }
 
 
+def breakdown(episodes: int, seed: int) -> dict[str, float]:
+    """Median wall time (us) per step of each part of ``FallbackController.step``."""
+    from hmhs.integrations.sumo.episode import SumoSession, sample_episode
+    from hmhs.integrations.sumo.supervision import fourway_setup
+
+    setup = fourway_setup(0.1)
+    session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
+    rng = np.random.default_rng(seed)
+    times: dict[str, list[float]] = {}
+
+    def timed(obj, name, key):
+        f = getattr(obj, name)
+        times.setdefault(key, [])
+
+        def wrapper(*a):
+            t = time.perf_counter()
+            r = f(*a)
+            times[key].append(time.perf_counter() - t)
+            return r
+
+        setattr(obj, name, wrapper)
+
+    total = []
+    for _ in range(episodes + 1):  # the first one warms up
+        ctl = setup.controller("hmhs")
+        timed(ctl, "_checked", "state check")
+        timed(ctl._mon, "update_rows", "monitor")
+        timed(ctl, "_estimate", "detection + estimator")
+        timed(ctl, "windows", "windows (+ keep-clear)")
+        timed(ctl, "_decide", "decision (numba)")
+        rec = session.run(sample_episode(rng, setup.speed_factors), ctl, setup.driver)
+        total.append(rec.control_seconds)
+    steps = len(times["monitor"])
+    k = len(total[0])  # drop the warm-up episode
+    out = {key: 1e6 * float(np.median(v[k:])) for key, v in times.items()}
+    parts = sum(np.array(v[k:]) for v in times.values())
+    c = np.concatenate(total[1:])
+    out["rest (glue)"] = 1e6 * float(np.median(c - parts))
+    out["step total"] = 1e6 * float(np.median(c))
+    out["steps"] = steps - k
+    return out
+
+
 def campaign(episodes: int, workers: int, seed: int) -> dict[str, float]:
     from hmhs.campaign.runner import execute
     from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk
@@ -93,6 +138,10 @@ def main(argv: list[str] | None = None) -> None:
           f"p50 {100 * r['overhead_p50']:.1f} % (goal <= 20 %)")
     print(f"  rest of the loop (libsumo getters, load, bookkeeping): {r['other_per_step_us']:.1f} us/step; "
           f"{r['episode_wall_s'] * 1e3:.1f} ms per episode  [{_load()}]")
+    b = breakdown(min(args.episodes, 30), args.seed + 1)
+    print(f"[{_load()}] parts of controller.step (median us per step, {b.pop('steps')} steps):")
+    for key, val in b.items():
+        print(f"  {key:24s} {val:7.1f}")
     if args.campaign:
         print(f"[{_load()}] campaign {args.campaign} episodes x 3 supervisors, {args.workers} workers")
         c = campaign(args.campaign, args.workers, args.seed)

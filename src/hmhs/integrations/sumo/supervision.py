@@ -29,6 +29,7 @@ only this estimate-aware test sees.
 from __future__ import annotations
 
 import functools
+import math
 from collections.abc import Callable
 from dataclasses import dataclass
 from typing import Any
@@ -42,7 +43,7 @@ from hmhs.integrations.sumo.calibration import FOE_TYPES, AgentCalibration, cali
 from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES, NominalDriver
 from hmhs.integrations.sumo.network import ROUTE_FILE, RoutePath, Zone, conflict_zone, load_paths
 from hmhs.kinematics import kernel_tolerances, state_after
-from hmhs.supervisor.plans import PlanDecision
+from hmhs.supervisor.plans import PlanDecision, decide_kernel, margin_kernel, windows_kernel
 
 __all__ = [
     "EstimateMonitor",
@@ -324,6 +325,17 @@ class FallbackController:
         self._init_row = self.sup.estimate_index(scene.initial_estimate)
         self.keep_clear = bool(keep_clear)
         self.horizon = float(scene.horizon)
+        self._kc = self.sup.kernel_arrays()
+        kc = self._kc
+        self._dk = (kc["e"], kc["tol"], kc["zones"], float(scene.dt), kc["kind"], kc["horizon_steps"],
+                    kc["resolution"])
+        self._est_of: dict[bytes, tuple[frozenset[str], ...]] = {}  # estimate rows -> joint estimate
+        self._nz = len(self.sup.zones)
+        nz = self._nz
+        # t_in0, t_out0 (initial-estimate windows), then the decision kernels' act, lo, hi, fl
+        self._scratch = (np.empty(nz), np.empty(nz), np.empty(nz, dtype=np.bool_),
+                         np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64),
+                         np.empty(nz, dtype=np.int64))
         self.reset()
 
     def reset(self) -> None:
@@ -348,63 +360,61 @@ class FallbackController:
         self.guard_steps = 0
 
     def _estimate(self, x: np.ndarray) -> np.ndarray:
-        """Feed the foes' speeds to the detection rules (Def. 10); estimator mode per foe."""
+        """Feed the foes' speeds to the detection rules (Def. 10); estimator mode per foe.
+
+        One batch of N: the rule's events and the estimator's transition table directly
+        (``OnlineEstimate.update`` without its per-call checks: the rule is the scene's own and
+        returns valid event indices)."""
         v = x[3::2]
         if len(self._online) == 1:
-            return self._online[0].update(v).copy()
+            o = self._online[0]
+            o.indices = o.estimator.transition_table[o.indices, o.rule.events(v)]
+            return o.indices
         return np.array([int(o.update(v[i : i + 1])[0]) for i, o in enumerate(self._online)])
 
     def _checked(self, x: np.ndarray) -> np.ndarray:
         """The measured state, finite, speeds clipped to the vehicles' ranges within the kernels'
         slack (as ``PlanSupervisor`` validates), else ``StateError``."""
-        if x.shape != (self.scene.state_dim,) or not np.isfinite(x).all():
-            raise field_error(StateError, "x_measured", f"must be {self.scene.state_dim} finite numbers",
-                              x.tolist())
-        v = x[1::2]
-        bad = (v < self._vmin - self._slack) | (v > self._vmax + self._slack)
-        if bad.any():
-            j = int(np.flatnonzero(bad)[0])
-            raise field_error(StateError, f"x_measured[{2 * j + 1}]",
-                              f"speed must be in [{self._vmin[j]}, {self._vmax[j]}]", float(v[j]))
-        x[1::2] = np.clip(v, self._vmin, self._vmax)
+        if x.shape != (self.scene.state_dim,):
+            raise field_error(StateError, "x_measured", f"must have {self.scene.state_dim} entries", x.shape)
+        c = _clip_state(x, self._vmin, self._vmax, self._slack)
+        if c >= 0:
+            if c % 2 == 0 or not np.isfinite(x[c]):
+                raise field_error(StateError, f"x_measured[{c}]", "must be finite", float(x[c]))
+            j = c // 2
+            raise field_error(StateError, f"x_measured[{c}]",
+                              f"speed must be in [{self._vmin[j]}, {self._vmax[j]}]", float(x[c]))
         return x
 
     def windows(self, rows: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
-        """Per-zone windows ``(t_in, t_out)`` for the estimate rows ``rows`` at the (validated)
-        state ``x``, with the keep-clear windows (class docstring)."""
-        t_in, t_out = self.sup.windows_batch(np.stack([rows, self._init_row]), np.stack([x, x]))
-        ti, to = t_in[0], t_out[0]
-        if self.keep_clear:
-            stops = (ti == np.inf) & (to == np.inf)  # the foe stops before the zone
-            if stops.any():
-                ti = ti.copy()
-                to = to.copy()
-                ti[stops] = np.maximum(self.horizon, t_in[1][stops])
-                self.keep_clear_steps += 1
-        return ti, to
+        """Per-zone windows ``(t_in, t_out)`` for the supervisor's estimate rows ``rows`` at the
+        (validated) state ``x``, with the keep-clear windows (class docstring)."""
+        t_in, t_out = np.empty(self._nz), np.empty(self._nz)
+        if _keep_clear_windows(self._kc["agents"], self._kc["zone_agent"], self._kc["zones"],
+                               self._kc["acc"], np.asarray(rows, dtype=np.int64), self._init_row, x,
+                               self.horizon, self.keep_clear, t_in, t_out, *self._scratch[:2]):
+            self.keep_clear_steps += 1
+        return t_in, t_out
 
     def _decide(self, t_in: np.ndarray, t_out: np.ndarray, x: np.ndarray, u_desired: float) -> Any:
-        """The decision with a stop guard (class docstring): first with the AFTER constraints
-        tested ``STOP_GUARD`` ahead of the ego (a plan that brakes to a stop before a zone must
-        stop that far before it); if no input passes that test, full braking if it passes the
-        plain test, else the plain decision (its eq. (4) fallback included)."""
-        sup, p, v = self.sup, x[0], x[1]
-        d = sup.decide_windows(t_in, t_out, (p, v), (p + STOP_GUARD, v), u_desired)
-        if d.margin >= 0.0:
-            return d
-        self.guard_steps += 1
-        ul = sup.u_bounds[0]
-        d = sup.decide_windows(t_in, t_out, (p, v), (p, v), ul)
-        if not d.overridden and d.margin >= 0.0:
-            return PlanDecision(ul, ul != u_desired, d.margin)
-        return sup.decide_windows(t_in, t_out, (p, v), (p, v), u_desired)
+        """The decision with the stop guard (class docstring), one numba call."""
+        ul, uh = self.sup.u_bounds
+        ud = float(u_desired)
+        if not ul <= ud <= uh:
+            raise field_error(StateError, "u_desired", f"must be in [{ul}, {uh}]", ud)
+        e, tol, zones, dt, kind, steps, res = self._dk
+        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, float(x[0]), float(x[1]), ud, dt,
+                                             kind, steps, res, *self._scratch[2:], STOP_GUARD)
+        if guarded:
+            self.guard_steps += 1
+        return PlanDecision(float(u), bool(o), float(m))
 
     def step(self, x: np.ndarray, u_desired: float) -> Any:
         x = np.array(x, dtype=float)
         if self._prev_x is not None:  # SUMO's ego displacement against the model's (exact but at stops)
-            v0, u0, dt = self._prev_x[1], self._prev_u, self.scene.dt
+            v0, u0, dt = float(self._prev_x[1]), self._prev_u, self.scene.dt
             model_dp = v0 * dt + 0.5 * u0 * dt * dt if v0 + u0 * dt >= 0 else v0 * v0 / (2.0 * -u0)
-            self.delta += (x[0] - self._prev_x[0]) - model_dp
+            self.delta += (float(x[0]) - float(self._prev_x[0])) - model_dp
             self.max_delta = max(self.max_delta, self.delta)
             if self.delta > self.gap:
                 self.gap_exceeded += 1
@@ -415,32 +425,94 @@ class FallbackController:
             bad = self._mon.update_rows(x[3::2])
             if self._prev_idx is not None:
                 new = ~self.flags & bad[self._prev_idx, self._agents]
-                for i in np.flatnonzero(new):
-                    self.flags[i] = True
-                    self.flag_times[i] = self.k * self.scene.dt
+                if new.any():
+                    for i in np.flatnonzero(new):
+                        self.flags[i] = True
+                        self.flag_times[i] = self.k * self.scene.dt
         idx = self._estimate(x)
-        rows = self._rows[self._agents, idx]
-        est = tuple(self._modes[i][j] for i, j in enumerate(idx))
         self._prev_idx = idx
-        if self.flags.any():
+        rows = self._rows[self._agents, idx]
+        flagged = bool(self.flags.any())
+        if flagged:
             rows = np.where(self.flags, self._full_row, rows)
-            est = tuple(self.full if f else q for f, q in zip(self.flags, est, strict=True))
+        key = rows.tobytes()
+        est = self._est_of.get(key)
+        if est is None:
+            est = self._est_of[key] = tuple(self.sup.estimates[i][r] for i, r in enumerate(rows))
         t_in, t_out = self.windows(rows, x)
         d = self._decide(t_in, t_out, x, u_desired)
         inside = d.margin < 0.0
-        for i in np.flatnonzero(self.flags):
-            if self.flag_captured[i] is None:
-                self.flag_captured[i] = inside
-        u = float(d.u)
-        v = float(x[1])
-        dt = self.scene.dt
-        cap = (self.ego_vmax - v) / dt
+        if flagged:
+            for i in np.flatnonzero(self.flags):
+                if self.flag_captured[i] is None:
+                    self.flag_captured[i] = inside
+        u = d.u
+        cap = (self.ego_vmax - float(x[1])) / self.scene.dt
         if u > cap:  # emulate the model's speed saturation at vmax (SUMO would exceed it)
             u = cap
             self.capped += 1
         self._prev_x, self._prev_est, self._prev_u = x_sumo, est, u
         self.k += 1
         return _Step(u, d.overridden, est, inside, d.margin, self.flags.copy(), self.delta)
+
+
+@njit(cache=True)
+def _clip_state(x, vmin, vmax, slack):
+    """Clip the speeds of ``x`` to ``[vmin, vmax]`` in place; -1, or the first bad column
+    (not finite, or a speed beyond its range by more than its slack)."""
+    for c in range(x.shape[0]):
+        if not math.isfinite(x[c]):
+            return c
+    for j in range(vmin.shape[0]):
+        v = x[2 * j + 1]
+        if v < vmin[j] - slack[j] or v > vmax[j] + slack[j]:
+            return 2 * j + 1
+        x[2 * j + 1] = min(max(v, vmin[j]), vmax[j])
+    return -1
+
+
+@njit(cache=True)
+def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, horizon, keep_clear,
+                        t_in, t_out, t_in0, t_out0):
+    """Lemma 1 windows of the estimate rows (``plans.windows_kernel``); with ``keep_clear``, a
+    zone whose foe stops before it (``t_in = t_out = inf``) gets ``[max(horizon, t_in0), inf)``,
+    ``t_in0`` its entry time under the initial rows (:class:`FallbackController`). Returns
+    whether any zone got a keep-clear window."""
+    windows_kernel(agents, zone_agent, zones, acc, rows, x, t_in, t_out)
+    hit = False
+    if keep_clear:
+        for z in range(zones.shape[0]):
+            if t_in[z] == math.inf and t_out[z] == math.inf:
+                if not hit:
+                    windows_kernel(agents, zone_agent, zones, acc, init_rows, x, t_in0, t_out0)
+                    hit = True
+                t_in[z] = max(horizon, t_in0[z])
+    return hit
+
+
+@njit(cache=True)
+def _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res, act, lo, hi, fl,
+                      guard):
+    """``(u, overridden, margin, guarded)``: the decision of ``PlanSupervisor.decide_windows``
+    with the AFTER constraints tested ``guard`` ahead of the ego; if no input passes that (margin
+    < 0), full braking if it passes the plain test, else the plain decision (``guarded``: the
+    guarded test failed)."""
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, p, v, p + guard, v, ud, dt, kind, S, res,
+                         act, lo, hi, fl)
+    m = margin_kernel(e, tol, zones, t_in, t_out, p, v, p + guard, v, u, dt, kind, S, act, lo,
+                      hi, fl)
+    if m >= 0.0:
+        return u, o, m, False
+    ul = e[5]
+    u2, o2 = decide_kernel(e, tol, zones, t_in, t_out, p, v, p, v, ul, dt, kind, S, res, act,
+                           lo, hi, fl)
+    m2 = margin_kernel(e, tol, zones, t_in, t_out, p, v, p, v, u2, dt, kind, S, act, lo, hi, fl)
+    if not o2 and m2 >= 0.0:
+        return ul, ul != ud, m2, True
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, p, v, p, v, ud, dt, kind, S, res, act, lo,
+                         hi, fl)
+    m = margin_kernel(e, tol, zones, t_in, t_out, p, v, p, v, u, dt, kind, S, act, lo, hi, fl)
+    return u, o, m, True
 
 
 @dataclass(frozen=True)
