@@ -139,6 +139,8 @@ def test_cli_sumo_evaluate_writes_provenance(tmp_path, capsys, monkeypatch):
     (["sumo", "run", "--duration", "0"], "--duration"),
     (["sumo", "evaluate", "--episodes", "0"], "--episodes"),
     (["sumo", "evaluate", "--workers", "-1"], "--workers"),
+    (["sumo", "run", "--replay", "1:25:x:3"], "--replay"),
+    (["sumo", "run", "--replay", "1:25:0:25"], "--replay"),
 ])
 def test_cli_sumo_bad_input_one_line_exit_2(tmp_path, capsys, monkeypatch, args, field):
     code, _, err = _cli(capsys, monkeypatch, *args, "--out", str(tmp_path / "o"))

@@ -325,11 +325,14 @@ def sumo_run(
     out: str = typer.Option("runs/sumo", "--out", help="Output folder (summary.json, figures)."),
     duration: float = typer.Option(30.0, "--duration", help="Simulated time, s."),
     no_figures: bool = typer.Option(False, "--no-figures", help="Write summary.json only."),
+    replay: str = typer.Option("", "--replay", help="SEED:CHUNK_SIZE:CHUNK:EPISODE: that episode of "
+                               "'hmhs sumo evaluate --seed SEED --chunk-size CHUNK_SIZE' (default: "
+                               "the shipped episode)."),
 ) -> None:
     """One SUMO episode of the four-way junction: hmhs, mode-unaware and no supervisor."""
     from hmhs.app import sumo as body
 
-    typer.echo(call(body.run, out=out, duration=duration, figures=not no_figures))
+    typer.echo(call(body.run, out=out, duration=duration, figures=not no_figures, replay=replay or None))
 
 
 @sumo_app.command("evaluate")

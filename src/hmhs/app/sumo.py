@@ -7,6 +7,7 @@ Both check their arguments and the output folder before starting SUMO
 
 from __future__ import annotations
 
+import dataclasses
 import math
 import os
 import time
@@ -103,14 +104,42 @@ def _summary(record: Any, setup: Any) -> dict[str, Any]:
     }
 
 
+def _parse_replay(replay: str | None) -> tuple[int, int, int, int] | None:
+    """``SEED:CHUNK_SIZE:CHUNK:EPISODE`` of ``--replay``, checked (None: not given)."""
+    if replay is None:
+        return None
+    try:
+        seed, size, chunk, index = (int(p) for p in str(replay).split(":"))
+    except ValueError:
+        raise field_error(ConfigError, "--replay", "must be SEED:CHUNK_SIZE:CHUNK:EPISODE (integers)",
+                          replay) from None
+    if seed < 0 or size < 1 or chunk < 0 or not 0 <= index < size:
+        raise field_error(ConfigError, "--replay", "needs SEED >= 0, CHUNK_SIZE >= 1, CHUNK >= 0 and "
+                          "0 <= EPISODE < CHUNK_SIZE", replay)
+    return seed, size, chunk, index
+
+
+def _replay_episode(replay: tuple[int, int, int, int], duration: float) -> Any:
+    """Episode ``EPISODE`` of chunk ``CHUNK`` of a SUMO campaign (the chunk seeds do not depend
+    on the number of episodes)."""
+    from hmhs.integrations.sumo.campaign import SumoCampaignSpec, chunk_episodes
+
+    seed, size, chunk, index = replay
+    spec = SumoCampaignSpec(episodes=(chunk + 1) * size, seed=seed, chunk_size=size, duration=duration)
+    return chunk_episodes(spec, chunk)[index]
+
+
 @recorded("sumo run")
-def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) -> str:
+def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
+        replay: str | None = None) -> str:
     """Body of ``hmhs sumo run``: the default episode with hmhs, mode-unaware and no supervisor.
 
     Writes ``summary.json`` (the three runs, the scene's zones and calibrated modes, the episode)
     and, with ``figures``, ``snapshots_<run>.png`` (top-down, SUMO's coordinates) and
-    ``timeline_<run>.png`` for each run; ``provenance.json`` records what ran. Returns the printed
-    report.
+    ``timeline_<run>.png`` for each run; ``provenance.json`` records what ran. ``replay``
+    (``SEED:CHUNK_SIZE:CHUNK:EPISODE``) runs that episode of a campaign (``evaluate`` with that seed
+    and chunk size; the chunk seeds do not depend on the number of episodes) instead of the
+    shipped one. Returns the printed report.
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.integrations.sumo import figures as fig
@@ -119,10 +148,12 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) ->
     from hmhs.integrations.sumo.supervision import fourway_setup, violations
 
     duration = _check_duration(duration)
+    which = _parse_replay(replay)
     folder = output_folder(out)
     _require_libsumo()
-    spec = EpisodeSpec(duration=duration, **DEFAULT_EPISODE)
-    record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures)},
+    spec = (EpisodeSpec(duration=duration, **DEFAULT_EPISODE) if which is None
+            else _replay_episode(which, duration))
+    record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures), "replay": replay},
                         seeds={"sumo": spec.seed}, sumo=_sumo_version())
     setup = fourway_setup(0.1)
     session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
@@ -133,7 +164,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True) ->
         records[kind] = rec
         runs[kind] = _summary(rec, setup)
     summary = {
-        "episode": {**DEFAULT_EPISODE, "duration": duration},
+        "episode": {**dataclasses.asdict(spec), "replay": replay},
         "scene": setup.describe(),
         "runs": runs,
     }

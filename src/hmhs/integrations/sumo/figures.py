@@ -84,10 +84,11 @@ def snapshots(
     k_idx = [int(min(round(t / record.dt), len(record.t) - 1)) for t in times]
     cols = 2 if len(k_idx) == 4 else min(len(k_idx), 3)
     rows = int(np.ceil(len(k_idx) / cols))
-    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.4 * rows + 0.6), squeeze=False)
+    # room for a two-line title above each panel of the lower rows
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.8 * rows + 0.6), squeeze=False)
     colours = (_EGO_COLOUR, *_FOE_COLOURS)
     half = 50.0  # the junction and its approaches; vehicles farther away are marked at the border
-    for a, k in zip(axes.flat, k_idx, strict=False):
+    for n_a, (a, k) in enumerate(zip(axes.flat, k_idx, strict=False)):
         _road(a, net_file)
         for j, path in enumerate(paths):  # each vehicle's route, thin, in its colour
             pts = path.points(np.linspace(0.0, path.length, 400))
@@ -116,7 +117,8 @@ def snapshots(
         if estimate_text is not None and len(estimate_text):
             txt += "\n" + estimate_text[min(k, len(estimate_text) - 1)]
         a.set_title(txt, fontsize=8)
-        a.set_xlabel("x (m, SUMO)")
+        if n_a + cols >= len(k_idx):  # the lowest panel of its column: the x label (same axes)
+            a.set_xlabel("x (m, SUMO)")
         a.set_ylabel("y (m, SUMO)")
         a.tick_params(labelsize=7)
     for a in list(axes.flat)[len(k_idx):]:
