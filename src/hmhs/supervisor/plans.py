@@ -937,6 +937,23 @@ class PlanSupervisor:
                                   "is not one of the agent's estimates", sorted(key)) from None
         return out
 
+    def accel_rows(self, estimate_index: Any) -> np.ndarray:
+        """Acceleration bounds ``(..., N, 2)`` of per-agent estimate rows ``(..., N)`` (the
+        Lemma 1 bands the supervisor uses; public for the robust decisions of
+        :mod:`hmhs.supervisor.robust`)."""
+        idx = np.asarray(estimate_index, dtype=np.int64)
+        if idx.shape[-1:] != (len(self.agents),):
+            raise field_error(StateError, "estimate_index",
+                              f"must have shape (..., {len(self.agents)})", idx.shape)
+        return self._acc[np.arange(len(self.agents)), idx]
+
+    @property
+    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``(agent_params (N, 5), zone_agent (Z,), zone_bounds (Z, 4))``: the packed arrays the
+        numba kernels take (``LongitudinalDynamics.params`` per agent; per zone its agent and
+        ``(ego_lo, ego_hi, agent_lo, agent_hi)``). The supervisor's own arrays: do not modify."""
+        return self._agents, self._za, self._zones
+
     def _state(self, state: Any, field: str = "state") -> np.ndarray:
         x = np.array(state, dtype=np.float64).reshape(-1)
         if x.shape != (self.state_dim,):

@@ -572,12 +572,12 @@ def scene_box_windows(
         raise field_error(StateError, "box", f"lo, hi must be {supervisor.state_dim} numbers, lo <= hi",
                           (lo.shape, hi.shape))
     if bounds is None:
-        est = supervisor.estimate_index(estimate)
-        bounds = np.array([supervisor._acc[i, r] for i, r in enumerate(est)], dtype=np.float64)
+        bounds = supervisor.accel_rows(supervisor.estimate_index(estimate))
     bounds = np.ascontiguousarray(bounds, dtype=np.float64).reshape(-1, 2)
     nz = len(supervisor.zones)
     t_in, t_out = np.empty(nz), np.empty(nz)
-    _box_zone_windows(supervisor._agents, supervisor._za, supervisor._zones, bounds, lo, hi, t_in, t_out)
+    agents, zone_agent, zones = supervisor.kernel_arrays
+    _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
     return t_in, t_out
 
 
