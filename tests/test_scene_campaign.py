@@ -5,6 +5,8 @@ Reduced sizes (the big runs are ``benchmarks/bench_scene_campaign.py``); seeds f
 
 from __future__ import annotations
 
+import dataclasses
+
 import json
 import sys
 
@@ -58,9 +60,24 @@ def test_four_way_falsifier_finds_the_ignored_agent_but_not_the_supervisor():
     assert bad.found
 
 
+def test_scene_campaigns_take_measurement_errors_and_a_larger_disturbance():
+    """Issue 9/10: scene campaigns sense through a measurement model (robust: 0 collisions from
+    initially feasible starts, the true mode never excluded) and take disturbance_scale > 1."""
+    from hmhs.measurement import ErrorSetting, MeasurementModel
+
+    es = ErrorSetting(MeasurementModel(0.5, 0.05, 0.1, 0.1), policy="adversarial", seed=4)
+    spec = CampaignSpec(episodes=40, seed=5, chunk_size=40, duration=25.0, params=fw.campaign_model(),
+                        supervisors=("estimator", "oracle"), measurement=es)
+    m = run_campaign(spec).metrics["supervisors"]
+    for name in ("estimator", "oracle"):
+        assert m[name]["collisions"] == 0 and m[name]["safe_start_episodes"] >= 30
+        assert m[name]["estimator"]["violation_steps"] == 0
+    res = run_campaign(dataclasses.replace(spec, measurement=None, disturbance_scale=2.0,
+                                           supervisors=("estimator",)))
+    assert res.metrics["campaign"]["disturbance_scale"] == 2.0
+
+
 def test_scene_specs_refuse_what_a_scene_cannot_do():
-    with pytest.raises(ConfigError, match="disturbance_scale"):
-        FalsificationSpec(supervisor="estimator", params=fw.campaign_model(), disturbance_scale=1.5)
     with pytest.raises(ConfigError, match="supervisor"):
         FalsificationSpec(supervisor="ignore:nobody", params=fw.campaign_model())
     with pytest.raises(ConfigError, match="positions"):

@@ -1256,6 +1256,7 @@ class SceneAgent(_Strict):
     modes: dict[Name, Real]
     zones: tuple[SceneZone, ...]
     thresholds: dict[Name, Real]
+    envelope: Pair | None = None
 
 
 class SceneSettings(_Strict):
@@ -1282,6 +1283,7 @@ class SceneCampaign(_Strict):
     positions: tuple[Pair, ...]
     speeds: tuple[Pair, ...]
     distribution: dict[Name, Any] = {}
+    disturbance_scale: Real = 1.0
 
 
 class SceneFile(_Strict):
@@ -1294,6 +1296,7 @@ class SceneFile(_Strict):
     agents: tuple[SceneAgent, ...]
     run: SceneRun
     campaign: SceneCampaign
+    measurement: MeasurementConfig | None = None
 
 
 def parse_scene(data: Mapping[str, Any]) -> SceneFile:
@@ -1323,6 +1326,25 @@ class SceneModel:
     @property
     def dt(self) -> float:
         return float(self.scene.dt)
+
+    @property
+    def measurement(self) -> Any:
+        """The ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent);
+        its bounds are per vehicle (ego first, one number for all) and already in :attr:`scene`."""
+        m = self.spec.measurement
+        if m is None:
+            return None
+        from hmhs.measurement import setting_from_options
+
+        return setting_from_options(
+            m.position_error, m.speed_error, m.measurement_delay, m.actuation_delay, m.error_policy,
+            m.ignore_errors, envelope=m.envelope, seed=self.spec.run.seed, dt=self.dt,
+            prefix="measurement.",
+        )
+
+    def closed_loop(self, **kwargs: Any) -> Any:
+        """``scene.closed_loop(...)`` sensing through ``[measurement]`` when the file has one."""
+        return self.scene.closed_loop(errors=self.measurement, **kwargs)
 
     def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
         """The ``hmhs.simulate.SceneScenario`` of ``[run]`` (overrides optional, validated)."""
@@ -1356,17 +1378,14 @@ class SceneModel:
         from hmhs.campaign.runner import CampaignSpec
 
         c = self.spec.campaign
-        if overrides.pop("measurement", None) is not None:
-            raise _err("measurement", "is not available for scene files yet (two-agent files only)")
         settings = {"episodes": c.episodes, "seed": c.seed, "chunk_size": c.chunk_size,
-                    "duration": c.duration, "supervisors": c.supervisors, "disturbance_scale": 1.0}
+                    "duration": c.duration, "supervisors": c.supervisors,
+                    "disturbance_scale": c.disturbance_scale, "measurement": self.measurement}
         unknown = sorted(set(overrides) - set(settings))
         if unknown:
             raise _err(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
         settings.update({k: v for k, v in overrides.items() if v is not None})
-        if float(settings["disturbance_scale"]) != 1.0:
-            raise _err("--disturbance-scale", "must be 1 for a scene (its negative control is "
-                       "--supervisor ignore:<agent>)", settings["disturbance_scale"])
+        settings = {k: v for k, v in settings.items() if v is not None}
         spec = CampaignSpec(distribution=EpisodeDistribution(**_tuples(c.distribution)),
                             params=self.campaign_model(), **settings)
         check_scene_supervisors(spec.supervisors, self.scene)
@@ -1422,12 +1441,28 @@ def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
                 estimator=EstimatorSpec(tuple(suffixes), tuple(ev for ev in events if ev in a.thresholds),
                                         trans),
                 detection=MovingAverageDetection(dict(a.thresholds)) if a.thresholds else None,
+                envelope=a.envelope,
             ))
         except HmhsError as exc:
             raise ConfigError(f"{where}: {' '.join(str(exc).split())}") from None
     try:
+        measurement = None
+        if spec.measurement is not None:
+            import dataclasses
+
+            from hmhs.measurement import MeasurementModel
+
+            m = spec.measurement
+            try:
+                measurement = MeasurementModel(m.position_error, m.speed_error, m.measurement_delay,
+                                               m.actuation_delay)
+            except HmhsError as exc:
+                raise ConfigError(f"measurement.{' '.join(str(exc).split())}") from None
+            if m.envelope is not None:  # one envelope for every agent without its own
+                agents = [a if a.envelope is not None else dataclasses.replace(a, envelope=tuple(m.envelope))
+                          for a in agents]
         scene = Scene(ego, (e.u_low, e.u_high), tuple(agents), dt=spec.scene.dt, window=spec.scene.window,
-                      family=spec.scene.family, name=spec.name)
+                      family=spec.scene.family, name=spec.name, measurement=measurement)
         scene.estimators  # noqa: B018 - builds and checks every estimator (Def. 10) now
         for i in range(len(agents)):
             scene.detection_rule(i)  # thresholds against Def. 10 (i)

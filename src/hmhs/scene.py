@@ -29,6 +29,7 @@ False
 
 from __future__ import annotations
 
+import math
 from collections.abc import Callable, Iterable, Mapping, Sequence
 from dataclasses import dataclass, field
 from functools import lru_cache
@@ -193,6 +194,11 @@ class Agent:
         Default: the trivial estimator (one estimate ``Reach(q̄o)``).
     detection : MovingAverageDetection or DetectionSpec, optional
         Default: none (the estimate never moves).
+    envelope : (low, high), optional
+        Physical acceleration envelope (m/s², e.g. emergency braking and full acceleration) for
+        when the driver leaves the model: it must contain every mode band. With it, a model
+        monitor that flags the agent (:mod:`hmhs.monitor`) makes the supervisor bound the agent
+        by the envelope from then on; without it a flag is only recorded.
     """
 
     name: str
@@ -204,6 +210,7 @@ class Agent:
     initial_modes: frozenset[str] | None = None
     estimator: EstimatorSpec | None = None
     detection: Any = None
+    envelope: tuple[float, float] | None = None
 
     def __post_init__(self) -> None:
         n = self.name if isinstance(self.name, str) and self.name else None
@@ -249,6 +256,22 @@ class Agent:
         if self.estimator is not None and not isinstance(self.estimator, EstimatorSpec):
             raise field_error(ModelError, f"{n}.estimator", "must be an EstimatorSpec",
                               type(self.estimator).__name__)
+        if self.envelope is not None:
+            from hmhs.monitor import Envelope
+
+            try:
+                env = Envelope(*self.envelope)
+            except ModelError as exc:
+                raise ModelError(f"{n}.{exc}") from None
+            except (TypeError, ValueError):
+                raise field_error(ModelError, f"{n}.envelope", "must be (low, high) in m/s^2",
+                                  self.envelope) from None
+            lo, hi = self.accel_bounds(names)
+            if not env.covers(lo, hi):
+                raise field_error(ModelError, f"{n}.envelope",
+                                  f"must contain every mode band [{lo!r}, {hi!r}]",
+                                  (env.low, env.high))
+            object.__setattr__(self, "envelope", (env.low, env.high))
 
     @property
     def mode_names(self) -> tuple[str, ...]:
@@ -257,6 +280,11 @@ class Agent:
     @property
     def beta(self) -> dict[str, float]:
         return {m.name: m.beta for m in self.modes}
+
+    @property
+    def bands(self) -> tuple[tuple[float, float], ...]:
+        """Every mode's acceleration band ``[β − d̄, β + d̄]`` (what :mod:`hmhs.monitor` checks)."""
+        return tuple((m.beta - self.d_bar, m.beta + self.d_bar) for m in self.modes)
 
     def accel_bounds(self, modes: Iterable[str]) -> tuple[float, float]:
         """``(min β − d̄, max β + d̄)`` over ``modes``: the input band (Def. 10 (iii), Prop. 15)."""
@@ -313,6 +341,13 @@ class Scene:
     horizon : float
         Switch horizon (s) of the ``"switch-once"`` family.
     name : str
+    measurement : hmhs.measurement.MeasurementModel, optional
+        Bounds of the reading errors of every vehicle (the controlled one first; one number or
+        ``N + 1``) and the measurement and actuation delays (multiples of ``dt``). With it the
+        detection thresholds allow for each agent's speed error (docs/noise.md), and the closed
+        loop and :meth:`controller` decide for every state consistent with the readings
+        (:class:`hmhs.supervisor.robust.SceneMeasuredController`). None: exact, undelayed
+        measurements (the same as a zero model, which gives identical results).
     """
 
     ego: LongitudinalDynamics
@@ -323,6 +358,7 @@ class Scene:
     family: str | None = None
     horizon: float = 60.0
     name: str = "scene"
+    measurement: Any = None
     _cache: dict = field(default_factory=dict, init=False, repr=False, compare=False)
 
     def __post_init__(self) -> None:
@@ -352,6 +388,17 @@ class Scene:
                               window)
         from hmhs.supervisor.plans import FAMILIES
 
+        if self.measurement is not None:
+            from hmhs.measurement import MeasurementModel
+
+            if not isinstance(self.measurement, MeasurementModel):
+                raise field_error(ModelError, "measurement", "must be a MeasurementModel",
+                                  type(self.measurement).__name__)
+            try:
+                self.measurement.errors(len(agents) + 1)
+                self.measurement.delay_steps(dt)
+            except ModelError as exc:
+                raise ModelError(f"measurement.{exc}") from None
         if self.family is not None and self.family not in FAMILIES:
             raise field_error(ModelError, "family", f"must be one of {list(FAMILIES)}", self.family)
         hz = check_finite(ModelError, "horizon", self.horizon)
@@ -442,8 +489,23 @@ class Scene:
         """Per agent, ``q̂ -> (a_low, a_high)`` of ``Reach(q̂)`` (Lemma 1), estimator order."""
         return tuple(dict(_agent_parts(a)[2]) for a in self.agents)
 
+    @property
+    def speed_errors(self) -> np.ndarray:
+        """``ē_v`` per vehicle, ``(N + 1,)`` (ego first; zeros without a measurement model)."""
+        if self.measurement is None:
+            return np.zeros(len(self.agents) + 1)
+        return self.measurement.errors(len(self.agents) + 1)[1]
+
+    @property
+    def measured(self) -> bool:
+        """Whether the closed loop senses through the measurement filter (a measurement model or
+        an envelope is configured)."""
+        return self.measurement is not None or any(a.envelope is not None for a in self.agents)
+
     def detection_rule(self, agent: int) -> DetectionRule:
-        """A fresh detection rule for agent ``agent`` sampled at this scene's ``dt``."""
+        """A fresh detection rule for agent ``agent`` sampled at this scene's ``dt``; its
+        thresholds allow for the agent's speed error bound (:attr:`speed_errors`): moving
+        average lowered by ``2 ē_v / T`` (docs/noise.md)."""
         from hmhs.detection import MovingAverageThresholdRule, SilentRule
 
         a = self.agents[agent]
@@ -454,7 +516,7 @@ class Scene:
         if isinstance(det, MovingAverageDetection):
             return MovingAverageThresholdRule(
                 self.window, self.dt, [(est.event_index(ev), th) for ev, th in det.thresholds],
-                a.dynamics.vmax,
+                a.dynamics.vmax, speed_error=float(self.speed_errors[agent + 1]),
             )
         rule = det.build(self, agent)
         # a rule that samples at another step than the supervisor breaks Def. 10 (issue 9)
@@ -512,6 +574,8 @@ class Scene:
         estimation: bool = True,
         observe: Callable[[int, np.ndarray], np.ndarray] | None = None,
         ignore_agents: Iterable[int] = (),
+        errors: Any = None,
+        wrap: Callable[[Any], Any] | None = None,
     ) -> SceneLoop:
         """The closed loop of :func:`hmhs.simulate.simulate_scene`.
 
@@ -523,15 +587,42 @@ class Scene:
             Run the detection rules (False: every estimate stays at its initial value).
         observe : callable, optional
             ``observe(k, true_states (n, 2N+2)) -> measured states (n, 2N+2)``: what the
-            estimators and the supervisor see at step ``k`` (inject errors and delays here;
-            default: the true state).
+            estimators and the supervisor see at step ``k`` (default: the true state). Not
+            together with a measurement model (that senses by itself).
         ignore_agents : iterable of int
             Agents whose zones the supervisor ignores (negative control).
+        errors : hmhs.measurement.ErrorSetting, optional
+            Simulated sensing: its model replaces :attr:`measurement`, its envelope (if any)
+            becomes the envelope of every agent without one; its policy, seed and period make
+            the error sequences, and ``robust=False`` is the negative control (supervisor and
+            estimators treat the readings as the state).
+        wrap : callable, optional
+            ``wrap(decider) -> decider``: wraps the object that decides the input (campaigns
+            measure each step through it); ``decider`` is None for an unsupervised loop.
         """
+        import dataclasses
 
+        scene = self
+        policy, seed, period, robust = None, 0, None, True
+        if errors is not None:
+            from hmhs.measurement import ErrorSetting
+
+            if not isinstance(errors, ErrorSetting):
+                raise field_error(ModelError, "errors", "must be an ErrorSetting",
+                                  type(errors).__name__)
+            agents = self.agents
+            if errors.envelope is not None:
+                agents = tuple(a if a.envelope is not None else
+                               dataclasses.replace(a, envelope=errors.envelope) for a in agents)
+            scene = dataclasses.replace(self, measurement=errors.model, agents=agents)
+            policy, seed, period, robust = errors.policy, errors.seed, errors.period, errors.robust
+        if observe is not None and scene.measured and supervised:
+            raise field_error(ModelError, "observe", "cannot be combined with a measurement model "
+                              "(the loop senses through it)")
         ignore = tuple(sorted(set(ignore_agents)))
-        return SceneLoop(self, supervised=bool(supervised), estimation=bool(estimation),
-                         observe=observe, ignore_agents=ignore)
+        return SceneLoop(scene, supervised=bool(supervised), estimation=bool(estimation),
+                         observe=observe, ignore_agents=ignore, error_policy=policy,
+                         error_seed=int(seed), error_period=period, robust=bool(robust), wrap=wrap)
 
     def controller(self) -> SceneController:
         """A fresh online controller for an external simulator (SUMO, Gymnasium)."""
@@ -661,6 +752,18 @@ class SceneLoop:
         supervisor see at step ``k`` (default: the true states).
     ignore_agents : tuple of int
         Agents whose zones the supervisor ignores (negative controls).
+    error_policy : str or None
+        Simulated reading errors (``hmhs.measurement.ERROR_POLICIES``; None: exact readings,
+        delays only). Used when the scene is :attr:`Scene.measured`.
+    error_seed : int
+        Seed of the error sequences.
+    error_period : int or None
+        Square-wave period (steps) of the adversarial errors (None: twice the detection window
+        for moving-average rules, 2 for per-step rules).
+    robust : bool
+        False: the negative control (the errors are there, supervisor and estimators ignore them).
+    wrap : callable or None
+        ``wrap(decider) -> decider`` (``Scene.closed_loop``).
     """
 
     scene: Scene
@@ -668,10 +771,20 @@ class SceneLoop:
     estimation: bool = True
     observe: Callable[[int, np.ndarray], np.ndarray] | None = None
     ignore_agents: tuple[int, ...] = ()
+    error_policy: str | None = None
+    error_seed: int = 0
+    error_period: int | None = None
+    robust: bool = True
+    wrap: Callable[[Any], Any] | None = None
 
     @property
     def dt(self) -> float:
         return float(self.scene.dt)
+
+    @property
+    def measured(self) -> bool:
+        """Decisions go through the measurement filter (supervised and the scene is measured)."""
+        return self.supervised and self.scene.measured
 
     def supervisor(self) -> Any:
         """The supervisor of the loop (None when unsupervised)."""
@@ -680,6 +793,49 @@ class SceneLoop:
         if self.ignore_agents:
             return self.scene.supervisor_ignoring(self.ignore_agents)
         return self.scene.supervisor()
+
+    def rule_scene(self) -> Scene:
+        """The scene the detection rules are built from: the negative control's rules ignore
+        the speed errors (thresholds of the exact model)."""
+        import dataclasses
+
+        if self.measured and not self.robust and self.scene.measurement is not None:
+            return dataclasses.replace(self.scene, measurement=None)
+        return self.scene
+
+    def measured_controller(self) -> Any:
+        """A fresh :class:`hmhs.supervisor.robust.SceneMeasuredController` for this loop."""
+        from hmhs.measurement import MeasurementModel
+        from hmhs.supervisor.robust import SceneMeasuredController
+
+        scene = self.scene
+        model = scene.measurement if scene.measurement is not None else MeasurementModel()
+        return SceneMeasuredController(
+            self.supervisor(), model, [a.bands for a in scene.agents],
+            [a.envelope for a in scene.agents], window_steps=_window_steps(scene),
+            robust=self.robust)
+
+    def sensor(self, batch: int) -> Any:
+        """The simulated, noisy and delayed sensor of a batch (``hmhs.measurement.Sensor``); the
+        adversarial period defaults to 2 steps when some agent has a per-step (not a moving
+        average) rule."""
+        from hmhs.measurement import MeasurementModel, Sensor, SensorErrors
+
+        scene = self.scene
+        per_step_rule = any(a.detection is not None
+                            and not isinstance(a.detection, MovingAverageDetection)
+                            for a in scene.agents)
+        model = scene.measurement if scene.measurement is not None else MeasurementModel()
+        errors = None
+        if self.error_policy is not None:
+            period = self.error_period or (2 if per_step_rule else max(2 * _window_steps(scene), 2))
+            errors = SensorErrors(model, scene.n_agents + 1, int(batch), self.error_policy,
+                                  np.random.default_rng(self.error_seed), period)
+        return Sensor(model, scene.dt, errors)
+
+
+def _window_steps(scene: Scene) -> int:
+    return tolerances.steps_of(scene.window, scene.dt) or 1
 
 
 # --- online controller ---------------------------------------------------------------------------
@@ -691,6 +847,14 @@ class SceneController:
     ``step(x_measured, u_desired)`` feeds the measured joint state to every agent's detection
     rule (the estimate update of Def. 10), then asks the supervisor for the input to hold for the
     next ``dt``. Call it once per ``scene.dt`` of simulated time, starting after :meth:`reset`.
+
+    With a measurement model or an envelope (:attr:`Scene.measured`), ``x_measured`` is a reading
+    within the model's error bounds of the state ``m`` steps ago (``m`` the measurement delay in
+    steps); the controller keeps the box of consistent states, runs one model monitor per agent,
+    decides for the whole box propagated over the actuation delay, and returns the input to apply
+    now (the one decided ``a`` steps ago; the desired input of the first step while the queue
+    fills): :class:`hmhs.supervisor.robust.SceneMeasuredController` with one run. Without them
+    the decisions are exactly those of the plain supervisor.
     """
 
     def __init__(self, scene: Scene) -> None:
@@ -702,17 +866,31 @@ class SceneController:
             OnlineEstimate(est, scene.detection_rule(i), batch=1)
             for i, est in enumerate(scene.estimators)
         ]
+        self._measured = scene.closed_loop().measured_controller() if scene.measured else None
         self.reset()
 
     def reset(self) -> None:
         """Forget the history: estimates back to their initial values."""
         for o in self._online:
             o.reset()
+        if self._measured is not None:
+            self._measured.reset(1)
         self.steps = 0
 
     @property
     def estimate(self) -> JointEstimate:
         return tuple(o.estimates[0] for o in self._online)
+
+    @property
+    def model_violations(self) -> tuple[bool, ...]:
+        """Per agent: flagged as outside its modes so far (always False without a model)."""
+        if self._measured is None:
+            return (False,) * self.scene.n_agents
+        return tuple(bool(f) for f in self._measured.flagged()[0])
+
+    def violations(self) -> list[dict[str, Any]]:
+        """Every failed monitor test so far: ``{"agent", "episode", "time", "test"}``."""
+        return [] if self._measured is None else self._measured.violations()
 
     def step(self, x_measured: Any, u_desired: float) -> ControllerStep:
         """Observe ``x_measured`` (``2N+2`` numbers), return the input to apply and diagnostics."""
@@ -720,11 +898,30 @@ class SceneController:
         if x.shape != (self.scene.state_dim,):
             raise field_error(StateError, "x_measured", f"must have {self.scene.state_dim} entries",
                               x.shape)
-        for i, o in enumerate(self._online):
-            o.update(np.array([x[3 + 2 * i]]))
-        est = self.estimate
-        d = self._sup.decide_full(est, x, u_desired)
-        inside = bool(self._sup.capture_set(est).contains(x))
-        self.steps += 1
-        return ControllerStep(d.u, d.overridden, est, inside, d.margin)
+        ctl = self._measured
+        if ctl is None:
+            for i, o in enumerate(self._online):
+                o.update(np.array([x[3 + 2 * i]]))
+            est = self.estimate
+            d = self._sup.decide_full(est, x, u_desired)
+            inside = bool(self._sup.capture_set(est).contains(x))
+            self.steps += 1
+            return ControllerStep(d.u, d.overridden, est, inside, d.margin)
+        from hmhs.measurement import measurement_box
 
+        ud = float(u_desired)
+        ul, uh = self.scene.u_bounds
+        if not (math.isfinite(ud) and ul <= ud <= uh):
+            raise field_error(StateError, "u_desired", f"must be finite and in [{ul}, {uh}]", ud)
+        y = x[None, :]
+        measurement_box(y, ctl.e_p, ctl.e_v, ctl.dynamics, field="x_measured")  # range check
+        ctl.observe(y)
+        if ctl.fresh:
+            for i, o in enumerate(self._online):
+                o.update(ctl.rule_input(i))
+        est = self.estimate
+        idx = self._sup.estimate_index(est)[None, :]
+        u, ov = ctl.decide_batch(idx, y, np.array([ud]))
+        inside = bool(self._sup.capture_set(est).contains(ctl.clipped(y))[0])
+        self.steps += 1
+        return ControllerStep(float(u[0]), bool(ov[0]), est, inside, float(ctl.last_margin[0]))

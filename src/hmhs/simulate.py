@@ -597,6 +597,10 @@ class SceneScenario:
         Seed of the generator of the random disturbances.
     episodes : int, optional
         Number of episodes when the inputs are single.
+    disturbance_bound : float or sequence of float, optional
+        The real bound of ``|d|`` per agent (default: each agent's model ``d̄``). Larger than
+        ``d̄`` is the negative control "agents outside the model": the plant draws and accepts
+        disturbances up to it while the supervisor and the estimators assume ``d̄``.
     """
 
     initial_state: Any
@@ -607,6 +611,7 @@ class SceneScenario:
     disturbance: Any = "uniform"
     seed: int = 0
     episodes: int | None = None
+    disturbance_bound: Any = None
 
 
 @dataclass
@@ -627,6 +632,14 @@ class SceneResult:
     collision). estimate_switch_times : per agent (n, M_i) first time each estimate is held.
     mode_switch_times : per agent (n, K_i − 1) first time the agent is at or beyond each mode of
     its declared order. initial_in_capture : (n,). final_state : (n, 2N+2).
+    sensing : dict or None
+        With a measurement model or an envelope (``Scene.measured``): ``model``,
+        ``error_policy``, ``error_seed``, ``robust``, and per episode ``initial_infeasible``
+        (n,) (the first box admits no input: outside the safety claim), ``infeasible`` (n,)
+        (some step's box admitted none), and per episode and agent ``flagged`` (n, N) (left the
+        model: monitor or inconsistent box), ``inconsistent`` (n, N), ``violation_count``
+        (n, N) (steps failing a monitor test), ``first_violation_time`` (n, N) (NaN none);
+        ``violations``: every failed test ``{"agent", "episode", "time", "test"}`` (capped).
     """
 
     dt: float
@@ -658,6 +671,7 @@ class SceneResult:
     overridden: np.ndarray | None = None
     disturbance: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    sensing: dict | None = None
 
     @property
     def episodes(self) -> int:
@@ -678,6 +692,33 @@ class SceneResult:
                     times.append(round(float(self.time[k[0]]), 9) if k.size else None)
                 d[who] = times
             out.append(d)
+        return out
+
+    def sensing_summary(self) -> dict[str, Any] | None:
+        """JSON-ready account of the measured loop (None without one): the setting, how many
+        episodes were initially infeasible, and per agent the model violations (episodes
+        flagged, failed steps, first time; with one episode its failed tests)."""
+        s = self.sensing
+        if s is None:
+            return None
+        out: dict[str, Any] = {**s["model"], "error_policy": s["error_policy"],
+                               "error_seed": s["error_seed"], "robust": s["robust"],
+                               "envelopes": s["envelopes"],
+                               "initially_infeasible": int(np.sum(s["initial_infeasible"])),
+                               "infeasible_steps_seen": int(np.sum(s["infeasible"]))}
+        agents = {}
+        for i, name in enumerate(self.agent_names):
+            first = s["first_violation_time"][:, i]
+            hit = np.isfinite(first)
+            agents[name] = {"flagged": int(np.sum(s["flagged"][:, i])),
+                            "violation_steps": int(np.sum(s["violation_count"][:, i])),
+                            "first_violation_time": round(float(np.min(first[hit])), 9)
+                            if hit.any() else None}
+            if self.episodes == 1:
+                agents[name]["violations"] = [
+                    {"time": v["time"], "test": v["test"]}
+                    for v in s["violations"] if v["agent"] == i][:50]
+        out["model_violations"] = agents
         return out
 
     def summary(self) -> dict[str, Any]:
@@ -735,6 +776,8 @@ class SceneResult:
                 if self.episodes == 1:
                     entry["mode_switch_times"] = mode_times(i)
                 out["agents"][name] = entry
+        if self.sensing is not None:
+            out["sensing"] = self.sensing_summary()
         if self.episodes == 1:
             out["final_state"] = [float(v) for v in self.final_state[0]]
             if self.states is not None:
@@ -745,6 +788,24 @@ class SceneResult:
                 else:
                     out["conflict_times"] = ct
         return out
+
+
+def _sensing_record(loop: Any, ctl: Any) -> dict[str, Any]:
+    """What the measured loop records (``SceneResult.sensing``)."""
+    na = ctl.n_agents
+    n = ctl.batch
+    mons = ctl.monitors
+    count = np.stack([m.count for m in mons], axis=1) if mons else np.zeros((n, na), dtype=np.int64)
+    first = np.stack([m.first_time for m in mons], axis=1) if mons else np.full((n, na), np.nan)
+    return {
+        "model": ctl.model.to_dict(), "error_policy": loop.error_policy,
+        "error_seed": int(loop.error_seed), "robust": bool(loop.robust),
+        "envelopes": [None if e is None else list(e) for e in ctl.envelopes],
+        "initial_infeasible": ctl.initial_infeasible.copy(), "infeasible": ctl.infeasible.copy(),
+        "flagged": ctl.flagged(), "inconsistent": ctl.inconsistent.copy(),
+        "ego_inconsistent": ctl.ego_inconsistent.copy(),
+        "violation_count": count, "first_violation_time": first, "violations": ctl.violations(),
+    }
 
 
 def _chain_switches(agent: Any, value: Any, n: int, i: int) -> np.ndarray:
@@ -879,6 +940,14 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
                 ).astype(np.int64))
     betas = [np.array([m.beta for m in a.modes]) for a in agents]
     dbar = np.array([a.d_bar for a in agents])
+    if scenario.disturbance_bound is not None:
+        db = np.asarray(scenario.disturbance_bound, dtype=float).reshape(-1)
+        db = np.full(na, db[0]) if db.size == 1 else db
+        if db.shape != (na,) or not np.all(np.isfinite(db)) or np.any(db < dbar):
+            raise field_error(ConfigError, "disturbance_bound",
+                              f"must be finite, one number or {na}, each >= the agent's d_bar",
+                              scenario.disturbance_bound)
+        dbar = db
     u_lo, u_hi = scene.u_bounds
 
     rng = np.random.default_rng(scenario.seed)
@@ -927,7 +996,19 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
 
     sup = loop.supervisor()
     core = scene.supervisor()  # capture sets and windows of the full scene
-    rules = [scene.detection_rule(i) if loop.estimation else SilentRule() for i in range(na)]
+    ctl = sensor = None
+    if loop.measured:
+        if observe_fn is not None:
+            raise field_error(ConfigError, "observe", "cannot be combined with a measurement model")
+        # sensing, consistent-state filter, monitors and actuation queue (docs/noise.md)
+        ctl = loop.measured_controller()
+        ctl.reset(n)
+        sensor = loop.sensor(n)
+        sup = ctl
+    if loop.wrap is not None:
+        sup = loop.wrap(sup)
+    rule_scene = loop.rule_scene()
+    rules = [rule_scene.detection_rule(i) if loop.estimation else SilentRule() for i in range(na)]
     online = [OnlineEstimate(est, rule, batch=n)
               for est, rule in zip(scene.estimators, rules, strict=True)]
     zones = scene.zones
@@ -966,10 +1047,19 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
     min_sep = separation(x)
 
     def observe(k: int, xs: np.ndarray) -> np.ndarray:
-        xm = measured(k, xs)
         e = np.empty((n, na), dtype=np.int64)
+        if ctl is not None:
+            ctl.observe(sensor.observe(xs), sensor.time_index)
+            xm = xs  # the controller decides from its box; the probes see the true state
+        else:
+            xm = measured(k, xs)
         for i, o in enumerate(online):
-            e[:, i] = o.update(xm[:, 3 + 2 * i])
+            if ctl is None:
+                e[:, i] = o.update(xm[:, 3 + 2 * i])
+            elif ctl.fresh:  # while the first reading is in flight it is seen once
+                e[:, i] = o.update(ctl.rule_input(i))
+            else:
+                e[:, i] = o.indices
             fresh = np.isnan(est_switch[i][rows, e[:, i]])
             est_switch[i][np.flatnonzero(fresh), e[fresh, i]] = k * dt
         return e, xm
@@ -1078,7 +1168,7 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
     e, _ = observe(steps, x)
     min_sep = np.where(collision, np.minimum(min_sep, 0.0), min_sep)
     result = SceneResult(
-        dt=dt, steps=steps, seed=int(scenario.seed), supervised=sup is not None,
+        dt=dt, steps=steps, seed=int(scenario.seed), supervised=loop.supervised,
         agent_names=tuple(a.name for a in agents),
         mode_names=tuple(a.mode_names for a in agents),
         estimate_names=scene.estimate_names,
@@ -1092,6 +1182,13 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
                "estimate_sets": tuple(tuple(est.modes) for est in scene.estimators),
                "ignore_agents": tuple(loop.ignore_agents)},
     )
+    if ctl is not None:
+        result.sensing = _sensing_record(loop, ctl)
+    # per agent: the rule found the readings inconsistent with every mode (set membership)
+    result.extra["rule_inconsistent"] = np.stack(
+        [np.asarray(getattr(r, "inconsistent", np.zeros(n, dtype=bool)), dtype=bool).reshape(n)
+         if np.size(getattr(r, "inconsistent", ())) == n else np.zeros(n, dtype=bool)
+         for r in rules], axis=1)
     if rec:
         states[:, steps] = x
         est_rec[:, steps] = e

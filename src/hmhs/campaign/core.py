@@ -230,15 +230,9 @@ def run_variant(
     from hmhs.simulate import Scenario, simulate
 
     if isinstance(ctx, SceneContext):
-        if disturbance_bound is not None:
-            raise field_error(ConfigError, "disturbance_scale",
-                              "must be 1 for a scene (its negative control is ignore:<agent>)",
-                              disturbance_bound)
-        if measurement is not None:
-            raise field_error(ConfigError, "measurement",
-                              "is not available for scene campaigns yet (two-vehicle model only)")
         return run_scene_variant(name, ctx, initial_state, switch_times, disturbance, desired,
-                                 duration, seed=seed)
+                                 duration, seed=seed, disturbance_bound=disturbance_bound,
+                                 measurement=measurement)
     if name not in SUPERVISORS:
         raise field_error(ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", name)
     loop = ctx.loop
@@ -522,19 +516,19 @@ class SceneProbe:
         return u, ov
 
 
-def _scene_loop(ctx: SceneContext, name: str, probe: SceneProbe) -> Any:
-    """A ``SceneLoop`` whose supervisor is ``probe`` (wrapping the variant's supervisor)."""
-    from hmhs.scene import SceneLoop
+def _scene_loop(scene: Any, name: str, probe: SceneProbe, errors: Any = None) -> Any:
+    """The variant's ``SceneLoop``, its decisions measured by ``probe`` (``wrap``)."""
+    ignore = ()
+    if name.startswith("ignore:"):
+        ignore = (next(i for i, a in enumerate(scene.agents) if a.name == name[len("ignore:"):]),)
 
-    @dataclasses.dataclass(frozen=True)
-    class _ProbedLoop(SceneLoop):
-        probe_ref: Any = None
-
-        def supervisor(self) -> Any:
-            return self.probe_ref
+    def wrap(decider: Any) -> SceneProbe:
+        probe.inner = decider
+        return probe
 
     estimation = name in ("estimator", "set-membership") or name.startswith("ignore:")
-    return _ProbedLoop(scene=ctx.scene, supervised=True, estimation=estimation, probe_ref=probe)
+    return scene.closed_loop(supervised=name != "none", estimation=estimation,
+                             ignore_agents=ignore, errors=errors, wrap=wrap)
 
 
 def set_membership_scene(scene: Any) -> Any:
@@ -565,7 +559,8 @@ class SetMembershipDetection:
                 raise field_error(ConfigError, f"{a.name}.estimator",
                                   f"has no event from the initial estimate to {sorted(suffix)}")
             events.append(est.event_index(ev[0]))
-        return SetMembershipRule(a.dynamics, [m.beta for m in a.modes], a.d_bar, scene.dt, events)
+        return SetMembershipRule(a.dynamics, [m.beta for m in a.modes], a.d_bar, scene.dt, events,
+                                 speed_error=float(scene.speed_errors[agent + 1]))
 
 
 def run_scene_variant(
@@ -578,10 +573,19 @@ def run_scene_variant(
     duration: float,
     *,
     seed: int = 0,
+    disturbance_bound: Any = None,
+    measurement: Any = None,
 ) -> dict[str, np.ndarray]:
     """:func:`run_variant` for a scene: ``initial_state`` (n, 2N+2), ``switch_times``
     (n, N, 2), ``disturbance`` (n, N, S); ``name`` also ``ignore:<agent>`` (the supervisor
-    ignores that agent's zones: the negative control). Same returned arrays."""
+    ignores that agent's zones: the negative control). Same returned arrays.
+
+    ``disturbance_bound``: the real ``|d|`` bound (a number for every agent, or one per agent),
+    larger than ``d̄`` for the negative control. ``measurement``: an
+    ``hmhs.measurement.ErrorSetting`` (docs/noise.md): the scene senses through it (the scene's
+    supervisor and estimators allow for its bounds and delays unless ``robust`` is False); its
+    seed is mixed with ``seed`` so that each chunk gets its own error sequences.
+    """
     from hmhs.simulate import SceneScenario, simulate_scene
 
     scene = ctx.scene
@@ -589,24 +593,25 @@ def run_scene_variant(
     if name not in allowed:
         raise field_error(ConfigError, "supervisor", f"must be one of {list(allowed)}", name)
     n = initial_state.shape[0]
-    if name == "none":
-        inner = None
-    elif name.startswith("ignore:"):
-        inner = scene.supervisor_ignoring([scene.agents.index(
-            next(a for a in scene.agents if a.name == name[len("ignore:"):]))])
-    else:
-        inner = scene.supervisor()
-    probe = SceneProbe(ctx, inner, n, disturbance, oracle=(name == "oracle"))
-    run_ctx = ctx
-    if name == "set-membership":
-        run_ctx = dataclasses.replace(ctx, scene=set_membership_scene(scene))
-    loop = _scene_loop(run_ctx, name, probe)
+    probe = SceneProbe(ctx, None, n, disturbance, oracle=(name == "oracle"))
+    run_scene = set_membership_scene(scene) if name == "set-membership" else scene
+    errors = None
+    if measurement is not None and name != "none":
+        # error sequences differ per chunk: their seed combines the setting's and the chunk's
+        mixed = np.random.SeedSequence([int(measurement.seed), int(seed)]).generate_state(1)[0]
+        errors = dataclasses.replace(measurement, seed=int(mixed))
+    loop = _scene_loop(run_scene, name, probe, errors)
     sw = [np.ascontiguousarray(switch_times[:, i, :]) for i in range(scene.n_agents)]
     scenario = SceneScenario(initial_state=initial_state, switch_times=sw, duration=duration,
-                             desired_input=desired, disturbance=probe.disturbance, seed=int(seed))
+                             desired_input=desired, disturbance=probe.disturbance, seed=int(seed),
+                             disturbance_bound=disturbance_bound)
     res = simulate_scene(loop, scenario, record=False)
     clear = probe.clear_time.copy()
     late = np.isnan(clear) & (res.final_state[:, 0] > ctx.clear_position)
     clear[late] = res.steps * res.dt
-    none = np.zeros(n, dtype=bool)  # inconsistency flags not collected; no measurement errors
-    return _variant_result(res, probe, clear, probe.b_time, none, none.copy())
+    inconsistent = np.any(res.extra["rule_inconsistent"], axis=1)
+    infeasible = np.zeros(n, dtype=bool)
+    if res.sensing is not None:
+        # no admissible input for the first box: outside the safety claim (counted)
+        infeasible = res.sensing["initial_infeasible"].copy()
+    return _variant_result(res, probe, clear, probe.b_time, inconsistent, infeasible)

@@ -134,13 +134,6 @@ class FalsificationSpec:
             if self.params.positions is None:
                 raise field_error(ConfigError, "params.positions",
                                   "must be given to falsify a scene (the search box)")
-            if self.disturbance_scale != 1.0:
-                raise field_error(ConfigError, "disturbance_scale",
-                                  "must be 1 for a scene (its negative control is ignore:<agent>)",
-                                  self.disturbance_scale)
-            if self.measurement is not None:
-                raise field_error(ConfigError, "measurement",
-                                  "is not available for scenes yet (two-vehicle model only)")
             from hmhs.campaign.core import check_scene_supervisors
 
             check_scene_supervisors(self.supervisor, self.params.scene)

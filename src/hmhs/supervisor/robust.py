@@ -58,8 +58,8 @@ from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
 
-__all__ = ["MeasuredController", "RobustOrderSupervisor", "measured_controller", "scene_box_windows",
-           "scene_decide_box"]
+__all__ = ["MeasuredController", "RobustOrderSupervisor", "SceneMeasuredController", "measured_controller",
+           "scene_box_windows", "scene_box_windows_batch", "scene_decide_box", "scene_decide_box_batch"]
 
 
 @njit(cache=True)
@@ -598,3 +598,299 @@ def scene_decide_box(supervisor: Any, estimate: Any, lo: Any, hi: Any, u_desired
     hi = np.asarray(hi, dtype=float).reshape(-1)
     t_in, t_out = scene_box_windows(supervisor, estimate, lo, hi, bounds)
     return supervisor.decide_windows(t_in, t_out, (lo[0], lo[1]), (hi[0], hi[1]), u_desired)
+
+
+@njit(cache=True)
+def _box_zone_windows_batch(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out):
+    """:func:`_box_zone_windows` for ``n`` boxes (``bounds`` ``(n, N, 2)``)."""
+    for r in range(lo.shape[0]):
+        _box_zone_windows(agents, zone_agent, zones, bounds[r], lo[r], hi[r], t_in[r], t_out[r])
+
+
+def scene_box_windows_batch(supervisor: Any, bounds: Any, lo: Any, hi: Any
+                            ) -> tuple[np.ndarray, np.ndarray]:
+    """:func:`scene_box_windows` for ``n`` boxes: ``bounds`` ``(n, N, 2)`` (the acceleration
+    bounds used per box and agent: ``supervisor.accel_rows(estimates)`` or an envelope), ``lo``,
+    ``hi`` ``(n, 2N+2)``; returns ``(t_in, t_out)`` of shape ``(n, Z)``."""
+    lo = np.ascontiguousarray(lo, dtype=np.float64)
+    hi = np.ascontiguousarray(hi, dtype=np.float64)
+    b = np.ascontiguousarray(bounds, dtype=np.float64)
+    n, dim, na = lo.shape[0], supervisor.state_dim, len(supervisor.agents)
+    if lo.shape != (n, dim) or hi.shape != lo.shape or b.shape != (n, na, 2):
+        raise field_error(StateError, "box", f"lo, hi must have shape (n, {dim}) and bounds (n, {na}, 2)",
+                          (lo.shape, hi.shape, b.shape))
+    agents, zone_agent, zones = supervisor.kernel_arrays
+    t_in, t_out = np.empty((n, len(supervisor.zones))), np.empty((n, len(supervisor.zones)))
+    _box_zone_windows_batch(agents, zone_agent, zones, b, lo, hi, t_in, t_out)
+    return t_in, t_out
+
+
+def scene_decide_box_batch(supervisor: Any, bounds: Any, lo: Any, hi: Any, u_desired: Any, *,
+                           margin: bool = False) -> tuple[np.ndarray, np.ndarray, np.ndarray | None]:
+    """Vectorised :func:`scene_decide_box`: ``(u, overridden, margin or None)`` per box.
+
+    The same corner argument (:func:`scene_decide_box`): per zone the agent's window over its
+    box (:func:`scene_box_windows_batch`), the ego's lower corner for the BEFORE constraints and
+    its upper corner for the AFTER constraints (``PlanSupervisor.decide_windows_batch``). A
+    negative margin means no plan is feasible from the whole box (the eq. (4)-style fallback
+    decided).
+    """
+    lo = np.ascontiguousarray(lo, dtype=np.float64)
+    hi = np.ascontiguousarray(hi, dtype=np.float64)
+    t_in, t_out = scene_box_windows_batch(supervisor, bounds, lo, hi)
+    return supervisor.decide_windows_batch(t_in, t_out, lo[:, :2], hi[:, :2], u_desired,
+                                           margin=margin)
+
+
+class SceneMeasuredController:
+    """Sensing filter, model monitors and actuation queue around an N-agent supervisor.
+
+    The N-agent form of the two-vehicle filter (module docstring): per step ``k``
+
+    1. :meth:`observe` takes a reading ``y`` of the joint state ``(p0, v0, ..., pN, vN)`` that
+       refers to step ``j <= k`` (measurement delay ``m = k − j``; while ``k < m`` the first
+       reading is repeated and is not *fresh*). The measurement box ``y ± ē`` (speeds clipped,
+       ``hmhs.measurement.measurement_box``) is propagated from ``j`` to ``k`` (the ego under the
+       inputs it was given, each agent under the acceleration bounds held at each of those
+       steps) and intersected with the previous box propagated one step; an empty intersection
+       for a vehicle (farther apart than rounding: no admissible motion links the boxes) marks
+       it *inconsistent* and restarts its box from the measurement; boxes that miss each other
+       by rounding only keep their touching point (inside the propagated box, as recursive
+       feasibility needs);
+    2. one :class:`hmhs.monitor.ModelMonitor` per agent checks the agent's fresh speed readings
+       (allowing for ``ē_v``); an agent that fails it, or is inconsistent, is *flagged* (sticky).
+       A flagged agent with a configured envelope is bounded by the envelope from then on (its
+       box restarts from the measurement); without an envelope the flag is only recorded;
+    3. :meth:`decide_batch`: the box is propagated over the actuation delay ``a`` (the queued
+       inputs are known, every agent under its current bounds) and the input passes only if some
+       plan is feasible from every state of that box (:func:`scene_decide_box_batch`); the input
+       applied now is the one decided ``a`` steps ago (at the start: the desired input of step 0).
+
+    A run is *initially feasible* when the first decision box admits an input and, with
+    ``a > 0``, the queued start ("desired input of step 0 for ``a dt``, then a plan of the family
+    at steps of ``a dt``") is feasible from every state of the first box. The guarantee (module
+    docstring: corners, recursive feasibility through the intersection of step 1) holds for
+    initially feasible runs whose errors are within the bounds and whose agents stay inside their
+    modes, or inside their envelope after a flag.
+
+    ``robust=False`` is the negative control: the plain supervisor decides from the reading (speeds
+    clipped) as if it were the state, the delays are ignored and nothing is flagged.
+
+    Parameters
+    ----------
+    supervisor : hmhs.supervisor.plans.PlanSupervisor
+    model : hmhs.measurement.MeasurementModel
+        Bounds for the ``N + 1`` vehicles (ego first) and the two delays.
+    bands : sequence (one per agent) of sequences of (low, high)
+        Every mode's acceleration band ``[β − d̄, β + d̄]`` (the monitors' model).
+    envelopes : sequence (one per agent) of (low, high) or None
+        Fallback bounds after a flag (None: record only).
+    window_steps : int
+        Window of the monitors' window test (the detection window, in steps).
+    robust : bool
+    """
+
+    def __init__(self, supervisor: Any, model: Any, bands: Any, envelopes: Any = None,
+                 window_steps: int = 1, robust: bool = True) -> None:
+        na = len(supervisor.agents)
+        self.sup = supervisor
+        self.model = model
+        self.dynamics = (supervisor.ego, *supervisor.agents)
+        self.dt = float(supervisor.dt)
+        self.e_p, self.e_v = model.errors(na + 1)
+        self.m, self.a = model.delay_steps(self.dt)
+        self.n_agents = na
+        self.bands = [list(b) for b in bands]
+        envs = [None] * na if envelopes is None else list(envelopes)
+        if len(self.bands) != na or len(envs) != na:
+            raise field_error(ModelError, "bands", f"and envelopes must hold one entry per agent ({na})")
+        self.envelopes = envs
+        self.has_envelope = np.array([e is not None for e in envs], dtype=bool)
+        self.envelope_rows = np.array([e if e is not None else (0.0, 0.0) for e in envs], dtype=float)
+        self.window_steps = int(window_steps)
+        self.use_robust = bool(robust)
+        self._prefix = None
+        self.reset(1)
+
+    @property
+    def estimates(self) -> Any:
+        return self.sup.estimates
+
+    def reset(self, batch: int) -> None:
+        """Start ``batch`` runs."""
+        from hmhs.monitor import ModelMonitor
+
+        self.batch = n = int(batch)
+        self.monitors = []
+        if self.use_robust:
+            for i, dyn in enumerate(self.sup.agents):
+                mon = ModelMonitor(dyn, self.bands[i], self.dt, speed_error=float(self.e_v[i + 1]),
+                                   window=self.window_steps)
+                mon.reset(n)
+                self.monitors.append(mon)
+        self.k = 0
+        self._last_index = -1
+        self.fresh = False
+        self.lo = self.hi = None
+        self.reading: np.ndarray | None = None
+        self._inputs: list[np.ndarray] = []  # applied ego input of each past step (last m + 1)
+        self._bounds: list[np.ndarray] = []  # (n, N, 2) agent bounds held at each past step
+        self._queue: list[np.ndarray] | None = None
+        self.inconsistent = np.zeros((n, self.n_agents), dtype=bool)
+        self.ego_inconsistent = np.zeros(n, dtype=bool)
+        self.infeasible = np.zeros(n, dtype=bool)
+        self.initial_infeasible = np.zeros(n, dtype=bool)
+        self.last_margin = np.full(n, np.nan)
+
+    # --- filter -------------------------------------------------------------------------------
+
+    def flagged(self) -> np.ndarray:
+        """``(batch, N)``: agents found outside the model (monitor or inconsistent box)."""
+        if not self.monitors:
+            return np.zeros((self.batch, self.n_agents), dtype=bool)
+        mon = np.stack([m.violated for m in self.monitors], axis=1)
+        return mon | self.inconsistent
+
+    def _fallback(self, flagged: np.ndarray) -> np.ndarray:
+        return flagged & self.has_envelope[None, :]
+
+    def _propagate(self, lo: np.ndarray, hi: np.ndarray, u: Any, bounds: Any
+                   ) -> tuple[np.ndarray, np.ndarray]:
+        """Boxes after ``S`` periods: ego inputs ``u`` ``(S, n)``, agent bounds ``(S, n, N, 2)``."""
+        from hmhs.measurement import propagate_box
+
+        u = np.asarray(u, dtype=float).reshape(-1, self.batch)
+        b = np.asarray(bounds, dtype=float).reshape(-1, self.batch, self.n_agents, 2)
+        ilo = np.concatenate([u[..., None], b[..., 0]], axis=-1)
+        ihi = np.concatenate([u[..., None], b[..., 1]], axis=-1)
+        return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
+
+    def observe(self, reading: Any, time_index: int | None = None) -> np.ndarray:
+        """Take the reading of this step (of step ``time_index``, default ``k − m``), update the
+        consistent box; returns the reading as an array."""
+        from hmhs.measurement import measurement_box
+
+        y = np.asarray(reading, dtype=float)
+        j = max(self.k - self.m, 0) if time_index is None else int(time_index)
+        self.fresh = self.k == 0 or j > self._last_index
+        self._last_index = j
+        self.reading = y
+        if not self.use_robust:
+            return y
+        was = self.flagged()
+        if self.fresh:
+            for i, mon in enumerate(self.monitors):
+                mon.update(y[:, 3 + 2 * i], time=j * self.dt)
+        flagged = self.flagged()
+        fb = self._fallback(flagged)
+        lo, hi = measurement_box(y, self.e_p, self.e_v, self.dynamics)
+        lag = self.k - j
+        if lag:
+            bounds = np.array(self._bounds[len(self._bounds) - lag:])
+            bounds[:, fb] = self.envelope_rows[np.nonzero(fb)[1]]
+            lo, hi = self._propagate(lo, hi, self._inputs[len(self._inputs) - lag:], bounds)
+        if self.lo is not None:
+            plo, phi = self._propagate(self.lo, self.hi, self._inputs[-1], self._bounds[-1])
+            nlo, nhi = np.maximum(lo, plo), np.minimum(hi, phi)
+            # boxes that miss each other by rounding only touch: keep the touching point, which
+            # lies in the propagated box (recursive feasibility needs the new box inside it)
+            touch = nlo > nhi
+            nlo[touch] = nhi[touch] = np.clip(nlo, plo, phi)[touch]
+            for c in range(self.n_agents + 1):
+                sl = slice(2 * c, 2 * c + 2)
+                gap = np.maximum(lo[:, sl] - phi[:, sl], plo[:, sl] - hi[:, sl])
+                # farther apart than rounding: no admissible motion links the two boxes
+                bad = np.any(gap > 1e-6 * (1 + np.abs(phi[:, sl])), axis=1)
+                if c == 0:
+                    self.ego_inconsistent |= bad  # the ego's readings break their bounds
+                    restart = bad
+                else:
+                    self.inconsistent[:, c - 1] |= bad
+                    # an inconsistent or newly flagged agent restarts from its measurement box
+                    restart = bad | (fb[:, c - 1] & ~self._fallback(was)[:, c - 1])
+                nlo[restart, sl] = lo[restart, sl]
+                nhi[restart, sl] = hi[restart, sl]
+            lo, hi = nlo, nhi
+        self.lo, self.hi = lo, np.maximum(hi, lo)
+        return y
+
+    def clipped(self, reading: np.ndarray) -> np.ndarray:
+        """The reading with every speed clipped onto ``[vmin, vmax]`` (the negative control)."""
+        y = np.array(reading, dtype=float)
+        for i, dyn in enumerate(self.dynamics):
+            y[:, 2 * i + 1] = np.clip(y[:, 2 * i + 1], dyn.vmin, dyn.vmax)
+        return y
+
+    def rule_input(self, agent: int) -> np.ndarray:
+        """The speed reading the agent's detection rule sees (clipped for the negative control)."""
+        y = self.reading if self.use_robust else self.clipped(self.reading)
+        return y[:, 3 + 2 * agent]
+
+    # --- decision -----------------------------------------------------------------------------
+
+    def _prefix_supervisor(self) -> Any:
+        """The supervisor at step ``a dt`` (plans "u for a dt, then the family at steps a dt")."""
+        if self._prefix is None:
+            from hmhs.supervisor.plans import PlanSupervisor
+
+            s = self.sup
+            bounds = []
+            for i, keys in enumerate(s.estimates):
+                idx = np.zeros((len(keys), self.n_agents), dtype=np.int64)
+                idx[:, i] = np.arange(len(keys))
+                rows = s.accel_rows(idx)[:, i]
+                bounds.append({q: (float(r[0]), float(r[1])) for q, r in zip(keys, rows, strict=True)})
+            self._prefix = PlanSupervisor(s.ego, s.u_bounds, s.agents, s.zones, bounds,
+                                          self.a * self.dt, family=s.family, horizon=s.horizon)
+        return self._prefix
+
+    def decide_batch(self, estimate_index: Any, states: Any, u_desired: Any
+                     ) -> tuple[np.ndarray, np.ndarray]:
+        """The input to apply now, and whether the decision of this step overrode ``u_desired``
+        (``states`` is not used: the controller decides from its box)."""
+        if self.reading is None:
+            raise RuntimeError("SceneMeasuredController: observe a reading before each decision")
+        idx = np.asarray(estimate_index, dtype=np.int64).reshape(self.batch, self.n_agents)
+        ud = np.asarray(u_desired, dtype=float).reshape(-1)
+        bounds = self.sup.accel_rows(idx)
+        fb = self._fallback(self.flagged())
+        if fb.any():
+            bounds = bounds.copy()
+            bounds[fb] = self.envelope_rows[np.nonzero(fb)[1]]
+        if self._queue is None:
+            self._queue = [ud.copy() for _ in range(self.a)]
+        if self.use_robust:
+            lo, hi = self.lo, self.hi
+            if self._queue:
+                lo, hi = self._propagate(lo, hi, self._queue,
+                                         np.broadcast_to(bounds, (self.a, *bounds.shape)))
+            u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=True)
+            self.last_margin = mg
+            feasible = mg >= 0
+            self.infeasible |= ~feasible
+            if self.k == 0:
+                self.initial_infeasible = ~feasible
+                if self.a:
+                    # the queued inputs act before the first decision: they must be safe too
+                    _, pov, _ = scene_decide_box_batch(self._prefix_supervisor(), bounds, self.lo,
+                                                       self.hi, ud)
+                    self.initial_infeasible |= pov
+        else:
+            u, ov = self.sup.decide_batch(idx, self.clipped(self.reading), ud)
+            self.last_margin = np.full(self.batch, np.nan)
+        self._queue.append(np.asarray(u, dtype=float))
+        applied = self._queue.pop(0)
+        self._inputs.append(applied)
+        self._bounds.append(np.array(bounds))
+        if len(self._inputs) > self.m + 1:
+            self._inputs.pop(0)
+            self._bounds.pop(0)
+        self.k += 1
+        return applied, np.asarray(ov, dtype=bool)
+
+    def violations(self) -> list[dict[str, Any]]:
+        """Every failed monitor test: ``{"agent", "episode", "time", "test"}``."""
+        out = []
+        for i, mon in enumerate(self.monitors):
+            out += [{"agent": i, **r} for r in mon.records()]
+        return out
