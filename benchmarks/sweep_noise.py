@@ -1,6 +1,11 @@
-"""Sweeps for issue 10: the intersection closed loop under measurement errors and delays.
+"""Sweeps for issue 10: a closed loop under measurement errors and delays.
 
     python benchmarks/sweep_noise.py --episodes 400 --out runs/noise-sweep
+    python benchmarks/sweep_noise.py --scene four-way --episodes 400 --out runs/noise-sweep-4way
+
+``--scene intersection`` (default) is the paper's two-vehicle intersection, ``--scene four-way``
+the shipped four-way scene (3 human drivers, 3 conflict zones); every vehicle's readings carry
+errors within the bounds, and both delays apply.
 
 Three parts, all on the same episodes (``hmhs.campaign`` distribution, fixed seed):
 
@@ -33,12 +38,17 @@ POLICIES = ("random", "bias", "adversarial")
 RULES = ("estimator", "set-membership")
 
 
-def _episodes(n: int, steps: int, seed: int):
+def _episodes(n: int, steps: int, seed: int, scene: str = "intersection"):
     from hmhs.campaign.core import model_context
     from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
     from hmhs.examples.intersection import IntersectionParams
 
-    p = IntersectionParams()
+    if scene == "four-way":
+        from hmhs.examples import four_way
+
+        p = four_way.campaign_model()
+    else:
+        p = IntersectionParams()
     ctx = model_context(p)
     batch = sample_episodes(EpisodeDistribution(), p, n, steps, np.random.default_rng(seed),
                             ctx.capture_initial)
@@ -110,15 +120,17 @@ def main() -> None:
     ap.add_argument("--seed", type=int, default=20261216)
     ap.add_argument("--out", default="runs/noise-sweep")
     ap.add_argument("--parts", default="safety,error,delay")
+    ap.add_argument("--scene", default="intersection", choices=("intersection", "four-way"))
     args = ap.parse_args()
     from hmhs.measurement import MeasurementModel
 
     out_dir = Path(args.out)
     out_dir.mkdir(parents=True, exist_ok=True)
-    p, ctx, batch, desired = _episodes(args.episodes, round(args.duration / 0.1), args.seed)
+    p, ctx, batch, desired = _episodes(args.episodes, round(args.duration / 0.1), args.seed, args.scene)
     steps = round(args.duration / p.dt)
-    print(f"seed {args.seed}, {args.episodes} episodes x {steps} steps", flush=True)
-    result: dict = {"seed": args.seed, "episodes": args.episodes, "steps": steps}
+    print(f"{args.scene}: seed {args.seed}, {args.episodes} episodes x {steps} steps", flush=True)
+    result: dict = {"scene": args.scene, "seed": args.seed, "episodes": args.episodes, "steps": steps,
+                    "load_start": _load()}
     t0 = time.time()
     parts = args.parts.split(",")
     if "safety" in parts:
@@ -152,9 +164,16 @@ def main() -> None:
     if "falsify" in parts:
         result["falsify"] = _falsify(args)
     result["seconds"] = round(time.time() - t0, 1)
+    result["load_end"] = _load()
     (out_dir / "sweep.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     _figures(result, out_dir)
     print(f"wrote {out_dir} in {result['seconds']} s")
+
+
+def _load() -> list[float]:
+    import os
+
+    return [round(x, 2) for x in os.getloadavg()]
 
 
 def _falsify(args: argparse.Namespace) -> list[dict]:
@@ -162,6 +181,11 @@ def _falsify(args: argparse.Namespace) -> list[dict]:
     from hmhs.campaign.falsify import FalsificationSpec, falsify
     from hmhs.measurement import ErrorSetting, MeasurementModel
 
+    extra = {}
+    if args.scene == "four-way":
+        from hmhs.examples import four_way
+
+        extra = {"params": four_way.campaign_model()}
     rows = []
     for (ep, ev), delay in (((0.05, 0.01), 0.0), ((0.25, 0.05), 0.3), ((1.0, 0.1), 0.3)):
         for policy in POLICIES:
@@ -171,7 +195,7 @@ def _falsify(args: argparse.Namespace) -> list[dict]:
                 spec = FalsificationSpec(supervisor="estimator", corners=256, sobol=256, de_popsize=4,
                                          de_maxiter=4, seed=args.seed, horizon=30.0,
                                          margin_range=(1e-3, 4.0), measurement=setting,
-                                         stop_at_first=not robust)
+                                         stop_at_first=not robust, **extra)
                 res = falsify(spec)
                 row = {"position_error": ep, "speed_error": ev, "delay": delay, "policy": policy,
                        "robust": robust, "evaluations": res.evaluations, "collisions": res.collisions,
@@ -183,6 +207,7 @@ def _falsify(args: argparse.Namespace) -> list[dict]:
 
 
 def _figures(result: dict, out_dir: Path) -> None:
+    scene = result.get("scene", "intersection")
     names = {"estimator": "moving average", "set-membership": "set membership"}
     colors = {"estimator": "tab:blue", "set-membership": "tab:red"}
     if "cost_vs_error" in result:
@@ -191,8 +216,8 @@ def _figures(result: dict, out_dir: Path) -> None:
                    lambda r, rule=rule, policy=policy: r["rule"] == rule and r["policy"] == policy)
                   for rule in RULES for policy in POLICIES]
         _panels(result["cost_vs_error"], series, None, [f"{ep:g} m\n{ev:g} m/s" for ep, ev in LEVELS],
-                "error bound (position, speed), no delay", "What the measurement errors cost",
-                out_dir / "cost_vs_error.png")
+                "error bound (position, speed), no delay", f"{scene}: what the measurement errors cost",
+                out_dir / "cost_vs_error.png", scene)
     if "cost_vs_delay" in result:
         series = [(f"{names[rule]}, "
                    + ("exact readings" if ep == 0 else f"random errors {ep:g} m / {ev:g} m/s"),
@@ -200,11 +225,11 @@ def _figures(result: dict, out_dir: Path) -> None:
                    lambda r, rule=rule, ep=ep: r["rule"] == rule and r["position_error"] == ep)
                   for rule in RULES for (ep, ev) in ((0.0, 0.0), (0.25, 0.05))]
         _panels(result["cost_vs_delay"], series, "delay", None,
-                "measurement delay = actuation delay (s)", "What the delays cost",
-                out_dir / "cost_vs_delay.png")
+                "measurement delay = actuation delay (s)", f"{scene}: what the delays cost",
+                out_dir / "cost_vs_delay.png", scene)
 
 
-def _panels(rows, series, xkey, xticks, xlabel, title, path) -> None:
+def _panels(rows, series, xkey, xticks, xlabel, title, path, scene="intersection") -> None:
     """Three panels (override share, crossing delay, estimate-shrink delay), one line per series."""
     import matplotlib
 
@@ -212,8 +237,9 @@ def _panels(rows, series, xkey, xticks, xlabel, title, path) -> None:
     import matplotlib.pyplot as plt
 
     panels = [("override_rate", "overridden steps (fraction of all steps)"),
-              ("crossing_delay_vs_exact", "vehicle 1 clears the zone later by (s, mean)"),
-              ("shrink_delay_median", "estimate {b} after the switch to b (s, median)")]
+              ("crossing_delay_vs_exact", "controlled vehicle clears its zones later by (s, mean)"),
+              ("shrink_delay_median", "estimate {b} after the switch to b (s, median)"
+               + ("" if scene == "intersection" else ";\nall agents: every estimate {b}"))]
     fig, axes = plt.subplots(1, 3, figsize=(15, 4.6))
     for ax, (key, label) in zip(axes, panels, strict=True):
         for name, color, style, keep in series:

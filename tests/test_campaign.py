@@ -143,34 +143,49 @@ def test_oracle_estimate_follows_reach_of_the_true_mode():
     assert np.all(res["violations"] == 0)
 
 
-def test_probe_detects_an_incorrect_estimator(monkeypatch):
-    from hmhs.campaign import core
+def test_probe_detects_an_incorrect_estimator():
+    import dataclasses
+
+    from hmhs.campaign.core import CampaignScene, run_scene_variant, scene_context
+    from hmhs.examples.paper_scene import paper_intersection
 
     class Hasty:  # rules out a and c at once: wrong whenever the driver is not braking
+        batch = 0
+
         def reset(self, batch):
             self.beta = np.full(batch, np.nan)
 
         def events(self, observation):
             return np.full(np.asarray(observation).shape[0], 2, dtype=np.int64)
 
+    @dataclasses.dataclass(frozen=True)
+    class HastyDetection:
+        def build(self, scene, agent):
+            return Hasty()
+
+    scene = paper_intersection(P)
+    hasty = dataclasses.replace(scene, agents=(dataclasses.replace(scene.agents[0],
+                                                                   detection=HastyDetection()),))
+    sctx = scene_context(CampaignScene(hasty))
     ctx, b = _batch(n=50, steps=50)
-    monkeypatch.setattr(core, "_rule_factory", lambda name, params, est, holder: Hasty)
-    res = run_variant("estimator", ctx, b.initial_state, b.switch_times, b.w * P.d_bar, 0.0, 5.0)
+    res = run_scene_variant("estimator", sctx, b.initial_state, b.switch_times[:, None, :],
+                            (b.w * P.d_bar)[:, None, :], 0.0, 5.0)
     assert res["violations"].sum() > 0
     with pytest.raises(EstimatorError, match="Def. 10"):
         assert_correct("estimator", res, "test")
 
 
 def test_probe_refuses_a_call_order_it_cannot_measure():
-    from hmhs.campaign import Probe
+    from hmhs.campaign import SceneProbe
 
-    ctx = model_context(P)
-    probe = Probe(ctx, ctx.supervisor, 2, np.zeros((2, 5)))
+    ctx = model_context(P).scene
+    probe = SceneProbe(ctx, ctx.scene.supervisor(), 2, np.zeros((2, 1, 5)))
     x = np.array([[300.0, 10.0, 560.0, 10.0]] * 2)  # vehicle 2 past the conflict: u_d passes
+    e = np.zeros((2, 1), dtype=np.int64)
     with pytest.raises(RuntimeError, match="disturbance"):
-        probe.decide_batch(np.zeros(2, dtype=np.int64), x, np.zeros(2))
-    probe.disturbance(0.0, x, np.array([0, 2]))
-    u, ov = probe.decide_batch(np.zeros(2, dtype=np.int64), x, np.full(2, 0.5))
+        probe.decide_batch(e, x, np.zeros(2))
+    probe.disturbance(0.0, x, np.array([[0], [2]]))
+    u, ov = probe.decide_batch(e, x, np.full(2, 0.5))
     assert np.array_equal(u, [0.5, 0.5]) and not ov.any() and probe.violations.tolist() == [0, 0]
     assert probe.size_sum.tolist() == [3, 3]
 

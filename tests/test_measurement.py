@@ -10,9 +10,16 @@ import pytest
 from hmhs.errors import EstimatorError, ModelError, StateError
 from hmhs.examples import intersection as ix
 from hmhs.kinematics import advance
-from hmhs.measurement import MeasurementModel, Sensor, SensorErrors, measurement_box, propagate_box
+from hmhs.measurement import (
+    ErrorSetting,
+    MeasurementModel,
+    Sensor,
+    SensorErrors,
+    measurement_box,
+    propagate_box,
+)
 from hmhs.supervisor.order import _admissible_one
-from hmhs.supervisor.robust import MeasuredController, RobustOrderSupervisor
+from hmhs.supervisor.robust import RobustOrderSupervisor
 
 SEED = 20261216
 P = ix.IntersectionParams()
@@ -179,12 +186,10 @@ def _run(loop, batch, desired, steps):
 
 
 def _measured(loop, model, policy, robust=True, rule="estimator"):
-    errors = None
-    if policy is not None:
-        def errors(b):
-            return SensorErrors(model, 2, b, policy, np.random.default_rng(SEED + 1),
-                                period=2 * P.window_steps if rule == "estimator" else 2)
-    ctl = MeasuredController(loop.supervisor, model, ix.agents(P), errors=errors, robust=robust)
+    """The loop sensing through ``model`` (``TwoVehicleLoop.measurement``: the scene loop's
+    SceneMeasuredController), errors of ``policy`` from seed SEED + 1."""
+    setting = ErrorSetting(model, policy=policy, robust=robust, seed=SEED + 1,
+                           period=2 * P.window_steps if rule == "estimator" else 2)
     ev = float(model.errors(2)[1][1]) if robust else 0.0
     if rule == "estimator":
         def inner():
@@ -192,7 +197,7 @@ def _measured(loop, model, policy, robust=True, rule="estimator"):
     else:
         def inner():
             return ix.set_membership_rule(P, loop.estimator, speed_error=ev)
-    return dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(inner)), ctl
+    return dataclasses.replace(loop, measurement=setting, rule_factory=inner)
 
 
 def _true_mode_kept(res, loop):
@@ -203,7 +208,7 @@ def _true_mode_kept(res, loop):
 def test_zero_error_model_reproduces_todays_runs_exactly():
     loop, batch, desired = _episodes(60, 300)
     base = _run(loop, batch, desired, 300)
-    noisy, _ = _measured(loop, MeasurementModel(), None)
+    noisy = _measured(loop, MeasurementModel(), None)
     res = _run(noisy, batch, desired, 300)
     assert np.array_equal(base.u_applied, res.u_applied)
     assert np.array_equal(base.estimates, res.estimates)
@@ -226,13 +231,13 @@ def test_errors_inside_the_bounds_never_collide(level, delay, policy, rule):
     steps = 300
     loop, batch, desired = _episodes(80, steps)
     model = MeasurementModel(*level, measurement_delay=delay, actuation_delay=delay)
-    robust, ctl = _measured(loop, model, policy, rule=rule)
+    robust = _measured(loop, model, policy, rule=rule)
     res = _run(robust, batch, desired, steps)
-    ok = ~ctl.initial_infeasible
+    ok = ~res.sensing["initial_infeasible"]
     assert ok.sum() >= 60
     assert not np.any(res.collision[ok]), np.flatnonzero(res.collision & ok)
     assert _true_mode_kept(res, loop)
-    naive, _ = _measured(loop, model, policy, robust=False, rule=rule)
+    naive = _measured(loop, model, policy, robust=False, rule=rule)
     bad = _run(naive, batch, desired, steps)
     assert bad.collision[ok].sum() > 0
 
@@ -307,10 +312,8 @@ def test_committed_start_under_actuation_delay_is_not_feasible():
 
     loop = ix.closed_loop(P)
     model = MeasurementModel(0.0, 0.0, 0.0, 0.3)
-    ctl = MeasuredController(loop.supervisor, model, ix.agents(P))
-    run = dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(
-        lambda: ix.MovingAverageRule(P, loop.estimator)))
+    run = dataclasses.replace(loop, measurement=ErrorSetting(model, policy=None))
     x0 = np.array([[495.0, 30.0, 544.99974749, 30.0], [300.0, 10.0, 100.0, 10.0]])
     res = simulate(run, Scenario(initial_state=x0, duration=5.0, desired_input=1.0, disturbance=0.0))
     assert res.collision.tolist() == [True, False]
-    assert ctl.initial_infeasible.tolist() == [True, False]
+    assert res.sensing["initial_infeasible"].tolist() == [True, False]

@@ -9,9 +9,8 @@ import pytest
 
 from hmhs.errors import ModelError, StateError
 from hmhs.examples import intersection as ix
-from hmhs.measurement import MeasurementModel, SensorErrors
+from hmhs.measurement import ErrorSetting, MeasurementModel, SensorErrors
 from hmhs.monitor import Envelope, ModelMonitor
-from hmhs.supervisor.robust import MeasuredController
 
 SEED = 20261217
 P = ix.IntersectionParams()
@@ -95,35 +94,32 @@ def _out_of_model_runs(monitor: bool, n=120, steps=300):
         return np.where(k >= start, target - beta[mode], d_model[:, k])
 
     model = MeasurementModel(0.2, 0.02)
-
-    def errors(b):
-        return SensorErrors(model, 2, b, "random", np.random.default_rng(SEED + 2))
-
-    mon = (lambda b: ModelMonitor(ix.agents(P)[1], BANDS, P.dt, speed_error=0.02,
-                                  window=P.window_steps)) if monitor else None
-    ctl = MeasuredController(loop.supervisor, model, ix.agents(P), errors=errors, monitor=mon,
-                             envelope=ENVELOPE)
+    setting = ErrorSetting(model, policy="random", seed=SEED + 2,
+                           envelope=ENVELOPE if monitor else None)
     plant = dataclasses.replace(
-        loop, supervisor=ctl, d_bar=4.0,
-        rule_factory=ctl.rule_factory(lambda: ix.MovingAverageRule(P, loop.estimator, speed_error=0.02)),
+        loop, measurement=setting,
+        rule_factory=lambda: ix.MovingAverageRule(P, loop.estimator, speed_error=0.02),
     )
     sc = Scenario(initial_state=batch.initial_state, switch_times=batch.switch_times,
                   duration=steps * P.dt, desired_input=desired_input(batch, P, 0.5, P.dt),
-                  disturbance=dist, seed=SEED)
-    return simulate(plant, sc), ctl, start
+                  disturbance=dist, seed=SEED, disturbance_bound=4.0)
+    res = simulate(plant, sc)
+    return res, res.sensing, start
 
 
 def test_envelope_keeps_runs_safe_where_it_can():
-    res, ctl, start = _out_of_model_runs(monitor=True)
-    flagged = ctl.monitor.violated
+    res, sensing, start = _out_of_model_runs(monitor=True)
+    first = sensing["first_violation_time"][:, 0]
+    flagged = np.isfinite(first)
     assert flagged.sum() >= 0.9 * flagged.size
     # detection within 1 s of leaving the model
-    delay = ctl.monitor.first_time[flagged] - start[flagged] * P.dt
+    delay = first[flagged] - start[flagged] * P.dt
     assert delay.max() <= 1.0 + 1e-9
     # every episode whose box kept an admissible input at every step is collision-free
-    ok = ~ctl.infeasible
+    ok = ~sensing["infeasible"]
     assert ok.sum() >= 40
     assert not np.any(res.collision[ok])
-    # without the monitor the same drivers collide in some of those same episodes
-    res0, ctl0, _ = _out_of_model_runs(monitor=False)
+    # without the envelope (flags recorded, no fallback) the same drivers collide in some of
+    # those same episodes
+    res0, _, _ = _out_of_model_runs(monitor=False)
     assert res0.collision[ok].sum() > 0

@@ -6,7 +6,6 @@ Reduced sizes (the big runs are ``benchmarks/bench_scene_campaign.py``); seeds f
 from __future__ import annotations
 
 import dataclasses
-
 import json
 import sys
 

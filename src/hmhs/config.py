@@ -989,11 +989,14 @@ class ScenarioModel:
 
     def closed_loop(self, *, supervised: bool | None = None) -> Any:
         """The ``TwoVehicleLoop`` of ``hmhs.simulate`` (supervisor per ``run.supervised``); with a
-        ``[measurement]`` table the supervisor senses through it (``MeasuredController``)."""
+        ``[measurement]`` table the supervised loop senses through it (``TwoVehicleLoop.measurement``;
+        the rule's thresholds allow for the speed error unless ``ignore_errors``)."""
         from hmhs.simulate import TwoVehicleLoop
 
         sup = self.spec.run.supervised if supervised is None else bool(supervised)
-        loop = TwoVehicleLoop(
+        setting = self.measurement if sup else None
+        ev = float(setting.model.errors(2)[1][1]) if setting is not None and setting.robust else 0.0
+        return TwoVehicleLoop(
             agent1=self.game.agent1,
             agent2=self.game.agent2,
             conflict1=self.game.conflict1,
@@ -1004,27 +1007,12 @@ class ScenarioModel:
             d_bar=self.d_bar,
             dt=self.dt,
             estimator=self.estimator,
-            rule_factory=self.rule,
+            rule_factory=(lambda: self.rule(speed_error=ev)) if ev else self.rule,
             supervisor=self.supervisor() if sup else None,
             capture=self.capture_sets(),
             estimate_names=self.estimate_names,
+            measurement=setting,
         )
-        setting = self.measurement
-        if setting is None or not sup:
-            return loop
-        import dataclasses
-
-        from hmhs.supervisor.robust import measured_controller
-
-        u = self.spec.agents.uncontrolled
-        ctl = measured_controller(
-            loop.supervisor, (self.game.agent1, self.game.agent2), setting,
-            bands=[(m.beta - u.d_bar, m.beta + u.d_bar) for m in u.modes.values()],
-            window_steps=round(self.spec.estimator.rule.window / self.dt),
-        )
-        ev = float(setting.model.errors(2)[1][1]) if setting.robust else 0.0
-        return dataclasses.replace(loop, supervisor=ctl,
-                                   rule_factory=ctl.rule_factory(lambda: self.rule(speed_error=ev)))
 
     def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
         """The ``hmhs.simulate.Scenario`` of ``[run]`` and ``[drivers]`` (overrides optional)."""

@@ -1,9 +1,12 @@
-"""Closed-loop simulation of the two-vehicle intersection game, batch first.
+"""The closed loop, batch first: one loop for every scene (:func:`simulate_scene`).
 
 N episodes run in lockstep (N = 1 is the scalar case); every per-step operation is a NumPy call
-on arrays of length N, so the Python work per step does not grow with N.
+on arrays of length N, so the Python work per step does not grow with N. :func:`simulate_scene`
+runs a :class:`hmhs.scene.Scene` of any number of agents; :func:`simulate` is the two-vehicle
+form of the same loop (``TwoVehicleLoop`` -> a scene with one agent, :func:`two_vehicle_scene`,
+run by :func:`simulate_scene`; the result in the two-vehicle :class:`SimulationResult`).
 
-One sampling period [t_k, t_k+1], t_k = k dt, of the loop (Sec. VIII, Fig. 3):
+One sampling period [t_k, t_k+1], t_k = k dt, of the loop (Sec. VIII, Fig. 3; two vehicles):
 
 1. the estimator observes x(t_k) (``OnlineEstimate`` + the detection rule, Def. 10) and updates
    its estimate q̂(t_k);
@@ -37,7 +40,6 @@ from typing import Any
 import numpy as np
 
 from hmhs import tolerances
-from hmhs.capture import describe_estimate
 from hmhs.errors import ConfigError, StateError, field_error
 
 DisturbancePolicy = str | float | Callable[[float, np.ndarray, np.ndarray], Any]
@@ -76,6 +78,11 @@ class TwoVehicleLoop:
         Capture sets per estimate (for the recorded membership x ∈ Ĉ_q̂).
     estimate_names : tuple of str, optional
         Display names of the estimates (default: sorted mode names).
+    measurement : hmhs.measurement.ErrorSetting, optional
+        Noisy, delayed sensing (docs/noise.md): the supervised loop decides for every state
+        consistent with the readings (``hmhs.supervisor.robust.SceneMeasuredController``); the
+        ``rule_factory`` must build rules that allow for the speed error (or not, for
+        ``robust=False``).
     """
 
     agent1: Any
@@ -92,6 +99,7 @@ class TwoVehicleLoop:
     supervisor: Any = None
     capture: Mapping[frozenset, Any] | None = None
     estimate_names: tuple[str, ...] | None = None
+    measurement: Any = None
 
 
 @dataclass(frozen=True)
@@ -119,6 +127,9 @@ class Scenario:
     episodes : int, optional
         Number of episodes when ``initial_state`` and ``switch_times`` are single (default: their
         broadcast batch size).
+    disturbance_bound : float, optional
+        The real bound of ``|d|`` (default: the loop's ``d_bar``); larger is the negative control
+        "vehicle 2 outside the model" (the supervisor and the estimator assume ``d_bar``).
     """
 
     initial_state: Any
@@ -128,6 +139,7 @@ class Scenario:
     disturbance: DisturbancePolicy = "uniform"
     seed: int = 0
     episodes: int | None = None
+    disturbance_bound: float | None = None
 
 
 @dataclass
@@ -175,6 +187,7 @@ class SimulationResult:
     overridden: np.ndarray | None = None
     disturbance: np.ndarray | None = None
     extra: dict = field(default_factory=dict)
+    sensing: dict | None = None
 
     @property
     def episodes(self) -> int:
@@ -246,11 +259,38 @@ class SimulationResult:
 # --- helpers --------------------------------------------------------------------------------
 
 
-def _advance(dyn: Any, p: np.ndarray, v: np.ndarray, u: np.ndarray, dt: float):
-    from hmhs.kinematics import advance
+def zone_hits(dt: float, ego: Any, agent: Any, ego_zone: tuple[float, float],
+              agent_zone: tuple[float, float], ego0: np.ndarray, ego_p1: np.ndarray,
+              agent0: np.ndarray, agent_p1: np.ndarray, u: np.ndarray, acc: np.ndarray) -> np.ndarray:
+    """Whether the ego and one agent are in their zone intervals at a common time of one step.
 
-    # full-size arrays: numba warns on read-only broadcast views
-    return advance(dyn, p, v, np.array(u, dtype=float), np.full(p.shape, dt))
+    Each position is nondecreasing, so under its constant input a vehicle occupies its interval
+    ``[L, U]`` during one closed window ``[t_in, t_out]`` (``hmhs.kinematics.occupancy_window``,
+    closed form; a vehicle that stops before it never enters). The step ``[0, dt]`` collides iff
+    ``max(t_in_ego, t_in_agent) <= min(t_out_ego, t_out_agent, dt)``, compared with the guard
+    band of ``tolerances.guard`` in the direction that reports a collision (never misses one).
+
+    Parameters
+    ----------
+    ego0, agent0 : (n, 2) ``(p, v)`` at the start of the step; ego_p1, agent_p1 : (n,) positions
+    at its end (only prefilter); u : (n,) the ego's input, acc : (n,) the agent's acceleration.
+    """
+    from hmhs.kinematics import occupancy_window
+
+    g_pos = tolerances.POSITION_ATOL
+    cand = ((ego0[:, 0] <= ego_zone[1] + g_pos) & (ego_p1 >= ego_zone[0] - g_pos)
+            & (agent0[:, 0] <= agent_zone[1] + g_pos) & (agent_p1 >= agent_zone[0] - g_pos))
+    hit = np.zeros(ego0.shape[0], dtype=bool)
+    if not np.any(cand):
+        return hit
+    c = np.flatnonzero(cand)
+    in0, out0 = occupancy_window(ego, ego0[c, 0], ego0[c, 1], np.asarray(u, dtype=float)[c], *ego_zone)
+    in1, out1 = occupancy_window(agent, agent0[c, 0], agent0[c, 1], np.asarray(acc, dtype=float)[c],
+                                 *agent_zone)
+    start = np.maximum(in0, in1)
+    end = np.minimum(np.minimum(out0, out1), dt)
+    hit[c] = start <= end + tolerances.guard(dt)
+    return hit
 
 
 def step_collision(
@@ -260,43 +300,11 @@ def step_collision(
     u: np.ndarray,
     accel2: np.ndarray,
 ) -> np.ndarray:
-    """Whether both vehicles are in their conflict intervals at a common time of one step.
-
-    Each position is strictly increasing (speed >= vmin > 0), so under its constant input vehicle
-    i occupies [L_i, U_i] exactly during one closed window [t_in_i, t_out_i]
-    (``hmhs.kinematics.occupancy_window``, closed form). The step [0, dt] collides iff
-    max(t_in_1, t_in_2) <= min(t_out_1, t_out_2, dt), compared with the guard band of
-    ``tolerances.guard`` in the direction that reports a collision (never misses one).
-
-    Parameters
-    ----------
-    x0, x1 : (N, 4) states at the start and end of the step (x1 only prefilters).
-    u : (N,) vehicle 1's input, accel2 : (N,) vehicle 2's acceleration, both held over the step.
-
-    Returns
-    -------
-    (N,) bool
-    """
-    from hmhs.kinematics import occupancy_window
-
-    (l1, h1), (l2, h2) = loop.conflict1, loop.conflict2
-    g_pos = tolerances.POSITION_ATOL
-    cand = (
-        (x0[:, 0] <= h1 + g_pos)
-        & (x1[:, 0] >= l1 - g_pos)
-        & (x0[:, 2] <= h2 + g_pos)
-        & (x1[:, 2] >= l2 - g_pos)
-    )
-    out = np.zeros(x0.shape[0], dtype=bool)
-    if not np.any(cand):
-        return out
-    a = x0[cand]
-    in1, out1 = occupancy_window(loop.agent1, a[:, 0], a[:, 1], u[cand], l1, h1)
-    in2, out2 = occupancy_window(loop.agent2, a[:, 2], a[:, 3], accel2[cand], l2, h2)
-    start = np.maximum(in1, in2)
-    end = np.minimum(np.minimum(out1, out2), loop.dt)
-    out[cand] = start <= end + tolerances.guard(loop.dt)
-    return out
+    """Whether both vehicles are in their conflict intervals at a common time of one step
+    (:func:`zone_hits` for the two-vehicle loop: ``x0``, ``x1`` (N, 4) states at the start and
+    end of the step, ``u`` vehicle 1's input, ``accel2`` vehicle 2's acceleration); (N,) bool."""
+    return zone_hits(float(loop.dt), loop.agent1, loop.agent2, loop.conflict1, loop.conflict2,
+                     x0[:, :2], x1[:, 0], x0[:, 2:4], x1[:, 2], u, accel2)
 
 
 def separation(loop: TwoVehicleLoop, x: np.ndarray) -> np.ndarray:
@@ -328,8 +336,62 @@ def _check_range(arr: np.ndarray, lo: float, hi: float, name: str) -> None:
 # --- the loop -------------------------------------------------------------------------------
 
 
+@dataclass(frozen=True)
+class _FactoryDetection:
+    """Detection spec of a two-vehicle loop: the loop's own ``rule_factory``."""
+
+    factory: Callable[[], Any]
+
+    def build(self, scene: Any, agent: int) -> Any:
+        return self.factory()
+
+
+class _IndexedSupervisor:
+    """The two-vehicle loop's supervisor (indexed by its own estimate order) as a scene decider."""
+
+    def __init__(self, sup: Any, est_to_sup: np.ndarray) -> None:
+        self.sup = sup
+        self.est_to_sup = est_to_sup
+
+    def decide_batch(self, e: np.ndarray, states: np.ndarray, u_desired: np.ndarray):
+        return self.sup.decide_batch(self.est_to_sup[np.asarray(e)[:, 0]], states, u_desired)
+
+
+def two_vehicle_scene(loop: TwoVehicleLoop) -> Any:
+    """The :class:`hmhs.scene.Scene` (N = 1, plan family ``"constant"``: Prop. 15) of a
+    two-vehicle loop: vehicle 1 is the ego, vehicle 2 the agent ``"vehicle2"`` with the loop's
+    mode chain, estimator and detection rule (``rule_factory``); with ``loop.measurement`` the
+    scene's measurement model and the envelope come from it."""
+    from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, Scene
+
+    est = loop.estimator
+    chain = tuple(loop.modes)
+    probe_rule = loop.rule_factory()
+    window = float(getattr(probe_rule, "window", loop.dt))
+    setting = loop.measurement
+    agent = Agent(
+        name="vehicle2", dynamics=loop.agent2,
+        modes=tuple(Mode(q, float(b)) for q, b in zip(chain, loop.beta, strict=True)),
+        d_bar=float(loop.d_bar), zones=(ConflictZone(ego=loop.conflict1, agent=loop.conflict2),),
+        transitions=tuple((a, "sigma", b) for a, b in zip(chain, chain[1:], strict=False)),
+        initial_modes=frozenset(chain),
+        estimator=EstimatorSpec(modes=est.modes, events=est.events, transitions=est.transitions,
+                                initial=est.initial, names=loop.estimate_names),
+        detection=_FactoryDetection(loop.rule_factory),
+        envelope=None if setting is None else setting.envelope,
+    )
+    return Scene(ego=loop.agent1, u_bounds=tuple(loop.u_bounds), agents=(agent,), dt=float(loop.dt),
+                 window=window, family="constant", name="two-vehicle",
+                 measurement=None if setting is None else setting.model)
+
+
 def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -> SimulationResult:
-    """Run ``scenario`` on ``loop`` (N episodes in lockstep).
+    """Run ``scenario`` on ``loop`` (N episodes in lockstep): the scene loop with one agent.
+
+    The loop is :func:`two_vehicle_scene` run by :func:`simulate_scene` (the one closed loop);
+    its supervisor decides (indexed by the loop's estimates), and with ``loop.measurement`` the
+    scene's measured loop decides instead (the loop's game with Lemma 1 bounds, Prop. 15, robust
+    over the consistent box). The result is the two-vehicle :class:`SimulationResult`.
 
     Parameters
     ----------
@@ -350,8 +412,6 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
     ConfigError
         Bad duration, switch times or policy names.
     """
-    from hmhs.estimator import OnlineEstimate
-
     dt = float(loop.dt)
     if not (isinstance(scenario.duration, (int, float)) and math.isfinite(scenario.duration)):
         raise field_error(ConfigError, "duration", "must be a finite number", scenario.duration)
@@ -359,7 +419,6 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
     if steps < 1:
         raise field_error(ConfigError, "duration", f"must be >= dt = {dt}", scenario.duration)
     n_modes = len(loop.modes)
-
     x0 = np.asarray(scenario.initial_state, dtype=float)
     if x0.ndim == 1:
         x0 = x0[None, :]
@@ -391,176 +450,65 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
     x = np.array(np.broadcast_to(x0, (n, 4)), dtype=float)
     if not np.all(np.isfinite(x)):
         raise field_error(StateError, "initial_state", "must be finite")
-    # each speed against its own agent's bounds (the agents may differ, e.g. car and pedestrian)
     for col, agent in ((1, loop.agent1), (3, loop.agent2)):
         _check_range(
             x[:, col], float(agent.vmin), float(agent.vmax), f"initial_state[:, {col}] (speed)"
         )
-
-    if sw is not None:
-        # first sample at or after each switch time (guard: t = k dt exactly switches at k)
-        with np.errstate(invalid="ignore"):
-            k_sw = np.where(
-                np.isfinite(sw),
-                np.ceil(sw / dt - tolerances.guard(steps, atol=tolerances.TIME_ATOL)),
-                steps + 1,
-            )
-        k_sw = np.array(np.broadcast_to(k_sw, (n, n_modes - 1)), dtype=np.int64)
-    beta = np.asarray(loop.beta, dtype=float)
-    u_lo, u_hi = loop.u_bounds
-
-    rng = np.random.default_rng(scenario.seed)
     dist = scenario.disturbance
     if isinstance(dist, str) and dist not in ("uniform", "bang-bang"):
         raise field_error(
             ConfigError, "disturbance", "must be 'uniform', 'bang-bang', a number or a callable", dist
         )
 
+    bound = float(loop.d_bar if scenario.disturbance_bound is None else scenario.disturbance_bound)
+
     def disturbance(t: float, xs: np.ndarray, mode: np.ndarray) -> np.ndarray:
-        if dist == "uniform":
-            return rng.uniform(-loop.d_bar, loop.d_bar, n)
-        if dist == "bang-bang":
-            return np.where(rng.random(n) < 0.5, -loop.d_bar, loop.d_bar)
-        d = _as_batch(dist(t, xs, mode) if callable(dist) else dist, n, "disturbance")
-        _check_range(d, -loop.d_bar, loop.d_bar, "disturbance")
-        return np.clip(d, -loop.d_bar, loop.d_bar)
+        d = _as_batch(dist(t, xs, mode[:, 0].copy()) if callable(dist) else dist, n, "disturbance")
+        _check_range(d, -bound, bound, "disturbance")
+        return np.clip(d, -bound, bound)[:, None]
 
-    def desired(t: float, xs: np.ndarray) -> np.ndarray:
-        des = scenario.desired_input
-        u = _as_batch(des(t, xs) if callable(des) else des, n, "desired_input")
-        _check_range(u, u_lo, u_hi, "desired_input")
-        return np.clip(u, u_lo, u_hi)
+    def switches(t: float, xs: np.ndarray, mode: np.ndarray) -> np.ndarray:
+        jumps = _as_batch(switch_cb(t, xs, mode[:, 0].copy()), n, "switch_times(...)")
+        if np.any(jumps < 0) or np.any(jumps != np.round(jumps)):
+            raise field_error(ConfigError, "switch_times(...)", "must return nonnegative integers")
+        return np.minimum(mode + jumps.astype(np.int64)[:, None], n_modes - 1)
 
+    scene = two_vehicle_scene(loop)
     sup = loop.supervisor
-    est = loop.estimator
-    est_names = loop.estimate_names or tuple(describe_estimate(q) for q in est.modes)
-    if sup is not None:
-        sup_index = {q: i for i, q in enumerate(sup.estimates)}
-        est_to_sup = np.array([sup_index[q] for q in est.modes], dtype=np.int64)
-    rule = loop.rule_factory()
-    online = OnlineEstimate(est, rule, batch=n)
+    wrap = None
+    if sup is not None and loop.measurement is None:
+        index = {q: i for i, q in enumerate(sup.estimates)}
+        adapter = _IndexedSupervisor(sup, np.array([index[q] for q in loop.estimator.modes],
+                                                   dtype=np.int64))
 
-    rec = record
-    if rec:
-        states = np.empty((n, steps + 1, 4))
-        modes_rec = np.empty((n, steps), dtype=np.int8)
-        est_rec = np.empty((n, steps + 1), dtype=np.int16)
-        cap_rec = np.zeros((n, steps + 1), dtype=bool)
-        beta_rec = np.full((n, steps + 1), np.nan)
-        ud_rec = np.empty((n, steps))
-        ua_rec = np.empty((n, steps))
-        ov_rec = np.zeros((n, steps), dtype=bool)
-        d_rec = np.empty((n, steps))
+        def wrap(decider: Any) -> Any:
+            return adapter
 
-    collision = np.zeros(n, dtype=bool)
-    collision_time = np.full(n, np.nan)
-    min_sep = separation(loop, x)
-    overrides = np.zeros(n, dtype=np.int64)
-    est_switch = np.full((n, len(est.modes)), np.nan)
-    mode_switch = np.full((n, n_modes - 1), np.nan)
-    mode = np.zeros(n, dtype=np.int64)
-    initial_in = np.zeros(n, dtype=bool)
-
-    def observe(k: int) -> np.ndarray:
-        e = np.asarray(online.update(x), dtype=np.int64)
-        fresh = np.isnan(est_switch[np.arange(n), e])
-        est_switch[np.flatnonzero(fresh), e[fresh]] = k * dt
-        return e
-
-    def membership(e: np.ndarray) -> np.ndarray:
-        inside = np.zeros(n, dtype=bool)
-        if loop.capture is None:
-            return inside
-        for j, q in enumerate(est.modes):
-            m = e == j
-            if np.any(m):
-                inside[m] = np.asarray(loop.capture[q].contains(x[m]), dtype=bool)
-        return inside
-
-    for k in range(steps):
-        t = k * dt
-        e = observe(k)
-        if k == 0:
-            initial_in = membership(e)
-        if rec:
-            states[:, k] = x
-            est_rec[:, k] = e
-            cap_rec[:, k] = initial_in if k == 0 else membership(e)
-            beta_rec[:, k] = rule.beta
-
-        # hidden driver of vehicle 2: mode during [t_k, t_k+1)
-        if sw is not None:
-            new_mode = np.sum(k >= k_sw, axis=1)
-        else:
-            jumps = _as_batch(switch_cb(t, x, mode.copy()), n, "switch_times(...)")
-            if np.any(jumps < 0) or np.any(jumps != np.round(jumps)):
-                raise field_error(ConfigError, "switch_times(...)", "must return nonnegative integers")
-            new_mode = np.minimum(mode + jumps.astype(np.int64), n_modes - 1)
-        for j in range(n_modes - 1):
-            crossed = (new_mode > j) & np.isnan(mode_switch[:, j])
-            mode_switch[crossed, j] = t
-        mode = new_mode
-        d = disturbance(t, x, mode)
-        u_des = desired(t, x)
-        if sup is not None:
-            u, ov = sup.decide_batch(est_to_sup[e], x, u_des)
-            u = np.asarray(u, dtype=float)
-            ov = np.asarray(ov, dtype=bool)
-        else:
-            u, ov = u_des, np.zeros(n, dtype=bool)
-        accel2 = beta[mode] + d
-        p1, v1 = _advance(loop.agent1, x[:, 0], x[:, 1], u, dt)
-        p2, v2 = _advance(loop.agent2, x[:, 2], x[:, 3], accel2, dt)
-        x_next = np.stack([p1, v1, p2, v2], axis=1).astype(float)
-
-        hit = step_collision(loop, x, x_next, u, accel2)
-        first = hit & ~collision
-        collision_time[first] = t
-        collision |= hit
-        overrides += ov
-        if rec:
-            modes_rec[:, k] = mode
-            ud_rec[:, k] = u_des
-            ua_rec[:, k] = u
-            ov_rec[:, k] = ov
-            d_rec[:, k] = d
-        x = x_next
-        np.minimum(min_sep, separation(loop, x), out=min_sep)
-
-    e = observe(steps)
-    min_sep = np.where(collision, np.minimum(min_sep, 0.0), min_sep)
-    result = SimulationResult(
-        dt=dt,
-        steps=steps,
-        seed=int(scenario.seed),
-        supervised=sup is not None,
-        mode_names=tuple(loop.modes),
-        estimate_names=est_names,
-        time=np.arange(steps + 1) * dt,
-        collision=collision,
-        collision_time=collision_time,
-        min_separation=min_sep,
-        overrides=overrides,
-        estimate_switch_times=est_switch,
-        mode_switch_times=mode_switch,
-        initial_in_capture=initial_in,
-        final_state=x.copy(),
-        extra={
-            "conflict1": tuple(loop.conflict1),
-            "conflict2": tuple(loop.conflict2),
-            "u_bounds": tuple(loop.u_bounds),
-            "estimate_sets": tuple(est.modes),
-        },
+    sl = scene.closed_loop(supervised=sup is not None, wrap=wrap,
+                           errors=loop.measurement if sup is not None else None)
+    sc = SceneScenario(
+        initial_state=x, switch_times=switches if switch_cb is not None else [sw],
+        duration=scenario.duration, desired_input=scenario.desired_input,
+        disturbance=disturbance if not isinstance(dist, str) else dist, seed=scenario.seed,
+        episodes=n, disturbance_bound=scenario.disturbance_bound,
     )
-    if rec:
-        states[:, steps] = x
-        est_rec[:, steps] = e
-        cap_rec[:, steps] = membership(e)
-        beta_rec[:, steps] = rule.beta
-        result.states, result.modes, result.estimates = states, modes_rec, est_rec
-        result.in_capture, result.beta = cap_rec, beta_rec
-        result.u_desired, result.u_applied, result.overridden = ud_rec, ua_rec, ov_rec
-        result.disturbance = d_rec
+    r = simulate_scene(sl, sc, record=record)
+    result = SimulationResult(
+        dt=dt, steps=r.steps, seed=r.seed, supervised=sup is not None,
+        mode_names=tuple(loop.modes), estimate_names=scene.estimate_names[0], time=r.time,
+        collision=r.collision, collision_time=r.collision_time, min_separation=r.min_separation,
+        overrides=r.overrides, estimate_switch_times=r.estimate_switch_times[0],
+        mode_switch_times=r.mode_switch_times[0], initial_in_capture=r.initial_in_capture,
+        final_state=r.final_state,
+        extra={"conflict1": tuple(loop.conflict1), "conflict2": tuple(loop.conflict2),
+               "u_bounds": tuple(loop.u_bounds), "estimate_sets": tuple(loop.estimator.modes)},
+        sensing=r.sensing,
+    )
+    if record:
+        result.states, result.modes = r.states, r.modes[:, :, 0].astype(np.int8)
+        result.estimates, result.in_capture = r.estimates[:, :, 0], r.in_capture
+        result.beta, result.disturbance = r.beta[:, :, 0], r.disturbance[:, :, 0]
+        result.u_desired, result.u_applied, result.overridden = r.u_desired, r.u_applied, r.overridden
     return result
 
 
@@ -852,7 +800,7 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
     SceneResult
     """
     from hmhs.estimator import OnlineEstimate
-    from hmhs.kinematics import advance, occupancy_window
+    from hmhs.kinematics import advance
     from hmhs.scene import Scene, SceneLoop
 
     if isinstance(loop, Scene):
@@ -1136,21 +1084,10 @@ def simulate_scene(loop: Any, scenario: SceneScenario, *, record: bool = True) -
             x_next[:, 2 + 2 * i], x_next[:, 3 + 2 * i] = advance(
                 a.dynamics, x[:, 2 + 2 * i], x[:, 3 + 2 * i], acc[:, i], np.full(n, dt))
 
-        g_pos = tolerances.POSITION_ATOL
         for zi, (i, z) in enumerate(zones):
-            pa, pb = 2 + 2 * i, 3 + 2 * i
-            cand = ((x[:, 0] <= z.ego[1] + g_pos) & (x_next[:, 0] >= z.ego[0] - g_pos)
-                    & (x[:, pa] <= z.agent[1] + g_pos) & (x_next[:, pa] >= z.agent[0] - g_pos))
-            if not np.any(cand):
-                continue
-            c = np.flatnonzero(cand)
-            in0, out0 = occupancy_window(scene.ego, x[c, 0], x[c, 1], np.asarray(u)[c], *z.ego)
-            in1, out1 = occupancy_window(agents[i].dynamics, x[c, pa], x[c, pb], acc[c, i],
-                                         *z.agent)
-            start = np.maximum(in0, in1)
-            end = np.minimum(np.minimum(out0, out1), dt)
-            hit = np.zeros(n, dtype=bool)
-            hit[c] = start <= end + tolerances.guard(dt)
+            pa = 2 + 2 * i
+            hit = zone_hits(dt, scene.ego, agents[i].dynamics, z.ego, z.agent, x[:, :2],
+                            x_next[:, 0], x[:, pa:pa + 2], x_next[:, pa], u, acc[:, i])
             first = hit & ~collision
             collision_time[first] = t
             collision_zone[first] = zi

@@ -28,28 +28,27 @@ def _fmt(v: object) -> str:
     return str(v)
 
 
-def _measured_summary(ix: Any, p: Any, sc: Any, measurement: Any) -> dict[str, Any]:
+def _measured_summary(ix: Any, p: Any, sc: Any, measurement: Any, main: Any) -> dict[str, Any]:
     """The measurement setting, the robust run's box feasibility and monitor record, and the same
     errors ignored by the supervisor and estimator (the negative control, docs/noise.md)."""
     import dataclasses
 
     from hmhs.simulate import simulate
 
-    loop = ix.closed_loop(p, measurement=measurement)
-    simulate(loop, sc)
-    ctl = loop.supervisor
+    s = main.sensing
     out: dict[str, Any] = {**measurement.to_dict(),
-                           "initially_infeasible": bool(ctl.initial_infeasible[0]),
-                           "infeasible_steps_seen": bool(ctl.infeasible[0])}
-    if ctl.monitor is not None:
-        mon = ctl.monitor
-        out["monitor"] = {"violated": bool(mon.violated[0]), "count": int(mon.count[0]),
-                          "first_time": float(mon.first_time[0]) if mon.violated[0] else None,
-                          "records": mon.records()[:50]}
+                           "initially_infeasible": bool(s["initial_infeasible"][0]),
+                           "infeasible_steps_seen": bool(s["infeasible"][0])}
+    if measurement.envelope is not None:  # vehicle 2's model monitor (the one agent)
+        count = int(s["violation_count"][0, 0])
+        out["monitor"] = {"violated": count > 0, "count": count,
+                          "first_time": float(s["first_violation_time"][0, 0]) if count else None,
+                          "records": [{k: v for k, v in r.items() if k != "agent"}
+                                      for r in s["violations"]][:50]}
     if measurement.robust:
         naive = dataclasses.replace(measurement, robust=False)
-        s = simulate(ix.closed_loop(p, measurement=naive), sc).summary()
-        out["errors_ignored"] = {k: s[k] for k in ("collision", "collision_time", "min_separation",
+        r = simulate(ix.closed_loop(p, measurement=naive), sc).summary()
+        out["errors_ignored"] = {k: r[k] for k in ("collision", "collision_time", "min_separation",
                                                    "overrides")}
     return out
 
@@ -103,7 +102,7 @@ def run_intersection(
     summary["initially_safe"] = bool(summary["initially_safe"])
     summary["params"] = p.to_dict()
     if measurement is not None:
-        summary["measurement"] = _measured_summary(ix, p, sc, measurement)
+        summary["measurement"] = _measured_summary(ix, p, sc, measurement, main)
     summary["scenario"] = {
         "initial_state": list(ix.DEFAULT_INITIAL_STATE),
         "switch_times": {"a->c": ix.DEFAULT_SWITCH_TIMES[0], "c->b": ix.DEFAULT_SWITCH_TIMES[1]},

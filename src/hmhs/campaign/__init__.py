@@ -10,7 +10,7 @@
 See ``docs/campaigns.md``.
 """
 
-from hmhs.campaign.core import SUPERVISORS, Probe, model_context, run_variant
+from hmhs.campaign.core import SUPERVISORS, SceneProbe, model_context, run_variant
 from hmhs.campaign.episodes import (
     DISTURBANCE_PROFILES,
     DRIVER_POLICIES,
@@ -29,7 +29,7 @@ __all__ = [
     "CampaignSpec",
     "EpisodeBatch",
     "EpisodeDistribution",
-    "Probe",
+    "SceneProbe",
     "chunk_seed",
     "clopper_pearson_interval",
     "clopper_pearson_upper",

@@ -10,26 +10,26 @@ Five ways of running the intersection closed loop (``hmhs.simulate``) on the sam
 - ``oracle``: the true mode q is known; the supervisor uses Ĉ_{Reach(q)} (the mode can still switch
   later, so Reach(q), not {q}, is what the supervisor must guard against, Lemma 1).
 
-A :class:`Probe` sits between ``simulate`` and the supervisor. ``simulate`` asks for the
-disturbance of a step (``(t, x, mode)``: the probe learns the true mode of the step) before it asks
-the supervisor for the input, so the probe sees at each step the true mode, the estimate the
-supervisor uses, the state, u_d and the applied u. From these it measures, per episode: steps
-where the true mode is outside the estimate (Def. 10 (i)), the summed estimate size, the first
-time the estimate is a singleton, Σ|u − u_d|, and the first sample at which vehicle 1 has left
-its conflict interval. Collisions (exact, between samples), minimum separation, override counts
-and mode switch times come from ``hmhs.simulate.SimulationResult``.
+Every variant runs the one closed loop, ``hmhs.simulate.simulate_scene`` (the two-vehicle
+intersection as the paper's scene with one agent). A :class:`SceneProbe` wraps the decider of
+the loop (``SceneLoop.wrap``). ``simulate_scene`` asks for the disturbance of a step
+(``(t, x, mode)``: the probe learns the true modes of the step) before it asks for the input,
+so the probe sees at each step the true modes, the estimate the supervisor uses, the state, u_d
+and the applied u. From these it measures, per episode: steps where a true mode is outside the
+estimate (Def. 10 (i)), the summed estimate size, the first time the estimate is a singleton,
+Σ|u − u_d|, and the first sample at which the controlled vehicle has left its conflict zones.
+Collisions (exact, between samples), minimum separation and override counts come from
+``hmhs.simulate.SceneResult``.
 """
 
 from __future__ import annotations
 
 import dataclasses
 import functools
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
 
-from hmhs.detection import SilentRule
 from hmhs.errors import ConfigError, EstimatorError, field_error
 
 SUPERVISORS: tuple[str, ...] = ("none", "unaware", "estimator", "set-membership", "oracle")
@@ -60,133 +60,31 @@ def check_supervisors(names: Any) -> tuple[str, ...]:
 
 @dataclasses.dataclass(frozen=True)
 class ModelContext:
-    """Everything built once per process for a parameter set (capture sets, supervisor, tables)."""
+    """What a campaign of the two-vehicle intersection builds once per process: the paper's scene
+    (:func:`hmhs.examples.paper_scene.paper_intersection`, N = 1) and its tables, run by the one
+    closed loop (:func:`run_scene_variant`)."""
 
-    params: Any
-    loop: Any  # TwoVehicleLoop, supervised
-    supervisor: Any  # OrderSupervisor
+    params: Any  # IntersectionParams
+    scene: SceneContext
     capture_initial: Any  # Ĉ of Reach(q̄o)
-    member: np.ndarray  # (M, K) bool: chain mode k in supervisor estimate j
-    sizes: np.ndarray  # (M,) estimate sizes
-    oracle_index: np.ndarray  # (K,) supervisor index of Reach(mode k)
-    initial_index: int  # supervisor index of the initial estimate
 
 
 @functools.lru_cache(maxsize=8)
 def model_context(params: Any) -> Any:
-    """Build (and cache per process) the closed loop and lookup tables for ``params``
+    """Build (and cache per process) what the campaign needs for ``params``
     (``IntersectionParams``: a :class:`ModelContext`; :class:`CampaignScene`: a
     :class:`SceneContext`)."""
     if isinstance(params, CampaignScene):
         return scene_context(params)
-    from hmhs.examples import intersection as ix
+    from hmhs.examples.paper_scene import paper_intersection
 
-    loop = ix.closed_loop(params, supervised=True)
-    sup = loop.supervisor
-    sys_ = ix.system(params)
-    est = loop.estimator
-    member = np.array([[q in e for q in ix.MODES] for e in sup.estimates], dtype=bool)
-    sizes = np.array([len(e) for e in sup.estimates], dtype=np.int64)
-    index = {e: j for j, e in enumerate(sup.estimates)}
-    oracle = np.array([index[sys_.reach({q})] for q in ix.MODES], dtype=np.int64)
-    return ModelContext(
-        params=params,
-        loop=loop,
-        supervisor=sup,
-        capture_initial=sup.capture_set(est.initial),
-        member=member,
-        sizes=sizes,
-        oracle_index=oracle,
-        initial_index=index[est.initial],
-    )
-
-
-class Probe:
-    """Supervisor wrapper that measures each step (see the module docstring).
-
-    Parameters
-    ----------
-    ctx : ModelContext
-    inner : OrderSupervisor or None
-        The supervisor deciding the input (None: the driver alone).
-    batch : int
-    disturbance : (N, S) array
-        Vehicle 2's disturbance per episode and step (already scaled).
-    oracle : bool
-        Replace the estimate by Reach(true mode of the step).
-    """
-
-    def __init__(self, ctx: ModelContext, inner: Any, batch: int, disturbance: np.ndarray,
-                 oracle: bool = False) -> None:
-        self.ctx = ctx
-        self.inner = inner
-        self.estimates = ctx.supervisor.estimates
-        self.oracle = oracle
-        self.dt = float(ctx.params.dt)
-        self.hi1 = float(ctx.params.U1)
-        self._d = np.ascontiguousarray(np.asarray(disturbance, dtype=float).T)  # (S, N) rows per step
-        self._mode = np.zeros(batch, dtype=np.int64)
-        self._k_mode = -1
-        self._k = 0
-        self.violations = np.zeros(batch, dtype=np.int64)
-        self.size_sum = np.zeros(batch, dtype=np.int64)
-        self.singleton_time = np.full(batch, np.nan)
-        self.clear_time = np.full(batch, np.nan)
-        self.abs_du = np.zeros(batch)
-
-    def disturbance(self, t: float, x: np.ndarray, mode: np.ndarray) -> np.ndarray:
-        """``Scenario.disturbance`` callable; records the true mode of the step."""
-        k = round(t / self.dt)
-        self._k_mode = k
-        self._mode = np.asarray(mode, dtype=np.int64).copy()
-        return self._d[k]
-
-    def decide_batch(self, estimate_index: np.ndarray, states: np.ndarray, u_desired: np.ndarray):
-        """Measure, then delegate to the inner supervisor (same contract as ``OrderSupervisor``)."""
-        k = self._k
-        if self._k_mode != k:
-            raise RuntimeError(
-                "campaign probe: simulate must ask for the disturbance of a step before the input"
-            )
-        idx = np.asarray(estimate_index, dtype=np.int64)
-        if self.oracle:
-            idx = self.ctx.oracle_index[self._mode]
-        self.violations += ~self.ctx.member[idx, self._mode]
-        size = self.ctx.sizes[idx]
-        self.size_sum += size
-        t = k * self.dt
-        self.singleton_time[(size == 1) & np.isnan(self.singleton_time)] = t
-        self.clear_time[(states[:, 0] > self.hi1) & np.isnan(self.clear_time)] = t
-        if self.inner is None:
-            u = np.array(u_desired, dtype=float)
-            ov = np.zeros(u.shape[0], dtype=bool)
-        else:
-            u, ov = self.inner.decide_batch(idx, states, u_desired)
-        self.abs_du += np.abs(u - u_desired)
-        self._k = k + 1
-        return u, ov
-
-
-def _rule_factory(name: str, params: Any, est: Any, holder: list,
-                  speed_error: float = 0.0) -> Callable[[], Any]:
-    from hmhs.examples.intersection import MovingAverageRule, set_membership_rule
-
-    def make() -> Any:
-        if name == "estimator":
-            rule = MovingAverageRule(params, est, speed_error=speed_error)
-        elif name == "set-membership":
-            rule = set_membership_rule(params, est, speed_error=speed_error)
-        else:
-            rule = SilentRule()
-        holder.append(rule)
-        return rule
-
-    return make
+    ctx = scene_context(CampaignScene(paper_intersection(params)))
+    return ModelContext(params=params, scene=ctx, capture_initial=ctx.capture_initial)
 
 
 def run_variant(
     name: str,
-    ctx: ModelContext,
+    ctx: Any,
     initial_state: np.ndarray,
     switch_times: Any,
     disturbance: np.ndarray,
@@ -202,15 +100,15 @@ def run_variant(
     Parameters
     ----------
     name : str
-        One of :data:`SUPERVISORS`.
-    ctx : ModelContext
-    initial_state : (N, 4)
-    switch_times : (N, 2) or callable (``hmhs.simulate.Scenario.switch_times``)
-    disturbance : (N, S)
-        Vehicle 2's disturbance per step (the real one: may exceed the model's d̄ when
+        One of :data:`SUPERVISORS` (scenes: also ``ignore:<agent>``).
+    ctx : ModelContext or SceneContext
+    initial_state : (N, 4) (scenes: (N, 2M+2))
+    switch_times : (N, 2) (scenes: (N, M, 2))
+    disturbance : (N, S) (scenes: (N, M, S))
+        The agents' disturbance per step (the real one: may exceed the model's d̄ when
         ``disturbance_bound`` is larger).
     desired : float or callable
-        Driver 1's desired input (``Scenario.desired_input``).
+        The controlled driver's desired input (``SceneScenario.desired_input``).
     duration : float
         Simulated time; S = round(duration / dt).
     disturbance_bound : float, optional
@@ -219,66 +117,25 @@ def run_variant(
     seed : int
         Recorded in the simulation result.
     measurement : hmhs.measurement.ErrorSetting, optional
-        Noisy, delayed sensing (``hmhs.supervisor.robust.MeasuredController``; docs/noise.md).
+        Noisy, delayed sensing (``hmhs.supervisor.robust.SceneMeasuredController``; docs/noise.md).
 
     Returns
     -------
     dict of (N,) arrays
         collision, min_separation, overrides, abs_du, clear_time, violations, size_sum,
-        singleton_time, b_time (time the true mode became b), inconsistent (set-membership only).
+        singleton_time, b_time (time the true mode became b), inconsistent (set-membership only),
+        initial_infeasible (measurement errors: the first box admits no input).
     """
-    from hmhs.simulate import Scenario, simulate
-
-    if isinstance(ctx, SceneContext):
-        return run_scene_variant(name, ctx, initial_state, switch_times, disturbance, desired,
-                                 duration, seed=seed, disturbance_bound=disturbance_bound,
-                                 measurement=measurement)
-    if name not in SUPERVISORS:
-        raise field_error(ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", name)
-    loop = ctx.loop
-    n = initial_state.shape[0]
-    holder: list = []
-    inner = None if name == "none" else ctx.supervisor
-    rules = _rule_factory(name, ctx.params, loop.estimator, holder)
-    ctl = None
-    if measurement is not None and inner is not None:
-        from hmhs.examples.intersection import agents
-        from hmhs.supervisor.robust import measured_controller
-
-        p = ctx.params
-        # error sequences differ per chunk: their seed combines the setting's and the chunk's
-        mixed = np.random.SeedSequence([int(measurement.seed), int(seed)]).generate_state(1)[0]
-        measurement = dataclasses.replace(measurement, seed=int(mixed))
-        ev = float(measurement.model.errors(2)[1][1]) if measurement.robust else 0.0
-        ctl = measured_controller(
-            ctx.supervisor, agents(p), measurement,
-            bands=[(b - p.d_bar, b + p.d_bar) for b in p.beta.values()],
-            window_steps=p.window_steps, per_step_rule=(name == "set-membership"),
-        )
-        inner = ctl
-        rules = ctl.rule_factory(_rule_factory(name, p, loop.estimator, holder, speed_error=ev))
-    probe = Probe(ctx, inner, n, disturbance, oracle=(name == "oracle"))
-    changes: dict[str, Any] = {
-        "rule_factory": rules,
-        "supervisor": probe,
-    }
-    if disturbance_bound is not None:
-        changes["d_bar"] = float(disturbance_bound)
-    variant = dataclasses.replace(loop, **changes)
-    scenario = Scenario(
-        initial_state=initial_state, switch_times=switch_times, duration=duration,
-        desired_input=desired, disturbance=probe.disturbance, seed=int(seed),
-    )
-    res = simulate(variant, scenario, record=False)
-    clear = probe.clear_time.copy()
-    late = np.isnan(clear) & (res.final_state[:, 0] > ctx.params.U1)
-    clear[late] = res.steps * res.dt
-    rule = holder[0] if holder else None
-    inconsistent = getattr(rule, "inconsistent", np.zeros(n, dtype=bool))
-    # measurement errors: no admissible input for the first box (outside the safety claim)
-    infeasible = np.zeros(n, dtype=bool) if ctl is None else ctl.initial_infeasible.copy()
-    return _variant_result(res, probe, clear, res.mode_switch_times[:, 1].copy(), inconsistent,
-                           infeasible)
+    if isinstance(ctx, ModelContext):  # the paper's scene: one agent
+        if name not in SUPERVISORS:
+            raise field_error(ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", name)
+        return run_scene_variant(
+            name, ctx.scene, initial_state, np.asarray(switch_times)[:, None, :],
+            np.asarray(disturbance)[:, None, :], desired, duration, seed=seed,
+            disturbance_bound=disturbance_bound, measurement=measurement)
+    return run_scene_variant(name, ctx, initial_state, switch_times, disturbance, desired,
+                             duration, seed=seed, disturbance_bound=disturbance_bound,
+                             measurement=measurement)
 
 
 def _variant_result(res: Any, probe: Any, clear: np.ndarray, b_time: np.ndarray,

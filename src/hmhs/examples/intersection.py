@@ -483,16 +483,20 @@ def closed_loop(
         Run the moving-average detection rule (False: :class:`SilentRule`, the estimate stays
         at {a, b, c}).
     measurement : hmhs.measurement.ErrorSetting, optional
-        Noisy, delayed sensing (docs/noise.md): the supervisor becomes a
-        ``hmhs.supervisor.robust.MeasuredController`` (``loop.supervisor``; robust, or ignoring
-        the errors for ``robust=False``) and the rule sees the readings.
+        Noisy, delayed sensing (docs/noise.md): the supervised loop decides for every state
+        consistent with the readings (``TwoVehicleLoop.measurement``; robust, or ignoring the
+        errors for ``robust=False``) and the rule, whose thresholds allow for the speed error
+        when robust, sees the readings.
     """
     from hmhs.simulate import TwoVehicleLoop
 
     p = _params(params)
     est = estimator(p)
     agent1, agent2 = agents(p)
-    loop = TwoVehicleLoop(
+    if not supervised:
+        measurement = None
+    ev = float(measurement.model.errors(2)[1][1]) if measurement is not None and measurement.robust else 0.0
+    return TwoVehicleLoop(
         agent1=agent1,
         agent2=agent2,
         conflict1=(p.L1, p.U1),
@@ -503,24 +507,12 @@ def closed_loop(
         d_bar=p.d_bar,
         dt=p.dt,
         estimator=est,
-        rule_factory=(lambda: MovingAverageRule(p, est)) if estimation else SilentRule,
+        rule_factory=(lambda: MovingAverageRule(p, est, speed_error=ev)) if estimation else SilentRule,
         supervisor=supervisor(p) if supervised else None,
         capture=capture_sets(p),
         estimate_names=tuple(ESTIMATE_NAMES[q] for q in est.modes),
+        measurement=measurement,
     )
-    if measurement is None or not supervised:
-        return loop
-    import dataclasses
-
-    from hmhs.supervisor.robust import measured_controller
-
-    ctl = measured_controller(
-        loop.supervisor, (agent1, agent2), measurement,
-        bands=[(b - p.d_bar, b + p.d_bar) for b in p.beta.values()], window_steps=p.window_steps,
-    )
-    ev = float(measurement.model.errors(2)[1][1]) if measurement.robust else 0.0
-    inner = (lambda: MovingAverageRule(p, est, speed_error=ev)) if estimation else SilentRule
-    return dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(inner))
 
 
 def roadmap(params: IntersectionParams | None = None, half_window: float = 100.0) -> Any:

@@ -2,7 +2,7 @@
 
 With errors and delays (``hmhs.measurement``) the supervisor does not know the state, only a set
 that contains it. Here that set is a box ``[lo, hi]`` per vehicle (the consistent-state filter
-of :class:`MeasuredController`), and an input passes only if it is admissible from EVERY state
+of :class:`SceneMeasuredController`), and an input passes only if it is admissible from EVERY state
 of the box: one of the two plans of ``hmhs.supervisor.order`` ("``u`` for ``dt``, then ``u_L``
 for ever" = AFTER, "..., then ``u_H``" = BEFORE) must be collision-free from all of them.
 
@@ -36,7 +36,7 @@ computation, call for call: identical decisions for a zero error model.
 
 One plan for the whole box is required (not "for each state some plan"): recursive feasibility
 needs the continuation of the chosen plan to be feasible from every state the next box can
-contain. The guarantee (:class:`MeasuredController`): if (a) every reading error is within the
+contain. The guarantee (:class:`SceneMeasuredController`): if (a) every reading error is within the
 bounds, (b) the estimate is correct and every agent's acceleration is in the bounds used (its
 estimate's, or the envelope after a monitor flag, and the agent is then truly inside the
 envelope), (c) at the first step some input is admissible for the first box, then every later
@@ -48,7 +48,6 @@ with that image; the estimate's bounds only shrink, Def. 10 (ii)) and no collisi
 from __future__ import annotations
 
 import math
-from collections.abc import Callable
 from typing import Any
 
 import numpy as np
@@ -58,8 +57,8 @@ from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
 
-__all__ = ["MeasuredController", "RobustOrderSupervisor", "SceneMeasuredController", "measured_controller",
-           "scene_box_windows", "scene_box_windows_batch", "scene_decide_box", "scene_decide_box_batch"]
+__all__ = ["RobustOrderSupervisor", "SceneMeasuredController", "scene_box_windows",
+           "scene_box_windows_batch", "scene_decide_box", "scene_decide_box_batch"]
 
 
 @njit(cache=True)
@@ -256,277 +255,6 @@ class RobustOrderSupervisor:
         """Whether some input is admissible from every state of each box (robust ``x ∉ Ĉ``)."""
         s = self.admissible_box(estimate_index, lo, hi)
         return (s[:, 0] > 0) | (s[:, 2] > 0)
-
-
-class MeasuredController:
-    """Sensing, consistent-state filter, monitor and actuation queue around a supervisor.
-
-    Plugs into ``hmhs.simulate`` in place of the supervisor and the detection rule: build the
-    loop with ``dataclasses.replace(loop, supervisor=ctl, rule_factory=ctl.rule_factory(inner))``.
-    Per step ``k`` (simulate calls the rule, then the supervisor):
-
-    1. the :class:`hmhs.measurement.Sensor` reads the true state (errors, measurement delay
-       ``m``); the reading refers to step ``j = max(k − m, 0)``;
-    2. filter: the measurement box of the reading is propagated from ``j`` to ``k`` (vehicle 1
-       under the inputs it was given, vehicle 2 under the bounds held at each of those steps)
-       and intersected with the previous box propagated over one step; an empty intersection
-       (a model violation, or rounding when the box is a point) keeps the measurement box;
-    3. the detection rule (robust thresholds) sees the reading; the monitor (if any) checks
-       vehicle 2's speed readings; a flagged episode uses the envelope from then on;
-    4. decision: the box is propagated over the actuation delay ``a`` (the queued inputs are
-       known; vehicle 2 under its current bounds) and the robust supervisor decides for it; the
-       input applied now is the one decided ``a`` steps ago (at the start: vehicle 1's desired
-       input of step 0, known to the supervisor). A run is *initially feasible* when the first
-       decision box admits an input and, with ``a > 0``, the queued start ("desired input of
-       step 0 for ``a`` steps, then a constant extreme") is collision-free from every state of
-       the first box (:attr:`initial_infeasible` flags the others: no supervisor can act on
-       them before ``a dt``).
-
-    ``robust=False`` is the negative control: the exact supervisor fed with the (clipped)
-    reading as if it were the state, delays ignored.
-
-    Parameters
-    ----------
-    supervisor : OrderSupervisor
-    model : MeasurementModel
-    dynamics : (LongitudinalDynamics, LongitudinalDynamics)
-        Vehicle 1 and vehicle 2.
-    errors : callable ``batch -> SensorErrors`` or None
-        Error sequences for a batch (None: exact readings, only delays).
-    monitor : callable ``batch -> ModelMonitor`` or None
-    envelope : (low, high), optional
-        Vehicle 2's acceleration envelope after a monitor flag.
-    robust : bool
-    """
-
-    def __init__(
-        self,
-        supervisor: OrderSupervisor,
-        model: Any,
-        dynamics: tuple[Any, Any],
-        errors: Callable[[int], Any] | None = None,
-        monitor: Any | None = None,
-        envelope: tuple[float, float] | None = None,
-        robust: bool = True,
-    ) -> None:
-        from hmhs.measurement import Sensor
-
-        self.robust = RobustOrderSupervisor(supervisor, envelope if monitor is not None else None)
-        self.base = supervisor
-        self.model = model
-        self.dynamics = tuple(dynamics)
-        self.dt = supervisor.dt
-        self.e_p, self.e_v = model.errors(2)
-        self.m, self.a = model.delay_steps(self.dt)
-        self._errors = errors
-        self._monitor_factory = monitor
-        self.use_robust = bool(robust)
-        self._sensor_cls = Sensor
-        self.monitor = None
-        self.reset(1)
-
-    @property
-    def estimates(self) -> tuple[frozenset[str], ...]:
-        return self.base.estimates
-
-    def rule_factory(self, inner_factory: Callable[[], Any]) -> Callable[[], Any]:
-        """A ``rule_factory`` for the loop: the inner rule sees the readings, not the states."""
-        ctl = self
-
-        class _ReadingRule:
-            def __init__(self) -> None:
-                self.inner = inner_factory()
-                self.batch = 0
-
-            @property
-            def beta(self) -> Any:
-                return getattr(self.inner, "beta", None)
-
-            @property
-            def inconsistent(self) -> Any:
-                return getattr(self.inner, "inconsistent", np.zeros(self.batch, dtype=bool))
-
-            def reset(self, batch: int) -> None:
-                self.batch = int(batch)
-                ctl.reset(batch)
-                self.inner.reset(batch)
-
-            def events(self, observation: np.ndarray) -> np.ndarray:
-                y = ctl.observe(observation)
-                if not ctl.fresh:
-                    # while the first reading is in flight (k < m) the sensor repeats it: the
-                    # rule must see each reading once, one period apart
-                    return np.zeros(self.batch, dtype=np.int64)
-                return self.inner.events(y if ctl.use_robust else ctl.clipped(y))
-
-        return _ReadingRule
-
-    def reset(self, batch: int) -> None:
-        """Start a batch of runs (called by the rule's ``reset``)."""
-        self.batch = int(batch)
-        errors = self._errors(self.batch) if self._errors is not None else None
-        self.sensor = self._sensor_cls(self.model, self.dt, errors)
-        self.monitor = self._monitor_factory(self.batch) if self._monitor_factory is not None else None
-        if self.monitor is not None:
-            self.monitor.reset(self.batch)
-        self.k = 0
-        self._last_index = -1
-        self.fresh = False
-        self.lo = self.hi = None
-        self.reading = None
-        self._inputs: list[np.ndarray] = []  # applied input of each past step (last m kept)
-        self._bounds: list[np.ndarray] = []  # (batch, 2) vehicle-2 bounds held at each past step
-        self._queue: list[np.ndarray] | None = None
-        self.inconsistent = np.zeros(self.batch, dtype=bool)
-        self.infeasible = np.zeros(self.batch, dtype=bool)
-        self.initial_infeasible = np.zeros(self.batch, dtype=bool)
-
-    # --- filter -------------------------------------------------------------------------------
-
-    def _propagate(self, lo, hi, u1, bounds):
-        """Boxes after ``S`` periods: ``u1`` ``(S, batch)`` known inputs of vehicle 1, ``bounds``
-        ``(S, batch, 2)`` vehicle 2's acceleration bounds per period."""
-        from hmhs.measurement import propagate_box
-
-        u1 = np.asarray(u1, dtype=float).reshape(-1, self.batch)
-        b = np.asarray(bounds, dtype=float).reshape(-1, self.batch, 2)
-        ilo = np.stack([u1, b[..., 0]], axis=-1)
-        ihi = np.stack([u1, b[..., 1]], axis=-1)
-        return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
-
-    def flagged(self) -> np.ndarray:
-        """Episodes whose vehicle 2 is out of the model (monitor flag or an inconsistent box)."""
-        if self.monitor is None:
-            return np.zeros(self.batch, dtype=bool)
-        return self.monitor.violated | self.inconsistent
-
-    def observe(self, true_state: np.ndarray) -> np.ndarray:
-        """Read the true state of this step; update the consistent box; return the reading."""
-        from hmhs.measurement import measurement_box
-
-        y = self.sensor.observe(true_state)
-        j = self.sensor.time_index
-        self.fresh = self.k == 0 or j > self._last_index
-        self._last_index = j
-        was = self.flagged()
-        if self.monitor is not None and self.fresh:
-            self.monitor.update(y[:, 3], time=j * self.dt)
-        flagged = self.flagged()
-        env = self.robust.envelope_index
-        lo, hi = measurement_box(y, self.e_p, self.e_v, self.dynamics)
-        # from the reading's step j to now: the inputs and bounds of steps j..k-1
-        lag = self.k - j
-        if lag:
-            bounds = np.array(self._bounds[len(self._bounds) - lag:])
-            if env >= 0:
-                bounds[:, flagged] = self.robust.accel[env]
-            lo, hi = self._propagate(lo, hi, self._inputs[len(self._inputs) - lag:], bounds)
-        if self.lo is not None and self.use_robust:
-            plo, phi = self._propagate(self.lo, self.hi, self._inputs[-1], self._bounds[-1])
-            nlo, nhi = np.maximum(lo, plo), np.minimum(hi, phi)
-            for c in (0, 2):
-                gap = nlo[:, c:c + 2] - nhi[:, c:c + 2]
-                empty = np.any(gap > 0, axis=1)
-                if c == 2:
-                    # farther apart than rounding: no admissible motion links the two boxes
-                    self.inconsistent |= np.any(gap > 1e-6 * (1 + np.abs(nhi[:, c:c + 2])), axis=1)
-                    # a newly flagged agent restarts from its measurement box
-                    empty |= flagged & ~was
-                nlo[empty, c:c + 2] = lo[empty, c:c + 2]
-                nhi[empty, c:c + 2] = hi[empty, c:c + 2]
-            lo, hi = nlo, nhi
-        self.lo, self.hi = lo, np.maximum(hi, lo)
-        self.reading = y
-        return y
-
-    def clipped(self, reading: np.ndarray) -> np.ndarray:
-        """The reading with its speeds clipped onto ``[vmin, vmax]`` (the negative control)."""
-        y = reading.copy()
-        for col, dyn in ((1, self.dynamics[0]), (3, self.dynamics[1])):
-            y[:, col] = np.clip(y[:, col], dyn.vmin, dyn.vmax)
-        return y
-
-    # --- decision -----------------------------------------------------------------------------
-
-    def decide_batch(self, estimate_index: Any, states: Any, u_desired: Any) -> tuple[np.ndarray, np.ndarray]:
-        """The input to apply now, and whether the decision of this step overrode ``u_desired``."""
-        if self.reading is None or self.sensor.k != self.k + 1:
-            raise RuntimeError("MeasuredController: the rule must observe a step before its decision")
-        idx = np.asarray(estimate_index, dtype=np.int64).copy()
-        ud = np.asarray(u_desired, dtype=float)
-        if self.monitor is not None:
-            idx[self.flagged()] = self.robust.envelope_index
-        bounds = self.robust.accel[idx]
-        if self._queue is None:
-            self._queue = [ud.copy() for _ in range(self.a)]
-        if self.use_robust:
-            lo, hi = self.lo, self.hi
-            if self._queue:
-                queued = np.broadcast_to(bounds, (self.a, *bounds.shape))
-                lo, hi = self._propagate(lo, hi, self._queue, queued)
-            u, ov, feasible = self.robust.decide_box(idx, lo, hi, ud, feasible=True)
-            self.infeasible |= ~feasible
-            if self.k == 0:
-                self.initial_infeasible = ~feasible
-                if self.a:
-                    # the queued inputs act before the first decision: they must be safe too
-                    self.initial_infeasible |= ~self.robust.prefix_ok(idx, self.lo, self.hi, ud, self.a)
-        else:
-            y = self.clipped(self.reading)
-            base_idx = np.minimum(idx, len(self.base.estimates) - 1)
-            u, ov = self.base.decide_batch(base_idx, y, ud)
-        self._queue.append(np.asarray(u, dtype=float))
-        applied = self._queue.pop(0)
-        self._inputs.append(applied)
-        self._bounds.append(bounds)
-        if len(self._inputs) > self.m + 1:
-            self._inputs.pop(0)
-            self._bounds.pop(0)
-        self.k += 1
-        return applied, np.asarray(ov, dtype=bool)
-
-
-def measured_controller(
-    supervisor: OrderSupervisor,
-    dynamics: tuple[Any, Any],
-    setting: Any,
-    bands: Any = None,
-    window_steps: int = 1,
-    per_step_rule: bool = False,
-) -> MeasuredController:
-    """A :class:`MeasuredController` for an ``hmhs.measurement.ErrorSetting``.
-
-    Parameters
-    ----------
-    supervisor : OrderSupervisor
-    dynamics : (vehicle 1, vehicle 2) ``LongitudinalDynamics``
-    setting : ErrorSetting
-    bands : sequence of (low, high), optional
-        Vehicle 2's mode bands, for the monitor (required when ``setting.envelope`` is set).
-    window_steps : int
-        The moving-average window in steps (adversarial period and the monitor's window).
-    per_step_rule : bool
-        The estimator is a per-step rule (set membership): the adversarial period is 2 steps.
-    """
-    from hmhs.measurement import SensorErrors
-    from hmhs.monitor import ModelMonitor
-
-    model = setting.model
-    period = setting.period or (2 if per_step_rule else max(2 * int(window_steps), 2))
-    errors = None
-    if setting.policy is not None:
-        def errors(batch: int) -> SensorErrors:
-            return SensorErrors(model, 2, batch, setting.policy, np.random.default_rng(setting.seed), period)
-    monitor = None
-    if setting.envelope is not None:
-        if bands is None:
-            raise field_error(ModelError, "bands", "are required for the monitor when an envelope is set")
-        ev = float(model.errors(2)[1][1])
-
-        def monitor(batch: int) -> ModelMonitor:
-            return ModelMonitor(dynamics[1], bands, supervisor.dt, speed_error=ev, window=window_steps)
-    return MeasuredController(supervisor, model, dynamics, errors=errors, monitor=monitor,
-                              envelope=setting.envelope, robust=setting.robust)
 
 
 # ----------------------------------------------------------------------------------------------
