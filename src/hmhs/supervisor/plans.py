@@ -954,6 +954,15 @@ class PlanSupervisor:
         ``(ego_lo, ego_hi, agent_lo, agent_hi)``). The supervisor's own arrays: do not modify."""
         return self._agents, self._za, self._zones
 
+    @property
+    def core_args(self) -> tuple[Any, ...]:
+        """``(e, tol, zones, dt, kind, S, res, scratch, acc)``: the arguments of the decision
+        kernel ``_decide_core`` besides the windows and ego states, and the ``(N, M, 2)`` table
+        of acceleration bounds per agent and estimate row (for one-kernel robust scalar
+        decisions in :mod:`hmhs.supervisor.robust`; the supervisor's own arrays)."""
+        return (self._e, self._tol, self._zones, self.dt, self._kind, self.horizon_steps,
+                self._res, self._scratch, self._acc)
+
     def _state(self, state: Any, field: str = "state") -> np.ndarray:
         x = np.array(state, dtype=np.float64).reshape(-1)
         if x.shape != (self.state_dim,):
@@ -1016,8 +1025,10 @@ class PlanSupervisor:
         return SupervisorDecision(float(u), bool(o))
 
     def decide_windows(self, t_in: Any, t_out: Any, ego_before: tuple[float, float],
-                       ego_after: tuple[float, float], u_desired: float) -> PlanDecision:
-        """Decision from caller-computed windows and separate ego states (robust use).
+                       ego_after: tuple[float, float], u_desired: float, *,
+                       margin: bool = True) -> PlanDecision:
+        """Decision from caller-computed windows and separate ego states (robust use);
+        ``margin=False`` skips the margin search (``margin`` is then NaN).
 
         Parameters
         ----------
@@ -1044,7 +1055,7 @@ class PlanSupervisor:
         u, o = _decide_core(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, ud, self.dt,
                             self._kind, self.horizon_steps, self._res, act, lo, hi, fl)
         mg = _margin(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, u, self.dt,
-                     self._kind, self.horizon_steps, act, lo, hi, fl)
+                     self._kind, self.horizon_steps, act, lo, hi, fl) if margin else math.nan
         return PlanDecision(float(u), bool(o), float(mg))
 
     def decide_windows_batch(self, t_in: Any, t_out: Any, ego_before: Any, ego_after: Any,
