@@ -84,8 +84,8 @@ def main() -> None:
                 sup.decide(ests[i], x[i], ud[i])
 
         def robust_calls():
-            for i in range(m):
-                scene_decide_box(sup, ests[i], lo[i], hi[i], ud[i])
+            for i in range(m):  # the decision alone, as decide() (no margin search)
+                scene_decide_box(sup, ests[i], lo[i], hi[i], ud[i], margin=False)
     else:
         p = ix.IntersectionParams()
         sup = ix.supervisor(p)

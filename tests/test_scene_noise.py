@@ -29,6 +29,13 @@ def test_point_box_is_the_plain_decision(n_agents, family):
         ref = sup.decide_full(est, x[k], ud)
         got = scene_decide_box(sup, est, x[k], x[k], ud)
         assert (got.u, got.overridden, got.margin) == (ref.u, ref.overridden, ref.margin)
+        # the one-kernel scalar path (no margin search) decides the same
+        fast = scene_decide_box(sup, est, x[k], x[k], ud, margin=False)
+        assert (fast.u, fast.overridden) == (ref.u, ref.overridden) and np.isnan(fast.margin)
+        lo, hi = x[k] - 0.1, x[k] + 0.1
+        lo[1::2], hi[1::2] = x[k, 1::2], x[k, 1::2]  # speeds exact (in range), positions +-0.1 m
+        wide, wide_fast = (scene_decide_box(sup, est, lo, hi, ud, margin=m) for m in (True, False))
+        assert (wide.u, wide.overridden) == (wide_fast.u, wide_fast.overridden)
         overridden += ref.overridden
     assert 0 < overridden < x.shape[0]
 

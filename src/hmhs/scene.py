@@ -867,6 +867,8 @@ class SceneController:
             for i, est in enumerate(scene.estimators)
         ]
         self._measured = scene.closed_loop().measured_controller() if scene.measured else None
+        if self._measured is not None:
+            self._measured.margins = True  # ControllerStep.margin of every step
         self.reset()
 
     def reset(self) -> None:

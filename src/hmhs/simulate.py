@@ -32,6 +32,7 @@ capped at 0 (the continuous-time minimum is then <= 0).
 
 from __future__ import annotations
 
+import dataclasses
 import math
 from collections.abc import Callable, Mapping
 from dataclasses import dataclass, field
@@ -272,8 +273,23 @@ def zone_hits(dt: float, ego: Any, agent: Any, ego_zone: tuple[float, float],
 
     Parameters
     ----------
-    ego0, agent0 : (n, 2) ``(p, v)`` at the start of the step; ego_p1, agent_p1 : (n,) positions
-    at its end (only prefilter); u : (n,) the ego's input, acc : (n,) the agent's acceleration.
+    dt : float
+        Length of the step.
+    ego, agent : LongitudinalDynamics
+    ego_zone, agent_zone : (float, float)
+        The zone's intervals on the two paths.
+    ego0, agent0 : (n, 2) arrays
+        ``(p, v)`` at the start of the step.
+    ego_p1, agent_p1 : (n,) arrays
+        Positions at its end (only to prefilter).
+    u : (n,) array
+        The ego's input over the step.
+    acc : (n,) array
+        The agent's acceleration over the step.
+
+    Returns
+    -------
+    (n,) bool
     """
     from hmhs.kinematics import occupancy_window
 
@@ -484,8 +500,14 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
         def wrap(decider: Any) -> Any:
             return adapter
 
-    sl = scene.closed_loop(supervised=sup is not None, wrap=wrap,
-                           errors=loop.measurement if sup is not None else None)
+    errors = loop.measurement if sup is not None else None
+    if errors is not None and errors.period is None:
+        # adversarial errors: a square wave over twice the rule's window (a per-step rule: 2)
+        rule = loop.rule_factory()
+        steps_w = getattr(rule, "window_steps", None)
+        period = max(2 * int(steps_w), 2) if steps_w is not None else 2
+        errors = dataclasses.replace(errors, period=period)
+    sl = scene.closed_loop(supervised=sup is not None, wrap=wrap, errors=errors)
     sc = SceneScenario(
         initial_state=x, switch_times=switches if switch_cb is not None else [sw],
         duration=scenario.duration, desired_input=scenario.desired_input,

@@ -56,6 +56,7 @@ from numba import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
+from hmhs.supervisor.plans import _decide_core
 
 __all__ = ["RobustOrderSupervisor", "SceneMeasuredController", "scene_box_windows",
            "scene_box_windows_batch", "scene_decide_box", "scene_decide_box_batch"]
@@ -309,8 +310,27 @@ def scene_box_windows(
     return t_in, t_out
 
 
+@njit(cache=True)
+def _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt, kind, S, res, t_in,
+                    t_out, act, s_lo, s_hi, fl):
+    """Scalar robust decision in one kernel: box windows (bounds ``acc[i, est[i]]``), then the
+    plan decision with the ego's lower corner for BEFORE and its upper corner for AFTER."""
+    for j in range(lo.shape[0]):
+        if not (lo[j] <= hi[j] and math.isfinite(lo[j]) and math.isfinite(hi[j])):
+            return math.nan, False, 6
+    if not (e[3] <= lo[1] and hi[1] <= e[4]):  # ego speeds in [vmin, vmax] (e: params, u_L, u_H)
+        return math.nan, False, 6
+    bounds = np.empty((agents.shape[0], 2))
+    for i in range(agents.shape[0]):
+        bounds[i, 0], bounds[i, 1] = acc[i, est[i], 0], acc[i, est[i], 1]
+    _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
+    u, o = _decide_core(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud, dt, kind, S,
+                        res, act, s_lo, s_hi, fl)
+    return u, o, 0
+
+
 def scene_decide_box(supervisor: Any, estimate: Any, lo: Any, hi: Any, u_desired: float,
-                     bounds: Any = None) -> Any:
+                     bounds: Any = None, *, margin: bool = True) -> Any:
     """Robust decision of the N-agent supervisor for the box ``[lo, hi]`` (a ``PlanDecision``).
 
     Every constraint of a plan is "ego entry after the agent's latest exit" (AFTER) or "ego exit
@@ -320,12 +340,40 @@ def scene_decide_box(supervisor: Any, estimate: Any, lo: Any, hi: Any, u_desired
     corner and the agent's lower one, and every BEFORE constraint with the ego's lower corner and
     the agent's upper one. ``PlanSupervisor.decide_windows`` takes exactly these: the windows of
     :func:`scene_box_windows` and the two ego corners. For a point box it is
-    ``PlanSupervisor.decide_full``.
+    ``PlanSupervisor.decide_full`` (``margin=False``: ``decide`` plus a NaN margin).
     """
     lo = np.asarray(lo, dtype=float).reshape(-1)
     hi = np.asarray(hi, dtype=float).reshape(-1)
-    t_in, t_out = scene_box_windows(supervisor, estimate, lo, hi, bounds)
-    return supervisor.decide_windows(t_in, t_out, (lo[0], lo[1]), (hi[0], hi[1]), u_desired)
+    if margin:
+        t_in, t_out = scene_box_windows(supervisor, estimate, lo, hi, bounds)
+        return supervisor.decide_windows(t_in, t_out, (lo[0], lo[1]), (hi[0], hi[1]), u_desired)
+    from hmhs.supervisor.plans import PlanDecision
+
+    # one kernel (the decision of decide_windows without its margin search and argument checks)
+    dim = supervisor.state_dim
+
+    def bad_box() -> StateError:
+        return field_error(StateError, "box", f"lo, hi must be {dim} finite numbers, lo <= hi, "
+                           "ego speeds in [vmin, vmax]", (lo.shape, hi.shape))
+
+    if lo.shape != (dim,) or hi.shape != lo.shape:
+        raise bad_box()
+    ud = float(u_desired)
+    ul, uh = supervisor.u_bounds
+    if not ul <= ud <= uh:
+        raise field_error(StateError, "u_desired", f"must be finite and in [{ul}, {uh}]", ud)
+    agents, zone_agent, zones = supervisor.kernel_arrays
+    e, tol, zb, dt, kind, steps, res, (t1, t2, act, s_lo, s_hi, fl), acc = supervisor.core_args
+    if bounds is None:
+        est = supervisor.estimate_index(estimate)
+    else:  # caller's bounds (an envelope): one table row per agent
+        acc = np.ascontiguousarray(bounds, dtype=float).reshape(-1, 1, 2)
+        est = np.zeros(acc.shape[0], dtype=np.int64)
+    u, o, code = _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt, kind,
+                                 steps, res, t1, t2, act, s_lo, s_hi, fl)
+    if code:
+        raise bad_box()
+    return PlanDecision(float(u), bool(o), math.nan)
 
 
 @njit(cache=True)
@@ -437,6 +485,7 @@ class SceneMeasuredController:
         self.envelope_rows = np.array([e if e is not None else (0.0, 0.0) for e in envs], dtype=float)
         self.window_steps = int(window_steps)
         self.use_robust = bool(robust)
+        self.margins = False  # True: the margin of every decision (online controller)
         self._prefix = None
         self.reset(1)
 
@@ -592,9 +641,19 @@ class SceneMeasuredController:
             if self._queue:
                 lo, hi = self._propagate(lo, hi, self._queue,
                                          np.broadcast_to(bounds, (self.a, *bounds.shape)))
-            u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=True)
+            u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=self.margins)
+            if mg is None:
+                # an input that passes has a feasible plan; only overridden boxes may have none
+                # (the eq. (4) fallback): the margin search runs for those alone
+                mg = np.full(self.batch, np.nan)
+                r = np.flatnonzero(ov)
+                if r.size:
+                    _, _, mg[r] = scene_decide_box_batch(self.sup, bounds[r], lo[r], hi[r], ud[r],
+                                                         margin=True)
+                feasible = ~(mg < 0)
+            else:
+                feasible = mg >= 0
             self.last_margin = mg
-            feasible = mg >= 0
             self.infeasible |= ~feasible
             if self.k == 0:
                 self.initial_infeasible = ~feasible
