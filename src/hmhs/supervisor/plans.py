@@ -948,20 +948,10 @@ class PlanSupervisor:
         return self._acc[np.arange(len(self.agents)), idx]
 
     @property
-    def kernel_arrays(self) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
-        """``(agent_params (N, 5), zone_agent (Z,), zone_bounds (Z, 4))``: the packed arrays the
-        numba kernels take (``LongitudinalDynamics.params`` per agent; per zone its agent and
-        ``(ego_lo, ego_hi, agent_lo, agent_hi)``). The supervisor's own arrays: do not modify."""
-        return self._agents, self._za, self._zones
-
-    @property
-    def core_args(self) -> tuple[Any, ...]:
-        """``(e, tol, zones, dt, kind, S, res, scratch, acc)``: the arguments of the decision
-        kernel ``_decide_core`` besides the windows and ego states, and the ``(N, M, 2)`` table
-        of acceleration bounds per agent and estimate row (for one-kernel robust scalar
-        decisions in :mod:`hmhs.supervisor.robust`; the supervisor's own arrays)."""
-        return (self._e, self._tol, self._zones, self.dt, self._kind, self.horizon_steps,
-                self._res, self._scratch, self._acc)
+    def prop15(self) -> Any:
+        """The two-agent ``OrderSupervisor`` this supervisor decides with when it is Prop. 15
+        exactly (N = 1, one zone, constant family, moving vehicles), else None."""
+        return self._prop15
 
     def _state(self, state: Any, field: str = "state") -> np.ndarray:
         x = np.array(state, dtype=np.float64).reshape(-1)
