@@ -163,11 +163,74 @@ def main() -> None:
         result["cost_vs_delay"] = _cost(ctx, batch, desired, steps, configs, args.seed, "delay")
     if "falsify" in parts:
         result["falsify"] = _falsify(args)
+    if "monitor" in parts:
+        result["monitor"] = _monitor(args)
     result["seconds"] = round(time.time() - t0, 1)
     result["load_end"] = _load()
     (out_dir / "sweep.json").write_text(json.dumps(result, indent=2) + "\n", encoding="utf-8")
     _figures(result, out_dir)
     print(f"wrote {out_dir} in {result['seconds']} s")
+
+
+def _monitor(args: argparse.Namespace, n: int = 200, steps: int = 300) -> list[dict]:
+    """Drivers who leave the model (four-way scene): every agent, at a random step in [1, 15) s,
+    brakes at its envelope's low end or accelerates at its high end (2.5 resp. 2 m/s² beyond
+    every mode band), errors 25 cm / 0.05 m/s; with and without the envelope configured."""
+    import dataclasses
+
+    from hmhs.campaign.core import model_context
+    from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
+    from hmhs.examples import four_way
+    from hmhs.measurement import ErrorSetting, MeasurementModel
+    from hmhs.simulate import SceneScenario, simulate_scene
+
+    p = four_way.campaign_model()
+    scene = p.scene
+    ctx = model_context(p)
+    rng = np.random.default_rng(args.seed)
+    b = sample_episodes(EpisodeDistribution(), p, n, steps, rng, ctx.capture_initial)
+    na = scene.n_agents
+    env = [(lo - 2.5, hi + 2.0) for lo, hi in (a.accel_bounds(a.mode_names) for a in scene.agents)]
+    start = rng.integers(10, 150, (n, na))
+    target = np.where(rng.random((n, na)) < 0.5, [e[0] for e in env], [e[1] for e in env])
+    betas = [np.array([m.beta for m in a.modes]) for a in scene.agents]
+    dmodel = b.w * p.d_bar
+    bound = [max(abs(e[0] - bt.max()), abs(e[1] - bt.min())) + 0.01 for e, bt in zip(env, betas, strict=True)]
+
+    def dist(t, x, mode):
+        k = round(t / scene.dt)
+        beta = np.stack([betas[i][mode[:, i]] for i in range(na)], axis=1)
+        return np.where(k >= start, target - beta, dmodel[:, :, k])
+
+    sc = SceneScenario(initial_state=b.initial_state, switch_times=[b.switch_times[:, i] for i in range(na)],
+                       duration=steps * scene.dt, desired_input=desired_input(b, p, 0.5, scene.dt),
+                       disturbance=dist, seed=args.seed, disturbance_bound=bound)
+    es = ErrorSetting(MeasurementModel(0.25, 0.05), policy="random", seed=args.seed)
+    rows, ok = [], None
+    for with_env in (True, False):
+        agents = tuple(dataclasses.replace(a, envelope=e if with_env else None)
+                       for a, e in zip(scene.agents, env, strict=True))
+        r = simulate_scene(dataclasses.replace(scene, agents=agents).closed_loop(errors=es), sc)
+        s = r.sensing
+        first = s["first_violation_time"]
+        flagged = np.isfinite(first)
+        saturated = 0
+        for j, i in zip(*np.nonzero(~flagged), strict=True):
+            v = r.states[j, start[j, i] + 1:, 3 + 2 * i]
+            dyn = scene.agents[i].dynamics
+            saturated += bool(np.all((v <= dyn.vmin + 1e-6) | (v >= dyn.vmax - 1e-6)))
+        delay = first[flagged] - start[flagged] * scene.dt
+        feasible = ~s["infeasible"] & ~s["initial_infeasible"]
+        ok = feasible if ok is None else ok
+        rows.append({"envelope": with_env, "agent_episodes": int(n * na), "flagged": int(flagged.sum()),
+                     "unflagged_at_a_speed_limit": saturated,
+                     "flag_delay_median": float(np.median(delay)), "flag_delay_max": float(delay.max()),
+                     "feasible_throughout": int(feasible.sum()),
+                     "collisions_feasible": int(r.collision[feasible].sum()),
+                     "collisions_in_envelope_feasible": int(r.collision[ok].sum()),
+                     "collisions_all": int(r.collision.sum())})
+        print("monitor", rows[-1], flush=True)
+    return rows
 
 
 def _load() -> list[float]:

@@ -175,3 +175,27 @@ def test_sensor_errors_stay_inside_the_bounds_for_n_agents():
         bound = np.array([0.1, 0.01, 0.2, 0.02, 0.3, 0.03, 0.4, 0.04])
         for _ in range(20):
             assert np.all(np.abs(s.observe(x)) <= bound + 1e-15)
+
+
+def test_scene_files_take_a_measurement_table_and_envelopes():
+    """A scene file's [measurement] table and per-agent envelope reach the Scene, the run and the
+    campaign; bad values name the field."""
+    from hmhs import config
+    from hmhs.errors import ConfigError
+
+    text = config.example_path("four-way").read_text()
+    table = ("\n[measurement]\nposition_error = 0.25\nspeed_error = [0.05, 0.05, 0.1, 0.05]\n"
+             "measurement_delay = 0.2\nactuation_delay = 0.1\nerror_policy = \"bias\"\n"
+             "envelope = [-9.0, 4.0]\n")
+    m = config.loads(text + table)
+    sc = m.scene
+    assert sc.measurement.delay_steps(sc.dt) == (2, 1)
+    assert sc.speed_errors.tolist() == [0.05, 0.05, 0.1, 0.05]
+    assert all(a.envelope == (-9.0, 4.0) for a in sc.agents)
+    assert m.campaign_spec().measurement.policy == "bias"
+    loop = m.closed_loop()
+    assert loop.measured and loop.error_policy == "bias"
+    r = simulate_scene(loop, m.scenario(duration=5.0))
+    assert r.summary()["sensing"]["measurement_delay"] == 0.2
+    with pytest.raises(ConfigError, match=r"^scene: measurement\.measurement_delay: must be a multiple"):
+        config.loads(text + table.replace("measurement_delay = 0.2", "measurement_delay = 0.25"))

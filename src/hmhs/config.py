@@ -876,6 +876,19 @@ def _default_sequence(
 # --- the built scenario --------------------------------------------------------------------------
 
 
+def _error_setting(m: MeasurementConfig | None, seed: int, dt: float) -> Any:
+    """A ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent; errors
+    name ``measurement.<field>``)."""
+    if m is None:
+        return None
+    from hmhs.measurement import setting_from_options
+
+    return setting_from_options(
+        m.position_error, m.speed_error, m.measurement_delay, m.actuation_delay, m.error_policy,
+        m.ignore_errors, envelope=m.envelope, seed=seed, dt=dt, prefix="measurement.",
+    )
+
+
 @dataclass(frozen=True)
 class ScenarioModel:
     """A validated scenario and the library objects built from it.
@@ -906,16 +919,7 @@ class ScenarioModel:
     @property
     def measurement(self) -> Any:
         """The ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent)."""
-        m = self.spec.measurement
-        if m is None:
-            return None
-        from hmhs.measurement import setting_from_options
-
-        return setting_from_options(
-            m.position_error, m.speed_error, m.measurement_delay, m.actuation_delay, m.error_policy,
-            m.ignore_errors, envelope=m.envelope, seed=self.spec.run.seed, dt=self.dt,
-            prefix="measurement.",
-        )
+        return _error_setting(self.spec.measurement, self.spec.run.seed, self.dt)
 
     @property
     def name(self) -> str:
@@ -1319,16 +1323,7 @@ class SceneModel:
     def measurement(self) -> Any:
         """The ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent);
         its bounds are per vehicle (ego first, one number for all) and already in :attr:`scene`."""
-        m = self.spec.measurement
-        if m is None:
-            return None
-        from hmhs.measurement import setting_from_options
-
-        return setting_from_options(
-            m.position_error, m.speed_error, m.measurement_delay, m.actuation_delay, m.error_policy,
-            m.ignore_errors, envelope=m.envelope, seed=self.spec.run.seed, dt=self.dt,
-            prefix="measurement.",
-        )
+        return _error_setting(self.spec.measurement, self.spec.run.seed, self.dt)
 
     def closed_loop(self, **kwargs: Any) -> Any:
         """``scene.closed_loop(...)`` sensing through ``[measurement]`` when the file has one."""

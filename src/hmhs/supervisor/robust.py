@@ -56,7 +56,7 @@ from numba import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
-from hmhs.supervisor.plans import _decide_core
+from hmhs.supervisor.plans import decide_kernel
 
 __all__ = ["RobustOrderSupervisor", "SceneMeasuredController", "scene_box_windows",
            "scene_box_windows_batch", "scene_decide_box", "scene_decide_box_batch"]
@@ -305,14 +305,13 @@ def scene_box_windows(
     bounds = np.ascontiguousarray(bounds, dtype=np.float64).reshape(-1, 2)
     nz = len(supervisor.zones)
     t_in, t_out = np.empty(nz), np.empty(nz)
-    agents, zone_agent, zones = supervisor.kernel_arrays
-    _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
+    k = supervisor.kernel_arrays()
+    _box_zone_windows(k["agents"], k["zone_agent"], k["zones"], bounds, lo, hi, t_in, t_out)
     return t_in, t_out
 
 
 @njit(cache=True)
-def _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt, kind, S, res, t_in,
-                    t_out, act, s_lo, s_hi, fl):
+def _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt, kind, S, res):
     """Scalar robust decision in one kernel: box windows (bounds ``acc[i, est[i]]``), then the
     plan decision with the ego's lower corner for BEFORE and its upper corner for AFTER."""
     for j in range(lo.shape[0]):
@@ -323,9 +322,13 @@ def _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt,
     bounds = np.empty((agents.shape[0], 2))
     for i in range(agents.shape[0]):
         bounds[i, 0], bounds[i, 1] = acc[i, est[i], 0], acc[i, est[i], 1]
+    nz = zones.shape[0]
+    t_in, t_out = np.empty(nz), np.empty(nz)
+    act = np.empty(nz, dtype=np.bool_)
+    s_lo, s_hi, fl = np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64)
     _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
-    u, o = _decide_core(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud, dt, kind, S,
-                        res, act, s_lo, s_hi, fl)
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud, dt, kind, S,
+                         res, act, s_lo, s_hi, fl)
     return u, o, 0
 
 
@@ -362,15 +365,16 @@ def scene_decide_box(supervisor: Any, estimate: Any, lo: Any, hi: Any, u_desired
     ul, uh = supervisor.u_bounds
     if not ul <= ud <= uh:
         raise field_error(StateError, "u_desired", f"must be finite and in [{ul}, {uh}]", ud)
-    agents, zone_agent, zones = supervisor.kernel_arrays
-    e, tol, zb, dt, kind, steps, res, (t1, t2, act, s_lo, s_hi, fl), acc = supervisor.core_args
+    k = supervisor.kernel_arrays()
+    acc = k["acc"]
     if bounds is None:
         est = supervisor.estimate_index(estimate)
     else:  # caller's bounds (an envelope): one table row per agent
         acc = np.ascontiguousarray(bounds, dtype=float).reshape(-1, 1, 2)
         est = np.zeros(acc.shape[0], dtype=np.int64)
-    u, o, code = _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt, kind,
-                                 steps, res, t1, t2, act, s_lo, s_hi, fl)
+    u, o, code = _box_decide_one(k["e"], k["tol"], k["agents"], k["zone_agent"], k["zones"], acc, est,
+                                 lo, hi, ud, supervisor.dt, k["kind"], k["horizon_steps"],
+                                 k["resolution"])
     if code:
         raise bad_box()
     return PlanDecision(float(u), bool(o), math.nan)
@@ -395,9 +399,9 @@ def scene_box_windows_batch(supervisor: Any, bounds: Any, lo: Any, hi: Any
     if lo.shape != (n, dim) or hi.shape != lo.shape or b.shape != (n, na, 2):
         raise field_error(StateError, "box", f"lo, hi must have shape (n, {dim}) and bounds (n, {na}, 2)",
                           (lo.shape, hi.shape, b.shape))
-    agents, zone_agent, zones = supervisor.kernel_arrays
+    k = supervisor.kernel_arrays()
     t_in, t_out = np.empty((n, len(supervisor.zones))), np.empty((n, len(supervisor.zones)))
-    _box_zone_windows_batch(agents, zone_agent, zones, b, lo, hi, t_in, t_out)
+    _box_zone_windows_batch(k["agents"], k["zone_agent"], k["zones"], b, lo, hi, t_in, t_out)
     return t_in, t_out
 
 
@@ -486,6 +490,9 @@ class SceneMeasuredController:
         self.window_steps = int(window_steps)
         self.use_robust = bool(robust)
         self.margins = False  # True: the margin of every decision (online controller)
+        # N = 1 and Prop. 15 exactly: the two-agent corner kernels (the same decisions, faster)
+        p15 = getattr(supervisor, "prop15", None)
+        self._order = None if p15 is None else RobustOrderSupervisor(p15, envelope=envs[0])
         self._prefix = None
         self.reset(1)
 
@@ -636,7 +643,21 @@ class SceneMeasuredController:
             bounds[fb] = self.envelope_rows[np.nonzero(fb)[1]]
         if self._queue is None:
             self._queue = [ud.copy() for _ in range(self.a)]
-        if self.use_robust:
+        if self.use_robust and self._order is not None and not self.margins:
+            lo, hi = self.lo, self.hi
+            if self._queue:
+                lo, hi = self._propagate(lo, hi, self._queue,
+                                         np.broadcast_to(bounds, (self.a, *bounds.shape)))
+            j = idx[:, 0].copy()
+            j[fb[:, 0]] = self._order.envelope_index
+            u, ov, feasible = self._order.decide_box(j, lo, hi, ud, feasible=True)
+            self.last_margin = np.full(self.batch, np.nan)
+            self.infeasible |= ~feasible
+            if self.k == 0:
+                self.initial_infeasible = ~feasible
+                if self.a:  # the queued inputs act before the first decision
+                    self.initial_infeasible |= ~self._order.prefix_ok(j, self.lo, self.hi, ud, self.a)
+        elif self.use_robust:
             lo, hi = self.lo, self.hi
             if self._queue:
                 lo, hi = self._propagate(lo, hi, self._queue,
