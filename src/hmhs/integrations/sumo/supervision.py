@@ -113,7 +113,12 @@ class EstimateMonitor:
         return out
 
 
-@njit(cache=True)
+# Not cached (cache=False): numba's cache of a function is keyed by its own source file only, so
+# a cached kernel that calls kernels of another module (plans, kinematics) keeps running the old
+# callee after that module changes (seen here: after the rebase onto a new plans._decide_core
+# this file's cached decision kernel still used the old one). Compiling costs a few seconds per
+# process.
+@njit(cache=False)
 def _band_test(prm, prev, v, lo, hi, dt, e, guard, out):
     """``out[j, i]``: foe ``i``'s step ``prev[i] -> v[i]`` leaves band ``j`` (``lo[j], hi[j]``):
     ``v[i]`` is not between the speeds ``hmhs.kinematics.state_after`` reaches in ``dt`` from
@@ -471,7 +476,7 @@ def _clip_state(x, vmin, vmax, slack):
     return -1
 
 
-@njit(cache=True)
+@njit(cache=False)  # calls plans' kernels (see _band_test)
 def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, horizon, keep_clear,
                         t_in, t_out, t_in0, t_out0):
     """Lemma 1 windows of the estimate rows (``plans.windows_kernel``); with ``keep_clear``, a
@@ -490,7 +495,7 @@ def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, hori
     return hit
 
 
-@njit(cache=True)
+@njit(cache=False)  # calls plans' kernels (see _band_test)
 def _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res, act, lo, hi, fl,
                       guard):
     """``(u, overridden, margin, guarded)``: the decision of ``PlanSupervisor.decide_windows``
