@@ -311,3 +311,148 @@ def test_metrics_count_crash_classes_and_costs():
     assert m["random/cost"]["time_to_goal_difference_mean"] == 2.0
     assert m["random/cost"]["episodes_both_arrived"] == 2
     assert m["random/cost"]["reward_difference_mean"] == -1.0
+
+
+def test_spawn_model_bounds_sampled_spawns():
+    """The spawn model's constants against the environment's own _spawn_vehicle: 3000 spawns
+    (seed printed) have mean/std of position and speed as the model states (5 + N, 8 + N), fit
+    the 5-sigma bounds, lie on the model's lanes and get one of its routes."""
+    from hmhs.integrations.gymnasium.calibration import spawn_model
+
+    seed = 1313
+    print("seed", seed)
+    env = _env()
+    env.reset(seed=seed)
+    u = env.unwrapped
+    model = spawn_model(env)
+    assert model.s_max == 10.0 and model.v_max == 13.0 and model.band.vmax == 13.0
+    routes = {tuple(r[:2] for r in route) for route in model.routes}
+    ego = u.vehicle
+    s, v = [], []
+    for _ in range(3000):
+        u.road.vehicles = [ego]
+        veh = u._spawn_vehicle(spawn_probability=1.0)
+        if veh is None:  # rejected: too close to the ego
+            continue
+        s.append(veh.lane.local_coordinates(veh.position)[0])
+        v.append(veh.speed)
+        assert model.contains(veh.lane_index, s[-1], v[-1])
+        assert tuple(r[:2] for r in veh.route) in routes
+    s, v = np.array(s), np.array(v)
+    assert s.size > 2500
+    assert abs(s.mean() - 5.0) < 0.1 and abs(s.std() - 1.0) < 0.1
+    assert abs(v.mean() - 8.0) < 0.1 and abs(v.std() - 1.0) < 0.1
+
+
+def test_plan_speeds_are_the_rule_sequences():
+    """plan_speeds row (a, m) equals period-by-period simulation of: a, FASTER x m, SLOWER (an
+    independent loop over one-period calls), for m = 0 .. 5 and m = inf; likewise for the
+    continuous ego."""
+    model = MetaActionEgo((0.0, 4.5, 9.0), 0.6, 1 / 15, 15)
+    H = 9
+    m = np.array([0, 1, 2, 5, np.inf])
+    for v0, t0 in ((9.0, 9.0), (3.2, 4.5), (0.0, 0.0)):
+        sp = model.plan_speeds(v0, t0, model.actions, m, H)
+        for i, a in enumerate(model.actions):
+            for j, mj in enumerate(m):
+                v, target, out = v0, t0, []
+                for p in range(H):
+                    act = a if p == 0 else ("FASTER" if p - 1 < mj else "SLOWER")
+                    target = float(model._target(act, np.array(v), np.array(target)))
+                    seg = model._period(np.array(v), np.array(target))
+                    out += list(seg)
+                    v = float(seg[-1])
+                np.testing.assert_allclose(sp[i, j], out, rtol=0, atol=1e-12)
+        np.testing.assert_allclose(sp[:, 0], model.speeds(v0, t0, model.actions, "SLOWER", H), atol=1e-12)
+        np.testing.assert_allclose(sp[:, -1], model.speeds(v0, t0, model.actions, "FASTER", H), atol=1e-12)
+    acc = AccelerationEgo(-5.0, 5.0, 10.0, 1 / 15, 15)
+    first = np.array([-2.0, 0.0, 3.0])
+    sp = acc.plan_speeds(4.0, first, np.array([0, np.inf]), H)
+    np.testing.assert_allclose(sp[:, 0], acc.speeds(4.0, first, "brake", H), atol=1e-12)
+    np.testing.assert_allclose(sp[:, 1], acc.speeds(4.0, first, "go", H), atol=1e-12)
+
+
+def _place_ego(env, s, speed):
+    """Empty road, ego moved to path coordinate ``s`` with ``speed`` (target speed kept)."""
+    sh = env
+    u = env.unwrapped
+    ego = u.vehicle
+    u.road.vehicles = [ego]
+    path = sh._ego_path
+    j = int(path.lane_of(np.array([s]))[0])
+    lane = path.lanes[j]
+    lon = s - path._starts[j]
+    ego.position = np.array(lane.position(lon, 0.0))
+    ego.heading = lane.heading_at(lon)
+    ego.lane_index, ego.lane = path.lane_ids[j], lane
+    ego.speed = speed
+    ego.target_speed = speed
+    sh._agents, sh._ego_hint = {}, 0
+    sh._observe()
+
+
+def _plan_ok(env):
+    """Feasibility (candidates x plans m = 0 .. M, inf) at the shield's current state."""
+    st = env.settings
+    boxes, t_in, t_out, owner = env._windows()
+    _, accs, _ = env._candidates(0)
+    v0, sp, tails = env._plans(accs)
+    C, F, K = sp.shape
+    ok, _ = plans_feasible(v0, sp.reshape(C * F, K), env._ego_s, env._model.h, boxes, t_in, t_out,
+                           st.rho_ego, tails.reshape(-1), st.eps_ego, owner)
+    return ok.reshape(C, F)
+
+
+def test_no_plan_stops_inside_a_zone_new_vehicles_can_reach():
+    """An ego slowly crossing the junction on an empty road: every plan that brakes at once (and
+    stops in the junction) is infeasible, since a vehicle may appear and reach the zone where it
+    stops; going on is feasible. Without the spawn model braking is feasible. Before the junction
+    braking is feasible."""
+    env = SafetyShield(_env())
+    env.reset(seed=0)
+    _place_ego(env, 108.0, 3.0)  # on the left-turn arc (incoming lane 0-100 m)
+    ok = _plan_ok(env)
+    assert not ok[:, 0].any() and ok[:, -1].all()
+    assert env.decide(0)[2]  # admissible
+    boxes, t_in, t_out, _ = env._windows()
+    assert boxes.shape[0] > 0 and np.isinf(t_out).all() and (t_in >= env._period).all()
+    _place_ego(env, 60.0, 9.0)
+    assert _plan_ok(env)[0, 0]
+    off = SafetyShield(_env(), ShieldSettings(spawn_sigmas=None))
+    off.reset(seed=0)
+    _place_ego(off, 108.0, 3.0)
+    assert _plan_ok(off)[:, 0].all()
+
+
+def test_the_earlier_shielded_crash_is_prevented():
+    """Seed 694877852, aggressive policy: the first version's plan family without the spawn model
+    (go_periods=0, spawn_sigmas=None) stops in the junction and is hit there (by a vehicle that
+    had been behind it and turned off); the shield with the spawn model neither stops there nor
+    crashes, and always has an admissible action."""
+    from hmhs.app.shield import run_episode
+
+    seed = 694877852
+    first = ShieldSettings(spawn_sigmas=None, go_periods=0)
+    old = run_episode(SafetyShield(_env(), first), "aggressive", seed)
+    print("seed", seed, "old", old["crashed"], old["crash"])
+    assert old["crashed"]
+    new = run_episode(SafetyShield(_env()), "aggressive", seed)
+    assert not new["crashed"] and new["no_admissible"] == 0
+
+
+def test_a_vehicle_outside_the_spawn_model_is_flagged():
+    """Monitor: a vehicle added mid-episode beyond the spawn point is reported as a violation."""
+    from highway_env import utils
+
+    env = SafetyShield(_env())
+    env.reset(seed=1)
+    u = env.unwrapped
+    env.step(1)
+    cls = utils.class_from_path(u.config["other_vehicles_type"])
+    veh = cls.make_on_lane(u.road, ("o2", "ir2", 0), longitudinal=40.0, speed=8.0)
+    veh.plan_route_to("o0")
+    u.road.vehicles.append(veh)
+    env._observe()
+    _, _, _, _, info = env.step(1)
+    what = [w for v in info["shield"]["violations"] for w in v["what"]]
+    assert any("outside the spawn model" in w for w in what), what

@@ -312,7 +312,11 @@ def evaluate(
     render: bool = True,
     progress: bool = True,
 ) -> dict[str, Any]:
-    """Body of ``hmhs shield evaluate``: run, then write metrics.json, episodes.jsonl, summary.md, figures."""
+    """Body of ``hmhs shield evaluate``: run, then write metrics.json, episodes.jsonl, summary.md, figures.
+
+    ``provenance.json`` (:func:`hmhs.provenance.collect`) is written before the first chunk
+    (status "running") and again at the end (status "complete", outputs).
+    """
     from hmhs.app.output import output_folder
     from hmhs.campaign.runner import execute
 
@@ -339,6 +343,18 @@ def evaluate(
             str(folder),
         )
     manifest.write_text(json.dumps(asdict(spec)))
+    from hmhs.app.runs import write_provenance
+    from hmhs.campaign.runner import chunk_seed
+    from hmhs.provenance import collect, now, package_versions
+
+    seeds = {"evaluation": spec.seed, "chunks": [chunk_seed(spec.seed, i) for i in range(spec.chunks)]}
+    extra = {
+        "status": "running",
+        "execution": {"workers": workers},
+        "environment": package_versions(("gymnasium", "highway-env", "pygame-ce")),
+    }
+    record = collect("shield evaluate", spec, seeds=seeds, extra=extra)
+    write_provenance(folder, record)
     chunks = execute(
         run_chunk_to_file,
         _ChunkJob(spec, str(folder)),
@@ -371,4 +387,10 @@ def evaluate(
     (folder / "summary.md").write_text(_table(m))
     if render:
         m["figures"] = [str(p) for p in render_episode(env_id, int(seed) + 7, "aggressive", folder)]
+    record.update(
+        status="complete", ended=now(),
+        outputs=["metrics.json", "summary.md", "episodes.jsonl", "chunks/"]
+        + [Path(p).name for p in m.get("figures", [])],
+    )
+    write_provenance(folder, record)
     return m

@@ -24,6 +24,15 @@ vehicle stopped close behind a leader reverses: the interaction term stays at ``
 position jump of a collision (``impact``), lateral offsets and heading errors of the footprint
 (which size :class:`~hmhs.integrations.gymnasium.geometry.ZoneMargins`), and the ratio of path
 progress to speed.
+
+**Vehicles that appear later** (:class:`SpawnModel`): ``IntersectionEnv.step`` calls
+``_spawn_vehicle(spawn_probability=config["spawn_probability"])`` after every policy step, which
+places an ``IDMVehicle`` on the incoming lane ``("o"+k, "ir"+k, 0)`` of a random corner ``k`` at
+lane coordinate ``5 + N(0, 1) * position_deviation`` with speed ``8 + N(0, 1) *
+speed_deviation`` (defaults ``position_deviation = speed_deviation = 1``), routed to a random
+other corner. The normal draws are unbounded; the model truncates them at ``sigmas`` standard
+deviations (default 5: a draw outside has probability ``2 (1 - Phi(5)) = 5.7e-7``, checked by
+the shield's monitor, which reports such an arrival as a model violation).
 """
 
 from __future__ import annotations
@@ -53,6 +62,91 @@ def driver_band(vehicle: object, path: Path) -> DriverBand:
     ]
     vmax = max(limits + [float(vehicle.speed)]) if limits else max(float(vehicle.speed), 40.0)
     return DriverBand(a_lo=-acc_max, a_hi=min(acc_max, comfort), vmax=vmax)
+
+
+# the constants of IntersectionEnv._spawn_vehicle (highway-env 1.10-1.12): lane coordinate
+# longitudinal + 5.0 + N * position_deviation, speed 8.0 + N * speed_deviation (checked against
+# sampled spawns in tests/test_gymnasium_shield.py)
+SPAWN_OFFSET = 5.0
+SPAWN_SPEED = 8.0
+
+
+@dataclass(frozen=True)
+class SpawnModel:
+    """Where, how fast and along which routes the environment may add a vehicle after a step.
+
+    Parameters
+    ----------
+    routes : tuple of tuple
+        Every route a new vehicle can get, ``((from, to, id), ...)`` from its spawn lane on.
+    s_max : float
+        Largest lane coordinate of a new vehicle on its spawn lane [m].
+    v_max : float
+        Largest speed of a new vehicle [m/s].
+    band : DriverBand
+        Its acceleration band; ``vmax = max(speed limits, v_max)`` (module docstring).
+    dims : (float, float)
+        Its length and width [m].
+    sigmas : float
+        Truncation of the normal draws (module docstring).
+    """
+
+    routes: tuple
+    s_max: float
+    v_max: float
+    band: DriverBand
+    dims: tuple
+    sigmas: float
+
+    def contains(self, lane_index: tuple, lane_s: float, speed: float) -> bool:
+        """Whether a vehicle that just appeared at ``lane_s`` on ``lane_index`` with ``speed`` fits."""
+        lanes = {r[0][:2] for r in self.routes}
+        return tuple(lane_index[:2]) in lanes and lane_s <= self.s_max + 1e-9 and speed <= self.v_max + 1e-9
+
+
+def spawn_model(env: object, sigmas: float = 5.0) -> SpawnModel | None:
+    """The :class:`SpawnModel` of a highway-env ``IntersectionEnv`` (``None`` if it adds no vehicles).
+
+    Read from the environment: its network (the four incoming lanes ``o k -> ir k`` and the
+    routes ``plan_route_to`` gives), ``config["spawn_probability"]``, the default deviations of
+    ``_spawn_vehicle`` and the class parameters of ``config["other_vehicles_type"]``.
+    """
+    import inspect
+
+    from highway_env import utils
+
+    u = env.unwrapped
+    spawn = getattr(u, "_spawn_vehicle", None)
+    if spawn is None or float(u.config.get("spawn_probability", 0.0)) <= 0.0:
+        return None
+    params = inspect.signature(spawn).parameters
+    dev_s = float(params["position_deviation"].default)
+    dev_v = float(params["speed_deviation"].default)
+    net = u.road.network
+    routes = []
+    for k in range(4):
+        for d in range(4):
+            if d == k:
+                continue
+            nodes = net.shortest_path(f"ir{k}", f"o{d}")
+            legs = tuple((a, b, 0) for a, b in zip(nodes[:-1], nodes[1:], strict=True))
+            routes.append(((f"o{k}", f"ir{k}", 0),) + legs)
+    cls = utils.class_from_path(u.config["other_vehicles_type"])
+    v_max = SPAWN_SPEED + sigmas * dev_v
+    limits = [float(net.get_lane(r).speed_limit) for route in routes for r in route]
+    band = DriverBand(
+        a_lo=-float(cls.ACC_MAX),
+        a_hi=min(float(cls.ACC_MAX), float(cls.COMFORT_ACC_MAX)),
+        vmax=max(limits + [v_max]),
+    )
+    return SpawnModel(
+        routes=tuple(routes),
+        s_max=SPAWN_OFFSET + sigmas * dev_s,
+        v_max=v_max,
+        band=band,
+        dims=(float(cls.LENGTH), float(cls.WIDTH)),
+        sigmas=float(sigmas),
+    )
 
 
 def canonical_route(vehicle: object) -> list:

@@ -18,11 +18,15 @@ module therefore works on those instants:
 * **Controlled vehicle**: its plans are simulated exactly with the environment's own low-level
   controller (:class:`MetaActionEgo`, :class:`AccelerationEgo`): the speeds at the instants are
   what highway-env computes; positions get the same ``rho`` band. A plan is "the candidate action
-  for one period, then the *brake* rule for ever" or "... then the *go* rule for ever". Both
-  rules are fixed functions of the speed, so the family is closed under tails: if a plan was
-  feasible at step ``k`` its tail is feasible at ``k + 1`` (design note sec. 3; the agents' new
-  windows lie inside the old ones shifted by ``T``). That is why an admissible action always
-  exists while the model holds.
+  for one period, then the *go* rule for ``m`` periods, then the *brake* rule for ever"
+  (``m = 0 .. M``) or "..., then the *go* rule for ever" (``m = inf``). Both rules are fixed
+  functions of the speed, so the family is closed under tails: the tail of plan ``(a, m)`` is
+  plan ``(go, m - 1)`` (``(brake, 0)`` for ``m = 0``, ``(go, inf)`` for ``m = inf``), so if a
+  plan was feasible at step ``k`` its tail is feasible at ``k + 1`` (design note sec. 3; the
+  agents' new windows lie inside the old ones shifted by ``T``). That is why an admissible action
+  always exists while the model holds. The plans with ``0 < m < inf`` are "commit, clear the
+  junction, then stop behind whoever is ahead": without them an ego that may not stop inside a
+  zone (vehicles may still appear there) could never enter behind a leader.
 * **Feasible**: no instant at which the ego's position interval meets a zone's ego interval lies
   in that zone's window; past the horizon the ego is taken anywhere between its position at the
   horizon and its limit position (brake) or beyond (go).
@@ -192,6 +196,32 @@ class MetaActionEgo:
             v = seg[..., -1]
         return np.concatenate(chunks, axis=-1)
 
+    def plan_speeds(
+        self, v0: float, target0: float, first: tuple[str, ...], go_periods: np.ndarray, periods: int
+    ) -> np.ndarray:
+        """Speeds of the plans "``first[i]``, then ``FASTER`` for ``go_periods[j]`` periods, then ``SLOWER``".
+
+        ``go_periods`` may hold ``inf`` (``FASTER`` for ever). Returns shape
+        ``(len(first), len(go_periods), periods * n)``, row ``(i, j)`` equal to
+        :meth:`speeds` with the same rule sequence.
+        """
+        m = np.asarray(go_periods, dtype=float)
+        C, M = len(first), m.size
+        v = np.full((C, M), float(v0))
+        target = np.empty((C, M))
+        chunks = []
+        for p in range(periods):
+            if p == 0:
+                for i, a in enumerate(first):
+                    target[i] = self._target(a, np.array([float(v0)]), np.array([float(target0)]))[0]
+            else:
+                go = (p - 1) < m[None, :]
+                target = np.where(go, self._target("FASTER", v, target), self._target("SLOWER", v, target))
+            seg = self._period(v, target)
+            chunks.append(seg)
+            v = seg[..., -1]
+        return np.concatenate(chunks, axis=-1)
+
     def tail(self, v: np.ndarray) -> np.ndarray:
         """Distance still covered after the last instant under the brake rule (upper bound).
 
@@ -257,6 +287,25 @@ class AccelerationEgo:
             v = seg[:, -1]
         return np.concatenate(chunks, axis=-1)
 
+    def plan_speeds(self, v0: float, first: np.ndarray, go_periods: np.ndarray, periods: int) -> np.ndarray:
+        """Speeds of "``first[i]``, then go for ``go_periods[j]`` periods (may be ``inf``), then brake".
+
+        Shape ``(len(first), len(go_periods), periods * n)``.
+        """
+        a = np.asarray(first, dtype=float)
+        m = np.asarray(go_periods, dtype=float)
+        a = np.broadcast_to(a[:, None], (a.size, m.size)).copy()
+        v = np.full(a.shape, float(v0))
+        k = np.arange(1, self.n + 1)
+        chunks = []
+        for p in range(periods):
+            if p > 0:
+                a = np.where((p - 1) < m[None, :], self._rule("go", v), self._rule("brake", v))
+            seg = v[..., None] + self.h * a[..., None] * k
+            chunks.append(seg)
+            v = seg[..., -1]
+        return np.concatenate(chunks, axis=-1)
+
     def tail(self, v: np.ndarray) -> np.ndarray:
         """Distance still covered after the horizon under the brake rule (upper bound).
 
@@ -312,7 +361,7 @@ def plans_feasible(
     rho : (float, float)
         Path-rate band of the ego.
     tail : ndarray, shape (P,), or None
-        Distance still possible after the horizon (brake plans); ``None``: unbounded (go plans).
+        Distance still possible after the horizon (brake plans); ``None`` or ``inf``: unbounded (go plans).
     eps : float
         Low-speed progress deficit of the ego [m/s].
     owner : ndarray of int, shape (B,), optional
@@ -353,9 +402,11 @@ def plans_feasible(
     counts = np.ones((P, B), dtype=bool)
     shared = boxes[:, 4] > 0.5
     if owner is not None and shared.any():
-        passed = np.isfinite(t_in)[None, :] & (
-            (touched & (last < t_in[None, :] - TIME_ATOL)) | (~touched & (s0 > boxes[None, :, 1]))
-        )
+        # passed: the plan leaves the merge zone before the agent's window opens; a zone the ego is
+        # in now but at no later instant is left within the first substep (t = 0 < t_in)
+        now_in = (s0 >= boxes[None, :, 0]) & (t_in[None, :] > TIME_ATOL)
+        gone = ~touched & ((s0 > boxes[None, :, 1]) | now_in)
+        passed = np.isfinite(t_in)[None, :] & ((touched & (last < t_in[None, :] - TIME_ATOL)) | gone)
         for g in np.unique(owner[shared]):
             merge = (owner == g) & ~shared
             before = passed[:, merge].all(axis=1) if merge.any() else np.zeros(P, dtype=bool)

@@ -6,17 +6,28 @@ Each policy step the shield
    at reset, an agent's path its route when first seen (vehicles are tracked by identity as they
    come and go);
 2. maps every vehicle whose path meets the ego's to an agent with conflict zones from the lane
-   geometry (:mod:`.geometry`), except a vehicle *behind* the ego on a lane of the ego's path (a
-   follower: the order on a shared lane cannot change by the ego's choice, and highway-env's IDM
-   keeps the follower behind; a rear-end crash by it is reported as "not modelled");
+   geometry (:mod:`.geometry`), except a vehicle that has been *behind* the ego on a lane of the
+   ego's path (a follower, for the rest of the episode, also after the paths part: the order on
+   a shared lane cannot change by the ego's choice, and highway-env's IDM keeps the follower
+   behind; a crash by it is reported as "not modelled: follower");
 3. gives each agent the acceleration band of the environment's own driver model
    (:mod:`.calibration`) and computes its occupancy window of each zone (:mod:`.plans`);
-4. accepts the agent's action iff "this action for one period, then brake for ever" or "..., then
-   go for ever" is feasible against every window, simulated with the environment's own low-level
-   controller (:mod:`.plans`: exact in highway-env's sampled time, closed under tails, so an
-   admissible action exists at the next step whenever one exists now and the model holds), and
+4. accepts the agent's action iff one of its plans "this action for one period, then go for ``m``
+   periods, then brake for ever" (``m = 0 .. go_periods``) or "..., then go for ever" is
+   feasible against every window, simulated with the environment's own low-level controller
+   (:mod:`.plans`: exact in highway-env's sampled time, closed under tails, so an admissible
+   action exists at the next step whenever one exists now and the model holds), and
    otherwise applies the admissible action nearest to it (discrete meta-actions: by the mean
-   acceleration the controller would produce over the period; continuous: nearest on a grid);
+   acceleration the controller would produce over the period; continuous: nearest on a grid).
+   Vehicles the environment may add later (:class:`.calibration.SpawnModel`) are *potential
+   agents*: one per spawn route, at the furthest spawn point with the largest spawn speed, able
+   to appear at the end of the current period (``IntersectionEnv.step`` spawns after the
+   simulation), so its window of each zone is ``[T + t_in, inf)``, ``t_in`` the earliest arrival
+   from there (:func:`.plans.agent_windows`). The window is the same at every step, so a later
+   one lies inside the earlier one shifted by ``T``, and a vehicle that does appear (at or
+   behind that point, no faster) has a window inside it: recursive feasibility is kept. Since
+   these windows never close, no plan may leave the ego stopped inside a zone a new vehicle can
+   reach: it stops before the junction or commits and clears it (the *go* plan) in time;
 5. after the step, checks every modelled agent against the model (speed band, position inside the
    envelope predicted from the previous step, lateral offset and heading within the zone margins)
    and records the violations: they explain a crash the shield could not prevent.
@@ -41,7 +52,12 @@ from functools import lru_cache
 import numpy as np
 
 from hmhs.errors import ConfigError, field_error
-from hmhs.integrations.gymnasium.calibration import DriverBand, canonical_route, driver_band
+from hmhs.integrations.gymnasium.calibration import (
+    DriverBand,
+    canonical_route,
+    driver_band,
+    spawn_model,
+)
 from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes, footprint_extent
 from hmhs.integrations.gymnasium.plans import (
     AccelerationEgo,
@@ -75,12 +91,20 @@ class ShieldSettings:
         reverse when the leader is close): a zone counts as passed only beyond it.
     horizon : int
         Plan horizon in policy periods.
+    go_periods : int
+        ``M``: the plans go for ``m = 0 .. M`` periods before braking, or for ever (:mod:`.plans`;
+        ``M = 0``: brake at once or go for ever, the first version's family); capped so that the
+        brake rule has reached its lowest target before the horizon.
     grid : int
         Candidate accelerations for continuous actions (plus the desired one).
     v_go : float
         Speed of the continuous "go" rule [m/s].
     tol_speed : float
         Tolerance of the speed checks of the monitor [m/s].
+    spawn_sigmas : float or None
+        Truncation (in standard deviations) of the environment's normal spawn draws of position
+        and speed (:func:`.calibration.spawn_model`); ``None``: vehicles added later are not
+        modelled (the first version's behaviour).
     """
 
     margins: ZoneMargins = field(default_factory=ZoneMargins)
@@ -90,20 +114,26 @@ class ShieldSettings:
     eps_agent: float = 0.5
     reverse: float = 1.5
     horizon: int = 15
+    go_periods: int = 8
     grid: int = 41
     v_go: float = 10.0
     tol_speed: float = 1e-6
+    spawn_sigmas: float | None = 5.0
 
     def __post_init__(self) -> None:
         for name in ("rho_ego", "rho_agent"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= 1 <= hi:
                 raise field_error(ConfigError, name, "must satisfy 0 < lo <= 1 <= hi", (lo, hi))
+        if self.spawn_sigmas is not None and not self.spawn_sigmas > 0:
+            raise field_error(ConfigError, "spawn_sigmas", "must be > 0 or None", self.spawn_sigmas)
         for name in ("eps_ego", "eps_agent", "reverse", "tol_speed"):
             if not getattr(self, name) >= 0:
                 raise field_error(ConfigError, name, "must be >= 0", getattr(self, name))
         if self.horizon < 1:
             raise field_error(ConfigError, "horizon", "must be >= 1", self.horizon)
+        if self.go_periods < 0:
+            raise field_error(ConfigError, "go_periods", "must be >= 0", self.go_periods)
         if self.grid < 2:
             raise field_error(ConfigError, "grid", "must be >= 2", self.grid)
 
@@ -126,6 +156,7 @@ class _Agent:
     v: float = 0.0
     estimate: frozenset = frozenset()
     modelled: bool = False
+    follower: bool = False
     seen: bool = False
     violations: list = field(default_factory=list)
 
@@ -198,12 +229,18 @@ class SafetyShield(gymnasium.Wrapper):
         self._ego_path = Path.from_route(u.road.network, route)
         self._ego_hint = 0
         self._agents = {}
+        sigmas = self.settings.spawn_sigmas
+        self._spawn = None if sigmas is None else spawn_model(self.env, sigmas)
+        self._potential = self._potential_agents(ego)
+        self._spawn_violations = []
+        self._started = False
         self._before_step = {}
         self._last_violations = []
         self._earlier_violations = []
         self._admissible = True
         self.decision_seconds = self.env_seconds = self.decision_cpu = self.env_cpu = 0.0
         self._observe()
+        self._started = True
         info = dict(info)
         info["shield"] = self._summary(None, None, False, True, np.inf, [])
         return obs, info
@@ -231,15 +268,66 @@ class SafetyShield(gymnasium.Wrapper):
                 )
                 ag = _Agent(v, path, driver_band(v, path), boxes, estimate=frozenset(self.MODES))
                 self._agents[key] = ag
+                if self._started and self._spawn is not None:
+                    self._check_spawn(ag, v)
             ag.s, _, ag.hint = ag.path.locate(v.position, ag.hint)
             ag.s_max = max(ag.s_max, ag.s)
             if np.isfinite(ag.s_max) and self._period is not None and ag.seen:
                 ag.estimate = self._estimate((float(v.speed) - ag.v) / self._period)
             ag.seen = True
             ag.v = float(v.speed)
-            ag.modelled = ag.boxes.shape[0] > 0 and not self._follower(v, ego, ego_lanes)
+            # once behind the ego on its path, always a follower: after the paths part (one goes
+            # straight, the other turns) the conflict zones near the parting point stay, and
+            # modelling the vehicle only then would find the ego's state already captured
+            ag.follower = ag.follower or self._follower(v, ego, ego_lanes)
+            ag.modelled = ag.boxes.shape[0] > 0 and not ag.follower
         for key in [k for k in self._agents if k not in seen]:
             del self._agents[key]
+
+    def _potential_agents(self, ego) -> list[tuple[tuple, np.ndarray, np.ndarray]]:
+        """Spawn lane, zones and window entries ``T + t_in`` of the potential agents (module docstring)."""
+        sp = self._spawn
+        if sp is None:
+            return []
+        st = self.settings
+        road = self.env.unwrapped.road
+        dims = (float(ego.LENGTH), float(ego.WIDTH))
+        T = self._period
+        out = []
+        for route in sp.routes:
+            path = Path.from_route(road.network, list(route))
+            b = _boxes(self._ego_path, path, st.margins, dims, sp.dims)
+            if b.shape[0] == 0:
+                continue
+            t_in, _ = agent_windows(
+                sp.s_max, sp.v_max, sp.band.vmax, sp.band.a_lo, sp.band.a_hi, b[:, 2], b[:, 3] + st.reverse,
+                st.rho_agent, st.eps_agent,
+            )
+            out.append((route[0], b, T + t_in))
+        return out
+
+    def _potential_follows(self, lane: tuple, ego_lanes: dict) -> bool:
+        """Whether a vehicle appearing on ``lane`` would be behind the ego on the ego's path."""
+        j = ego_lanes.get(lane[:2])
+        if j is None:
+            return False
+        if j != self._ego_hint:
+            return j < self._ego_hint
+        ego = self.env.unwrapped.vehicle
+        ego_lon = self._ego_path.lanes[j].local_coordinates(ego.position)[0]
+        # the whole new body behind the whole ego body
+        return ego_lon - self._spawn.s_max > (float(ego.LENGTH) + self._spawn.dims[0]) / 2
+
+    def _check_spawn(self, ag: _Agent, v) -> None:
+        """Monitor: a vehicle that appeared after reset must fit the spawn model."""
+        lon = v.lane.local_coordinates(v.position)[0]
+        if not self._spawn.contains(v.lane_index, lon, float(v.speed)):
+            what = [
+                f"appeared outside the spawn model: lane {v.lane_index[:2]}, s {lon:.3f} "
+                f"(<= {self._spawn.s_max:.3f}), speed {float(v.speed):.3f} (<= {self._spawn.v_max:.3f})"
+            ]
+            ag.violations.append(what)
+            self._spawn_violations.append({"vehicle": id(v), "what": what})
 
     @staticmethod
     def _estimate(mean_accel: float) -> frozenset:
@@ -304,6 +392,16 @@ class SafetyShield(gymnasium.Wrapper):
             tin.append(t_in)
             tout.append(t_out)
             owner.append(np.full(b.shape[0], g))
+        g = len(boxes)
+        ego_lanes = {lid[:2]: j for j, lid in enumerate(self._ego_path.lane_ids)}
+        for lane, b, t_in in self._potential:
+            if self._potential_follows(lane, ego_lanes):
+                continue
+            boxes.append(b)
+            tin.append(t_in)
+            tout.append(np.full(t_in.shape, np.inf))
+            owner.append(np.full(b.shape[0], g))
+            g += 1
         if not boxes:
             return np.zeros((0, 5)), np.zeros(0), np.zeros(0), np.zeros(0, dtype=int)
         return np.concatenate(boxes), np.concatenate(tin), np.concatenate(tout), np.concatenate(owner)
@@ -327,43 +425,36 @@ class SafetyShield(gymnasium.Wrapper):
         return cands, grid, int(np.argmin(np.abs(grid - a_des))) if a_des >= floor else -1
 
     def _plans(self, accs: np.ndarray):
+        """Speeds ``(candidates, plans, K)`` and tails ``(candidates, plans)`` of the plan family."""
         ego = self.env.unwrapped.vehicle
         m = self._model
         v0 = float(ego.speed)
         H = self.settings.horizon
         if isinstance(m, MetaActionEgo):
-            brake = m.speeds(v0, float(ego.target_speed), m.actions, "SLOWER", H)
-            go = m.speeds(v0, float(ego.target_speed), m.actions, "FASTER", H)
+            # the brake tail bound needs the lowest target reached: len(target_speeds) periods of SLOWER
+            cap = H - 1 - len(m.target_speeds)
+            go_periods = np.append(np.arange(max(0, min(self.settings.go_periods, cap)) + 1), np.inf)
+            sp = m.plan_speeds(v0, float(ego.target_speed), m.actions, go_periods, H)
         else:
-            brake = m.speeds(v0, accs, "brake", H)
-            go = m.speeds(v0, accs, "go", H)
-        return v0, brake, go
+            go_periods = np.append(np.arange(min(self.settings.go_periods, H - 1) + 1), np.inf)
+            sp = m.plan_speeds(v0, accs, go_periods, H)
+        tails = np.where(np.isinf(go_periods)[None, :], np.inf, m.tail(sp[..., -1]))
+        return v0, sp, tails
 
     def decide(self, action):
         """The action to apply for ``action`` now, and the decision record (no env step)."""
         st = self.settings
         boxes, t_in, t_out, owner = self._windows()
         cands, accs, want = self._candidates(action)
-        v0, brake, go = self._plans(accs)
-        h = self._model.h
-        ok_b, slack_b = plans_feasible(
-            v0,
-            brake,
-            self._ego_s,
-            h,
-            boxes,
-            t_in,
-            t_out,
-            st.rho_ego,
-            self._model.tail(brake[:, -1]),
-            st.eps_ego,
-            owner,
+        v0, sp, tails = self._plans(accs)
+        C, F, K = sp.shape
+        ok_p, slack_p = plans_feasible(
+            v0, sp.reshape(C * F, K), self._ego_s, self._model.h, boxes, t_in, t_out, st.rho_ego,
+            tails.reshape(-1), st.eps_ego, owner,
         )
-        ok_g, slack_g = plans_feasible(
-            v0, go, self._ego_s, h, boxes, t_in, t_out, st.rho_ego, None, st.eps_ego, owner
-        )
-        ok = ok_b | ok_g
-        margin = np.maximum(np.where(ok_b, slack_b, -np.inf), np.where(ok_g, slack_g, -np.inf))
+        ok_p, slack_p = ok_p.reshape(C, F), slack_p.reshape(C, F)
+        ok = ok_p.any(axis=1)
+        margin = np.where(ok_p, slack_p, -np.inf).max(axis=1)
         a_des = accs[want] if want >= 0 else None
         if want >= 0 and ok[want]:
             pick, admissible = want, True
@@ -373,7 +464,7 @@ class SafetyShield(gymnasium.Wrapper):
             pick, admissible = int(idx[np.argmin(np.abs(accs[idx] - target))]), True
         else:
             pick, admissible = int(np.argmin(accs)), False  # strongest braking
-        self._last_plan = (v0, brake[pick], go[pick], ok_b[pick], ok_g[pick])
+        self._last_plan = (v0, sp[pick, 0], ok_p[pick])
         return cands[pick], pick != want, admissible, float(margin[pick]) if admissible else -np.inf
 
     # -------------------------------------------------------------------- step
@@ -460,7 +551,7 @@ class SafetyShield(gymnasium.Wrapper):
         st = self.settings
         m = self._model
         T = m.n * m.h
-        out = []
+        out, self._spawn_violations = list(self._spawn_violations), []
         for key, (s, v, band) in before.items():
             ag = self._agents.get(key)
             if ag is None:
@@ -492,7 +583,7 @@ class SafetyShield(gymnasium.Wrapper):
                 ag.violations.append(what)
                 out.append({"vehicle": key, "what": what})
         # the ego against the applied plan
-        v0, brake, _, _, _ = self._last_plan
+        v0, brake, _ = self._last_plan
         lo, hi = plan_positions(v0, brake[None, : m.n], ego_before[0], m.h, st.rho_ego, st.eps_ego)
         if not (lo[0, -1] - 1e-6 <= self._ego_s <= hi[0, -1] + 1e-6):
             out.append(
