@@ -44,7 +44,9 @@ from hmhs.kinematics import LongitudinalDynamics, advance, band_window
 from hmhs.tolerances import TIME_ATOL
 
 
-@njit(cache=True)
+# cache=False: the kernel calls kinematics.band_window, and numba keys an on-disk cache by the
+# caller's file only, so a cached copy would keep running an old band_window after it changes
+@njit(cache=False)
 def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_in, out_out):
     prm_hi = np.empty(5)
     prm_lo = np.empty(5)
