@@ -77,15 +77,15 @@ def run_exact(shape, out: str, args) -> dict:
 
     p = ix.IntersectionParams()
     grid = _grid(*shape, args.vrange)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     sets = ix.capture_sets(p)
     nodes = grid.nodes()
     phys = (nodes[..., 1] >= p.vmin) & (nodes[..., 3] >= p.vmin)
     mask = np.zeros(grid.shape, dtype=bool)
     mask[phys] = sets[ix.Q1].contains(nodes[phys])
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     np.save(out, mask)
-    return {"wall": wall}
+    return {"wall": wall, "cpu": cpu}
 
 
 def run_grid(shape, out: str, args) -> dict:
@@ -94,15 +94,16 @@ def run_grid(shape, out: str, args) -> dict:
 
     sys_ = ix.system()
     grid = _grid(*shape, args.vrange)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     op = GridPre(sys_, grid_settings(grid, args.dt, args.substeps, args.controls))
     cells = op(ix.Q1, sys_.unsafe)
-    t_cells = time.perf_counter() - t0
+    t_cells, c_cells = time.perf_counter() - t0, time.process_time() - c0
     nodes = op.node_level(ix.Q1, sys_.unsafe, cells=cells)
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     np.save(out, nodes.mask)
     np.save(out.replace(".npy", "_cells.npy"), cells.mask)
-    return {"wall": wall, "wall_cells": t_cells, "sweeps": cells.stats.get("sweeps")}
+    sweeps = cells.stats.get("sweeps")
+    return {"wall": wall, "cpu": cpu, "wall_cells": t_cells, "cpu_cells": c_cells, "sweeps": sweeps}
 
 
 def _a2_range(p):
@@ -175,7 +176,7 @@ def _hj_solve(dynamics, shape, out: str, args) -> dict:
 
     p = ix.IntersectionParams()
     grid_h = _grid(*shape, args.vrange)
-    t0 = time.perf_counter()
+    t0, c0 = time.perf_counter(), time.process_time()
     hgrid = hj.Grid.from_lattice_parameters_and_boundary_conditions(
         hj.sets.Box(jnp.array(grid_h.lower), jnp.array(grid_h.upper)), grid_h.shape
     )
@@ -188,9 +189,9 @@ def _hj_solve(dynamics, shape, out: str, args) -> dict:
     )
     values = hj.step(settings, dynamics, hgrid, 0.0, l_x, -args.horizon, progress_bar=False)
     mask = np.asarray(values) <= 0.0
-    wall = time.perf_counter() - t0
+    wall, cpu = time.perf_counter() - t0, time.process_time() - c0
     np.save(out, mask)
-    return {"wall": wall}
+    return {"wall": wall, "cpu": cpu}
 
 
 def run_hj_affine(shape, out: str, args) -> dict:
@@ -310,9 +311,11 @@ def main(argv: list[str] | None = None) -> int:
             union = np.count_nonzero(e | m)
             iou = np.count_nonzero(e & m) / union if union else 1.0
             miss = np.count_nonzero(e & ~m)
-            wall = info["wall"] if "node" in label or not label else info["wall_cells"]
+            cell = "cell" in label
+            wall = info["wall_cells"] if cell else info["wall"]
+            cpu = info["cpu_cells"] if cell else info["cpu"]
             rows.append(
-                (name + label, wall, info["rss_mib"], int(m.sum()), iou, miss, miss / max(1, e.sum()))
+                (name + label, wall, cpu, info["rss_mib"], int(m.sum()), iou, miss, miss / max(1, e.sum()))
             )
     shape = f"{args.shape[0]}x{args.shape[1]}x{args.shape[0]}x{args.shape[1]}"
     print(f"\nĈ_{{a,b,c}} of the intersection on a {shape} grid, p in {P_RANGE}, v in {args.vrange}")
@@ -322,14 +325,16 @@ def main(argv: list[str] | None = None) -> int:
     )
     print(f"scored nodes (v >= vmin): {int(phys.sum())}, exactly captured: {int(e.sum())}\n")
     print(
-        f"| {'method':<22} | {'wall (s)':>8} | {'peak RSS (MiB)':>14} | {'captured':>9} | "
+        f"| {'method':<22} | {'wall (s)':>8} | {'CPU (s)':>8} | {'peak RSS (MiB)':>14} | {'captured':>9} | "
         f"{'IoU vs exact':>12} | {'missed':>7} | {'missed %':>8} | {'load (start, end)':>17} |"
     )
-    print(f"|{'-' * 24}|{'-' * 10}|{'-' * 16}|{'-' * 11}|{'-' * 14}|{'-' * 9}|{'-' * 10}|{'-' * 19}|")
-    for name, wall, rss, count, iou, miss, share in rows:
+    print(
+        f"|{'-' * 24}|{'-' * 10}|{'-' * 10}|{'-' * 16}|{'-' * 11}|{'-' * 14}|{'-' * 9}|{'-' * 10}|{'-' * 19}|"
+    )
+    for name, wall, cpu, rss, count, iou, miss, share in rows:
         la = results[name.split(" ")[0]]["load"]
         print(
-            f"| {name:<22} | {wall:8.2f} | {rss:14.0f} | {count:9d} | {iou:12.4f} | {miss:7d} | "
+            f"| {name:<22} | {wall:8.2f} | {cpu:8.2f} | {rss:14.0f} | {count:9d} | {iou:12.4f} | {miss:7d} | "
             f"{100 * share:7.3f}% | {la[0]:7.2f}, {la[1]:7.2f} |"
         )
     if "hj" in results and "hj_affine" in results:
@@ -339,7 +344,10 @@ def main(argv: list[str] | None = None) -> int:
         for other in ("hj", "hj_affine"):
             if other in results:
                 ratio = results[other]["wall"] / results["grid"]["wall"]
-                print(f"same-run wall-time ratio {other} / grid (node level): {ratio:.1f}x")
+                cratio = results[other]["cpu"] / results["grid"]["cpu"]
+                print(
+                    f"same-run ratio {other} / grid (node level): wall {ratio:.1f}x, CPU {cratio:.1f}x"
+                )
     return 0
 
 

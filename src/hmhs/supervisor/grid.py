@@ -217,29 +217,34 @@ class GridSupervisor:
         n = self.pre.settings.grid.dim
         if x.shape != (n,) or not np.all(np.isfinite(x)):
             raise field_error(StateError, "x", f"must be one finite state of shape ({n},)", x.tolist())
-        cand = np.vstack([ud[None], self.pre.controls])
-        ok = admissible(self._short, estimate, cap, x, controls=cand, hold=False)
-        held = np.zeros_like(ok)
-        if self.pre.settings.hold_horizon is not None:
-            # held for ever, so against every mode the system can reach (Def. 5), not only the
-            # current estimate: the plan may outlive estimate changes (Def. 10 (ii))
-            reach = self.pre.system.reach(self._key(estimate))
-            held = hold_admissible(self._short, reach, x, cand) & ~ok
-        if ok[0] or held[0]:
+        samples = self.pre.controls
+        ok = admissible(self._short, estimate, cap, x, controls=np.vstack([ud[None], samples]), hold=False)
+        if ok[0]:
+            self._plan = None
+            return GridDecision(ud, False, True, 0.0)
+        # the hold certificate is tested only for inputs that are not admissible over one period
+        # (the costly test, computed lazily: the same decisions as testing every input first);
+        # held for ever, so against every mode the system can reach (Def. 5), not only the
+        # current estimate: the plan may outlive estimate changes (Def. 10 (ii))
+        hold = self.pre.settings.hold_horizon is not None
+        reach = self.pre.system.reach(self._key(estimate)) if hold else None
+        if hold and hold_admissible(self._short, reach, x, ud[None])[0]:
             # a hold-certified input becomes the plan to fall back on (safe for ever when held)
-            self._plan = (ud.copy(), np.inf) if held[0] else None
-            return GridDecision(ud, False, True, np.inf if held[0] else 0.0)
+            self._plan = (ud.copy(), np.inf)
+            return GridDecision(ud, False, True, np.inf)
         if self._plan is not None:
             u, left = self._plan
             left -= self.dt
             self._plan = (u, left) if left > 1e-12 * self.pre.settings.dt else None
             return GridDecision(u.copy(), bool(np.any(u != ud)), True, max(left, 0.0))
-        samples = self.pre.controls
         order = np.argsort(np.linalg.norm(samples - ud, axis=1), kind="stable")
+        held = np.zeros(samples.shape[0], dtype=bool)
+        if hold:
+            held = hold_admissible(self._short, reach, x, samples) & ~ok[1:]
         for i in order:
-            if ok[1 + i] or held[1 + i]:
-                self._plan = (samples[i].copy(), np.inf) if held[1 + i] else None
-                return GridDecision(samples[i].copy(), True, True, np.inf if held[1 + i] else 0.0)
+            if ok[1 + i] or held[i]:
+                self._plan = (samples[i].copy(), np.inf) if held[i] else None
+                return GridDecision(samples[i].copy(), True, True, np.inf if held[i] else 0.0)
         if self._short is not self.pre:
             full = admissible(self.pre, estimate, cap, x, hold=False)
             for i in order:

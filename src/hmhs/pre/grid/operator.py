@@ -84,6 +84,7 @@ class GridPre:
                     self.settings = dataclasses.replace(settings, enclosure="lipschitz")
         self._probe()
         self._u_dep, self._w_dep = self._dependence()
+        self._shift_axes = self._shift_invariant_axes() if self.settings.shift_invariance else frozenset()
 
     # -- model access -------------------------------------------------------------------------
 
@@ -221,6 +222,81 @@ class GridPre:
             w_dep.append(bool(np.any(vals != vals[:, :1])))
         return u_dep, w_dep
 
+    def _shift_invariant_axes(self) -> frozenset[int]:
+        """Axes ``a`` with ``f(x + s e_a, q, u, d) = f(x, q, u, d)`` for all ``s`` (probed).
+
+        Probed for bit-identical values at random states (fixed seed) with ``x_a`` moved to
+        every grid value of axis ``a`` and to random values beyond the grid, for every control
+        sample and every mode, vertex and interior point of ``D`` (as the block decoupling is
+        probed). Axes with a finite ``state_bounds`` face are excluded (the clipping is not
+        shift invariant). Along such an axis the flow commutes with shifts, so an enclosure
+        from ``node + s e_a`` is the enclosure from ``node`` shifted by ``s`` (used by
+        :meth:`_pass_monotone` and :meth:`_hold_flow`).
+        """
+        g = self.settings.grid
+        n = g.dim
+        lo_b, hi_b = self._bounds(range(n))
+        rng = np.random.default_rng(54321)
+        x = np.clip(g.lower + rng.random((16, n)) * (g.upper - g.lower), lo_b, hi_b)
+        ds = []
+        for q in self.system.modes:
+            box = self.system.disturbance_for(q)
+            mid = box.lower + rng.random(box.dim) * (box.upper - box.lower)
+            ds.extend((q, d) for d in [mid] + [d for qq, d in self._vertices(frozenset([q])) if qq == q])
+        out = []
+        for a in range(n):
+            if np.isfinite(lo_b[a]) or np.isfinite(hi_b[a]):
+                continue
+            span = g.upper[a] - g.lower[a]
+            vals = np.concatenate([g.axes[a], g.lower[a] - span + 3 * span * rng.random(8)])
+            y = np.repeat(x[:, None], vals.size, axis=1)  # (16, nv, n)
+            y[..., a] = vals
+            ok = True
+            for u in self.controls:
+                for q, d in ds:
+                    f0 = self._field(q, x, u, d)[:, None]
+                    f1 = self._field(q, y, u, d)
+                    if not np.array_equal(np.broadcast_to(f0, f1.shape), f1):
+                        ok = False
+                        break
+                if not ok:
+                    break
+            if ok:
+                out.append(a)
+        return frozenset(out)
+
+    def _shift_classes(self, axes: Sequence[int], nodes: np.ndarray):
+        """``(reduced nodes, inverse, shift)`` when nodes differ along shift-invariant axes, else None.
+
+        ``nodes = reduced[inverse] + shift``; ``shift`` is zero off the invariant axes.
+        """
+        inv = [j for j, a in enumerate(axes) if a in self._shift_axes]
+        if not inv or nodes.shape[0] < 2:
+            return None
+        shift = np.zeros_like(nodes)
+        shift[:, inv] = nodes[:, inv]
+        red, inverse = np.unique(nodes - shift, axis=0, return_inverse=True)
+        if red.shape[0] == nodes.shape[0]:
+            return None
+        return red, inverse.reshape(-1), shift
+
+    @staticmethod
+    def _shifted(box: np.ndarray, inverse: np.ndarray, shift: np.ndarray, axis: int) -> np.ndarray:
+        """Boxes ``(..., db, 2)`` of the reduced nodes (node axis ``axis``) moved to every node.
+
+        The sum is rounded outward (one ulp) on the shifted axes, so the result contains the
+        exact shift of the reduced box.
+        """
+        out = np.take(box, inverse, axis=axis)
+        sh = shift.reshape(shift.shape[:1] + (1,) * (box.ndim - axis - 3) + shift.shape[1:] + (1,))
+        moved = np.any(shift != 0, axis=0)
+        out = out + sh
+        if np.any(moved):
+            lo, hi = out[..., moved, 0], out[..., moved, 1]
+            out[..., moved, 0] = np.nextafter(lo, -np.inf)
+            out[..., moved, 1] = np.nextafter(hi, np.inf)
+        return out
+
     def lipschitz_matrix(self) -> np.ndarray:
         """The Lipschitz matrix of the lipschitz enclosure (given, or estimated once).
 
@@ -268,6 +344,16 @@ class GridPre:
         over its own horizon); ``on_corners(k, x)`` receives the corners ``(2, nu, nb, db)`` at
         the end of substep ``k``.
         """
+        cls = self._shift_classes(axes, nodes) if on_corners is None else None
+        if cls is not None:
+            # shift-invariant axes: integrate once per class, move the boxes to every node
+            red, inverse, shift = cls
+
+            def on_red(k, box):
+                on_tube(k, self._shifted(box, inverse, shift, 0))
+
+            succ = self._pass_monotone(axes, red, r0, verts, on_red, controls, steps, horizon, substeps)
+            return self._shifted(succ, inverse, shift, 0)
         s = self.settings
         K, M = substeps or s.substeps, steps or s.integration_steps
         hs = (horizon or s.dt) / (K * M)
@@ -383,6 +469,9 @@ class GridPre:
         for bi, axes in enumerate(self.blocks):
             mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
             nodes = np.stack(mesh, axis=-1).reshape(-1, len(axes))
+            cls = self._shift_classes(axes, nodes)
+            if cls is not None:  # the flow commutes with the shifts: the same changes
+                nodes = cls[0]
             if nodes.shape[0] > 2048:
                 nodes = nodes[np.linspace(0, nodes.shape[0] - 1, 2048).astype(int)]
             controls = self.controls if self._u_dep[bi] else self.controls[:1]
@@ -639,6 +728,22 @@ class GridPre:
         cache = self.__dict__.setdefault("_hold_cache", {})
         if key in cache:
             return cache[key]
+        cls = self._shift_classes(tuple(range(nodes.shape[1])), nodes)
+        if cls is None:
+            out = self._hold_flow_core(modes, nodes, r0, controls)
+        else:  # shift-invariant axes: one flow per class, boxes moved to every node
+            red, inverse, shift = cls
+            tube, inv_box, invariant = self._hold_flow_core(modes, red, r0, controls)
+            out = (
+                self._shifted(tube, inverse, shift, 1),
+                self._shifted(inv_box, inverse, shift, 1),
+                invariant[:, inverse],
+            )
+        if nodes.shape[0] > 1:  # grid passes are reused by Alg. 1; single states are not
+            cache[key] = out
+        return out
+
+    def _hold_flow_core(self, modes, nodes, r0, controls):
         s = self.settings
         g = s.grid
         axes = tuple(range(g.dim))
@@ -671,10 +776,7 @@ class GridPre:
         env = self._envelope(axes, verts, controls, pair).reshape(2, nu, S, N, g.dim)
         invariant = np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)  # (nu, S, N)
         inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 1, 2)  # (S, N, nu, n, 2)
-        out = (tube, inv_box, np.moveaxis(invariant, 0, 2))
-        if nodes.shape[0] > 1:  # grid passes are reused by Alg. 1; single states are not
-            cache[key] = out
-        return out
+        return tube, inv_box, np.moveaxis(invariant, 0, 2)
 
     def _box_hits(self, box: np.ndarray, boxes: list[Box], mask: np.ndarray | None) -> np.ndarray:
         """Boxes ``(..., n, 2)`` that meet the target (Box parts exactly, grid parts by cells)."""

@@ -65,6 +65,15 @@ class GridPreSettings:
         node enclosures when ``integration_steps`` is doubled), per axis.
     max_sweeps : int
         Bound on the number of sweeps of the fixed-point iteration.
+    hold_horizon : float, optional
+        Horizon of the hold certificate (docs/grid.md); ``None`` disables it.
+    hold_substeps : int
+        Tube boxes of the hold certificate over ``hold_horizon``.
+    shift_invariance : bool
+        Integrate the enclosures once per class of nodes that differ only along axes ``f`` does
+        not depend on (probed; axes with finite ``state_bounds`` excluded), and shift the
+        boxes (default ``True``). The flow commutes with such shifts, so the result is the
+        same set (tested); ``False`` integrates from every node.
     """
 
     grid: Grid
@@ -82,6 +91,7 @@ class GridPreSettings:
     max_sweeps: int = 100_000
     hold_horizon: float | None = None
     hold_substeps: int = 100
+    shift_invariance: bool = True
 
     def __post_init__(self) -> None:
         if not isinstance(self.grid, Grid):
@@ -129,6 +139,8 @@ class GridPreSettings:
                 )
             if self.state_bounds.is_empty():
                 raise field_error(ConfigError, "state_bounds", "must be non-empty")
+        if not isinstance(self.shift_invariance, bool):
+            raise field_error(ConfigError, "shift_invariance", "must be a bool", self.shift_invariance)
         if self.hold_horizon is not None and not (
             isinstance(self.hold_horizon, int | float)
             and not isinstance(self.hold_horizon, bool)
