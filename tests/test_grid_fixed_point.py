@@ -11,7 +11,7 @@ import warnings
 
 import numpy as np
 import pytest
-from hypothesis import HealthCheck, given, settings
+from hypothesis import HealthCheck, example, given, settings
 from hypothesis import strategies as st
 
 from hmhs import NonTerminationError
@@ -38,6 +38,7 @@ def _grid_instance(seed: int):
 
 @settings(max_examples=5, deadline=None, suppress_health_check=[HealthCheck.too_slow])
 @given(seed=st.integers(0, 10_000))
+@example(seed=407)  # a loop {m0} <-> {m0,m1}: the fixed point drifted to the grid edge before
 def test_grid_methods_agree_and_contain_the_exact_sets(seed):
     print("seed", seed)
     h, est, exact, bad, op = _grid_instance(seed)
@@ -95,3 +96,24 @@ def test_non_termination_advice_applies_to_the_method():
     assert "use method='abstraction'" not in str(exc.value)
     with pytest.raises(NonTerminationError, match="Thm. 3"):
         capture_sets(chain, bad, growing_pre, method="fixed_point", max_iterations=5)
+
+
+def test_own_result_for_more_modes_absorbs_the_target():
+    """Pre(q̂, Bad ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, Bad) (targets._absorbing_part)."""
+    p = WallParams()
+    s = wall_system(p)
+    st_ = GridPreSettings(
+        grid=wall_grid(p, (25, 9)), dt=1.0, substeps=8,
+        state_bounds=Box([-np.inf, 0.0], [np.inf, p.vmax]), hold_horizon=16.0, hold_substeps=40,
+    )
+    op = GridPre(s, st_)
+    big = op(AB, s.unsafe)
+    res = op(B, s.unsafe | big)
+    assert np.array_equal(res.mask, big.mask) and res.modes == B
+    # a target part outside G's tube target: no shortcut, computed (and contains G's cells)
+    extra = Box([5.0, 0.0], [6.0, 1.0])
+    res2 = op(B, s.unsafe | big | extra)
+    assert res2.stats["sweeps"] > 0 and np.all(big.mask <= res2.mask)
+    # an own result for fewer modes is not absorbing: computed
+    small = op(B, s.unsafe)
+    assert op(AB, s.unsafe | small).stats["sweeps"] > 0

@@ -101,3 +101,64 @@ def test_probe_refuses_axes_f_depends_on_or_that_are_bounded():
     p = WallParams()
     s = GridPreSettings(grid=wall_grid(p, (13, 5)), dt=1.0, state_bounds=Box([0.0, 0.0], [INF, p.vmax]))
     assert GridPre(wall_system(p), s)._shift_axes == frozenset()
+
+
+class _EagerSupervisor:
+    """The supervisor's previous decision rule: the hold certificate tested for every input first."""
+
+    def __init__(self, sup):
+        self.sup = sup
+
+    def decide(self, estimate, x, ud):
+        from hmhs.supervisor.grid import GridDecision, admissible, hold_admissible
+
+        sup = self.sup
+        ud = np.atleast_1d(np.asarray(ud, dtype=float))
+        cand = np.vstack([ud[None], sup.pre.controls])
+        ok = admissible(sup._short, estimate, sup._capture(estimate), x, controls=cand, hold=False)
+        held = hold_admissible(sup._short, sup.pre.system.reach(frozenset(estimate)), x, cand) & ~ok
+        if ok[0] or held[0]:
+            sup._plan = (ud.copy(), np.inf) if held[0] else None
+            return GridDecision(ud, False, True, np.inf if held[0] else 0.0)
+        if sup._plan is not None:
+            u, left = sup._plan
+            left -= sup.dt
+            sup._plan = (u, left) if left > 1e-12 * sup.pre.settings.dt else None
+            return GridDecision(u.copy(), bool(np.any(u != ud)), True, max(left, 0.0))
+        order = np.argsort(np.linalg.norm(sup.pre.controls - ud, axis=1), kind="stable")
+        for i in order:
+            if ok[1 + i] or held[1 + i]:
+                sup._plan = (sup.pre.controls[i].copy(), np.inf) if held[1 + i] else None
+                return GridDecision(sup.pre.controls[i].copy(), True, True, np.inf if held[1 + i] else 0.0)
+        raise AssertionError("no certified input on this test path")
+
+
+def test_lazy_hold_test_gives_the_same_decisions():
+    from hmhs.supervisor.grid import GridSupervisor
+
+    p = WallParams()
+    sys_ = wall_system(p)
+    s = GridPreSettings(
+        grid=wall_grid(p, (25, 9)),
+        dt=1.0,
+        substeps=8,
+        state_bounds=Box([-INF, 0.0], [INF, p.vmax]),
+        hold_horizon=2.0 * p.vmax / p.decel(AB),
+        hold_substeps=40,
+    )
+    op = GridPre(sys_, s)
+    cap = dict(capture_sets(wall_estimator(sys_), sys_.unsafe, op))
+    lazy, eager = GridSupervisor(op, cap, dt=0.2), GridSupervisor(op, cap, dt=0.2)
+    ref = _EagerSupervisor(eager)
+    f = sys_.dynamics["a"]
+    x, seen = np.array([10.0, 6.0]), set()
+    print("deterministic run, full throttle, d = +d_bar")
+    for _ in range(30):  # a reckless driver runs into the refusals, plans and holds
+        a, b = lazy.decide(AB, x, [p.u_high]), ref.decide(AB, x, [p.u_high])
+        np.testing.assert_array_equal(a.u, b.u)
+        assert (a.overridden, a.certified, a.plan_left) == (b.overridden, b.certified, b.plan_left)
+        seen.add((a.overridden, a.plan_left > 0))
+        for _ in range(10):
+            x = x + 0.02 * f(x[None], a.u[None], np.array([[p.d_bar]]))[0]
+            x[1] = min(max(x[1], 0.0), p.vmax)
+    assert (False, False) in seen and (True, True) in seen  # passes and committed plans both met

@@ -22,7 +22,7 @@ from hmhs.pre.grid.kernels import (
     _tube_kernel,
 )
 from hmhs.pre.grid.settings import GridPreSettings
-from hmhs.pre.grid.targets import GridCapture, _split_target, target_cells
+from hmhs.pre.grid.targets import GridCapture, _absorbing_part, _split_target, target_cells
 from hmhs.sets import Box, GridSet, Set
 
 
@@ -336,24 +336,73 @@ class GridPre:
 
     def _pass_monotone(
         self, axes, nodes, r0, verts, on_tube, controls, steps=None, horizon=None, substeps=None,
-        on_corners=None,
+        on_corners=None, prefetch=(),
     ):
         """Monotone (Kamke) enclosure, RK4 over the step; calls ``on_tube(k, boxes)``.
 
         ``horizon``/``substeps`` override ``dt``/``substeps`` (the hold certificate integrates
         over its own horizon); ``on_corners(k, x)`` receives the corners ``(2, nu, nb, db)`` at
-        the end of substep ``k``.
+        the end of substep ``k``. Along shift-invariant axes the flow is integrated once per
+        class of nodes and the boxes are moved to every node (:meth:`_shift_classes`); flows
+        of several nodes are memoised (Alg. 1 and the node refinement reuse them), and
+        ``prefetch`` names further half-widths ``r0`` to integrate in the same batch for later.
         """
-        cls = self._shift_classes(axes, nodes) if on_corners is None else None
-        if cls is not None:
-            # shift-invariant axes: integrate once per class, move the boxes to every node
-            red, inverse, shift = cls
-
-            def on_red(k, box):
-                on_tube(k, self._shifted(box, inverse, shift, 0))
-
-            succ = self._pass_monotone(axes, red, r0, verts, on_red, controls, steps, horizon, substeps)
+        if on_corners is not None:
+            return self._integrate(
+                axes, nodes, r0, verts, on_tube, controls, steps, horizon, substeps, on_corners
+            )
+        cls = self._shift_classes(axes, nodes)
+        red = nodes if cls is None else cls[0]
+        tubes, succ = self._flows(axes, red, [r0, *prefetch], verts, controls, steps, horizon, substeps)[0]
+        if cls is not None:  # shift-invariant axes: move the boxes of the classes to every node
+            _, inverse, shift = cls
+            for k, t in enumerate(tubes):
+                on_tube(k, self._shifted(t, inverse, shift, 0))
             return self._shifted(succ, inverse, shift, 0)
+        for k, t in enumerate(tubes):
+            on_tube(k, t)
+        return succ
+
+    def _flows(self, axes, nodes, r0s, verts, controls, steps, horizon, substeps):
+        """``(tubes, successor)`` of the monotone enclosure for each half-width in ``r0s``.
+
+        The missing ones are integrated in one batch (rows are independent: the same numbers as
+        one by one) and memoised when there is more than one node and they are small.
+        """
+        s = self.settings
+        K = substeps or s.substeps
+        cache = self.__dict__.setdefault("_flow_cache", {})
+        base = (
+            tuple(axes), nodes.tobytes(), tuple((q, d.tobytes()) for q, d in verts), controls.tobytes(),
+            steps or s.integration_steps, horizon or s.dt, K,
+        )
+        r0s = [np.broadcast_to(np.asarray(r, dtype=float), (len(axes),)) for r in r0s]
+        keys = [base + (r.tobytes(),) for r in r0s]
+        todo = [i for i, k in enumerate(keys) if k not in cache]
+        todo = [i for j, i in enumerate(todo) if keys[i] not in [keys[t] for t in todo[:j]]]
+        out = {}
+        if todo:
+            nb = nodes.shape[0]
+            rows = np.concatenate([nodes] * len(todo))
+            r0_rows = np.concatenate([np.broadcast_to(r0s[i], nodes.shape) for i in todo])
+            tubes: list[np.ndarray] = []
+            succ = self._integrate(
+                axes, rows, r0_rows, verts, lambda k, t: tubes.append(t), controls, steps, horizon, substeps
+            )
+            small = nb > 1 and succ.size * (K + 1) * len(todo) < 8_000_000
+            for j, i in enumerate(todo):
+                part = slice(j * nb, (j + 1) * nb)
+                res = ([t[part] for t in tubes], succ[part])
+                out[keys[i]] = res
+                if small:
+                    cache[keys[i]] = res
+        return [out[k] if k in out else cache[k] for k in keys]
+
+    def _integrate(
+        self, axes, nodes, r0, verts, on_tube, controls, steps=None, horizon=None, substeps=None,
+        on_corners=None,
+    ):
+        """The monotone enclosure of the boxes ``nodes ± r0`` (``r0`` per node or shared)."""
         s = self.settings
         K, M = substeps or s.substeps, steps or s.integration_steps
         hs = (horizon or s.dt) / (K * M)
@@ -472,6 +521,8 @@ class GridPre:
             cls = self._shift_classes(axes, nodes)
             if cls is not None:  # the flow commutes with the shifts: the same changes
                 nodes = cls[0]
+            # all nodes: the cells' flow is integrated in the same batch, for _enclose
+            cells = () if nodes.shape[0] > 2048 else (g.spacing[list(axes)] / 2,)
             if nodes.shape[0] > 2048:
                 nodes = nodes[np.linspace(0, nodes.shape[0] - 1, 2048).astype(int)]
             controls = self.controls if self._u_dep[bi] else self.controls[:1]
@@ -487,6 +538,7 @@ class GridPre:
                     lambda k, t, tubes=tubes: tubes.append(t),
                     controls,
                     steps,
+                    prefetch=cells if steps == s.integration_steps else (),
                 )
                 runs.append(
                     np.concatenate([succ[..., None, :, :]] + [t[..., None, :, :] for t in tubes], axis=-3)
@@ -816,6 +868,13 @@ class GridPre:
         """``Pre(modes, target)`` as a set-sound GridSet (every cell that may be captured)."""
         key = self._check_modes(modes)
         g = self.settings.grid
+        absorbing = _absorbing_part(target, self._token, key)
+        if absorbing is not None:
+            # Pre(q̂, T ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, T_G ⊇ T) (targets._absorbing_part):
+            # no re-gridding of G's cells along the tubes, hence no drift (loops of Alg. 1)
+            out = GridCapture(g, absorbing.mask, self._token, key, absorbing.tube_boxes, absorbing.tube_mask)
+            out.stats = {"sweeps": 0}
+            return out
         captured, stats = self._solve(key, target)
         captured = captured.reshape(g.shape)
         self._warn_edges(key, captured, target_cells(target, g, self.settings.state_bounds), stats["exits"])

@@ -122,6 +122,55 @@ def _split_target(
     return boxes, mask
 
 
+def _absorbing_part(target: Set, token: object, modes: frozenset[str]) -> GridCapture | None:
+    """An own result ``G = Pre(q̂', T_G)`` in ``target`` with ``q̂' ⊇ modes`` that holds the rest.
+
+    When every other part of ``target`` lies in ``T_G`` (boxes inside its tube boxes, masks
+    inside its tube mask, own results for modes ``⊆ q̂'`` whose tube target lies in ``T_G``),
+    then ``Pre(modes, target) = G`` for the true sets: from outside the true
+    ``Pre(q̂', T_G)`` some control avoids ``T_G`` for ever against every mode signal in
+    ``q̂' ⊇ modes`` (Def. 17), so it also never enters that set (it would be captured there),
+    and the rest of the target lies in ``T_G ∪ G``; the cells outside ``G`` are certified so
+    (Prop. 5: monotone in the modes, idempotent). Returns ``G`` or None.
+    """
+    parts: list[Set] = []
+
+    def walk(s: Set) -> None:
+        if isinstance(s, UnionSet):
+            for part in s.sets:
+                walk(part)
+        else:
+            parts.append(s)
+
+    walk(target)
+    for g in parts:
+        if not (isinstance(g, GridCapture) and g.token is token and g.modes >= modes):
+            continue
+        ok = True
+        for r in parts:
+            if r is g:
+                continue
+            if isinstance(r, GridCapture) and r.token is token and r.modes <= g.modes:
+                in_mask = r.tube_mask is None or (
+                    g.tube_mask is not None and bool(np.all(r.tube_mask <= g.tube_mask))
+                )
+                inside = in_mask and all(_box_within(b, g.tube_boxes) for b in r.tube_boxes)
+            elif isinstance(r, Box):
+                inside = r.is_empty() or _box_within(r, g.tube_boxes)
+            elif isinstance(r, BoxUnion):
+                inside = all(b.is_empty() or _box_within(b, g.tube_boxes) for b in r.boxes)
+            elif isinstance(r, GridSet) and g.tube_mask is not None and r.grid == g.grid:
+                inside = not r.outside and bool(np.all(np.asarray(r.mask, dtype=bool) <= g.tube_mask))
+            else:
+                inside = False
+            if not inside:
+                ok = False
+                break
+        if ok:
+            return g
+    return None
+
+
 def target_cells(target: Set, grid: Grid, state_bounds: Box | None = None) -> np.ndarray:
     """Cells whose closed box ``node ± h/2`` meets ``target`` (outward rounding), ``grid.shape``.
 
