@@ -60,14 +60,17 @@ def test_grid_methods_agree_and_contain_the_exact_sets(seed):
             assert pc.ok, (seed, sorted(q), pc)
 
 
-def test_wall_methods_agree_and_pre_is_consistent():
-    p = WallParams()
-    s = wall_system(p)
-    st_ = GridPreSettings(
+def _wall_settings(p: WallParams) -> GridPreSettings:
+    return GridPreSettings(
         grid=wall_grid(p, (25, 9)), dt=1.0, substeps=8,
         state_bounds=Box([-np.inf, 0.0], [np.inf, p.vmax]), hold_horizon=16.0, hold_substeps=40,
     )
-    op = GridPre(s, st_)
+
+
+def test_wall_methods_agree_and_pre_is_consistent():
+    p = WallParams()
+    s = wall_system(p)
+    op = GridPre(s, _wall_settings(p))
     est = wall_estimator(s)
     res = {m: capture_sets(est, s.unsafe, op, method=m) for m in ("abstraction", "lemma1", "fixed_point")}
     for q in (AB, B):
@@ -102,11 +105,7 @@ def test_own_result_for_more_modes_absorbs_the_target():
     """Pre(q̂, Bad ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, Bad) (targets._absorbing_part)."""
     p = WallParams()
     s = wall_system(p)
-    st_ = GridPreSettings(
-        grid=wall_grid(p, (25, 9)), dt=1.0, substeps=8,
-        state_bounds=Box([-np.inf, 0.0], [np.inf, p.vmax]), hold_horizon=16.0, hold_substeps=40,
-    )
-    op = GridPre(s, st_)
+    op = GridPre(s, _wall_settings(p))
     big = op(AB, s.unsafe)
     res = op(B, s.unsafe | big)
     assert np.array_equal(res.mask, big.mask) and res.modes == B

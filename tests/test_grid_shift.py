@@ -21,6 +21,17 @@ from hmhs.sets import Box, Grid
 from tests.wall_model import AB, INF, B, WallParams, wall_estimator, wall_grid, wall_system
 
 
+def _wall_settings(p: WallParams) -> GridPreSettings:
+    return GridPreSettings(
+        grid=wall_grid(p, (25, 9)),
+        dt=1.0,
+        substeps=8,
+        state_bounds=Box([-INF, 0.0], [INF, p.vmax]),
+        hold_horizon=2.0 * p.vmax / p.decel(AB),
+        hold_substeps=40,
+    )
+
+
 def _both(system, settings):
     return (
         GridPre(system, dataclasses.replace(settings, shift_invariance=True)),
@@ -64,14 +75,7 @@ def test_intersection_fast_path_identical_sets():
 def test_wall_hold_certificate_fast_path_identical_sets():
     p = WallParams()
     sys_ = wall_system(p)
-    s = GridPreSettings(
-        grid=wall_grid(p, (25, 9)),
-        dt=1.0,
-        substeps=8,
-        state_bounds=Box([-INF, 0.0], [INF, p.vmax]),
-        hold_horizon=2.0 * p.vmax / p.decel(AB),
-        hold_substeps=40,
-    )
+    s = _wall_settings(p)
     fast, slow = _both(sys_, s)
     assert fast._shift_axes == {0}  # p: f does not depend on it, no state bound on it
     rf = capture_sets(wall_estimator(sys_), sys_.unsafe, fast)
@@ -138,15 +142,8 @@ def test_lazy_hold_test_gives_the_same_decisions():
 
     p = WallParams()
     sys_ = wall_system(p)
-    s = GridPreSettings(
-        grid=wall_grid(p, (25, 9)),
-        dt=1.0,
-        substeps=8,
-        state_bounds=Box([-INF, 0.0], [INF, p.vmax]),
-        hold_horizon=2.0 * p.vmax / p.decel(AB),
-        hold_substeps=40,
-    )
-    op = GridPre(sys_, s)
+    # cheaper hold test (one RK4 step per substep, 20 substeps): the rule is under test here
+    op = GridPre(sys_, dataclasses.replace(_wall_settings(p), integration_steps=1, hold_substeps=20))
     cap = dict(capture_sets(wall_estimator(sys_), sys_.unsafe, op))
     lazy, eager = GridSupervisor(op, cap, dt=0.2), GridSupervisor(op, cap, dt=0.2)
     ref = _EagerSupervisor(eager)

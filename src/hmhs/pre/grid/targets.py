@@ -81,6 +81,21 @@ class GridCapture(GridSet):
         self.stats: dict[str, Any] = {}  # e.g. the sweeps of the fixed point
 
 
+def _union_parts(target: Set) -> list[Set]:
+    """The parts of ``target`` with nested unions flattened."""
+    parts: list[Set] = []
+
+    def walk(s: Set) -> None:
+        if isinstance(s, UnionSet):
+            for part in s.sets:
+                walk(part)
+        else:
+            parts.append(s)
+
+    walk(target)
+    return parts
+
+
 def _box_within(inner: Box, boxes: Sequence[Box]) -> bool:
     return any(np.all(b.lower <= inner.lower) and np.all(inner.upper <= b.upper) for b in boxes)
 
@@ -94,16 +109,7 @@ def _split_target(
     target is inside this one) are left out: they are tested at the samples only (the captured
     cells start from :func:`target_cells`, which includes them).
     """
-    parts: list[Set] = []
-
-    def walk(s: Set) -> None:
-        if isinstance(s, UnionSet):
-            for part in s.sets:
-                walk(part)
-        else:
-            parts.append(s)
-
-    walk(target)
+    parts = _union_parts(target)
     own = [
         p for p in parts if isinstance(p, GridCapture) and p.token is token and p.modes <= modes
     ]
@@ -133,16 +139,7 @@ def _absorbing_part(target: Set, token: object, modes: frozenset[str]) -> GridCa
     and the rest of the target lies in ``T_G ∪ G``; the cells outside ``G`` are certified so
     (Prop. 5: monotone in the modes, idempotent). Returns ``G`` or None.
     """
-    parts: list[Set] = []
-
-    def walk(s: Set) -> None:
-        if isinstance(s, UnionSet):
-            for part in s.sets:
-                walk(part)
-        else:
-            parts.append(s)
-
-    walk(target)
+    parts = _union_parts(target)
     for g in parts:
         if not (isinstance(g, GridCapture) and g.token is token and g.modes >= modes):
             continue
