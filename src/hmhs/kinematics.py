@@ -42,8 +42,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.tolerances import POSITION_ATOL, REL_TOL, TIME_ATOL
 

@@ -60,8 +60,8 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from hmhs._jit import njit
 from hmhs.errors import ModelError, SetError, StateError, field_error
 from hmhs.kinematics import (
     LongitudinalDynamics,

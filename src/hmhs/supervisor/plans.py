@@ -72,8 +72,9 @@ from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
-from numba import njit, prange
+from numba import prange
 
+from hmhs._jit import njit
 from hmhs.errors import EstimatorError, ModelError, StateError, field_error
 from hmhs.kinematics import (
     LongitudinalDynamics,

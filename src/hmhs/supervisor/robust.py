@@ -51,8 +51,8 @@ import math
 from typing import Any
 
 import numpy as np
-from numba import njit
 
+from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
 from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds

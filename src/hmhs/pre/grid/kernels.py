@@ -8,8 +8,8 @@ from __future__ import annotations
 from collections.abc import Sequence
 
 import numpy as np
-from numba import njit
 
+from hmhs._jit import njit
 from hmhs.pre.grid.enclosures import _Block
 
 
