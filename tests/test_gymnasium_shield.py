@@ -7,6 +7,7 @@ conflict zones against a dense footprint test; then a few real episodes (seeds p
 
 from __future__ import annotations
 
+import json
 import os
 import warnings
 
@@ -456,3 +457,29 @@ def test_a_vehicle_outside_the_spawn_model_is_flagged():
     _, _, _, _, info = env.step(1)
     what = [w for v in info["shield"]["violations"] for w in v["what"]]
     assert any("outside the spawn model" in w for w in what), what
+
+
+def test_shield_evaluate_runs_to_the_end_and_resumes(tmp_path):
+    """The command end to end on the real environment (1 episode per variant): metrics.json,
+    summary.md, episodes.jsonl and provenance "complete"; a rerun on the same folder resumes
+    from the stored chunk and gives the same metrics. (The final write once imported a module
+    that had moved, so every evaluation stopped after its last chunk.)"""
+    from typer.testing import CliRunner
+
+    from hmhs.cli import app
+
+    out = tmp_path / "ev"
+    argv = ["shield", "evaluate", "--episodes", "1", "--chunk-size", "1", "--workers", "0",
+            "--seed", "5", "--no-render", "--no-progress", "--out", str(out)]
+    res = CliRunner().invoke(app, argv)
+    assert res.exit_code == 0, res.output
+    m = json.loads((out / "metrics.json").read_text())
+    assert (out / "summary.md").exists()
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
+    assert json.loads((out / "provenance.json").read_text())["status"] == "complete"
+    res = CliRunner().invoke(app, argv)
+    assert res.exit_code == 0, res.output
+    m2 = json.loads((out / "metrics.json").read_text())
+    drop = ("wall_seconds", "load_average_start_end", "figures")
+    assert {k: v for k, v in m.items() if k not in drop} == {k: v for k, v in m2.items()
+                                                             if k not in drop}

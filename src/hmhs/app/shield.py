@@ -381,7 +381,7 @@ def evaluate(
                 )
                 + "\n"
             )
-    from hmhs.campaign.report import write_json
+    from hmhs.app.campaign_report import write_json
 
     write_json(folder / "metrics.json", m)
     (folder / "summary.md").write_text(_table(m))
