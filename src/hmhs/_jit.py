@@ -80,14 +80,12 @@ def _cache_dir_set() -> Iterator[None]:
 
 def njit(*args: Any, **kwargs: Any) -> Any:
     """``numba.njit``; with ``cache=True`` the cache lives in :func:`cache_dir`."""
-    if args and callable(args[0]) and len(args) == 1:
-        if not kwargs.get("cache"):
-            return numba.njit(args[0], **kwargs)
+    if not kwargs.get("cache"):
+        return numba.njit(*args, **kwargs)
+    if len(args) == 1 and callable(args[0]):  # @njit(cache=True) is the other form
         with _cache_dir_set():
             return numba.njit(args[0], **kwargs)
     decorator = numba.njit(*args, **kwargs)
-    if not kwargs.get("cache"):
-        return decorator
 
     def apply(fn: Callable[..., Any]) -> Any:
         with _cache_dir_set():

@@ -412,6 +412,17 @@ def _bisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi
 
 
 @njit(cache=True)
+def _admissible_at(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u, bound, at_bound, kind, S,
+                   dt, lo, hi, fl):
+    """:func:`_admissible` of "``u`` for ``dt``" (``m = 2``), reusing ``at_bound`` (its result at
+    the input bound ``bound``, computed once per decision) when ``u`` is that bound."""
+    if u == bound:
+        return at_bound
+    return _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, 2.0, kind, S, dt,
+                       lo, hi, fl)
+
+
+@njit(cache=True)
 def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo, hi,
                  fl):
     """``(u, overridden)`` from the windows and the two ego states (module docstring)."""
@@ -447,20 +458,14 @@ def _decide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, re
         while not (hit_l or hit_h) and k <= _SCAN:
             u = max(ud - k * step, ul)
             if u < ud:
-                if u == ul:
-                    ok, f2, j2 = has_low, fam_l, j_l
-                else:
-                    ok, f2, j2 = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
-                                             dt, 2.0, kind, S, dt, lo, hi, fl)
+                ok, f2, j2 = _admissible_at(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
+                                            ul, (has_low, fam_l, j_l), kind, S, dt, lo, hi, fl)
                 if ok:
                     g_l, b_l, fam_l, j_l, hit_l = u, ud - (k - 1) * step, f2, j2, True
             u = min(ud + k * step, uh)
             if u > ud:
-                if u == uh:
-                    ok, f2, j2 = has_high, fam_h, j_h
-                else:
-                    ok, f2, j2 = _admissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
-                                             dt, 2.0, kind, S, dt, lo, hi, fl)
+                ok, f2, j2 = _admissible_at(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
+                                            uh, (has_high, fam_h, j_h), kind, S, dt, lo, hi, fl)
                 if ok:
                     g_h, b_h, fam_h, j_h, hit_h = u, ud + (k - 1) * step, f2, j2, True
             k += 1
