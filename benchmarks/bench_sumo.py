@@ -7,9 +7,9 @@ Usage::
 1. ``--episodes`` episodes of random traffic in this process with the hmhs supervisor: per step,
    the wall time of ``controller.step`` (estimators + supervisor decision) against the wall time of
    ``libsumo.simulationStep`` (SUMO's own step) and of the state readout through libsumo (getters).
-   Goal of the issue: supervisor <= 20 % of SUMO's step time. Then the same episodes again with
-   the controller's parts timed (state check, monitor, detection + estimator, windows, decision;
-   "rest" = the Python glue of ``step``; each timer adds about 0.3 us).
+   Goal of the issue: supervisor <= 20 % of SUMO's step time. Then more episodes with the
+   controller's parts timed: its one numba kernel and the Python around it (the timer adds about
+   0.1 us).
 2. ``--campaign`` episodes x 3 supervisors on a LocalCluster of ``--workers`` process workers
    (the campaign's Dask chunks): wall time and episodes/s (one "episode" = all three supervisors
    on it, plus per supervisor-episode).
@@ -63,46 +63,39 @@ def per_step(episodes: int, seed: int) -> dict[str, float]:
 
 
 def breakdown(episodes: int, seed: int) -> dict[str, float]:
-    """Median wall time (us) per step of each part of ``FallbackController.step``."""
+    """Median wall time (us) per step of the parts of ``FallbackController.step``: the fused numba
+    kernel (``supervision._step_kernel``: state check, monitor, detection + estimator, windows,
+    decisions), and the Python around it (argument checks, result)."""
+    from hmhs.integrations.sumo import supervision
     from hmhs.integrations.sumo.episode import SumoSession, sample_episode
     from hmhs.integrations.sumo.supervision import fourway_setup
 
     setup = fourway_setup(0.1)
     session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
     rng = np.random.default_rng(seed)
-    times: dict[str, list[float]] = {}
+    kernel = supervision._step_kernel
+    times: list[float] = []
 
-    def timed(obj, name, key):
-        f = getattr(obj, name)
-        times.setdefault(key, [])
+    def timed(*a):
+        t = time.perf_counter()
+        kernel(*a)
+        times.append(time.perf_counter() - t)
 
-        def wrapper(*a):
-            t = time.perf_counter()
-            r = f(*a)
-            times[key].append(time.perf_counter() - t)
-            return r
-
-        setattr(obj, name, wrapper)
-
-    total = []
-    for _ in range(episodes + 1):  # the first one warms up
-        ctl = setup.controller("hmhs")
-        timed(ctl, "_checked", "state check")
-        timed(ctl._mon, "update_rows", "monitor")
-        timed(ctl, "_estimate", "detection + estimator")
-        timed(ctl, "windows", "windows (+ keep-clear)")
-        timed(ctl, "_decide", "decision (numba)")
-        rec = session.run(sample_episode(rng, setup.speed_factors), ctl, setup.driver)
-        total.append(rec.control_seconds)
-    steps = len(times["monitor"])
-    k = len(total[0])  # drop the warm-up episode
-    out = {key: 1e6 * float(np.median(v[k:])) for key, v in times.items()}
-    parts = sum(np.array(v[k:]) for v in times.values())
+    supervision._step_kernel = timed  # the module global that step() calls
+    try:
+        total = []
+        for _ in range(episodes + 1):  # the first one warms up
+            ep = sample_episode(rng, setup.speed_factors)
+            rec = session.run(ep, setup.controller("hmhs"), setup.driver)
+            total.append(rec.control_seconds)
+    finally:
+        supervision._step_kernel = kernel
+    k = len(total[0])
+    kern = np.array(times[k:])
     c = np.concatenate(total[1:])
-    out["rest (glue)"] = 1e6 * float(np.median(c - parts))
-    out["step total"] = 1e6 * float(np.median(c))
-    out["steps"] = steps - k
-    return out
+    return {"fused kernel (numba call)": 1e6 * float(np.median(kern)),
+            "Python (checks, result)": 1e6 * float(np.median(c - kern)),
+            "step total": 1e6 * float(np.median(c)), "steps": int(c.size)}
 
 
 def campaign(episodes: int, workers: int, seed: int) -> dict[str, float]:

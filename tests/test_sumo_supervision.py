@@ -224,3 +224,78 @@ def test_stop_guard_keeps_the_state_out_of_the_capture_set(setup, session):
     r = session.run(_campaign_episode(1, 21), setup.controller("hmhs"), setup.driver)
     assert r.collision is None
     assert not any(e["in_capture"] and not e["flags"].any() for e in r.extra)
+
+
+def test_fused_step_estimates_and_flags_match_the_public_estimator_and_monitor(setup, session):
+    """The one-kernel step against the library's own pieces, replayed on SUMO's readings: per foe
+    an ``OnlineEstimate`` with the scene's detection rule (Def. 10, Sec. VIII) and the
+    :class:`EstimateMonitor` test of the estimate in force. A foe is flagged at its first failed
+    step and carries the envelope estimate from then on. Chunk 1, episode 17 has a yielder that
+    sets off again (a flag)."""
+    from hmhs.estimator import OnlineEstimate
+    from hmhs.integrations.sumo.supervision import EstimateMonitor
+
+    scene = setup.scene
+    ctl = setup.controller("hmhs")
+    r = session.run(_campaign_episode(1, 17), ctl, setup.driver)
+    n = scene.n_agents
+    online = [OnlineEstimate(scene.estimators[i], scene.detection_rule(i)) for i in range(n)]
+    mon = EstimateMonitor(scene)
+    vmax = np.array([a.dynamics.vmax for a in scene.agents])
+    flag_k = [None] * n
+    prev = None
+    for k in range(len(r.u)):
+        v = np.clip(r.x[k, 3::2], 0.0, vmax)
+        bad = mon.update(v)
+        est = [online[i].update(v[i : i + 1]) for i in range(n)]
+        for i in range(n):
+            if prev is not None and flag_k[i] is None and bad[prev[i]][i]:
+                flag_k[i] = k
+        prev = [scene.estimators[i].modes[int(est[i][0])] for i in range(n)]
+        for i in range(n):
+            want = ctl.full if flag_k[i] is not None else prev[i]
+            assert r.estimate[k][i] == want, (k, i)
+    assert any(f is not None for f in flag_k)  # the test exercises a flag
+    assert ctl.flag_times == [None if f is None else pytest.approx(f * setup.dt) for f in flag_k]
+
+
+def test_standstills_do_not_add_up(setup, session):
+    """Chunk 24, episode 11 of the 2000-episode campaign: the ego comes to a standstill three
+    times before the zones. Without the standstill rules SUMO's overshoots add up beyond the
+    zones' widening (Δ > gap) and the ego rests inside a real zone of a foe that has not passed;
+    with them (stop at the step's end when admissible, re-anchoring Δ to 0 when the state there
+    is admissible) Δ stays within one overshoot and the ego never rests in such a zone."""
+    from hmhs.integrations.sumo.campaign import rest_in_open_zone
+    from hmhs.integrations.sumo.supervision import FallbackController
+
+    ep = _campaign_episode(24, 11)
+    off = FallbackController(setup.scene, setup.ego_vmax, gap=setup.gap, standstill=False)
+    r_off = session.run(ep, off, setup.driver)
+    assert off.max_delta > setup.gap and rest_in_open_zone(r_off, setup) > 0
+    on = setup.controller("hmhs")
+    r_on = session.run(ep, on, setup.driver)
+    assert r_on.collision is None and rest_in_open_zone(r_on, setup) == 0
+    assert on.gap_exceeded == 0 and on.reanchor_steps > 0
+    assert max(e["delta"] for e in r_on.extra) <= stop_overshoot(setup.driver.u_low, setup.dt) + 1e-9
+
+
+def test_a_stop_inside_the_step_is_applied_as_the_stop_at_its_end(setup):
+    """Far from every conflict, a desired full braking from 0.3 m/s would stop inside the step;
+    SUMO moves the ego as under u' = −v/dt (stop at the step's end, average speed over the
+    step), so the controller applies u' and the model tracks SUMO exactly (Δ stays 0)."""
+    from hmhs.integrations.sumo.supervision import FallbackController
+
+    ctl = FallbackController(setup.scene, setup.ego_vmax, gap=setup.gap)
+    x = np.array([20.0, 0.3, 20.0, 5.0, 20.0, 5.0, 20.0, 5.0])
+    u_low = setup.driver.u_low
+    s = ctl.step(x, u_low)
+    assert s.u == pytest.approx(-0.3 / setup.dt) and not s.overridden and ctl.clamp_steps == 1
+    x2 = x.copy()
+    x2[0] += 0.3 * setup.dt / 2  # SUMO's ballistic stop
+    x2[1] = 0.0
+    x2[2::2] += 0.5
+    s2 = ctl.step(x2, u_low)
+    assert abs(s2.delta) < 1e-12
+    off = FallbackController(setup.scene, setup.ego_vmax, gap=setup.gap, standstill=False)
+    assert off.step(x, u_low).u == u_low
+    assert off.step(x2, u_low).delta == pytest.approx(0.3 * setup.dt / 2 - 0.3 ** 2 / (2 * -u_low))

@@ -32,18 +32,18 @@ import functools
 import math
 from collections.abc import Callable
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, NamedTuple
 
 import numpy as np
-from numba import njit
 
 from hmhs import tolerances
+from hmhs._jit import njit
 from hmhs.errors import ConfigError, ModelError, StateError, field_error
 from hmhs.integrations.sumo.calibration import FOE_TYPES, AgentCalibration, calibrate, read_vtypes
 from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES, NominalDriver
 from hmhs.integrations.sumo.network import ROUTE_FILE, RoutePath, Zone, conflict_zone, load_paths
 from hmhs.kinematics import kernel_tolerances, state_after
-from hmhs.supervisor.plans import PlanDecision, decide_kernel, margin_kernel, windows_kernel
+from hmhs.supervisor.plans import decide_kernel, margin_kernel, windows_kernel
 
 __all__ = [
     "EstimateMonitor",
@@ -113,24 +113,26 @@ class EstimateMonitor:
         return out
 
 
-# Not cached (cache=False): numba's cache of a function is keyed by its own source file only, so
-# a cached kernel that calls kernels of another module (plans, kinematics) keeps running the old
-# callee after that module changes (seen here: after the rebase onto a new plans._decide_core
-# this file's cached decision kernel still used the old one). Compiling costs a few seconds per
-# process.
-@njit(cache=False)
-def _band_test(prm, prev, v, lo, hi, dt, e, guard, out):
-    """``out[j, i]``: foe ``i``'s step ``prev[i] -> v[i]`` leaves band ``j`` (``lo[j], hi[j]``):
-    ``v[i]`` is not between the speeds ``hmhs.kinematics.state_after`` reaches in ``dt`` from
-    ``prev[i] ∓ e`` under the band's bottom and top (saturated), widened by ``e + guard``."""
+@njit(cache=True)
+def _leaves_band(prm, v0, v1, lo, hi, dt, e, guard):
+    """Whether the step ``v0 -> v1`` leaves the band ``[lo, hi]``: ``v1`` is not between the
+    speeds ``hmhs.kinematics.state_after`` reaches in ``dt`` from ``v0 ∓ e`` under the band's
+    bottom and top (saturated), widened by ``e + guard`` (``prm``: k1, k2, k3, vmin, vmax)."""
     k1, k2, k3, vmin, vmax = prm[0], prm[1], prm[2], prm[3], prm[4]
+    v_lo = min(max(v0 - e, vmin), vmax)
+    v_hi = min(max(v0 + e, vmin), vmax)
+    low = state_after(k1 * lo - k3, k2, v_lo, vmin, vmax, dt)[1]
+    high = state_after(k1 * hi - k3, k2, v_hi, vmin, vmax, dt)[1]
+    return v1 < low - e - guard or v1 > high + e + guard
+
+
+@njit(cache=True)
+def _band_test(prm, prev, v, lo, hi, dt, e, guard, out):
+    """``out[j, i]``: foe ``i``'s step ``prev[i] -> v[i]`` leaves band ``j`` (``lo[j], hi[j]``;
+    :func:`_leaves_band`)."""
     for i in range(v.shape[0]):
-        v_lo = min(max(prev[i] - e, vmin), vmax)
-        v_hi = min(max(prev[i] + e, vmin), vmax)
         for j in range(lo.shape[0]):
-            low = state_after(k1 * lo[j] - k3, k2, v_lo, vmin, vmax, dt)[1]
-            high = state_after(k1 * hi[j] - k3, k2, v_hi, vmin, vmax, dt)[1]
-            out[j, i] = v[i] < low - e - guard or v[i] > high + e + guard
+            out[j, i] = _leaves_band(prm, prev[i], v[i], lo[j], hi[j], dt, e, guard)
 
 
 #: Position guard (m) of the decision's stop points (:class:`FallbackController`): far above the
@@ -286,197 +288,322 @@ class FallbackController:
     chosen before, which kept ``STOP_GUARD`` of slack), else the plain decision. Every applied
     input passes the plain test unless no input does (then eq. (4), ``in_capture``).
 
-    The ego SUMO moves is the model's ego plus an offset ``Δ >= 0`` that grows only in steps
-    where the ego comes to a standstill (:func:`stop_overshoot`). The controller tracks the
-    model's ego (``p_model = p_SUMO − Δ``, Δ measured every step from SUMO's displacement
-    against the model's for the applied input) and supervises it; the scene's ego zones start
-    ``gap`` earlier (:func:`fourway_setup`: two stops' worth), so while ``Δ <= gap`` the real ego
-    is in a zone only when the model's ego is in the widened one (sound). ``gap_exceeded``
-    counts the steps where ``Δ > gap`` (then no guarantee is claimed).
+    Standstills: the ego SUMO moves is the model's ego plus an offset ``Δ >= 0``. SUMO's
+    ballistic update cannot stop a vehicle inside a step: an input ``u`` with ``v + u dt < 0``
+    ends the step at ``p + v dt/2``, speed 0, which is exactly the model's motion under
+    ``u' = −v/dt`` (stop at the end of the step), up to :func:`stop_overshoot` beyond the model's
+    stop point under ``u``. The controller tracks the model's ego (``p_model = p_SUMO − Δ``, Δ
+    measured every step from SUMO's displacement against the model's for the applied input) and
+    supervises it; the scene's ego zones start ``gap`` earlier (:func:`fourway_setup`: two
+    stops' worth), so while ``Δ <= gap`` the real ego is in a zone only when the model's ego is
+    in the widened one (sound). ``gap_exceeded`` counts the steps where ``Δ > gap`` (then no
+    guarantee is claimed). Two rules keep Δ from adding up (``standstill=True``):
+
+    - *stop at the step's end*: when the decided input stops the ego inside the step, the
+      controller applies ``u' = −v/dt`` (what SUMO executes anyway) if ``u'`` passes the
+      decision itself (a decision with ``u_desired = u'`` that keeps it, guarded); the model then
+      moves as SUMO does and Δ does not grow. Otherwise it applies ``u`` and Δ grows by SUMO's
+      overshoot (``clamp_steps`` / ``overshoot_steps`` count both cases);
+    - *re-anchoring*: while ``Δ > STOP_GUARD``, the state with ``Δ = 0`` (the model's ego at SUMO's
+      position) is decided first; if it has an admissible input under the guarded test (outside
+      the capture set with ``STOP_GUARD`` to spare), the model's ego is moved there (``Δ = 0``)
+      and that decision is applied (``reanchor_steps``). Sound: the guarantee needs, at every
+      step, a model state outside the capture set and ``0 <= Δ <= gap``; both hold for the
+      re-anchored state, and recursive feasibility (``hmhs.supervisor.plans``) continues from
+      it.
+
+    The whole step (state check, monitor, detection and estimator, windows, decision) runs in
+    one numba call (:func:`_step_kernel`); ``step`` itself only checks arguments and packs the
+    result. Needs moving-average or no detection for every foe (the four-way scene's rules),
+    else ``ModelError``.
     """
 
     def __init__(self, scene: Any, ego_vmax: float, monitor: bool = True, gap: float = 0.0,
-                 keep_clear: bool = True) -> None:
-        from hmhs.estimator import OnlineEstimate
+                 keep_clear: bool = True, standstill: bool = True) -> None:
+        from hmhs.detection import MovingAverageThresholdRule, SilentRule
 
         self.scene = scene
         self.gap = float(gap)
         self.sup = scene.supervisor()
-        ests = scene.estimators
         n = scene.n_agents
-        # agents with one estimator and one detection rule (the four-way scene: every foe is
-        # calibrated from the same types) run as one batch of n, else one estimator each
-        same = all(a.detection == scene.agents[0].detection and a.estimator == scene.agents[0].estimator
-                   and np.array_equal(e.transition_table, ests[0].transition_table)
-                   for a, e in zip(scene.agents, ests, strict=True))
-        self._online = ([OnlineEstimate(ests[0], scene.detection_rule(0), batch=n)] if same else
-                        [OnlineEstimate(e, scene.detection_rule(i), batch=1) for i, e in enumerate(ests)])
-        self._modes = [tuple(e.modes) for e in ests]
-        self._agents = np.arange(n)
-        # estimator mode j of agent i -> its row in the supervisor's bounds (the same sets)
-        m = max(len(e.modes) for e in ests)
-        self._rows = np.zeros((n, m), dtype=np.int64)
-        for i, e in enumerate(ests):
-            self._rows[i, : len(e.modes)] = [self.sup.estimates[i].index(q) for q in e.modes]
-        dyn = [scene.ego, *(a.dynamics for a in scene.agents)]
-        self._vmin = np.array([d.vmin for d in dyn])
-        self._vmax = np.array([d.vmax for d in dyn])
-        self._slack = kernel_tolerances(*dyn)[2:]
-        self.monitor = monitor
-        self._mon = EstimateMonitor(scene) if monitor else None
-        self.ego_vmax = float(ego_vmax)
-        self.full = frozenset((*MODES, ENVELOPE))
-        self._full_row = np.array([self.sup.estimate_index([self.full] * scene.n_agents)], dtype=np.int64)[0]
-        self._init_row = self.sup.estimate_index(scene.initial_estimate)
+        ests = scene.estimators
+        self.monitor = bool(monitor)
         self.keep_clear = bool(keep_clear)
+        self.standstill = bool(standstill)
+        self.ego_vmax = float(ego_vmax)
         self.horizon = float(scene.horizon)
-        self._kc = self.sup.kernel_arrays()
-        kc = self._kc
-        self._dk = (kc["e"], kc["tol"], kc["zones"], float(scene.dt), kc["kind"], kc["horizon_steps"],
-                    kc["resolution"])
-        self._est_of: dict[bytes, tuple[frozenset[str], ...]] = {}  # estimate rows -> joint estimate
-        self._nz = len(self.sup.zones)
-        nz = self._nz
-        # t_in0, t_out0 (initial-estimate windows), then the decision kernels' act, lo, hi, fl
-        self._scratch = (np.empty(nz), np.empty(nz), np.empty(nz, dtype=np.bool_),
-                         np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64),
-                         np.empty(nz, dtype=np.int64))
+        self.dt = float(scene.dt)
+        self.full = frozenset((*MODES, ENVELOPE))
+        kc = self._kc = self.sup.kernel_arrays()
+        self._nz = nz = len(self.sup.zones)
+        self._ul, self._uh = (float(b) for b in self.sup.u_bounds)
+        self._dim = int(scene.state_dim)
+        # detection rules as arrays (Sec. VIII moving average; SilentRule: no thresholds)
+        rules = [scene.detection_rule(i) for i in range(n)]
+        windows = {r.window_steps for r in rules if isinstance(r, MovingAverageThresholdRule)}
+        if len(windows) > 1:
+            raise field_error(ModelError, "detection", "must share one window for all agents",
+                              sorted(windows))
+        w = windows.pop() if windows else 1
+        window_s = next((r.window for r in rules if isinstance(r, MovingAverageThresholdRule)), 1.0)
+        nt = max([len(r.thresholds) for r in rules if isinstance(r, MovingAverageThresholdRule)] + [1])
+        self._th_idx = np.zeros((n, nt), dtype=np.int64)
+        self._th_val = np.zeros((n, nt))
+        th_n = np.zeros(n, dtype=np.int64)
+        det_guard = np.zeros(n)
+        for i, r in enumerate(rules):
+            if isinstance(r, MovingAverageThresholdRule):
+                th_n[i] = len(r.thresholds)
+                det_guard[i] = r.guard
+                for t, (ev, th) in enumerate(r.thresholds):  # descending: a later one overrides
+                    self._th_idx[i, t], self._th_val[i, t] = ev, th
+            elif not isinstance(r, SilentRule):
+                raise field_error(ModelError, f"agents[{i}].detection",
+                                  "must be a moving-average rule or none for the SUMO controller",
+                                  type(r).__name__)
+        m = max(len(e.modes) for e in ests)
+        ne = max(e.transition_table.shape[1] for e in ests)
+        self._table = np.zeros((n, m, ne), dtype=np.int64)
+        # estimator mode j of agent i -> its row in the supervisor's bounds (the same sets)
+        self._rows_map = np.zeros((n, m), dtype=np.int64)
+        init_idx = np.zeros(n, dtype=np.int64)
+        for i, e in enumerate(ests):
+            t = e.transition_table
+            self._table[i, : t.shape[0], : t.shape[1]] = t
+            self._rows_map[i, : len(e.modes)] = [self.sup.estimates[i].index(q) for q in e.modes]
+            init_idx[i] = e.index(e.initial)
+        self._init_idx = init_idx
+        full_row = self.sup.estimate_index([self.full] * n)
+        init_row = self.sup.estimate_index(scene.initial_estimate)
+        dyn = [scene.ego, *(a.dynamics for a in scene.agents)]
+        self._vr = np.array([[d.vmin for d in dyn], [d.vmax for d in dyn],
+                             list(kernel_tolerances(*dyn)[2:])], dtype=np.float64)
+        mon_guard = np.array([tolerances.guard(float(d.vmax), atol=tolerances.EVENT_GUARD)
+                              for d in dyn[1:]])
+        self._P = np.array([self.dt, self.horizon, self.gap, self.ego_vmax, STOP_GUARD,
+                            float(self.keep_clear), float(self.monitor), float(window_s),
+                            float(self.standstill)])
+        # per-agent floats (rows _AF_*) and ints (rows _AI_*), each row contiguous
+        self._AF = np.zeros((4, n))
+        self._AF[_AF_MON_GUARD], self._AF[_AF_DET_GUARD] = mon_guard, det_guard
+        self._AI = np.zeros((6, n), dtype=np.int64)
+        self._AI[_AI_FULL], self._AI[_AI_INIT], self._AI[_AI_THN] = full_row, init_row, th_n
+        self._hist = np.full((w + 1, n), np.nan)
+        self._Zf = np.empty((4, nz))
+        self._Zi = np.empty((3, nz), dtype=np.int64)
+        self._act = np.empty(nz, dtype=np.bool_)
+        self._F = np.zeros(5)
+        self._C = np.zeros(_C_LEN, dtype=np.int64)
+        self._out = np.zeros(6)
+        self.flags = np.zeros(n, dtype=np.bool_)
+        self._est_of: dict[int, tuple[frozenset[str], ...]] = {}  # estimate key -> joint estimate
+        # the kernel's arguments after (x, u_desired), built once (step() is called every 0.1 s
+        # of simulated time, and its Python part is half its cost)
+        self._args = (kc["e"], kc["tol"], kc["agents"], kc["zone_agent"], kc["zones"], kc["acc"],
+                      int(kc["kind"]), int(kc["horizon_steps"]), float(kc["resolution"]), self._P,
+                      self._F, self._C, self._AF, self._AI, self.flags, self._vr, self._th_idx,
+                      self._th_val, self._table, self._rows_map, self._hist, self._Zf, self._Zi,
+                      self._act, self._out)
         self.reset()
 
     def reset(self) -> None:
-        for o in self._online:
-            o.reset()
-        n = self.scene.n_agents
-        self.flags = np.zeros(n, dtype=bool)
-        self.flag_times: list[float | None] = [None] * n
-        self.flag_captured: list[bool | None] = [None] * n
-        self.k = 0
-        self._prev_x: np.ndarray | None = None
-        self._prev_est: tuple[frozenset[str], ...] | None = None
-        self._prev_idx: np.ndarray | None = None
-        self._prev_u = 0.0
-        if self._mon is not None:
-            self._mon.reset()
-        self.capped = 0
-        self.delta = 0.0
-        self.max_delta = 0.0
-        self.gap_exceeded = 0
-        self.keep_clear_steps = 0
-        self.guard_steps = 0
+        """Start an episode: estimates at their initial value, no flags, Δ = 0."""
+        self._AF[_AF_MON_PREV] = 0.0
+        self._AF[_AF_FLAG_T] = np.nan
+        self._AI[_AI_IDX] = self._init_idx
+        self._AI[_AI_CAP] = -1
+        self._hist[:] = np.nan
+        self._F[:] = 0.0
+        self._C[:] = 0
+        self.flags[:] = False
 
-    def _estimate(self, x: np.ndarray) -> np.ndarray:
-        """Feed the foes' speeds to the detection rules (Def. 10); estimator mode per foe.
+    # counters and per-foe records (views of the kernel's state)
+    k = property(lambda self: int(self._C[_C_K]), doc="Steps taken since :meth:`reset`.")
+    delta = property(lambda self: float(self._F[_F_DELTA]), doc="Δ = SUMO's ego − the model's (m).")
+    max_delta = property(lambda self: float(self._F[_F_MAX_DELTA]), doc="Largest Δ so far (m).")
+    capped = property(lambda self: int(self._C[_C_CAPPED]), doc="Steps with the input capped at vmax.")
+    gap_exceeded = property(lambda self: int(self._C[_C_GAP]), doc="Steps with Δ > gap.")
+    keep_clear_steps = property(lambda self: int(self._C[_C_KC]), doc="Steps with a keep-clear window.")
+    guard_steps = property(lambda self: int(self._C[_C_GUARD]), doc="Steps whose guarded test failed.")
+    clamp_steps = property(lambda self: int(self._C[_C_CLAMP]),
+                           doc="Stopping steps applied as u' = −v/dt (class docstring).")
+    overshoot_steps = property(lambda self: int(self._C[_C_OVERSHOOT]),
+                               doc="Stopping steps where u' did not pass (Δ grows).")
+    reanchor_steps = property(lambda self: int(self._C[_C_REANCHOR]), doc="Steps re-anchored to Δ = 0.")
 
-        One batch of N: the rule's events and the estimator's transition table directly
-        (``OnlineEstimate.update`` without its per-call checks: the rule is the scene's own and
-        returns valid event indices)."""
-        v = x[3::2]
-        if len(self._online) == 1:
-            o = self._online[0]
-            o.indices = o.estimator.transition_table[o.indices, o.rule.events(v)]
-            return o.indices
-        return np.array([int(o.update(v[i : i + 1])[0]) for i, o in enumerate(self._online)])
+    @property
+    def flag_times(self) -> list[float | None]:
+        """Per foe, the time (s) of its flag, or None."""
+        return [None if math.isnan(t) else float(t) for t in self._AF[_AF_FLAG_T]]
 
-    def _checked(self, x: np.ndarray) -> np.ndarray:
-        """The measured state, finite, speeds clipped to the vehicles' ranges within the kernels'
-        slack (as ``PlanSupervisor`` validates), else ``StateError``."""
-        if x.shape != (self.scene.state_dim,):
-            raise field_error(StateError, "x_measured", f"must have {self.scene.state_dim} entries", x.shape)
-        c = _clip_state(x, self._vmin, self._vmax, self._slack)
-        if c >= 0:
-            if c % 2 == 0 or not np.isfinite(x[c]):
-                raise field_error(StateError, f"x_measured[{c}]", "must be finite", float(x[c]))
-            j = c // 2
-            raise field_error(StateError, f"x_measured[{c}]",
-                              f"speed must be in [{self._vmin[j]}, {self._vmax[j]}]", float(x[c]))
-        return x
+    @property
+    def flag_captured(self) -> list[bool | None]:
+        """Per flagged foe, whether the state was in the capture set at the first decision after
+        its flag (no guarantee claimed then), else None."""
+        return [None if c < 0 else bool(c) for c in self._AI[_AI_CAP]]
 
     def windows(self, rows: np.ndarray, x: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Per-zone windows ``(t_in, t_out)`` for the supervisor's estimate rows ``rows`` at the
         (validated) state ``x``, with the keep-clear windows (class docstring)."""
         t_in, t_out = np.empty(self._nz), np.empty(self._nz)
-        if _keep_clear_windows(self._kc["agents"], self._kc["zone_agent"], self._kc["zones"],
-                               self._kc["acc"], np.asarray(rows, dtype=np.int64), self._init_row, x,
-                               self.horizon, self.keep_clear, t_in, t_out, *self._scratch[:2]):
-            self.keep_clear_steps += 1
+        kc = self._kc
+        _keep_clear_windows(kc["agents"], kc["zone_agent"], kc["zones"], kc["acc"],
+                            np.asarray(rows, dtype=np.int64), self._AI[_AI_INIT],
+                            np.asarray(x, dtype=np.float64), self.horizon, self.keep_clear, t_in, t_out,
+                            self._Zf[2], self._Zf[3])
         return t_in, t_out
 
-    def _decide(self, t_in: np.ndarray, t_out: np.ndarray, x: np.ndarray, u_desired: float) -> Any:
-        """The decision with the stop guard (class docstring), one numba call."""
-        ul, uh = self.sup.u_bounds
+    def step(self, x: Any, u_desired: float) -> Any:
+        """Observe SUMO's state ``x`` (path positions and speeds, ego first) and decide."""
         ud = float(u_desired)
-        if not ul <= ud <= uh:
-            raise field_error(StateError, "u_desired", f"must be in [{ul}, {uh}]", ud)
-        e, tol, zones, dt, kind, steps, res = self._dk
-        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, float(x[0]), float(x[1]), ud, dt,
-                                             kind, steps, res, *self._scratch[2:], STOP_GUARD)
-        if guarded:
-            self.guard_steps += 1
-        return PlanDecision(float(u), bool(o), float(m))
-
-    def step(self, x: np.ndarray, u_desired: float) -> Any:
-        x = np.array(x, dtype=float)
-        if self._prev_x is not None:  # SUMO's ego displacement against the model's (exact but at stops)
-            v0, u0, dt = float(self._prev_x[1]), self._prev_u, self.scene.dt
-            model_dp = v0 * dt + 0.5 * u0 * dt * dt if v0 + u0 * dt >= 0 else v0 * v0 / (2.0 * -u0)
-            self.delta += (float(x[0]) - float(self._prev_x[0])) - model_dp
-            self.max_delta = max(self.max_delta, self.delta)
-            if self.delta > self.gap:
-                self.gap_exceeded += 1
-        x_sumo = x.copy()
-        x[0] -= self.delta
-        x = self._checked(x)
-        if self._mon is not None:
-            bad = self._mon.update_rows(x[3::2])
-            if self._prev_idx is not None:
-                new = ~self.flags & bad[self._prev_idx, self._agents]
-                if new.any():
-                    for i in np.flatnonzero(new):
-                        self.flags[i] = True
-                        self.flag_times[i] = self.k * self.scene.dt
-        idx = self._estimate(x)
-        self._prev_idx = idx
-        rows = self._rows[self._agents, idx]
-        flagged = bool(self.flags.any())
-        if flagged:
-            rows = np.where(self.flags, self._full_row, rows)
-        key = rows.tobytes()
+        if not self._ul <= ud <= self._uh:
+            raise field_error(StateError, "u_desired", f"must be in [{self._ul}, {self._uh}]", ud)
+        x = np.asarray(x, dtype=np.float64)
+        if x.shape != (self._dim,):
+            raise field_error(StateError, "x_measured", f"must have {self._dim} entries", x.shape)
+        _step_kernel(x, ud, *self._args)
+        u, over, margin, inside, key, bad = self._out.tolist()  # Python numbers (_O_* order)
+        if bad >= 0:
+            c = int(bad)
+            if c % 2 == 0 or not math.isfinite(x[c]):
+                raise field_error(StateError, f"x_measured[{c}]", "must be finite", float(x[c]))
+            j = c // 2
+            raise field_error(StateError, f"x_measured[{c}]",
+                              f"speed must be in [{self._vr[0, j]}, {self._vr[1, j]}]", float(x[c]))
         est = self._est_of.get(key)
         if est is None:
+            rows = self._AI[_AI_ROWS]
             est = self._est_of[key] = tuple(self.sup.estimates[i][r] for i, r in enumerate(rows))
-        t_in, t_out = self.windows(rows, x)
-        d = self._decide(t_in, t_out, x, u_desired)
-        inside = d.margin < 0.0
-        if flagged:
-            for i in np.flatnonzero(self.flags):
-                if self.flag_captured[i] is None:
-                    self.flag_captured[i] = inside
-        u = d.u
-        cap = (self.ego_vmax - float(x[1])) / self.scene.dt
-        if u > cap:  # emulate the model's speed saturation at vmax (SUMO would exceed it)
-            u = cap
-            self.capped += 1
-        self._prev_x, self._prev_est, self._prev_u = x_sumo, est, u
-        self.k += 1
-        return _Step(u, d.overridden, est, inside, d.margin, self.flags.copy(), self.delta)
+        return _Step(u, over != 0.0, est, inside != 0.0, margin, self.flags.copy(), float(self._F[_F_DELTA]))
+
+
+# layout of FallbackController's kernel state (rows of _AF / _AI, entries of _F / _C / _out)
+_AF_MON_GUARD, _AF_DET_GUARD, _AF_MON_PREV, _AF_FLAG_T = range(4)
+_AI_FULL, _AI_INIT, _AI_THN, _AI_IDX, _AI_CAP, _AI_ROWS = range(6)
+_F_DELTA, _F_MAX_DELTA, _F_PREV_P, _F_PREV_V, _F_PREV_U = range(5)
+(_C_K, _C_CAPPED, _C_GAP, _C_KC, _C_GUARD, _C_CLAMP, _C_OVERSHOOT, _C_REANCHOR,
+ _C_LEN) = range(9)
+_O_U, _O_OVER, _O_MARGIN, _O_INSIDE, _O_KEY, _O_BAD = range(6)
 
 
 @njit(cache=True)
-def _clip_state(x, vmin, vmax, slack):
-    """Clip the speeds of ``x`` to ``[vmin, vmax]`` in place; -1, or the first bad column
-    (not finite, or a speed beyond its range by more than its slack)."""
+def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P, F, C, AF, AI,
+                 flags, vr, th_idx, th_val, table, rows_map, hist, Zf, Zi, act, out):
+    """One :meth:`FallbackController.step` (class docstring), state in the arrays ``P`` (params:
+    dt, horizon, gap, ego vmax, stop guard, keep-clear, monitor, window (s), standstill), ``F``,
+    ``C``, ``AF``, ``AI``, ``flags``, ``hist`` (the moving averages' speed history). Writes
+    ``out``: u, overridden, margin, in capture, estimate key, and the first bad column of ``x``
+    (-1: none; then nothing else is changed)."""
+    n = agents.shape[0]
+    dt = P[0]
     for c in range(x.shape[0]):
         if not math.isfinite(x[c]):
-            return c
-    for j in range(vmin.shape[0]):
+            out[_O_BAD] = c
+            return
+    for j in range(vr.shape[1]):
         v = x[2 * j + 1]
-        if v < vmin[j] - slack[j] or v > vmax[j] + slack[j]:
-            return 2 * j + 1
-        x[2 * j + 1] = min(max(v, vmin[j]), vmax[j])
-    return -1
+        if v < vr[0, j] - vr[2, j] or v > vr[1, j] + vr[2, j]:
+            out[_O_BAD] = 2 * j + 1
+            return
+    out[_O_BAD] = -1
+    k = C[_C_K]
+    if k > 0:  # SUMO's ego displacement against the model's (exact but at stops)
+        v0, u0 = F[_F_PREV_V], F[_F_PREV_U]
+        if v0 + u0 * dt >= 0:
+            model_dp = v0 * dt + 0.5 * u0 * dt * dt
+        else:
+            model_dp = v0 * v0 / (2.0 * -u0)
+        F[_F_DELTA] += (x[0] - F[_F_PREV_P]) - model_dp
+        F[_F_MAX_DELTA] = max(F[_F_MAX_DELTA], F[_F_DELTA])
+        if F[_F_DELTA] > P[2]:
+            C[_C_GAP] += 1
+    F[_F_PREV_P], F[_F_PREV_V] = x[0], x[1]
+    xm = x.copy()  # the model's state: ego at SUMO's position − Δ, speeds clipped to range
+    xm[0] -= F[_F_DELTA]
+    for j in range(vr.shape[1]):
+        xm[2 * j + 1] = min(max(xm[2 * j + 1], vr[0, j]), vr[1, j])
+    # the monitor: the last step of every unflagged foe against its estimate's bounds
+    idx = AI[_AI_IDX]
+    if P[6] > 0.0:
+        for i in range(n):
+            v1 = xm[3 + 2 * i]
+            if k > 0 and not flags[i]:
+                r = rows_map[i, idx[i]]
+                if _leaves_band(agents[i], AF[_AF_MON_PREV, i], v1, acc[i, r, 0], acc[i, r, 1], dt,
+                                0.0, AF[_AF_MON_GUARD, i]):
+                    flags[i] = True
+                    AF[_AF_FLAG_T, i] = k * dt
+            AF[_AF_MON_PREV, i] = v1
+    # detection (moving average, Sec. VIII) and the estimator's transition (Def. 10)
+    w = hist.shape[0] - 1
+    slot = k % (w + 1)
+    for i in range(n):
+        hist[slot, i] = xm[3 + 2 * i]
+    for i in range(n):
+        ev = 0
+        if k >= w:
+            beta = (xm[3 + 2 * i] - hist[(k - w) % (w + 1), i]) / P[7]
+            for t in range(AI[_AI_THN, i]):
+                if beta < th_val[i, t] - AF[_AF_DET_GUARD, i]:
+                    ev = th_idx[i, t]
+        idx[i] = table[i, idx[i], ev]
+    rows = AI[_AI_ROWS]
+    key = 0
+    flagged = False
+    for i in range(n):
+        if flags[i]:
+            rows[i] = AI[_AI_FULL, i]
+            flagged = True
+        else:
+            rows[i] = rows_map[i, idx[i]]
+        key = key * acc.shape[1] + rows[i]
+    t_in, t_out = Zf[0], Zf[1]
+    if _keep_clear_windows(agents, zone_agent, zones, acc, rows, AI[_AI_INIT], xm, P[1], P[5] > 0.0,
+                           t_in, t_out, Zf[2], Zf[3]):
+        C[_C_KC] += 1
+    lo, hi, fl = Zi[0], Zi[1], Zi[2]
+    p, v = xm[0], xm[1]
+    decided = False
+    # re-anchoring: the model's ego at SUMO's position (not for rounding-sized offsets, which
+    # cannot add up to anything the zones' widening would notice)
+    if P[8] > 0.0 and F[_F_DELTA] > P[4]:
+        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, x[0], v, ud, dt, kind, S,
+                                             res, act, lo, hi, fl, P[4])
+        if not guarded:
+            F[_F_DELTA] = 0.0
+            p = x[0]
+            decided = True
+            C[_C_REANCHOR] += 1
+    if not decided:
+        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res,
+                                             act, lo, hi, fl, P[4])
+    if guarded:
+        C[_C_GUARD] += 1
+    inside = m < 0.0
+    if flagged:
+        for i in range(n):
+            if flags[i] and AI[_AI_CAP, i] < 0:
+                AI[_AI_CAP, i] = 1 if inside else 0
+    cap = (P[3] - v) / dt
+    if u > cap:  # emulate the model's speed saturation at vmax (SUMO would exceed it)
+        u = cap
+        C[_C_CAPPED] += 1
+    if P[8] > 0.0 and v > 0.0 and v + u * dt < 0.0:  # stops inside the step: SUMO moves as u'
+        u2 = -v / dt
+        ua, oa, ma, ga = _guarded_decision(e, tol, zones, t_in, t_out, p, v, u2, dt, kind, S, res,
+                                           act, lo, hi, fl, P[4])
+        if not ga and not oa:
+            u = u2
+            C[_C_CLAMP] += 1
+        else:
+            C[_C_OVERSHOOT] += 1
+    F[_F_PREV_U] = u
+    C[_C_K] = k + 1
+    out[_O_U], out[_O_OVER], out[_O_MARGIN] = u, 1.0 if o else 0.0, m
+    out[_O_INSIDE], out[_O_KEY] = 1.0 if inside else 0.0, key
 
 
-@njit(cache=False)  # calls plans' kernels (see _band_test)
+@njit(cache=True)
 def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, horizon, keep_clear,
                         t_in, t_out, t_in0, t_out0):
     """Lemma 1 windows of the estimate rows (``plans.windows_kernel``); with ``keep_clear``, a
@@ -495,7 +622,7 @@ def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, hori
     return hit
 
 
-@njit(cache=False)  # calls plans' kernels (see _band_test)
+@njit(cache=True)
 def _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res, act, lo, hi, fl,
                       guard):
     """``(u, overridden, margin, guarded)``: the decision of ``PlanSupervisor.decide_windows``
@@ -520,8 +647,9 @@ def _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res, ac
     return u, o, m, True
 
 
-@dataclass(frozen=True)
-class _Step:
+class _Step(NamedTuple):
+    """One decision of :class:`FallbackController` (a named tuple: built every step, cheaply)."""
+
     u: float
     overridden: bool
     estimate: tuple[frozenset[str], ...]
