@@ -98,6 +98,36 @@ def breakdown(episodes: int, seed: int) -> dict[str, float]:
             "step total": 1e6 * float(np.median(c)), "steps": int(c.size)}
 
 
+def call_floor(repeats: int = 20000) -> dict[str, float]:
+    """What calling any compiled step costs from Python (us): a numba kernel that does nothing,
+    called with the controller's argument tuple, and the controller's ``step`` on a fixed state
+    (no conflict) for comparison. Measured in a tight loop (warm caches), so below the in-loop
+    medians above."""
+    from numba import njit
+
+    from hmhs.integrations.sumo.supervision import fourway_setup
+
+    setup = fourway_setup(0.1)
+    ctl = setup.controller("hmhs")
+    x = np.array([20.0, 10.0, 20.0, 5.0, 20.0, 5.0, 20.0, 5.0])
+
+    @njit
+    def noop(x, ud, *args):
+        return 0
+
+    args = ctl._args
+    noop(x, 1.0, *args)
+    ctl.step(x, 1.0)
+    out = {}
+    for name, f in (("no-op numba call, same arguments", lambda: noop(x, 1.0, *args)),
+                    ("controller.step, no conflict", lambda: ctl.step(x, 1.0))):
+        t = time.perf_counter()
+        for _ in range(repeats):
+            f()
+        out[name] = 1e6 * (time.perf_counter() - t) / repeats
+    return out
+
+
 def campaign(episodes: int, workers: int, seed: int) -> dict[str, float]:
     from hmhs.campaign.runner import execute
     from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk
@@ -135,6 +165,9 @@ def main(argv: list[str] | None = None) -> None:
     print(f"[{_load()}] parts of controller.step (median us per step, {b.pop('steps')} steps):")
     for key, val in b.items():
         print(f"  {key:24s} {val:7.1f}")
+    print(f"[{_load()}] floor: calling a compiled step from Python (us per call, tight loop)")
+    for key, val in call_floor().items():
+        print(f"  {key:34s} {val:7.2f}")
     if args.campaign:
         print(f"[{_load()}] campaign {args.campaign} episodes x 3 supervisors, {args.workers} workers")
         c = campaign(args.campaign, args.workers, args.seed)

@@ -90,6 +90,11 @@ def episode_row(record: Any, setup: Any) -> dict[str, Any]:
         "captured_unflagged_steps": int(sum(1 for e in record.extra
                                             if e and e.get("in_capture") and not np.any(e.get("flags")))),
         "rest_in_open_zone_steps": rest_in_open_zone(record, setup),
+        # SUMO's ego ahead of the model's (standstill overshoots; supervision.FallbackController):
+        # the largest offset, and the steps where it exceeded the zones' widening (no guarantee)
+        "delta_max": max((float(e["delta"]) for e in record.extra if e and "delta" in e), default=0.0),
+        "gap_exceeded_steps": int(sum(1 for e in record.extra
+                                      if e and "delta" in e and e["delta"] > setup.gap)),
     }
 
 
@@ -245,6 +250,9 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
             "captured_unflagged_steps": int(r["captured_unflagged_steps"].sum()),
             "rest_in_open_zone_steps": int(r["rest_in_open_zone_steps"].sum()),
             "episodes_with_rest_in_open_zone": int((r["rest_in_open_zone_steps"] > 0).sum()),
+            "delta_max_m": float(r["delta_max"].max()) if n else 0.0,
+            "gap_exceeded_steps": int(r["gap_exceeded_steps"].sum()),
+            "episodes_gap_exceeded": int((r["gap_exceeded_steps"] > 0).sum()),
             "control_seconds_per_step": float(r["control_seconds"].sum() / max(steps, 1)),
             "sumo_seconds_per_step": float(r["sumo_seconds"].sum() / max(steps, 1)),
         }
