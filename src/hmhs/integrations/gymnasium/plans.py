@@ -37,16 +37,16 @@ from __future__ import annotations
 from dataclasses import dataclass
 
 import numpy as np
-from numba import njit
 
+from hmhs._jit import njit
 from hmhs.errors import ModelError, field_error
 from hmhs.kinematics import LongitudinalDynamics, advance, band_window
 from hmhs.tolerances import TIME_ATOL
 
 
-# cache=False: the kernel calls kinematics.band_window, and numba keys an on-disk cache by the
-# caller's file only, so a cached copy would keep running an old band_window after it changes
-@njit(cache=False)
+# cached through hmhs._jit: its cache is keyed by every kernel module's source, so a change of
+# kinematics.band_window (which this kernel calls) cannot leave a stale compiled copy
+@njit(cache=True)
 def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_in, out_out):
     prm_hi = np.empty(5)
     prm_lo = np.empty(5)
