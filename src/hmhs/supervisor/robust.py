@@ -628,6 +628,25 @@ class SceneMeasuredController:
                                           self.a * self.dt, family=s.family, horizon=s.horizon)
         return self._prefix
 
+    def decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The robust decision of :meth:`decide_batch` for the decision boxes ``[lo, hi]`` (the
+        consistent boxes propagated over the actuation delay) and the agents' acceleration
+        bounds ``(n, N, 2)`` (envelopes of flagged agents included): ``(u, overridden,
+        feasible, margin)`` per box (:func:`scene_decide_box_batch`; margin NaN where not
+        computed). A subclass may decide differently from the same boxes (the SUMO controller,
+        ``hmhs.integrations.sumo.measured``); the filter, queue and bookkeeping stay here."""
+        u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=self.margins)
+        if mg is not None:
+            return u, ov, mg >= 0, mg
+        # an input that passes has a feasible plan; only overridden boxes may have none
+        # (the eq. (4) fallback): the margin search runs for those alone
+        mg = np.full(self.batch, np.nan)
+        r = np.flatnonzero(ov)
+        if r.size:
+            _, _, mg[r] = scene_decide_box_batch(self.sup, bounds[r], lo[r], hi[r], ud[r], margin=True)
+        return u, ov, ~(mg < 0), mg
+
     def decide_batch(self, estimate_index: Any, states: Any, u_desired: Any
                      ) -> tuple[np.ndarray, np.ndarray]:
         """The input to apply now, and whether the decision of this step overrode ``u_desired``
@@ -662,18 +681,7 @@ class SceneMeasuredController:
             if self._queue:
                 lo, hi = self._propagate(lo, hi, self._queue,
                                          np.broadcast_to(bounds, (self.a, *bounds.shape)))
-            u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=self.margins)
-            if mg is None:
-                # an input that passes has a feasible plan; only overridden boxes may have none
-                # (the eq. (4) fallback): the margin search runs for those alone
-                mg = np.full(self.batch, np.nan)
-                r = np.flatnonzero(ov)
-                if r.size:
-                    _, _, mg[r] = scene_decide_box_batch(self.sup, bounds[r], lo[r], hi[r], ud[r],
-                                                         margin=True)
-                feasible = ~(mg < 0)
-            else:
-                feasible = mg >= 0
+            u, ov, feasible, mg = self.decide_boxes(bounds, lo, hi, ud)
             self.last_margin = mg
             self.infeasible |= ~feasible
             if self.k == 0:
