@@ -328,11 +328,21 @@ def sumo_run(
     replay: str = typer.Option("", "--replay", help="SEED:CHUNK_SIZE:CHUNK:EPISODE: that episode of "
                                "'hmhs sumo evaluate --seed SEED --chunk-size CHUNK_SIZE' (default: "
                                "the shipped episode)."),
+    position_error: PositionError = None,
+    speed_error: SpeedError = None,
+    measurement_delay: MeasurementDelay = None,
+    actuation_delay: ActuationDelay = None,
+    error_policy: ErrorPolicy = None,
+    ignore_errors: IgnoreErrors = False,
 ) -> None:
-    """One SUMO episode of the four-way junction: hmhs, mode-unaware and no supervisor."""
+    """One SUMO episode of the four-way junction: hmhs, mode-unaware and no supervisor (with
+    reading errors also hmhs ignoring them, docs/sumo.md)."""
     from hmhs.app import sumo as body
 
-    typer.echo(call(body.run, out=out, duration=duration, figures=not no_figures, replay=replay or None))
+    measurement = _measurement(position_error, speed_error, measurement_delay, actuation_delay,
+                               error_policy, ignore_errors)
+    typer.echo(call(body.run, out=out, duration=duration, figures=not no_figures, replay=replay or None,
+                    measurement=measurement))
 
 
 @sumo_app.command("evaluate")
@@ -345,12 +355,21 @@ def sumo_evaluate(
     duration: float = typer.Option(30.0, "--duration", help="Simulated time per episode, s."),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
     resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
+    position_error: PositionError = None,
+    speed_error: SpeedError = None,
+    measurement_delay: MeasurementDelay = None,
+    actuation_delay: ActuationDelay = None,
+    error_policy: ErrorPolicy = None,
+    ignore_errors: IgnoreErrors = False,
 ) -> None:
     """Campaign in SUMO: collisions (SUMO's), overrides, crossing time, model violations."""
     from hmhs.app import sumo as body
 
+    measurement = _measurement(position_error, speed_error, measurement_delay, actuation_delay,
+                               error_policy, ignore_errors)
     typer.echo(call(body.evaluate, episodes=episodes, workers=workers, out=out, seed=seed,
-                    chunk_size=chunk_size, duration=duration, progress=not no_progress, resume=resume))
+                    chunk_size=chunk_size, duration=duration, progress=not no_progress, resume=resume,
+                    measurement=measurement))
 
 
 # --- Gymnasium safety shield (hmhs[gym]; body in hmhs.app.shield) ----------------------------

@@ -99,6 +99,8 @@ def _summary(record: Any, setup: Any) -> dict[str, Any]:
         "model_violation_steps": {NAMES[i + 1]: int(v["steps"][i]) for i in range(n)},
         "model_violation_steps_all_modes": {NAMES[i + 1]: int(v["hull_steps"][i]) for i in range(n)},
         "foes_flagged": {NAMES[i + 1]: bool(v["flagged"][i]) for i in range(n)},
+        "max_delta": max((float(e["delta"]) for e in record.extra if e and "delta" in e), default=0.0),
+        "gap_exceeded_steps": int(sum(1 for e in record.extra if e and e.get("delta", 0.0) > setup.gap)),
         "control_seconds_per_step": float(record.control_seconds.mean()) if len(record.u) else None,
         "sumo_seconds_per_step": float(record.step_seconds.mean()) if len(record.u) else None,
     }
@@ -129,9 +131,17 @@ def _replay_episode(replay: tuple[int, int, int, int], duration: float) -> Any:
     return chunk_episodes(spec, chunk)[index]
 
 
+def _kinds(measurement: Any) -> tuple[str, ...]:
+    """The supervisors a run compares: with a measurement setting also the negative control."""
+    from hmhs.integrations.sumo.campaign import DEFAULT_SUPERVISORS
+    from hmhs.integrations.sumo.measured import MEASURED_SUPERVISORS
+
+    return DEFAULT_SUPERVISORS if measurement is None else MEASURED_SUPERVISORS
+
+
 @recorded("sumo run")
 def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
-        replay: str | None = None) -> str:
+        replay: str | None = None, measurement: Any = None) -> str:
     """Body of ``hmhs sumo run``: the default episode with hmhs, mode-unaware and no supervisor.
 
     Writes ``summary.json`` (the three runs, the scene's zones and calibrated modes, the episode)
@@ -139,10 +149,15 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     ``timeline_<run>.png`` for each run; ``provenance.json`` records what ran. ``replay``
     (``SEED:CHUNK_SIZE:CHUNK:EPISODE``) runs that episode of a campaign (``evaluate`` with that seed
     and chunk size; the chunk seeds do not depend on the number of episodes) instead of the
-    shipped one. Returns the printed report.
+    shipped one. ``measurement`` (``hmhs.measurement.ErrorSetting``, the ``--position-error``
+    ... options): the supervisors read SUMO's state with errors (``measured.sensor``; the same
+    errors for every run, seed in the summary) and decide for every consistent state
+    (``measured.MeasuredFallbackController``), plus the negative control ``hmhs-ignore-errors``.
+    Returns the printed report.
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.integrations.sumo import figures as fig
+    from hmhs.integrations.sumo import measured
     from hmhs.integrations.sumo.episode import FOE_ROUTES, EpisodeSpec, SumoSession
     from hmhs.integrations.sumo.network import NET_FILE
     from hmhs.integrations.sumo.supervision import fourway_setup, violations
@@ -153,19 +168,24 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     _require_libsumo()
     spec = (EpisodeSpec(duration=duration, **DEFAULT_EPISODE) if which is None
             else _replay_episode(which, duration))
-    record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures), "replay": replay},
-                        seeds={"sumo": spec.seed}, sumo=_sumo_version())
+    error_seed = None if measurement is None else measured.episode_error_seed(measurement, spec.seed)
+    record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures), "replay": replay,
+                                 "measurement": measurement},
+                        seeds={"sumo": spec.seed, "errors": error_seed}, sumo=_sumo_version())
     setup = fourway_setup(0.1)
     session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
     runs: dict[str, Any] = {}
     records = {}
-    for kind in ("hmhs", "unaware", "none"):
-        rec = session.run(spec, setup.controller(kind), setup.driver, measure=setup.measure, record_xy=True)
+    for kind in _kinds(measurement):
+        ctl = measured.controller(setup, kind, measurement)
+        measure = setup.measure if measurement is None else measured.sensor(measurement, setup, error_seed)
+        rec = session.run(spec, ctl, setup.driver, measure=measure, record_xy=True)
         records[kind] = rec
         runs[kind] = _summary(rec, setup)
     summary = {
         "episode": {**dataclasses.asdict(spec), "replay": replay},
         "scene": setup.describe(),
+        "measurement": None if measurement is None else {**measurement.to_dict(), "error_seed": error_seed},
         "runs": runs,
     }
     write_json(folder / "summary.json", summary)
@@ -173,6 +193,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     if figures:
         paths = [setup.paths["ego"], *(setup.paths[r] for r in FOE_ROUTES)]
         titles = {"hmhs": "hmhs supervisor (estimates of the foes' modes)",
+                  "hmhs-ignore-errors": "hmhs ignoring the reading errors (negative control)",
                   "unaware": "mode-unaware supervisor (estimates frozen at {go, yield})",
                   "none": "no supervisor (the nominal driver alone)"}
         for kind, rec in records.items():
@@ -199,7 +220,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
         hit = "none" if col is None else f"with {col['with']} ({col['foe_type']}) at {col['time']:.1f} s"
         crossed = "-" if r["crossing_time"] is None else f"{r['crossing_time']:.1f} s"
         lines.append(
-            f"  {kind:8s} collision: {hit}; crossed: {crossed}"
+            f"  {kind:18s} collision: {hit}; crossed: {crossed}"
             f"; overridden steps: {r['override_steps']}/{r['steps']}"
         )
     lines.append("  wrote " + ", ".join(written) + ", provenance.json")
@@ -217,13 +238,16 @@ def evaluate(
     progress: bool = True,
     scheduler: str | None = None,
     resume: bool = False,
+    measurement: Any = None,
 ) -> str:
     """Body of ``hmhs sumo evaluate``: a campaign on Dask chunks; ``metrics.json``, a figure, a table.
 
     Every chunk is persisted as it finishes in ``<out>/chunks`` (``hmhs.campaign.store``);
     ``resume=True`` reopens that store and runs only the missing chunks (same specification
     required), so an interrupted campaign ends with the same metrics; ``provenance.json`` records
-    what ran (``hmhs.app.runs``: a resumed run keeps the earlier attempts).
+    what ran (``hmhs.app.runs``: a resumed run keeps the earlier attempts). ``measurement``
+    (``hmhs.measurement.ErrorSetting``): readings with errors and delays, the measured
+    controllers and the negative control ``hmhs-ignore-errors`` (``SumoCampaignSpec``).
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.campaign.runner import chunk_seed, execute
@@ -234,7 +258,8 @@ def evaluate(
     seed = _check_int("--seed", seed, 0)
     chunk_size = _check_int("--chunk-size", chunk_size, 1)
     duration = _check_duration(duration)
-    spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration)
+    spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration,
+                            supervisors=_kinds(measurement), measurement=measurement)
     folder = output_folder(out)
     _require_libsumo()
     load0 = os.getloadavg()
@@ -258,7 +283,8 @@ def evaluate(
     metrics["load_average_after"] = list(os.getloadavg())
     write_json(folder / "metrics.json", metrics)
     arrays = {"foe_types": np.concatenate([c["episode"]["foe_types"] for c in chunks]),
-              "sumo_seed": np.concatenate([c["episode"]["sumo_seed"] for c in chunks])}
+              "sumo_seed": np.concatenate([c["episode"]["sumo_seed"] for c in chunks]),
+              "error_seed": np.concatenate([c["episode"]["error_seed"] for c in chunks])}
     for name in spec.supervisors:  # per-episode results, to re-analyse without re-running SUMO
         for key in chunks[0]["results"][name]:
             arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
@@ -267,14 +293,16 @@ def evaluate(
     record["outputs"] = ["metrics.json", "episodes.npz", "campaign.png", "chunks/"]
     lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
              f"({episodes / wall:.1f} episodes/s; load {load0[0]:.1f}); results in {folder}"]
-    lines.append(f"  {'supervisor':10s} {'collisions':>10s} {'95% upper':>9s} {'crossed':>8s} "
-                 f"{'cross t med':>11s} {'overr. %':>8s} {'outside model':>13s}")
+    if measurement is not None:
+        lines.append("  readings: " + ", ".join(f"{k} {v}" for k, v in measurement.to_dict().items()))
+    lines.append(f"  {'supervisor':18s} {'collisions':>10s} {'95% upper':>9s} {'crossed':>8s} "
+                 f"{'cross t med':>11s} {'overr. %':>8s} {'outside model':>13s} {'Δ > gap':>8s}")
     for name, m in metrics["supervisors"].items():
         ct = m["crossing_time"]["median"]
-        lines.append(f"  {name:10s} {m['collisions']:10d} {m['collision_rate_upper95']:9.4f} "
+        lines.append(f"  {name:18s} {m['collisions']:10d} {m['collision_rate_upper95']:9.4f} "
                      f"{m['crossed']:8d} {'-' if ct is None else format(ct, '.2f'):>11s} "
                      f"{100 * m['override_share']:8.2f} "
-                     f"{m['model_violations']['steps_outside_estimate']:13d}")
+                     f"{m['model_violations']['steps_outside_estimate']:13d} {m['gap_exceeded_steps']:8d}")
     if "intent_saves" in metrics:
         s = metrics["intent_saves"]
         saved = s["crossing_time_saved"]

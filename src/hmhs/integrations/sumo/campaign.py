@@ -9,7 +9,11 @@ of workers.
 
 Supervisors: ``hmhs`` (the scene's supervisor with its estimators), ``unaware`` (the same
 supervisor with every estimate frozen at all modes: the mode-unaware one), ``none`` (the nominal
-driver alone).
+driver alone). With a measurement setting (``SumoCampaignSpec.measurement``) the readings are
+SUMO's state plus errors drawn per episode (``measured.sensor``, seed
+``measured.episode_error_seed``: the same errors for every supervisor of an episode), ``hmhs``
+and ``unaware`` are ``measured.MeasuredFallbackController`` and ``hmhs-ignore-errors`` is the
+negative control (FallbackController fed the readings as the state).
 """
 
 from __future__ import annotations
@@ -34,14 +38,18 @@ __all__ = [
     "type_names",
 ]
 
-SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor")
+SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor", "hmhs-ignore-errors")
 #: What a campaign runs unless told otherwise.
 DEFAULT_SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none")
 
 
 @dataclass(frozen=True)
 class SumoCampaignSpec(ChunkedSpec):
-    """What a SUMO campaign runs (``episodes`` episodes in chunks of ``chunk_size``)."""
+    """What a SUMO campaign runs (``episodes`` episodes in chunks of ``chunk_size``).
+
+    ``measurement``: an ``hmhs.measurement.ErrorSetting`` (reading errors, delays, error policy
+    and seed; None: exact readings), recorded in the metrics.
+    """
 
     episodes: int
     seed: int = 0
@@ -49,9 +57,17 @@ class SumoCampaignSpec(ChunkedSpec):
     duration: float = 30.0
     dt: float = 0.1
     supervisors: tuple[str, ...] = DEFAULT_SUPERVISORS
+    measurement: Any = None
 
     def __post_init__(self) -> None:
+        from hmhs.measurement import ErrorSetting
+
         self._check_chunking()
+        if self.measurement is not None and not isinstance(self.measurement, ErrorSetting):
+            raise field_error(ConfigError, "measurement", "must be an ErrorSetting or None",
+                              type(self.measurement).__name__)
+        if self.measurement is not None:
+            self.measurement.model.delay_steps(self.dt)  # multiples of dt
         if not (math.isfinite(self.duration) and self.duration > self.dt):
             raise field_error(ConfigError, "duration", f"must be > dt = {self.dt!r} (s)", self.duration)
         sup = tuple(self.supervisors)
@@ -62,8 +78,10 @@ class SumoCampaignSpec(ChunkedSpec):
 
 
 
-def episode_row(record: Any, setup: Any) -> dict[str, Any]:
-    """Per-episode metrics of one record (collision as SUMO detects it, crossing, overrides, model)."""
+def episode_row(record: Any, setup: Any, controller: Any = None) -> dict[str, Any]:
+    """Per-episode metrics of one record (collision as SUMO detects it, crossing, overrides, model,
+    the stop overshoot ``Δ`` against the zones' widening, and with a measured ``controller`` its
+    ego consistency and initial feasibility)."""
     from hmhs.integrations.sumo.supervision import violations
 
     col = record.collision
@@ -90,11 +108,14 @@ def episode_row(record: Any, setup: Any) -> dict[str, Any]:
         "captured_unflagged_steps": int(sum(1 for e in record.extra
                                             if e and e.get("in_capture") and not np.any(e.get("flags")))),
         "rest_in_open_zone_steps": rest_in_open_zone(record, setup),
-        # SUMO's ego ahead of the model's (standstill overshoots; supervision.FallbackController):
-        # the largest offset, and the steps where it exceeded the zones' widening (no guarantee)
+        # SUMO's ego ahead of the model's (standstill overshoots; supervision.FallbackController;
+        # with a measured controller the bound Δhi): the largest offset, and the steps where it
+        # exceeded the zones' widening (no guarantee)
         "delta_max": max((float(e["delta"]) for e in record.extra if e and "delta" in e), default=0.0),
         "gap_exceeded_steps": int(sum(1 for e in record.extra
                                       if e and "delta" in e and e["delta"] > setup.gap)),
+        "ego_inconsistent": bool(getattr(controller, "ego_inconsistent", False)),
+        "initial_infeasible": bool(getattr(controller, "initial_infeasible", False)),
     }
 
 
@@ -131,6 +152,7 @@ def chunk_episodes(spec: SumoCampaignSpec, index: int) -> list[Any]:
 def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     """Draw chunk ``index`` and run every supervisor of ``spec`` on it (a Dask task)."""
     from hmhs.campaign.runner import chunk_seed
+    from hmhs.integrations.sumo import measured
     from hmhs.integrations.sumo.episode import SumoSession
     from hmhs.integrations.sumo.supervision import fourway_setup
 
@@ -142,13 +164,16 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     seed = chunk_seed(spec.seed, index)
     n = spec.chunk_sizes()[index]
     episodes = chunk_episodes(spec, index)
+    setting = spec.measurement
+    error_seeds = [0 if setting is None else measured.episode_error_seed(setting, ep.seed) for ep in episodes]
     results: dict[str, dict[str, np.ndarray]] = {}
     for name in spec.supervisors:
         rows = []
-        for ep in episodes:
-            ctl = setup.controller(name)
-            rec = session.run(ep, ctl, setup.driver, measure=setup.measure)
-            rows.append(episode_row(rec, setup))
+        for ep, es in zip(episodes, error_seeds, strict=True):
+            ctl = measured.controller(setup, name, setting)
+            measure = setup.measure if setting is None else measured.sensor(setting, setup, es)
+            rec = session.run(ep, ctl, setup.driver, measure=measure)
+            rows.append(episode_row(rec, setup, ctl))
         results[name] = {k: np.array([r[k] for r in rows]) for k in rows[0]}
     types = type_names()
     return {
@@ -158,6 +183,7 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
         "episode": {
             "foe_types": np.array([[types.index(t) for t in ep.foe_types] for ep in episodes]),
             "sumo_seed": np.array([ep.seed for ep in episodes]),
+            "error_seed": np.array(error_seeds, dtype=np.int64),
         },
         "results": results,
         "seconds": time.perf_counter() - start,
@@ -199,6 +225,7 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
         "duration": spec.duration,
         "dt": spec.dt,
         "foe_type_counts": {t: int((foe_types == i).sum()) for i, t in enumerate(types)},
+        "measurement": None if spec.measurement is None else spec.measurement.to_dict(),
         "supervisors": {},
     }
     for name, r in res.items():
@@ -253,6 +280,8 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
             "delta_max_m": float(r["delta_max"].max()) if n else 0.0,
             "gap_exceeded_steps": int(r["gap_exceeded_steps"].sum()),
             "episodes_gap_exceeded": int((r["gap_exceeded_steps"] > 0).sum()),
+            "episodes_ego_inconsistent": int(r["ego_inconsistent"].sum()),
+            "episodes_initially_infeasible": int(r["initial_infeasible"].sum()),
             "control_seconds_per_step": float(r["control_seconds"].sum() / max(steps, 1)),
             "sumo_seconds_per_step": float(r["sumo_seconds"].sum() / max(steps, 1)),
         }

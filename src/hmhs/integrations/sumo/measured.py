@@ -1,0 +1,445 @@
+"""The SUMO supervisor under measurement errors and delays (issue 12, item 3; docs/sumo.md).
+
+:class:`MeasuredFallbackController` is :class:`~hmhs.integrations.sumo.supervision.FallbackController`
+(estimators, estimate-aware monitor and envelope, keep-clear windows, stop guard, SUMO's stop
+overshoot) for readings that carry errors within the bounds of a
+:class:`hmhs.measurement.MeasurementModel` (position ``±ē_p``, speed ``±ē_v`` per vehicle, a
+sensing delay and an actuation delay, multiples of ``dt``). It decides for every state
+consistent with the readings, as :class:`hmhs.supervisor.robust.SceneMeasuredController` does,
+whose filter it runs (a subclass, :class:`_SumoBoxFilter`):
+
+1. **Consistent box** (``SceneMeasuredController.observe``): the measurement box ``y ± ē``
+   (speeds clipped), propagated from the reading's step to now (the ego under the inputs it was
+   given, every foe under the acceleration bounds held at each step: its estimate's, the
+   envelope once flagged), intersected with the previous box propagated one step.
+2. **Estimators and monitor**: every foe's detection rule is the scene's with the speed error
+   (``Scene.detection_rule``: the moving-average threshold lowered by ``2 ē_v / T``, so the
+   true mode is never ruled out, docs/noise.md), fed each fresh speed reading once. The monitor
+   is the estimate-aware per-step test of ``supervision.EstimateMonitor`` (a reading after the
+   previous one must lie between the speeds the bounds used over that step reach from the
+   previous reading ``∓ ē_v``, widened by ``ē_v`` and the guard band: never a false alarm for a
+   foe inside those bounds, for any error within the bound; :class:`_StepBoundsMonitor`); the
+   filter adds its own test (a foe's measurement box disjoint from its propagated box). A
+   flagged foe is bounded by its envelope from then on and its box restarts from the reading.
+3. **Decision** (:func:`_box_decision`, one numba kernel): every zone's window over the foe's box
+   (``robust._box_zone_windows``: entry from the upper corner under the top of the bounds, exit
+   from the lower corner under the bottom), the keep-clear window ``[max(H, t_in⁰), ∞)`` for a
+   zone whose foe stops before it from every state of its box (``t_in⁰`` the box's entry time
+   under the initial estimate ``{go, yield}``), then the plan decision
+   (``plans.decide_kernel``) with the ego's lower corner for the BEFORE constraints and its
+   upper corner for the AFTER constraints (order preservation: each constraint then holds on
+   the whole box, ``hmhs.supervisor.robust``), the AFTER constraints tested ``STOP_GUARD``
+   ahead of the upper corner; fallbacks as ``supervision._guarded_decision``. For a point box
+   this is FallbackController's decision, call for call.
+
+**SUMO's stop overshoot with noisy readings.** SUMO's ego is ahead of the model's by ``Δ >= 0``,
+which grows only in a step where the ego comes to a standstill: from speed ``v`` under ``u < 0``
+with ``v + u dt < 0`` SUMO ends the step at ``p + v dt / 2``, the model at ``p + v² / (2|u|)``
+(``supervision.stop_overshoot``). The step's increment is
+
+    inc(v) = v dt / 2 − v² / (2|u|)   for 0 <= v < |u| dt,   0 otherwise (and for u >= 0),
+
+continuous, concave on ``[0, |u| dt]``, zero at both ends, largest at ``v = |u| dt / 2``
+(``|u| dt² / 8``). FallbackController measures ``Δ`` from SUMO's exact displacements; with
+position errors it is not observable, so the controller tracks an interval ``[Δlo, Δhi]``: in
+step ``k`` the true ego speed lies in the speed interval ``[v_lo, v_hi]`` of the consistent box
+and the applied input ``u`` is known, so ``inc ∈ [min(inc(v_lo), inc(v_hi)),
+inc(clip(|u| dt / 2, v_lo, v_hi))]`` (``inc`` rises up to ``|u| dt / 2`` and falls after it,
+so its minimum over an interval is at an end and its maximum at the clipped peak), and
+``[Δlo, Δhi]`` is the sum of these intervals. The filter works in the model's coordinates:
+the ego's position reading ``y`` of step ``j`` (true ``p_model + Δ(j) + e``, ``|e| <= ē_p``)
+gives ``p_model ∈ [y − ē_p − Δhi(j), y + ē_p − Δlo(j)]``, i.e. the reading shifted by the
+middle of ``[Δlo, Δhi]`` with the bound widened by its half width. Speeds are unaffected (SUMO
+and the model agree on them). So the box contains the model's state (sound, and recursive
+feasibility holds for the model's ego as in ``robust``), and the real ego is at ``p_model + Δ``
+with ``Δ ∈ [0, Δhi]``: the ego zones start ``gap`` earlier (``fourway_setup``: two standstills'
+worth), so while ``Δhi <= gap`` the real ego is inside a zone only when the model's ego is inside
+the widened one. ``gap_exceeded`` counts the steps with ``Δhi > gap`` (no guarantee claimed
+there). With exact readings the interval is a point, Δ as FallbackController measures it (up to
+rounding).
+
+**Assumptions of the guarantee** (stated here, docs/sumo.md): every reading error within the
+bounds; the foes' accelerations within the bounds used (estimate, envelope after a flag; the
+monitor catches some violations, not all); the first decision box admits an input
+(``initial_infeasible`` otherwise); ``Δhi <= gap``; SUMO's ego moves as the model but for the
+stop overshoot (``ego_inconsistent`` records a reading the model cannot explain). From a state
+inside the capture set of the box no guarantee is claimed (``in_capture``).
+
+:func:`controller` builds the controllers of a campaign with a measurement setting, including
+the negative control ``hmhs-ignore-errors`` (FallbackController fed the noisy readings as if they
+were the state, speeds clipped onto their range); :func:`sensor` the noisy, delayed readings of
+one episode.
+"""
+
+from __future__ import annotations
+
+import dataclasses
+import math
+from collections.abc import Callable
+from dataclasses import dataclass
+from typing import Any
+
+import numpy as np
+
+from hmhs._jit import njit
+from hmhs.errors import ConfigError, StateError, field_error
+from hmhs.integrations.sumo.supervision import (
+    ENVELOPE,
+    MODES,
+    STOP_GUARD,
+    FallbackController,
+)
+from hmhs.monitor import ModelMonitor
+from hmhs.supervisor.plans import decide_kernel, margin_kernel
+from hmhs.supervisor.robust import SceneMeasuredController, _box_zone_windows
+
+__all__ = [
+    "MEASURED_SUPERVISORS",
+    "MeasuredFallbackController",
+    "controller",
+    "episode_error_seed",
+    "overshoot_interval",
+    "sensor",
+]
+
+#: Supervisors of a campaign with a measurement setting (``none`` is the nominal driver alone;
+#: ``hmhs-ignore-errors`` the negative control).
+MEASURED_SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "hmhs-ignore-errors", "none")
+
+
+def overshoot_interval(v_lo: float, v_hi: float, u: float, dt: float) -> tuple[float, float]:
+    """Bounds of SUMO's stop overshoot in one step, for an ego speed in ``[v_lo, v_hi]`` under
+    the input ``u`` (module docstring: ``inc(v) = v dt/2 − v²/(2|u|)`` for ``v < |u| dt``)."""
+    if u >= 0.0:
+        return 0.0, 0.0
+    a = -float(u)
+
+    def inc(v: float) -> float:
+        return v * dt / 2.0 - v * v / (2.0 * a) if 0.0 <= v < a * dt else 0.0
+
+    peak = min(max(a * dt / 2.0, v_lo), v_hi)
+    return min(inc(v_lo), inc(v_hi)), inc(peak)
+
+
+class _StepBoundsMonitor(ModelMonitor):
+    """``ModelMonitor``'s per-step test against the acceleration bounds the supervisor used over
+    the step that ends at the fresh reading (the estimate-aware test of
+    ``supervision.EstimateMonitor``, with the speed error): a yielder that sets off again stays
+    inside the hull of the modes but leaves ``{yield}``. ``owner.step_bounds()`` gives those
+    bounds ``(batch, N, 2)``, or None before the first step."""
+
+    def __init__(self, dynamics: Any, dt: float, speed_error: float, owner: Any, agent: int) -> None:
+        super().__init__(dynamics, [(0.0, 0.0)], dt, speed_error=speed_error, window=1)
+        self._owner, self._agent = owner, int(agent)
+
+    def update(self, speeds: Any, time: float) -> np.ndarray:
+        b = self._owner.step_bounds()
+        if b is not None:
+            self.a_lo, self.a_hi = b[:, self._agent, 0], b[:, self._agent, 1]
+        return super().update(speeds, time)
+
+
+class _SumoBoxFilter(SceneMeasuredController):
+    """``SceneMeasuredController`` (filter, delays, queue) with the estimate-aware monitor and
+    the SUMO decision (:func:`_box_decision`) of :class:`MeasuredFallbackController`."""
+
+    def __init__(self, owner: MeasuredFallbackController, supervisor: Any, model: Any, bands: Any,
+                 envelopes: Any) -> None:
+        self._owner = owner
+        super().__init__(supervisor, model, bands, envelopes, window_steps=1, robust=True)
+        self._order = None  # never the two-agent kernels: the SUMO decision for every N
+        self.margins = True
+
+    def reset(self, batch: int) -> None:
+        super().reset(batch)
+        self.monitors = []
+        for i, dyn in enumerate(self.sup.agents):
+            mon = _StepBoundsMonitor(dyn, self.dt, float(self.e_v[i + 1]), self, i)
+            mon.reset(self.batch)
+            self.monitors.append(mon)
+
+    def step_bounds(self) -> np.ndarray | None:
+        """Bounds ``(batch, N, 2)`` held over the step from the previous fresh reading to the
+        one being observed (the reading of step ``j`` closes step ``j − 1``)."""
+        s = (self._last_index - 1) - (self.k - len(self._bounds))
+        return self._bounds[s] if 0 <= s < len(self._bounds) else None
+
+    def decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        return self._owner._decide_boxes(bounds, lo, hi, ud)
+
+
+class MeasuredFallbackController:
+    """FallbackController for readings with errors within a measurement model (module docstring).
+
+    ``reset()`` / ``step(x_measured, u_desired)`` as :class:`FallbackController`; the result has
+    ``u``, ``overridden``, ``estimate`` (flagged foes: the envelope estimate), ``in_capture``
+    (no input admissible for the whole decision box: eq. (4)), ``margin`` (s), ``flags`` (per
+    foe: flagged so far, by the monitor or the filter), ``delta`` (``Δhi``, the bound of SUMO's
+    stop overshoot) and ``delta_lo``.
+
+    Parameters
+    ----------
+    scene : hmhs.scene.Scene
+        ``fourway_setup().scene`` (or ``unaware_scene``); its measurement model is replaced by
+        ``model`` for the detection rules.
+    model : hmhs.measurement.MeasurementModel
+        Error bounds (4 vehicles, ego first) and delays.
+    envelopes : sequence of (low, high)
+        Per foe, the bounds after a flag (``calibration.envelope``).
+    ego_vmax : float
+        The applied input is capped so that every ego speed of the decision box stays at most
+        ``ego_vmax`` (SUMO does not saturate a speed-mode-0 vehicle; the model does).
+    gap : float
+        The ego zones' widening (m): steps with ``Δhi > gap`` are counted in ``gap_exceeded``.
+    keep_clear : bool
+        The keep-clear windows (FallbackController).
+    """
+
+    def __init__(self, scene: Any, model: Any, envelopes: Any, ego_vmax: float, gap: float,
+                 keep_clear: bool = True) -> None:
+        from hmhs.estimator import OnlineEstimate
+
+        self.scene = _measured_scene(scene, model)
+        self.sup = scene.supervisor()
+        n = scene.n_agents
+        bands = [[(m.beta - a.d_bar, m.beta + a.d_bar) for m in a.modes if m.name in MODES]
+                 for a in scene.agents]
+        self._filter = _SumoBoxFilter(self, self.sup, model, bands, [tuple(e) for e in envelopes])
+        self._online = [OnlineEstimate(e, self.scene.detection_rule(i), batch=1)
+                        for i, e in enumerate(self.scene.estimators)]
+        self.full = frozenset((*MODES, ENVELOPE))
+        self.ego_vmax = float(ego_vmax)
+        self.gap = float(gap)
+        self.keep_clear = bool(keep_clear)
+        self.horizon = float(scene.horizon)
+        self.dt = float(scene.dt)
+        self._ep0 = float(self._filter.e_p[0])
+        kc = self.sup.kernel_arrays()
+        self._kc = kc
+        self._init_bounds = self.sup.accel_rows(self.sup.estimate_index(scene.initial_estimate))
+        nz = len(self.sup.zones)
+        self._scratch = (np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz),
+                         np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.int64),
+                         np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64))
+        self._n = n
+        self.reset()
+
+    def reset(self) -> None:
+        for o in self._online:
+            o.reset()
+        self._filter.reset(1)
+        self._filter.e_p[0] = self._ep0
+        self._delta: list[tuple[float, float]] = [(0.0, 0.0)]  # [Δlo, Δhi] at every step so far
+        self.k = 0
+        self.capped = 0
+        self.gap_exceeded = 0
+        self.max_delta = 0.0
+        self.keep_clear_steps = 0
+        self.guard_steps = 0
+        self.box: tuple[np.ndarray, np.ndarray] | None = None
+
+    @property
+    def ego_inconsistent(self) -> bool:
+        """Some ego reading was farther from the model's motion than the bounds and ``[Δlo, Δhi]``
+        allow (SUMO moved the ego otherwise than derived, or a reading broke its bound)."""
+        return bool(self._filter.ego_inconsistent[0])
+
+    @property
+    def initial_infeasible(self) -> bool:
+        return bool(self._filter.initial_infeasible[0])
+
+    def _decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The filter's decision hook: :func:`_box_decision` for the one decision box, then the
+        speed cap."""
+        kc = self._kc
+        u, o, m, guarded, hit = _box_decision(
+            kc["e"], kc["tol"], kc["agents"], kc["zone_agent"], kc["zones"], bounds[0],
+            self._init_bounds, lo[0], hi[0], self.horizon, self.keep_clear, float(ud[0]), self.dt,
+            kc["kind"], kc["horizon_steps"], kc["resolution"], STOP_GUARD, *self._scratch)
+        self.guard_steps += bool(guarded)
+        self.keep_clear_steps += bool(hit)
+        cap = (self.ego_vmax - float(hi[0, 1])) / self.dt
+        if u > cap:  # emulate the model's speed saturation at vmax for every speed of the box
+            u = cap
+            self.capped += 1
+        return np.array([u]), np.array([bool(o)]), np.array([m >= 0.0]), np.array([m])
+
+    def step(self, x_measured: Any, u_desired: float) -> Any:
+        f = self._filter
+        y = np.array(x_measured, dtype=float).reshape(1, -1)
+        if y.shape[1] != self.scene.state_dim:
+            raise field_error(StateError, "x_measured", f"must have {self.scene.state_dim} entries",
+                              y.shape)
+        ud = float(u_desired)
+        ul, uh = self.sup.u_bounds
+        if not ul <= ud <= uh:
+            raise field_error(StateError, "u_desired", f"must be in [{ul}, {uh}]", ud)
+        # the ego's reading into the model's coordinates: p_model = y - Δ(j), Δ(j) in [lo, hi]
+        dlo, dhi = self._delta[max(f.k - f.m, 0)]
+        y[0, 0] -= 0.5 * (dlo + dhi)
+        f.e_p[0] = self._ep0 + 0.5 * (dhi - dlo)
+        f.observe(y)
+        if f.fresh:
+            for i, o in enumerate(self._online):
+                o.update(f.rule_input(i))
+        est = [o.estimates[0] for o in self._online]
+        idx = self.sup.estimate_index(est)[None, :]
+        flags = f.flagged()[0]
+        box = (f.lo[0].copy(), f.hi[0].copy())  # the consistent box of this step (model coordinates)
+        u, ov = f.decide_batch(idx, None, np.array([ud]))
+        u = float(u[0])
+        margin = float(f.last_margin[0])
+        # SUMO's stop overshoot of this step, from the box's ego speeds and the applied input
+        ilo, ihi = overshoot_interval(float(box[0][1]), float(box[1][1]), u, self.dt)
+        d_now = self._delta[-1]
+        self._delta.append((d_now[0] + ilo, d_now[1] + ihi))
+        if d_now[1] > self.gap:
+            self.gap_exceeded += 1
+        self.max_delta = max(self.max_delta, d_now[1])
+        self.box = box
+        self.k += 1
+        est_out = tuple(self.full if flags[i] else est[i] for i in range(self._n))
+        return _MeasuredStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
+                             d_now[0])
+
+
+@dataclass(frozen=True)
+class _MeasuredStep:
+    u: float
+    overridden: bool
+    estimate: tuple[frozenset[str], ...]
+    in_capture: bool
+    margin: float
+    flags: np.ndarray
+    delta: float
+    delta_lo: float
+
+
+_SCENES: dict[tuple[int, Any], Any] = {}
+
+
+def _measured_scene(scene: Any, model: Any) -> Any:
+    """The scene with ``model`` as its measurement model (its detection rules allow for ``ē_v``);
+    one per (scene, model) and process (the scene is validated once)."""
+    key = (id(scene), model)
+    if key not in _SCENES:
+        _SCENES[key] = (scene, dataclasses.replace(scene, measurement=model))
+    return _SCENES[key][1]
+
+
+@njit(cache=True)
+def _box_decision(e, tol, agents, zone_agent, zones, bounds, init_bounds, lo, hi, horizon,
+                  keep_clear, ud, dt, kind, S, res, guard, t_in, t_out, t_in0, t_out0, act, s_lo,
+                  s_hi, fl):
+    """``(u, overridden, margin, guarded, keep_clear_hit)`` for the box ``[lo, hi]`` (module
+    docstring, item 3): box windows (bounds ``(N, 2)`` per foe), keep-clear windows from the box
+    windows under ``init_bounds``, the decision with the AFTER constraints tested ``guard`` ahead
+    of the ego's upper corner and the BEFORE constraints at its lower corner; if no input passes
+    that, full braking if it passes the plain box test, else the plain box decision."""
+    _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
+    hit = False
+    if keep_clear:
+        for z in range(zones.shape[0]):
+            if t_in[z] == math.inf and t_out[z] == math.inf:  # stops before it, whole box
+                if not hit:
+                    _box_zone_windows(agents, zone_agent, zones, init_bounds, lo, hi, t_in0, t_out0)
+                    hit = True
+                t_in[z] = max(horizon, t_in0[z])
+    pb, vb, pa, va = lo[0], lo[1], hi[0], hi[1]
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa + guard, va, ud, dt, kind, S, res,
+                         act, s_lo, s_hi, fl)
+    m = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa + guard, va, u, dt, kind, S, act,
+                      s_lo, s_hi, fl)
+    if m >= 0.0:
+        return u, o, m, False, hit
+    ul = e[5]
+    u2, o2 = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, ul, dt, kind, S, res, act,
+                           s_lo, s_hi, fl)
+    m2 = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u2, dt, kind, S, act, s_lo,
+                       s_hi, fl)
+    if not o2 and m2 >= 0.0:
+        return ul, ul != ud, m2, True, hit
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act,
+                         s_lo, s_hi, fl)
+    m = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, s_lo, s_hi,
+                      fl)
+    return u, o, m, True, hit
+
+
+# ----------------------------------------------------------------------------------------------
+# campaign wiring: the supervisors and the sensor of an episode
+# ----------------------------------------------------------------------------------------------
+
+
+class IgnoringErrors:
+    """The negative control: :class:`FallbackController` fed the noisy readings as if they were
+    the state (speeds clipped onto their ranges, as ``SceneMeasuredController.clipped``; delays
+    ignored)."""
+
+    def __init__(self, inner: FallbackController) -> None:
+        self.inner = inner
+        dyn = [inner.scene.ego, *(a.dynamics for a in inner.scene.agents)]
+        self._vmin = np.array([d.vmin for d in dyn])
+        self._vmax = np.array([d.vmax for d in dyn])
+
+    def reset(self) -> None:
+        self.inner.reset()
+
+    def step(self, x_measured: Any, u_desired: float) -> Any:
+        x = np.array(x_measured, dtype=float)
+        x[1::2] = np.clip(x[1::2], self._vmin, self._vmax)
+        return self.inner.step(x, u_desired)
+
+
+def controller(setup: Any, kind: str, setting: Any) -> Any:
+    """The controller ``kind`` of a SUMO episode whose readings follow ``setting``
+    (``hmhs.measurement.ErrorSetting``; None: exact readings, ``setup.controller(kind)``).
+
+    ``hmhs`` / ``unaware``: :class:`MeasuredFallbackController` on the scene / the mode-unaware
+    scene (with ``setting.robust = False``, the negative control for both);
+    ``hmhs-ignore-errors``: FallbackController fed the readings as the state; ``none``: None.
+    """
+    if setting is None or kind in ("none", "hmhs-no-monitor"):
+        if kind == "hmhs-ignore-errors":
+            return setup.controller("hmhs")
+        return setup.controller(kind)
+    if kind not in ("hmhs", "unaware", "hmhs-ignore-errors"):
+        raise field_error(ConfigError, "supervisor",
+                          f"must be one of {list(MEASURED_SUPERVISORS)} with a measurement setting", kind)
+    if kind == "hmhs-ignore-errors" or not setting.robust:
+        return IgnoringErrors(setup.controller("unaware" if kind == "unaware" else "hmhs"))
+    scene = setup.scene if kind == "hmhs" else setup.unaware_scene
+    return MeasuredFallbackController(scene, setting.model, [c.envelope for c in setup.calibration],
+                                      setup.ego_vmax, setup.gap)
+
+
+def episode_error_seed(setting: Any, sumo_seed: int) -> int:
+    """The seed of an episode's reading errors, from the setting's seed and the episode's SUMO
+    seed (every supervisor of an episode sees the same errors at the same step)."""
+    ss = np.random.SeedSequence([int(setting.seed), int(sumo_seed)])
+    return int(ss.generate_state(1, dtype=np.uint32)[0])
+
+
+def sensor(setting: Any, setup: Any, seed: int) -> Callable[[np.ndarray, int], np.ndarray]:
+    """``measure(x_true, k)`` of ``SumoSession.run``: the reading of step ``k``, SUMO's state
+    ``m`` steps earlier (the first one while ``k < m``) plus an error of ``setting.policy``
+    drawn from ``seed`` (``hmhs.measurement.Sensor``; adversarial square waves of twice the
+    detection window). Call it once per step, in order; a fresh one per episode."""
+    from hmhs.measurement import Sensor, SensorErrors
+
+    model = setting.model
+    n = len(setup.zones) + 1
+    errors = None
+    if setting.policy is not None:
+        period = setting.period or max(2 * round(setup.window / setup.dt), 2)
+        errors = SensorErrors(model, n, 1, setting.policy, np.random.default_rng(seed), period)
+    s = Sensor(model, setup.dt, errors)
+
+    def measure(x_true: np.ndarray, k: int) -> np.ndarray:
+        if k != s.k:
+            raise field_error(StateError, "k", f"readings must be taken in order (expected {s.k})", k)
+        return s.observe(np.asarray(x_true, dtype=float)[None, :]).reshape(-1)
+
+    return measure
