@@ -223,6 +223,9 @@ class MeasuredFallbackController:
                          np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.int64),
                          np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64))
         self._n = n
+        # per foe, the end of its last zone (a foe past it from every state of its box is done)
+        za, zones = kc["zone_agent"], kc["zones"]
+        self._foe_done_at = np.array([zones[za == i, 3].max() for i in range(n)])
         self.reset()
 
     def reset(self) -> None:
@@ -238,6 +241,8 @@ class MeasuredFallbackController:
         self.keep_clear_steps = 0
         self.guard_steps = 0
         self.box: tuple[np.ndarray, np.ndarray] | None = None
+        self._flag_seen = np.zeros(self._n, dtype=bool)
+        self._flag_done = np.zeros(self._n, dtype=bool)  # flagged only once past its zones
 
     @property
     def ego_inconsistent(self) -> bool:
@@ -286,8 +291,15 @@ class MeasuredFallbackController:
                 o.update(f.rule_input(i))
         est = [o.estimates[0] for o in self._online]
         idx = self.sup.estimate_index(est)[None, :]
-        flags = f.flagged()[0]
         box = (f.lo[0].copy(), f.hi[0].copy())  # the consistent box of this step (model coordinates)
+        # flags (monitor or filter); a foe first flagged once past its zones is not reported (a
+        # foe that has left the network keeps its last reading, which the filter finds
+        # inconsistent; decisions are unaffected: its zones are inactive)
+        flags = f.flagged()[0]
+        new = flags & ~self._flag_seen
+        self._flag_done |= new & (box[0][2::2] > self._foe_done_at)
+        self._flag_seen |= flags
+        flags = flags & ~self._flag_done
         u, ov = f.decide_batch(idx, None, np.array([ud]))
         u = float(u[0])
         margin = float(f.last_margin[0])
@@ -375,22 +387,34 @@ def _box_decision(e, tol, agents, zone_agent, zones, bounds, init_bounds, lo, hi
 
 class IgnoringErrors:
     """The negative control: :class:`FallbackController` fed the noisy readings as if they were
-    the state (speeds clipped onto their ranges, as ``SceneMeasuredController.clipped``; delays
-    ignored)."""
+    the state (speeds clipped onto their ranges, as ``SceneMeasuredController.clipped``). The
+    delays are ignored by the decision but not by the vehicle: with an actuation delay of ``a``
+    steps the input applied now is the one decided ``a`` steps ago (the desired input of the
+    first step while the queue fills), as in the measured loop of ``hmhs.simulate``."""
 
-    def __init__(self, inner: FallbackController) -> None:
+    def __init__(self, inner: FallbackController, actuation_steps: int = 0) -> None:
         self.inner = inner
+        self.actuation_steps = int(actuation_steps)
         dyn = [inner.scene.ego, *(a.dynamics for a in inner.scene.agents)]
         self._vmin = np.array([d.vmin for d in dyn])
         self._vmax = np.array([d.vmax for d in dyn])
+        self.reset()
 
     def reset(self) -> None:
         self.inner.reset()
+        self._queue: list[float] | None = None
 
     def step(self, x_measured: Any, u_desired: float) -> Any:
         x = np.array(x_measured, dtype=float)
         x[1::2] = np.clip(x[1::2], self._vmin, self._vmax)
-        return self.inner.step(x, u_desired)
+        r = self.inner.step(x, u_desired)
+        if not self.actuation_steps:
+            return r
+        if self._queue is None:
+            self._queue = [float(u_desired)] * self.actuation_steps
+        self._queue.append(float(r.u))
+        return _MeasuredStep(self._queue.pop(0), r.overridden, r.estimate, r.in_capture, r.margin,
+                             r.flags, r.delta, r.delta)
 
 
 def controller(setup: Any, kind: str, setting: Any) -> Any:
@@ -409,7 +433,8 @@ def controller(setup: Any, kind: str, setting: Any) -> Any:
         raise field_error(ConfigError, "supervisor",
                           f"must be one of {list(MEASURED_SUPERVISORS)} with a measurement setting", kind)
     if kind == "hmhs-ignore-errors" or not setting.robust:
-        return IgnoringErrors(setup.controller("unaware" if kind == "unaware" else "hmhs"))
+        return IgnoringErrors(setup.controller("unaware" if kind == "unaware" else "hmhs"),
+                              setting.model.delay_steps(setup.dt)[1])
     scene = setup.scene if kind == "hmhs" else setup.unaware_scene
     return MeasuredFallbackController(scene, setting.model, [c.envelope for c in setup.calibration],
                                       setup.ego_vmax, setup.gap)
