@@ -169,9 +169,9 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     spec = (EpisodeSpec(duration=duration, **DEFAULT_EPISODE) if which is None
             else _replay_episode(which, duration))
     error_seed = None if measurement is None else measured.episode_error_seed(measurement, spec.seed)
+    seeds = {"sumo": spec.seed} if measurement is None else {"sumo": spec.seed, "errors": error_seed}
     record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures), "replay": replay,
-                                 "measurement": measurement},
-                        seeds={"sumo": spec.seed, "errors": error_seed}, sumo=_sumo_version())
+                                 "measurement": measurement}, seeds=seeds, sumo=_sumo_version())
     setup = fourway_setup(0.1)
     session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
     runs: dict[str, Any] = {}
