@@ -59,12 +59,13 @@ class _Recorder:
 
     def reset(self):
         self.inner.reset()
-        self.boxes, self.deltas = [], []
+        self.boxes, self.deltas, self.anchors = [], [], []
 
     def step(self, x, u_desired):
         r = self.inner.step(x, u_desired)
         self.boxes.append(self.inner.box)
         self.deltas.append((r.delta_lo, r.delta))
+        self.anchors.append(self.inner.anchor)
         return r
 
 
@@ -89,6 +90,26 @@ def test_overshoot_interval_bounds_every_speed_and_is_tight():
         assert lo == min(ends)
         peak = min(max(-u * dt / 2, v_lo), v_hi) if u < 0 else v_lo
         assert hi == measured.overshoot_interval(peak, peak, u, dt)[1]
+
+
+def test_delta_relative_to_the_anchor_contains_the_true_offset(setup):
+    """``delta(j)``: SUMO's ego minus the model's at step ``j`` in the coordinates anchored at
+    step ``a`` (before ``a``: minus the overshoots from ``j`` to ``a``), for random overshoot
+    bounds, true overshoots inside them and anchors."""
+    ctl = measured.controller(setup, "hmhs", NOISE)
+    rng = np.random.default_rng(2)
+    for _ in range(300):
+        n = int(rng.integers(1, 30))
+        lo = rng.uniform(0.0, 0.004, n) * (rng.random(n) < 0.3)
+        hi = lo + rng.uniform(0.0, 0.004, n) * (rng.random(n) < 0.5)
+        true = lo + rng.random(n) * (hi - lo)
+        ctl._cum = [(0.0, 0.0), *zip(np.cumsum(lo), np.cumsum(hi), strict=True)]
+        ctl.anchor = a = int(rng.integers(0, n + 1))
+        d = np.concatenate([[0.0], np.cumsum(true)])
+        for j in range(n + 1):
+            dlo, dhi = ctl.delta(j)
+            assert dlo - 1e-15 <= d[j] - d[a] <= dhi + 1e-15
+    ctl.reset()
 
 
 def test_box_decision_of_a_point_is_fallback_controllers_decision(setup):
@@ -192,25 +213,27 @@ def test_zero_errors_decide_as_fallback_controller(setup, session):
     ErrorSetting(MeasurementModel(0.5, 0.1, 0.0, 0.2), policy="adversarial", seed=6),
 ], ids=["random", "bias", "delays", "adversarial"])
 def test_true_state_lies_in_the_box_at_every_step(setup, session, setting):
-    """SUMO's state (the ego in the model's coordinates, with the true Δ measured from SUMO's
-    exact displacements) lies in the consistent box at every step, and the true Δ in
-    [Δlo, Δhi]: the ego always, each foe while it is in the network and has not left the bounds
-    used for it (after an undetected model violation the box may lose it: outside the claim)."""
+    """SUMO's state (the ego in the model's coordinates: minus the true Δ since the anchor,
+    measured from SUMO's exact displacements) lies in the consistent box at every step, and the
+    true Δ in [Δlo, Δhi]: the ego always, each foe while it is in the network and has not left
+    the bounds used for it (after an undetected model violation the box may lose it: outside
+    the claim)."""
     eps = chunk_episodes(SumoCampaignSpec(episodes=6, seed=11, chunk_size=6, duration=20), 0)
-    checked = stopped = flagged = 0
+    checked = stopped = flagged = reanchored = 0
     for i, ep in enumerate(eps):
         for kind in ("hmhs", "unaware"):
             c = _Recorder(measured.controller(setup, kind, setting))
             r = session.run(ep, c, setup.driver, measure=measured.sensor(setting, setup, 100 + i))
             assert not c.inner.ego_inconsistent
-            x, d = r.x, 0.0
+            x, d = r.x, np.zeros(len(c.boxes) + 1)  # true Δ since step 0
             viol = violations(r, setup)["mask"]
             ok = np.ones(3, dtype=bool)
             for k, (lo, hi) in enumerate(c.boxes):
                 xt = x[k].copy()
-                xt[0] -= d
+                rel = d[k] - d[c.anchors[k]]
+                xt[0] -= rel
                 dlo, dhi = c.deltas[k]
-                assert dlo - 1e-12 <= d <= dhi + 1e-12
+                assert dlo - 1e-12 <= rel <= dhi + 1e-12
                 assert lo[0] - 1e-9 <= xt[0] <= hi[0] + 1e-9 and lo[1] - 1e-9 <= xt[1] <= hi[1] + 1e-9
                 if k:
                     ok &= ~viol[k - 1]
@@ -221,16 +244,17 @@ def test_true_state_lies_in_the_box_at_every_step(setup, session, setting):
                     checked += 1
                 inc = (x[k + 1, 0] - x[k, 0]) - _model_dp(x[k, 1], r.u[k], 0.1)
                 stopped += inc > 1e-6
-                d += inc
+                d[k + 1] = d[k] + inc
             # no false alarm: a foe is flagged only after it left the bounds used for it
             flags = np.array([e["flags"] for e in r.extra])
             for j in np.flatnonzero(flags.any(axis=0)):
                 first = int(np.argmax(flags[:, j]))
                 assert viol[:first, j].any(), (i, kind, j, first)
                 flagged += 1
+            reanchored += c.inner.reanchored
     assert checked > 2000 and flagged > 0
     if setting.policy == "random":
-        assert stopped > 0  # the stop overshoot was exercised
+        assert stopped > 0 and reanchored > 0  # the stop overshoot and re-anchoring were exercised
 
 
 def test_noise_is_safe_and_ignoring_it_is_not(setup, session):

@@ -58,6 +58,17 @@ the widened one. ``gap_exceeded`` counts the steps with ``Δhi > gap`` (no guara
 there). With exact readings the interval is a point, Δ as FallbackController measures it (up to
 rounding).
 
+**Re-anchoring.** ``Δ`` only grows, one overshoot per standstill, and the widening covers two.
+At a step with ``Δ ≠ 0`` the box in SUMO's coordinates (ego position ``+ [Δlo, Δhi]``: it
+contains SUMO's ego) is tried first; if some input is admissible for the whole of it, that
+decision is taken and SUMO's position at this step becomes the origin of the model's
+coordinates (``Δ = 0`` from here; a reading still in flight from before gets the opposite
+shift). Sound: the new box contains the state in the new coordinates and the input is
+admissible for it, and recursive feasibility runs on from there. It cannot succeed at a binding
+stop (the model's ego stopped ``STOP_GUARD`` before a widened zone: SUMO's ego is then inside
+it), so it resets ``Δ`` between standstills (e.g. while the ego moves on to the next zone), not
+at them.
+
 **Assumptions of the guarantee** (stated here, docs/sumo.md): every reading error within the
 bounds; the foes' accelerations within the bounds used (estimate, envelope after a flag; the
 monitor catches some violations, not all); the first decision box admits an input
@@ -194,10 +205,13 @@ class MeasuredFallbackController:
         The ego zones' widening (m): steps with ``Δhi > gap`` are counted in ``gap_exceeded``.
     keep_clear : bool
         The keep-clear windows (FallbackController).
+    reanchor : bool
+        Move the model's coordinates onto SUMO's (``Δ := 0``) at a step where the box in SUMO's
+        coordinates admits an input (module docstring).
     """
 
     def __init__(self, scene: Any, model: Any, envelopes: Any, ego_vmax: float, gap: float,
-                 keep_clear: bool = True) -> None:
+                 keep_clear: bool = True, reanchor: bool = True) -> None:
         from hmhs.estimator import OnlineEstimate
 
         self.scene = _measured_scene(scene, model)
@@ -212,6 +226,7 @@ class MeasuredFallbackController:
         self.ego_vmax = float(ego_vmax)
         self.gap = float(gap)
         self.keep_clear = bool(keep_clear)
+        self.reanchor = bool(reanchor)
         self.horizon = float(scene.horizon)
         self.dt = float(scene.dt)
         self._ep0 = float(self._filter.e_p[0])
@@ -233,7 +248,12 @@ class MeasuredFallbackController:
             o.reset()
         self._filter.reset(1)
         self._filter.e_p[0] = self._ep0
-        self._delta: list[tuple[float, float]] = [(0.0, 0.0)]  # [Δlo, Δhi] at every step so far
+        # sums of the overshoot bounds of steps 0..k-1 (lower, upper), and the anchor: the step
+        # whose SUMO position the model's coordinates start from (Δ = 0 there)
+        self._cum: list[tuple[float, float]] = [(0.0, 0.0)]
+        self.anchor = 0
+        self.reanchored = 0
+        self._shift: tuple[float, float] | None = None
         self.k = 0
         self.capped = 0
         self.gap_exceeded = 0
@@ -243,6 +263,13 @@ class MeasuredFallbackController:
         self.box: tuple[np.ndarray, np.ndarray] | None = None
         self._flag_seen = np.zeros(self._n, dtype=bool)
         self._flag_done = np.zeros(self._n, dtype=bool)  # flagged only once past its zones
+
+    def delta(self, j: int) -> tuple[float, float]:
+        """``[Δlo, Δhi]`` at step ``j`` relative to the anchor: SUMO's ego position minus the
+        model's in the current coordinates (for a step before the anchor, a reading still in
+        flight, minus the overshoots from ``j`` to the anchor)."""
+        (cl, ch), (al, ah) = self._cum[j], self._cum[self.anchor]
+        return (cl - al, ch - ah) if j >= self.anchor else (ch - ah, cl - al)
 
     @property
     def ego_inconsistent(self) -> bool:
@@ -257,12 +284,33 @@ class MeasuredFallbackController:
     def _decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
         """The filter's decision hook: :func:`_box_decision` for the one decision box, then the
-        speed cap."""
+        speed cap. Re-anchoring (class docstring): with ``Δ ≠ 0`` the box in SUMO's coordinates
+        (ego positions ``+ [Δlo, Δhi]``; a shift commutes with the propagation over the
+        actuation delay) is tried first; if some input is admissible for it, that decision is
+        taken and :meth:`step` moves the coordinates there (``Δ = 0``)."""
+        dlo, dhi = self.delta(self.k)
+        self._shift = None
+        if self.reanchor and (dlo != 0.0 or dhi != 0.0):
+            slo, shi = lo.copy(), hi.copy()
+            slo[0, 0] += dlo
+            shi[0, 0] += dhi
+            d = self._box_decide(bounds, slo, shi, ud)
+            if d[2] >= 0.0:
+                self._shift = (dlo, dhi)
+                return self._capped(d, shi)
+        return self._capped(self._box_decide(bounds, lo, hi, ud), hi)
+
+    def _box_decide(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+                    ) -> tuple[float, bool, float, bool, bool]:
         kc = self._kc
-        u, o, m, guarded, hit = _box_decision(
+        return _box_decision(
             kc["e"], kc["tol"], kc["agents"], kc["zone_agent"], kc["zones"], bounds[0],
             self._init_bounds, lo[0], hi[0], self.horizon, self.keep_clear, float(ud[0]), self.dt,
             kc["kind"], kc["horizon_steps"], kc["resolution"], STOP_GUARD, *self._scratch)
+
+    def _capped(self, d: tuple[float, bool, float, bool, bool], hi: np.ndarray
+                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        u, o, m, guarded, hit = d
         self.guard_steps += bool(guarded)
         self.keep_clear_steps += bool(hit)
         cap = (self.ego_vmax - float(hi[0, 1])) / self.dt
@@ -282,7 +330,7 @@ class MeasuredFallbackController:
         if not ul <= ud <= uh:
             raise field_error(StateError, "u_desired", f"must be in [{ul}, {uh}]", ud)
         # the ego's reading into the model's coordinates: p_model = y - Δ(j), Δ(j) in [lo, hi]
-        dlo, dhi = self._delta[max(f.k - f.m, 0)]
+        dlo, dhi = self.delta(max(f.k - f.m, 0))
         y[0, 0] -= 0.5 * (dlo + dhi)
         f.e_p[0] = self._ep0 + 0.5 * (dhi - dlo)
         f.observe(y)
@@ -291,7 +339,7 @@ class MeasuredFallbackController:
                 o.update(f.rule_input(i))
         est = [o.estimates[0] for o in self._online]
         idx = self.sup.estimate_index(est)[None, :]
-        box = (f.lo[0].copy(), f.hi[0].copy())  # the consistent box of this step (model coordinates)
+        box = (f.lo[0], f.hi[0])  # the consistent box of this step (model coordinates)
         # flags (monitor or filter); a foe first flagged once past its zones is not reported (a
         # foe that has left the network keeps its last reading, which the filter finds
         # inconsistent; decisions are unaffected: its zones are inactive)
@@ -303,14 +351,20 @@ class MeasuredFallbackController:
         u, ov = f.decide_batch(idx, None, np.array([ud]))
         u = float(u[0])
         margin = float(f.last_margin[0])
+        if self._shift is not None:  # re-anchored: this step's box in SUMO's coordinates
+            f.lo[0, 0] += self._shift[0]
+            f.hi[0, 0] += self._shift[1]
+            self.anchor = self.k
+            self.reanchored += 1
+        d_now = self.delta(self.k)
+        self.box = (f.lo[0].copy(), f.hi[0].copy())
         # SUMO's stop overshoot of this step, from the box's ego speeds and the applied input
         ilo, ihi = overshoot_interval(float(box[0][1]), float(box[1][1]), u, self.dt)
-        d_now = self._delta[-1]
-        self._delta.append((d_now[0] + ilo, d_now[1] + ihi))
+        c = self._cum[-1]
+        self._cum.append((c[0] + ilo, c[1] + ihi))
         if d_now[1] > self.gap:
             self.gap_exceeded += 1
         self.max_delta = max(self.max_delta, d_now[1])
-        self.box = box
         self.k += 1
         est_out = tuple(self.full if flags[i] else est[i] for i in range(self._n))
         return _MeasuredStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
