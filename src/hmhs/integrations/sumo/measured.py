@@ -67,7 +67,14 @@ shift). Sound: the new box contains the state in the new coordinates and the inp
 admissible for it, and recursive feasibility runs on from there. It cannot succeed at a binding
 stop (the model's ego stopped ``STOP_GUARD`` before a widened zone: SUMO's ego is then inside
 it), so it resets ``Δ`` between standstills (e.g. while the ego moves on to the next zone), not
-at them.
+at them. And at such a stop the box keeps shrinking as readings come in, which frees a few
+millimetres in front of its upper corner: the plain decision would let the ego creep on to the
+next binding stop, each creep adding an overshoot (a 500-episode campaign at 25 cm / 0.05 m/s
+had an episode with four, Δ = 16.3 mm > gap). So while the ego is at rest, ``Δ ≠ 0`` and the
+box in SUMO's coordinates admits no input, the controller holds it (``u = 0``: at rest in SUMO
+and in the model, no overshoot) where that is admissible for the box, and lets it go once the
+re-anchored box admits the move (``held`` counts those steps). Holding is one admissible input
+among others, so soundness is unchanged; it costs only those millimetres.
 
 **Assumptions of the guarantee** (stated here, docs/sumo.md): every reading error within the
 bounds; the foes' accelerations within the bounds used (estimate, envelope after a flag; the
@@ -253,6 +260,7 @@ class MeasuredFallbackController:
         self._cum: list[tuple[float, float]] = [(0.0, 0.0)]
         self.anchor = 0
         self.reanchored = 0
+        self.held = 0
         self._shift: tuple[float, float] | None = None
         self.k = 0
         self.capped = 0
@@ -298,6 +306,14 @@ class MeasuredFallbackController:
             if d[2] >= 0.0:
                 self._shift = (dlo, dhi)
                 return self._capped(d, shi)
+            if hi[0, 1] == 0.0 and ud[0] > 0.0:
+                # at rest with an overshoot that cannot be re-anchored (a binding stop): hold
+                # (an input <= 0 keeps the ego at rest in SUMO and in the model) where that is
+                # admissible, instead of creeping on to the next binding stop and its overshoot
+                d = self._box_decide(bounds, lo, hi, np.zeros(1))
+                if not d[1] and d[2] >= 0.0:
+                    self.held += 1
+                    return self._capped((d[0], True, *d[2:]), hi)
         return self._capped(self._box_decide(bounds, lo, hi, ud), hi)
 
     def _box_decide(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
