@@ -18,7 +18,11 @@ whose filter it runs (a subclass, :class:`_SumoBoxFilter`):
    is the estimate-aware per-step test of ``supervision.EstimateMonitor`` (a reading after the
    previous one must lie between the speeds the bounds used over that step reach from the
    previous reading ``∓ ē_v``, widened by ``ē_v`` and the guard band: never a false alarm for a
-   foe inside those bounds, for any error within the bound; :class:`_StepBoundsMonitor`); the
+   foe inside those bounds, for any error within the bound; :class:`_StepBoundsMonitor`), plus
+   the scene loop's ``hmhs.monitor.ModelMonitor`` on the hull of the modes over the detection
+   window (allowance ``2 ē_v`` over ``W dt`` instead of ``dt``: it sees a sustained violation
+   smaller than the per-step allowance, e.g. SUMO's emergency braking 0.5-0.8 m/s² below the
+   modes under 0.1 m/s errors, which the per-step test alone missed in a campaign); the
    filter adds its own test (a foe's measurement box disjoint from its propagated box). A
    flagged foe is bounded by its envelope from then on and its box restarts from the reading.
 3. **Decision** (:func:`_box_decision`, one numba kernel): every zone's window over the foe's box
@@ -144,17 +148,36 @@ class _StepBoundsMonitor(ModelMonitor):
     the step that ends at the fresh reading (the estimate-aware test of
     ``supervision.EstimateMonitor``, with the speed error): a yielder that sets off again stays
     inside the hull of the modes but leaves ``{yield}``. ``owner.step_bounds()`` gives those
-    bounds ``(batch, N, 2)``, or None before the first step."""
+    bounds ``(batch, N, 2)``, or None before the first step. ``hull``: the scene loop's monitor
+    of the agent (the hull of its mode bands, per step and over a window of ``W`` steps, which
+    spreads the allowance ``2 ē_v`` over ``W dt`` and so sees a sustained violation smaller than
+    the per-step allowance ``2 ē_v / dt``); a foe failing either is flagged."""
 
-    def __init__(self, dynamics: Any, dt: float, speed_error: float, owner: Any, agent: int) -> None:
+    def __init__(self, dynamics: Any, dt: float, speed_error: float, owner: Any, agent: int,
+                 hull: ModelMonitor) -> None:
         super().__init__(dynamics, [(0.0, 0.0)], dt, speed_error=speed_error, window=1)
-        self._owner, self._agent = owner, int(agent)
+        self._owner, self._agent, self._hull = owner, int(agent), hull
+
+    def reset(self, batch: int) -> None:
+        super().reset(batch)
+        if hasattr(self, "_hull"):
+            self._hull.reset(batch)
 
     def update(self, speeds: Any, time: float) -> np.ndarray:
         b = self._owner.step_bounds()
         if b is not None:
             self.a_lo, self.a_hi = b[:, self._agent, 0], b[:, self._agent, 1]
-        return super().update(speeds, time)
+        was = self.violated.copy()
+        super().update(speeds, time)
+        self._hull.update(speeds, time)
+        self.violated |= self._hull.violated
+        new = self.violated & ~was
+        self.first_time[new & np.isnan(self.first_time)] = float(time)
+        return new
+
+    def records(self) -> list[dict[str, Any]]:
+        hull = [{**r, "test": f"hull {r['test']}"} for r in self._hull.records()]
+        return sorted(super().records() + hull, key=lambda r: (r["episode"], r["time"]))
 
 
 class _SumoBoxFilter(SceneMeasuredController):
@@ -162,19 +185,18 @@ class _SumoBoxFilter(SceneMeasuredController):
     the SUMO decision (:func:`_box_decision`) of :class:`MeasuredFallbackController`."""
 
     def __init__(self, owner: MeasuredFallbackController, supervisor: Any, model: Any, bands: Any,
-                 envelopes: Any) -> None:
+                 envelopes: Any, window_steps: int) -> None:
         self._owner = owner
-        super().__init__(supervisor, model, bands, envelopes, window_steps=1, robust=True)
+        super().__init__(supervisor, model, bands, envelopes, window_steps=window_steps, robust=True)
         self._order = None  # never the two-agent kernels: the SUMO decision for every N
         self.margins = True
 
     def reset(self, batch: int) -> None:
-        super().reset(batch)
-        self.monitors = []
-        for i, dyn in enumerate(self.sup.agents):
-            mon = _StepBoundsMonitor(dyn, self.dt, float(self.e_v[i + 1]), self, i)
+        super().reset(batch)  # the hull monitors of the scene loop, wrapped:
+        self.monitors = [_StepBoundsMonitor(dyn, self.dt, float(self.e_v[i + 1]), self, i, hull)
+                         for i, (dyn, hull) in enumerate(zip(self.sup.agents, self.monitors, strict=True))]
+        for mon in self.monitors:
             mon.reset(self.batch)
-            self.monitors.append(mon)
 
     def step_bounds(self) -> np.ndarray | None:
         """Bounds ``(batch, N, 2)`` held over the step from the previous fresh reading to the
@@ -226,7 +248,8 @@ class MeasuredFallbackController:
         n = scene.n_agents
         bands = [[(m.beta - a.d_bar, m.beta + a.d_bar) for m in a.modes if m.name in MODES]
                  for a in scene.agents]
-        self._filter = _SumoBoxFilter(self, self.sup, model, bands, [tuple(e) for e in envelopes])
+        window = max(int(round(scene.window / scene.dt)), 1)
+        self._filter = _SumoBoxFilter(self, self.sup, model, bands, [tuple(e) for e in envelopes], window)
         self._online = [OnlineEstimate(e, self.scene.detection_rule(i), batch=1)
                         for i, e in enumerate(self.scene.estimators)]
         self.full = frozenset((*MODES, ENVELOPE))
