@@ -292,8 +292,8 @@ class MeasuredFallbackController:
         self.keep_clear_steps = 0
         self.guard_steps = 0
         self.box: tuple[np.ndarray, np.ndarray] | None = None
-        self._flag_seen = np.zeros(self._n, dtype=bool)
-        self._flag_done = np.zeros(self._n, dtype=bool)  # flagged only once past its zones
+        self._inc_seen = np.zeros(self._n, dtype=bool)
+        self._inc_done = np.zeros(self._n, dtype=bool)  # inconsistent only once past its zones
 
     def delta(self, j: int) -> tuple[float, float]:
         """``[Δlo, Δhi]`` at step ``j`` relative to the anchor: SUMO's ego position minus the
@@ -379,14 +379,14 @@ class MeasuredFallbackController:
         est = [o.estimates[0] for o in self._online]
         idx = self.sup.estimate_index(est)[None, :]
         box = (f.lo[0], f.hi[0])  # the consistent box of this step (model coordinates)
-        # flags (monitor or filter); a foe first flagged once past its zones is not reported (a
-        # foe that has left the network keeps its last reading, which the filter finds
-        # inconsistent; decisions are unaffected: its zones are inactive)
-        flags = f.flagged()[0]
-        new = flags & ~self._flag_seen
-        self._flag_done |= new & (box[0][2::2] > self._foe_done_at)
-        self._flag_seen |= flags
-        flags = flags & ~self._flag_done
+        # flags: the monitor's, and the filter's inconsistent boxes except those first found once
+        # the foe had passed its zones (a foe that has left the network keeps its last reading,
+        # which the filter finds inconsistent; decisions are unaffected: its zones are inactive)
+        used = f.flagged()[0]  # what the decision bounds by the envelope
+        inc = f.inconsistent[0]
+        self._inc_done |= inc & ~self._inc_seen & (box[0][2::2] > self._foe_done_at)
+        self._inc_seen |= inc
+        flags = np.array([m.violated[0] for m in f.monitors]) | (inc & ~self._inc_done)
         u, ov = f.decide_batch(idx, None, np.array([ud]))
         u = float(u[0])
         margin = float(f.last_margin[0])
@@ -405,7 +405,7 @@ class MeasuredFallbackController:
             self.gap_exceeded += 1
         self.max_delta = max(self.max_delta, d_now[1])
         self.k += 1
-        est_out = tuple(self.full if flags[i] else est[i] for i in range(self._n))
+        est_out = tuple(self.full if used[i] else est[i] for i in range(self._n))
         return _MeasuredStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
                              d_now[0])
 
