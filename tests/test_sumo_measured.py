@@ -206,6 +206,24 @@ def test_zero_errors_decide_as_fallback_controller(setup, session):
     assert [list(e["flags"]) for e in a.extra] == [list(e["flags"]) for e in b.extra]
 
 
+def test_zero_errors_campaign_chunk_matches_the_exact_one():
+    """A chunk of campaign episodes (seed of docs/sumo.md) with a zero error model: per episode
+    the same collisions, crossings, overrides, flags, captures, model violations and largest Δ
+    as with exact readings (500 such episodes were compared, docs/sumo.md; inputs at rest may
+    differ: holding applies 0 where FallbackController may brake, both leave the ego at rest)."""
+    base = dict(episodes=10, seed=20261216, chunk_size=10, duration=20.0, supervisors=("hmhs", "unaware"))
+    exact = run_chunk(SumoCampaignSpec(**base), 0)["results"]
+    zero = run_chunk(SumoCampaignSpec(**base, measurement=ErrorSetting(MeasurementModel(0.0, 0.0))),
+                     0)["results"]
+    for name in ("hmhs", "unaware"):
+        for key in ("collision", "crossed", "override_steps", "steps", "flagged", "captured_steps",
+                    "violation_steps", "gap_exceeded_steps"):
+            assert np.array_equal(exact[name][key], zero[name][key]), (name, key)
+        assert np.allclose(exact[name]["delta_max"], zero[name]["delta_max"], atol=1e-9)
+        assert np.array_equal(np.isnan(exact[name]["crossing_time"]), np.isnan(zero[name]["crossing_time"]))
+    assert exact["hmhs"]["override_steps"].sum() > 20
+
+
 @pytest.mark.parametrize("setting", [
     ErrorSetting(MeasurementModel(0.25, 0.05), policy="random", seed=3),
     ErrorSetting(MeasurementModel(0.25, 0.05), policy="bias", seed=4),

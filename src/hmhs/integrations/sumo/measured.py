@@ -62,23 +62,32 @@ the widened one. ``gap_exceeded`` counts the steps with ``Δhi > gap`` (no guara
 there). With exact readings the interval is a point, Δ as FallbackController measures it (up to
 rounding).
 
-**Re-anchoring.** ``Δ`` only grows, one overshoot per standstill, and the widening covers two.
-At a step with ``Δ ≠ 0`` the box in SUMO's coordinates (ego position ``+ [Δlo, Δhi]``: it
-contains SUMO's ego) is tried first; if some input is admissible for the whole of it, that
-decision is taken and SUMO's position at this step becomes the origin of the model's
-coordinates (``Δ = 0`` from here; a reading still in flight from before gets the opposite
-shift). Sound: the new box contains the state in the new coordinates and the input is
-admissible for it, and recursive feasibility runs on from there. It cannot succeed at a binding
-stop (the model's ego stopped ``STOP_GUARD`` before a widened zone: SUMO's ego is then inside
-it), so it resets ``Δ`` between standstills (e.g. while the ego moves on to the next zone), not
-at them. And at such a stop the box keeps shrinking as readings come in, which frees a few
-millimetres in front of its upper corner: the plain decision would let the ego creep on to the
-next binding stop, each creep adding an overshoot (a 500-episode campaign at 25 cm / 0.05 m/s
-had an episode with four, Δ = 16.3 mm > gap). So while the ego is at rest, ``Δ ≠ 0`` and the
-box in SUMO's coordinates admits no input, the controller holds it (``u = 0``: at rest in SUMO
-and in the model, no overshoot) where that is admissible for the box, and lets it go once the
-re-anchored box admits the move (``held`` counts those steps). Holding is one admissible input
-among others, so soundness is unchanged; it costs only those millimetres.
+**Standstill rules** (``reanchor=True``; the box form of FallbackController's, plus holding).
+``Δ`` only grows, one overshoot per standstill, and the widening covers two.
+
+- *Stop at the step's end*: where the decided input ``u`` stops every ego state of the decision
+  box inside the step (``v_hi + u dt < 0``), ``u' = −v_hi/dt`` is applied if it passes the
+  decision itself (guarded, not overridden). Every state of the box then stops inside the step
+  too, SUMO at ``p + v dt/2``, the model at ``p + v² dt / (2 v_hi)``: the overshoot is
+  ``v dt/2 (1 − v/v_hi) <= dt (v_hi − v_lo)/2`` for ``v >= v_hi/2``, 0 for exact readings
+  (``overshoot_interval`` bounds it from the box). It fails at a binding stop (the plan stops
+  the upper corner ``STOP_GUARD`` before a widened zone: stopping later is not admissible).
+- *Re-anchoring*: at a step with ``|Δ| > STOP_GUARD`` the box in SUMO's coordinates (ego
+  position ``+ [Δlo, Δhi]``: it contains SUMO's ego) is decided first; if an input passes the
+  guarded test for the whole of it, that decision is taken and SUMO's position at this step
+  becomes the origin of the model's coordinates (``Δ = 0`` from here; a reading still in flight
+  from before gets the opposite shift). Sound: the new box contains the state in the new
+  coordinates and the input is admissible for it, and recursive feasibility runs on from there.
+  It cannot succeed at a binding stop either (SUMO's ego is then inside the widened zone), so it
+  resets ``Δ`` between standstills (e.g. while the ego moves on to the next zone), not at them.
+- *Holding*: at a binding stop the box keeps shrinking as readings come in, which frees a few
+  millimetres in front of its upper corner, and the plain decision lets the ego creep on to the
+  next binding stop, each creep adding an overshoot (a 500-episode campaign at 25 cm / 0.05 m/s
+  had an episode with four creeps, Δ = 16.3 mm > gap, before this rule). So while the ego is at
+  rest in the whole box, ``Δ`` cannot be re-anchored and the driver wants to go, the controller
+  holds it (``u = 0``: at rest in SUMO and in the model, no overshoot) where that is admissible,
+  until the re-anchored box admits the move (``held`` counts those steps). Holding is one
+  admissible input among others: soundness is unchanged, it costs those millimetres.
 
 **Assumptions of the guarantee** (stated here, docs/sumo.md): every reading error within the
 bounds; the foes' accelerations within the bounds used (estimate, envelope after a flag; the
@@ -235,8 +244,7 @@ class MeasuredFallbackController:
     keep_clear : bool
         The keep-clear windows (FallbackController).
     reanchor : bool
-        Move the model's coordinates onto SUMO's (``Δ := 0``) at a step where the box in SUMO's
-        coordinates admits an input (module docstring).
+        The standstill rules (module docstring): stop at the step's end, re-anchoring, holding.
     """
 
     def __init__(self, scene: Any, model: Any, envelopes: Any, ego_vmax: float, gap: float,
@@ -284,6 +292,8 @@ class MeasuredFallbackController:
         self.anchor = 0
         self.reanchored = 0
         self.held = 0
+        self.clamp_steps = 0
+        self.overshoot_steps = 0
         self._shift: tuple[float, float] | None = None
         self.k = 0
         self.capped = 0
@@ -314,48 +324,56 @@ class MeasuredFallbackController:
 
     def _decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The filter's decision hook: :func:`_box_decision` for the one decision box, then the
-        speed cap. Re-anchoring (class docstring): with ``Δ ≠ 0`` the box in SUMO's coordinates
-        (ego positions ``+ [Δlo, Δhi]``; a shift commutes with the propagation over the
-        actuation delay) is tried first; if some input is admissible for it, that decision is
-        taken and :meth:`step` moves the coordinates there (``Δ = 0``)."""
+        """The filter's decision hook for the one decision box (the standstill rules of the class
+        docstring): re-anchoring, else holding at a binding stop, else :func:`_box_decision`;
+        then the speed cap and the stop at the step's end."""
         dlo, dhi = self.delta(self.k)
         self._shift = None
-        if self.reanchor and (dlo != 0.0 or dhi != 0.0):
+        if self.reanchor and max(abs(dlo), abs(dhi)) > STOP_GUARD:
+            # the box in SUMO's coordinates (a shift of the ego's positions commutes with the
+            # propagation over the actuation delay), decided first
             slo, shi = lo.copy(), hi.copy()
             slo[0, 0] += dlo
             shi[0, 0] += dhi
-            d = self._box_decide(bounds, slo, shi, ud)
-            if d[2] >= 0.0:
+            d = self._box_decide(bounds, slo, shi, float(ud[0]))
+            if not d[3]:
                 self._shift = (dlo, dhi)
-                return self._capped(d, shi)
+                return self._finish(d, bounds, slo, shi)
             if hi[0, 1] == 0.0 and ud[0] > 0.0:
-                # at rest with an overshoot that cannot be re-anchored (a binding stop): hold
-                # (an input <= 0 keeps the ego at rest in SUMO and in the model) where that is
-                # admissible, instead of creeping on to the next binding stop and its overshoot
-                d = self._box_decide(bounds, lo, hi, np.zeros(1))
+                d = self._box_decide(bounds, lo, hi, 0.0)
                 if not d[1] and d[2] >= 0.0:
                     self.held += 1
-                    return self._capped((d[0], True, *d[2:]), hi)
-        return self._capped(self._box_decide(bounds, lo, hi, ud), hi)
+                    return self._finish((d[0], True, *d[2:]), bounds, lo, hi)
+        return self._finish(self._box_decide(bounds, lo, hi, float(ud[0])), bounds, lo, hi)
 
-    def _box_decide(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+    def _box_decide(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: float
                     ) -> tuple[float, bool, float, bool, bool]:
         kc = self._kc
         return _box_decision(
             kc["e"], kc["tol"], kc["agents"], kc["zone_agent"], kc["zones"], bounds[0],
-            self._init_bounds, lo[0], hi[0], self.horizon, self.keep_clear, float(ud[0]), self.dt,
+            self._init_bounds, lo[0], hi[0], self.horizon, self.keep_clear, ud, self.dt,
             kc["kind"], kc["horizon_steps"], kc["resolution"], STOP_GUARD, *self._scratch)
 
-    def _capped(self, d: tuple[float, bool, float, bool, bool], hi: np.ndarray
-                ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+    def _finish(self, d: tuple[float, bool, float, bool, bool], bounds: np.ndarray, lo: np.ndarray,
+                hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
+        """The speed cap, then the stop at the step's end: where the input stops every ego state
+        of the box inside the step, ``u' = −v_hi/dt`` if it passes the decision itself."""
         u, o, m, guarded, hit = d
         self.guard_steps += bool(guarded)
         self.keep_clear_steps += bool(hit)
-        cap = (self.ego_vmax - float(hi[0, 1])) / self.dt
+        v_hi = float(hi[0, 1])
+        cap = (self.ego_vmax - v_hi) / self.dt
         if u > cap:  # emulate the model's speed saturation at vmax for every speed of the box
             u = cap
             self.capped += 1
+        if self.reanchor and v_hi > 0.0 and v_hi + u * self.dt < 0.0:
+            u2 = -v_hi / self.dt
+            d2 = self._box_decide(bounds, lo, hi, u2)
+            if not d2[3] and not d2[1]:
+                u = u2
+                self.clamp_steps += 1
+            else:
+                self.overshoot_steps += 1
         return np.array([u]), np.array([bool(o)]), np.array([m >= 0.0]), np.array([m])
 
     def step(self, x_measured: Any, u_desired: float) -> Any:
