@@ -16,6 +16,7 @@ from tests.conftest import require_extra
 require_extra("libsumo", extra="sumo")
 
 from hmhs.cli import app  # noqa: E402
+from hmhs.errors import ConfigError  # noqa: E402
 from hmhs.integrations.sumo import measured  # noqa: E402
 from hmhs.integrations.sumo.campaign import (  # noqa: E402
     SumoCampaignSpec,
@@ -294,6 +295,8 @@ def test_campaign_chunk_with_errors(setup):
                             supervisors=measured.MEASURED_SUPERVISORS,
                             measurement=ErrorSetting(MeasurementModel(0.25, 0.05, 0.1), policy="bias"))
     assert pickle.loads(pickle.dumps(spec)) == spec  # sent to Dask workers
+    with pytest.raises(ConfigError, match="supervisors"):  # the no-monitor ablation is exact-only
+        SumoCampaignSpec(episodes=1, supervisors=("hmhs-no-monitor",), measurement=spec.measurement)
     chunk = run_chunk(spec, 0)
     seeds = chunk["episode"]["error_seed"]
     assert seeds.shape == (8,) and len(set(seeds.tolist())) == 8

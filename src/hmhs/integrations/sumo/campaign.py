@@ -67,7 +67,13 @@ class SumoCampaignSpec(ChunkedSpec):
             raise field_error(ConfigError, "measurement", "must be an ErrorSetting or None",
                               type(self.measurement).__name__)
         if self.measurement is not None:
+            from hmhs.integrations.sumo.measured import MEASURED_SUPERVISORS
+
             self.measurement.model.delay_steps(self.dt)  # multiples of dt
+            if any(s not in MEASURED_SUPERVISORS for s in self.supervisors):
+                raise field_error(ConfigError, "supervisors", "must be names from "
+                                  f"{list(MEASURED_SUPERVISORS)} with a measurement setting",
+                                  tuple(self.supervisors))
         if not (math.isfinite(self.duration) and self.duration > self.dt):
             raise field_error(ConfigError, "duration", f"must be > dt = {self.dt!r} (s)", self.duration)
         sup = tuple(self.supervisors)

@@ -536,11 +536,9 @@ def controller(setup: Any, kind: str, setting: Any) -> Any:
     scene (with ``setting.robust = False``, the negative control for both);
     ``hmhs-ignore-errors``: FallbackController fed the readings as the state; ``none``: None.
     """
-    if setting is None or kind in ("none", "hmhs-no-monitor"):
-        if kind == "hmhs-ignore-errors":
-            return setup.controller("hmhs")
-        return setup.controller(kind)
-    if kind not in ("hmhs", "unaware", "hmhs-ignore-errors"):
+    if setting is None or kind == "none":
+        return setup.controller("hmhs" if kind == "hmhs-ignore-errors" else kind)
+    if kind not in MEASURED_SUPERVISORS:
         raise field_error(ConfigError, "supervisor",
                           f"must be one of {list(MEASURED_SUPERVISORS)} with a measurement setting", kind)
     if kind == "hmhs-ignore-errors" or not setting.robust:
