@@ -20,11 +20,11 @@ whose filter it runs (a subclass, :class:`_SumoBoxFilter`):
    previous reading ``∓ ē_v``, widened by ``ē_v`` and the guard band: never a false alarm for a
    foe inside those bounds, for any error within the bound; :class:`_StepBoundsMonitor`), plus
    the scene loop's ``hmhs.monitor.ModelMonitor`` on the hull of the modes over the detection
-   window (allowance ``2 ē_v`` over ``W dt`` instead of ``dt``: it sees a sustained violation
-   smaller than the per-step allowance, e.g. SUMO's emergency braking 0.5-0.8 m/s² below the
-   modes under 0.1 m/s errors, which the per-step test alone missed in a campaign); the
-   filter adds its own test (a foe's measurement box disjoint from its propagated box). A
-   flagged foe is bounded by its envelope from then on and its box restarts from the reading.
+   window (the same test over ``W dt``: a speed deficit ``D`` is flagged when
+   ``D > 2 ē_v + e_1 − e_0``, so up to ``4 ē_v`` can hide, per step and per window alike; the
+   window turns that into a smaller acceleration); the filter adds its own test (a foe's
+   measurement box disjoint from its propagated box). A flagged foe is bounded by its envelope
+   from then on and its box restarts from the reading.
 3. **Decision** (:func:`_box_decision`, one numba kernel): every zone's window over the foe's box
    (``robust._box_zone_windows``: entry from the upper corner under the top of the bounds, exit
    from the lower corner under the bottom), the keep-clear window ``[max(H, t_in⁰), ∞)`` for a
@@ -158,9 +158,9 @@ class _StepBoundsMonitor(ModelMonitor):
     ``supervision.EstimateMonitor``, with the speed error): a yielder that sets off again stays
     inside the hull of the modes but leaves ``{yield}``. ``owner.step_bounds()`` gives those
     bounds ``(batch, N, 2)``, or None before the first step. ``hull``: the scene loop's monitor
-    of the agent (the hull of its mode bands, per step and over a window of ``W`` steps, which
-    spreads the allowance ``2 ē_v`` over ``W dt`` and so sees a sustained violation smaller than
-    the per-step allowance ``2 ē_v / dt``); a foe failing either is flagged."""
+    of the agent (the hull of its mode bands, per step and over a window of ``W`` steps: what the
+    errors can hide, up to ``4 ē_v`` of speed, is then spread over ``W dt`` instead of ``dt``);
+    a foe failing either is flagged."""
 
     def __init__(self, dynamics: Any, dt: float, speed_error: float, owner: Any, agent: int,
                  hull: ModelMonitor) -> None:
