@@ -24,7 +24,7 @@ from hmhs.integrations.sumo.campaign import (  # noqa: E402
     chunk_episodes,
     run_chunk,
 )
-from hmhs.integrations.sumo.episode import EpisodeSpec, SumoSession  # noqa: E402
+from hmhs.integrations.sumo.episode import SumoSession  # noqa: E402
 from hmhs.integrations.sumo.supervision import (  # noqa: E402
     STOP_GUARD,
     _guarded_decision,
@@ -34,11 +34,8 @@ from hmhs.integrations.sumo.supervision import (  # noqa: E402
     violations,
 )
 from hmhs.measurement import ErrorSetting, MeasurementModel  # noqa: E402
+from tests.test_sumo_supervision import SPEC  # noqa: E402  (the episode of ``hmhs sumo run``)
 
-#: The episode of ``hmhs sumo run``: a driver who ignores the right of way from the west.
-SPEC = EpisodeSpec(seed=7, ego_pos=100.0, ego_speed=12.0,
-                   foe_types=("ignore_foe", "brisk_yield", "calm_yield"),
-                   foe_pos=(97.0, 95.0, 150.0), foe_speed=(13.0, 12.0, 6.0), duration=20.0)
 NOISE = ErrorSetting(MeasurementModel(0.25, 0.05), policy="random")
 
 

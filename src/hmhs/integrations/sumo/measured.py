@@ -107,7 +107,6 @@ from __future__ import annotations
 import dataclasses
 import math
 from collections.abc import Callable
-from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
@@ -119,6 +118,7 @@ from hmhs.integrations.sumo.supervision import (
     MODES,
     STOP_GUARD,
     FallbackController,
+    SumoStep,
 )
 from hmhs.monitor import ModelMonitor
 from hmhs.supervisor.plans import decide_kernel, margin_kernel
@@ -424,20 +424,8 @@ class MeasuredFallbackController:
         self.max_delta = max(self.max_delta, d_now[1])
         self.k += 1
         est_out = tuple(self.full if used[i] else est[i] for i in range(self._n))
-        return _MeasuredStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
+        return SumoStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
                              d_now[0])
-
-
-@dataclass(frozen=True)
-class _MeasuredStep:
-    u: float
-    overridden: bool
-    estimate: tuple[frozenset[str], ...]
-    in_capture: bool
-    margin: float
-    flags: np.ndarray
-    delta: float
-    delta_lo: float
 
 
 _SCENES: dict[tuple[int, Any], Any] = {}
@@ -524,7 +512,7 @@ class IgnoringErrors:
         if self._queue is None:
             self._queue = [float(u_desired)] * self.actuation_steps
         self._queue.append(float(r.u))
-        return _MeasuredStep(self._queue.pop(0), r.overridden, r.estimate, r.in_capture, r.margin,
+        return SumoStep(self._queue.pop(0), r.overridden, r.estimate, r.in_capture, r.margin,
                              r.flags, r.delta, r.delta)
 
 

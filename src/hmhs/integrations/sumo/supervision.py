@@ -49,6 +49,7 @@ __all__ = [
     "EstimateMonitor",
     "FallbackController",
     "FourwaySetup",
+    "SumoStep",
     "build_scene",
     "fourway_setup",
     "stop_overshoot",
@@ -474,7 +475,8 @@ class FallbackController:
         if est is None:
             rows = self._AI[_AI_ROWS]
             est = self._est_of[key] = tuple(self.sup.estimates[i][r] for i, r in enumerate(rows))
-        return _Step(u, over != 0.0, est, inside != 0.0, margin, self.flags.copy(), float(self._F[_F_DELTA]))
+        d = float(self._F[_F_DELTA])
+        return SumoStep(u, over != 0.0, est, inside != 0.0, margin, self.flags.copy(), d, d)
 
 
 # layout of FallbackController's kernel state (rows of _AF / _AI, entries of _F / _C / _out)
@@ -647,8 +649,11 @@ def _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res, ac
     return u, o, m, True
 
 
-class _Step(NamedTuple):
-    """One decision of :class:`FallbackController` (a named tuple: built every step, cheaply)."""
+class SumoStep(NamedTuple):
+    """One decision of the SUMO controllers (:class:`FallbackController`,
+    ``measured.MeasuredFallbackController``; a named tuple: built every step, cheaply).
+    ``delta`` is SUMO's ego ahead of the model's (m), ``delta_lo`` its lower bound (the same
+    number for exact readings)."""
 
     u: float
     overridden: bool
@@ -657,6 +662,7 @@ class _Step(NamedTuple):
     margin: float
     flags: np.ndarray
     delta: float
+    delta_lo: float
 
 
 @functools.lru_cache(maxsize=4)
