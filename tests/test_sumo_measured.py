@@ -131,8 +131,9 @@ def test_box_decision_of_a_point_is_fallback_controllers_decision(setup):
         hit = _keep_clear_windows(k["agents"], k["zone_agent"], k["zones"], k["acc"], rows, init_rows, x,
                                   setup.scene.horizon, True, t_in, t_out, t_in0, t_out0)
         scratch = (np.empty(nz, dtype=np.bool_), *(np.empty(nz, dtype=np.int64) for _ in range(3)))
-        want = _guarded_decision(k["e"], k["tol"], k["zones"], t_in, t_out, x[0], x[1], ud, 0.1, k["kind"],
-                                 k["horizon_steps"], k["resolution"], *scratch, STOP_GUARD)
+        want = _guarded_decision(k["e"], k["tol"], k["zones"], t_in, t_out, x[0], x[1], x[0], x[1], ud,
+                                 0.1, k["kind"], k["horizon_steps"], k["resolution"], *scratch,
+                                 STOP_GUARD)
         bounds = sup.accel_rows(rows)
         got = measured._box_decision(
             k["e"], k["tol"], k["agents"], k["zone_agent"], k["zones"], bounds, init_bounds, x, x,

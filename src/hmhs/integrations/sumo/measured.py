@@ -119,9 +119,9 @@ from hmhs.integrations.sumo.supervision import (
     STOP_GUARD,
     FallbackController,
     SumoStep,
+    _guarded_decision,
 )
 from hmhs.monitor import ModelMonitor
-from hmhs.supervisor.plans import decide_kernel, margin_kernel
 from hmhs.supervisor.robust import SceneMeasuredController, _box_zone_windows
 
 __all__ = [
@@ -458,25 +458,9 @@ def _box_decision(e, tol, agents, zone_agent, zones, bounds, init_bounds, lo, hi
                     _box_zone_windows(agents, zone_agent, zones, init_bounds, lo, hi, t_in0, t_out0)
                     hit = True
                 t_in[z] = max(horizon, t_in0[z])
-    pb, vb, pa, va = lo[0], lo[1], hi[0], hi[1]
-    u, o = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa + guard, va, ud, dt, kind, S, res,
-                         act, s_lo, s_hi, fl)
-    m = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa + guard, va, u, dt, kind, S, act,
-                      s_lo, s_hi, fl)
-    if m >= 0.0:
-        return u, o, m, False, hit
-    ul = e[5]
-    u2, o2 = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, ul, dt, kind, S, res, act,
-                           s_lo, s_hi, fl)
-    m2 = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u2, dt, kind, S, act, s_lo,
-                       s_hi, fl)
-    if not o2 and m2 >= 0.0:
-        return ul, ul != ud, m2, True, hit
-    u, o = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act,
-                         s_lo, s_hi, fl)
-    m = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, s_lo, s_hi,
-                      fl)
-    return u, o, m, True, hit
+    u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud,
+                                         dt, kind, S, res, act, s_lo, s_hi, fl, guard)
+    return u, o, m, guarded, hit
 
 
 # ----------------------------------------------------------------------------------------------

@@ -569,16 +569,16 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
     # re-anchoring: the model's ego at SUMO's position (not for rounding-sized offsets, which
     # cannot add up to anything the zones' widening would notice)
     if P[8] > 0.0 and F[_F_DELTA] > P[4]:
-        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, x[0], v, ud, dt, kind, S,
-                                             res, act, lo, hi, fl, P[4])
+        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, x[0], v, x[0], v, ud, dt,
+                                             kind, S, res, act, lo, hi, fl, P[4])
         if not guarded:
             F[_F_DELTA] = 0.0
             p = x[0]
             decided = True
             C[_C_REANCHOR] += 1
     if not decided:
-        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res,
-                                             act, lo, hi, fl, P[4])
+        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, p, v, p, v, ud, dt, kind, S,
+                                             res, act, lo, hi, fl, P[4])
     if guarded:
         C[_C_GUARD] += 1
     inside = m < 0.0
@@ -592,8 +592,8 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
         C[_C_CAPPED] += 1
     if P[8] > 0.0 and v > 0.0 and v + u * dt < 0.0:  # stops inside the step: SUMO moves as u'
         u2 = -v / dt
-        ua, oa, ma, ga = _guarded_decision(e, tol, zones, t_in, t_out, p, v, u2, dt, kind, S, res,
-                                           act, lo, hi, fl, P[4])
+        ua, oa, ma, ga = _guarded_decision(e, tol, zones, t_in, t_out, p, v, p, v, u2, dt, kind, S,
+                                           res, act, lo, hi, fl, P[4])
         if not ga and not oa:
             u = u2
             C[_C_CLAMP] += 1
@@ -625,27 +625,30 @@ def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, hori
 
 
 @njit(cache=True)
-def _guarded_decision(e, tol, zones, t_in, t_out, p, v, ud, dt, kind, S, res, act, lo, hi, fl,
-                      guard):
+def _guarded_decision(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo,
+                      hi, fl, guard):
     """``(u, overridden, margin, guarded)``: the decision of ``PlanSupervisor.decide_windows``
-    with the AFTER constraints tested ``guard`` ahead of the ego; if no input passes that (margin
-    < 0), full braking if it passes the plain test, else the plain decision (``guarded``: the
-    guarded test failed)."""
-    u, o = decide_kernel(e, tol, zones, t_in, t_out, p, v, p + guard, v, ud, dt, kind, S, res,
+    (ego state ``(pb, vb)`` for the BEFORE constraints, ``(pa, va)`` for the AFTER ones: the
+    same point for exact readings, the corners of the box in ``measured``) with the AFTER
+    constraints tested ``guard`` ahead of the ego; if no input passes that (margin < 0), full
+    braking if it passes the plain test, else the plain decision (``guarded``: the guarded test
+    failed)."""
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa + guard, va, ud, dt, kind, S, res,
                          act, lo, hi, fl)
-    m = margin_kernel(e, tol, zones, t_in, t_out, p, v, p + guard, v, u, dt, kind, S, act, lo,
+    m = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa + guard, va, u, dt, kind, S, act, lo,
                       hi, fl)
     if m >= 0.0:
         return u, o, m, False
     ul = e[5]
-    u2, o2 = decide_kernel(e, tol, zones, t_in, t_out, p, v, p, v, ul, dt, kind, S, res, act,
+    u2, o2 = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, ul, dt, kind, S, res, act,
                            lo, hi, fl)
-    m2 = margin_kernel(e, tol, zones, t_in, t_out, p, v, p, v, u2, dt, kind, S, act, lo, hi, fl)
+    m2 = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u2, dt, kind, S, act, lo, hi,
+                       fl)
     if not o2 and m2 >= 0.0:
         return ul, ul != ud, m2, True
-    u, o = decide_kernel(e, tol, zones, t_in, t_out, p, v, p, v, ud, dt, kind, S, res, act, lo,
-                         hi, fl)
-    m = margin_kernel(e, tol, zones, t_in, t_out, p, v, p, v, u, dt, kind, S, act, lo, hi, fl)
+    u, o = decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act,
+                         lo, hi, fl)
+    m = margin_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo, hi, fl)
     return u, o, m, True
 
 
