@@ -20,8 +20,10 @@ A reading outside this interval by more than the guard band ``g`` of ``hmhs.tole
 *violation*: no run of the model with errors inside the bounds produces it (sound: never a false
 alarm). The per-step test reacts within one period to large violations; the window test sees
 small sustained ones, since the allowance ``2 ē_v`` is spread over ``W dt`` instead of ``dt``.
-What it cannot see: a violation smaller than ``2 ē_v / (W dt)`` on average, and accelerations
-inside the hull but in a gap between disjoint mode bands.
+What it may miss: an average violation of up to ``4 ē_v / (W dt)`` (the allowance ``2 ē_v``
+plus the errors at the window's two ends, which can mask up to ``2 ē_v`` more; it is always seen
+above that bound, and below it when the errors happen to expose it), and accelerations inside
+the hull but in a gap between disjoint mode bands.
 
 After the first violation the agent is *out of model* for the rest of the run (sticky): the
 supervisor stops trusting its estimate and uses the configured physical :class:`Envelope`
