@@ -135,7 +135,19 @@ def test_cli_sumo_evaluate_writes_provenance(tmp_path, capsys, monkeypatch):
     assert prov["parameters"]["episodes"] == 1 and "metrics.json" in prov["outputs"]
 
 
+def test_cli_sumo_evaluate_runs_the_chosen_supervisors(tmp_path, capsys, monkeypatch):
+    code, out, err = _cli(capsys, monkeypatch, "sumo", "evaluate", "--episodes", "2", "--duration", "3",
+                          "--supervisors", "hmhs-no-monitor, none,hmhs-no-monitor", "--out", str(tmp_path))
+    assert code == 0, err
+    m = json.loads((tmp_path / "metrics.json").read_text())
+    assert list(m["supervisors"]) == ["hmhs-no-monitor", "none"]
+    assert "intent_saves" not in m  # needs both hmhs and unaware
+
+
 @pytest.mark.parametrize("args, field", [
+    (["sumo", "evaluate", "--supervisors", "hmhs,bogus"], "supervisors"),
+    (["sumo", "evaluate", "--supervisors", " , "], "supervisors"),
+    (["sumo", "evaluate", "--supervisors", "hmhs-ignore-errors"], "supervisors"),
     (["sumo", "run", "--duration", "0"], "--duration"),
     (["sumo", "evaluate", "--episodes", "0"], "--episodes"),
     (["sumo", "evaluate", "--workers", "-1"], "--workers"),

@@ -355,6 +355,10 @@ def sumo_evaluate(
     duration: float = typer.Option(30.0, "--duration", help="Simulated time per episode, s."),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
     resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
+    supervisors: str = typer.Option(
+        None, "--supervisors",
+        help="Comma-separated supervisors to compare. Exact readings: hmhs, unaware, none, hmhs-no-monitor "
+             "(default: the first three); with reading errors: hmhs, unaware, hmhs-ignore-errors, none."),
     position_error: PositionError = None,
     speed_error: SpeedError = None,
     measurement_delay: MeasurementDelay = None,
@@ -369,7 +373,7 @@ def sumo_evaluate(
                                error_policy, ignore_errors)
     typer.echo(call(body.evaluate, episodes=episodes, workers=workers, out=out, seed=seed,
                     chunk_size=chunk_size, duration=duration, progress=not no_progress, resume=resume,
-                    measurement=measurement))
+                    measurement=measurement, supervisors=supervisors))
 
 
 # --- Gymnasium safety shield (hmhs[gym]; body in hmhs.app.shield) ----------------------------

@@ -239,6 +239,7 @@ def evaluate(
     scheduler: str | None = None,
     resume: bool = False,
     measurement: Any = None,
+    supervisors: str | None = None,
 ) -> str:
     """Body of ``hmhs sumo evaluate``: a campaign on Dask chunks; ``metrics.json``, a figure, a table.
 
@@ -248,6 +249,8 @@ def evaluate(
     what ran (``hmhs.app.runs``: a resumed run keeps the earlier attempts). ``measurement``
     (``hmhs.measurement.ErrorSetting``): readings with errors and delays, the measured
     controllers and the negative control ``hmhs-ignore-errors`` (``SumoCampaignSpec``).
+    ``supervisors``: comma-separated names to run instead of the default set (e.g. the ablation
+    ``hmhs-no-monitor``), checked by ``SumoCampaignSpec``.
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.campaign.runner import chunk_seed, execute
@@ -258,8 +261,10 @@ def evaluate(
     seed = _check_int("--seed", seed, 0)
     chunk_size = _check_int("--chunk-size", chunk_size, 1)
     duration = _check_duration(duration)
+    kinds = _kinds(measurement) if supervisors is None else tuple(
+        dict.fromkeys(k.strip() for k in str(supervisors).split(",") if k.strip()))
     spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration,
-                            supervisors=_kinds(measurement), measurement=measurement)
+                            supervisors=kinds, measurement=measurement)
     folder = output_folder(out)
     _require_libsumo()
     load0 = os.getloadavg()

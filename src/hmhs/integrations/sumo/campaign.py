@@ -74,6 +74,9 @@ class SumoCampaignSpec(ChunkedSpec):
                 raise field_error(ConfigError, "supervisors", "must be names from "
                                   f"{list(MEASURED_SUPERVISORS)} with a measurement setting",
                                   tuple(self.supervisors))
+        elif "hmhs-ignore-errors" in self.supervisors:  # with exact readings it is hmhs itself
+            raise field_error(ConfigError, "supervisors", "hmhs-ignore-errors needs reading errors "
+                              "(a measurement setting)", tuple(self.supervisors))
         if not (math.isfinite(self.duration) and self.duration > self.dt):
             raise field_error(ConfigError, "duration", f"must be > dt = {self.dt!r} (s)", self.duration)
         sup = tuple(self.supervisors)
