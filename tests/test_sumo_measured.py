@@ -9,13 +9,11 @@ import pickle
 
 import numpy as np
 import pytest
-from typer.testing import CliRunner
 
 from tests.conftest import require_extra
 
 require_extra("libsumo", extra="sumo")
 
-from hmhs.cli import app  # noqa: E402
 from hmhs.errors import ConfigError  # noqa: E402
 from hmhs.integrations.sumo import measured  # noqa: E402
 from hmhs.integrations.sumo.campaign import (  # noqa: E402
@@ -314,8 +312,10 @@ def test_campaign_chunk_with_errors(setup):
     (["--error-policy", "gauss"], "error: --error-policy: must be one of"),
 ])
 @pytest.mark.parametrize("command", [["sumo", "run"], ["sumo", "evaluate"]])
-def test_bad_measurement_option_fails_in_one_line(tmp_path, command, args, message):
-    res = CliRunner().invoke(app, [*command, "--out", str(tmp_path / "x"), *args])
-    assert res.exit_code == 2
-    assert res.output.strip().startswith(message) and len(res.output.strip().splitlines()) == 1
+def test_bad_measurement_option_fails_in_one_line(tmp_path, capsys, monkeypatch, command, args, message):
+    from tests.test_app import cli  # the suite's one CLI runner
+
+    code, out, err = cli(capsys, monkeypatch, *command, "--out", str(tmp_path / "x"), *args)
+    assert code == 2
+    assert err.strip().startswith(message) and len(err.strip().splitlines()) == 1
     assert not (tmp_path / "x").exists()

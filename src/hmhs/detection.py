@@ -14,9 +14,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from hmhs import tolerances
+from hmhs._jit import njit
 from hmhs.errors import EstimatorError, StateError, field_error
 
-__all__ = ["MovingAverageThresholdRule", "SilentRule", "observed_speeds"]
+__all__ = ["MovingAverageThresholdRule", "SilentRule", "moving_average_event", "observed_speeds"]
 
 
 def observed_speeds(rule: object, observation: np.ndarray) -> np.ndarray:
@@ -59,6 +60,27 @@ class SilentRule:
         if self.batch == 0:
             self.reset(n)
         return np.zeros(n, dtype=np.int64)
+
+
+@njit(cache=True)
+def moving_average_event(v, old, window, th_idx, th_val, n_th, guard):
+    """``(β, event)`` of :class:`MovingAverageThresholdRule` for one run: ``β = (v − old) / T``
+    and, among the first ``n_th`` thresholds (descending, so a later one overrides), the event of
+    the lowest ``θ`` with ``β < θ − guard``; 0 (ε) when there is none. The one implementation
+    of the rule's test (also fused into ``hmhs.integrations.sumo``'s controller step)."""
+    beta = (v - old) / window
+    ev = 0
+    for t in range(n_th):
+        if beta < th_val[t] - guard:
+            ev = th_idx[t]
+    return beta, ev
+
+
+@njit(cache=True)
+def _moving_average_events(v, old, window, th_idx, th_val, guard, beta, out):
+    for r in range(v.shape[0]):
+        beta[r], out[r] = moving_average_event(v[r], old[r], window, th_idx, th_val, th_idx.shape[0],
+                                               guard)
 
 
 class MovingAverageThresholdRule:
@@ -106,6 +128,8 @@ class MovingAverageThresholdRule:
         self.window_steps = steps
         # descending thresholds: a lower one, assigned later, overrides a higher one
         self.thresholds = sorted(((int(i), float(t)) for i, t in thresholds), key=lambda p: -p[1])
+        self._th_idx = np.array([i for i, _ in self.thresholds], dtype=np.int64)
+        self._th_val = np.array([t for _, t in self.thresholds], dtype=np.float64)
         ev = float(speed_error)
         if not (math.isfinite(ev) and ev >= 0):
             raise field_error(EstimatorError, "speed_error", "must be finite and >= 0 (m/s)", speed_error)
@@ -136,8 +160,8 @@ class MovingAverageThresholdRule:
         out = np.zeros(self.batch, dtype=np.int64)
         if self._count >= w:
             old = self._history[(self._count - w) % (w + 1)]
-            self.beta = (v2 - old) / self.window
-            for idx, theta in self.thresholds:
-                out[self.beta < theta - self.guard] = idx
+            self.beta = np.empty(self.batch)
+            _moving_average_events(np.ascontiguousarray(v2, dtype=np.float64), old, self.window,
+                                   self._th_idx, self._th_val, self.guard, self.beta, out)
         self._count += 1
         return out

@@ -80,6 +80,7 @@ def _snapshot_times(record: Any, zones: Any) -> list[float]:
 
 
 def _summary(record: Any, setup: Any) -> dict[str, Any]:
+    from hmhs.integrations.sumo.campaign import overshoot_stats
     from hmhs.integrations.sumo.supervision import violations
 
     v = violations(record, setup)
@@ -99,8 +100,7 @@ def _summary(record: Any, setup: Any) -> dict[str, Any]:
         "model_violation_steps": {NAMES[i + 1]: int(v["steps"][i]) for i in range(n)},
         "model_violation_steps_all_modes": {NAMES[i + 1]: int(v["hull_steps"][i]) for i in range(n)},
         "foes_flagged": {NAMES[i + 1]: bool(v["flagged"][i]) for i in range(n)},
-        "delta_max": max((float(e["delta"]) for e in record.extra if e and "delta" in e), default=0.0),
-        "gap_exceeded_steps": int(sum(1 for e in record.extra if e and e.get("delta", 0.0) > setup.gap)),
+        **overshoot_stats(record, setup),
         "control_seconds_per_step": float(record.control_seconds.mean()) if len(record.u) else None,
         "sumo_seconds_per_step": float(record.step_seconds.mean()) if len(record.u) else None,
     }

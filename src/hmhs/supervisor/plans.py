@@ -104,6 +104,7 @@ __all__ = [
     "decide_kernel",
     "margin_kernel",
     "plan_time",
+    "validate_kernel",
     "windows_kernel",
 ]
 
@@ -1173,7 +1174,10 @@ class PlanSupervisor:
 #: (``decide_kernel(e, tol, zones, t_in, t_out, pb, vb, pa, va, u_desired, dt, kind, S, res, act,
 #: lo, hi, fl) -> (u, overridden)``, ``margin_kernel(..., u, dt, kind, S, act, lo, hi, fl)``);
 #: arguments from :meth:`PlanSupervisor.kernel_arrays`, scratch arrays of length Z. Unvalidated:
-#: the caller passes finite states with speeds in range and ``u_desired`` in the input bounds.
+#: the caller passes finite states with speeds in range and ``u_desired`` in the input bounds,
+#: as ``validate_kernel(e, agents, tol, x)`` checks them (speeds clipped in place within the
+#: kernels' slack; 0, or ``1 + column`` of the first bad entry).
+validate_kernel = _validate
 windows_kernel = _windows
 decide_kernel = _decide_core
 margin_kernel = _margin

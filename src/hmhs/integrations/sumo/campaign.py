@@ -34,6 +34,7 @@ __all__ = [
     "campaign_metrics",
     "chunk_episodes",
     "episode_row",
+    "overshoot_stats",
     "run_chunk",
     "type_names",
 ]
@@ -117,15 +118,20 @@ def episode_row(record: Any, setup: Any, controller: Any = None) -> dict[str, An
         "captured_unflagged_steps": int(sum(1 for e in record.extra
                                             if e and e.get("in_capture") and not np.any(e.get("flags")))),
         "rest_in_open_zone_steps": rest_in_open_zone(record, setup),
-        # SUMO's ego ahead of the model's (standstill overshoots; supervision.FallbackController;
-        # with a measured controller the bound Δhi): the largest offset, and the steps where it
-        # exceeded the zones' widening (no guarantee)
-        "delta_max": max((float(e["delta"]) for e in record.extra if e and "delta" in e), default=0.0),
-        "gap_exceeded_steps": int(sum(1 for e in record.extra
-                                      if e and "delta" in e and e["delta"] > setup.gap)),
+        **overshoot_stats(record, setup),
         "ego_inconsistent": bool(getattr(controller, "ego_inconsistent", False)),
         "initial_infeasible": bool(getattr(controller, "initial_infeasible", False)),
     }
+
+
+def overshoot_stats(record: Any, setup: Any) -> dict[str, Any]:
+    """SUMO's ego ahead of the model's in ``record`` (standstill overshoots,
+    ``supervision.FallbackController``; with a measured controller the bound Δhi): the largest
+    offset ``delta_max`` (m), and ``gap_exceeded_steps``, the steps where it exceeded the zones'
+    widening (no guarantee claimed there)."""
+    deltas = [float(e["delta"]) for e in record.extra if e and "delta" in e]
+    return {"delta_max": max(deltas, default=0.0),
+            "gap_exceeded_steps": int(sum(d > setup.gap for d in deltas))}
 
 
 def rest_in_open_zone(record: Any, setup: Any) -> int:

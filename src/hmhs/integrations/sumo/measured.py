@@ -111,6 +111,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs import tolerances
 from hmhs._jit import njit
 from hmhs.errors import ConfigError, StateError, field_error
 from hmhs.integrations.sumo.supervision import (
@@ -256,7 +257,7 @@ class MeasuredFallbackController:
         n = scene.n_agents
         bands = [[(m.beta - a.d_bar, m.beta + a.d_bar) for m in a.modes if m.name in MODES]
                  for a in scene.agents]
-        window = max(int(round(scene.window / scene.dt)), 1)
+        window = tolerances.steps_of(scene.window, scene.dt) or 1  # the scene checked it
         self._filter = _SumoBoxFilter(self, self.sup, model, bands, [tuple(e) for e in envelopes], window)
         self._online = [OnlineEstimate(e, self.scene.detection_rule(i), batch=1)
                         for i, e in enumerate(self.scene.estimators)]
@@ -425,7 +426,7 @@ class MeasuredFallbackController:
         self.k += 1
         est_out = tuple(self.full if used[i] else est[i] for i in range(self._n))
         return SumoStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
-                             d_now[0])
+                        d_now[0])
 
 
 _SCENES: dict[tuple[int, Any], Any] = {}
@@ -497,7 +498,7 @@ class IgnoringErrors:
             self._queue = [float(u_desired)] * self.actuation_steps
         self._queue.append(float(r.u))
         return SumoStep(self._queue.pop(0), r.overridden, r.estimate, r.in_capture, r.margin,
-                             r.flags, r.delta, r.delta)
+                        r.flags, r.delta, r.delta)
 
 
 def controller(setup: Any, kind: str, setting: Any) -> Any:

@@ -38,12 +38,13 @@ import numpy as np
 
 from hmhs import tolerances
 from hmhs._jit import njit
+from hmhs.detection import moving_average_event
 from hmhs.errors import ConfigError, ModelError, StateError, field_error
 from hmhs.integrations.sumo.calibration import FOE_TYPES, AgentCalibration, calibrate, read_vtypes
 from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES, NominalDriver
 from hmhs.integrations.sumo.network import ROUTE_FILE, RoutePath, Zone, conflict_zone, load_paths
-from hmhs.kinematics import kernel_tolerances, state_after
-from hmhs.supervisor.plans import decide_kernel, margin_kernel, windows_kernel
+from hmhs.kinematics import speed_error, state_after
+from hmhs.supervisor.plans import decide_kernel, margin_kernel, validate_kernel, windows_kernel
 
 __all__ = [
     "EstimateMonitor",
@@ -376,11 +377,9 @@ class FallbackController:
         self._init_idx = init_idx
         full_row = self.sup.estimate_index([self.full] * n)
         init_row = self.sup.estimate_index(scene.initial_estimate)
-        dyn = [scene.ego, *(a.dynamics for a in scene.agents)]
-        self._vr = np.array([[d.vmin for d in dyn], [d.vmax for d in dyn],
-                             list(kernel_tolerances(*dyn)[2:])], dtype=np.float64)
-        mon_guard = np.array([tolerances.guard(float(d.vmax), atol=tolerances.EVENT_GUARD)
-                              for d in dyn[1:]])
+        self._dyn = [scene.ego, *(a.dynamics for a in scene.agents)]
+        mon_guard = np.array([tolerances.guard(float(a.dynamics.vmax), atol=tolerances.EVENT_GUARD)
+                              for a in scene.agents])
         self._P = np.array([self.dt, self.horizon, self.gap, self.ego_vmax, STOP_GUARD,
                             float(self.keep_clear), float(self.monitor), float(window_s),
                             float(self.standstill)])
@@ -402,7 +401,7 @@ class FallbackController:
         # of simulated time, and its Python part is half its cost)
         self._args = (kc["e"], kc["tol"], kc["agents"], kc["zone_agent"], kc["zones"], kc["acc"],
                       int(kc["kind"]), int(kc["horizon_steps"]), float(kc["resolution"]), self._P,
-                      self._F, self._C, self._AF, self._AI, self.flags, self._vr, self._th_idx,
+                      self._F, self._C, self._AF, self._AI, self.flags, self._th_idx,
                       self._th_val, self._table, self._rows_map, self._hist, self._Zf, self._Zi,
                       self._act, self._out)
         self.reset()
@@ -464,13 +463,11 @@ class FallbackController:
             raise field_error(StateError, "x_measured", f"must have {self._dim} entries", x.shape)
         _step_kernel(x, ud, *self._args)
         u, over, margin, inside, key, bad = self._out.tolist()  # Python numbers (_O_* order)
-        if bad >= 0:
+        if bad >= 0:  # plans.validate_kernel's column
             c = int(bad)
-            if c % 2 == 0 or not math.isfinite(x[c]):
+            if c % 2 == 0:
                 raise field_error(StateError, f"x_measured[{c}]", "must be finite", float(x[c]))
-            j = c // 2
-            raise field_error(StateError, f"x_measured[{c}]",
-                              f"speed must be in [{self._vr[0, j]}, {self._vr[1, j]}]", float(x[c]))
+            raise speed_error(f"x_measured[{c}]", self._dyn[c // 2], float(x[c]))
         est = self._est_of.get(key)
         if est is None:
             rows = self._AI[_AI_ROWS]
@@ -490,7 +487,7 @@ _O_U, _O_OVER, _O_MARGIN, _O_INSIDE, _O_KEY, _O_BAD = range(6)
 
 @njit(cache=True)
 def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P, F, C, AF, AI,
-                 flags, vr, th_idx, th_val, table, rows_map, hist, Zf, Zi, act, out):
+                 flags, th_idx, th_val, table, rows_map, hist, Zf, Zi, act, out):
     """One :meth:`FallbackController.step` (class docstring), state in the arrays ``P`` (params:
     dt, horizon, gap, ego vmax, stop guard, keep-clear, monitor, window (s), standstill), ``F``,
     ``C``, ``AF``, ``AI``, ``flags``, ``hist`` (the moving averages' speed history). Writes
@@ -498,15 +495,11 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
     (-1: none; then nothing else is changed)."""
     n = agents.shape[0]
     dt = P[0]
-    for c in range(x.shape[0]):
-        if not math.isfinite(x[c]):
-            out[_O_BAD] = c
-            return
-    for j in range(vr.shape[1]):
-        v = x[2 * j + 1]
-        if v < vr[0, j] - vr[2, j] or v > vr[1, j] + vr[2, j]:
-            out[_O_BAD] = 2 * j + 1
-            return
+    xm = x.copy()  # the model's state: speeds clipped to range, then the ego at SUMO's position − Δ
+    code = validate_kernel(e, agents, tol, xm)
+    if code:
+        out[_O_BAD] = code - 1
+        return
     out[_O_BAD] = -1
     k = C[_C_K]
     if k > 0:  # SUMO's ego displacement against the model's (exact but at stops)
@@ -520,10 +513,7 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
         if F[_F_DELTA] > P[2]:
             C[_C_GAP] += 1
     F[_F_PREV_P], F[_F_PREV_V] = x[0], x[1]
-    xm = x.copy()  # the model's state: ego at SUMO's position − Δ, speeds clipped to range
     xm[0] -= F[_F_DELTA]
-    for j in range(vr.shape[1]):
-        xm[2 * j + 1] = min(max(xm[2 * j + 1], vr[0, j]), vr[1, j])
     # the monitor: the last step of every unflagged foe against its estimate's bounds
     idx = AI[_AI_IDX]
     if P[6] > 0.0:
@@ -544,10 +534,8 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
     for i in range(n):
         ev = 0
         if k >= w:
-            beta = (xm[3 + 2 * i] - hist[(k - w) % (w + 1), i]) / P[7]
-            for t in range(AI[_AI_THN, i]):
-                if beta < th_val[i, t] - AF[_AF_DET_GUARD, i]:
-                    ev = th_idx[i, t]
+            _, ev = moving_average_event(xm[3 + 2 * i], hist[(k - w) % (w + 1), i], P[7], th_idx[i],
+                                         th_val[i], AI[_AI_THN, i], AF[_AF_DET_GUARD, i])
         idx[i] = table[i, idx[i], ev]
     rows = AI[_AI_ROWS]
     key = 0
