@@ -71,7 +71,10 @@ from hmhs.integrations.gymnasium.plans import (
 try:
     import gymnasium
 except ImportError as exc:  # pragma: no cover - exercised only without the extra
-    raise ImportError("hmhs.integrations.gymnasium needs the 'gym' extra: pip install 'hmhs[gym]'") from exc
+    # a ModuleNotFoundError naming the missing engine, so that callers can tell "extra absent"
+    # from a broken hmhs module (the docs' name check skips on it)
+    raise ModuleNotFoundError("hmhs.integrations.gymnasium needs the 'gym' extra: "
+                              "pip install 'hmhs[gym]'", name=exc.name or "gymnasium") from exc
 
 
 @dataclass(frozen=True)
