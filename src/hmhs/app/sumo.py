@@ -331,44 +331,59 @@ def _fmt_s(v: float | None) -> str:
     return "-" if v is None else f"{v:.2f} s"
 
 
+#: Supervisor names in plain words, for figure axes.
+_SUPERVISOR_LABELS = {"hmhs": "hmhs", "unaware": "mode-unaware", "none": "no supervisor",
+                      "hmhs-no-monitor": "hmhs\nwithout monitor",
+                      "hmhs-ignore-errors": "hmhs ignoring\nreading errors"}
+
+
 def _campaign_figure(metrics: dict[str, Any]) -> Any:
     import matplotlib.pyplot as plt
 
     sups = list(metrics["supervisors"])
+    labels = [_SUPERVISOR_LABELS.get(s, s) for s in sups]
+    xs_sup = np.arange(len(sups))
     types = list(metrics["foe_type_counts"])
-    fig, axes = plt.subplots(1, 3, figsize=(13, 4.2))
+    fig, axes = plt.subplots(1, 3, figsize=(13, 4.4))
     ax = axes[0]
     bottom = np.zeros(len(sups))
     for t in types:
         vals = np.array([metrics["supervisors"][s]["collisions_by_foe_type"][t] for s in sups])
-        ax.bar(sups, vals, bottom=bottom, label=t)
+        ax.bar(xs_sup, vals, bottom=bottom, label=t)
         bottom += vals
     for i, s in enumerate(sups):
         ax.annotate(str(metrics["supervisors"][s]["collisions"]), (i, bottom[i]), ha="center", va="bottom")
+    ax.set_ylim(0, 1.5 * max(float(bottom.max()), 1.0))  # room for the counts and the legend
     ax.set_ylabel(f"collisions detected by SUMO (of {metrics['episodes']} episodes)")
     ax.yaxis.get_major_locator().set_params(integer=True)
     ax.set_title("collisions, by type of the foe hit", fontsize=9)
-    ax.legend(fontsize=7, title="foe type", title_fontsize=7)
+    ax.legend(fontsize=7, title="foe type", title_fontsize=7, loc="upper right")
     ax = axes[1]
-    for i, s in enumerate(sups):
-        share = 100 * metrics["supervisors"][s]["override_share"]
-        ax.bar(s, share, color="tab:gray")
+    shares = [100 * metrics["supervisors"][s]["override_share"] for s in sups]
+    ax.bar(xs_sup, shares, color="tab:gray")
+    for i, share in enumerate(shares):
         ax.annotate(f"{share:.1f} %", (i, share), ha="center", va="bottom")
+    ax.set_ylim(0, 1.15 * max(max(shares), 1.0))
     ax.set_ylabel("overridden steps (% of ego steps)")
     ax.set_title("how often the supervisor changed the driver's input", fontsize=9)
+    for a in axes[:2]:
+        a.set_xticks(xs_sup)
+        a.set_xticklabels(labels, fontsize=8)
     ax = axes[2]
-    m = metrics["supervisors"].get("hmhs") or next(iter(metrics["supervisors"].values()))
+    shown = "hmhs" if "hmhs" in metrics["supervisors"] else sups[0]
+    m = metrics["supervisors"][shown]
     bt = m["model_violations"]["by_foe_type"]
     share_est = [100 * bt[t]["outside_estimate"] / max(bt[t]["foe_steps"], 1) for t in types]
     share_all = [100 * bt[t]["outside_all_modes"] / max(bt[t]["foe_steps"], 1) for t in types]
     xs = np.arange(len(types))
     ax.bar(xs - 0.2, share_est, 0.4,
-           label="outside the bounds the supervisor used\n(estimate; envelope once flagged)")
+           label="outside the bounds the supervisor used\n(its estimate; the envelope once flagged)")
     ax.bar(xs + 0.2, share_all, 0.4, label="outside every mode (go or yield)")
     ax.set_xticks(xs)
     ax.set_xticklabels(types, fontsize=8)
     ax.set_ylabel("steps outside the calibrated model (%)")
-    ax.set_title("SUMO drivers outside the calibrated model (hmhs runs)", fontsize=9)
+    who = _SUPERVISOR_LABELS.get(shown, shown).replace("\n", " ")
+    ax.set_title(f"SUMO drivers outside the calibrated model\n(runs of {who})", fontsize=9)
     ax.legend(fontsize=7)
     fig.tight_layout()
     return fig

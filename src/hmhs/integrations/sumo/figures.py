@@ -61,6 +61,32 @@ def _vehicle(ax: Any, x: float, y: float, angle_deg: float, length: float, width
                          zorder=3, label=label))
 
 
+def _separate_labels(fig: Any, ax: Any, texts: Sequence[Any]) -> None:
+    """Place each speed label of a panel inside the panel where it overlaps neither an earlier
+    label nor a vehicle: its own offset, else mirrored above <-> below, left <-> right, or both
+    (vehicles close together in a snapshot); if no place is free, the own offset. Run after the
+    layout is final (positions in display units)."""
+    renderer = fig.canvas.get_renderer()
+    frame = ax.get_window_extent(renderer)
+    placed = [p.get_window_extent(renderer) for p in ax.patches if p.get_zorder() == 3]  # vehicles
+    for t in texts:
+        dx, dy = t.xyann
+        ha = t.get_ha()
+        flip_ha = "right" if ha == "left" else "left"
+        for cx, cy, h in ((dx, dy, ha), (dx, 9 if dy < 0 else -14, ha), (-dx, dy, flip_ha),
+                          (-dx, 9 if dy < 0 else -14, flip_ha)):
+            t.xyann = (cx, cy)
+            t.set_ha(h)
+            box = t.get_window_extent(renderer)
+            inside = frame.x0 <= box.x0 and box.x1 <= frame.x1 and frame.y0 <= box.y0 and box.y1 <= frame.y1
+            if inside and not any(box.overlaps(b) for b in placed):
+                break
+        else:
+            t.xyann = (dx, dy)
+            t.set_ha(ha)
+        placed.append(t.get_window_extent(renderer))
+
+
 def snapshots(
     record: Any,
     net_file: str,
@@ -88,11 +114,13 @@ def snapshots(
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.8 * rows + 0.6), squeeze=False)
     colours = (_EGO_COLOUR, *_FOE_COLOURS)
     half = 50.0  # the junction and its approaches; vehicles farther away are marked at the border
+    panel_texts: list[tuple[Any, list[Any]]] = []
     for n_a, (a, k) in enumerate(zip(axes.flat, k_idx, strict=False)):
         _road(a, net_file)
         for j, path in enumerate(paths):  # each vehicle's route, thin, in its colour
             pts = path.points(np.linspace(0.0, path.length, 400))
             a.plot(pts[:, 0], pts[:, 1], color=colours[j % len(colours)], lw=0.7, alpha=0.6, zorder=2)
+        texts = []
         for j in range(record.xy.shape[1]):
             x, y, ang = record.xy[k, j]
             if not np.isfinite(x):
@@ -107,12 +135,14 @@ def snapshots(
             off = _LABEL_OFFSETS[j % len(_LABEL_OFFSETS)]
             if far:  # label towards the centre, so that it stays inside the view
                 off = (-8 if where[0] > 0 else 8, -12 if where[1] > 0 else 9)
-            a.annotate(f"{speed:.1f} m/s" + (f", {np.hypot(x, y):.0f} m out" if far else ""), where,
-                       xytext=off, textcoords="offset points", fontsize=7, zorder=4,
-                       color=colour if colour != _EGO_COLOUR else "k", ha="left" if off[0] >= 0 else "right")
+            texts.append(a.annotate(
+                f"{speed:.1f} m/s" + (f", {np.hypot(x, y):.0f} m out" if far else ""), where,
+                xytext=off, textcoords="offset points", fontsize=7, zorder=4,
+                color=colour if colour != _EGO_COLOUR else "k", ha="left" if off[0] >= 0 else "right"))
         a.set_xlim(-half, half)
         a.set_ylim(-half, half)
         a.set_aspect("equal")
+        panel_texts.append((a, texts))
         txt = f"t = {record.t[k]:.1f} s"
         if estimate_text is not None and len(estimate_text):
             txt += "\n" + estimate_text[min(k, len(estimate_text) - 1)]
@@ -128,6 +158,8 @@ def snapshots(
     if title:
         fig.suptitle(title, fontsize=10)
     fig.tight_layout(rect=(0, 0.06, 1, 0.97))
+    for a, texts in panel_texts:
+        _separate_labels(fig, a, texts)
     return fig
 
 
