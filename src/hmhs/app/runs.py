@@ -7,7 +7,7 @@
 - While a decorated body runs, SIGINT and SIGTERM raise ``KeyboardInterrupt`` in the main thread
   (:func:`stop_on_signals`), even when the process started with SIGINT ignored. That is what a
   non-interactive shell does to a background job (``cmd &`` in a script): CPython then leaves
-  SIGINT ignored, and the measurement of issue 15 (Ctrl-C ignored for > 40 s) was that, not a
+  SIGINT ignored, and a run that seemed to ignore Ctrl-C for > 40 s was that, not a
   blocking kernel: with Python's default handler, an in-process campaign stops in about 1 s.
 - :func:`open_chunks` opens the chunk store of a campaign in ``OUT/chunks`` (``--resume``
   reopens it; a finished store is replaced by a fresh run, an interrupted one is never silently

@@ -1,4 +1,4 @@
-"""The SUMO supervisor under measurement errors and delays (issue 12, item 3; docs/sumo.md).
+"""The SUMO supervisor under measurement errors and delays (docs/sumo.md).
 
 :class:`MeasuredFallbackController` is :class:`~hmhs.integrations.sumo.supervision.FallbackController`
 (estimators, estimate-aware monitor and envelope, keep-clear windows, stop guard, SUMO's stop

@@ -14,6 +14,7 @@ Needs the ``eclipse-sumo`` wheel (``pip install hmhs[sumo]``), which provides ``
 from __future__ import annotations
 
 import argparse
+import os
 import shutil
 import subprocess
 from pathlib import Path
@@ -48,16 +49,23 @@ def netconvert_path() -> str:
 
 
 def build(out: Path) -> Path:
-    """Run ``netconvert`` on the plain-XML sources and write the network to ``out``."""
+    """Run ``netconvert`` on the plain-XML sources and write the network to ``out``.
+
+    ``netconvert`` runs in the data folder with relative file names, because it copies its
+    options into the network's header: the shipped file names no folder of the machine it was
+    built on.
+    """
+    out = Path(out).resolve()
+    target = os.path.relpath(out, DATA) if out.parent == DATA.resolve() else str(out)
     cmd = [
         netconvert_path(),
-        "--node-files", str(DATA / "fourway.nod.xml"),
-        "--edge-files", str(DATA / "fourway.edg.xml"),
-        "--connection-files", str(DATA / "fourway.con.xml"),
+        "--node-files", "fourway.nod.xml",
+        "--edge-files", "fourway.edg.xml",
+        "--connection-files", "fourway.con.xml",
         *NETCONVERT_OPTIONS,
-        "--output-file", str(out),
+        "--output-file", target,
     ]
-    subprocess.run(cmd, check=True, capture_output=True)
+    subprocess.run(cmd, check=True, capture_output=True, cwd=DATA)
     return out
 
 

@@ -80,7 +80,7 @@ robustly invariant (lower corner a sub-, upper corner a super-equilibrium of the
 envelopes); no re-gridding, so resting states do not drift into the capture set
 (docs/grid.md, "hold certificate").
 
-Package layout (issue 14): :mod:`~hmhs.pre.grid.settings` (the frozen settings),
+Package layout: :mod:`~hmhs.pre.grid.settings` (the frozen settings),
 :mod:`~hmhs.pre.grid.targets` (target splitting, rounding, :class:`GridCapture`),
 :mod:`~hmhs.pre.grid.enclosures` (enclosure helpers), :mod:`~hmhs.pre.grid.kernels` (numba),
 :mod:`~hmhs.pre.grid.operator` (:class:`GridPre`). The supervisor's admissibility test is in

@@ -1,16 +1,16 @@
 <?xml version="1.0" encoding="UTF-8"?>
 
-<!-- generated on 2026-12-16T16:16:12.196166+00:00 by Eclipse SUMO netconvert 1.28.0
+<!-- generated on 2026-12-24T11:09:15.765923+00:00 by Eclipse SUMO netconvert 1.28.0
 <netconvertConfiguration xmlns:xsi="http://www.w3.org/2001/XMLSchema-instance" xsi:noNamespaceSchemaLocation="http://sumo.dlr.de/xsd/netconvertConfiguration.xsd">
 
     <input>
-        <node-files value="/work/wt/sumo/src/hmhs/integrations/sumo/data/fourway.nod.xml"/>
-        <edge-files value="/work/wt/sumo/src/hmhs/integrations/sumo/data/fourway.edg.xml"/>
-        <connection-files value="/work/wt/sumo/src/hmhs/integrations/sumo/data/fourway.con.xml"/>
+        <node-files value="fourway.nod.xml"/>
+        <edge-files value="fourway.edg.xml"/>
+        <connection-files value="fourway.con.xml"/>
     </input>
 
     <output>
-        <output-file value="/work/wt/sumo/src/hmhs/integrations/sumo/data/fourway.net.xml"/>
+        <output-file value="fourway.net.xml"/>
     </output>
 
     <processing>
