@@ -15,7 +15,6 @@ import re
 import shlex
 from pathlib import Path
 
-import click
 import matplotlib
 import pytest
 import typer
@@ -66,17 +65,23 @@ def commands(page: Path) -> list[list[str]]:
 SHELL = [(p, c) for p in PAGES for c in commands(p)]
 
 
-def _parse(args: list[str]) -> None:
-    cmd: click.Command = typer.main.get_command(app)
-    ctx = None
+def _parse(args: list[str]) -> str | None:
+    """None if ``hmhs ARGS`` parses, else click's message (typer ships its own click, so the
+    command and error classes are taken from the objects, not from the ``click`` package)."""
+    cmd = typer.main.get_command(app)
     path = []
-    while isinstance(cmd, click.Group) and args and args[0] in cmd.commands:
+    while hasattr(cmd, "commands") and args and args[0] in cmd.commands:
         path.append(args[0])
         cmd = cmd.commands[args.pop(0)]
     if "--help" in args or "--version" in args:
-        return
-    ctx = cmd.make_context(" ".join(["hmhs", *path]), list(args), resilient_parsing=False)
-    ctx.close()
+        return None
+    try:
+        cmd.make_context(" ".join(["hmhs", *path]), list(args)).close()
+    except Exception as exc:  # click's UsageError family: bad command, option, type or choice
+        if hasattr(exc, "format_message"):
+            return exc.format_message()
+        raise
+    return None
 
 
 def test_every_page_has_commands_checked() -> None:
@@ -88,15 +93,12 @@ def test_every_page_has_commands_checked() -> None:
                          ids=[f"{p.name}:{' '.join(a)[:60]}" for p, a in SHELL])
 def test_shell_commands_parse(page: Path, args: list[str]) -> None:
     os.environ.setdefault("COLUMNS", "120")
-    try:
-        _parse(list(args))
-    except click.UsageError as exc:
-        pytest.fail(f"{page.name}: hmhs {' '.join(args)}: {exc.format_message()}")
+    error = _parse(list(args))
+    assert error is None, f"{page.name}: hmhs {' '.join(args)}: {error}"
 
 
 @pytest.mark.parametrize("args", [["evaluate", "intersection", "--episodez", "3"],
                                   ["run", "intersection", "--seed", "three"],
                                   ["sumo", "evaluate", "--no-such-flag"]])
 def test_the_parse_check_catches_a_bad_command(args: list[str]) -> None:
-    with pytest.raises(click.UsageError):
-        _parse(args)
+    assert _parse(args)
