@@ -11,8 +11,10 @@ from scipy.stats import binom
 
 from hmhs.campaign.stats import (
     CONTRADICTED,
+    EQUIVALENT,
     HOLDS,
     NOT_SIGNIFICANT,
+    RELATIVE_MARGIN,
     clopper_pearson_interval,
     ordering_check,
     paired_difference,
@@ -76,7 +78,25 @@ def test_tri_state_verdicts():
     assert noisy["ci"][0] < 0 < noisy["ci"][1] and noisy["episodes"] == 400
     same = ordering_check(x, x.copy(), strict=False)
     assert same["status"] == HOLDS and same["identical"] and same["ci"] == [0.0, 0.0]
-    assert ordering_check(x, x.copy(), strict=True)["status"] == NOT_SIGNIFICANT
+    assert ordering_check(x, x.copy(), strict=True)["status"] == EQUIVALENT  # exactly equal
+
+
+def test_margin_of_practical_equivalence():
+    """A difference smaller than the margin never contradicts a claim; one larger still does."""
+    rng = np.random.default_rng(9)
+    base = rng.exponential(0.03, 400)
+    tiny = base + 3e-4 + rng.normal(0.0, 1e-4, 400)      # "worse" by 1 % of the mean
+    assert ordering_check(tiny, base, strict=False)["status"] == CONTRADICTED
+    c = ordering_check(tiny, base, strict=False, relative_margin=RELATIVE_MARGIN)
+    assert c["status"] == HOLDS and c["margin"] == pytest.approx(0.05 * base.mean())
+    assert ordering_check(tiny, base, strict=True, relative_margin=RELATIVE_MARGIN)["status"] == EQUIVALENT
+    big = base + 0.01 + rng.normal(0.0, 1e-4, 400)      # worse by a third of the mean
+    assert ordering_check(big, base, strict=False, relative_margin=RELATIVE_MARGIN)["status"] == CONTRADICTED
+    assert ordering_check(big, base, strict=True, relative_margin=RELATIVE_MARGIN)["status"] == CONTRADICTED
+    better = base - 0.01 + rng.normal(0.0, 1e-4, 400)
+    assert ordering_check(better, base, strict=True, relative_margin=RELATIVE_MARGIN)["status"] == HOLDS
+    with pytest.raises(ConfigError, match="relative_margin"):
+        ordering_check(base, base, strict=True, relative_margin=-1.0)
 
 
 def test_same_seed_same_interval_and_bad_input():
@@ -98,3 +118,22 @@ def test_restrictiveness_compares_neighbours():
     steps = restrictiveness(vals, ["p", "q", "r"])
     assert [(s["lower"], s["higher"]) for s in steps] == [("p", "q"), ("q", "r")]
     assert steps[0]["status"] == HOLDS and steps[1]["status"] == NOT_SIGNIFICANT
+
+
+def test_evaluate_200_episodes_does_not_call_noise_a_contradiction(tmp_path):
+    """The second command a user tries: oracle <= estimator differs by 3e-4 m/s² on 200 episodes
+    (1 % of the mean), inside the margin, so the paper's ordering is not reported contradicted."""
+    import json
+
+    from typer.testing import CliRunner
+
+    from hmhs.cli import app
+
+    res = CliRunner().invoke(app, ["evaluate", "intersection", "--episodes", "200", "--out",
+                                   str(tmp_path / "e"), "--no-progress"])
+    assert res.exit_code == 0, res.output
+    assert "contradicted" not in res.output
+    checks = json.loads((tmp_path / "e" / "metrics.json").read_text())["ordering_checks"]
+    c = checks["oracle<=estimator (mean_abs_u_minus_ud)"]
+    assert c["ci"][0] > 0 and c["status"] == HOLDS and c["margin"] > c["ci"][1]
+    assert all(len(line) <= 100 for line in res.output.splitlines() if "margin" in line)

@@ -84,16 +84,18 @@ COMPACT_KEY = (
 
 def _ci(c: Mapping[str, Any]) -> str:
     lo, hi = c["ci"]
-    return (f"Δ = {c['mean_difference']:.3g}, {100 * c['confidence']:g} % CI [{lo:.3g}, {hi:.3g}], "
-            f"{c['episodes']} paired episodes")
+    margin = f", margin ±{c['margin']:.2g}" if c.get("margin") else ""
+    return (f"Δ = {c['mean_difference']:.3g}, {100 * c['confidence']:g} % CI [{lo:.3g}, {hi:.3g}]"
+            f"{margin}, {c['episodes']} paired episodes")
 
 
 def restrictiveness_lines(metrics: Mapping[str, Any]) -> list[str]:
     """The measured ordering with its uncertainty, in words (one line each).
 
     ``<`` between neighbours whose paired difference is significant, ``≈`` where the paired
-    confidence interval contains 0 (not significant at this sample size); then each ordering
-    check of the paper (``holds`` / ``contradicted`` / ``not significant``) with its interval.
+    confidence interval contains 0 (not significant at this sample size) or lies within the
+    margin of practical equivalence; then each ordering check of the paper (``holds`` /
+    ``equivalent`` / ``contradicted`` / ``not significant``) with its interval and margin.
     """
     order = metrics["restrictiveness_order"]
     if not order:
@@ -101,13 +103,20 @@ def restrictiveness_lines(metrics: Mapping[str, Any]) -> list[str]:
     steps = metrics.get("restrictiveness") or []
     text = order[0]
     for s in steps:
-        text += (" < " if s["status"] == "holds" else " ≈ " if s["status"] == "not significant"
-                 else " > ") + s["higher"]
+        text += (" < " if s["status"] == "holds"
+                 else " ≈ " if s["status"] in ("not significant", "equivalent") else " > ") + s["higher"]
     lines = [f"restrictiveness (mean |u-ud|, ascending): {text}"]
     if any(s["status"] != "holds" for s in steps):
         n = steps[0]["episodes"]
-        lines.append(f"  ≈: paired difference not significant at {100 * steps[0]['confidence']:g} % "
-                     f"with {n} episodes (more episodes may separate them)")
+        lines.append(textwrap.fill(
+            f"≈: paired difference not significant at {100 * steps[0]['confidence']:g} % with {n} "
+            "episodes, or within the margin of practical equivalence", width=100,
+            initial_indent="  ", subsequent_indent="    "))
+    if metrics.get("ordering_checks"):
+        lines.append(textwrap.fill(
+            "the paper's orderings hold per state; per episode a difference within the margin "
+            "(5 % of the reference's mean) is no evidence against them", width=100,
+            initial_indent="  ", subsequent_indent="    "))
     for name, c in (metrics.get("ordering_checks") or {}).items():
         lines.append(textwrap.fill(f"check {name}: {c['status']} ({_ci(c)})", width=100,
                                    initial_indent="  ", subsequent_indent="    "))

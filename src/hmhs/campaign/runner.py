@@ -40,6 +40,7 @@ import numpy as np
 from hmhs.campaign.core import SUPERVISORS, assert_correct, check_supervisors, model_context, run_variant
 from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
 from hmhs.campaign.stats import (
+    RELATIVE_MARGIN,
     clopper_pearson_interval,
     clopper_pearson_upper,
     ordering_check,
@@ -559,12 +560,16 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
     }
     # the supervisors ran on the same episodes: paired intervals of per-episode mean |u - u_d|
     du = {name: r["abs_du"] / spec.steps for name, r in results.items()}
-    out["restrictiveness"] = restrictiveness(du, order) if len(order) > 1 else []
+    out["restrictiveness"] = (restrictiveness(du, order, relative_margin=RELATIVE_MARGIN)
+                              if len(order) > 1 else [])
     if {"oracle", "estimator", "unaware"} <= per.keys():
         key = "mean_abs_u_minus_ud"
+        m = RELATIVE_MARGIN
         out["ordering_checks"] = {
-            f"oracle<=estimator ({key})": ordering_check(du["oracle"], du["estimator"], strict=False),
-            f"estimator<unaware ({key})": ordering_check(du["estimator"], du["unaware"], strict=True),
+            f"oracle<=estimator ({key})": ordering_check(du["oracle"], du["estimator"], strict=False,
+                                                         relative_margin=m),
+            f"estimator<unaware ({key})": ordering_check(du["estimator"], du["unaware"], strict=True,
+                                                         relative_margin=m),
         }
     return out
 

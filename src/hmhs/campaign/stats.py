@@ -3,8 +3,9 @@
 - Clopper–Pearson (exact) bounds for collision rates, the safety claim;
 - Wilson intervals for descriptive shares (episodes with an override);
 - paired bootstrap intervals for differences of per-episode metrics between supervisors, which
-  run on the same episodes, and the tri-state verdict of an ordering claim (``holds``,
-  ``contradicted``, ``not significant`` at the sample size).
+  run on the same episodes, and the verdict of an ordering claim (``holds``, ``equivalent``,
+  ``contradicted``, ``not significant`` at the sample size) with a margin of practical
+  equivalence: a difference smaller than the margin is no evidence against a claim.
 """
 
 from __future__ import annotations
@@ -90,6 +91,16 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
 
 #: Outcomes of an ordering check (a claimed inequality between two supervisors' metrics).
 HOLDS, CONTRADICTED, NOT_SIGNIFICANT = "holds", "contradicted", "not significant"
+#: The two are practically equal: the whole interval lies within ``±margin``.
+EQUIVALENT = "equivalent"
+
+#: Margin of practical equivalence of the campaigns' ordering checks, relative to the reference
+#: supervisor's mean: a difference of mean |u − u_d| below 5 % of the reference's own mean is
+#: treated as no practical difference. The paper's orderings (oracle ⊆ estimator ⊆ mode-unaware
+#: capture sets, Thm. 2 with Def. 10) hold per state; per episode the closed loops take different
+#: paths, so a less restrictive supervisor can meet more conflicts later and the per-episode
+#: metric may differ by a little in either direction without contradicting them.
+RELATIVE_MARGIN = 0.05
 
 
 @dataclass(frozen=True)
@@ -119,17 +130,35 @@ class PairedDifference:
     resamples: int
     seed: int
 
-    def status(self, strict: bool) -> str:
-        """Tri-state verdict on the claim ``a < b`` (``strict``) or ``a <= b``.
+    def status(self, strict: bool, margin: float = 0.0) -> str:
+        """Verdict on the claim ``a < b`` (``strict``) or ``a <= b``, with a margin of practical
+        equivalence ``margin >= 0`` (in the metric's units).
 
-        ``holds`` if the whole interval is below 0 (for ``<=`` also when every pair is equal),
-        ``contradicted`` if the whole interval is above 0, else ``not significant`` (at this
-        sample size and confidence).
+        - ``holds``: ``a < b``: the whole interval is below 0; ``a <= b``: the whole interval is
+          at most ``margin`` (``a`` exceeds ``b`` by no more than the margin), or every pair is
+          equal;
+        - ``contradicted``: the whole interval is above ``margin`` (``a`` exceeds ``b`` by more
+          than the margin, at this confidence);
+        - ``equivalent``: ``a < b`` only: the whole interval lies within ``[-margin, margin]``
+          (no practical difference; the strict claim is not established);
+        - ``not significant``: anything else (at this sample size and confidence).
+
+        Examples
+        --------
+        >>> d = PairedDifference(3e-4, 3.4e-5, 7.4e-4, 200, False, 0.95, 2000, 0)
+        >>> d.status(strict=False), d.status(strict=False, margin=1.6e-3)
+        ('contradicted', 'holds')
+        >>> d.status(strict=True, margin=1.6e-3)
+        'equivalent'
         """
-        if self.high < 0.0 or (not strict and self.identical):
+        if not (margin >= 0.0 and math.isfinite(margin)):
+            raise field_error(ConfigError, "margin", "must be finite and >= 0", margin)
+        if self.high < 0.0 or (not strict and (self.identical or self.high <= margin)):
             return HOLDS
-        if self.low > 0.0:
+        if self.low > margin:
             return CONTRADICTED
+        if strict and -margin <= self.low and self.high <= margin:
+            return EQUIVALENT
         return NOT_SIGNIFICANT
 
     def to_dict(self) -> dict[str, Any]:
@@ -200,16 +229,32 @@ def paired_difference(
     return PairedDifference(mean, float(lo), float(hi), n, False, confidence, int(resamples), seed)
 
 
-def ordering_check(a: np.ndarray, b: np.ndarray, strict: bool, **kwargs: Any) -> dict[str, Any]:
+def ordering_check(a: np.ndarray, b: np.ndarray, strict: bool, *,
+                   relative_margin: float = 0.0, **kwargs: Any) -> dict[str, Any]:
     """The claim ``mean(a) < mean(b)`` (``strict``) or ``<=`` checked on paired episodes.
 
-    Returns the JSON-ready :class:`PairedDifference` fields plus ``status`` (``holds``,
-    ``contradicted`` or ``not significant``) and ``holds`` (True only when the claim is
-    established; ``not significant`` is not a pass).
+    ``relative_margin`` sets the margin of practical equivalence as a share of ``mean(b)`` (the
+    reference; :data:`RELATIVE_MARGIN` in the campaigns). Returns the JSON-ready
+    :class:`PairedDifference` fields plus ``margin``, ``status`` (:meth:`PairedDifference.status`)
+    and ``holds`` (True only when the claim is established; ``equivalent`` and
+    ``not significant`` are not a pass).
+
+    Examples
+    --------
+    >>> rng = np.random.default_rng(0)
+    >>> base = rng.exponential(0.03, 400)
+    >>> c = ordering_check(base + 3e-4, base, strict=False, relative_margin=0.05)
+    >>> c["status"], round(c["margin"], 5)
+    ('holds', 0.00169)
+    >>> ordering_check(base + 3e-4, base, strict=False)["status"]   # no margin: 3e-4 is "worse"
+    'contradicted'
     """
+    if not (relative_margin >= 0.0 and math.isfinite(relative_margin)):
+        raise field_error(ConfigError, "relative_margin", "must be finite and >= 0", relative_margin)
     diff = paired_difference(a, b, **kwargs)
-    status = diff.status(strict)
-    return {"status": status, "holds": status == HOLDS, **diff.to_dict()}
+    margin = float(relative_margin * abs(np.mean(np.asarray(b, dtype=float))))
+    status = diff.status(strict, margin)
+    return {"status": status, "holds": status == HOLDS, "margin": margin, **diff.to_dict()}
 
 
 def restrictiveness(
