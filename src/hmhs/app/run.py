@@ -152,6 +152,14 @@ def run_intersection(
         if "errors_ignored" in m:
             line += f"; the same errors ignored: collision {m['errors_ignored']['collision']}"
         console.print(line)
+        if m["initially_infeasible"]:
+            console.print("warning: initially infeasible: no input is safe for every state "
+                          "consistent with the first readings (the box of possible states meets "
+                          "the capture set), so the safety guarantee does not cover this run "
+                          "(docs/noise.md); start farther from the conflict or with smaller errors")
+    console.print("min sep: the smallest distance of (p1, p2) to the conflict box, max(d1, d2) "
+                  "with d_i the distance of vehicle i outside its zone; negative: both inside at once "
+                  "(a collision)")
     console.print(f"wrote {target}" + (f" and {len(written)} figures" if written else ""))
     return buf.getvalue().rstrip()
 
@@ -239,6 +247,7 @@ def run_config(
     return (
         f"{model.name}: {'COLLISION' if summary['collision'] else 'no collision'}, "
         f"{summary['overrides']} overrides, min separation {summary['min_separation']:.3f} m "
+        f"(distance of the two vehicles to the conflict box; < 0: both inside, a collision) "
         f"(without supervisor: {'collision' if a['collision'] else 'no collision'}, "
         f"{a['min_separation']:.3f} m); wrote {target}"
     )

@@ -1,0 +1,35 @@
+"""Outputs say what they mean: console lines a newcomer reads after each command."""
+
+from __future__ import annotations
+
+import json
+
+from typer.testing import CliRunner
+
+from hmhs.cli import app
+
+
+def _run(*args: str) -> str:
+    res = CliRunner().invoke(app, list(args), terminal_width=200)
+    assert res.exit_code == 0, res.output
+    return res.output
+
+
+def test_initially_infeasible_noisy_run_is_said_on_the_console(tmp_path):
+    """summary.json records it, and so does the console: the safety claim excludes such runs."""
+    out = _run("run", "intersection", "--out", str(tmp_path / "r"), "--no-figures",
+               "--position-error", "2", "--speed-error", "0.3", "--error-policy", "bias")
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["measurement"]["initially_infeasible"] is True
+    flat = " ".join(out.split())
+    assert "initially infeasible" in flat and "guarantee does not cover this run" in flat
+
+
+def test_feasible_run_has_no_infeasibility_warning_and_explains_min_separation(tmp_path):
+    out = _run("run", "intersection", "--out", str(tmp_path / "r"), "--no-figures",
+               "--position-error", "0.25", "--speed-error", "0.05")
+    summary = json.loads((tmp_path / "r" / "summary.json").read_text())
+    assert summary["measurement"]["initially_infeasible"] is False
+    flat = " ".join(out.split())
+    assert "initially infeasible" not in flat
+    assert "min sep: the smallest distance of (p1, p2) to the conflict box" in flat
