@@ -33,3 +33,20 @@ def test_feasible_run_has_no_infeasibility_warning_and_explains_min_separation(t
     flat = " ".join(out.split())
     assert "initially infeasible" not in flat
     assert "min sep: the smallest distance of (p1, p2) to the conflict box" in flat
+
+
+def test_sumo_run_explains_the_monitors_flags(tmp_path):
+    """The default SUMO episode flags two yielders that set off again: the console says what a
+    flag is, per foe, instead of leaving 'envelope (flagged)' to be read as a fault."""
+    from tests.conftest import require_extra
+
+    require_extra("libsumo", "sumo")
+    out = _run("sumo", "run", "--out", str(tmp_path / "s"), "--no-figures")
+    runs = json.loads((tmp_path / "s" / "summary.json").read_text())["runs"]
+    flagged = [f for f, v in runs["hmhs"]["foes_flagged"].items() if v]
+    assert flagged, "the shipped episode has yielders that set off again"
+    flat = " ".join(out.split())
+    for f in flagged:
+        assert f in flat
+    assert "A flag is the monitor working, not a fault" in flat
+    assert all(len(line) <= 100 for line in out.splitlines() if "flag" in line)

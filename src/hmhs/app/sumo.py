@@ -10,6 +10,7 @@ from __future__ import annotations
 import dataclasses
 import math
 import os
+import textwrap
 import time
 from typing import Any
 
@@ -223,8 +224,32 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
             f"  {kind:18s} collision: {hit}; crossed: {crossed}"
             f"; overridden steps: {r['override_steps']}/{r['steps']}"
         )
+    lines += _flag_lines(runs)
     lines.append("  wrote " + ", ".join(written) + ", provenance.json")
     return "\n".join(lines)
+
+
+def _flag_lines(runs: dict[str, Any]) -> list[str]:
+    """Plain words for the monitor's flags of a run (a flag is the monitor working, not a fault)."""
+    lines = []
+    for kind, r in runs.items():
+        flagged = [f for f, v in r.get("foes_flagged", {}).items() if v]
+        if not flagged:
+            continue
+        parts = []
+        for f in flagged:
+            n, n_all = r["model_violation_steps"][f], r["model_violation_steps_all_modes"][f]
+            why = ("outside every mode's band" if n_all else
+                   "inside another mode's band: e.g. a yielder setting off again")
+            parts.append(f"{f} ({n} step{'s' if n != 1 else ''} outside its estimated mode, {why})")
+        lines.append(f"{kind}: flagged {'; '.join(parts)}.")
+    if lines:
+        lines.append("A flagged foe drove outside the acceleration band of its estimated mode; from "
+                     "then on the supervisor assumes its whole acceleration envelope (decisions stay "
+                     "sound from states outside the envelope's capture set; docs/sumo.md, 'The "
+                     "monitor'). A flag is the monitor working, not a fault.")
+    return [textwrap.fill(line, width=100, initial_indent="  ", subsequent_indent="    ")
+            for line in lines]
 
 
 @recorded("sumo evaluate")
