@@ -50,3 +50,18 @@ def test_sumo_run_explains_the_monitors_flags(tmp_path):
         assert f in flat
     assert "A flag is the monitor working, not a fault" in flat
     assert all(len(line) <= 100 for line in out.splitlines() if "flag" in line)
+
+
+def test_no_pyarrow_libsumo_warning_in_a_fresh_process(tmp_path):
+    """libsumo prints a pyarrow/libarrow version warning at import unless the versions match;
+    the sumo extra pins the matching pyarrow, so a SUMO command prints no such line."""
+    import subprocess
+    import sys
+
+    from tests.conftest import require_extra
+
+    require_extra("libsumo", "sumo")
+    res = subprocess.run([sys.executable, "-m", "hmhs", "sumo", "run", "--out", str(tmp_path / "s"),
+                          "--duration", "2", "--no-figures"], capture_output=True, text=True, timeout=300)
+    assert res.returncode == 0, res.stderr
+    assert "incompatible with libsumo" not in res.stdout + res.stderr
