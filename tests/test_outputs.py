@@ -65,3 +65,15 @@ def test_no_pyarrow_libsumo_warning_in_a_fresh_process(tmp_path):
                           "--duration", "2", "--no-figures"], capture_output=True, text=True, timeout=300)
     assert res.returncode == 0, res.stderr
     assert "incompatible with libsumo" not in res.stdout + res.stderr
+
+
+def test_scene_file_runs_write_provenance(tmp_path):
+    """docs/campaigns.md promises provenance.json in every result folder: scene runs too."""
+    from importlib import resources
+
+    path = str(resources.files("hmhs.examples") / "four-way.toml")
+    for args, d in ((("run", "four-way"), "fw"), (("run", "--config", path), "cfg")):
+        _run(*args, "--out", str(tmp_path / d), "--no-figures")
+        rec = json.loads((tmp_path / d / "provenance.json").read_text())
+        assert rec["status"] == "completed" and rec["seeds"] == {"disturbance": 0}
+        assert rec["command"].startswith("run")

@@ -253,6 +253,7 @@ def run_config(
     )
 
 
+@recorded("run four-way")
 def run_four_way(out: str = "runs/four-way", seed: int = 0, duration: float | None = None,
                  figures: bool = True) -> str:
     """Body of ``hmhs run four-way``: :func:`run_scene` on the shipped ``four-way.toml`` with the
@@ -281,6 +282,10 @@ def run_scene(model: Any, out: str | None = None, *, seed: int | None = None,
     sc = model.scenario(duration=duration, seed=seed)  # validates the overrides
     scene = model.scene
     folder = output_folder(Path("runs") / model.name if out is None else out)
+    text = Path(model.source).read_text(encoding="utf-8") if model.source else None
+    record_run(folder, {"config": model.source, "scene": model.name, "duration": sc.duration,
+                        "seed": sc.seed, "file_text": text},
+               seeds={"disturbance": sc.seed}, source=model.source)
     runs = {
         "supervisor + estimators": simulate_scene(scene.closed_loop(), sc),
         "no supervisor": simulate_scene(scene.closed_loop(supervised=False), sc),
