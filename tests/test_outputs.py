@@ -77,3 +77,10 @@ def test_scene_file_runs_write_provenance(tmp_path):
         rec = json.loads((tmp_path / d / "provenance.json").read_text())
         assert rec["status"] == "completed" and rec["seeds"] == {"disturbance": 0}
         assert rec["command"].startswith("run")
+
+
+def test_help_names_the_extras_to_install():
+    """Rich markup ate '[gym]' ('needs hmhs'): every group's help names its pip extra whole."""
+    flat = " ".join(_run("--help").split())
+    assert "'hmhs[gym]'" in flat and "'hmhs[sumo]'" in flat
+    assert "'hmhs[gym]'" in " ".join(_run("shield", "--help").split())

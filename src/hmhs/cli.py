@@ -378,7 +378,7 @@ def sumo_evaluate(
 
 # --- Gymnasium safety shield (hmhs[gym]; body in hmhs.app.shield) ----------------------------
 
-shield_app = typer.Typer(help="The Gymnasium / highway-env safety shield (needs hmhs[gym]).")
+shield_app = typer.Typer(help="The Gymnasium / highway-env safety shield (pip install 'hmhs\\[gym]').")
 app.add_typer(shield_app, name="shield")
 
 
