@@ -474,7 +474,9 @@ def test_shield_evaluate_runs_to_the_end_and_resumes(tmp_path):
     res = CliRunner().invoke(app, argv)
     assert res.exit_code == 0, res.output
     m = json.loads((out / "metrics.json").read_text())
-    assert (out / "summary.md").exists()
+    table = (out / "summary.md").read_text()
+    # the shield off only observes: its rate is labelled as what it would have overridden
+    assert "| random | off |" in table and "0 (would: " in table and "only observes" in table
     assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
     assert json.loads((out / "provenance.json").read_text())["status"] == "complete"
     res = CliRunner().invoke(app, argv)

@@ -244,12 +244,17 @@ def _table(m: dict[str, Any]) -> str:
     for policy, shield in VARIANTS:
         r = m[f"{policy}/{'shield' if shield else 'none'}"]
         ttg = "-" if r["time_to_goal_mean"] is None else f"{r['time_to_goal_mean']:.2f}"
+        # shield off: it only observes; its rate is what it would have overridden
+        rate = f"{r['override_rate']:.3f}" if shield else f"0 (would: {r['override_rate']:.3f})"
         lines.append(
             f"| {policy} | {'on' if shield else 'off'} | {r['episodes']} | {r['crash_rate']:.4f} | "
             f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
-            f"{r['crashes_not_modelled']} | {r['override_rate']:.3f} | {r['reward_mean']:.3f} | "
+            f"{r['crashes_not_modelled']} | {rate} | {r['reward_mean']:.3f} | "
             f"{r['arrival_rate']:.3f} | {ttg} |"
         )
+    lines.append("")
+    lines.append("Shield off: the agent's actions are applied as chosen; the shield only observes, and "
+                 "'would' is the share of steps where it would have overridden them.")
     return "\n".join(lines) + "\n"
 
 
