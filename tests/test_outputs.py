@@ -84,3 +84,21 @@ def test_help_names_the_extras_to_install():
     flat = " ".join(_run("--help").split())
     assert "'hmhs[gym]'" in flat and "'hmhs[sumo]'" in flat
     assert "'hmhs[gym]'" in " ".join(_run("shield", "--help").split())
+
+
+def test_hmhs_warnings_reach_the_user_as_one_note_line(capsys):
+    """A GridEdgeWarning (shown by the shipped ``hmhs figure example3``) is one ``note:`` line
+    without source paths; another package's warning keeps Python's own format."""
+    import warnings
+
+    from hmhs.cli import show_warning_as_note
+    from hmhs.pre.grid.operator import GridEdgeWarning
+
+    show_warning_as_note(GridEdgeWarning("Pre({q1}, target) touches the grid edge"), GridEdgeWarning,
+                         "/somewhere/example3.py", 260)
+    err = capsys.readouterr().err
+    assert err == "note: Pre({q1}, target) touches the grid edge\n"
+    show_warning_as_note(DeprecationWarning("old"), DeprecationWarning, "/x/y.py", 3)
+    err = capsys.readouterr().err
+    assert "y.py:3: DeprecationWarning: old" in err
+    assert warnings.showwarning is not show_warning_as_note  # only the CLI's main installs it

@@ -8,6 +8,7 @@ Commands are registered on ``app`` below, one function each.
 from __future__ import annotations
 
 import sys
+import warnings
 from typing import Annotated, Any
 
 import typer
@@ -405,8 +406,22 @@ def _one_line(text: object) -> str:
     return " ".join(str(text).split())
 
 
+def show_warning_as_note(message: Warning | str, category: type[Warning], filename: str, lineno: int,
+          file: Any = None, line: str | None = None) -> None:
+    """Warnings raised by hmhs itself reach a command's user as one ``note:`` line (no source
+    path, no code line); other packages' warnings keep Python's format."""
+    if getattr(category, "__module__", "").startswith("hmhs"):
+        print(f"note: {_one_line(str(message))}", file=sys.stderr)
+    else:
+        _show_warning(message, category, filename, lineno, file, line)
+
+
+_show_warning = warnings.showwarning
+
+
 def main() -> None:
     """Entry point of the ``hmhs`` console script."""
+    warnings.showwarning = show_warning_as_note
     try:
         code = app(standalone_mode=False)
     except HmhsError as exc:
