@@ -102,3 +102,11 @@ def test_hmhs_warnings_reach_the_user_as_one_note_line(capsys):
         show_warning_as_note(DeprecationWarning("old"), DeprecationWarning, "/x/y.py", 3)
     assert "note:" not in capsys.readouterr().err
     assert warnings.showwarning is not show_warning_as_note  # only the CLI's main installs it
+
+
+def test_mistyped_supervisor_gets_a_did_you_mean(tmp_path):
+    res = CliRunner().invoke(app, ["evaluate", "intersection", "--supervisor", "estimatr",
+                                   "--episodes", "10", "--out", str(tmp_path / "e")])
+    assert res.exit_code != 0
+    assert "did you mean 'estimator'?" in str(res.exception) + res.output
+    assert not (tmp_path / "e").exists()

@@ -6,6 +6,8 @@ line, so the CLI can print it as is and exit with status 2.
 
 from __future__ import annotations
 
+from collections.abc import Iterable
+
 
 class HmhsError(Exception):
     """Base class of every error hmhs raises on purpose."""
@@ -43,3 +45,19 @@ def field_error(cls: type[HmhsError], field: str, constraint: str, value: object
     """Build ``cls`` with the house message format ``"<field>: <constraint> (got <value>)"``."""
     got = "" if value is None else f" (got {value!r})"
     return cls(f"{field}: {constraint}{got}")
+
+
+def did_you_mean(value: object, allowed: Iterable[str]) -> str:
+    """``"; did you mean 'x'?"`` for the closest of ``allowed`` to a mistyped ``value``, else ``""``.
+
+    Examples
+    --------
+    >>> did_you_mean("estimatr", ["none", "unaware", "estimator", "oracle"])
+    "; did you mean 'estimator'?"
+    >>> did_you_mean("zzz", ["none", "oracle"])
+    ''
+    """
+    import difflib
+
+    close = difflib.get_close_matches(str(value), list(allowed), n=1)
+    return f"; did you mean {close[0]!r}?" if close else ""

@@ -30,7 +30,7 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.errors import ConfigError, EstimatorError, field_error
+from hmhs.errors import ConfigError, EstimatorError, did_you_mean, field_error
 
 SUPERVISORS: tuple[str, ...] = ("none", "unaware", "estimator", "set-membership", "oracle")
 ESTIMATING: tuple[str, ...] = ("estimator", "set-membership", "oracle")
@@ -51,8 +51,8 @@ def check_supervisors(names: Any) -> tuple[str, ...]:
         if name not in SUPERVISORS and not (isinstance(name, str) and name.startswith("ignore:")
                                             and len(name) > len("ignore:")):
             raise field_error(ConfigError, "supervisor",
-                              f"must be 'all' or one of {list(SUPERVISORS)} (scenes: or ignore:<agent>)",
-                              name)
+                              f"must be 'all' or one of {list(SUPERVISORS)} (scenes: or ignore:<agent>)"
+                              f"{did_you_mean(name, (*SUPERVISORS, 'all'))}", name)
     if len(set(out)) != len(out):
         raise field_error(ConfigError, "supervisor", "names must be unique", list(out))
     return tuple(s for s in SUPERVISORS if s in out) + tuple(s for s in out if s not in SUPERVISORS)
