@@ -332,8 +332,8 @@ def test_cli_flags_bad_values_exit_2_one_line(tmp_path, capsys, monkeypatch, arg
     [
         (["run", "intersection", "--dt", "0", "--no-figures"], "dt: must be > 0"),
         (["run", "intersection", "--window", "0.15", "--no-figures"], "window: must be a positive multiple"),
-        (["run", "intersection", "--vmin", "40", "--no-figures"], "vmax: must be > vmin"),
-        (["run", "intersection", "--d-bar", "nan", "--no-figures"], "d_bar: must be finite"),
+        (["run", "intersection", "--vmin", "40", "--no-figures"], "--vmax (default): must be > vmin"),
+        (["run", "intersection", "--d-bar", "nan", "--no-figures"], "--d-bar: must be finite"),
         (["run", "--config", "f.toml", "intersection"], "--config: cannot be combined"),
         (["evaluate", "--config", "EXAMPLE", "--episodes", "0", "--no-progress"], "episodes"),
         (["evaluate", "--config", "EXAMPLE", "--duration", "-1", "--no-progress"], "duration"),

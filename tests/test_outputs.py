@@ -110,3 +110,22 @@ def test_mistyped_supervisor_gets_a_did_you_mean(tmp_path):
     assert res.exit_code != 0
     assert "did you mean 'estimator'?" in str(res.exception) + res.output
     assert not (tmp_path / "e").exists()
+
+
+def test_errors_name_the_flag_the_user_typed(tmp_path):
+    """A library field (chunk_size, window) is named as the command's flag, and a flag the user
+    did not give is marked as the default (``--dt 0.15`` fails on the default window)."""
+    import subprocess
+    import sys
+
+    def err(*args: str) -> str:
+        res = subprocess.run([sys.executable, "-m", "hmhs", *args], capture_output=True, text=True,
+                             timeout=120)
+        assert res.returncode == 2 and len(res.stderr.strip().splitlines()) == 1, res.stderr
+        return res.stderr.strip()
+
+    assert err("run", "intersection", "--dt", "0.15", "--out", str(tmp_path / "a")).startswith(
+        "error: --window (default): must be a positive multiple of dt = 0.15")
+    assert err("evaluate", "intersection", "--chunk-size", "0", "--out", str(tmp_path / "b")).startswith(
+        "error: --chunk-size: must be a positive integer")
+    assert not any(tmp_path.iterdir())

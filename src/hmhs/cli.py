@@ -69,8 +69,9 @@ def _measurement(position_error: Any, speed_error: Any, measurement_delay: Any, 
 
 
 def fail(message: str) -> None:
-    """Print ``message`` as one line on stderr and exit with status 2."""
-    typer.echo(f"error: {' '.join(str(message).split())}", err=True)
+    """Print ``message`` as one line on stderr, its field named as typed (:func:`as_typed`), and
+    exit with status 2."""
+    typer.echo(f"error: {as_typed(' '.join(str(message).split()), sys.argv[1:])}", err=True)
     raise typer.Exit(code=2)
 
 
@@ -407,7 +408,7 @@ def _one_line(text: object) -> str:
 
 
 def show_warning_as_note(message: Warning | str, category: type[Warning], filename: str, lineno: int,
-          file: Any = None, line: str | None = None) -> None:
+                         file: Any = None, line: str | None = None) -> None:
     """Warnings raised by hmhs itself reach a command's user as one ``note:`` line (no source
     path, no code line); other packages' warnings keep Python's format."""
     if getattr(category, "__module__", "").startswith("hmhs"):
@@ -419,13 +420,46 @@ def show_warning_as_note(message: Warning | str, category: type[Warning], filena
 _show_warning = warnings.showwarning
 
 
+def as_typed(message: str, argv: list[str]) -> str:
+    """``message`` with its leading field named as the user typed it on the command line.
+
+    Library errors name their own fields (``chunk_size: ...``, ``dir: ...``); where the command
+    of ``argv`` has a parameter of that name, the message names its flag or argument instead
+    (``--chunk-size: ...``, ``DIR: ...``), and a flag the user did not give is marked as the
+    default, so the line says what to change.
+
+    Examples
+    --------
+    >>> as_typed("chunk_size: must be a positive integer (got 0)", ["evaluate", "intersection"])
+    '--chunk-size (default): must be a positive integer (got 0)'
+    >>> as_typed("window: must be a positive multiple of dt", ["run", "intersection", "--window", "1"])
+    '--window: must be a positive multiple of dt'
+    """
+    field, sep, rest = message.partition(": ")
+    if not sep or not field.replace("_", "").isalnum():
+        return message
+    cmd: Any = typer.main.get_command(app)
+    args = list(argv)
+    while hasattr(cmd, "commands") and args and args[0] in cmd.commands:
+        cmd = cmd.commands[args.pop(0)]
+    for param in getattr(cmd, "params", ()):
+        if param.name != field:
+            continue
+        opts = [o for o in getattr(param, "opts", ()) if o.startswith("--")]
+        if not opts:  # an argument
+            return f"{getattr(param, 'metavar', None) or param.name.upper()}: {rest}"
+        given = any(a == o or a.startswith(o + "=") for a in argv for o in opts)
+        return f"{opts[0]}{'' if given else ' (default)'}: {rest}"
+    return message
+
+
 def main() -> None:
     """Entry point of the ``hmhs`` console script."""
     warnings.showwarning = show_warning_as_note
     try:
         code = app(standalone_mode=False)
     except HmhsError as exc:
-        print(f"error: {_one_line(exc)}", file=sys.stderr)
+        print(f"error: {as_typed(_one_line(exc), sys.argv[1:])}", file=sys.stderr)
         sys.exit(2)
     except Exception as exc:
         # Usage errors of the (vendored) click parser: no such option, bad value, missing argument.
