@@ -331,17 +331,22 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
                 alpha=0.5)
         ego_in = (view.ego_position >= a.ego_zone[0]) & (view.ego_position <= a.ego_zone[1])
         ax.plot(t, np.where(ego_in, view.ego_position, np.nan), color=COLORS[0], lw=5, alpha=0.5)
+    # the collision is found exactly between samples: mark the whole step it happens in, which
+    # can start before the sample where both vehicles are first seen inside their intervals
+    step = float(t[1] - t[0]) if len(t) > 1 else 0.0
     if view.collision:
-        ax.axvline(view.collision_time, color="red", ls=":")
+        ax.axvspan(view.collision_time, view.collision_time + step, color="red", alpha=0.35, lw=0)
     ax.set_ylabel("position along\nits path (m)")
     extra = [Line2D([], [], color="0.4", lw=5, alpha=0.5, label="inside its conflict interval"),
              Patch(fc="0.5", alpha=0.15, label="agent's conflict interval (band, agent's colour)")]
     if view.collision:
-        extra.append(Line2D([], [], color="red", ls=":", label="collision"))
+        extra.append(Patch(fc="red", alpha=0.35, label="collision (in this step, between samples)"))
     ax.legend(handles=[*ax.get_legend_handles_labels()[0], *extra], loc="upper left", fontsize=8)
     head = title or ("supervised" if view.supervised else "no supervisor")
+    sep = f"min separation {view.min_separation:.2f} m" + (" (< 0: both in the conflict)"
+                                                           if view.min_separation < 0 else "")
     ax.set_title(f"{head}: {'COLLISION' if view.collision else 'no collision'}, "
-                 f"{view.overrides} overrides, min separation {view.min_separation:.2f} m", fontsize=10)
+                 f"{view.overrides} overrides, {sep}", fontsize=10)
 
     # (2) conflict windows
     ax = axes[1]
@@ -355,6 +360,8 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
             ax.barh(y - 0.17, t[hi] - t[lo], left=t[lo], height=0.3, color=COLORS[(i + 1) % len(COLORS)])
         for lo, hi in _runs(ego_in[:-1] & ag_in[:-1]):
             ax.barh(y, t[hi] - t[lo], left=t[lo], height=0.75, color="none", ec="red", lw=1.5)
+    if view.collision:
+        ax.axvspan(view.collision_time, view.collision_time + step, color="red", alpha=0.35, lw=0)
     ax.set_yticks(range(n))
     ax.set_yticklabels([a.name for a in reversed(view.agents)], fontsize=8)
     ax.set_ylim(-0.6, n - 0.4)
@@ -370,7 +377,7 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
     for i, a in enumerate(view.agents):
         ax.plot(t, a.speed, color=COLORS[(i + 1) % len(COLORS)], label=a.name)
     ax.set_ylabel("speed (m/s)")
-    ax.legend(loc="upper left", fontsize=8)
+    ax.legend(loc="best", fontsize=8, framealpha=0.9)  # "best": never over the curves it names
 
     # (4) input
     ax = axes[3]
@@ -510,7 +517,8 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
     Each panel shows the lanes (grey), the conflict zones on the controlled vehicle's path
     (red: the part of its path where it can collide with an agent), and every vehicle as a
     rectangle of its size at its position (front at the path coordinate). Vehicles outside the
-    window are marked by an arrow at the border with their distance to it. ``instants``
+    window are marked near the border they are beyond by an arrow along their heading and their
+    distance to the border. ``instants``
     defaults to :func:`default_instants` (the snapshot times). Returns the Figure.
     """
     view = result if isinstance(result, EpisodeView) else episode_view(result, episode)
@@ -555,16 +563,20 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
                 corners = np.column_stack([cx + c * half[:, 0] - sn * half[:, 1],
                                            cy + sn * half[:, 0] + c * half[:, 1]])
                 ax.add_patch(Polygon(corners, closed=True, fc=color, ec="k", lw=0.8, zorder=3))
-            else:  # arrow at the border, pointing from the border towards the vehicle
+            else:  # off the view: its heading (an arrow near the border it is beyond) and distance
                 bx, by = float(np.clip(cx, x0, x1)), float(np.clip(cy, y0, y1))
                 dist = float(np.hypot(cx - bx, cy - by))
                 ux, uy = (cx - bx) / max(dist, 1e-9), (cy - by) / max(dist, 1e-9)
-                ax.annotate("", xy=(bx, by), xytext=(bx - 0.08 * (x1 - x0) * ux, by - 0.08 * (y1 - y0) * uy),
-                            arrowprops={"arrowstyle": "->", "color": color, "lw": 1.5}, zorder=3)
+                px, py = bx - 0.1 * (x1 - x0) * ux, by - 0.1 * (y1 - y0) * uy
+                hx, hy = 0.07 * (x1 - x0) * np.cos(h), 0.07 * (y1 - y0) * np.sin(h)
+                tail = (px - 0.5 * hx, py - 0.5 * hy)
+                ax.annotate("", xy=(px + 0.5 * hx, py + 0.5 * hy), xytext=tail,
+                            arrowprops={"arrowstyle": "-|>", "color": color, "lw": 1.5}, zorder=3)
                 # labels of vehicles leaving through the same border point are stacked
                 shift = 0.045 * (y1 - y0) * (j % 3 - 1) if abs(ux) >= abs(uy) else 0.0
-                ax.text(bx - 0.12 * (x1 - x0) * ux, by - 0.12 * (y1 - y0) * uy + shift,
-                        f"{dist:.0f} m", color=color, fontsize=7, ha="center", va="center", zorder=3)
+                ax.text(bx - 0.2 * (x1 - x0) * ux + (0.06 * (x1 - x0) if abs(ux) < abs(uy) else 0.0),
+                        by - 0.2 * (y1 - y0) * uy + shift, f"{dist:.0f} m\naway", color=color,
+                        fontsize=7, ha="center", va="center", zorder=3)
         u_txt = ""
         if k < steps:
             u_txt = f", u = {view.u_applied[k]:+.2f} m/s²" + (" (override)" if view.overridden[k] else "")
@@ -580,7 +592,7 @@ def plot_topdown(result: Any, roadmap: RoadMap, *, instants: Sequence[int] | Non
     handles += [Patch(fc="0.88", ec="0.75", label="lane"),
                 Patch(fc="red", alpha=0.18, ec="red", label="conflict zone on the controlled vehicle's path"),
                 Line2D([], [], color="0.4", marker=r"$\rightarrow$", ls="", ms=10,
-                       label="vehicle outside the window: its distance to it")]
+                       label="vehicle beyond this border: its heading, its distance")]
     fig.legend(handles=handles, loc="lower center", ncol=3 if ncol >= 2 else 1, fontsize=8,
                frameon=False)
     if title:
