@@ -53,7 +53,7 @@ def test_topdown_draws_one_rectangle_per_vehicle_in_the_window(run):
     # t = 0: both vehicles are more than 100 m away: arrows with distances, no rectangle
     assert sum(1 for p in ax0.patches if p.get_facecolor()[:3] == (0.12156862745098039, 0.4666666666666667,
                                                                     0.7058823529411765)) == 0
-    assert any(t.get_text().endswith(" m") for t in ax0.texts)
+    assert any(t.get_text().endswith(" m\naway") for t in ax0.texts)
     vehicles = [p for p in ax1.patches if p.get_zorder() == 3]
     assert len(vehicles) >= 1
     with pytest.raises(ConfigError, match="roadmap.lanes"):
