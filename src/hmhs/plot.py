@@ -169,7 +169,10 @@ def plot_snapshots(
         ax.set_ylim(extent[2], extent[3])
         ax.set_xlabel("p1 (m)")
         ax.set_ylabel("p2 (m)")
-        ax.set_aspect("equal")
+        span1, span2 = extent[1] - extent[0], extent[3] - extent[2]
+        # equal axes show the geometry when the two ranges are alike; a 10 m crosswalk beside a
+        # 100 m road would be a thin strip, so each axis keeps its own scale then
+        ax.set_aspect("equal" if max(span1, span2) <= 3.0 * min(span1, span2) else "auto")
         ax.grid(alpha=0.3)
     names = result.extra.get("agent_names", ("vehicle 1", "vehicle 2"))
     handles = [
@@ -293,7 +296,33 @@ def _segments(values: np.ndarray) -> list[tuple[int, int, int]]:
     return [(int(a), int(b), int(values[a])) for a, b in zip(starts, stops, strict=True)]
 
 
-def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) -> Any:
+def _events_end(view: EpisodeView) -> float:
+    """Last sample time at which anything happens: a vehicle inside a conflict interval, an
+    override, a collision, an estimate or mode change."""
+    t = view.time
+    last = 0
+    busy = view.overridden.astype(bool).copy()
+    for a in view.agents:
+        busy_s = ((view.ego_position >= a.ego_zone[0]) & (view.ego_position <= a.ego_zone[1])) | \
+                 ((a.position >= a.zone[0]) & (a.position <= a.zone[1]))
+        idx = np.flatnonzero(busy_s)
+        if idx.size:
+            last = max(last, int(idx[-1]))
+        for seq in (a.estimate, a.mode):
+            ch = np.flatnonzero(np.diff(np.asarray(seq)) != 0)
+            if ch.size:
+                last = max(last, int(ch[-1]) + 1)
+    idx = np.flatnonzero(busy)
+    if idx.size:
+        last = max(last, int(idx[-1]) + 1)
+    end = float(t[min(last, t.size - 1)])
+    if view.collision:
+        end = max(end, view.collision_time)
+    return end
+
+
+def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None,
+                  until: float | str | None = "auto") -> Any:
     """Positions, conflict windows, speeds, input and, per agent, estimate and true mode.
 
     Works for any number of agents (``result`` a recorded ``SimulationResult`` or an
@@ -302,9 +331,22 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
     per agent, the times the controlled vehicle is in that conflict's interval and the times
     the agent is in its own (a collision is both at once); (3) speeds; (4) desired and applied
     input (m/s²), overrides shaded; (5) per agent, the estimate q̂ (upper bar) and the true
-    hidden mode (lower bar). ``title`` names the run. Returns the ``matplotlib.figure.Figure``.
+    hidden mode (lower bar). ``title`` names the run. ``until``: the last time shown (s);
+    ``"auto"`` ends the axis a margin after the last event (a vehicle in a conflict interval, an
+    override, a collision, a switch) when that comes well before the end of the run, and the
+    title says how much is shown; None shows the whole run. Returns the
+    ``matplotlib.figure.Figure``.
     """
     view = result if isinstance(result, EpisodeView) else episode_view(result, episode)
+    t_end = float(view.time[-1])
+    shown = t_end
+    if until == "auto":
+        ev = _events_end(view)
+        shown = min(t_end, ev + max(3.0, 0.25 * ev))
+        if shown > 0.8 * t_end:
+            shown = t_end
+    elif until is not None:
+        shown = min(t_end, float(until))
     plt = _pyplot()
     from matplotlib.lines import Line2D
     from matplotlib.patches import Patch
@@ -345,8 +387,16 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
     head = title or ("supervised" if view.supervised else "no supervisor")
     sep = f"min separation {view.min_separation:.2f} m" + (" (< 0: both in the conflict)"
                                                            if view.min_separation < 0 else "")
+    part = (f"\nfirst {shown:.0f} s of {t_end:.0f} s shown: no vehicle in a conflict interval, "
+            "no override and no switch after that" if shown < t_end else "")
     ax.set_title(f"{head}: {'COLLISION' if view.collision else 'no collision'}, "
-                 f"{view.overrides} overrides, {sep}", fontsize=10)
+                 f"{view.overrides} overrides, {sep}{part}", fontsize=10)
+    if shown < t_end:
+        vis = view.time <= shown
+        ys = [view.ego_position[vis]] + [a.position[vis] for a in view.agents]
+        lo_y, hi_y = min(float(np.min(y)) for y in ys), max(float(np.max(y)) for y in ys)
+        pad = 0.05 * (hi_y - lo_y or 1.0)
+        ax.set_ylim(lo_y - pad, hi_y + pad)
 
     # (2) conflict windows
     ax = axes[1]
@@ -424,6 +474,13 @@ def plot_timeline(result: Any, *, episode: int = 0, title: str | None = None) ->
               loc="upper right", fontsize=7, ncol=2, framealpha=0.9)
     for a in axes:
         a.grid(alpha=0.3)
+    axes[0].set_xlim(float(view.time[0]), shown)
+    if shown < t_end:  # the speed panel's range over what is shown
+        vis = view.time <= shown
+        vs = [view.ego_speed[vis]] + [a.speed[vis] for a in view.agents]
+        lo_v, hi_v = min(float(np.min(v)) for v in vs), max(float(np.max(v)) for v in vs)
+        pad = 0.08 * (hi_v - lo_v or 1.0)
+        axes[2].set_ylim(lo_v - pad, hi_v + pad)
     fig.tight_layout()
     return fig
 

@@ -234,8 +234,9 @@ def run_config(
         (l1, h1), (l2, h2) = model.game.conflict1, model.game.conflict2
         lo1, lo2 = min(x0[0], l1), min(x0[2], l2)
         m1, m2 = 0.15 * (h1 - lo1), 0.15 * (h2 - lo2)
-        span = max(h1 + 2 * m1 - lo1, h2 + 2 * m2 - lo2)  # square: the panels use equal axes
-        extent = (lo1 - m1, lo1 - m1 + span, lo2 - m2, lo2 - m2 + span)
+        # each axis at its own scale (a 10 m crosswalk beside a 100 m road); the panels use equal
+        # axes only when the two spans are alike (hmhs.plot.plot_snapshots)
+        extent = (lo1 - m1, h1 + m1, lo2 - m2, h2 + m2)
         written = _run_figures(
             folder, main, model.capture_sets(),
             [("timeline.png", main, model.name),
