@@ -295,10 +295,12 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
     ax.grid(alpha=0.3)
     if k:
         ax.legend(fontsize=8, loc="lower right")
+    ax.set_title("How fast each estimator isolates the braking mode b after the driver switches "
+                 "to it", fontsize=10)
     if never:
-        ax.set_title("estimate never {b} (no curve): " + ", ".join(LABELS.get(n, n) for n in never),
-                     fontsize=9)
-    fig.tight_layout()
+        fig.text(0.01, 0.01, "No curve (the estimate never becomes {b}): "
+                 + ", ".join(LABELS.get(n, n) for n in never), fontsize=8, color="0.3")
+    fig.tight_layout(rect=(0, 0.05 if never else 0, 1, 1))
     paths.append(save_figure(fig, out / "time_to_singleton.png"))
     return paths
 
