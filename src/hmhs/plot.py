@@ -195,7 +195,9 @@ def plot_snapshots(
     return fig
 
 
-COLORS: tuple[str, ...] = ("tab:blue", "tab:orange", "tab:green", "tab:red", "tab:brown", "tab:pink",
+#: The controlled vehicle is blue, the agents follow; red is kept for collisions and conflict zones
+#: (here and in the SUMO and Gymnasium figures).
+COLORS: tuple[str, ...] = ("tab:blue", "tab:orange", "tab:green", "tab:brown", "tab:pink", "tab:gray",
                            "tab:olive", "tab:cyan")
 
 

@@ -16,8 +16,9 @@ import numpy as np
 
 __all__ = ["snapshots", "timelines"]
 
-_EGO_COLOUR = "tab:red"
-_FOE_COLOURS = ("tab:blue", "tab:green", "tab:purple")
+# as hmhs.plot.COLORS: the controlled vehicle blue, red only for collisions
+_EGO_COLOUR = "tab:blue"
+_FOE_COLOURS = ("tab:orange", "tab:green", "tab:brown")
 #: Speed-label offsets (points) per vehicle, in different directions so that labels of vehicles
 #: close together inside the junction do not overlap.
 _LABEL_OFFSETS = ((6, -12), (-6, -14), (6, 9), (-6, 9))
