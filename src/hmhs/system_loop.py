@@ -129,15 +129,17 @@ class LoopResult:
         mesh = np.broadcast_to(ref, (resolution, resolution, n)).copy()
         mesh[..., i], mesh[..., j] = np.meshgrid(xs, ys)
         colours = plt.cm.tab10.colors
+        order = sorted(chosen, key=lambda e: (-len(e), sorted(e)))
+        colour_of = {e: colours[k % len(colours)] for k, e in enumerate(order)}
         handles = []
         bad = self.system.unsafe.contains(mesh)
         if bad.any():
             ax.contourf(xs, ys, bad.astype(float), levels=[0.5, 1.5], colors=["black"], alpha=0.35)
             handles.append(Patch(color="black", alpha=0.35, label="unsafe set Bad"))
-        for k, est in enumerate(sorted(chosen, key=lambda e: (-len(e), sorted(e)))):
+        for est in order:
             s = self.capture[est]
             inside = _slice(s, mesh, i, j, ref)
-            c = colours[k % len(colours)]
+            c = colour_of[est]
             if inside.any():
                 ax.contourf(xs, ys, inside.astype(float), levels=[0.5, 1.5], colors=[c], alpha=0.25)
                 ax.contour(xs, ys, inside.astype(float), levels=[0.5], colors=[c], linewidths=1.2)
@@ -146,14 +148,28 @@ class LoopResult:
         ax.plot(self.path[:, i], self.path[:, j], color="tab:gray", lw=1.0)
         pts = self.states[:-1]
         ov = self.overridden
-        ax.scatter(pts[~ov, i], pts[~ov, j], s=10, color="tab:green", zorder=3)
-        ax.scatter(pts[ov, i], pts[ov, j], s=14, color="tab:red", marker="x", zorder=3)
+        # each sample in the colour of the capture set of the estimate in force there: the path
+        # may cross a set drawn for another estimate, never the set of its own
+        est = list(self.estimates)[: len(pts)]
+        cols = [colour_of.get(e, "0.45") for e in est]
+        ax.scatter(pts[~ov, i], pts[~ov, j], s=10, c=[c for c, o in zip(cols, ov, strict=True) if not o],
+                   zorder=3)
+        ax.scatter(pts[ov, i], pts[ov, j], s=18, c=[c for c, o in zip(cols, ov, strict=True) if o],
+                   marker="x", zorder=3)
+        for k in range(1, len(est)):
+            if est[k] != est[k - 1]:
+                ax.scatter([pts[k, i]], [pts[k, j]], s=60, marker="D", facecolors="none",
+                           edgecolors="k", zorder=4)
+                ax.annotate("q̂ → {" + ",".join(sorted(est[k])) + f"}} at t = {self.times[k]:.1f} s",
+                            (pts[k, i], pts[k, j]), textcoords="offset points", xytext=(6, 6),
+                            fontsize=7)
         x0 = self.states[0]
         ax.scatter([x0[i]], [x0[j]], s=50, facecolors="none", edgecolors="k", zorder=4)
         handles += [
-            Line2D([], [], color="tab:gray", label="trajectory"),
-            Line2D([], [], color="tab:green", marker="o", ls="", ms=4, label="driver's input passed"),
-            Line2D([], [], color="tab:red", marker="x", ls="", ms=5, label="supervisor overrode"),
+            Line2D([], [], color="tab:gray", label="trajectory (dots: the estimate's set colour)"),
+            Line2D([], [], color="0.3", marker="o", ls="", ms=4, label="driver's input passed"),
+            Line2D([], [], color="0.3", marker="x", ls="", ms=5, label="supervisor overrode"),
+            Line2D([], [], color="k", marker="D", mfc="none", ls="", ms=6, label="estimate changes"),
             Line2D([], [], color="k", marker="o", mfc="none", ls="", ms=7, label="start"),
         ]
         ax.set_xlim(lo[0], hi[0])
