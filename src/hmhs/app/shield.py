@@ -258,14 +258,24 @@ def _table(m: dict[str, Any]) -> str:
     return "\n".join(lines) + "\n"
 
 
-def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 8) -> list[Path]:
+class _FixedCamera:
+    """A viewer target at the junction's centre (highway-env centres its view on it)."""
+
+    position = np.zeros(2)
+
+
+def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 6) -> list[Path]:
     """Render one shielded episode offscreen: a PNG strip of ``count`` frames and an animated GIF."""
     import matplotlib.pyplot as plt
     from PIL import Image
 
     from hmhs.integrations.gymnasium import SafetyShield
 
-    env = SafetyShield(_make_env(env_id, render=True))
+    raw = _make_env(env_id, render=True)
+    env = SafetyShield(raw)
+    env.reset(seed=int(seed))
+    env.render()  # creates the viewer; its camera then stays on the junction, not on the ego
+    raw.unwrapped.viewer.observer_vehicle = _FixedCamera()
     frames: list = []
     result = run_episode(env, policy, seed, frames)
     env.close()
@@ -275,8 +285,13 @@ def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 
         return labels[int(a)] if isinstance(a, (int, np.integer)) else f"{float(np.ravel(a)[0]):+.2f}"
 
     pick = np.unique(np.linspace(0, len(frames) - 1, min(count, len(frames))).round().astype(int))
-    fig, axes = plt.subplots(1, len(pick), figsize=(2.6 * len(pick), 3.6))
-    for ax, i in zip(np.atleast_1d(axes), pick, strict=True):
+    cols = min(3, len(pick))
+    rows = -(-len(pick) // cols)
+    fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 5.0 * rows), squeeze=False,
+                             gridspec_kw={"hspace": 0.45})
+    for ax in axes.flat[len(pick):]:
+        ax.axis("off")
+    for ax, i in zip(axes.flat, pick, strict=False):
         img, t, desired, applied, overridden = frames[i]
         ax.imshow(img)
         ax.set_xticks([])
@@ -293,10 +308,11 @@ def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 
     outcome = "crashed" if result["crashed"] else ("arrived" if result["arrived"] else "time limit")
     fig.suptitle(
         f"{env_id}, {policy} policy with the hmhs shield (seed {seed}): {outcome}. "
-        "Controlled vehicle green, the other vehicles blue; the frames are the policy steps shown.",
+        "\nControlled vehicle green, the other vehicles blue; fixed camera on the junction; "
+        "the frames are the policy steps shown.",
         fontsize=10,
     )
-    fig.tight_layout(rect=(0, 0, 1, 0.9))
+    fig.subplots_adjust(left=0.02, right=0.98, bottom=0.02, top=0.86)
     strip = out / "shield_episode.png"
     fig.savefig(strip, dpi=110)
     plt.close(fig)
