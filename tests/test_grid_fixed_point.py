@@ -102,7 +102,7 @@ def test_non_termination_advice_applies_to_the_method():
 
 
 def test_own_result_for_more_modes_absorbs_the_target():
-    """Pre(q̂, Bad ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, Bad) (targets._absorbing_part)."""
+    """Pre(q̂, Bad ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, Bad) (targets.absorbing_part)."""
     p = WallParams()
     s = wall_system(p)
     op = GridPre(s, _wall_settings(p))

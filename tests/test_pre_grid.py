@@ -8,7 +8,7 @@ import pytest
 from hmhs.capture import capture_sets
 from hmhs.errors import ConfigError, SetError
 from hmhs.model import HiddenModeSystem
-from hmhs.pre.grid import GridPre, GridPreSettings, _kuhn_simplices, grid_pre, target_cells
+from hmhs.pre.grid import GridPre, GridPreSettings, grid_pre, kuhn_simplices, target_cells
 from hmhs.sets import Box, Grid, GridSet, interval_union
 
 VMAX = 4.0
@@ -100,7 +100,7 @@ def test_target_decomposition_and_rounding():
 
 def test_kuhn_subdivision_tiles_the_simplex():
     for m, k in ((2, 5), (3, 4), (4, 3)):
-        s = _kuhn_simplices(m, k)
+        s = kuhn_simplices(m, k)
         assert s.shape == (k ** (m - 1), m, m)
         assert np.allclose(s.sum(axis=-1), 1.0) and np.all(s >= -1e-12)
         # volumes add up to the volume of the simplex (all pieces have the same volume)
@@ -263,7 +263,7 @@ def test_grid_pre_function_and_bad_target():
 
 
 def test_lipschitz_box_fast_path_matches_per_substep_tubes():
-    from hmhs.pre.grid import _lipschitz_box_bits
+    from hmhs.pre.grid import lipschitz_box_bits
 
     rng = np.random.default_rng(0)
     nb, nu, P, db, K = 200, 2, 5, 2, 37
@@ -276,7 +276,7 @@ def test_lipschitz_box_fast_path_matches_per_substep_tubes():
     blo = np.array([[1.0, 1.0], [-INF, 0.5]])
     bhi = np.array([[2.0, 2.0], [INF, 0.7]])
     tau = 0.1
-    fast = _lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K)
+    fast = lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K)
     t = np.arange(K + 1) * tau
     slow = np.zeros_like(fast)
     for j in range(K):

@@ -25,9 +25,9 @@ from hmhs.integrations.sumo.campaign import (  # noqa: E402
 from hmhs.integrations.sumo.episode import SumoSession  # noqa: E402
 from hmhs.integrations.sumo.supervision import (  # noqa: E402
     STOP_GUARD,
-    _guarded_decision,
     _keep_clear_windows,
     fourway_setup,
+    guarded_decision,
     stop_overshoot,
     violations,
 )
@@ -129,7 +129,7 @@ def test_box_decision_of_a_point_is_fallback_controllers_decision(setup):
         hit = _keep_clear_windows(k["agents"], k["zone_agent"], k["zones"], k["acc"], rows, init_rows, x,
                                   setup.scene.horizon, True, t_in, t_out, t_in0, t_out0)
         scratch = (np.empty(nz, dtype=np.bool_), *(np.empty(nz, dtype=np.int64) for _ in range(3)))
-        want = _guarded_decision(k["e"], k["tol"], k["zones"], t_in, t_out, x[0], x[1], x[0], x[1], ud,
+        want = guarded_decision(k["e"], k["tol"], k["zones"], t_in, t_out, x[0], x[1], x[0], x[1], ud,
                                  0.1, k["kind"], k["horizon_steps"], k["resolution"], *scratch,
                                  STOP_GUARD)
         bounds = sup.accel_rows(rows)

@@ -26,7 +26,7 @@ import networkx as nx
 import numpy as np
 
 from hmhs.errors import EstimatorError, NonTerminationError, field_error
-from hmhs.estimator import Estimate, Estimator, _fmt
+from hmhs.estimator import Estimate, Estimator, format_estimate
 from hmhs.sets import Set
 
 PreOperator = Callable[[frozenset[str], Set], Set]
@@ -376,4 +376,4 @@ def _grid_contains(p: Set, target: Set) -> bool:
 
 def describe_estimate(estimate: Iterable[str]) -> str:
     """``{a,b,c}`` style label of an estimate, for traces and reports."""
-    return _fmt(estimate)
+    return format_estimate(estimate)

@@ -400,7 +400,7 @@ def shield_evaluate(
 
     m = call(body.evaluate, episodes, workers=workers, out=out, seed=seed, chunk_size=chunk_size,
              env_id=env_id, render=not no_render, progress=not no_progress)
-    typer.echo(body._table(m))
+    typer.echo(body.summary_table(m))
 
 
 def _one_line(text: object) -> str:

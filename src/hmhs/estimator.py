@@ -34,8 +34,12 @@ if TYPE_CHECKING:
 Estimate = frozenset[str]
 
 
-def _fmt(estimate: Iterable[str]) -> str:
+def format_estimate(estimate: Iterable[str]) -> str:
+    """``{a,b,c}``: an estimate written as its sorted set of modes."""
     return "{" + ",".join(sorted(estimate)) + "}"
+
+
+_fmt = format_estimate  # short name for the many messages below
 
 
 def _as_estimate(value: object, field_name: str) -> Estimate:

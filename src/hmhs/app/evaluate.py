@@ -17,7 +17,7 @@ from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
 
-def _echo(text: str) -> None:
+def echo(text: str) -> None:
     print(text, flush=True)
 
 
@@ -100,12 +100,12 @@ def run_spec(
 
     where = "in process" if scheduler is None and workers == 0 else (
         f"scheduler {scheduler}" if scheduler else f"LocalCluster({workers} workers)")
-    _echo(f"campaign ({label}): {spec.episodes} episodes x {spec.steps} steps, {spec.chunks} chunks "
+    echo(f"campaign ({label}): {spec.episodes} episodes x {spec.steps} steps, {spec.chunks} chunks "
           f"of {spec.chunk_size}, seed {spec.seed} (chunk i: SeedSequence({spec.seed}, "
           f"spawn_key=(i,))), {where}")
     with store:
         if resume:
-            _echo(f"resuming {store.folder}: {len(store.completed())} of {spec.chunks} chunks stored")
+            echo(f"resuming {store.folder}: {len(store.completed())} of {spec.chunks} chunks stored")
         result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress,
                               store=store, listen=listen)
         store.mark_complete()
@@ -115,13 +115,13 @@ def run_spec(
                              f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s",
                        caption=report.COMPACT_KEY)
     for line in report.restrictiveness_lines(result.metrics):
-        _echo(line)
+        echo(line)
     written = [report.write_json(folder / "metrics.json", result.metrics)]
     (folder / "table.md").write_text(report.markdown_table(report.campaign_rows(result.metrics)) + "\n")
     written.append(folder / "table.md")
     if figures:
         written += report.campaign_figures(result, folder)
     record["outputs"] = [p.name for p in written] + ["chunks/"]
-    _echo(f"wrote {folder}/: " + ", ".join(p.name for p in written) + f", chunks/ ({spec.chunks} chunks), "
+    echo(f"wrote {folder}/: " + ", ".join(p.name for p in written) + f", chunks/ ({spec.chunks} chunks), "
           "provenance.json")
     return result.metrics

@@ -4,7 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
-from hmhs.app.evaluate import _echo, default_out
+from hmhs.app.evaluate import default_out, echo
 from hmhs.app.output import output_folder
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
@@ -92,7 +92,7 @@ def falsify(
               for s, n in zip(specs, names_of, strict=True)]
     record = record_run(folder, {n: s for n, s in zip(names_of, specs, strict=True)}, resume=resume,
                         seeds={"search": seed}, negative_controls=negative_controls)
-    _echo(f"falsification: seed {seed}, budget corners {corners} + sobol {sobol} + DE popsize "
+    echo(f"falsification: seed {seed}, budget corners {corners} + sobol {sobol} + DE popsize "
           f"{de_popsize} x maxiter {de_maxiter}, horizon {horizon:g} s, {segments} segments")
     results: list[dict[str, Any]] = []
     for spec, store in zip(specs, stores, strict=True):
@@ -102,11 +102,11 @@ def falsify(
         r = results[-1]
         if spec.measurement is not None and not spec.measurement.robust and spec.supervisor != "none":
             r["supervisor"] = f"{spec.supervisor} (errors ignored)"
-        _echo(f"  {spec.supervisor} (d x{spec.disturbance_scale:g}): {r['evaluations']} evaluations, "
+        echo(f"  {spec.supervisor} (d x{spec.disturbance_scale:g}): {r['evaluations']} evaluations, "
               f"{r['collisions']} collisions, best {r['best_objective']:.4g} m, {r['seconds']:.1f} s")
     report.print_table(report.falsification_rows(results), title=f"{example}: falsification, seed {seed}")
     path = report.write_json(folder / "falsification.json", {"seed": seed, "results": results})
     fig = report.falsification_figure(results, folder)
     record["outputs"] = [path.name, fig.name, "chunks/"]
-    _echo(f"wrote {path}, {fig}, chunks/, provenance.json")
+    echo(f"wrote {path}, {fig}, chunks/, provenance.json")
     return results

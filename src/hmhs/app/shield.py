@@ -235,7 +235,7 @@ def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
     return out
 
 
-def _table(m: dict[str, Any]) -> str:
+def summary_table(m: dict[str, Any]) -> str:
     lines = [
         "| policy | shield | episodes | crash rate | crashes vs modelled (95% upper) | not modelled | "
         "override rate | reward | arrival rate | time to goal [s] |",
@@ -405,7 +405,7 @@ def evaluate(
     from hmhs.app.campaign_report import write_json
 
     write_json(folder / "metrics.json", m)
-    (folder / "summary.md").write_text(_table(m))
+    (folder / "summary.md").write_text(summary_table(m))
     if render:
         m["figures"] = [str(p) for p in render_episode(env_id, int(seed) + 7, "aggressive", folder)]
     record.update(

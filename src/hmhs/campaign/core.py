@@ -30,6 +30,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.campaign.episodes import checked_pair
 from hmhs.errors import ConfigError, EstimatorError, did_you_mean, field_error
 
 SUPERVISORS: tuple[str, ...] = ("none", "unaware", "estimator", "set-membership", "oracle")
@@ -171,12 +172,10 @@ def assert_correct(name: str, out: dict[str, np.ndarray], where: str) -> None:
 
 
 def _pairs(name: str, value: Any, count: int) -> tuple[tuple[float, float], ...]:
-    from hmhs.campaign.episodes import _pair
-
     if value is None or len(value) != count:
         raise field_error(ConfigError, name, f"must hold {count} ranges (one per vehicle, ego first)",
                           value)
-    return tuple(_pair(f"{name}[{j}]", v) for j, v in enumerate(value))
+    return tuple(checked_pair(f"{name}[{j}]", v) for j, v in enumerate(value))
 
 
 @dataclasses.dataclass(frozen=True)

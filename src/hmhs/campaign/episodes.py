@@ -44,7 +44,7 @@ DISTURBANCE_PROFILES: tuple[str, ...] = ("uniform", "bang-bang", "piecewise", "c
 DRIVER_POLICIES: tuple[str, ...] = ("constant", "cruise", "random")
 
 
-def _pair(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> tuple[float, float]:
+def checked_pair(name: str, value: Any, lo: float = -math.inf, hi: float = math.inf) -> tuple[float, float]:
     try:
         a, b = (float(v) for v in value)
     except (TypeError, ValueError):
@@ -106,7 +106,7 @@ class EpisodeDistribution:
 
     def __post_init__(self) -> None:
         for name in ("p1", "v1", "p2", "v2", "switch_ac", "switch_cb_delay", "sine_period", "cruise_speed"):
-            object.__setattr__(self, name, _pair(name, getattr(self, name)))
+            object.__setattr__(self, name, checked_pair(name, getattr(self, name)))
         for name in ("switch_ac", "switch_cb_delay"):
             if getattr(self, name)[0] < 0:
                 raise field_error(ConfigError, name, "must be >= 0", getattr(self, name))
@@ -256,10 +256,9 @@ def sample_episodes(
     ConfigError
         Speed ranges outside [vmin, vmax], or rejection sampling that finds no safe state.
     """
-    from hmhs.campaign.core import CampaignScene
-
     p = params
-    scene = isinstance(p, CampaignScene)
+    # a scene campaign (hmhs.campaign.core.CampaignScene) supplies its own initial-state boxes
+    scene = callable(getattr(p, "boxes", None))
     if scene:
         boxes = p.boxes(dist)
         dyns = [p.scene.ego] + [a.dynamics for a in p.scene.agents]

@@ -214,7 +214,7 @@ class IntersectionParams:
         return {k: float(v) for k, v in asdict(self).items()}
 
 
-def _params(params: IntersectionParams | None) -> IntersectionParams:
+def params_or_default(params: IntersectionParams | None) -> IntersectionParams:
     if params is None:
         return IntersectionParams()
     if not isinstance(params, IntersectionParams):
@@ -242,7 +242,7 @@ def system(params: IntersectionParams | None = None) -> HiddenModeSystem:
     from hmhs.model import HiddenModeSystem
     from hmhs.sets import Box
 
-    p = _params(params)
+    p = params_or_default(params)
 
     from hmhs.pre.order import two_agent_vector_field
 
@@ -265,7 +265,7 @@ def agents(params: IntersectionParams | None = None) -> tuple[LongitudinalDynami
     """Longitudinal models of vehicle 1 (eq. (1)) and vehicle 2 (eq. (2), input = acceleration)."""
     from hmhs.pre.order import LongitudinalDynamics
 
-    p = _params(params)
+    p = params_or_default(params)
     return (
         LongitudinalDynamics(p.vmin, p.vmax, k1=p.k1, k2=p.k2, k3=p.k3),
         LongitudinalDynamics(p.vmin, p.vmax, k1=1.0, k2=0.0, k3=0.0),
@@ -276,7 +276,7 @@ def game(params: IntersectionParams | None = None) -> TwoAgentGame:
     """The two-agent order-preserving game of Def. 22 / Prop. 15 for the intersection."""
     from hmhs.pre.order import TwoAgentGame
 
-    p = _params(params)
+    p = params_or_default(params)
     agent1, agent2 = agents(p)
     return TwoAgentGame(
         agent1=agent1,
@@ -300,7 +300,7 @@ def accel_bounds(
     intermediate position; see ``hmhs.pre.order``), so these bounds are all it needs, also for a
     non-contiguous union such as {a, b}.
     """
-    p = _params(params)
+    p = params_or_default(params)
     modes = frozenset(modes)
     if not modes or not modes <= set(MODES):
         raise field_error(ModelError, "modes", f"must be a non-empty subset of {MODES}", sorted(modes))
@@ -320,7 +320,7 @@ def estimator(params: IntersectionParams | None = None, *, validate: bool = True
     """
     from hmhs.estimator import Estimator
 
-    p = _params(params)
+    p = params_or_default(params)
     return Estimator(
         modes=[Q1, Q2, Q3],
         events=(Y_CB, Y_B),
@@ -364,7 +364,7 @@ class MovingAverageRule(MovingAverageThresholdRule):
 
     def __init__(self, params: IntersectionParams | None = None, estimator: Estimator | None = None,
                  speed_error: float = 0.0):
-        self.params = _params(params)
+        self.params = params_or_default(params)
         if estimator is None:
             self.y_cb, self.y_b = 1, 2
         else:
@@ -386,7 +386,7 @@ def set_membership_rule(
     """
     from hmhs.set_membership import SetMembershipRule
 
-    p = _params(params)
+    p = params_or_default(params)
     events = [1, 2] if estimator is None else [estimator.event_index(Y_CB), estimator.event_index(Y_B)]
     return SetMembershipRule(agents(p)[1], [p.beta[q] for q in MODES], p.d_bar, p.dt, events,
                              speed_error=speed_error)
@@ -399,7 +399,7 @@ def pre_operator(params: IntersectionParams | None = None):
     """Pre(q̄, Bad) of Prop. 15 for a set of modes q̄ (``hmhs.pre.order.order_pre_operator``)."""
     from hmhs.pre.order import order_pre_operator
 
-    p = _params(params)
+    p = params_or_default(params)
     return order_pre_operator(game(p), lambda modes: accel_bounds(modes, p))
 
 
@@ -427,7 +427,7 @@ def capture_sets(params: IntersectionParams | None = None) -> Mapping[frozenset[
     """
     from hmhs.capture import capture_sets as _capture_sets
 
-    p = _params(params)
+    p = params_or_default(params)
     sys_ = system(p)
     est = estimator(p)
     return _capture_sets(est, sys_.unsafe, pre_operator(p), method="lemma1", system=sys_)
@@ -455,7 +455,7 @@ def supervisor(params: IntersectionParams | None = None) -> OrderSupervisor:
     """
     from hmhs.supervisor.order import OrderSupervisor
 
-    p = _params(params)
+    p = params_or_default(params)
     sys_ = system(p)
     est = estimator(p)
     bounds = {q: accel_bounds(sys_.reach(q), p) for q in est.modes}
@@ -490,7 +490,7 @@ def closed_loop(
     """
     from hmhs.simulate import TwoVehicleLoop
 
-    p = _params(params)
+    p = params_or_default(params)
     est = estimator(p)
     agent1, agent2 = agents(p)
     if not supervised:
@@ -526,7 +526,7 @@ def roadmap(params: IntersectionParams | None = None, half_window: float = 100.0
     """
     from hmhs.plot import Lane, RoadMap
 
-    p = _params(params)
+    p = params_or_default(params)
     c1, c2 = 0.5 * (p.L1 + p.U1), 0.5 * (p.L2 + p.U2)
     size = {"length": 12.0, "width": 6.0}
     lanes = (Lane.straight("vehicle 1", (-c1, 0.0), 0.0, 0.0, 2.0 * c1 + 2000.0, **size),
@@ -587,6 +587,6 @@ def run(
     """Simulate ``scenario`` (default :func:`default_scenario`) on this model."""
     from hmhs.simulate import simulate
 
-    p = _params(params)
+    p = params_or_default(params)
     sc = default_scenario() if scenario is None else scenario
     return simulate(closed_loop(p, supervised=supervised), sc, record=record)

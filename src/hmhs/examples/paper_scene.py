@@ -35,7 +35,7 @@ def paper_intersection(params: Any = None, **overrides: float) -> Scene:
     """
     from hmhs.examples import intersection as ix
 
-    p = ix.IntersectionParams() if params is None else ix._params(params)
+    p = ix.IntersectionParams() if params is None else ix.params_or_default(params)
     if overrides:
         p = p.with_overrides(**overrides)
     ego, car2 = ix.agents(p)

@@ -30,7 +30,7 @@ from typing import Any
 import numpy as np
 
 from hmhs.errors import ConfigError, SetError, StateError, field_error
-from hmhs.pre.grid import GridPre, _box_counts, _inside, _prefix_sum, _target_parts
+from hmhs.pre.grid import GridPre, box_counts, boxes_inside, prefix_sum, target_parts
 from hmhs.sets import GridSet, Set
 
 __all__ = ["GridDecision", "GridSupervisor", "admissible"]
@@ -85,11 +85,11 @@ def admissible(
         raise field_error(
             StateError, "controls", f"must have shape (k, {pre.system.control_dim})", ctl.shape
         )
-    boxes, tmask = _target_parts(pre.system.unsafe if target is None else target, g)
+    boxes, tmask = target_parts(pre.system.unsafe if target is None else target, g)
     axes = tuple(range(g.dim))
     verts = pre._vertices(key)
     shape = np.asarray(g.shape, dtype=np.int64)
-    tsum = _prefix_sum(tmask) if tmask is not None else None
+    tsum = prefix_sum(tmask) if tmask is not None else None
     blo = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
     bhi = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
     bad = np.zeros(ctl.shape[0], dtype=bool)
@@ -110,7 +110,7 @@ def admissible(
             bad[:] |= np.any(hit, axis=(0, 2, 3))
         if tsum is not None:
             _, lo_i, hi_i, outside = pre._windows(axes, tube)
-            cnt = _box_counts(tsum, shape, lo_i, hi_i)
+            cnt = box_counts(tsum, shape, lo_i, hi_i)
             bad[:] |= np.any((cnt > 0) & ~outside, axis=(0, 2))
 
     r0 = np.zeros(g.dim)
@@ -119,12 +119,12 @@ def admissible(
     else:
         succ = pre._pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
     beyond, lo, hi, _ = pre._windows(axes, succ, tol_succ[None, :, None, :])
-    cnt = _box_counts(_prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
+    cnt = box_counts(prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
     safe_in = np.zeros(beyond.shape, dtype=bool)
     sb_lo, sb_hi = pre._bounds(axes)
     infl = np.clip(succ + tol_s, sb_lo[:, None], sb_hi[:, None])
     for sb in pre.settings.safe_states:
-        safe_in |= _inside(
+        safe_in |= boxes_inside(
             infl[..., 0], infl[..., 1], np.asarray(sb.lower, float), np.asarray(sb.upper, float)
         )
     piece_ok = safe_in | (~beyond & (cnt == 0))
@@ -267,6 +267,6 @@ def hold_admissible(
     ctl = np.atleast_2d(np.asarray(controls, dtype=float))
     if pre.settings.hold_horizon is None:
         return np.zeros(ctl.shape[0], dtype=bool)
-    boxes, tmask = _target_parts(pre.system.unsafe if target is None else target, pre.settings.grid)
+    boxes, tmask = target_parts(pre.system.unsafe if target is None else target, pre.settings.grid)
     x = np.asarray(x, dtype=float)
     return pre.hold_certificate(key, x[None], np.zeros(x.shape[0]), ctl, boxes, tmask)[0]

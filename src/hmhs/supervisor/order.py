@@ -148,7 +148,7 @@ def _last_ok(after, g, atol, rtol, p1, v1, dt, t, good, bad, res):
 
 
 @njit(cache=True)
-def _thresholds(g, atol, rtol, p1a, v1a, p1b, v1b, dt, t_a, t_b):
+def threshold_kernel(g, atol, rtol, p1a, v1a, p1b, v1b, dt, t_a, t_b):
     """``(has_after, u_star, has_before, u_2star)``: admissible set ``[u_L,u*] ∪ [u**,u_H]``.
 
     ``(p1a, v1a)`` is vehicle 1's state for plan AFTER, ``(p1b, v1b)`` for plan BEFORE: the same
@@ -200,22 +200,22 @@ def _decide_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2, ud):
     if p1 > g[6] or p2 > g[13]:
         return ud, False, 0  # one vehicle is past its conflict interval: no collision possible
     t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
-    u, o, _ = _decide_windows(g, tol, dt, p1, v1, p1, v1, t_a, t_b, ud)
+    u, o, _ = decide_windows_kernel(g, tol, dt, p1, v1, p1, v1, t_a, t_b, ud)
     return u, o, 0
 
 
 @njit(cache=True)
-def _decide_windows(g, tol, dt, p1a, v1a, p1b, v1b, t_a, t_b, ud):
+def decide_windows_kernel(g, tol, dt, p1a, v1a, p1b, v1b, t_a, t_b, ud):
     """``(u, overridden, feasible)`` from vehicle 2's window ``[tA, tB]``; plan AFTER is judged
     from vehicle 1's state ``(p1a, v1a)``, plan BEFORE from ``(p1b, v1b)`` (see
-    :func:`_thresholds`); ``feasible``: some input is admissible (False: the eq. (4) fallback)."""
+    :func:`threshold_kernel`); ``feasible``: some input is admissible (False: the eq. (4) fallback)."""
     atol, rtol = tol[0], tol[1]
     ul, uh = g[14], g[15]
     if _after_ok(g, atol, rtol, p1a, v1a, ud, dt, t_b) or _before_ok(
         g, atol, rtol, p1b, v1b, ud, dt, t_a
     ):
         return ud, False, True
-    has_after, u_star, has_before, u_2star = _thresholds(
+    has_after, u_star, has_before, u_2star = threshold_kernel(
         g, atol, rtol, p1a, v1a, p1b, v1b, dt, t_a, t_b
     )
     if has_after and has_before:
@@ -262,7 +262,7 @@ def _admissible_one(g, tol, dt, a_low, a_high, p1, v1, p2, v2):
     if p1 > g[6] or p2 > g[13]:
         return True, uh, True, ul, 0
     t_a, t_b = band_window(g[7:12], p2, v2, g[12], g[13], a_low, a_high)
-    has_after, u_star, has_before, u_2star = _thresholds(
+    has_after, u_star, has_before, u_2star = threshold_kernel(
         g, tol[0], tol[1], p1, v1, p1, v1, dt, t_a, t_b
     )
     return has_after, u_star, has_before, u_2star, 0

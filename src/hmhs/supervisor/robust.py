@@ -30,7 +30,7 @@ the earliest arrival).
    ``tA = 0`` (the first-passage time of a distance <= 0).
 
 So the robust admissible set is ``[u_L, u*(hi_1, lo_2)] ∪ [u**(lo_1, hi_2), u_H]``, computed by the
-same kernel as the exact one (``_decide_windows``) with a different vehicle-1 state per plan and
+same kernel as the exact one (``decide_windows_kernel``) with a different vehicle-1 state per plan and
 vehicle 2's window ``[tA(hi_2), tB(lo_2)]``. With ``lo = hi`` this is the exact supervisor's
 computation, call for call: identical decisions for a zero error model.
 
@@ -55,7 +55,7 @@ import numpy as np
 from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
-from hmhs.supervisor.order import OrderSupervisor, _decide_windows, _thresholds
+from hmhs.supervisor.order import OrderSupervisor, decide_windows_kernel, threshold_kernel
 from hmhs.supervisor.plans import decide_kernel
 
 __all__ = ["RobustOrderSupervisor", "SceneMeasuredController", "scene_box_windows",
@@ -93,7 +93,7 @@ def _robust_batch(g, tol, dt, accel, idx, lo, hi, ud, out_u, out_o, out_f):
             out_f[i] = True
             continue
         t_a, t_b = _box_windows(g, accel[j, 0], accel[j, 1], lo[i, 2], lo[i, 3], hi[i, 2], hi[i, 3])
-        uu, o, f = _decide_windows(g, tol, dt, hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], t_a, t_b, u)
+        uu, o, f = decide_windows_kernel(g, tol, dt, hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], t_a, t_b, u)
         out_u[i] = uu
         out_o[i] = o
         out_f[i] = f
@@ -114,7 +114,7 @@ def _robust_one(g, tol, dt, a_low, a_high, p1lo, v1lo, p2lo, v2lo, p1hi, v1hi, p
     if _lo_past(g, p1lo, p2lo):
         return ud, False, 0
     t_a, t_b = _box_windows(g, a_low, a_high, p2lo, v2lo, p2hi, v2hi)
-    u, o, _ = _decide_windows(g, tol, dt, p1hi, v1hi, p1lo, v1lo, t_a, t_b, ud)
+    u, o, _ = decide_windows_kernel(g, tol, dt, p1hi, v1hi, p1lo, v1lo, t_a, t_b, ud)
     return u, o, 0
 
 
@@ -127,7 +127,7 @@ def _robust_sets(g, tol, dt, accel, idx, lo, hi, out):
             out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0, g[15], 1.0, g[14]
             continue
         t_a, t_b = _box_windows(g, accel[j, 0], accel[j, 1], lo[i, 2], lo[i, 3], hi[i, 2], hi[i, 3])
-        ha, us, hb, uss = _thresholds(
+        ha, us, hb, uss = threshold_kernel(
             g, tol[0], tol[1], hi[i, 0], hi[i, 1], lo[i, 0], lo[i, 1], dt, t_a, t_b
         )
         out[i, 0], out[i, 1], out[i, 2], out[i, 3] = 1.0 if ha else 0.0, us, 1.0 if hb else 0.0, uss
@@ -264,7 +264,7 @@ class RobustOrderSupervisor:
 
 
 @njit(cache=True)
-def _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out):
+def box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out):
     """Per zone, the agent's window over its box: entry ``t_in`` from the upper corner under the
     top of its bounds, exit ``t_out`` from the lower corner under the bottom
     (``kinematics.band_window`` with a corner per time; identical to it for a point box)."""
@@ -306,7 +306,7 @@ def scene_box_windows(
     nz = len(supervisor.zones)
     t_in, t_out = np.empty(nz), np.empty(nz)
     k = supervisor.kernel_arrays()
-    _box_zone_windows(k["agents"], k["zone_agent"], k["zones"], bounds, lo, hi, t_in, t_out)
+    box_zone_windows(k["agents"], k["zone_agent"], k["zones"], bounds, lo, hi, t_in, t_out)
     return t_in, t_out
 
 
@@ -326,7 +326,7 @@ def _box_decide_one(e, tol, agents, zone_agent, zones, acc, est, lo, hi, ud, dt,
     t_in, t_out = np.empty(nz), np.empty(nz)
     act = np.empty(nz, dtype=np.bool_)
     s_lo, s_hi, fl = np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64)
-    _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
+    box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
     u, o = decide_kernel(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud, dt, kind, S,
                          res, act, s_lo, s_hi, fl)
     return u, o, 0
@@ -382,9 +382,9 @@ def scene_decide_box(supervisor: Any, estimate: Any, lo: Any, hi: Any, u_desired
 
 @njit(cache=True)
 def _box_zone_windows_batch(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out):
-    """:func:`_box_zone_windows` for ``n`` boxes (``bounds`` ``(n, N, 2)``)."""
+    """:func:`box_zone_windows` for ``n`` boxes (``bounds`` ``(n, N, 2)``)."""
     for r in range(lo.shape[0]):
-        _box_zone_windows(agents, zone_agent, zones, bounds[r], lo[r], hi[r], t_in[r], t_out[r])
+        box_zone_windows(agents, zone_agent, zones, bounds[r], lo[r], hi[r], t_in[r], t_out[r])
 
 
 def scene_box_windows_batch(supervisor: Any, bounds: Any, lo: Any, hi: Any

@@ -26,14 +26,14 @@ whose filter it runs (a subclass, :class:`_SumoBoxFilter`):
    measurement box disjoint from its propagated box). A flagged foe is bounded by its envelope
    from then on and its box restarts from the reading.
 3. **Decision** (:func:`_box_decision`, one numba kernel): every zone's window over the foe's box
-   (``robust._box_zone_windows``: entry from the upper corner under the top of the bounds, exit
+   (``robust.box_zone_windows``: entry from the upper corner under the top of the bounds, exit
    from the lower corner under the bottom), the keep-clear window ``[max(H, t_in⁰), ∞)`` for a
    zone whose foe stops before it from every state of its box (``t_in⁰`` the box's entry time
    under the initial estimate ``{go, yield}``), then the plan decision
    (``plans.decide_kernel``) with the ego's lower corner for the BEFORE constraints and its
    upper corner for the AFTER constraints (order preservation: each constraint then holds on
    the whole box, ``hmhs.supervisor.robust``), the AFTER constraints tested ``STOP_GUARD``
-   ahead of the upper corner; fallbacks as ``supervision._guarded_decision``. For a point box
+   ahead of the upper corner; fallbacks as ``supervision.guarded_decision``. For a point box
    this is FallbackController's decision, call for call.
 
 **SUMO's stop overshoot with noisy readings.** SUMO's ego is ahead of the model's by ``Δ >= 0``,
@@ -120,10 +120,10 @@ from hmhs.integrations.sumo.supervision import (
     STOP_GUARD,
     FallbackController,
     SumoStep,
-    _guarded_decision,
+    guarded_decision,
 )
 from hmhs.monitor import ModelMonitor
-from hmhs.supervisor.robust import SceneMeasuredController, _box_zone_windows
+from hmhs.supervisor.robust import SceneMeasuredController, box_zone_windows
 
 __all__ = [
     "MEASURED_SUPERVISORS",
@@ -450,16 +450,16 @@ def _box_decision(e, tol, agents, zone_agent, zones, bounds, init_bounds, lo, hi
     windows under ``init_bounds``, the decision with the AFTER constraints tested ``guard`` ahead
     of the ego's upper corner and the BEFORE constraints at its lower corner; if no input passes
     that, full braking if it passes the plain box test, else the plain box decision."""
-    _box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
+    box_zone_windows(agents, zone_agent, zones, bounds, lo, hi, t_in, t_out)
     hit = False
     if keep_clear:
         for z in range(zones.shape[0]):
             if t_in[z] == math.inf and t_out[z] == math.inf:  # stops before it, whole box
                 if not hit:
-                    _box_zone_windows(agents, zone_agent, zones, init_bounds, lo, hi, t_in0, t_out0)
+                    box_zone_windows(agents, zone_agent, zones, init_bounds, lo, hi, t_in0, t_out0)
                     hit = True
                 t_in[z] = max(horizon, t_in0[z])
-    u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud,
+    u, o, m, guarded = guarded_decision(e, tol, zones, t_in, t_out, lo[0], lo[1], hi[0], hi[1], ud,
                                          dt, kind, S, res, act, s_lo, s_hi, fl, guard)
     return u, o, m, guarded, hit
 

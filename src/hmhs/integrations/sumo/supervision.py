@@ -557,7 +557,7 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
     # re-anchoring: the model's ego at SUMO's position (not for rounding-sized offsets, which
     # cannot add up to anything the zones' widening would notice)
     if P[8] > 0.0 and F[_F_DELTA] > P[4]:
-        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, x[0], v, x[0], v, ud, dt,
+        u, o, m, guarded = guarded_decision(e, tol, zones, t_in, t_out, x[0], v, x[0], v, ud, dt,
                                              kind, S, res, act, lo, hi, fl, P[4])
         if not guarded:
             F[_F_DELTA] = 0.0
@@ -565,7 +565,7 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
             decided = True
             C[_C_REANCHOR] += 1
     if not decided:
-        u, o, m, guarded = _guarded_decision(e, tol, zones, t_in, t_out, p, v, p, v, ud, dt, kind, S,
+        u, o, m, guarded = guarded_decision(e, tol, zones, t_in, t_out, p, v, p, v, ud, dt, kind, S,
                                              res, act, lo, hi, fl, P[4])
     if guarded:
         C[_C_GUARD] += 1
@@ -580,7 +580,7 @@ def _step_kernel(x, ud, e, tol, agents, zone_agent, zones, acc, kind, S, res, P,
         C[_C_CAPPED] += 1
     if P[8] > 0.0 and v > 0.0 and v + u * dt < 0.0:  # stops inside the step: SUMO moves as u'
         u2 = -v / dt
-        ua, oa, ma, ga = _guarded_decision(e, tol, zones, t_in, t_out, p, v, p, v, u2, dt, kind, S,
+        ua, oa, ma, ga = guarded_decision(e, tol, zones, t_in, t_out, p, v, p, v, u2, dt, kind, S,
                                            res, act, lo, hi, fl, P[4])
         if not ga and not oa:
             u = u2
@@ -613,7 +613,7 @@ def _keep_clear_windows(agents, zone_agent, zones, acc, rows, init_rows, x, hori
 
 
 @njit(cache=True)
-def _guarded_decision(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo,
+def guarded_decision(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo,
                       hi, fl, guard):
     """``(u, overridden, margin, guarded)``: the decision of ``PlanSupervisor.decide_windows``
     (ego state ``(pb, vb)`` for the BEFORE constraints, ``(pa, va)`` for the AFTER ones: the

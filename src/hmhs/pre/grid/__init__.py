@@ -87,11 +87,11 @@ Package layout: :mod:`~hmhs.pre.grid.settings` (the frozen settings),
 :mod:`hmhs.supervisor.grid`.
 """
 
-from hmhs.pre.grid.enclosures import _inside, _kuhn_simplices, _lipschitz_box_bits
-from hmhs.pre.grid.kernels import _box_counts, _prefix_sum
+from hmhs.pre.grid.enclosures import boxes_inside, kuhn_simplices, lipschitz_box_bits
+from hmhs.pre.grid.kernels import box_counts, prefix_sum
 from hmhs.pre.grid.operator import GridEdgeWarning, GridPre, grid_pre, grid_pre_operator
 from hmhs.pre.grid.settings import GridPreSettings
-from hmhs.pre.grid.targets import GridCapture, _target_parts, target_cells
+from hmhs.pre.grid.targets import GridCapture, target_cells, target_parts
 
 __all__ = [
     "GridCapture",
@@ -101,10 +101,10 @@ __all__ = [
     "grid_pre",
     "grid_pre_operator",
     "target_cells",
-    "_box_counts",
-    "_inside",
-    "_kuhn_simplices",
-    "_lipschitz_box_bits",
-    "_prefix_sum",
-    "_target_parts",
+    "box_counts",
+    "boxes_inside",
+    "kuhn_simplices",
+    "lipschitz_box_bits",
+    "prefix_sum",
+    "target_parts",
 ]

@@ -8,7 +8,7 @@ from dataclasses import dataclass
 import numpy as np
 
 
-def _kuhn_simplices(m: int, k: int) -> np.ndarray:
+def kuhn_simplices(m: int, k: int) -> np.ndarray:
     """Freudenthal-Kuhn subdivision of the simplex of convex weights over ``m`` vertices.
 
     Returns ``(k^(m-1), m, m)``: for each small simplex, the convex weights of its ``m``
@@ -39,7 +39,7 @@ def _kuhn_simplices(m: int, k: int) -> np.ndarray:
 
 
 @dataclass
-class _Block:
+class Block:
     axes: tuple[int, ...]
     shape: tuple[int, ...]
     nodes: np.ndarray  # (nb, db) block-local node coordinates
@@ -55,7 +55,7 @@ class _Block:
     mask_bad: np.ndarray | None = None  # (nb, nu) tube meets the grid target (single block)
 
 
-def _lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K) -> np.ndarray:
+def lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K) -> np.ndarray:
     """Substeps ``j`` at which ``[c_lo + t plo, c_hi + t phi]``, ``t ∈ [jτ, (j+1)τ]``, meets a box.
 
     Shapes: ``c_*`` broadcast to ``plo``/``phi`` ``(nb, nu, P, db)``; boxes ``(nbox, db)``.
@@ -98,6 +98,6 @@ def _lipschitz_box_bits(c_lo, c_hi, plo, phi, blo, bhi, tau, K) -> np.ndarray:
     return out
 
 
-def _inside(lo: np.ndarray, hi: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray) -> np.ndarray:
+def boxes_inside(lo: np.ndarray, hi: np.ndarray, s_lo: np.ndarray, s_hi: np.ndarray) -> np.ndarray:
     """Boxes ``[lo, hi]`` (..., db) inside the closed box ``[s_lo, s_hi]``."""
     return np.all((lo >= s_lo) & (hi <= s_hi), axis=-1)

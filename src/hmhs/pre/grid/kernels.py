@@ -10,10 +10,10 @@ from collections.abc import Sequence
 import numpy as np
 
 from hmhs._jit import njit
-from hmhs.pre.grid.enclosures import _Block
+from hmhs.pre.grid.enclosures import Block
 
 
-def _pad_stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
+def pad_stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
     """Stack arrays of equal ndim into one, zero-padded to the largest extent of every axis."""
     shape = tuple(max(a.shape[i] for a in arrays) for i in range(arrays[0].ndim))
     out = np.zeros((len(arrays),) + shape, dtype=arrays[0].dtype)
@@ -22,7 +22,7 @@ def _pad_stack(arrays: Sequence[np.ndarray]) -> np.ndarray:
     return out
 
 
-def _pack(blocks: list[_Block]) -> dict[str, np.ndarray]:
+def pack_blocks(blocks: list[Block]) -> dict[str, np.ndarray]:
     nd_max = max(len(b.axes) for b in blocks)
     axes = np.full((len(blocks), nd_max), -1, dtype=np.int64)
     bshape = np.ones((len(blocks), nd_max), dtype=np.int64)
@@ -34,14 +34,14 @@ def _pack(blocks: list[_Block]) -> dict[str, np.ndarray]:
         "ndim": np.asarray([len(b.axes) for b in blocks], dtype=np.int64),
         "bshape": bshape,
         "npieces": np.asarray([b.pieces for b in blocks], dtype=np.int64),
-        "unsafe_exit": _pad_stack([b.unsafe_exit for b in blocks]),
-        "s_lo": _pad_stack([b.s_lo for b in blocks]),
-        "s_hi": _pad_stack([b.s_hi for b in blocks]),
-        "safe_in": _pad_stack([b.safe_in for b in blocks]),
+        "unsafe_exit": pad_stack([b.unsafe_exit for b in blocks]),
+        "s_lo": pad_stack([b.s_lo for b in blocks]),
+        "s_hi": pad_stack([b.s_hi for b in blocks]),
+        "safe_in": pad_stack([b.safe_in for b in blocks]),
     }
 
 
-def _prefix_sum(mask: np.ndarray) -> np.ndarray:
+def prefix_sum(mask: np.ndarray) -> np.ndarray:
     """Summed-area table of ``mask`` with a zero border, flattened (C order), shape+1 per axis."""
     ps = np.zeros(tuple(s + 1 for s in mask.shape), dtype=np.int64)
     ps[tuple(slice(1, None) for _ in mask.shape)] = mask
@@ -50,7 +50,7 @@ def _prefix_sum(mask: np.ndarray) -> np.ndarray:
     return ps.reshape(-1)
 
 
-def _box_counts(psum: np.ndarray, shape: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
+def box_counts(psum: np.ndarray, shape: np.ndarray, lo: np.ndarray, hi: np.ndarray) -> np.ndarray:
     """Marked cells in the inclusive index boxes ``[lo, hi]`` (..., n), vectorised; 0 if empty."""
     n = shape.size
     strides = np.ones(n, dtype=np.int64)
@@ -110,7 +110,7 @@ def _block_flat(idx, axes, ndim, bshape, b):
 
 
 @njit(cache=True)
-def _tube_kernel(geo, tgt, out):
+def tube_kernel(geo, tgt, out):
     """out[node, u]: for some piece combination and substep the product tube meets the target.
 
     ``geo`` = (shape, axes, ndim, bshape, npieces); ``tgt`` = (bits, nbox, use_mask, psum,
@@ -256,7 +256,7 @@ def _work(pk):
 
 
 @njit(cache=True)
-def _sweep_kernel(pk, status, captured, max_sweeps):
+def sweep_kernel(pk, status, captured, max_sweeps):
     """Gauss-Seidel sweeps (alternating direction) until no cell changes; returns the count.
 
     In-place updates only ever add cells justified by cells already captured, so they stay
@@ -303,7 +303,7 @@ def _some_control_safe(flat, work, pk, status, captured):
 
 
 @njit(cache=True)
-def _node_kernel(pk, status, captured, out):
+def node_kernel(pk, status, captured, out):
     """One step from the node points against the fixed-point cells (node-level refinement)."""
     work = _work(pk)
     for flat in range(captured.shape[0]):

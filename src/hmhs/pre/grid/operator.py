@@ -11,18 +11,18 @@ from typing import Any
 import numpy as np
 
 from hmhs.errors import ConfigError, ModelError, SetError, field_error
-from hmhs.pre.grid.enclosures import _Block, _inside, _kuhn_simplices, _lipschitz_box_bits
+from hmhs.pre.grid.enclosures import Block, boxes_inside, kuhn_simplices, lipschitz_box_bits
 from hmhs.pre.grid.kernels import (
-    _box_counts,
-    _node_kernel,
-    _pack,
-    _pad_stack,
-    _prefix_sum,
-    _sweep_kernel,
-    _tube_kernel,
+    box_counts,
+    node_kernel,
+    pack_blocks,
+    pad_stack,
+    prefix_sum,
+    sweep_kernel,
+    tube_kernel,
 )
 from hmhs.pre.grid.settings import GridPreSettings
-from hmhs.pre.grid.targets import GridCapture, _absorbing_part, _split_target, target_cells
+from hmhs.pre.grid.targets import GridCapture, absorbing_part, split_target, target_cells
 from hmhs.sets import Box, GridSet, Set
 
 
@@ -485,7 +485,7 @@ class GridPre:
             # rounding slack towards more hits; clipping to state_bounds is skipped (it only
             # shrinks boxes)
             blo, bhi, tol_t = box_bounds
-            on_tube(None, _lipschitz_box_bits(c_lo - tol_t, c_hi + tol_t, plo, phi, blo, bhi, s.dt / K, K))
+            on_tube(None, lipschitz_box_bits(c_lo - tol_t, c_hi + tol_t, plo, phi, blo, bhi, s.dt / K, K))
             return np.stack([clip(c_lo + s.dt * plo), clip(c_hi + s.dt * phi)], axis=-1)
         t = np.linspace(0.0, s.dt, K + 1)
         for j in range(K):
@@ -554,7 +554,7 @@ class GridPre:
     def _kuhn(self, m: int, k: int) -> np.ndarray:
         cache = self.__dict__.setdefault("_kuhn_cache", {})
         if (m, k) not in cache:
-            cache[(m, k)] = _kuhn_simplices(m, k)
+            cache[(m, k)] = kuhn_simplices(m, k)
         return cache[(m, k)]
 
     def _windows(self, axes, boxes, tol=0.0):
@@ -581,7 +581,7 @@ class GridPre:
         tol_s_all, tol_t_all = self.tolerance_vector(modes)  # (nu, n) successor / tube inflation
         blo_all = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
         bhi_all = np.stack([b.upper for b in boxes]).astype(float) if boxes else None
-        psum = _prefix_sum(mask) if mask is not None else None
+        psum = prefix_sum(mask) if mask is not None else None
         single = len(self.blocks) == 1
         out = []
         for axes in self.blocks:
@@ -605,7 +605,7 @@ class GridPre:
                 if mask is not None:
                     _, lo_i, hi_i, outside = self._windows(axes, tube)
                     if single:
-                        cnt = _box_counts(psum, np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
+                        cnt = box_counts(psum, np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
                         mask_bad |= np.any((cnt > 0) & ~outside, axis=2)
                     else:
                         hi_i = np.where(outside[..., None], -1, hi_i)  # empty window
@@ -642,7 +642,7 @@ class GridPre:
                 )
                 safe_in = np.stack(
                     [
-                        _inside(
+                        boxes_inside(
                             infl[..., 0],
                             infl[..., 1],
                             np.asarray(sb.lower, float)[ax],
@@ -654,7 +654,7 @@ class GridPre:
                 )
             else:
                 safe_in = np.zeros(succ.shape[:3] + (0,), dtype=bool)
-            blk = _Block(axes, shape, nodes, succ.shape[2], succ, beyond, s_lo, s_hi, safe_in)
+            blk = Block(axes, shape, nodes, succ.shape[2], succ, beyond, s_lo, s_hi, safe_in)
             if boxes:
                 # (nb, nu, P, nbox, K): per-substep list, or one array from the fast path
                 allk = bits[0] if (len(bits) == 1 and bits[0].ndim == 5) else np.stack(bits, axis=-1)
@@ -674,34 +674,34 @@ class GridPre:
     # -- the operator -------------------------------------------------------------------------
 
     def _tube_bad(
-        self, blocks: list[_Block], nbox: int, use_mask: bool, mask: np.ndarray | None
+        self, blocks: list[Block], nbox: int, use_mask: bool, mask: np.ndarray | None
     ) -> np.ndarray:
         """(N, nu) bool: some piece combination's tube may meet the target during the step."""
         g = self.settings.grid
         nu = self.controls.shape[0]
-        packs = _pack(blocks)
+        packs = pack_blocks(blocks)
         out = np.zeros((g.size, nu), dtype=np.bool_)
         if nbox:
-            bits = _pad_stack([b.box_bits for b in blocks])
+            bits = pad_stack([b.box_bits for b in blocks])
         else:
             bits = np.zeros((len(blocks), 1, 1, 1, 0, 1), dtype=np.uint64)
         multi_mask = use_mask and len(blocks) > 1
         if multi_mask:
-            w_lo = _pad_stack([b.win_lo for b in blocks])
-            w_hi = _pad_stack([b.win_hi for b in blocks])
-            psum = _prefix_sum(mask)
+            w_lo = pad_stack([b.win_lo for b in blocks])
+            w_hi = pad_stack([b.win_hi for b in blocks])
+            psum = prefix_sum(mask)
         else:
             w_lo = w_hi = np.zeros((len(blocks), 1, 1, 1, 1, 1), dtype=np.int32)
             psum = np.zeros(1, dtype=np.int64)
         shape = np.asarray(g.shape, dtype=np.int64)
         geo = (shape, packs["axes"], packs["ndim"], packs["bshape"], packs["npieces"])
-        _tube_kernel(geo, (bits, nbox, multi_mask, psum, w_lo, w_hi), out)
+        tube_kernel(geo, (bits, nbox, multi_mask, psum, w_lo, w_hi), out)
         if use_mask and len(blocks) == 1:
             out |= blocks[0].mask_bad
         return out
 
-    def _kernel_pack(self, blocks: list[_Block]) -> tuple:
-        packs = _pack(blocks)
+    def _kernel_pack(self, blocks: list[Block]) -> tuple:
+        packs = pack_blocks(blocks)
         return (
             np.asarray(self.settings.grid.shape, dtype=np.int64),
             packs["axes"],
@@ -716,7 +716,7 @@ class GridPre:
 
     def _prepare(self, modes: frozenset[str], target: Set, point: bool):
         g = self.settings.grid
-        boxes, mask = _split_target(target, g, self._token, modes)
+        boxes, mask = split_target(target, g, self._token, modes)
         blocks = self._enclose(modes, point, boxes, mask)
         tube_bad = self._tube_bad(blocks, len(boxes), mask is not None, mask)
         # per (node, control) status for the kernels: 0 = check the successor, 1 = the tube may
@@ -838,7 +838,7 @@ class GridPre:
             hit |= np.all((box[..., 0] <= b.upper) & (box[..., 1] >= b.lower), axis=-1)
         if mask is not None:
             _, lo_i, hi_i, outside = self._windows(tuple(range(g.dim)), box)
-            cnt = _box_counts(_prefix_sum(mask), np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
+            cnt = box_counts(prefix_sum(mask), np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
             hit |= (cnt > 0) & ~outside
         return hit
 
@@ -846,14 +846,14 @@ class GridPre:
         g = self.settings.grid
         blocks, tube_bad = self._prepare(modes, target, point=False)
         captured = target_cells(target, g, self.settings.state_bounds).reshape(-1).copy()
-        sweeps = _sweep_kernel(self._kernel_pack(blocks), tube_bad, captured, self.settings.max_sweeps)
+        sweeps = sweep_kernel(self._kernel_pack(blocks), tube_bad, captured, self.settings.max_sweeps)
         if sweeps >= self.settings.max_sweeps:
             raise field_error(
                 ConfigError, "max_sweeps", "the grid fixed point was not reached within max_sweeps", sweeps
             )
         return captured, {"sweeps": int(sweeps), "exits": self._exits(blocks, tube_bad)}
 
-    def _exits(self, blocks: list[_Block], status: np.ndarray) -> np.ndarray:
+    def _exits(self, blocks: list[Block], status: np.ndarray) -> np.ndarray:
         """Nodes with a control sample whose tube avoids the target but whose successor leaves
         the grid cover (so the edge, not the target, decides that sample)."""
         g = self.settings.grid
@@ -868,9 +868,9 @@ class GridPre:
         """``Pre(modes, target)`` as a set-sound GridSet (every cell that may be captured)."""
         key = self._check_modes(modes)
         g = self.settings.grid
-        absorbing = _absorbing_part(target, self._token, key)
+        absorbing = absorbing_part(target, self._token, key)
         if absorbing is not None:
-            # Pre(q̂, T ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, T_G ⊇ T) (targets._absorbing_part):
+            # Pre(q̂, T ∪ G) = G for an own G = Pre(q̂' ⊇ q̂, T_G ⊇ T) (targets.absorbing_part):
             # no re-gridding of G's cells along the tubes, hence no drift (loops of Alg. 1)
             out = GridCapture(g, absorbing.mask, self._token, key, absorbing.tube_boxes, absorbing.tube_mask)
             out.stats = {"sweeps": 0}
@@ -878,7 +878,7 @@ class GridPre:
         captured, stats = self._solve(key, target)
         captured = captured.reshape(g.shape)
         self._warn_edges(key, captured, target_cells(target, g, self.settings.state_bounds), stats["exits"])
-        boxes, mask = _split_target(target, g, self._token, key)
+        boxes, mask = split_target(target, g, self._token, key)
         out = GridCapture(g, captured, self._token, key, tuple(boxes), mask)
         out.stats = {"sweeps": stats["sweeps"]}
         return out
@@ -930,7 +930,7 @@ class GridPre:
             captured = np.asarray(cells.mask, dtype=bool).reshape(-1).copy()
         blocks, tube_bad = self._prepare(key, target, point=True)
         out = np.zeros(g.size, dtype=np.bool_)
-        _node_kernel(self._kernel_pack(blocks), tube_bad, captured, out)
+        node_kernel(self._kernel_pack(blocks), tube_bad, captured, out)
         return GridSet(g, out.reshape(g.shape))
 
     def with_step(self, dt: float, substeps: int | None = None) -> GridPre:

@@ -11,7 +11,7 @@ from hmhs.errors import SetError, field_error
 from hmhs.sets import Box, BoxUnion, Grid, GridSet, IntersectionSet, Set, UnionSet
 
 
-def _target_parts(target: Set, grid: Grid) -> tuple[list[Box], np.ndarray | None]:
+def target_parts(target: Set, grid: Grid) -> tuple[list[Box], np.ndarray | None]:
     """Split ``target`` into exact boxes and one grid mask (union of the GridSet parts)."""
     boxes: list[Box] = []
     mask: list[np.ndarray] = []
@@ -100,7 +100,7 @@ def _box_within(inner: Box, boxes: Sequence[Box]) -> bool:
     return any(np.all(b.lower <= inner.lower) and np.all(inner.upper <= b.upper) for b in boxes)
 
 
-def _split_target(
+def split_target(
     target: Set, grid: Grid, token: object, modes: frozenset[str]
 ) -> tuple[list[Box], np.ndarray | None]:
     """The target parts tested along the tubes: exact boxes and one grid mask.
@@ -114,7 +114,7 @@ def _split_target(
         p for p in parts if isinstance(p, GridCapture) and p.token is token and p.modes <= modes
     ]
     rest = [p for p in parts if not any(p is o for o in own)]
-    boxes, mask = _target_parts(UnionSet(*rest) if len(rest) > 1 else rest[0], grid) if rest else ([], None)
+    boxes, mask = target_parts(UnionSet(*rest) if len(rest) > 1 else rest[0], grid) if rest else ([], None)
     keep_out = []
     for o in own:
         ok = all(_box_within(b, boxes) for b in o.tube_boxes)
@@ -128,7 +128,7 @@ def _split_target(
     return boxes, mask
 
 
-def _absorbing_part(target: Set, token: object, modes: frozenset[str]) -> GridCapture | None:
+def absorbing_part(target: Set, token: object, modes: frozenset[str]) -> GridCapture | None:
     """An own result ``G = Pre(q̂', T_G)`` in ``target`` with ``q̂' ⊇ modes`` that holds the rest.
 
     When every other part of ``target`` lies in ``T_G`` (boxes inside its tube boxes, masks
@@ -173,7 +173,7 @@ def target_cells(target: Set, grid: Grid, state_bounds: Box | None = None) -> np
 
     Box parts are rounded exactly; GridSet parts on the same grid are taken as they are.
     """
-    boxes, mask = _target_parts(target, grid)
+    boxes, mask = target_parts(target, grid)
     out = np.zeros(grid.shape, dtype=bool) if mask is None else mask.copy()
     x0, h, shape = grid.lower, grid.spacing, np.asarray(grid.shape)
     for b in boxes:
