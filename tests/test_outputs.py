@@ -129,3 +129,12 @@ def test_errors_name_the_flag_the_user_typed(tmp_path):
     assert err("evaluate", "intersection", "--chunk-size", "0", "--out", str(tmp_path / "b")).startswith(
         "error: --chunk-size: must be a positive integer")
     assert not any(tmp_path.iterdir())
+
+
+def test_share_intervals_print_as_intervals(tmp_path):
+    """0 overrides in n episodes: the Wilson interval is [0, x] (it printed 0.000 (1.73e-18-0.0188))."""
+    _run("evaluate", "intersection", "--episodes", "40", "--supervisor", "none,estimator",
+         "--out", str(tmp_path / "e"), "--no-progress")
+    table = (tmp_path / "e" / "table.md").read_text()
+    row = next(line for line in table.splitlines() if line.startswith("| none "))
+    assert "0.000 [0, 0." in row and "e-1" not in row

@@ -31,7 +31,7 @@ def _fmt(v: Any, digits: int = 4) -> str:
 
 
 def _share_ci(share: float, ci: list[float] | None) -> str:
-    return f"{share:.3f}" if not ci else f"{share:.3f} ({ci[0]:.3g}-{ci[1]:.3g})"  # 0/n: (0-0.000192)
+    return f"{share:.3f}" if not ci else f"{share:.3f} [{ci[0]:.3g}, {ci[1]:.3g}]"  # 0/n: [0, 0.000192]
 
 
 def campaign_rows(metrics: Mapping[str, Any], compact: bool = False) -> list[list[str]]:

@@ -77,6 +77,8 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     (0.0, 0.2775)
     >>> [round(v, 4) for v in wilson_interval(5, 10)]
     [0.2366, 0.7634]
+    >>> wilson_interval(0, 200)[0], wilson_interval(200, 200)[1]   # exact ends, no 1.7e-18
+    (0.0, 1.0)
     """
     from scipy.stats import norm
 
@@ -86,7 +88,10 @@ def wilson_interval(k: int, n: int, confidence: float = 0.95) -> tuple[float, fl
     denom = 1.0 + z * z / n
     centre = (p + z * z / (2 * n)) / denom
     half = z * math.sqrt(p * (1.0 - p) / n + z * z / (4 * n * n)) / denom
-    return max(0.0, centre - half), min(1.0, centre + half)
+    # the exact ends at k = 0 and k = n (centre − half is 0 there, up to rounding: 1.7e-18)
+    lo = 0.0 if k == 0 else max(0.0, centre - half)
+    hi = 1.0 if k == n else min(1.0, centre + half)
+    return lo, hi
 
 
 #: Outcomes of an ordering check (a claimed inequality between two supervisors' metrics).
