@@ -156,6 +156,6 @@ def test_lazy_hold_test_gives_the_same_decisions():
         assert (a.overridden, a.certified, a.plan_left) == (b.overridden, b.certified, b.plan_left)
         seen.add((a.overridden, a.plan_left > 0))
         for _ in range(10):
-            x = x + 0.02 * f(x[None], a.u[None], np.array([[p.d_bar]]))[0]
+            x = x + 0.02 * f(x[None], np.atleast_1d(a.u)[None], np.array([[p.d_bar]]))[0]
             x[1] = min(max(x[1], 0.0), p.vmax)
     assert (False, False) in seen and (True, True) in seen  # passes and committed plans both met

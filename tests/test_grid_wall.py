@@ -98,7 +98,7 @@ def _drive(sup, x0, steps, rng, p):
         decisions.append(dec)
         for _ in range(10):
             d = p.d_bar if rng.random() < 0.8 else -p.d_bar
-            x = x + 0.02 * f(x[None], dec.u[None], np.array([[d]]))[0]
+            x = x + 0.02 * f(x[None], np.atleast_1d(dec.u)[None], np.array([[d]]))[0]
             x[1] = min(max(x[1], 0.0), p.vmax)
             max_p = max(max_p, x[0])
     return max_p, decisions

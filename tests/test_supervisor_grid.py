@@ -35,7 +35,7 @@ def _simulate(sup, x0, steps, rng, adversarial=0.8):
         assert dec.certified, (x, dec)
         for _ in range(20):  # fine Euler inside the held step, disturbance switching at random
             d = 0.2 if rng.random() < adversarial else -0.2
-            x = x + 0.01 * _brake_field(x[None], dec.u[None], np.array([[d]]))[0]
+            x = x + 0.01 * _brake_field(x[None], np.atleast_1d(dec.u)[None], np.array([[d]]))[0]
             x[1] = min(max(x[1], 0.0), VMAX)
             max_p = max(max_p, x[0])
     return x, max_p, overrides, decisions
@@ -76,3 +76,14 @@ def test_bad_input(supervisor):
     op = supervisor.pre
     with pytest.raises(ConfigError, match="divide"):
         GridSupervisor(op, supervisor.capture, dt=0.7)
+
+
+def test_decision_input_is_a_float_for_one_input_like_every_supervisor(supervisor):
+    """GridSupervisor.decide returned u = array([0.5]) where OrderSupervisor returns 0.5."""
+    from hmhs.examples import intersection as ix
+
+    supervisor.reset()
+    dec = supervisor.decide(KEY, np.array([1.0, 0.0]), [0.5])
+    assert isinstance(dec.u, float)
+    order = ix.supervisor().decide(frozenset("abc"), np.array([408.0, 15.0, 398.0, 12.0]), 0.3)
+    assert isinstance(order.u, float)

@@ -140,12 +140,20 @@ def admissible(
 class GridDecision:
     """One decision: the input to hold for the next period, whether ``u_d`` was refused, whether
     the input is certified safe (False only from inside the capture set), and the remaining time
-    of a committed plan (0 when none)."""
+    of a committed plan (0 when none).
 
-    u: np.ndarray
+    ``u`` is a float for a system with one input, as every other supervisor's decision
+    (``OrderSupervisor``, ``PlanSupervisor``), and an array ``(m,)`` for ``m > 1`` inputs.
+    """
+
+    u: float | np.ndarray
     overridden: bool
     certified: bool
     plan_left: float = 0.0
+
+    def __post_init__(self) -> None:
+        u = np.asarray(self.u, dtype=float)
+        object.__setattr__(self, "u", float(u.reshape(-1)[0]) if u.size == 1 else u.copy())
 
 
 class GridSupervisor:
