@@ -206,7 +206,8 @@ def evaluate(
     supervisor: str = typer.Option(
         None, "--supervisor", help="all, or comma-separated names: none, unaware, estimator, "
                                    "set-membership, oracle; scenes also ignore:AGENT (negative "
-                                   "control). Default: the file's; all."
+                                   "control); rss (Responsibility-Sensitive Safety, the rss "
+                                   "extra; not in all). Default: the file's; all."
     ),
     out: str = typer.Option(None, "--out", help="Folder for metrics.json and figures "
                                                 "(default: runs/<name>/evaluate)."),

@@ -111,6 +111,14 @@ def restrictiveness_lines(metrics: Mapping[str, Any]) -> list[str]:
     for name, c in (metrics.get("ordering_checks") or {}).items():
         lines.append(textwrap.fill(f"check {name}: {c['status']} ({_ci(c)})", width=100,
                                    initial_indent="  ", subsequent_indent="    "))
+    rss = metrics.get("rss_comparison")
+    if rss:
+        c = rss.get("collisions") or {}
+        lines.append(textwrap.fill(
+            f"claim '{rss['claim']}': {rss['status']}"
+            + (f" (collisions: estimator {c['estimator']}, rss {c['rss']} of {c['episodes']}; "
+               f"rss only {c['rss_only']}, estimator only {c['estimator_only']})" if c else ""),
+            width=100, initial_indent="  ", subsequent_indent="    "))
     return lines
 
 
@@ -174,7 +182,7 @@ def _pyplot():
 
 COLORS: dict[str, str] = {
     "none": "tab:gray", "unaware": "tab:orange", "estimator": "tab:blue",
-    "set-membership": "tab:green", "oracle": "tab:purple",
+    "set-membership": "tab:green", "oracle": "tab:purple", "rss": "tab:red",
 }
 
 
@@ -185,6 +193,7 @@ LABELS: dict[str, str] = {
     "estimator": "estimator (paper, Sec. VIII)",
     "set-membership": "set-membership (exact Def. 7)",
     "oracle": "oracle (true mode known)",
+    "rss": "rss (Responsibility-Sensitive Safety, no intent)",
 }
 
 

@@ -10,6 +10,10 @@ Five ways of running the intersection closed loop (``hmhs.simulate``) on the sam
 - ``oracle``: the true mode q is known; the supervisor uses Ĉ_{Reach(q)} (the mode can still switch
   later, so Reach(q), not {q}, is what the supervisor must guard against, Lemma 1).
 
+Supervisors of optional extras (:data:`PLUGIN_SUPERVISORS`) run on the same episodes when named
+(``"all"`` stays the five above): ``rss``, Responsibility-Sensitive Safety's proper response
+(``hmhs[rss]``, :mod:`hmhs.integrations.rss`), without estimation (it knows no intent).
+
 Every variant runs the one closed loop, ``hmhs.simulate.simulate_scene`` (the two-vehicle
 intersection as the paper's scene with one agent). A :class:`SceneProbe` wraps the decider of
 the loop (``SceneLoop.wrap``). ``simulate_scene`` asks for the disturbance of a step
@@ -34,6 +38,29 @@ from hmhs.errors import ConfigError, EstimatorError, field_error
 
 SUPERVISORS: tuple[str, ...] = ("none", "unaware", "estimator", "set-membership", "oracle")
 ESTIMATING: tuple[str, ...] = ("estimator", "set-membership", "oracle")
+#: Supervisors from optional extras: name -> ``"module:function"``; ``function(scene)`` returns a
+#: decider with ``decide_batch(estimate_index, states, u_desired)``. Resolved by name only when
+#: the supervisor runs, so the core imports no integration (and runs without the extra).
+PLUGIN_SUPERVISORS: dict[str, str] = {"rss": "hmhs.integrations.rss.supervisor:scene_decider"}
+
+
+def plugin_decider(name: str, scene: Any) -> Any:
+    """The decider of the plugin supervisor ``name`` for ``scene`` (:data:`PLUGIN_SUPERVISORS`).
+
+    Raises
+    ------
+    ConfigError
+        The extra that provides it is not installed (one line naming the extra).
+    """
+    import importlib
+
+    module, func = PLUGIN_SUPERVISORS[name].split(":")
+    try:
+        build = getattr(importlib.import_module(module), func)
+        return build(scene)
+    except ModuleNotFoundError as exc:
+        raise field_error(ConfigError, "supervisor", f"{name!r} needs the {name} extra: "
+                          f"pip install 'hmhs[{name}]' ({exc})", name) from None
 
 
 def check_supervisors(names: Any) -> tuple[str, ...]:
@@ -48,14 +75,15 @@ def check_supervisors(names: Any) -> tuple[str, ...]:
     if not out:
         raise field_error(ConfigError, "supervisor", f"must name at least one of {list(SUPERVISORS)}")
     for name in out:
-        if name not in SUPERVISORS and not (isinstance(name, str) and name.startswith("ignore:")
-                                            and len(name) > len("ignore:")):
+        if name not in SUPERVISORS and name not in PLUGIN_SUPERVISORS and not (
+                isinstance(name, str) and name.startswith("ignore:") and len(name) > len("ignore:")):
             raise field_error(ConfigError, "supervisor",
-                              f"must be 'all' or one of {list(SUPERVISORS)} (scenes: or ignore:<agent>)",
-                              name)
+                              f"must be 'all' or one of {list(SUPERVISORS) + list(PLUGIN_SUPERVISORS)} "
+                              "(scenes: or ignore:<agent>)", name)
     if len(set(out)) != len(out):
         raise field_error(ConfigError, "supervisor", "names must be unique", list(out))
-    return tuple(s for s in SUPERVISORS if s in out) + tuple(s for s in out if s not in SUPERVISORS)
+    known = SUPERVISORS + tuple(PLUGIN_SUPERVISORS)
+    return tuple(s for s in known if s in out) + tuple(s for s in out if s not in known)
 
 
 @dataclasses.dataclass(frozen=True)
@@ -127,8 +155,9 @@ def run_variant(
         initial_infeasible (measurement errors: the first box admits no input).
     """
     if isinstance(ctx, ModelContext):  # the paper's scene: one agent
-        if name not in SUPERVISORS:
-            raise field_error(ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", name)
+        if name not in SUPERVISORS and name not in PLUGIN_SUPERVISORS:
+            raise field_error(ConfigError, "supervisor",
+                              f"must be one of {list(SUPERVISORS) + list(PLUGIN_SUPERVISORS)}", name)
         return run_scene_variant(
             name, ctx.scene, initial_state, np.asarray(switch_times)[:, None, :],
             np.asarray(disturbance)[:, None, :], desired, duration, seed=seed,
@@ -294,8 +323,9 @@ def scene_context(params: CampaignScene) -> SceneContext:
 
 
 def scene_supervisors(scene: Any) -> tuple[str, ...]:
-    """Supervisor names of a scene campaign: :data:`SUPERVISORS` and ``ignore:<agent>``."""
-    return SUPERVISORS + tuple(f"ignore:{a.name}" for a in scene.agents)
+    """Supervisor names of a scene campaign: :data:`SUPERVISORS`, :data:`PLUGIN_SUPERVISORS` and
+    ``ignore:<agent>``."""
+    return SUPERVISORS + tuple(PLUGIN_SUPERVISORS) + tuple(f"ignore:{a.name}" for a in scene.agents)
 
 
 def check_scene_supervisors(names: Any, scene: Any) -> tuple[str, ...]:
@@ -375,6 +405,14 @@ class SceneProbe:
 
 def _scene_loop(scene: Any, name: str, probe: SceneProbe, errors: Any = None) -> Any:
     """The variant's ``SceneLoop``, its decisions measured by ``probe`` (``wrap``)."""
+    if name in PLUGIN_SUPERVISORS:  # its own decider; the estimates stay at their initial values
+        decider = plugin_decider(name, scene)
+
+        def plug(_: Any) -> SceneProbe:
+            probe.inner = decider
+            return probe
+
+        return scene.closed_loop(supervised=True, estimation=False, errors=errors, wrap=plug)
     ignore = ()
     if name.startswith("ignore:"):
         ignore = (next(i for i, a in enumerate(scene.agents) if a.name == name[len("ignore:"):]),)
@@ -452,6 +490,9 @@ def run_scene_variant(
     n = initial_state.shape[0]
     probe = SceneProbe(ctx, None, n, disturbance, oracle=(name == "oracle"))
     run_scene = set_membership_scene(scene) if name == "set-membership" else scene
+    if name in PLUGIN_SUPERVISORS and (measurement is not None or scene.measured):
+        raise field_error(ConfigError, "supervisor", f"{name!r} decides from exact readings: it "
+                          "cannot run with measurement errors or delays", name)
     errors = None
     if measurement is not None and name != "none":
         # error sequences differ per chunk: their seed combines the setting's and the chunk's

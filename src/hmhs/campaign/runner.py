@@ -37,7 +37,14 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.campaign.core import SUPERVISORS, assert_correct, check_supervisors, model_context, run_variant
+from hmhs.campaign.core import (
+    PLUGIN_SUPERVISORS,
+    SUPERVISORS,
+    assert_correct,
+    check_supervisors,
+    model_context,
+    run_variant,
+)
 from hmhs.campaign.episodes import EpisodeDistribution, desired_input, sample_episodes
 from hmhs.campaign.stats import (
     clopper_pearson_interval,
@@ -505,7 +512,7 @@ def supervisor_metrics(name: str, r: dict[str, np.ndarray], safe: np.ndarray, st
             "median": float(np.median(r["min_separation"][safe])) if n_safe else None,
         },
     }
-    if name == "none":
+    if name == "none" or name in PLUGIN_SUPERVISORS:  # no estimate (rss: no intent)
         m["estimator"] = None
         return m
     viol = int(np.sum(r["violations"]))
@@ -566,7 +573,54 @@ def campaign_metrics(spec: CampaignSpec, chunk_seeds: list[int], episode: dict[s
             f"oracle<=estimator ({key})": ordering_check(du["oracle"], du["estimator"], strict=False),
             f"estimator<unaware ({key})": ordering_check(du["estimator"], du["unaware"], strict=True),
         }
+    if {"estimator", "rss"} <= per.keys():
+        out["rss_comparison"] = rss_comparison(results["estimator"], results["rss"],
+                                               safe & ~results["estimator"].get("initial_infeasible", False),
+                                               spec.steps)
+        out.setdefault("ordering_checks", {}).update(out["rss_comparison"]["checks"])
     return out
+
+
+#: The claim the ``rss`` comparison states (docs/rss.md).
+RSS_CLAIM = "hmhs overrides less than rss at no more collisions"
+
+
+def rss_comparison(hmhs: dict[str, np.ndarray], rss: dict[str, np.ndarray], safe: np.ndarray,
+                   steps: int) -> dict[str, Any]:
+    """hmhs (the ``estimator`` variant) against ``rss`` on the same episodes.
+
+    The claim :data:`RSS_CLAIM` has two parts, each a paired check (:func:`ordering_check`):
+    hmhs's share of overridden steps is below rss's (strict), and hmhs's collision indicator is
+    at most rss's (over the episodes started outside the capture set). It ``holds`` when both
+    hold, is ``contradicted`` when either is, and is ``not significant`` otherwise. Also paired:
+    mean |u − u_d| and the time to clear the zones (episodes both cleared).
+    """
+    if int(np.sum(safe)) < 2 or hmhs["overrides"].size < 2:
+        return {"claim": RSS_CLAIM, "status": "not significant", "collisions": None, "checks": {}}
+    ov = "estimator<rss (override step share)"
+    co = "estimator<=rss (collisions, safe starts)"
+    checks = {
+        ov: ordering_check(hmhs["overrides"] / steps, rss["overrides"] / steps, strict=True),
+        co: ordering_check(hmhs["collision"][safe].astype(float), rss["collision"][safe].astype(float),
+                           strict=False),
+        "estimator<rss (mean |u-ud|)": ordering_check(hmhs["abs_du"] / steps, rss["abs_du"] / steps,
+                                                      strict=True),
+    }
+    both = np.isfinite(hmhs["clear_time"]) & np.isfinite(rss["clear_time"])
+    if int(np.sum(both)) >= 2:
+        checks["estimator<rss (clear time, both cleared)"] = ordering_check(
+            hmhs["clear_time"][both], rss["clear_time"][both], strict=True)
+    parts = (checks[ov]["status"], checks[co]["status"])
+    status = ("contradicted" if "contradicted" in parts else
+              "holds" if parts == ("holds", "holds") else "not significant")
+    return {
+        "claim": RSS_CLAIM, "status": status,
+        "collisions": {"estimator": int(np.sum(hmhs["collision"][safe])),
+                       "rss": int(np.sum(rss["collision"][safe])), "episodes": int(np.sum(safe)),
+                       "rss_only": int(np.sum(rss["collision"][safe] & ~hmhs["collision"][safe])),
+                       "estimator_only": int(np.sum(hmhs["collision"][safe] & ~rss["collision"][safe]))},
+        "checks": checks,
+    }
 
 
 def campaign_store(spec: CampaignSpec, folder: Any, *, resume: bool = False) -> ChunkStore:
