@@ -406,15 +406,20 @@ class RssWorld:
         road.lane_segments.append(lane)
         return road
 
-    def road(self, first_id: int, zone: tuple[float, float]) -> tuple[Any, tuple[float, ...]]:
-        """A one-lane road through the intersection area ``zone`` (segment ids ``first_id`` ..
-        ``first_id + 2``: ``Normal`` for :data:`APPROACH` m, ``Intersection``, ``Normal``) and the
-        path coordinates of its segment borders (cached)."""
-        key = (first_id, zone)
+    def road(self, first_id: int, zone: tuple[float, float], length: float = 0.0
+             ) -> tuple[Any, tuple[float, ...]]:
+        """A one-lane road for the conflict zone ``zone`` (front positions) of a vehicle of
+        ``length`` m: segment ids ``first_id`` .. ``first_id + 2``, ``Normal`` for
+        :data:`APPROACH` m, ``Intersection`` ``[lo, hi − length]`` (where the body overlaps the
+        other path), ``Normal``; and the path coordinates of the segment borders (cached)."""
+        key = (first_id, zone, length)
         hit = self._roads.get(key)
         if hit is None:
             lo, hi = zone
-            edges = (lo - APPROACH, lo, hi, hi + APPROACH)
+            if not 0.0 <= length < hi - lo:
+                raise field_error(ConfigError, "rss.vehicle_length",
+                                  f"must lie in [0, {hi - lo!r}) (the zone's length on the path)", length)
+            edges = (lo - APPROACH, lo, hi - length, hi - length + APPROACH)
             area = self.ad.rss.world.RoadArea()
             for j in range(3):
                 area.append(self._lane(first_id + j, edges[j + 1] - edges[j], j == 1))
@@ -422,22 +427,29 @@ class RssWorld:
         return hit
 
     def vehicle(self, object_id: int, ego: bool, p: float, v: float, first_id: int,
-                edges: tuple[float, ...]) -> Any:
-        """The ``Object`` whose front is at path coordinate ``p`` (a point region; clamped to the
-        road ``edges`` of :meth:`road`) with speed ``v``."""
+                edges: tuple[float, ...], length: float = 0.0) -> Any:
+        """The ``Object`` whose front is at path coordinate ``p`` and rear at ``p − length``
+        (clamped to the road ``edges`` of :meth:`road`; one occupied region per segment it
+        touches) with speed ``v``."""
         w, phys = self.ad.rss.world, self.ad.physics
-        p = min(max(p, edges[0]), edges[3])
-        j = 0 if p < edges[1] else (1 if p <= edges[2] else 2)
-        frac = min(1.0, max(0.0, (p - edges[j]) / (edges[j + 1] - edges[j])))
-        region = w.OccupiedRegion()
-        region.segment_id = first_id + j
-        region.lon_range.minimum = phys.ParametricValue(frac)
-        region.lon_range.maximum = phys.ParametricValue(frac)
-        region.lat_range = self._lat
+        front = min(max(p, edges[0]), edges[3])
+        rear = min(max(p - length, edges[0]), front)
         obj = w.Object()
         obj.object_id = object_id
         obj.object_type = self._ego_type if ego else self._other_type
-        obj.occupied_regions.append(region)
+        for j in range(3):
+            a, b = edges[j], edges[j + 1]
+            lo, hi = max(rear, a), min(front, b)
+            if lo > hi or (lo == hi and j > 0 and lo == a and rear < a):
+                continue  # not on this segment (a point on a border counts once)
+            region = w.OccupiedRegion()
+            region.segment_id = first_id + j
+            region.lon_range.minimum = phys.ParametricValue(min(1.0, max(0.0, (lo - a) / (b - a))))
+            region.lon_range.maximum = phys.ParametricValue(min(1.0, max(0.0, (hi - a) / (b - a))))
+            region.lat_range = self._lat
+            obj.occupied_regions.append(region)
+            if length == 0.0:
+                break
         vel = w.Velocity()
         speed = phys.Speed(v)
         vel.speed_lon_min = speed
@@ -450,16 +462,16 @@ class RssWorld:
 
     def intersection(self, object_id: int, ego_state: tuple[float, float], ego_zone: tuple[float, float],
                      other_state: tuple[float, float], other_zone: tuple[float, float],
-                     other: RssBounds, priority: str) -> Any:
-        """One intersection constellation: the ego at ``(p, v)`` on a road whose intersection
-        area is ``ego_zone``, the object ``object_id`` at ``(p, v)`` on its own road (area
-        ``other_zone``), ``priority`` one of :data:`PRIORITIES`."""
+                     other: RssBounds, priority: str, length: float = 0.0) -> Any:
+        """One intersection constellation: the ego at ``(p, v)`` on a road for the conflict
+        zone ``ego_zone``, the object ``object_id`` at ``(p, v)`` on its own road (zone
+        ``other_zone``), ``priority`` one of :data:`PRIORITIES`, vehicles ``length`` m long."""
         c = self.ad.rss.world.Constellation()
         c.constellation_type = self._types[priority]
-        ego_road, ego_edges = self.road(0, ego_zone)
-        obj_road, obj_edges = self.road(3, other_zone)
-        c.ego_vehicle = self.vehicle(0, True, ego_state[0], ego_state[1], 0, ego_edges)
-        c.object = self.vehicle(object_id, False, other_state[0], other_state[1], 3, obj_edges)
+        ego_road, ego_edges = self.road(0, ego_zone, length)
+        obj_road, obj_edges = self.road(3, other_zone, length)
+        c.ego_vehicle = self.vehicle(0, True, ego_state[0], ego_state[1], 0, ego_edges, length)
+        c.object = self.vehicle(object_id, False, other_state[0], other_state[1], 3, obj_edges, length)
         c.ego_vehicle_road = ego_road
         c.intersecting_road = obj_road
         c.ego_vehicle_rss_dynamics = self.ego_dyn
@@ -493,6 +505,11 @@ class RssSupervisor:
         ``"same"`` (default), ``"ego"`` or ``"object"``: one for every agent or per agent name.
     ego_response_time, other_response_time : float, optional
         Response times (s) (default ``scene.dt``); see :func:`scene_dynamics`.
+    vehicle_length : float
+        Length (m) of every vehicle handed to RSS (default 0: points at the fronts, which is
+        all a scene states). With a length ``L`` the intersection area on each path is
+        ``[lo, hi − L]`` and a vehicle occupies ``[p − L, p]``: the same distances to enter and
+        to leave, but RSS's intersection-centric order compares the vehicles' extents.
 
     Examples
     --------
@@ -506,8 +523,10 @@ class RssSupervisor:
     """
 
     def __init__(self, scene: Any, priorities: str | Mapping[str, str] | None = None, *,
-                 ego_response_time: float | None = None, other_response_time: float | None = None) -> None:
+                 ego_response_time: float | None = None, other_response_time: float | None = None,
+                 vehicle_length: float = 0.0) -> None:
         self.scene = scene
+        self.vehicle_length = float(vehicle_length)
         self.ego_bounds, self.agent_bounds = scene_dynamics(
             scene, ego_response_time=ego_response_time, other_response_time=other_response_time)
         names = [a.name for a in scene.agents]
@@ -552,7 +571,8 @@ class RssSupervisor:
                 continue  # one of them has left the zone: no collision possible there any more
             a = self.scene.agents[i]
             out.append(self.world.intersection(k + 1, (p0, v0), z.ego, (p, v), z.agent,
-                                               self.agent_bounds[i], self.priorities[a.name]))
+                                               self.agent_bounds[i], self.priorities[a.name],
+                                               self.vehicle_length))
             zi.append(k)
         return out, zi
 

@@ -1,0 +1,132 @@
+"""Why RSS collides: the rss supervisor's collisions of a four-way campaign, classified.
+
+Usage::
+
+    python benchmarks/classify_rss.py [--episodes 2000] [--seed 0] [--chunk-size 2000]
+                                      [--duration 60] [--vehicle-length 0] [--other-response-time DT]
+
+It draws the campaign's episodes exactly as ``hmhs evaluate four-way --episodes N --seed S
+--chunk-size C --duration D`` does (chunk i from ``chunk_seed(S, i)``), runs the ``rss``
+supervisor on them with a trace of RSS's state per step, and classifies every collision of an
+episode that starts outside hmhs's capture set by RSS's state of the colliding zone at the
+collision step:
+
+- ``dangerous at the first decision``: RSS had no earlier safe state for the zone (its
+  guarantee assumes the situation started safe);
+- ``ego brakes as RSS demands; the other does not``: RSS's response is to brake and the ego
+  brakes; the human driver keeps its mode (RSS assumes it brakes after its response time:
+  outside RSS's assumptions, the other is responsible);
+- ``duty on the other``: dangerous, but RSS lets the ego go (an earlier safe state puts the
+  duty to brake on the other vehicle);
+- ``judged safe: <rule>``: RSS found the zone safe at that step; ``<rule>`` is the library's
+  evaluator (e.g. ``IntersectionOtherInFront``: the other is nearer its entry and RSS checks a
+  same-lane following distance behind it, which on crossing paths does not keep the ego out
+  of the zone while the other is in it).
+
+Prints a Markdown table (and the machine, commit, load); writes nothing.
+"""
+
+from __future__ import annotations
+
+import argparse
+import collections
+import os
+import subprocess
+
+import numpy as np
+
+
+def main() -> None:
+    ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--episodes", type=int, default=2000)
+    ap.add_argument("--seed", type=int, default=0)
+    ap.add_argument("--chunk-size", type=int, default=2000)
+    ap.add_argument("--duration", type=float, default=60.0)
+    ap.add_argument("--vehicle-length", type=float, default=0.0)
+    ap.add_argument("--other-response-time", type=float, default=None)
+    args = ap.parse_args()
+
+    from hmhs.campaign.core import model_context
+    from hmhs.campaign.episodes import desired_input, sample_episodes
+    from hmhs.campaign.runner import CampaignSpec, chunk_seed
+    from hmhs.examples import four_way as fw
+    from hmhs.integrations.rss import RssSupervisor
+    from hmhs.simulate import SceneScenario, simulate_scene
+
+    spec = CampaignSpec(episodes=args.episodes, seed=args.seed, chunk_size=args.chunk_size,
+                        duration=args.duration, params=fw.campaign_model(), supervisors="rss")
+    params = spec.params
+    ctx = model_context(params)
+    scene = ctx.scene
+    counts: collections.Counter[str] = collections.Counter()
+    total = safe_total = 0
+    for index in range(spec.chunks):
+        seed = chunk_seed(spec.seed, index)
+        n = spec.chunk_sizes()[index]
+        batch = sample_episodes(spec.distribution, params, n, spec.steps, np.random.default_rng(seed),
+                                ctx.capture_initial)
+        safe = ~np.asarray(ctx.capture_initial.contains(batch.initial_state), dtype=bool)
+        trace: list[dict[int, tuple]] = [dict() for _ in range(n)]
+        first: list[dict[int, bool]] = [dict() for _ in range(n)]
+
+        class Traced(RssSupervisor):
+            def decide_batch(self, estimate_index, states, u_desired):
+                x = np.asarray(states, dtype=float)
+                if x.shape[0] != self.batch:
+                    self.reset(x.shape[0])
+                ud = np.asarray(u_desired, dtype=float)
+                u = ud.copy()
+                for j in range(x.shape[0]):
+                    r = self.restriction(x[j], j)
+                    u[j] = min(max(ud[j], r.u_low), r.u_high)
+                    k = int(self._time[j])
+                    for st in r.states:
+                        first[j].setdefault(st.zone, st.is_safe)
+                        trace[j][(k, st.zone)] = (st.is_safe, st.response, st.evaluator, u[j] < ud[j])
+                return u, u != ud
+
+        sup = Traced(scene, vehicle_length=args.vehicle_length,
+                     other_response_time=args.other_response_time)
+        loop = scene.closed_loop(supervised=True, estimation=False, wrap=lambda _d, s=sup: s)
+        dist = batch.w * params.d_bar
+        sw = [np.ascontiguousarray(batch.switch_times[:, i, :]) for i in range(scene.n_agents)]
+        d_steps = np.ascontiguousarray(np.moveaxis(dist, 2, 0))
+        scenario = SceneScenario(
+            initial_state=batch.initial_state, switch_times=sw, duration=spec.duration,
+            desired_input=desired_input(batch, params, spec.distribution.cruise_gain, params.dt),
+            disturbance=lambda t, x, mode: d_steps[round(t / params.dt)], seed=int(seed))
+        res = simulate_scene(loop, scenario, record=False)
+        total += n
+        safe_total += int(np.sum(safe))
+        for j in np.flatnonzero(res.collision & safe):
+            zone = int(res.collision_zone[j])
+            k = round(float(res.collision_time[j]) / params.dt) + 1  # time index of that decision
+            if not first[j].get(zone, True):
+                counts["dangerous at the first decision"] += 1
+                continue
+            entry = trace[j].get((k, zone))
+            if entry is None:
+                counts["zone not handed to RSS at the collision step"] += 1
+                continue
+            is_safe, response, evaluator, braking = entry
+            if is_safe:
+                counts[f"judged safe: {evaluator}"] += 1
+            elif response == "BrakeMin":
+                counts["ego brakes as RSS demands; the other does not"] += 1
+            else:
+                counts["duty on the other"] += 1
+    commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
+                            text=True).stdout.strip()
+    print(f"four-way, {total} episodes ({safe_total} start outside the capture set), seed {args.seed}, "
+          f"chunk {args.chunk_size}, {spec.steps} steps; rss vehicle_length {args.vehicle_length}, "
+          f"other_response_time {args.other_response_time or scene.dt}; commit {commit}; "
+          f"load {os.getloadavg()[0]:.2f}")
+    print("| RSS collisions, by RSS's state of the colliding zone at the collision step | episodes |")
+    print("|---|---|")
+    for name, c in counts.most_common():
+        print(f"| {name} | {c} |")
+    print(f"| total | {sum(counts.values())} |")
+
+
+if __name__ == "__main__":
+    main()
