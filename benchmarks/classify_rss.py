@@ -53,6 +53,27 @@ def main() -> None:
     from hmhs.integrations.rss import RssSupervisor
     from hmhs.simulate import SceneScenario, simulate_scene
 
+    class Traced(RssSupervisor):
+        """Records RSS's state of every constellation per decision (``trace``, ``first``)."""
+
+        trace: list = []
+        first: list = []
+
+        def decide_batch(self, estimate_index, states, u_desired):
+            x = np.asarray(states, dtype=float)
+            if x.shape[0] != self.batch:
+                self.reset(x.shape[0])
+            ud = np.asarray(u_desired, dtype=float)
+            u = ud.copy()
+            for j in range(x.shape[0]):
+                r = self.restriction(x[j], j)
+                u[j] = min(max(ud[j], r.u_low), r.u_high)
+                k = int(self._time[j])
+                for st in r.states:
+                    self.first[j].setdefault(st.zone, st.is_safe)
+                    self.trace[j][(k, st.zone)] = (st.is_safe, st.response, st.evaluator, u[j] < ud[j])
+            return u, u != ud
+
     spec = CampaignSpec(episodes=args.episodes, seed=args.seed, chunk_size=args.chunk_size,
                         duration=args.duration, params=fw.campaign_model(), supervisors="rss")
     params = spec.params
@@ -66,27 +87,11 @@ def main() -> None:
         batch = sample_episodes(spec.distribution, params, n, spec.steps, np.random.default_rng(seed),
                                 ctx.capture_initial)
         safe = ~np.asarray(ctx.capture_initial.contains(batch.initial_state), dtype=bool)
-        trace: list[dict[int, tuple]] = [dict() for _ in range(n)]
+        trace: list[dict[tuple[int, int], tuple]] = [dict() for _ in range(n)]
         first: list[dict[int, bool]] = [dict() for _ in range(n)]
-
-        class Traced(RssSupervisor):
-            def decide_batch(self, estimate_index, states, u_desired):
-                x = np.asarray(states, dtype=float)
-                if x.shape[0] != self.batch:
-                    self.reset(x.shape[0])
-                ud = np.asarray(u_desired, dtype=float)
-                u = ud.copy()
-                for j in range(x.shape[0]):
-                    r = self.restriction(x[j], j)
-                    u[j] = min(max(ud[j], r.u_low), r.u_high)
-                    k = int(self._time[j])
-                    for st in r.states:
-                        first[j].setdefault(st.zone, st.is_safe)
-                        trace[j][(k, st.zone)] = (st.is_safe, st.response, st.evaluator, u[j] < ud[j])
-                return u, u != ud
-
         sup = Traced(scene, vehicle_length=args.vehicle_length,
                      other_response_time=args.other_response_time)
+        sup.trace, sup.first = trace, first
         loop = scene.closed_loop(supervised=True, estimation=False, wrap=lambda _d, s=sup: s)
         dist = batch.w * params.d_bar
         sw = [np.ascontiguousarray(batch.switch_times[:, i, :]) for i in range(scene.n_agents)]
@@ -94,7 +99,7 @@ def main() -> None:
         scenario = SceneScenario(
             initial_state=batch.initial_state, switch_times=sw, duration=spec.duration,
             desired_input=desired_input(batch, params, spec.distribution.cruise_gain, params.dt),
-            disturbance=lambda t, x, mode: d_steps[round(t / params.dt)], seed=int(seed))
+            disturbance=lambda t, x, mode, d=d_steps: d[round(t / params.dt)], seed=int(seed))
         res = simulate_scene(loop, scenario, record=False)
         total += n
         safe_total += int(np.sum(safe))

@@ -219,3 +219,31 @@ def test_rss_runs_in_a_scene_campaign_on_the_same_episodes(monkeypatch):
     monkeypatch.setitem(core.PLUGIN_SUPERVISORS, "rss", "hmhs_no_such_module:build")
     with pytest.raises(ConfigError, match=r"needs the rss extra: pip install 'hmhs\[rss\]'"):
         run_campaign(spec)
+
+
+def test_sumo_priorities_follow_the_junctions_right_of_way():
+    require_extra("libsumo", extra="sumo")
+    from hmhs.integrations.rss.sumo import junction_priorities
+    from hmhs.integrations.sumo.episode import FOE_ROUTES
+
+    # the shipped network: the north-south road (the ego's) is the major road (state "M")
+    assert junction_priorities() == {r: "ego" for r in FOE_ROUTES}
+    # seen from a foe's route, the ego's route has the right of way
+    assert junction_priorities(ego_route="cross_we", foe_routes=("ego",)) == {"ego": "object"}
+    # opposite straight crossings of the minor road do not conflict: neither forbids the other
+    assert junction_priorities(ego_route="cross_we", foe_routes=("cross_ew",)) == {"cross_ew": "same"}
+
+
+def test_sumo_campaign_runs_rss_on_the_same_episodes():
+    require_extra("libsumo", extra="sumo")
+    from hmhs.integrations.sumo.campaign import SumoCampaignSpec, campaign_metrics, run_chunk
+
+    spec = SumoCampaignSpec(episodes=4, seed=1, chunk_size=4, duration=12.0, supervisors=("hmhs", "rss"))
+    chunk = run_chunk(spec, 0)
+    m = campaign_metrics(spec, [chunk])
+    assert set(m["supervisors"]) == {"hmhs", "rss"}
+    comp = m["rss_comparison"]
+    assert comp["claim"] == "hmhs overrides less than rss at no more collisions"
+    assert comp["collisions"]["episodes"] == 4
+    assert comp["status"] in ("holds", "contradicted", "not significant")
+    assert chunk["results"]["rss"]["steps"].sum() > 0

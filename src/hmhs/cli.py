@@ -358,8 +358,9 @@ def sumo_evaluate(
     resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
     supervisors: str = typer.Option(
         None, "--supervisors",
-        help="Comma-separated supervisors to compare. Exact readings: hmhs, unaware, none, hmhs-no-monitor "
-             "(default: the first three); with reading errors: hmhs, unaware, hmhs-ignore-errors, none."),
+        help="Comma-separated supervisors to compare. Exact readings: hmhs, unaware, none, hmhs-no-monitor, "
+             "rss (the rss extra) (default: the first three); with reading errors: hmhs, unaware, "
+             "hmhs-ignore-errors, none."),
     position_error: PositionError = None,
     speed_error: SpeedError = None,
     measurement_delay: MeasurementDelay = None,

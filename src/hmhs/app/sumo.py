@@ -314,6 +314,13 @@ def evaluate(
         lines.append(f"  knowing the intent (hmhs vs unaware, {s['paired_episodes']} paired episodes): "
                      f"crossing time saved mean {_fmt_s(saved['mean'])}, median {_fmt_s(saved['median'])}, "
                      f"override steps {s['override_steps']['unaware']} -> {s['override_steps']['hmhs']}")
+    if "rss_comparison" in metrics:
+        c = metrics["rss_comparison"]
+        lines.append(f"  claim '{c['claim']}': {c['status']}")
+        for name, chk in c["checks"].items():
+            lo, hi = chk["ci"]
+            lines.append(f"    {name}: {chk['status']} (Δ = {chk['mean_difference']:.3g}, 95 % CI "
+                         f"[{lo:.3g}, {hi:.3g}], {chk['episodes']} paired episodes)")
     return "\n".join(lines)
 
 
@@ -334,7 +341,8 @@ def _fmt_s(v: float | None) -> str:
 #: Supervisor names in plain words, for figure axes.
 _SUPERVISOR_LABELS = {"hmhs": "hmhs", "unaware": "mode-unaware", "none": "no supervisor",
                       "hmhs-no-monitor": "hmhs\nwithout monitor",
-                      "hmhs-ignore-errors": "hmhs ignoring\nreading errors"}
+                      "hmhs-ignore-errors": "hmhs ignoring\nreading errors",
+                      "rss": "RSS"}
 
 
 def _campaign_figure(metrics: dict[str, Any]) -> Any:

@@ -43,11 +43,12 @@ RSS parameter               value (controlled vehicle / human-driven agent)
                             period); agent: ``dt`` (the agent is observed once per sample;
                             ``other_response_time`` overrides it)
 ``alpha_lon.accel_max``     ego: ``k1 u_H − k3 − k2 vmin²`` (its largest acceleration);
-                            agent: ``max β + d̄`` (the top of its band over every mode, the
-                            band hmhs's supervisor assumes before any detection)
+                            agent: ``max β + d̄`` over ``Reach(q̄o)`` (the top of the band hmhs's
+                            supervisor assumes before any detection)
 ``alpha_lon.brake_max``     ego: ``k1 u_L − k3 − k2 vmax²`` (its hardest braking);
-                            agent: ``β_b − d̄`` (the bottom of the band of its braking mode,
-                            the lowest-β mode)
+                            agent: ``β_b − d̄``, the bottom of the band of its braking mode ``b``
+                            (the lowest-β mode of ``Reach(q̄o)``), or the bottom of its physical
+                            envelope when it has a lower one
 ``alpha_lon.brake_min``     ego: ``k1 u_L − k3 − k2 vmin²`` (the braking it is guaranteed to
                             reach with ``u_L``: the response is to brake with ``u_L``, as hmhs's
                             overrides do); agent: ``β_b + d̄`` (the weakest deceleration of its
@@ -240,14 +241,18 @@ def scene_dynamics(scene: Any, *, ego_response_time: float | None = None,
                           "(k1 u_L - k3 - k2 vmin^2 < 0)", b_min)
     ego = RssBounds(rho_e, accel, b_min, b_max, b_min, e.vmax, 0.0, b_min)
     out = []
-    for a in scene.agents:
+    for a, system in zip(scene.agents, scene.systems, strict=True):
         d = a.dynamics
-        lo, hi = a.accel_bounds(a.mode_names)
-        brake = min(a.modes, key=lambda m: m.beta)  # the braking mode
+        # the modes the agent can be in (Reach(q̄o)): what hmhs's supervisor assumes at the start
+        reach = system.reach(set(a.initial_modes if a.initial_modes is not None else a.mode_names))
+        modes = [m for m in a.modes if m.name in reach]
+        lo, hi = a.accel_bounds([m.name for m in modes])
+        brake = min(modes, key=lambda m: m.beta)  # the braking mode
         # accelerations are k1 (β + d) - k2 v² - k3 (pure accelerations: k1 = 1, k2 = k3 = 0)
         top = max(0.0, d.k1 * hi - d.k3 - d.k2 * d.vmin ** 2)
         weakest = d.k1 * (brake.beta + a.d_bar) - d.k3 - d.k2 * d.vmin ** 2
-        hardest = d.k1 * (brake.beta - a.d_bar) - d.k3 - d.k2 * d.vmax ** 2
+        floor = brake.beta - a.d_bar if a.envelope is None else min(a.envelope[0], brake.beta - a.d_bar)
+        hardest = d.k1 * floor - d.k3 - d.k2 * d.vmax ** 2
         if weakest >= 0.0:
             raise field_error(ConfigError, f"agents[{a.name!r}].modes",
                               f"the braking mode {brake.name!r} must decelerate for RSS's brake_min "

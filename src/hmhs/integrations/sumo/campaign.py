@@ -35,11 +35,12 @@ __all__ = [
     "chunk_episodes",
     "episode_row",
     "overshoot_stats",
+    "rss_comparison",
     "run_chunk",
     "type_names",
 ]
 
-SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor", "hmhs-ignore-errors")
+SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none", "hmhs-no-monitor", "hmhs-ignore-errors", "rss")
 #: What a campaign runs unless told otherwise.
 DEFAULT_SUPERVISORS: tuple[str, ...] = ("hmhs", "unaware", "none")
 
@@ -122,6 +123,40 @@ def episode_row(record: Any, setup: Any, controller: Any = None) -> dict[str, An
         "ego_inconsistent": bool(getattr(controller, "ego_inconsistent", False)),
         "initial_infeasible": bool(getattr(controller, "initial_infeasible", False)),
     }
+
+
+def rss_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray], duration: float) -> dict[str, Any]:
+    """hmhs (``a``) against ``rss`` (``b``) on the same episodes: the claim "hmhs overrides less
+    than rss at no more collisions" (``hmhs.campaign.runner.RSS_CLAIM``: the paired override
+    share strictly lower and the paired collision indicator at most rss's), plus paired crossing
+    (rate, and time with not crossed counted as the duration) and mean |u − u_d|."""
+    from hmhs.campaign.runner import RSS_CLAIM
+    from hmhs.campaign.stats import ordering_check
+
+    n = int(a["collision"].shape[0])
+    if n < 2:
+        return {"claim": RSS_CLAIM, "status": "not significant", "checks": {}}
+    share = {k: v["override_steps"] / np.maximum(v["steps"], 1) for k, v in (("a", a), ("b", b))}
+    cens = {k: np.where(v["crossed"], v["crossing_time"], duration) for k, v in (("a", a), ("b", b))}
+    ov, co = "hmhs<rss (override step share)", "hmhs<=rss (collisions)"
+    checks = {
+        ov: ordering_check(share["a"], share["b"], strict=True),
+        co: ordering_check(a["collision"].astype(float), b["collision"].astype(float), strict=False),
+        "hmhs<rss (mean |u-ud|)": ordering_check(a["mean_abs_correction"], b["mean_abs_correction"],
+                                                 strict=True),
+        "hmhs>=rss (crossed)": ordering_check(b["crossed"].astype(float), a["crossed"].astype(float),
+                                              strict=False),
+        "hmhs<rss (crossing time, not crossed = duration)": ordering_check(cens["a"], cens["b"],
+                                                                           strict=True),
+    }
+    parts = (checks[ov]["status"], checks[co]["status"])
+    status = ("contradicted" if "contradicted" in parts else
+              "holds" if parts == ("holds", "holds") else "not significant")
+    ca, cb = a["collision"].astype(bool), b["collision"].astype(bool)
+    return {"claim": RSS_CLAIM, "status": status,
+            "collisions": {"hmhs": int(ca.sum()), "rss": int(cb.sum()), "episodes": n,
+                           "rss_only": int((cb & ~ca).sum()), "hmhs_only": int((ca & ~cb).sum())},
+            "checks": checks}
 
 
 def overshoot_stats(record: Any, setup: Any) -> dict[str, Any]:
@@ -319,6 +354,8 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
             "override_steps": {"hmhs": int(a["override_steps"][ok].sum()),
                                "unaware": int(b["override_steps"][ok].sum())},
         }
+    if "hmhs" in res and "rss" in res:
+        out["rss_comparison"] = rss_comparison(res["hmhs"], res["rss"], spec.duration)
     idx = np.concatenate([np.full(c["size"], c["index"]) for c in chunks])
     pos = np.concatenate([np.arange(c["size"]) for c in chunks])
     out["collision_episodes"] = {  # where to look: chunk index, position in the chunk, foe hit
