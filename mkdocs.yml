@@ -56,6 +56,7 @@ nav:
       - Grid capture sets (tutorial): grid.md
       - Your own model in 30 lines: tutorial-own-model.md
       - Gymnasium safety shield: gymnasium.md
+      - Side by side with RSS: rss.md
   - API reference:
       - Overview: api/index.md
       - Models, estimators, sets: api/core.md
@@ -64,4 +65,4 @@ nav:
       - Campaigns: api/campaign.md
       - Scenario files and examples: api/examples.md
       - Application layer (commands): api/app.md
-      - Integrations (SUMO): api/integrations.md
+      - Integrations (SUMO, RSS): api/integrations.md

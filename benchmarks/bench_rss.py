@@ -15,7 +15,9 @@ once per repeat:
 - ``hmhs decide_batch``: the vectorised call the closed loop makes (all states at once);
 - ``rss decide``: ``RssSupervisor.decide``, one call per state (building the world model,
   ``RssCheck.calculateProperResponse``, clipping);
-- ``rss decide_batch``: the closed loop's call (one ``RssCheck`` per episode).
+- ``rss decide_batch``: the closed loop's call (one ``RssCheck`` per episode);
+- ``rss calculateProperResponse only``: the library call alone on world models built
+  beforehand (what is left when the world model comes from elsewhere).
 
 The best of ``--repeat`` repeats is reported per supervisor (microseconds per decision).
 """
@@ -101,6 +103,19 @@ def main() -> None:
         r = RssSupervisor(scene)
         return r.decide_batch(e_idx, x, ud)[0]
 
+    def rss_library_only() -> np.ndarray:
+        r = RssSupervisor(scene)
+        ad = r.world.ad
+        models = [r.world.world_model(1, r.constellations(x[j])[0]) for j in range(args.states)]
+        checks = [ad.rss.core.RssCheck() for _ in range(args.states)]
+        resp = ad.rss.state.ProperResponse()
+        t = time.perf_counter()
+        for j in range(args.states):
+            checks[j].calculateProperResponse(models[j], resp)
+        library_seconds.append(time.perf_counter() - t)
+        return ud
+
+    library_seconds: list[float] = []
     rows = []
     results = {}
     for name, fn in (("hmhs decide", hmhs_single), ("hmhs decide_batch", hmhs_batch),
@@ -112,6 +127,9 @@ def main() -> None:
             best = min(best, time.perf_counter() - t)
         results[name] = u
         rows.append((name, 1e6 * best / args.states, float(np.mean(u != ud))))
+    for _ in range(args.repeat):
+        rss_library_only()
+    rows.append(("rss calculateProperResponse only", 1e6 * min(library_seconds) / args.states, float("nan")))
     assert np.array_equal(results["hmhs decide"], results["hmhs decide_batch"])
     assert np.array_equal(results["rss decide"], results["rss decide_batch"])
     print(f"machine: {_machine()}; commit {_commit()}; seed {args.seed}; {args.states} states "
@@ -120,7 +138,7 @@ def main() -> None:
     print("| supervisor | µs per decision | share overridden |")
     print("|---|---|---|")
     for name, us, share in rows:
-        print(f"| {name} | {us:.1f} | {share:.3f} |")
+        print(f"| {name} | {us:.1f} | {'-' if share != share else format(share, '.3f')} |")
 
 
 if __name__ == "__main__":

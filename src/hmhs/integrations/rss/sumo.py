@@ -17,6 +17,7 @@ from pathlib import Path
 from typing import Any
 
 import numpy as np
+import sumolib  # the sumo extra: this module needs it (and the rss extra)
 
 from hmhs.errors import ConfigError, field_error
 
@@ -24,8 +25,6 @@ __all__ = ["SumoRssController", "junction_priorities"]
 
 
 def _route_edges(route_file: Path) -> dict[str, list[str]]:
-    import sumolib
-
     return {r.id: r.edges.split() for r in sumolib.xml.parse(str(route_file), "route")}
 
 
@@ -39,11 +38,9 @@ def junction_priorities(ego_route: str | None = None, foe_routes: Any = None, ne
 
     Examples
     --------
-    >>> junction_priorities()           # doctest: +SKIP
+    >>> junction_priorities()
     {'cross_we': 'ego', 'cross_ew': 'ego', 'left_ns': 'ego'}
     """
-    import sumolib
-
     from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES
     from hmhs.integrations.sumo.network import NET_FILE, ROUTE_FILE
 
@@ -90,8 +87,11 @@ class SumoRssController:
 
     Examples
     --------
-    >>> from hmhs.integrations.sumo.supervision import fourway_setup   # doctest: +SKIP
-    >>> ctl = SumoRssController(fourway_setup()); ctl.reset()          # doctest: +SKIP
+    >>> from hmhs.integrations.sumo.supervision import fourway_setup
+    >>> ctl = SumoRssController(fourway_setup())
+    >>> ctl.reset()
+    >>> ctl.step([60.0, 10.0, 60.0, 10.0, 60.0, 10.0, 60.0, 10.0], 1.0).u   # far from the junction
+    1.0
     """
 
     def __init__(self, setup: Any, priorities: Any = None) -> None:

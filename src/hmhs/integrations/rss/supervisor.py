@@ -14,7 +14,7 @@ Every conflict zone ``Z0 × Z`` of agent ``i`` becomes one RSS *intersection con
 coordinates of the vehicles' fronts at which the two vehicles overlap, so the intersection
 area on each path is exactly the zone's interval: each vehicle's road is three road segments
 of one lane each, ``Normal`` up to the zone's entry ``lo``, ``Intersection`` of length
-``hi − lo``, ``Normal`` after it, and the vehicle occupies the point of its front. RSS then
+``hi − lo``, ``Normal`` after it, and the vehicle occupies the point of its front (by default). RSS then
 sees ``distance_to_enter_intersection = max(0, lo − p)`` and ``distance_to_leave_intersection
 = hi − p`` for both vehicles, and the vehicles collide in the model exactly when both are
 inside at once. A zone that either vehicle has left (``p > hi``) cannot be the place of a
@@ -23,8 +23,10 @@ the intersecting area the same way). Each zone has its own RSS object id, so two
 one agent are two constellations and are not merged.
 
 The scene's model has conflict zones only (every pair of paths meets in zones: no shared lane,
-no car following), so every constellation is an intersection constellation; the
-same-direction constellation is used where an integration has followers on one lane.
+no car following), so every constellation is an intersection constellation; RSS's
+same-direction and opposite-direction constellations have no counterpart in a scene. With
+``vehicle_length`` ``L > 0`` the vehicles are handed to RSS as ``[p − L, p]`` and the
+intersection area as ``[lo, hi − L]`` (the distances to enter and to leave stay the same).
 
 Priority: ``"same"`` (``IntersectionSamePriority``, both must be able to stop: the default,
 since a scene carries no right of way and its human drivers do not yield to the controlled
@@ -33,33 +35,26 @@ vehicle), ``"ego"`` (``IntersectionEgoHasPriority``) or ``"object"``
 
 Parameters: chosen from the bounds hmhs uses
 --------------------------------------------
-:func:`scene_dynamics` maps every RSS parameter to the scene's numbers (all accelerations in
-m/s², along the path):
+:func:`scene_dynamics` maps every RSS parameter to the scene's numbers (accelerations in m/s²
+along the path; the ego's acceleration is ``k1 u − k2 v² − k3``, an agent's ``β_q + d``):
 
-==========================  =====================================================================
-RSS parameter               value (controlled vehicle / human-driven agent)
-==========================  =====================================================================
-``response_time``           ego: ``dt`` (the supervisor holds a decision for one sampling
-                            period); agent: ``dt`` (the agent is observed once per sample;
-                            ``other_response_time`` overrides it)
-``alpha_lon.accel_max``     ego: ``k1 u_H − k3 − k2 vmin²`` (its largest acceleration);
-                            agent: ``max β + d̄`` over ``Reach(q̄o)`` (the top of the band hmhs's
-                            supervisor assumes before any detection)
-``alpha_lon.brake_max``     ego: ``k1 u_L − k3 − k2 vmax²`` (its hardest braking);
-                            agent: ``β_b − d̄``, the bottom of the band of its braking mode ``b``
-                            (the lowest-β mode of ``Reach(q̄o)``), or the bottom of its physical
-                            envelope when it has a lower one
-``alpha_lon.brake_min``     ego: ``k1 u_L − k3 − k2 vmin²`` (the braking it is guaranteed to
-                            reach with ``u_L``: the response is to brake with ``u_L``, as hmhs's
-                            overrides do); agent: ``β_b + d̄`` (the weakest deceleration of its
-                            braking mode: what it is guaranteed to do when it brakes)
-``alpha_lon.brake_min_correct``  = ``brake_min`` (only used for oncoming traffic on one lane)
-``max_speed_on_acceleration``    ``vmax`` of the vehicle
-``alpha_lat.accel_max``     0 (scene vehicles keep their paths: no lateral motion)
-``alpha_lat.brake_min``     = ``alpha_lon.brake_min`` (irrelevant with zero lateral speed
-                            and acceleration; RSS needs a negative value)
-``lateral_fluctuation_margin``, ``min_longitudinal_safety_distance``  0
-==========================  =====================================================================
+- ``response_time``: ego ``dt`` (the supervisor holds a decision for one sampling period);
+  agent ``dt`` (it is observed once per sample; ``other_response_time`` overrides it);
+- ``alpha_lon.accel_max``: ego ``k1 u_H − k3 − k2 vmin²`` (its largest acceleration); agent
+  ``max β + d̄`` over ``Reach(q̄o)`` (the top of the band hmhs's supervisor assumes before any
+  detection);
+- ``alpha_lon.brake_max``: ego ``k1 u_L − k3 − k2 vmax²`` (its hardest braking); agent
+  ``β_b − d̄``, the bottom of the band of its braking mode ``b`` (the lowest-β mode of
+  ``Reach(q̄o)``), or the bottom of its physical envelope when that is lower;
+- ``alpha_lon.brake_min``: ego ``k1 u_L − k3 − k2 vmin²`` (the braking ``u_L`` guarantees:
+  RSS's response is to brake with ``u_L``, as hmhs's overrides do); agent ``β_b + d̄`` (the
+  weakest deceleration of its braking mode: what it is guaranteed to do when it brakes);
+- ``alpha_lon.brake_min_correct``: ``brake_min`` (used only for oncoming traffic on one lane);
+- ``max_speed_on_acceleration``: the vehicle's ``vmax``;
+- ``alpha_lat.accel_max`` 0 (scene vehicles keep their paths: no lateral motion) and
+  ``alpha_lat.brake_min`` = ``alpha_lon.brake_min`` (irrelevant with zero lateral speed and
+  acceleration; RSS needs a negative value);
+- ``lateral_fluctuation_margin`` and ``min_longitudinal_safety_distance``: 0.
 
 ``brake_min`` must be negative (RSS's model needs a guaranteed deceleration): a scene whose
 braking mode can still accelerate (``β_b + d̄ >= 0``) is refused with a :class:`ConfigError`.
@@ -112,7 +107,7 @@ APPROACH: float = 10_000.0
 
 
 def ad_rss() -> Any:
-    """The ``ad_rss`` module (the ``rss`` extra); a clear error naming the extra when absent.
+    """The ``ad_rss`` module (the ``rss`` extra, imported when this module is), its log off.
 
     Raises
     ------
@@ -133,6 +128,9 @@ def ad_rss() -> Any:
     # the library logs every dangerous state at level info on stdout; library code prints nothing
     ad.rss.core.setLogLevel("off")
     return ad
+
+
+ad_rss()  # without the extra, importing this module fails with the line naming it
 
 
 @dataclasses.dataclass(frozen=True)
@@ -225,7 +223,8 @@ def scene_dynamics(scene: Any, *, ego_response_time: float | None = None,
     >>> ego, agents = scene_dynamics(four_way_scene())
     >>> (ego.accel_max, ego.brake_min, ego.response_time)
     (1.5, -3.0, 0.1)
-    >>> (agents[0].accel_max, agents[0].brake_min, agents[0].brake_max)   # β ∈ {0.6, 0, -0.6}, d̄ = 0.4
+    >>> a = agents[0]                                 # β ∈ {0.6, 0, -0.6}, d̄ = 0.4
+    >>> (a.accel_max, round(a.brake_min, 12), a.brake_max)
     (1.0, -0.2, -1.0)
     """
     dt = float(scene.dt)
