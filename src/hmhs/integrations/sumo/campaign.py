@@ -127,9 +127,11 @@ def episode_row(record: Any, setup: Any, controller: Any = None) -> dict[str, An
 
 def rss_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray], duration: float) -> dict[str, Any]:
     """hmhs (``a``) against ``rss`` (``b``) on the same episodes: the claim "hmhs overrides less
-    than rss at no more collisions" (``hmhs.campaign.runner.RSS_CLAIM``: the paired override
-    share strictly lower and the paired collision indicator at most rss's), plus paired crossing
-    (rate, and time with not crossed counted as the duration) and mean |u − u_d|."""
+    than rss at no more collisions" (``hmhs.campaign.runner.RSS_CLAIM``: the paired per-episode
+    share of overridden steps strictly lower and the paired collision indicator at most rss's),
+    plus paired checks of the other override measures (episodes overridden; overridden steps
+    where neither collided: an episode ends at its collision), crossings, crossing time (where
+    neither collided, not crossed counted as the duration) and mean |u − u_d|."""
     from hmhs.campaign.runner import RSS_CLAIM
     from hmhs.campaign.stats import ordering_check
 
@@ -137,18 +139,25 @@ def rss_comparison(a: dict[str, np.ndarray], b: dict[str, np.ndarray], duration:
     if n < 2:
         return {"claim": RSS_CLAIM, "status": "not significant", "checks": {}}
     share = {k: v["override_steps"] / np.maximum(v["steps"], 1) for k, v in (("a", a), ("b", b))}
-    cens = {k: np.where(v["crossed"], v["crossing_time"], duration) for k, v in (("a", a), ("b", b))}
+    # episodes end at a collision: step counts and crossing times compare where neither collided
+    ok = ~a["collision"].astype(bool) & ~b["collision"].astype(bool)
+    cens = {k: np.where(v["crossed"], v["crossing_time"], duration)[ok] for k, v in (("a", a), ("b", b))}
     ov, co = "hmhs<rss (override step share)", "hmhs<=rss (collisions)"
     checks = {
         ov: ordering_check(share["a"], share["b"], strict=True),
         co: ordering_check(a["collision"].astype(float), b["collision"].astype(float), strict=False),
+        "hmhs<rss (episodes overridden)": ordering_check(
+            (a["override_steps"] > 0).astype(float), (b["override_steps"] > 0).astype(float), strict=True),
         "hmhs<rss (mean |u-ud|)": ordering_check(a["mean_abs_correction"], b["mean_abs_correction"],
                                                  strict=True),
         "hmhs>=rss (crossed)": ordering_check(b["crossed"].astype(float), a["crossed"].astype(float),
                                               strict=False),
-        "hmhs<rss (crossing time, not crossed = duration)": ordering_check(cens["a"], cens["b"],
-                                                                           strict=True),
     }
+    if int(ok.sum()) >= 2:
+        checks["hmhs<rss (override steps, neither collided)"] = ordering_check(
+            a["override_steps"][ok].astype(float), b["override_steps"][ok].astype(float), strict=True)
+        checks["hmhs<rss (crossing time, neither collided, not crossed = duration)"] = ordering_check(
+            cens["a"], cens["b"], strict=True)
     parts = (checks[ov]["status"], checks[co]["status"])
     status = ("contradicted" if "contradicted" in parts else
               "holds" if parts == ("holds", "holds") else "not significant")
