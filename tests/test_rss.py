@@ -247,3 +247,27 @@ def test_sumo_campaign_runs_rss_on_the_same_episodes():
     assert comp["collisions"]["episodes"] == 4
     assert comp["status"] in ("holds", "contradicted", "not significant")
     assert chunk["results"]["rss"]["steps"].sum() > 0
+
+
+def test_cli_evaluate_lists_rss_beside_hmhs(tmp_path):
+    import json
+    import os
+    import subprocess
+    import sys
+
+    out = tmp_path / "ev"
+    env = dict(os.environ, MPLBACKEND="Agg")
+    res = subprocess.run(
+        [sys.executable, "-m", "hmhs.cli", "evaluate", "four-way", "--episodes", "4", "--chunk-size", "4",
+         "--duration", "5", "--supervisor", "estimator,rss", "--out", str(out), "--no-progress"],
+        capture_output=True, text=True, env=env, timeout=300)
+    assert res.returncode == 0, res.stderr[-2000:]
+    assert "claim 'hmhs overrides less than rss at no more collisions'" in res.stdout
+    m = json.loads((out / "metrics.json").read_text())
+    assert list(m["supervisors"]) == ["estimator", "rss"]
+    assert m["rss_comparison"]["claim"] == "hmhs overrides less than rss at no more collisions"
+    assert "| rss |" in (out / "table.md").read_text()
+    bad = subprocess.run([sys.executable, "-m", "hmhs.cli", "evaluate", "four-way", "--supervisor", "rsss",
+                          "--out", str(tmp_path / "bad")],
+                         capture_output=True, text=True, env=env, timeout=120)
+    assert bad.returncode == 2 and "rss" in bad.stderr and "Traceback" not in bad.stderr
