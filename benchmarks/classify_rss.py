@@ -1,12 +1,14 @@
-"""Why RSS collides: the rss supervisor's collisions of a four-way campaign, classified.
+"""Why RSS collides: the rss supervisor's collisions of a campaign, classified.
 
 Usage::
 
-    python benchmarks/classify_rss.py [--episodes 2000] [--seed 0] [--chunk-size 2000]
-                                      [--duration 60] [--vehicle-length 0] [--other-response-time DT]
+    python benchmarks/classify_rss.py [--example four-way] [--episodes 2000] [--seed 0]
+                                      [--chunk-size 2000] [--duration 60] [--vehicle-length 0]
+                                      [--other-response-time DT]
 
-It draws the campaign's episodes exactly as ``hmhs evaluate four-way --episodes N --seed S
---chunk-size C --duration D`` does (chunk i from ``chunk_seed(S, i)``), runs the ``rss``
+It draws the campaign's episodes exactly as ``hmhs evaluate EXAMPLE --episodes N --seed S
+--chunk-size C --duration D`` does (``EXAMPLE``: ``four-way`` or ``intersection``, the shipped
+scenario files; chunk i from ``chunk_seed(S, i)``), runs the ``rss``
 supervisor on them with a trace of RSS's state per step, and classifies every collision of an
 episode that starts outside hmhs's capture set by RSS's state of the colliding zone at the
 collision step:
@@ -16,6 +18,8 @@ collision step:
 - ``ego brakes as RSS demands; the other does not``: RSS's response is to brake and the ego
   brakes; the human driver keeps its mode (RSS assumes it brakes after its response time:
   outside RSS's assumptions, the other is responsible);
+- ``ego brakes as RSS demands but cannot stop (at vmin > 0)``: the same, with the ego already
+  at its lowest speed ``vmin > 0`` (RSS plans a stop the vehicle cannot make);
 - ``duty on the other``: dangerous, but RSS lets the ego go (an earlier safe state puts the
   duty to brake on the other vehicle);
 - ``judged safe: <rule>``: RSS found the zone safe at that step; ``<rule>`` is the library's
@@ -38,6 +42,7 @@ import numpy as np
 
 def main() -> None:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
+    ap.add_argument("--example", default="four-way")
     ap.add_argument("--episodes", type=int, default=2000)
     ap.add_argument("--seed", type=int, default=0)
     ap.add_argument("--chunk-size", type=int, default=2000)
@@ -46,10 +51,10 @@ def main() -> None:
     ap.add_argument("--other-response-time", type=float, default=None)
     args = ap.parse_args()
 
-    from hmhs.campaign.core import model_context
+    from hmhs import config
+    from hmhs.campaign.core import ModelContext, model_context
     from hmhs.campaign.episodes import desired_input, sample_episodes
-    from hmhs.campaign.runner import CampaignSpec, chunk_seed
-    from hmhs.examples import four_way as fw
+    from hmhs.campaign.runner import chunk_seed
     from hmhs.integrations.rss import RssSupervisor
     from hmhs.simulate import SceneScenario, simulate_scene
 
@@ -71,14 +76,17 @@ def main() -> None:
                 k = int(self._time[j])
                 for st in r.states:
                     self.first[j].setdefault(st.zone, st.is_safe)
-                    self.trace[j][(k, st.zone)] = (st.is_safe, st.response, st.evaluator, u[j] < ud[j])
+                    self.trace[j][(k, st.zone)] = (st.is_safe, st.response, st.evaluator, float(x[j, 1]))
             return u, u != ud
 
-    spec = CampaignSpec(episodes=args.episodes, seed=args.seed, chunk_size=args.chunk_size,
-                        duration=args.duration, params=fw.campaign_model(), supervisors="rss")
+    model = config.load(config.example_path(args.example))
+    spec = model.campaign_spec(episodes=args.episodes, seed=args.seed, chunk_size=args.chunk_size,
+                               duration=args.duration, supervisors="rss")
     params = spec.params
     ctx = model_context(params)
-    scene = ctx.scene
+    one = isinstance(ctx, ModelContext)  # the two-vehicle intersection: the paper's scene, N = 1
+    sctx = ctx.scene if one else ctx
+    scene = sctx.scene
     counts: collections.Counter[str] = collections.Counter()
     total = safe_total = 0
     for index in range(spec.chunks):
@@ -94,7 +102,10 @@ def main() -> None:
         sup.trace, sup.first = trace, first
         loop = scene.closed_loop(supervised=True, estimation=False, wrap=lambda _d, s=sup: s)
         dist = batch.w * params.d_bar
-        sw = [np.ascontiguousarray(batch.switch_times[:, i, :]) for i in range(scene.n_agents)]
+        switch = np.asarray(batch.switch_times)
+        if one:  # (n, 2) and (n, S): one agent
+            switch, dist = switch[:, None, :], np.asarray(dist)[:, None, :]
+        sw = [np.ascontiguousarray(switch[:, i, :]) for i in range(scene.n_agents)]
         d_steps = np.ascontiguousarray(np.moveaxis(dist, 2, 0))
         scenario = SceneScenario(
             initial_state=batch.initial_state, switch_times=sw, duration=spec.duration,
@@ -113,16 +124,18 @@ def main() -> None:
             if entry is None:
                 counts["zone not handed to RSS at the collision step"] += 1
                 continue
-            is_safe, response, evaluator, braking = entry
+            is_safe, response, evaluator, v0 = entry
             if is_safe:
                 counts[f"judged safe: {evaluator}"] += 1
+            elif response == "BrakeMin" and v0 <= scene.ego.vmin + 1e-9 and scene.ego.vmin > 0:
+                counts["ego brakes as RSS demands but cannot stop (at vmin > 0)"] += 1
             elif response == "BrakeMin":
                 counts["ego brakes as RSS demands; the other does not"] += 1
             else:
                 counts["duty on the other"] += 1
     commit = subprocess.run(["git", "rev-parse", "--short", "HEAD"], capture_output=True,
                             text=True).stdout.strip()
-    print(f"four-way, {total} episodes ({safe_total} start outside the capture set), seed {args.seed}, "
+    print(f"{args.example}, {total} episodes ({safe_total} start outside the capture set), seed {args.seed}, "
           f"chunk {args.chunk_size}, {spec.steps} steps; rss vehicle_length {args.vehicle_length}, "
           f"other_response_time {args.other_response_time or scene.dt}; commit {commit}; "
           f"load {os.getloadavg()[0]:.2f}")
