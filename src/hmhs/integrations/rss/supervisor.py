@@ -28,10 +28,10 @@ same-direction and opposite-direction constellations have no counterpart in a sc
 ``vehicle_length`` ``L > 0`` the vehicles are handed to RSS as ``[p − L, p]`` and the
 intersection area as ``[lo, hi − L]`` (the distances to enter and to leave stay the same).
 
-Priority: ``"same"`` (``IntersectionSamePriority``, both must be able to stop: the default,
-since a scene carries no right of way and its human drivers do not yield to the controlled
-vehicle), ``"ego"`` (``IntersectionEgoHasPriority``) or ``"object"``
-(``IntersectionObjectHasPriority``), per agent.
+Priority: ``"same"`` (``IntersectionSamePriority``: neither has the right of way, safe while
+either can still stop before the intersection; the default, since a scene carries no right of
+way and its human drivers do not yield to the controlled vehicle), ``"ego"``
+(``IntersectionEgoHasPriority``) or ``"object"`` (``IntersectionObjectHasPriority``), per agent.
 
 Parameters: chosen from the bounds hmhs uses
 --------------------------------------------
@@ -219,8 +219,14 @@ def scene_dynamics(scene: Any, *, ego_response_time: float | None = None,
 
     Examples
     --------
-    >>> from hmhs.examples.four_way import scene as four_way_scene
-    >>> ego, agents = scene_dynamics(four_way_scene())
+    >>> from hmhs.kinematics import LongitudinalDynamics
+    >>> from hmhs.scene import Agent, ConflictZone, Mode, Scene
+    >>> human = Agent("cross", LongitudinalDynamics(vmin=1.0, vmax=14.0),
+    ...               modes=(Mode("a", 0.6), Mode("c", 0.0), Mode("b", -0.6)), d_bar=0.4,
+    ...               zones=(ConflictZone(ego=(100.0, 106.4), agent=(50.0, 56.4)),))
+    >>> scene = Scene(ego=LongitudinalDynamics(vmin=0.0, vmax=14.0), u_bounds=(-3.0, 1.5),
+    ...               agents=(human,), dt=0.1)
+    >>> ego, agents = scene_dynamics(scene)
     >>> (ego.accel_max, ego.brake_min, ego.response_time)
     (1.5, -3.0, 0.1)
     >>> a = agents[0]                                 # β ∈ {0.6, 0, -0.6}, d̄ = 0.4
@@ -517,12 +523,17 @@ class RssSupervisor:
 
     Examples
     --------
-    >>> from hmhs.examples.four_way import scene as four_way_scene
-    >>> sup = RssSupervisor(four_way_scene())
-    >>> x = [47.0, 11.0, 41.0, 10.5, 64.0, 6.5, 62.0, 6.0]
-    >>> sup.decide(None, x, 0.5)          # far from every zone: u_d passes
+    >>> from hmhs.kinematics import LongitudinalDynamics
+    >>> from hmhs.scene import Agent, ConflictZone, Mode, Scene
+    >>> human = Agent("cross", LongitudinalDynamics(vmin=1.0, vmax=14.0),
+    ...               modes=(Mode("a", 0.6), Mode("c", 0.0), Mode("b", -0.6)), d_bar=0.4,
+    ...               zones=(ConflictZone(ego=(100.0, 106.4), agent=(50.0, 56.4)),))
+    >>> scene = Scene(ego=LongitudinalDynamics(vmin=0.0, vmax=14.0), u_bounds=(-3.0, 1.5),
+    ...               agents=(human,), dt=0.1)
+    >>> sup = RssSupervisor(scene)
+    >>> sup.decide(None, [40.0, 11.0, 0.0, 10.0], 0.5)      # far from the zone: u_d passes
     SupervisorDecision(u=0.5, overridden=False)
-    >>> sup.decide(None, [93.0, 11.0, 96.0, 10.5, 64.0, 6.5, 62.0, 6.0], 0.5).u   # cannot stop: brake
+    >>> sup.decide(None, [90.0, 11.0, 40.0, 10.0], 0.5).u   # neither can stop any more: brake
     -3.0
     """
 
@@ -652,8 +663,14 @@ def scene_decider(scene: Any) -> RssSupervisor:
 
     Examples
     --------
-    >>> from hmhs.examples.four_way import scene as four_way_scene
-    >>> scene_decider(four_way_scene()).priorities["westbound"]
-    'same'
+    >>> from hmhs.kinematics import LongitudinalDynamics
+    >>> from hmhs.scene import Agent, ConflictZone, Mode, Scene
+    >>> human = Agent("cross", LongitudinalDynamics(vmin=1.0, vmax=14.0),
+    ...               modes=(Mode("a", 0.6), Mode("c", 0.0), Mode("b", -0.6)), d_bar=0.4,
+    ...               zones=(ConflictZone(ego=(100.0, 106.4), agent=(50.0, 56.4)),))
+    >>> scene = Scene(ego=LongitudinalDynamics(vmin=0.0, vmax=14.0), u_bounds=(-3.0, 1.5),
+    ...               agents=(human,), dt=0.1)
+    >>> scene_decider(scene).priorities
+    {'cross': 'same'}
     """
     return RssSupervisor(scene)
