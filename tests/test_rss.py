@@ -70,6 +70,15 @@ def test_a_braking_mode_that_does_not_decelerate_is_refused():
         RssSupervisor(one_agent_scene(), {"nobody": "ego"})
     with pytest.raises(ConfigError, match="must be one of"):
         RssSupervisor(one_agent_scene(), "left")
+    with pytest.raises(ConfigError, match=r"rss.vehicle_length: must lie in \[0, 6.39"):
+        RssSupervisor(one_agent_scene(), vehicle_length=6.4)
+    from hmhs.errors import StateError
+
+    sup = RssSupervisor(one_agent_scene())
+    with pytest.raises(StateError, match="episode"):
+        sup.restriction([0.0, 1.0, 0.0, 1.0], episode=1)
+    with pytest.raises(StateError, match="state: must be 4 finite numbers"):
+        sup.restriction([0.0, float("nan"), 0.0, 1.0])
 
 
 @pytest.mark.parametrize("margin", [0.05, -0.05])

@@ -542,6 +542,10 @@ class RssSupervisor:
                  vehicle_length: float = 0.0) -> None:
         self.scene = scene
         self.vehicle_length = float(vehicle_length)
+        shortest = min(min(z.ego[1] - z.ego[0], z.agent[1] - z.agent[0]) for _, z in scene.zones)
+        if not (math.isfinite(self.vehicle_length) and 0.0 <= self.vehicle_length < shortest):
+            raise field_error(ConfigError, "rss.vehicle_length",
+                              f"must lie in [0, {shortest!r}) m (the shortest zone interval)", vehicle_length)
         self.ego_bounds, self.agent_bounds = scene_dynamics(
             scene, ego_response_time=ego_response_time, other_response_time=other_response_time)
         names = [a.name for a in scene.agents]
@@ -602,6 +606,9 @@ class RssSupervisor:
         x = np.asarray(x, dtype=float)
         if x.shape != (self.state_dim,) or not np.all(np.isfinite(x)):
             raise field_error(StateError, "state", f"must be {self.state_dim} finite numbers", x.shape)
+        if not 0 <= int(episode) < self.batch:
+            raise field_error(StateError, "episode", f"must lie in [0, {self.batch - 1}] (reset(batch))",
+                              episode)
         ad = self.world.ad
         self._time[episode] += 1
         cons, zi = self.constellations(x)
