@@ -4,7 +4,7 @@ Usage::
 
     python benchmarks/classify_rss.py [--example four-way] [--episodes 2000] [--seed 0]
                                       [--chunk-size 2000] [--duration 60] [--vehicle-length 0]
-                                      [--other-response-time DT]
+                                      [--other-response-time DT] [--priority AGENT=PRIO ...]
 
 It draws the campaign's episodes exactly as ``hmhs evaluate EXAMPLE --episodes N --seed S
 --chunk-size C --duration D`` does (``EXAMPLE``: ``four-way`` or ``intersection``, the shipped
@@ -49,7 +49,10 @@ def main() -> None:
     ap.add_argument("--duration", type=float, default=60.0)
     ap.add_argument("--vehicle-length", type=float, default=0.0)
     ap.add_argument("--other-response-time", type=float, default=None)
+    ap.add_argument("--priority", action="append", default=[], metavar="AGENT=same|ego|object",
+                    help="RSS priority of one agent (repeatable; default same for every agent)")
     args = ap.parse_args()
+    priorities = dict(p.split("=", 1) for p in args.priority) or None
 
     from hmhs import config
     from hmhs.campaign.core import ModelContext, model_context
@@ -97,7 +100,7 @@ def main() -> None:
         safe = ~np.asarray(ctx.capture_initial.contains(batch.initial_state), dtype=bool)
         trace: list[dict[tuple[int, int], tuple]] = [dict() for _ in range(n)]
         first: list[dict[int, bool]] = [dict() for _ in range(n)]
-        sup = Traced(scene, vehicle_length=args.vehicle_length,
+        sup = Traced(scene, priorities, vehicle_length=args.vehicle_length,
                      other_response_time=args.other_response_time)
         sup.trace, sup.first = trace, first
         loop = scene.closed_loop(supervised=True, estimation=False, wrap=lambda _d, s=sup: s)
@@ -137,7 +140,8 @@ def main() -> None:
                             text=True).stdout.strip()
     print(f"{args.example}, {total} episodes ({safe_total} start outside the capture set), seed {args.seed}, "
           f"chunk {args.chunk_size}, {spec.steps} steps; rss vehicle_length {args.vehicle_length}, "
-          f"other_response_time {args.other_response_time or scene.dt}; commit {commit}; "
+          f"other_response_time {args.other_response_time or scene.dt}, priorities {priorities or 'same'}; "
+          f"commit {commit}; "
           f"load {os.getloadavg()[0]:.2f}")
     print("| RSS collisions, by RSS's state of the colliding zone at the collision step | episodes |")
     print("|---|---|")
