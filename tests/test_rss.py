@@ -228,6 +228,8 @@ def test_rss_runs_in_a_scene_campaign_on_the_same_episodes(monkeypatch):
     monkeypatch.setitem(core.PLUGIN_SUPERVISORS, "rss", "hmhs_no_such_module:build")
     with pytest.raises(ConfigError, match=r"needs the rss extra: pip install 'hmhs\[rss\]'"):
         run_campaign(spec)
+    with pytest.raises(ConfigError, match=r"needs the rss extra"):  # before any work
+        dataclasses.replace(spec, seed=3)
 
 
 def test_sumo_priorities_follow_the_junctions_right_of_way():

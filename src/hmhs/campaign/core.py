@@ -52,12 +52,17 @@ def plugin_decider(name: str, scene: Any) -> Any:
     ConfigError
         The extra that provides it is not installed (one line naming the extra).
     """
+    return plugin_builder(name)(scene)
+
+
+def plugin_builder(name: str) -> Any:
+    """Import the builder of the plugin supervisor ``name`` (a ``ConfigError`` naming the extra
+    when it is not installed: :func:`check_supervisors` calls it before any work)."""
     import importlib
 
     module, func = PLUGIN_SUPERVISORS[name].split(":")
     try:
-        build = getattr(importlib.import_module(module), func)
-        return build(scene)
+        return getattr(importlib.import_module(module), func)
     except ModuleNotFoundError as exc:
         raise field_error(ConfigError, "supervisor", f"{name!r} needs the {name} extra: "
                           f"pip install 'hmhs[{name}]' ({exc})", name) from None
@@ -82,6 +87,9 @@ def check_supervisors(names: Any) -> tuple[str, ...]:
                               "(scenes: or ignore:<agent>)", name)
     if len(set(out)) != len(out):
         raise field_error(ConfigError, "supervisor", "names must be unique", list(out))
+    for name in out:
+        if name in PLUGIN_SUPERVISORS:
+            plugin_builder(name)  # its extra is installed: fail here, not in a worker
     known = SUPERVISORS + tuple(PLUGIN_SUPERVISORS)
     return tuple(s for s in known if s in out) + tuple(s for s in out if s not in known)
 

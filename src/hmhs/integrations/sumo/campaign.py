@@ -86,6 +86,12 @@ class SumoCampaignSpec(ChunkedSpec):
         if not sup or bad:
             raise field_error(ConfigError, "supervisors", f"must be names from {list(SUPERVISORS)}", sup)
         object.__setattr__(self, "supervisors", sup)
+        if "rss" in sup:  # the rss extra: refused here, before any worker starts
+            try:
+                import hmhs.integrations.rss.sumo  # noqa: F401
+            except ModuleNotFoundError as exc:
+                raise field_error(ConfigError, "supervisors", "rss needs the rss extra: "
+                                  f"pip install 'hmhs[rss]' ({exc})", sup) from None
 
 
 
