@@ -208,7 +208,8 @@ def evaluate(
     supervisor: str = typer.Option(
         None, "--supervisor", help="all, or comma-separated names: none, unaware, estimator, "
                                    "set-membership, oracle; scenes also ignore:AGENT (negative "
-                                   "control). Default: the file's; all."
+                                   "control); rss (Responsibility-Sensitive Safety, the rss "
+                                   "extra; not in all). Default: the file's; all."
     ),
     out: str = typer.Option(None, "--out", help="Folder for metrics.json and figures "
                                                 "(default: runs/<name>/evaluate)."),
@@ -359,8 +360,9 @@ def sumo_evaluate(
     resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
     supervisors: str = typer.Option(
         None, "--supervisors",
-        help="Comma-separated supervisors to compare. Exact readings: hmhs, unaware, none, hmhs-no-monitor "
-             "(default: the first three); with reading errors: hmhs, unaware, hmhs-ignore-errors, none."),
+        help="Comma-separated supervisors to compare. Exact readings: hmhs, unaware, none, hmhs-no-monitor, "
+             "rss (the rss extra) (default: the first three); with reading errors: hmhs, unaware, "
+             "hmhs-ignore-errors, none."),
     position_error: PositionError = None,
     speed_error: SpeedError = None,
     measurement_delay: MeasurementDelay = None,
