@@ -157,6 +157,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     Returns the printed report.
     """
     from hmhs.app.campaign_report import write_json
+    from hmhs.integrations.sumo import campaign as sumo_campaign
     from hmhs.integrations.sumo import figures as fig
     from hmhs.integrations.sumo import measured
     from hmhs.integrations.sumo.episode import FOE_ROUTES, EpisodeSpec, SumoSession
@@ -178,7 +179,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     runs: dict[str, Any] = {}
     records = {}
     for kind in _kinds(measurement):
-        ctl = measured.controller(setup, kind, measurement)
+        ctl = sumo_campaign.controller(setup, kind, measurement)
         measure = setup.measure if measurement is None else measured.sensor(measurement, setup, error_seed)
         rec = session.run(spec, ctl, setup.driver, measure=measure, record_xy=True)
         records[kind] = rec

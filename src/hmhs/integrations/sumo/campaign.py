@@ -214,6 +214,21 @@ def chunk_episodes(spec: SumoCampaignSpec, index: int) -> list[Any]:
     return [sample_episode(rng, setup.speed_factors, spec.duration) for _ in range(spec.chunk_sizes()[index])]
 
 
+def controller(setup: Any, kind: str, setting: Any = None) -> Any:
+    """The controller ``kind`` of a SUMO episode: ``rss`` (Responsibility-Sensitive Safety, the
+    ``rss`` extra, docs/rss.md) or one of :func:`hmhs.integrations.sumo.measured.controller`'s."""
+    from hmhs.integrations.sumo import measured
+
+    if kind != "rss":
+        return measured.controller(setup, kind, setting)
+    try:
+        from hmhs.integrations.rss.sumo import SumoRssController
+    except ModuleNotFoundError as exc:
+        raise field_error(ConfigError, "supervisor", "rss needs the rss extra: "
+                          f"pip install 'hmhs[rss]' ({exc})", kind) from None
+    return SumoRssController(setup)
+
+
 def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     """Draw chunk ``index`` and run every supervisor of ``spec`` on it (a Dask task)."""
     from hmhs.campaign.runner import chunk_seed
@@ -235,7 +250,7 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     for name in spec.supervisors:
         rows = []
         for ep, es in zip(episodes, error_seeds, strict=True):
-            ctl = measured.controller(setup, name, setting)
+            ctl = controller(setup, name, setting)
             measure = setup.measure if setting is None else measured.sensor(setting, setup, es)
             rec = session.run(ep, ctl, setup.driver, measure=measure)
             rows.append(episode_row(rec, setup, ctl))

@@ -178,14 +178,9 @@ class FourwaySetup:
             return FallbackController(self.unaware_scene, self.ego_vmax, monitor=True, gap=self.gap)
         if kind == "hmhs-no-monitor":
             return FallbackController(self.scene, self.ego_vmax, monitor=False, gap=self.gap)
-        if kind == "rss":  # Responsibility-Sensitive Safety (the rss extra, docs/rss.md)
-            try:
-                from hmhs.integrations.rss.sumo import SumoRssController
-            except ModuleNotFoundError as exc:
-                raise field_error(ConfigError, "supervisor", "rss needs the rss extra: "
-                                  f"pip install 'hmhs[rss]' ({exc})", kind) from None
-            return SumoRssController(self)
-        raise field_error(ConfigError, "supervisor", "must be hmhs, unaware, hmhs-no-monitor, rss or none",
+        # rss is built above this module (hmhs.integrations.sumo.campaign.controller): the RSS
+        # controller uses this one's step type, so this module cannot import it
+        raise field_error(ConfigError, "supervisor", "must be hmhs, unaware, hmhs-no-monitor or none",
                           kind)
 
     def describe(self) -> dict[str, Any]:
