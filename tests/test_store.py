@@ -184,7 +184,7 @@ def test_injected_enospc_is_one_line_and_leaves_a_resumable_store(tmp_path, monk
 
     def fill_up(fd, data):
         calls["n"] += 1
-        if calls["n"] == 5:  # write check, manifest, chunks 0 and 1 fit; chunk 2 fills the disk
+        if calls["n"] == 7:  # write check, manifest, chunks 0 and 1 (+ hashes) fit; chunk 2 fills it
             os.write(fd, bytes(data)[: len(data) // 2])
             raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
         real(fd, data)
@@ -196,7 +196,8 @@ def test_injected_enospc_is_one_line_and_leaves_a_resumable_store(tmp_path, monk
     msg = str(info.value)
     assert "\n" not in msg and "No space left on device" in msg and "chunk-000002" in msg
     monkeypatch.setattr(st, "_write_bytes", real)
-    assert sorted(os.listdir(folder)) == [".lock", "chunk-000000.parquet", "chunk-000001.parquet",
+    assert sorted(os.listdir(folder)) == [".lock", "chunk-000000.parquet", "chunk-000000.parquet.sha256",
+                                          "chunk-000001.parquet", "chunk-000001.parquet.sha256",
                                           "manifest.json"]
     _check_consistent(folder, SPEC, reference)
 

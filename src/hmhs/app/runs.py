@@ -178,7 +178,7 @@ def recorded(command: str, *, interruptible: bool = True) -> Callable[[Callable[
                 run.finish("interrupted", exc)
                 if not run.stores:
                     raise
-                stored = sum(len(list(p.glob("chunk-*.parquet"))) for p in run.stores)
+                stored = sum(len(list(p.glob("chunk-*.parquet.sha256"))) for p in run.stores)
                 where = run.folder if run.folder is not None else run.stores[0]
                 print(f"interrupted: {stored} chunks stored in {where}; resume with: {resume_command()}",
                       file=sys.stderr, flush=True)
@@ -215,7 +215,7 @@ def open_chunks(folder: Path, spec: Any, *, kind: str, chunks: int | None, resum
         except (OSError, ValueError):
             stored = {}
         if not stored.get("complete"):
-            done = len(list(target.glob("chunk-*.parquet")))
+            done = len(list(target.glob("chunk-*.parquet.sha256")))
             total = stored.get("chunks")
             raise StoreError(
                 f"--out: {str(folder)!r} holds an interrupted {kind} run ({done}"

@@ -58,9 +58,16 @@ from typing import Any
 
 import numpy as np
 
+from hmhs import safeio
 from hmhs.errors import StoreError
 
-FORMAT = "hmhs-chunks/1"
+FORMAT = "hmhs-chunks/2"
+#: Suffix of the file next to each chunk holding its SHA-256 (``sha256sum -c`` reads it).
+HASH_SUFFIX = ".sha256"
+#: Largest chunk file read back (bytes): a chunk is one Parquet file held in memory.
+MAX_CHUNK_BYTES = 2 << 30
+_HEX64 = re.compile(r"^[0-9a-f]{64}$")
+_SIDECAR = re.compile(r"^chunk-(\d{6,})\.parquet\.sha256$")
 MANIFEST = "manifest.json"
 _CHUNK = re.compile(r"^chunk-(\d{6,})\.parquet$")
 _META_KEY = b"hmhs"
@@ -136,48 +143,21 @@ def _why(exc: OSError) -> str:
     return exc.strerror or errno.errorcode.get(exc.errno or 0, "") or type(exc).__name__
 
 
-def _fsync_dir(folder: Path) -> None:
-    fd = os.open(folder, os.O_RDONLY)
-    try:
-        os.fsync(fd)
-    finally:
-        os.close(fd)
-
-
 def _write_bytes(fd: int, data: bytes | memoryview) -> None:
-    """Write all of ``data`` to ``fd`` (the one place bytes reach the disk; tests inject here)."""
-    view = memoryview(data)
-    while view:
-        n = os.write(fd, view)
-        view = view[n:]
+    """Write all of ``data`` to ``fd`` (tests inject a full disk here)."""
+    safeio.write_all(fd, data)
 
 
 def atomic_write(path: str | os.PathLike[str], data: bytes) -> Path:
-    """Write ``data`` to ``path`` atomically: temp file in the same folder, fsync, rename.
+    """Write ``data`` to ``path`` atomically (:func:`hmhs.safeio.atomic_write`: temp file created
+    exclusively, fsync, rename; an existing symbolic link or non-regular target is refused).
 
     Raises
     ------
     StoreError
         The folder is not writable or the disk is full (one line; no partial ``path`` is left).
     """
-    target = Path(path)
-    tmp = target.with_name(f".{target.stem}.{os.getpid()}.tmp")
-    try:
-        fd = os.open(tmp, os.O_WRONLY | os.O_CREAT | os.O_TRUNC, 0o644)
-        try:
-            _write_bytes(fd, data)
-            os.fsync(fd)
-        finally:
-            os.close(fd)
-        os.replace(tmp, target)
-        _fsync_dir(target.parent)
-    except OSError as exc:
-        try:
-            tmp.unlink(missing_ok=True)
-        except OSError:
-            pass
-        raise StoreError(f"out: cannot write {str(target)!r} ({_why(exc)})") from None
-    return target
+    return safeio.atomic_write(path, data, writer=_write_bytes)
 
 
 def check_folder(folder: str | os.PathLike[str]) -> Path:
@@ -326,9 +306,13 @@ class ChunkStore:
         found = []
         for entry in os.scandir(self.folder):
             m = _CHUNK.match(entry.name)
-            if m:
+            if m and os.path.lexists(self._sidecar(int(m.group(1)))):  # hash written: complete
                 found.append(int(m.group(1)))
         return sorted(found)
+
+    def has(self, index: int) -> bool:
+        """Whether chunk ``index`` is stored (its file and its SHA-256 record exist)."""
+        return self.path(index).exists() and os.path.lexists(self._sidecar(index))
 
     def missing(self, total: int | None = None) -> list[int]:
         """Indices below ``total`` (default: ``chunks``) not stored yet."""
@@ -339,14 +323,55 @@ class ChunkStore:
         return [i for i in range(int(n)) if i not in done]
 
     def write(self, index: int, chunk: Mapping[str, Any]) -> Path:
-        """Store chunk ``index`` atomically (replaces an earlier copy of the same index)."""
+        """Store chunk ``index`` atomically (replaces an earlier copy of the same index), then its
+        SHA-256 in ``chunk-NNNNNN.parquet.sha256`` (``sha256sum`` format); a chunk counts as
+        stored only once both exist, so a crash between the two recomputes it."""
         import pyarrow as pa
         import pyarrow.parquet as pq
 
         table = chunk_table(chunk, {"index": int(index), "spec_sha256": self.spec_sha256, "format": FORMAT})
         sink = pa.BufferOutputStream()
         pq.write_table(table, sink, compression="zstd")
-        return atomic_write(self.path(index), sink.getvalue().to_pybytes())
+        data = sink.getvalue().to_pybytes()
+        path = self.path(index)
+        digest = hashlib.sha256(data).hexdigest()
+        self._sidecar(index).unlink(missing_ok=True)  # the old hash must not vouch for new bytes
+        atomic_write(path, data)
+        atomic_write(self._sidecar(index), f"{digest}  {path.name}\n".encode())
+        return path
+
+    def _sidecar(self, index: int) -> Path:
+        return self.folder / f"chunk-{int(index):06d}.parquet{HASH_SUFFIX}"
+
+    def _recorded_hash(self, index: int) -> str:
+        side = self._sidecar(index)
+        try:
+            text = safeio.read_regular(side, limit=4096, field="store", error=StoreError).decode("ascii")
+        except UnicodeDecodeError:
+            text = ""
+        parts = text.split()
+        if len(parts) != 2 or parts[1] != self.path(index).name or not _HEX64.match(parts[0]):
+            raise StoreError(f"store: chunk {index}: {side} is not a SHA-256 record of "
+                             f"{self.path(index).name} (the store was altered; delete both files to "
+                             "recompute the chunk)")
+        return parts[0]
+
+    def _verified_bytes(self, index: int) -> bytes:
+        path = self.path(index)
+        data = safeio.read_regular(path, limit=MAX_CHUNK_BYTES, field="store", error=StoreError)
+        if hashlib.sha256(data).hexdigest() != self._recorded_hash(index):
+            raise StoreError(f"store: chunk {index} ({path}) does not match the SHA-256 recorded when "
+                             "it was written (the file changed on disk); delete it and its .sha256 "
+                             "to recompute it")
+        return data
+
+    def verify(self) -> list[int]:
+        """Check the SHA-256 of every stored chunk; return their indices (``StoreError`` naming
+        the first chunk whose bytes changed since they were written)."""
+        done = self.completed()
+        for i in done:
+            self._verified_bytes(i)
+        return done
 
     def read(self, index: int) -> dict[str, Any]:
         """The stored chunk ``index`` (same keys, dtypes and values as written).
@@ -354,16 +379,20 @@ class ChunkStore:
         Raises
         ------
         StoreError
-            Missing file, unreadable file, or a chunk of another specification or index.
+            Missing file, unreadable file, bytes that differ from the SHA-256 recorded when it was
+            written, a malformed file, or a chunk of another specification or index.
         """
+        import pyarrow as pa
         import pyarrow.parquet as pq
 
         path = self.path(index)
+        data = self._verified_bytes(index)
         try:
-            table = pq.read_table(path)
-        except OSError as exc:
-            raise StoreError(f"store: cannot read chunk {index} ({path}: {exc})") from None
-        chunk, meta = table_chunk(table)
+            chunk, meta = table_chunk(pq.read_table(pa.BufferReader(data)))
+        except (OSError, ValueError, KeyError, TypeError, AttributeError, IndexError,
+                pa.ArrowException) as exc:
+            raise StoreError(f"store: chunk {index} ({path}) is malformed "
+                             f"({' '.join(f'{type(exc).__name__}: {exc}'.split())[:200]})") from None
         if meta.get("spec_sha256") != self.spec_sha256 or meta.get("index") != int(index):
             raise StoreError(
                 f"store: {path} belongs to another campaign or chunk (spec {meta.get('spec_sha256')}, "
@@ -409,7 +438,7 @@ def cached(store: ChunkStore | None, index: int, key: np.ndarray,
     key = np.asarray(key)
     if store is None:
         return dict(compute())
-    if store.path(index).exists():
+    if store.has(index):
         chunk = store.read(index)
         old = chunk["key"]
         if old.shape != key.shape or old.dtype != key.dtype or old.tobytes() != key.tobytes():
@@ -479,21 +508,20 @@ def open_store(
                 os.unlink(entry.path)
         given = {"format": FORMAT, "kind": kind, "spec": record, "spec_sha256": spec_hash(record),
                  "chunks": None if chunks is None else int(chunks)}
-        if manifest_path.exists():
-            try:
-                stored = json.loads(manifest_path.read_text(encoding="utf-8"))
-            except (OSError, ValueError) as exc:
-                raise StoreError(f"resume: cannot read {manifest_path} ({exc})") from None
+        if os.path.lexists(manifest_path):
+            stored = read_manifest(target)
             if resume:
                 _check_same(target, stored, given)
-                return ChunkStore(target, stored, lock_fd)
+                store = ChunkStore(target, stored, lock_fd)
+                store.verify()  # a changed chunk: refused before any work
+                return store
             if not replace:
                 raise StoreError(
                     f"out: {str(target)!r} already holds the chunks of a {stored.get('kind', '?')} run "
                     "(resume it, or choose another folder)"
                 )
             for entry in os.scandir(target):
-                if _CHUNK.match(entry.name):
+                if _CHUNK.match(entry.name) or _SIDECAR.match(entry.name):
                     os.unlink(entry.path)
             manifest_path.unlink()
         if any(_CHUNK.match(e.name) for e in os.scandir(target)):
@@ -503,6 +531,35 @@ def open_store(
     except BaseException:
         os.close(lock_fd)
         raise
+
+
+def read_manifest(folder: str | os.PathLike[str]) -> dict[str, Any]:
+    """The checked ``manifest.json`` of a store folder.
+
+    Raises
+    ------
+    StoreError
+        Unreadable, not JSON, not of the expected shape, or a specification record that does not
+        hash to its recorded ``spec_sha256`` (the manifest was altered): one line.
+    """
+    path = Path(folder) / MANIFEST
+    try:
+        stored = json.loads(safeio.read_regular(path, limit=64 << 20, field="store", error=StoreError))
+    except (ValueError, RecursionError) as exc:
+        raise StoreError(f"store: cannot read {path} ({' '.join(str(exc).split())[:120]})") from None
+    shape = {"format": str, "kind": str, "spec_sha256": str}
+    bad = [k for k, t in shape.items() if not isinstance(stored, dict) or not isinstance(stored.get(k), t)]
+    if not bad and "spec" not in stored:
+        bad = ["spec"]
+    if not bad and not (stored.get("chunks") is None or (isinstance(stored["chunks"], int)
+                                                         and not isinstance(stored["chunks"], bool))):
+        bad = ["chunks"]
+    if bad:
+        raise StoreError(f"store: {path} is malformed (field {bad[0]!r} missing or of the wrong type)")
+    if stored["format"] == FORMAT and spec_hash(stored["spec"]) != stored["spec_sha256"]:
+        raise StoreError(f"store: {path} was altered: its specification does not match its recorded "
+                         "SHA-256")
+    return stored
 
 
 def _check_same(target: Path, stored: Mapping[str, Any], given: Mapping[str, Any]) -> None:
@@ -536,6 +593,7 @@ __all__ = [
     "chunk_table",
     "first_difference",
     "open_store",
+    "read_manifest",
     "spec_hash",
     "spec_record",
     "table_chunk",
