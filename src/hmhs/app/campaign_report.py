@@ -6,6 +6,7 @@ the command bodies (:mod:`hmhs.app.evaluate`, :mod:`hmhs.app.falsify`, :mod:`hmh
 
 from __future__ import annotations
 
+import html
 import json
 import math
 import textwrap
@@ -15,7 +16,7 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.app.output import save_figure
+from hmhs.app.output import save_figure, write_file
 
 
 def _fmt(v: Any, digits: int = 4) -> str:
@@ -129,9 +130,14 @@ def print_table(rows: list[list[str]], title: str | None = None, caption: str | 
 
 
 def markdown_table(rows: list[list[str]]) -> str:
-    """The same rows as a Markdown table."""
+    """The same rows as a Markdown table (a cell's ``|``, ``<``, ``>``, ``&`` and line breaks
+    escaped: a value cannot end its row, start another or open an HTML tag)."""
+    def cell(c: Any) -> str:
+        text = html.escape(" ".join(str(c).splitlines()), quote=False)
+        return text.replace("|", "\\|")  # | inside a cell: \|
+
     def cells(r: list[str]) -> str:
-        return "| " + " | ".join(c.replace("|", "\\|") for c in r) + " |"  # | inside a cell: \|
+        return "| " + " | ".join(cell(c) for c in r) + " |"
 
     lines = [cells(rows[0]), "|" + "---|" * len(rows[0])] + [cells(r) for r in rows[1:]]
     return "\n".join(lines)
@@ -159,8 +165,7 @@ def write_json(path: Path, data: Any) -> Path:
 
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    path.write_text(json.dumps(clean(data), indent=2, default=_json_default) + "\n")
-    return path
+    return write_file(path, json.dumps(clean(data), indent=2, default=_json_default) + "\n")
 
 
 def _pyplot():

@@ -12,7 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
-from hmhs.app.output import output_folder
+from hmhs.app.output import output_folder, write_file
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
@@ -117,8 +117,8 @@ def run_spec(
     for line in report.restrictiveness_lines(result.metrics):
         _echo(line)
     written = [report.write_json(folder / "metrics.json", result.metrics)]
-    (folder / "table.md").write_text(report.markdown_table(report.campaign_rows(result.metrics)) + "\n")
-    written.append(folder / "table.md")
+    written.append(write_file(folder / "table.md",
+                              report.markdown_table(report.campaign_rows(result.metrics)) + "\n"))
     if figures:
         written += report.campaign_figures(result, folder)
     record["outputs"] = [p.name for p in written] + ["chunks/"]

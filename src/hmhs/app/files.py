@@ -2,7 +2,7 @@
 
 from __future__ import annotations
 
-from hmhs.app.output import output_file
+from hmhs.app.output import output_file, write_file
 from hmhs.errors import ConfigError, field_error
 
 ANALYSES: tuple[str, ...] = ("example2",)
@@ -20,11 +20,7 @@ def init(path: str | None = None, *, example: str | None = None, force: bool = F
     source = config.example_path(name)  # checks the name: "must be one of [...]"
     target = output_file(path or (f"{name}.toml" if example is not None else "scenario.toml"),
                          force=force)
-    try:
-        target.write_text(source.read_text(encoding="utf-8"), encoding="utf-8")
-    except OSError as exc:
-        raise field_error(ConfigError, "path", f"cannot write ({exc.strerror or type(exc).__name__})",
-                          str(target)) from None
+    write_file(target, source.read_bytes(), "path")
     return f"wrote {target} (shipped scenario {name!r}); check it with: hmhs check {target}"
 
 

@@ -3,8 +3,9 @@
 A command that writes files calls :func:`output_folder` (a folder: ``--out``) or
 :func:`output_file` (one file: ``hmhs init``) right after its arguments are validated and before
 it simulates anything, so a bad path costs nothing and is reported as one line
-(``ConfigError``: the CLI prints it and exits 2). :func:`save_figure` and :func:`write_json` write
-into a folder checked that way (JSON: ``hmhs.app.campaign_report.write_json``, NaN/inf as null).
+(``ConfigError``: the CLI prints it and exits 2). Every file is then written by
+:func:`write_file` (atomic, never through a symbolic link: :mod:`hmhs.safeio`), figures by
+:func:`save_figure`, JSON by ``hmhs.app.campaign_report.write_json`` (NaN/inf as null).
 """
 
 from __future__ import annotations
@@ -95,12 +96,41 @@ def output_file(path: str | os.PathLike[str], option: str = "path", *, force: bo
     return target
 
 
+def write_file(path: str | os.PathLike[str], data: bytes | str, option: str = "--out") -> Path:
+    """Write ``data`` (str: UTF-8) to ``path``: the one writer of every output file.
+
+    :func:`hmhs.safeio.atomic_write`: a new temporary file in the folder, renamed onto ``path``;
+    an existing ``path`` that is a symbolic link, FIFO, device or folder is refused, so nothing
+    outside the folder is written and a full disk leaves the old file whole.
+
+    Raises
+    ------
+    StoreError
+        ``"<option>: ..."``, one line.
+
+    Examples
+    --------
+    >>> import tempfile, pathlib
+    >>> p = write_file(pathlib.Path(tempfile.mkdtemp()) / "t.md", "| a |\\n")
+    >>> p.read_text()
+    '| a |\\n'
+    """
+    from hmhs.safeio import atomic_write
+
+    return atomic_write(path, data, field=option)
+
+
 def save_figure(fig: Any, path: str | os.PathLike[str], dpi: int = 110) -> Path:
-    """Save a matplotlib figure as PNG and close it; return the path."""
+    """Save a matplotlib figure as PNG (through :func:`write_file`) and close it; return the path."""
+    import io
+
     import matplotlib.pyplot as plt
 
     out = Path(path)
-    fig.savefig(out, dpi=dpi)
-    plt.close(fig)
-    return out
+    buf = io.BytesIO()
+    try:
+        fig.savefig(buf, format=out.suffix.lstrip(".") or "png", dpi=dpi)
+    finally:
+        plt.close(fig)
+    return write_file(out, buf.getvalue())
 

@@ -18,6 +18,8 @@ import base64
 import html
 import json
 import math
+import os
+import stat
 from collections.abc import Mapping
 from pathlib import Path
 from typing import Any
@@ -46,36 +48,91 @@ figcaption { font-size: .9em; color: #555; } pre { background: #f7f7f7; padding:
 """
 
 
+#: Caps on what a report reads (bytes): one result JSON file, one PNG, all PNGs together; and
+#: the nesting depth of a JSON file (the writers of hmhs nest a few levels).
+MAX_JSON_BYTES = 64 << 20
+MAX_PNG_BYTES = 16 << 20
+MAX_FIGURE_BYTES = 64 << 20
+MAX_JSON_DEPTH = 32
+_PNG_MAGIC = b"\x89PNG\r\n\x1a\n"
+
+
+def _depth(v: Any, limit: int) -> int:
+    """Nesting depth of a parsed JSON value, stopping once ``limit`` is passed (no recursion)."""
+    deepest, stack = 0, [(v, 1)]
+    while stack:
+        node, d = stack.pop()
+        deepest = max(deepest, d)
+        if deepest > limit:
+            return deepest
+        if isinstance(node, dict):
+            stack += [(x, d + 1) for x in node.values()]
+        elif isinstance(node, list):
+            stack += [(x, d + 1) for x in node]
+    return deepest
+
+
 def _read_json(path: Path) -> Any:
+    """A result file: a regular file (no link, FIFO or device) of at most MAX_JSON_BYTES holding a
+    JSON object nested at most MAX_JSON_DEPTH deep; anything else is one line."""
+    from hmhs.safeio import read_regular
+
+    raw = read_regular(path, limit=MAX_JSON_BYTES, field="dir")
     try:
-        return json.loads(path.read_text(encoding="utf-8"))
-    except (OSError, UnicodeDecodeError) as exc:
-        raise field_error(ConfigError, "dir", f"cannot read {path.name}", str(exc)) from None
+        data = json.loads(raw.decode("utf-8"))
+    except UnicodeDecodeError as exc:
+        raise field_error(ConfigError, "dir", f"{path.name} is not UTF-8 text ({exc.reason})",
+                          str(path)) from None
     except json.JSONDecodeError as exc:
         raise field_error(ConfigError, "dir", f"{path.name} is not valid JSON ({exc.msg}, line "
                           f"{exc.lineno})", str(path)) from None
+    except (ValueError, RecursionError) as exc:  # digit limit of int(), nesting beyond the stack
+        raise field_error(ConfigError, "dir", f"{path.name} is not usable JSON "
+                          f"({type(exc).__name__}: {' '.join(str(exc).split())[:80]})", str(path)) from None
+    if not isinstance(data, dict):
+        raise field_error(ConfigError, "dir", f"{path.name} must hold a JSON object (got a "
+                          f"{type(data).__name__})", str(path))
+    if _depth(data, MAX_JSON_DEPTH) > MAX_JSON_DEPTH:
+        raise field_error(ConfigError, "dir", f"{path.name} is nested deeper than {MAX_JSON_DEPTH} "
+                          "levels", str(path))
+    return data
 
 
 def find_results(folder: str | Path) -> dict[str, Any]:
     """The result files of ``folder`` (parsed), keyed by file name; checks the folder first.
 
+    A result file must be a regular file inside the folder (not a symbolic link, FIFO or device),
+    within :data:`MAX_JSON_BYTES`, holding a JSON object at most :data:`MAX_JSON_DEPTH` deep.
+
     Raises
     ------
     ConfigError
-        ``folder`` is not a readable folder, or holds none of :data:`KINDS`.
+        ``folder`` is not a readable folder, holds none of :data:`KINDS`, or a result file that
+        breaks the rules above (one line naming it).
     """
     root = Path(folder)
     if not root.is_dir():
         raise field_error(ConfigError, "dir", "must be an existing folder", str(root))
-    found = {name: _read_json(root / name) for name in (*KINDS, PROVENANCE) if (root / name).is_file()}
+    found = {name: _read_json(root / name) for name in (*KINDS, PROVENANCE)
+             if os.path.lexists(root / name)}
     if not set(found) & set(KINDS):
         raise field_error(ConfigError, "dir", f"holds none of {list(KINDS)} (not a run, campaign or "
                           "falsification folder)", str(root))
     return found
 
 
+#: Characters that start a new line for some reader (str.splitlines: Python's .pth files,
+#: editors): written as character references, so no value of a result file starts a line.
+_LINE_BREAKS = {ord(c): f"&#{ord(c)};" for c in "\n\r\x0b\x0c\x1c\x1d\x1e\x85\u2028\u2029"}
+
+
 def _esc(v: Any) -> str:
-    return html.escape(str(v), quote=True)
+    return html.escape(str(v), quote=True).translate(_LINE_BREAKS)
+
+
+def _pre(text: str) -> str:
+    """``text`` (lines of our own) for a <pre> block: every line escaped, joined by newlines."""
+    return "\n".join(_esc(line) for line in text.split("\n"))
 
 
 def _num(v: Any) -> str:
@@ -88,10 +145,10 @@ def _cell(v: Any) -> str:
     if isinstance(v, int):
         return f'<td class="num">{v}</td>'
     if isinstance(v, float):
-        return f'<td class="num">{v:.6g}</td>' if math.isfinite(v) else f"<td>{v}</td>"
+        return f'<td class="num">{v:.6g}</td>' if math.isfinite(v) else f"<td>{_esc(v)}</td>"
     if isinstance(v, (list, tuple)) and all(isinstance(x, (int, float)) and not isinstance(x, bool)
                                             for x in v) and len(v) <= 8:
-        return "<td>[" + ", ".join(f"{x:.6g}" for x in v) + "]</td>"
+        return "<td>[" + ", ".join(_esc(f"{x:.6g}") for x in v) + "]</td>"
     if isinstance(v, (dict, list, tuple)):
         return f"<td><code>{_esc(json.dumps(v, separators=(', ', ': ')))}</code></td>"
     return f"<td>{_esc(v)}</td>"
@@ -124,13 +181,46 @@ def _kv(d: Mapping[str, Any]) -> str:
     return _table([["field", "value"], *_flat(d)])
 
 
-def _figures(root: Path) -> list[str]:
-    out = []
-    for png in sorted(root.glob("*.png")):
-        data = base64.b64encode(png.read_bytes()).decode("ascii")
+def _figures(root: Path) -> tuple[list[str], list[str]]:
+    """The PNG figures of ``root`` as <figure> elements, and what was left out (with why).
+
+    Only regular files directly in the folder (no symbolic link, FIFO or device, resolved path
+    inside the folder) that start with the PNG signature, each within :data:`MAX_PNG_BYTES` and
+    all within :data:`MAX_FIGURE_BYTES`, are embedded.
+    """
+    from hmhs.safeio import read_regular
+
+    out: list[str] = []
+    left: list[str] = []
+    total = 0
+    inside = root.resolve()
+    names = sorted(e.name for e in os.scandir(root) if e.name.endswith(".png"))
+    for name in names:
+        png = root / name
+        try:
+            st = os.lstat(png)
+            if stat.S_ISLNK(st.st_mode) or not stat.S_ISREG(st.st_mode):
+                left.append(f"{name} (not a regular file)")
+                continue
+            if png.resolve().parent != inside:
+                left.append(f"{name} (outside the folder)")
+                continue
+            if st.st_size > MAX_PNG_BYTES or total + st.st_size > MAX_FIGURE_BYTES:
+                left.append(f"{name} ({st.st_size} bytes: over the cap of "
+                            f"{MAX_PNG_BYTES if st.st_size > MAX_PNG_BYTES else MAX_FIGURE_BYTES} bytes)")
+                continue
+            raw = read_regular(png, limit=MAX_PNG_BYTES, field="dir")
+        except (OSError, ConfigError) as exc:
+            left.append(f"{name} (unreadable: {type(exc).__name__})")
+            continue
+        if not raw.startswith(_PNG_MAGIC):
+            left.append(f"{name} (not a PNG file)")
+            continue
+        total += len(raw)
+        data = base64.b64encode(raw).decode("ascii")
         out.append(f'<figure><img alt="{_esc(png.stem)}" src="data:image/png;base64,{data}">'
                    f"<figcaption>{_esc(png.name)}</figcaption></figure>")
-    return out
+    return out, left
 
 
 def _run_section(s: Mapping[str, Any]) -> tuple[list[str], list[str]]:
@@ -166,7 +256,7 @@ def _campaign_section(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         parts.append(_kv(m.get("supervisors", {})))
     lines = campaign_report.restrictiveness_lines(m) if "restrictiveness_order" in m else []
     if lines:
-        parts.append("<pre>" + _esc("\n".join(lines)) + "</pre>")
+        parts.append("<pre>" + "\n".join(_esc(x) for x in lines) + "</pre>")
     parts.append('<p class="note">P(coll) 95% UB: one-sided Clopper–Pearson bound on the collision '
                  "rate from starts outside the capture set; episodes overridden: share with its 95 % "
                  "Wilson interval; orderings: paired bootstrap intervals over the same episodes.</p>")
@@ -232,23 +322,31 @@ def render(folder: str | Path) -> str:
     for name, section in (("summary.json", _run_section), ("metrics.json", _campaign_section),
                           ("falsification.json", _falsification_section)):
         if name in found:
-            results, params = section(found[name])
+            try:
+                results, params = section(found[name])
+            except (KeyError, TypeError, AttributeError, ValueError, IndexError):
+                # fields of another layout or type: shown as they are, unformatted
+                results, params = [f"<h2>{_esc(KINDS[name])}</h2>",
+                                   '<p class="note">Fields of an unexpected layout, shown as '
+                                   "stored.</p>", _kv(found[name])], []
             body += results
             settings += params
-    figs = _figures(root)
+    figs, left = _figures(root)
     body += ["<h2>Figures</h2>", *(figs or ['<p class="note">No PNG figures in this folder.</p>'])]
+    if left:
+        body.append(f'<p class="note">Left out: {_esc(", ".join(left))}.</p>')
     body += settings
     body.append("<h2>Provenance</h2>")
     if PROVENANCE in found:
         prov = found[PROVENANCE]
         body.append(_kv(prov) if isinstance(prov, Mapping)
-                    else f"<pre>{_esc(json.dumps(prov, indent=2))}</pre>")
+                    else f"<pre>{_pre(json.dumps(prov, indent=2))}</pre>")
     else:
         body.append(f'<p class="note">No {PROVENANCE} in this folder.</p>')
     for name in KINDS:
         if name in found:
             body.append(f"<details><summary>{_esc(name)} (raw)</summary><pre>"
-                        f"{_esc(json.dumps(found[name], indent=2))}</pre></details>")
+                        f"{_pre(json.dumps(found[name], indent=2))}</pre></details>")
     return ("<!DOCTYPE html>\n<html lang=\"en\">\n<head>\n<meta charset=\"utf-8\">\n"
             "<meta name=\"viewport\" content=\"width=device-width, initial-scale=1\">\n"
             f"<title>{_esc(title)}</title>\n<style>{_CSS}</style>\n</head>\n<body>\n"
@@ -259,8 +357,11 @@ def check_output(folder: str | Path, out: str | Path | None) -> Path:
     """The page's path (default ``DIR/report.html``), checked writable before any work
     (:func:`hmhs.app.output.output_file`; an existing page is overwritten)."""
     from hmhs.app.output import output_file
+    from hmhs.safeio import check_target
 
-    return output_file(Path(out) if out is not None else Path(folder) / REPORT_NAME, "--out", force=True)
+    target = Path(out) if out is not None else Path(folder) / REPORT_NAME
+    check_target(target, "--out", ConfigError)  # an existing link, FIFO or device: refused
+    return output_file(target, "--out", force=True)
 
 
 def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
@@ -268,9 +369,6 @@ def write_report(folder: str | Path, out: str | Path | None = None) -> Path:
     find_results(folder)  # bad folder: one line before anything is written
     target = check_output(folder, out)
     page = render(folder)
-    try:
-        target.write_text(page, encoding="utf-8")
-    except OSError as exc:
-        raise field_error(ConfigError, "--out", f"cannot write ({exc.strerror or type(exc).__name__})",
-                          str(target)) from None
-    return target
+    from hmhs.app.output import write_file
+
+    return write_file(target, page, "--out")  # a new file renamed onto the target: never through a link

@@ -11,6 +11,7 @@ see the same desired sequence.
 
 from __future__ import annotations
 
+import io
 import json
 import os
 import time
@@ -20,6 +21,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.app.output import save_figure, write_file
 from hmhs.campaign.runner import ChunkedSpec
 from hmhs.errors import ConfigError, field_error
 
@@ -157,9 +159,7 @@ def run_chunk_to_file(job: _ChunkJob, index: int) -> dict[str, Any]:
     if path.exists():
         return json.loads(path.read_text())
     result = run_chunk(job.spec, index)
-    tmp = path.with_suffix(".tmp")
-    tmp.write_text(json.dumps(_clean(result)))
-    os.replace(tmp, path)
+    write_file(path, json.dumps(_clean(result)))
     return result
 
 
@@ -292,12 +292,12 @@ def render_episode(env_id: str, seed: int, policy: str, out: Path, count: int = 
         fontsize=10,
     )
     fig.tight_layout(rect=(0, 0, 1, 0.9))
-    strip = out / "shield_episode.png"
-    fig.savefig(strip, dpi=110)
-    plt.close(fig)
+    strip = save_figure(fig, out / "shield_episode.png", dpi=110)
     gif = out / "shield_episode.gif"
     images = [Image.fromarray(f[0]) for f in frames]
-    images[0].save(gif, save_all=True, append_images=images[1:], duration=700, loop=0)
+    buf = io.BytesIO()
+    images[0].save(buf, format="GIF", save_all=True, append_images=images[1:], duration=700, loop=0)
+    write_file(gif, buf.getvalue())
     return [strip, gif]
 
 
@@ -342,7 +342,7 @@ def evaluate(
             "chunk size or environment); use another folder",
             str(folder),
         )
-    manifest.write_text(json.dumps(asdict(spec)))
+    write_file(manifest, json.dumps(asdict(spec)))
     from hmhs.app.runs import write_provenance
     from hmhs.campaign.runner import chunk_seed
     from hmhs.provenance import collect, now, package_versions
@@ -373,18 +373,13 @@ def evaluate(
     m["cpu_seconds"] = float(sum(c["cpu_seconds"] for c in chunks))
     m["load_average_start_end"] = [load0, os.getloadavg()]
     m["chunk_seeds"] = [c["seed"] for c in chunks]
-    with open(folder / "episodes.jsonl", "w") as fh:
-        for r in rows:
-            fh.write(
-                json.dumps(
-                    {k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()}
-                )
-                + "\n"
-            )
+    write_file(folder / "episodes.jsonl", "".join(
+        json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()})
+        + "\n" for r in rows))
     from hmhs.app.campaign_report import write_json
 
     write_json(folder / "metrics.json", m)
-    (folder / "summary.md").write_text(_table(m))
+    write_file(folder / "summary.md", _table(m))
     if render:
         m["figures"] = [str(p) for p in render_episode(env_id, int(seed) + 7, "aggressive", folder)]
     record.update(
