@@ -60,11 +60,14 @@ IgnoreErrors = Annotated[bool, typer.Option(
 def _measurement(position_error: Any, speed_error: Any, measurement_delay: Any, actuation_delay: Any,
                  error_policy: Any, ignore_errors: bool) -> Any:
     """The --position-error ... options as an ``ErrorSetting`` (None when none is given); a bad
-    value fails with one line before any work."""
+    value fails with one line before any work. The delays are checked against the model's own
+    dt by the command body (``hmhs.app.limits.check_delays``), not against a fixed 0.1 s."""
     from hmhs.measurement import setting_from_options
 
+    if error_policy is not None and not error_policy.strip():
+        fail("--error-policy: must be one of random, bias, adversarial (got '')")
     return call(setting_from_options, position_error, speed_error, measurement_delay, actuation_delay,
-                error_policy, ignore_errors, dt=0.1)
+                error_policy, ignore_errors)
 
 
 def fail(message: str) -> None:

@@ -93,6 +93,8 @@ def _fail(constraint: str) -> PydanticCustomError:
 MAX_MAGNITUDE: float = 1e12
 #: Most sampling steps in a run, a campaign episode or an estimator window (memory and time).
 MAX_STEPS: int = 10_000_000
+#: Largest scenario file read (bytes); the shipped files are a few KiB.
+MAX_FILE_BYTES: int = 4 << 20
 
 
 def _real(value: Any) -> float:
@@ -526,16 +528,16 @@ def load(path: str | Path) -> ScenarioModel:
         Unreadable file, invalid UTF-8, a TOML syntax error (with line and column), or any
         violated constraint (dotted field path + constraint, one line).
     """
+    from hmhs.safeio import read_regular
+
     p = Path(path)
-    try:
-        raw = p.read_bytes()
-    except OSError as exc:
-        raise _err(str(p), f"cannot read the file ({exc.strerror or type(exc).__name__})") from None
+    # a regular file (a FIFO or device would block or never end), of a sane size
+    raw = read_regular(p, limit=MAX_FILE_BYTES, field=str(p), follow=True)
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:
         raise _err(str(p), f"is not UTF-8 text (byte {exc.start})") from None
-    return loads(text, source=str(p))
+    return loads(text.removeprefix("\ufeff"), source=str(p))  # a UTF-8 byte order mark: allowed
 
 
 # --- stage 2: cross-field checks ---------------------------------------------------------------
@@ -1375,12 +1377,38 @@ class SceneModel:
         return spec
 
 
+def _check_scene_sizes(spec: SceneFile) -> None:
+    """Seeds, switch times and sizes of a scene file, as for two-agent files, before the scene is
+    built: a run, a campaign episode and the estimator window span at most MAX_STEPS steps."""
+    dt = spec.scene.dt
+    run, camp = spec.run, spec.campaign
+    for path, seed in (("run.seed", run.seed), ("campaign.seed", camp.seed)):
+        if seed < 0:
+            raise _err(path, "must be >= 0", seed)
+    for name in ("episodes", "chunk_size"):
+        if getattr(camp, name) < 1:
+            raise _err(f"campaign.{name}", "must be >= 1", getattr(camp, name))
+    for i, times in enumerate(run.switch_times):
+        for j, t in enumerate(times):
+            if t < 0 or (j and t < times[j - 1]):
+                raise _err(f"run.switch_times[{i}][{j}]", "must be >= 0 and nondecreasing", t)
+    if not (math.isfinite(dt) and dt > 0):
+        return  # the Scene names it
+    for path, value in (("run.duration", run.duration), ("campaign.duration", camp.duration),
+                        ("scene.window", spec.scene.window)):
+        if value / dt > MAX_STEPS:
+            raise _err(path, f"must span at most {MAX_STEPS} steps of scene.dt = {dt!r}", value)
+    if camp.duration < dt:
+        raise _err("campaign.duration", f"must be >= scene.dt = {dt!r}", camp.duration)
+
+
 def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
     """Stage 2 for scene files: cross-field checks, then the ``Scene`` (its own validation, Def. 10
     thresholds included, reported with the dotted path of the agent)."""
     from hmhs.kinematics import LongitudinalDynamics
     from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
 
+    _check_scene_sizes(spec)
     e = spec.ego
     if not e.vmin < e.vmax:
         raise _err("ego.vmax", f"must be > vmin = {e.vmin!r}", e.vmax)

@@ -145,8 +145,11 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def read_regular(path: str | os.PathLike[str], *, limit: int, field: str = "file",
-                 error: type[HmhsError] = ConfigError) -> bytes:
+                 error: type[HmhsError] = ConfigError, follow: bool = False) -> bytes:
     """The bytes of the regular file ``path`` (at most ``limit`` bytes; module docstring).
+
+    ``follow``: a symbolic link to a regular file is read (a file the user names, e.g. a scenario
+    file); otherwise a link is refused (files found in a folder, e.g. a report's inputs).
 
     Raises
     ------
@@ -155,7 +158,7 @@ def read_regular(path: str | os.PathLike[str], *, limit: int, field: str = "file
     """
     p = Path(path)
     try:
-        st = os.lstat(p)
+        st = os.stat(p) if follow else os.lstat(p)
     except OSError as exc:
         raise error(f"{field}: cannot read {str(p)!r} ({_why(exc)})") from None
     if not stat.S_ISREG(st.st_mode):
@@ -163,7 +166,7 @@ def read_regular(path: str | os.PathLike[str], *, limit: int, field: str = "file
     if st.st_size > limit:
         raise error(f"{field}: {str(p)!r} is larger than the cap of {limit} bytes "
                     f"({st.st_size} bytes)")
-    flags = os.O_RDONLY | getattr(os, "O_NOFOLLOW", 0) | getattr(os, "O_NONBLOCK", 0) | \
+    flags = os.O_RDONLY | (0 if follow else getattr(os, "O_NOFOLLOW", 0)) | getattr(os, "O_NONBLOCK", 0) | \
         getattr(os, "O_CLOEXEC", 0)
     try:
         fd = os.open(p, flags)

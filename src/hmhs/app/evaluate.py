@@ -12,6 +12,7 @@ from __future__ import annotations
 from pathlib import Path
 from typing import Any
 
+from hmhs.app import limits
 from hmhs.app.output import output_folder, write_file
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
@@ -61,6 +62,7 @@ def evaluate(
 
     model = config.load(source if is_file else config.example_path(source))
     spec, name = model.campaign_spec(**overrides), model.name
+    limits.check_campaign(spec, overrides)  # episodes, chunks, steps, delays: before any work
     extra = {"scenario": {"name": model.name, "config": model.source}}
     check_execution(workers, scheduler)
     folder = output_folder(default_out(name, "evaluate") if out is None else out)

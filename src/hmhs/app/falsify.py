@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from hmhs.app import limits
 from hmhs.app.evaluate import _echo, default_out
 from hmhs.app.output import output_folder
 from hmhs.app.runs import open_chunks, record_run, recorded
@@ -84,6 +85,8 @@ def falsify(
         )
         for name, scale, stop, meas in jobs
     ]
+    for s in specs:  # horizon steps, evaluations, delays: before any work
+        limits.check_search(s)
     folder = output_folder(default_out(example, "falsify") if out is None else out)
     names_of = [f"job{k}-{s.supervisor}-x{s.disturbance_scale:g}"
                 + ("" if s.measurement is None or s.measurement.robust else "-errors-ignored")

@@ -2,6 +2,8 @@
 
 from __future__ import annotations
 
+from typing import Any
+
 from hmhs.app.output import output_file, write_file
 from hmhs.errors import ConfigError, field_error
 
@@ -16,6 +18,8 @@ def init(path: str | None = None, *, example: str | None = None, force: bool = F
     """
     from hmhs import config
 
+    if path is not None and not str(path).strip():
+        raise field_error(ConfigError, "path", "must name a file", path)
     name = "intersection" if example is None else example
     source = config.example_path(name)  # checks the name: "must be one of [...]"
     target = output_file(path or (f"{name}.toml" if example is not None else "scenario.toml"),
@@ -29,6 +33,7 @@ def check(file: str) -> list[str]:
     from hmhs import config
 
     model = config.load(file)
+    _check_sizes(model)  # the caps ``hmhs run`` and ``hmhs evaluate`` apply, before they would
     if isinstance(model, config.SceneModel):
         return _check_scene(model, file)
     report = config.check(model)
@@ -38,6 +43,29 @@ def check(file: str) -> list[str]:
         lines.append("  note: a premise of Thm. 5 is not established: the supervisor is safe but may be "
                      "conservative (weak equivalence, Prop. 4)")
     return lines
+
+
+def _check_sizes(model: object) -> None:
+    """The resource caps of ``run`` and ``evaluate`` (:mod:`hmhs.app.limits`) on a file's own
+    settings: the run's steps and memory, the campaign's episodes, chunks, steps and delays."""
+    from hmhs import config
+    from hmhs.app import limits
+
+    m: Any = model
+    if isinstance(m, config.SceneModel):
+        steps = limits.check_steps("run.duration", float(m.spec.run.duration), m.dt)
+        limits.check_run_memory("run.duration", steps, 2 * m.scene.n_agents + 2, 3)
+        limits.check_delays(m.measurement, m.dt, "measurement.")
+        limits.check_campaign(m.campaign_spec())
+        return
+    steps = limits.check_steps("run.duration", float(m.spec.run.duration), m.dt)
+    limits.check_run_memory("run.duration", steps, 4, 2)
+    limits.check_delays(m.measurement, m.dt, "measurement.")
+    try:
+        spec = m.campaign_spec()
+    except ConfigError:
+        return  # not of the campaign model's structure: ``hmhs evaluate`` says so itself
+    limits.check_campaign(spec)
 
 
 def _check_scene(model: object, file: str) -> list[str]:

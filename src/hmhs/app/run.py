@@ -13,6 +13,7 @@ from io import StringIO
 from pathlib import Path
 from typing import Any
 
+from hmhs.app import limits
 from hmhs.app.output import output_folder, save_figure
 from hmhs.app.runs import record_run, recorded
 from hmhs.errors import ConfigError, field_error
@@ -90,6 +91,8 @@ def run_intersection(
     p = ix.IntersectionParams().with_overrides(**dict(overrides or {}))
     if not (math.isfinite(duration) and duration >= p.dt):
         raise field_error(ConfigError, "--duration", f"must be finite and >= dt = {p.dt!r}", duration)
+    limits.check_run_memory("--duration", limits.check_steps("--duration", duration, p.dt), 4, 3)
+    limits.check_delays(measurement, p.dt)
     folder = output_folder(out)
     record_run(folder, {"params": p, "duration": duration, "seed": seed}, seeds={"disturbance": seed})
 
@@ -201,6 +204,9 @@ def run_config(
                               "(the run always includes the unsupervised comparison)")
         return run_scene(model, out, seed=seed, duration=duration, figures=figures)
     scenario = model.scenario(duration=duration, seed=seed)  # validates the overrides
+    option = "--duration" if duration is not None else "run.duration"
+    limits.check_run_memory(option, limits.check_steps(option, scenario.duration, model.dt), 4, 2)
+    limits.check_delays(model.measurement, model.dt, "measurement.")
     folder = output_folder(Path("runs") / model.name if out is None else out)
     record_run(folder, {"config": str(path), "scenario": model.name, "duration": duration, "seed": seed,
                         "supervised": supervised, "file_text": Path(path).read_text(encoding="utf-8")},
@@ -271,6 +277,9 @@ def run_scene(model: Any, out: str | None = None, *, seed: int | None = None,
         raise field_error(ConfigError, "--duration", "must be a finite number", duration)
     sc = model.scenario(duration=duration, seed=seed)  # validates the overrides
     scene = model.scene
+    option = "--duration" if duration is not None else "run.duration"
+    limits.check_run_memory(option, limits.check_steps(option, float(sc.duration), model.dt),
+                            2 * scene.n_agents + 2, 3)
     folder = output_folder(Path("runs") / model.name if out is None else out)
     runs = {
         "supervisor + estimators": simulate_scene(scene.closed_loop(), sc),

@@ -15,6 +15,7 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.app.limits import check_delays
 from hmhs.app.output import output_folder, save_figure
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
@@ -35,6 +36,10 @@ def _check_int(name: str, value: Any, low: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise field_error(ConfigError, name, f"must be an integer >= {low}", value)
     return int(value)
+
+
+#: The step of the SUMO junction (s): readings and delays are counted in it.
+SUMO_DT = 0.1
 
 
 def _check_duration(value: Any) -> float:
@@ -163,6 +168,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     from hmhs.integrations.sumo.supervision import fourway_setup, violations
 
     duration = _check_duration(duration)
+    check_delays(measurement, SUMO_DT)  # the junction's step, 0.1 s
     which = _parse_replay(replay)
     folder = output_folder(out)
     _require_libsumo()
@@ -261,6 +267,7 @@ def evaluate(
     seed = _check_int("--seed", seed, 0)
     chunk_size = _check_int("--chunk-size", chunk_size, 1)
     duration = _check_duration(duration)
+    check_delays(measurement, SUMO_DT)  # the junction's step, 0.1 s
     kinds = _kinds(measurement) if supervisors is None else tuple(
         dict.fromkeys(k.strip() for k in str(supervisors).split(",") if k.strip()))
     spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration,
