@@ -231,7 +231,12 @@ def evaluate(
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run stored in --out "
                                                         "(same metrics as an uninterrupted run)."),
     listen: str = typer.Option("127.0.0.1", "--listen", help="Host the --workers LocalCluster (scheduler, "
-                               "workers, dashboard) binds to; 0.0.0.0 exposes it, unauthenticated."),
+                               "workers, dashboard) binds to: a loopback address ([::1] for IPv6); "
+                               "any other needs --allow-remote."),
+    allow_remote: bool = typer.Option(False, "--allow-remote", help="Allow a non-loopback --listen "
+                                      "(e.g. 0.0.0.0): exposes the cluster, unauthenticated."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished run of another "
+                                   "specification stored in --out (refused otherwise)."),
 ) -> None:
     """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table).
 
@@ -251,7 +256,7 @@ def evaluate(
         duration=duration, disturbance_scale=disturbance_scale,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                  error_policy, ignore_errors),
-        resume=resume, listen=listen,
+        resume=resume, listen=listen, allow_remote=allow_remote, overwrite=overwrite,
     )
 
 
@@ -277,6 +282,8 @@ def falsify(
     error_policy: ErrorPolicy = None,
     ignore_errors: IgnoreErrors = False,
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted search stored in --out."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished search of another "
+                                   "specification stored in --out (refused otherwise)."),
 ) -> None:
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
     from hmhs.app import falsify as body
@@ -287,7 +294,7 @@ def falsify(
         disturbance_scale=disturbance_scale, negative_controls=not no_controls,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                  error_policy, ignore_errors),
-        resume=resume,
+        resume=resume, overwrite=overwrite,
     )
 
 

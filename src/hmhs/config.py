@@ -532,7 +532,7 @@ def load(path: str | Path) -> ScenarioModel:
 
     p = Path(path)
     # a regular file (a FIFO or device would block or never end), of a sane size
-    raw = read_regular(p, limit=MAX_FILE_BYTES, field=str(p), follow=True)
+    raw = read_regular(p, limit=MAX_FILE_BYTES, field=str(p), follow=True, what="the file")
     try:
         text = raw.decode("utf-8")
     except UnicodeDecodeError as exc:

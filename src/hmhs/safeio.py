@@ -145,7 +145,8 @@ def _fsync_dir(folder: Path) -> None:
 
 
 def read_regular(path: str | os.PathLike[str], *, limit: int, field: str = "file",
-                 error: type[HmhsError] = ConfigError, follow: bool = False) -> bytes:
+                 error: type[HmhsError] = ConfigError, follow: bool = False,
+                 what: str | None = None) -> bytes:
     """The bytes of the regular file ``path`` (at most ``limit`` bytes; module docstring).
 
     ``follow``: a symbolic link to a regular file is read (a file the user names, e.g. a scenario
@@ -154,28 +155,33 @@ def read_regular(path: str | os.PathLike[str], *, limit: int, field: str = "file
     Raises
     ------
     ConfigError (or ``error``)
-        Missing, a symbolic link, a FIFO, device or folder, larger than ``limit``, unreadable.
+        ``"<field>: cannot read <what> (<why>)"``: missing, a symbolic link, a FIFO, device or
+        folder, larger than ``limit``, unreadable.
     """
     p = Path(path)
+    name = repr(str(p)) if what is None else what
+
+    def fail(why: str) -> HmhsError:
+        return error(f"{field}: cannot read {name} ({why})")
+
     try:
         st = os.stat(p) if follow else os.lstat(p)
     except OSError as exc:
-        raise error(f"{field}: cannot read {str(p)!r} ({_why(exc)})") from None
+        raise fail(_why(exc)) from None
     if not stat.S_ISREG(st.st_mode):
-        raise error(f"{field}: {str(p)!r} is {_kind(st.st_mode)}, not a regular file")
+        raise fail(f"it is {_kind(st.st_mode)}, not a regular file")
     if st.st_size > limit:
-        raise error(f"{field}: {str(p)!r} is larger than the cap of {limit} bytes "
-                    f"({st.st_size} bytes)")
+        raise fail(f"{st.st_size} bytes, over the cap of {limit} bytes")
     flags = os.O_RDONLY | (0 if follow else getattr(os, "O_NOFOLLOW", 0)) | getattr(os, "O_NONBLOCK", 0) | \
         getattr(os, "O_CLOEXEC", 0)
     try:
         fd = os.open(p, flags)
     except OSError as exc:
-        raise error(f"{field}: cannot read {str(p)!r} ({_why(exc)})") from None
+        raise fail(_why(exc)) from None
     try:
         fst = os.fstat(fd)
         if not stat.S_ISREG(fst.st_mode) or (fst.st_dev, fst.st_ino) != (st.st_dev, st.st_ino):
-            raise error(f"{field}: {str(p)!r} changed while it was opened")
+            raise fail("it changed while it was opened")
         chunks, left = [], limit + 1
         while left > 0:
             b = os.read(fd, min(left, 1 << 20))
@@ -184,12 +190,12 @@ def read_regular(path: str | os.PathLike[str], *, limit: int, field: str = "file
             chunks.append(b)
             left -= len(b)
     except OSError as exc:
-        raise error(f"{field}: cannot read {str(p)!r} ({_why(exc)})") from None
+        raise fail(_why(exc)) from None
     finally:
         os.close(fd)
     data = b"".join(chunks)
     if len(data) > limit:
-        raise error(f"{field}: {str(p)!r} is larger than the cap of {limit} bytes")
+        raise fail(f"over the cap of {limit} bytes")
     return data
 
 

@@ -35,6 +35,38 @@ def check_execution(workers: Any, scheduler: str | None) -> None:
         raise field_error(ConfigError, "--scheduler", "must be a scheduler address", scheduler)
 
 
+def check_listen_host(listen: Any, allow_remote: bool = False) -> bool:
+    """``--listen``: a loopback host (127.0.0.0/8, ``::1`` written ``[::1]``, ``localhost``) unless
+    ``allow_remote``; then a warning is printed on stderr. Returns whether it is loopback.
+
+    The LocalCluster's scheduler, workers and dashboard have no authentication: bound to any
+    other address (``0``, ``0.0.0.0``, a LAN address, a host name), anyone who can reach the
+    machine can run code in them.
+    """
+    import ipaddress
+    import sys
+
+    from hmhs.campaign.runner import check_listen
+
+    try:
+        check_listen(listen)
+    except ConfigError as exc:
+        raise ConfigError(f"--{exc}") from None
+    host = listen[1:-1] if listen.startswith("[") else listen
+    try:
+        loopback = ipaddress.ip_address(host).is_loopback
+    except ValueError:
+        loopback = host.lower() == "localhost"
+    if not loopback:
+        if not allow_remote:
+            raise field_error(ConfigError, "--listen", "is not a loopback address: the Dask "
+                              "scheduler, workers and dashboard (unauthenticated) would be reachable "
+                              "from the network; add --allow-remote to do that", listen)
+        print(f"warning: --listen {listen}: the Dask scheduler, workers and dashboard accept "
+              "unauthenticated connections from the network", file=sys.stderr, flush=True)
+    return loopback
+
+
 @recorded("evaluate")
 def evaluate(
     source: str,
@@ -47,6 +79,8 @@ def evaluate(
     figures: bool = True,
     resume: bool = False,
     listen: str = "127.0.0.1",
+    allow_remote: bool = False,
+    overwrite: bool = False,
     **overrides: Any,
 ) -> dict[str, Any]:
     """Run a campaign: ``source`` names a shipped scenario (``intersection``) or, with
@@ -65,11 +99,12 @@ def evaluate(
     limits.check_campaign(spec, overrides)  # episodes, chunks, steps, delays: before any work
     extra = {"scenario": {"name": model.name, "config": model.source}}
     check_execution(workers, scheduler)
+    check_listen_host(listen, allow_remote)
     folder = output_folder(default_out(name, "evaluate") if out is None else out)
     return run_spec(
         spec, str(source), folder, workers=workers, scheduler=scheduler, progress=progress,
         figures=figures, extra=extra,
-        resume=resume, listen=listen,
+        resume=resume, listen=listen, overwrite=overwrite,
     )
 
 
@@ -85,6 +120,7 @@ def run_spec(
     extra: dict[str, Any] | None = None,
     resume: bool = False,
     listen: str = "127.0.0.1",
+    overwrite: bool = False,
 ) -> dict[str, Any]:
     """Run a checked ``CampaignSpec``, print the table, write ``metrics.json`` (+ figures) to a
     checked ``folder``; ``extra`` entries are added to the metrics."""
@@ -92,7 +128,8 @@ def run_spec(
     from hmhs.campaign.runner import check_listen, chunk_seed, run_campaign
 
     check_listen(listen)
-    store = open_chunks(folder, spec, kind="campaign", chunks=spec.chunks, resume=resume)
+    store = open_chunks(folder, spec, kind="campaign", chunks=spec.chunks, resume=resume,
+                        overwrite=overwrite)
     record = record_run(
         folder, spec, resume=resume,
         seeds={"campaign": spec.seed, "chunks": [chunk_seed(spec.seed, i) for i in range(spec.chunks)]},
@@ -105,24 +142,26 @@ def run_spec(
     _echo(f"campaign ({label}): {spec.episodes} episodes x {spec.steps} steps, {spec.chunks} chunks "
           f"of {spec.chunk_size}, seed {spec.seed} (chunk i: SeedSequence({spec.seed}, "
           f"spawn_key=(i,))), {where}")
+    # the final writes happen inside the store's lock, and the store is marked complete only
+    # after them: a full disk there leaves an incomplete store that --resume finishes
     with store:
         if resume:
             _echo(f"resuming {store.folder}: {len(store.completed())} of {spec.chunks} chunks stored")
         result = run_campaign(spec, workers=workers, scheduler=scheduler, progress=progress,
                               store=store, listen=listen)
+        result.metrics.update(extra or {})
+        report.print_table(report.campaign_rows(result.metrics, compact=True),
+                           title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
+                                 f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s",
+                           caption=report.COMPACT_KEY)
+        for line in report.restrictiveness_lines(result.metrics):
+            _echo(line)
+        written = [report.write_json(folder / "metrics.json", result.metrics)]
+        written.append(write_file(folder / "table.md",
+                                  report.markdown_table(report.campaign_rows(result.metrics)) + "\n"))
+        if figures:
+            written += report.campaign_figures(result, folder)
         store.mark_complete()
-    result.metrics.update(extra or {})
-    report.print_table(report.campaign_rows(result.metrics, compact=True),
-                       title=f"{label}: {spec.episodes} episodes, seed {spec.seed}, "
-                             f"d scale {spec.disturbance_scale:g}, {result.seconds:.1f} s",
-                       caption=report.COMPACT_KEY)
-    for line in report.restrictiveness_lines(result.metrics):
-        _echo(line)
-    written = [report.write_json(folder / "metrics.json", result.metrics)]
-    written.append(write_file(folder / "table.md",
-                              report.markdown_table(report.campaign_rows(result.metrics)) + "\n"))
-    if figures:
-        written += report.campaign_figures(result, folder)
     record["outputs"] = [p.name for p in written] + ["chunks/"]
     _echo(f"wrote {folder}/: " + ", ".join(p.name for p in written) + f", chunks/ ({spec.chunks} chunks), "
           "provenance.json")

@@ -30,6 +30,7 @@ def falsify(
     stop_at_first: bool = False,
     measurement: Any = None,
     resume: bool = False,
+    overwrite: bool = False,
 ) -> list[dict[str, Any]]:
     """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
 
@@ -91,7 +92,7 @@ def falsify(
     names_of = [f"job{k}-{s.supervisor}-x{s.disturbance_scale:g}"
                 + ("" if s.measurement is None or s.measurement.robust else "-errors-ignored")
                 for k, s in enumerate(specs)]
-    stores = [open_chunks(folder, s, kind="falsify", chunks=None, resume=resume, name=n)
+    stores = [open_chunks(folder, s, kind="falsify", chunks=None, resume=resume, name=n, overwrite=overwrite)
               for s, n in zip(specs, names_of, strict=True)]
     record = record_run(folder, {n: s for n, s in zip(names_of, specs, strict=True)}, resume=resume,
                         seeds={"search": seed}, negative_controls=negative_controls)

@@ -5,7 +5,7 @@ from __future__ import annotations
 from typing import Any
 
 from hmhs.app.output import output_file, write_file
-from hmhs.errors import ConfigError, field_error
+from hmhs.errors import ConfigError, HmhsError, field_error
 
 ANALYSES: tuple[str, ...] = ("example2",)
 
@@ -63,7 +63,7 @@ def _check_sizes(model: object) -> None:
     limits.check_delays(m.measurement, m.dt, "measurement.")
     try:
         spec = m.campaign_spec()
-    except ConfigError:
+    except HmhsError:
         return  # not of the campaign model's structure: ``hmhs evaluate`` says so itself
     limits.check_campaign(spec)
 

@@ -21,6 +21,7 @@ import contextlib
 import contextvars
 import functools
 import json
+import os
 import shlex
 import signal
 import sys
@@ -197,22 +198,53 @@ def recorded(command: str, *, interruptible: bool = True) -> Callable[[Callable[
     return deco
 
 
+#: Files a finished run leaves besides its ``outputs`` (``hmhs report`` writes the page later).
+STALE = ("metrics.json", "table.md", "falsification.json", "summary.json", "report.html")
+
+
+def clear_outputs(folder: Path) -> list[str]:
+    """Remove the result files of an earlier run from ``folder`` (a run replacing it whole):
+    the ``outputs`` its ``provenance.json`` lists and :data:`STALE`; chunk stores are replaced by
+    :func:`open_chunks`. Only plain names directly in the folder; returns the names removed."""
+    previous = read_provenance(folder) or {}
+    listed = previous.get("outputs") if isinstance(previous, dict) else None
+    names = {n for n in (listed if isinstance(listed, list) else []) if isinstance(n, str)} | set(STALE)
+    removed = []
+    for n in sorted(names):
+        if "/" in n or n in ("", ".", "..", PROVENANCE) or n.endswith("/"):
+            continue
+        try:
+            os.unlink(folder / n)  # a link is removed, never what it points to
+            removed.append(n)
+        except FileNotFoundError:
+            pass
+        except OSError as exc:
+            raise StoreError(f"out: cannot remove {str(folder / n)!r} of the earlier run "
+                             f"({exc.strerror or type(exc).__name__})") from None
+    return removed
+
+
 def open_chunks(folder: Path, spec: Any, *, kind: str, chunks: int | None, resume: bool,
-                name: str | None = None) -> Any:
+                name: str | None = None, overwrite: bool = False) -> Any:
     """The chunk store of a campaign in ``folder/chunks[/name]`` (checked before any work).
 
-    Without ``resume``: a store left complete by an earlier run is replaced; an interrupted one
-    is refused (``StoreError``: resume it with ``--resume`` or choose another ``--out``). With
-    ``resume``: a store of another specification is refused naming the differing field.
+    Without ``resume``: a store left complete by an earlier run of the same specification is
+    replaced whole (its result files too, :func:`clear_outputs`: nothing stale is left beside the
+    new chunks); of another specification it is refused unless ``overwrite`` (a smaller run never
+    deletes a finished one unasked); an interrupted one is refused (``StoreError``: resume it
+    with ``--resume`` or choose another ``--out``). With ``resume``: a store of another
+    specification is refused naming the differing field.
     """
-    from hmhs.campaign.store import MANIFEST, open_store
+    from hmhs.campaign.store import MANIFEST, first_difference, open_store, spec_record
 
     target = folder / CHUNKS if name is None else folder / CHUNKS / name
     replace = False
-    if not resume and (target / MANIFEST).exists():
+    if not resume and os.path.lexists(target / MANIFEST):
         try:
             stored = json.loads((target / MANIFEST).read_text(encoding="utf-8"))
-        except (OSError, ValueError):
+        except (OSError, ValueError, RecursionError):
+            stored = {}
+        if not isinstance(stored, dict):
             stored = {}
         if not stored.get("complete"):
             done = len(list(target.glob("chunk-*.parquet.sha256")))
@@ -222,6 +254,15 @@ def open_chunks(folder: Path, spec: Any, *, kind: str, chunks: int | None, resum
                 f"{'' if total is None else f' of {total}'} chunks stored): continue it with --resume, "
                 "or choose another --out"
             )
+        diff = first_difference(stored.get("spec"), spec_record(spec))
+        if diff is not None and not overwrite:
+            where, old, new = diff
+            raise StoreError(
+                f"--out: {str(folder)!r} holds a finished {kind} run of another specification "
+                f"({where} is {_brief(old)} there, {_brief(new)} here): choose another --out, or add "
+                "--overwrite to replace it"
+            )
+        clear_outputs(folder)
         replace = True
     store = open_store(target, spec, kind=kind, chunks=chunks, resume=resume, replace=replace)
     run = _current.get()
@@ -230,8 +271,15 @@ def open_chunks(folder: Path, spec: Any, *, kind: str, chunks: int | None, resum
     return store
 
 
+def _brief(value: Any, limit: int = 40) -> str:
+    text = json.dumps(value, allow_nan=True, default=str)
+    return text if len(text) <= limit else text[: limit - 3] + "..."
+
+
 __all__ = [
     "CHUNKS",
+    "STALE",
+    "clear_outputs",
     "PROVENANCE",
     "open_chunks",
     "read_provenance",

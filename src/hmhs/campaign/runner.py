@@ -330,9 +330,12 @@ def local_cluster(workers: int, *, processes: bool = True, listen: str = "127.0.
     from distributed import LocalCluster
 
     check_listen(listen)
+    # IPv6 ("[::1]"): the scheduler takes the bracketed host, the dashboard a (host, port) pair
+    # (its "host:port" string is split at every colon)
+    dashboard: Any = (listen[1:-1], 0) if listen.startswith("[") else f"{listen}:0"
     return LocalCluster(
         n_workers=int(workers), threads_per_worker=1, processes=processes,
-        host=listen if processes else None, dashboard_address=f"{listen}:0", silence_logs=40,
+        host=listen if processes else None, dashboard_address=dashboard, silence_logs=40,
     )
 
 
