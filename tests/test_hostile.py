@@ -338,3 +338,257 @@ def test_fuzz_values_never_start_a_line_or_a_tag(tmp_path_factory, text):
 
 def test_hmhs_error_is_the_only_error_type_used():
     assert issubclass(StoreError, HmhsError) and issubclass(ConfigError, HmhsError)
+
+
+# --- 4. resource caps before any work ------------------------------------------------------------
+
+
+def _invoke(*args: str):
+    from typer.testing import CliRunner
+
+    from hmhs.cli import app
+
+    return CliRunner().invoke(app, list(args))
+
+
+def _refused(result, *words: str) -> str:
+    err = result.stderr.strip()
+    assert result.exit_code == 2, (result.exit_code, result.output[-1500:])
+    assert "\n" not in err and err.startswith("error: "), err
+    for w in words:
+        assert w in err, err
+    return err
+
+
+@pytest.mark.parametrize("args, words", [
+    (["run", "intersection", "--actuation-delay", "1e9", "--no-figures"],
+     ["--actuation-delay", "10000 steps"]),
+    (["run", "intersection", "--duration", "1e12", "--no-figures"], ["--duration", "10000000 steps"]),
+    (["run", "intersection", "--duration", "600000", "--no-figures"], ["--duration", "GiB"]),
+    (["evaluate", "intersection", "--episodes", "1000000000000"], ["--episodes", "10000000"]),
+    (["evaluate", "intersection", "--duration", "1e12"], ["--duration", "steps"]),
+    (["evaluate", "intersection", "--chunk-size", "1000000"], ["--chunk-size", "100000"]),
+    (["evaluate", "intersection", "--episodes", "10000000", "--chunk-size", "10"],
+     ["--chunk-size", "chunks"]),
+    (["evaluate", "intersection", "--measurement-delay", "900", "--position-error", "0.1",
+      "--chunk-size", "100000"], ["--chunk-size", "GiB per chunk"]),
+    (["falsify", "intersection", "--horizon", "1e9"], ["--horizon", "steps"]),
+    (["falsify", "intersection", "--corners", "100000000000"], ["--corners", "10000000"]),
+    (["falsify", "intersection", "--de-popsize", "100000", "--de-maxiter", "100000"], ["--de-maxiter"]),
+])
+def test_absurd_sizes_are_refused_before_any_work(tmp_path, args, words):
+    out = tmp_path / "out"
+    _refused(_invoke(*args, "--out", str(out)), *words)
+    assert not out.exists()  # nothing created: refused before the output folder
+
+
+def _scene_file(tmp_path: Path, name: str, edit) -> Path:
+    from hmhs import config
+
+    text = config.example_path("four-way").read_text(encoding="utf-8")
+    path = tmp_path / name
+    path.write_text(edit(text), encoding="utf-8")
+    return path
+
+
+def test_scene_file_sizes_are_capped_in_check_and_run(tmp_path):
+    f = _scene_file(tmp_path, "tiny-dt.toml", lambda t: t.replace("dt = 0.1 ", "dt = 1e-7", 1)
+                    .replace("window = 1.0 ", "window = 1e-6", 1))
+    for cmd in (["check", str(f)], ["run", "--config", str(f), "--out", str(tmp_path / "o")],
+                ["evaluate", "--config", str(f), "--out", str(tmp_path / "o")]):
+        _refused(_invoke(*cmd), "run.duration", "10000000 steps")
+    assert not (tmp_path / "o").exists()
+
+
+def test_check_applies_the_campaign_caps_of_evaluate(tmp_path):
+    from hmhs import config
+
+    text = config.example_path("intersection").read_text(encoding="utf-8")
+    assert "\nepisodes = 10000" in text
+    f = tmp_path / "big.toml"
+    f.write_text(text.replace("\nepisodes = 10000", "\nepisodes = 100000000000", 1), encoding="utf-8")
+    _refused(_invoke("check", str(f)), "campaign.episodes")
+    _refused(_invoke("evaluate", "--config", str(f), "--out", str(tmp_path / "o")), "campaign.episodes")
+
+
+# --- 5. --listen ---------------------------------------------------------------------------------
+
+
+@pytest.mark.parametrize("host", ["0", "0.0.0.0", "192.168.1.10", "example.org", "[::]"])
+def test_non_loopback_listen_needs_allow_remote(tmp_path, host):
+    _refused(_invoke("evaluate", "intersection", "--listen", host, "--out", str(tmp_path / "o")),
+             "--listen", "--allow-remote")
+    assert not (tmp_path / "o").exists()
+
+
+def test_allow_remote_prints_a_warning_and_loopback_is_silent(capsys):
+    from hmhs.app.evaluate import check_listen_host
+
+    assert check_listen_host("0.0.0.0", allow_remote=True) is False
+    assert "warning" in capsys.readouterr().err
+    for host in ("127.0.0.1", "localhost", "[::1]"):
+        assert check_listen_host(host) is True
+    assert capsys.readouterr().err == ""
+
+
+def test_ipv6_loopback_cluster_starts():
+    pytest.importorskip("distributed")
+    from hmhs.campaign.runner import local_cluster
+
+    cluster = local_cluster(1, processes=False, listen="[::1]")
+    try:
+        assert cluster.dashboard_link
+    finally:
+        cluster.close()
+
+
+# --- 6. stale and lost results -------------------------------------------------------------------
+
+EVAL = ["evaluate", "intersection", "--episodes", "40", "--chunk-size", "20", "--duration", "2",
+        "--no-progress", "--supervisor", "estimator,unaware"]
+
+
+def _metrics(folder: Path) -> dict:
+    m = json.loads((folder / "metrics.json").read_text())
+    for key in ("seconds", "chunk_seconds", "cpu_seconds", "store"):
+        m["campaign"].pop(key, None)
+    return m
+
+
+def test_a_finished_folder_is_never_replaced_by_another_spec_unasked(tmp_path):
+    out = tmp_path / "ev"
+    assert _invoke(*EVAL, "--seed", "1", "--out", str(out)).exit_code == 0
+    first = _metrics(out)
+    for other in (["--seed", "2"], ["--seed", "1", "--episodes", "20"]):  # another seed, a smaller run
+        err = _refused(_invoke(*EVAL, *other, "--out", str(out)), "--overwrite", "finished")
+        assert "seed" in err or "episodes" in err
+        assert _metrics(out) == first and len(list((out / "chunks").glob("chunk-*.parquet"))) == 2
+    # the same specification again: replaced whole, same results
+    assert _invoke(*EVAL, "--seed", "1", "--out", str(out)).exit_code == 0
+    assert _metrics(out) == first
+
+
+def test_overwrite_removes_the_earlier_results_before_any_work(tmp_path):
+    from hmhs.app.runs import open_chunks
+    from hmhs.campaign.runner import CampaignSpec as Spec
+
+    out = tmp_path / "ev"
+    assert _invoke(*EVAL, "--seed", "1", "--out", str(out)).exit_code == 0
+    (out / "report.html").write_text("old page")
+    spec = Spec(episodes=40, chunk_size=20, seed=2, duration=2.0)
+    with pytest.raises(StoreError):
+        open_chunks(out, spec, kind="campaign", chunks=spec.chunks, resume=False)
+    with open_chunks(out, spec, kind="campaign", chunks=spec.chunks, resume=False, overwrite=True) as store:
+        # a run killed now leaves no result of the earlier seed beside the new chunks
+        assert store.completed() == []
+        left = sorted(p.name for p in out.iterdir() if p.name != ".lock")
+        assert left == ["chunks", "provenance.json"], left
+
+
+def test_full_disk_at_the_final_writes_is_one_line_and_resumable(tmp_path, monkeypatch):
+    from hmhs import safeio
+    from hmhs.app.evaluate import evaluate
+
+    ref = tmp_path / "ref"
+    assert _invoke(*EVAL, "--seed", "3", "--out", str(ref)).exit_code == 0
+    out = tmp_path / "ev"
+    real = safeio.atomic_write
+
+    def full(path, data, **kw):
+        if Path(path).name == "metrics.json":
+            raise StoreError(f"out: cannot write {str(path)!r} "
+                             f"({os.strerror(errno.ENOSPC)})")  # what atomic_write raises on ENOSPC
+        return real(path, data, **kw)
+
+    def full_fd(fd, data):
+        raise OSError(errno.ENOSPC, os.strerror(errno.ENOSPC))
+
+    monkeypatch.setattr(safeio, "atomic_write", full)
+    with pytest.raises(StoreError) as info:
+        evaluate("intersection", out=str(out), progress=False, episodes=40, chunk_size=20, duration=2.0,
+                 seed=3, supervisors="estimator,unaware")
+    assert "No space left" in str(info.value) and "\n" not in str(info.value)
+    monkeypatch.setattr(safeio, "atomic_write", real)
+    assert not (out / "metrics.json").exists()
+    # the same run without --resume is told to resume; --resume finishes it, same metrics
+    _refused(_invoke(*EVAL, "--seed", "3", "--out", str(out)), "--resume")
+    assert _invoke(*EVAL, "--seed", "3", "--out", str(out), "--resume").exit_code == 0
+    assert _metrics(out) == _metrics(ref)
+    # and a real ENOSPC from the descriptor write (the one place bytes reach the disk)
+    monkeypatch.setattr(safeio, "write_all", full_fd)
+    with pytest.raises(StoreError, match="No space left"):
+        safeio.atomic_write(out / "metrics.json", b"{}")
+    monkeypatch.undo()
+    assert _metrics(out) == _metrics(ref)  # the old file is whole
+
+
+# --- 7. errors after the work, or in the user's face ---------------------------------------------
+
+
+def test_one_episode_is_refused_before_the_campaign(tmp_path):
+    _refused(_invoke("evaluate", "intersection", "--episodes", "1", "--out", str(tmp_path / "o")),
+             "--episodes", ">= 2")
+    assert not (tmp_path / "o").exists()
+
+
+@pytest.mark.parametrize("edit, field", [
+    (lambda t: t.replace("\nseed = 0", "\nseed = -1", 1), "run.seed"),
+    (lambda t: t.replace("[4.0, 9.0]", "[9.0, 4.0]", 1), "run.switch_times[0][1]"),
+])
+def test_scene_file_errors_are_found_by_check_as_by_run(tmp_path, edit, field):
+    f = _scene_file(tmp_path, "bad.toml", edit)
+    _refused(_invoke("check", str(f)), field)
+    _refused(_invoke("run", "--config", str(f), "--out", str(tmp_path / "o")), field)
+
+
+def test_duration_not_a_multiple_of_dt_is_refused(tmp_path):
+    _refused(_invoke("run", "intersection", "--duration", "0.15", "--out", str(tmp_path / "o")),
+             "--duration", "multiple of dt = 0.1")
+    _refused(_invoke("evaluate", "intersection", "--duration", "0.15", "--out", str(tmp_path / "o")),
+             "--duration", "multiple")
+    _refused(_invoke("falsify", "intersection", "--horizon", "20.05", "--out", str(tmp_path / "o")),
+             "--horizon", "multiple")
+
+
+def test_empty_string_options_are_refused(tmp_path):
+    _refused(_invoke("run", "intersection", "--error-policy", "", "--position-error", "0.1",
+                     "--out", str(tmp_path / "o")), "--error-policy")
+    _refused(_invoke("init", ""), "path")
+
+
+def test_delays_are_checked_against_the_models_dt(tmp_path):
+    out = tmp_path / "o"
+    r = _invoke("run", "intersection", "--measurement-delay", "0.05", "--dt", "0.05", "--duration", "1",
+                "--no-figures", "--out", str(out))
+    assert r.exit_code == 0, r.output
+    _refused(_invoke("run", "intersection", "--measurement-delay", "0.05", "--duration", "1",
+                     "--no-figures", "--out", str(out)), "--measurement-delay", "dt = 0.1")
+
+
+def test_utf8_bom_and_fifo_scenario_files(tmp_path):
+    from hmhs import config
+
+    text = config.example_path("four-way").read_bytes()
+    bom = tmp_path / "bom.toml"
+    bom.write_bytes(b"\xef\xbb\xbf" + text)
+    r = _invoke("check", str(bom))
+    assert r.exit_code == 0, r.output
+    fifo = tmp_path / "fifo.toml"
+    os.mkfifo(fifo)
+    proc = _cli("check", str(fifo), timeout=30)  # would block forever on open() before
+    assert "FIFO" in _one_line_exit_2(proc)
+
+
+# --- fuzz: oversized values ----------------------------------------------------------------------
+
+
+@settings(max_examples=25, deadline=None, suppress_health_check=[HealthCheck.function_scoped_fixture])
+@given(option=st.sampled_from(["--duration", "--actuation-delay", "--measurement-delay"]),
+       exponent=st.integers(7, 300), mantissa=st.floats(1, 9.99))  # >= 1e7 s: over every cap
+def test_fuzz_oversized_run_values_are_one_line(tmp_path_factory, option, exponent, mantissa):
+    out = tmp_path_factory.mktemp("big") / "o"
+    extra = ["--position-error", "0.1"] if "delay" in option else []
+    r = _invoke("run", "intersection", option, f"{mantissa:.3f}e{exponent}", *extra, "--no-figures",
+                "--out", str(out))
+    _refused(r, option)
+    assert not out.exists()

@@ -37,6 +37,30 @@ PROVENANCE = "provenance.json"
 CHUNKS = "chunks"
 
 
+def lock_folder(folder: Path) -> int:
+    """Hold an exclusive lock (``flock``) on ``folder/.lock``; return its descriptor.
+
+    Raises
+    ------
+    StoreError
+        Another running process holds it (two commands writing one folder), or it cannot be
+        created.
+    """
+    import fcntl
+
+    try:
+        fd = os.open(Path(folder) / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
+    except OSError as exc:
+        why = exc.strerror or type(exc).__name__
+        raise StoreError(f"out: cannot write {str(folder)!r} ({why})") from None
+    try:
+        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
+    except OSError:
+        os.close(fd)
+        raise StoreError(f"out: {str(folder)!r} is being written by another running process") from None
+    return fd
+
+
 def _json_default(o: Any) -> Any:
     import numpy as np
 
@@ -71,11 +95,14 @@ class _Run:
         self.folder: Path | None = None
         self.record: dict[str, Any] | None = None
         self.stores: list[Path] = []  # chunk stores opened by the body (open_chunks)
+        self.lock_fd: int | None = None  # the output folder's lock, held until finish()
 
     def start(self, folder: Path, parameters: Any, seeds: Any, extra: dict[str, Any],
               resume: bool) -> dict[str, Any]:
         from hmhs.provenance import collect
 
+        if self.lock_fd is None:  # every write of the command, the last included, inside it
+            self.lock_fd = lock_folder(folder)
         previous = read_provenance(folder) if resume else None
         record = collect(self.command, parameters, seeds=seeds, extra={"status": "running", **extra})
         if previous is not None:
@@ -192,6 +219,8 @@ def recorded(command: str, *, interruptible: bool = True) -> Callable[[Callable[
                 return result
             finally:
                 _current.reset(token)
+                if run.lock_fd is not None:
+                    os.close(run.lock_fd)
 
         return wrapper
 
