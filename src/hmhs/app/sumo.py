@@ -8,6 +8,7 @@ Both check their arguments and the output folder before starting SUMO
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
 import time
@@ -16,7 +17,7 @@ from typing import Any
 import numpy as np
 
 from hmhs.app.limits import check_delays
-from hmhs.app.output import output_folder, save_figure
+from hmhs.app.output import output_folder, save_figure, write_file
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
@@ -300,7 +301,9 @@ def evaluate(
     for name in spec.supervisors:  # per-episode results, to re-analyse without re-running SUMO
         for key in chunks[0]["results"][name]:
             arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
-    np.savez_compressed(folder / "episodes.npz", type_names=np.array(type_names()), **arrays)
+    buf = io.BytesIO()  # then one atomic write (write_file), never through a link
+    np.savez_compressed(buf, type_names=np.array(type_names()), **arrays)
+    write_file(folder / "episodes.npz", buf.getvalue())
     save_figure(_campaign_figure(metrics), folder / "campaign.png")
     record["outputs"] = ["metrics.json", "episodes.npz", "campaign.png", "chunks/"]
     lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
