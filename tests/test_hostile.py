@@ -93,6 +93,20 @@ def test_no_value_of_a_result_file_starts_a_line_of_the_page(tmp_path):
     assert "import os" in page  # the value is shown, escaped
 
 
+def test_restrictiveness_lines_from_the_file_do_not_start_a_line(tmp_path):
+    evil = "x\nimport os\n"
+    folder = tmp_path / "res"
+    folder.mkdir()
+    (folder / "metrics.json").write_text(json.dumps({
+        "restrictiveness_order": [evil, "b"],
+        "restrictiveness": [{"status": "holds", "higher": evil, "episodes": 3, "confidence": 0.95}],
+        "ordering_checks": {evil: {"status": evil, "mean_difference": 0.1, "ci": [0, 1],
+                                   "episodes": 3}}}))
+    page = report.render(folder)
+    assert "import os" in page
+    assert not [line for line in page.splitlines() if line.lstrip().startswith("import os")]
+
+
 def test_markdown_table_cells_stay_in_their_row():
     from hmhs.app.campaign_report import markdown_table
 

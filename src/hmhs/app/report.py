@@ -130,6 +130,20 @@ def _esc(v: Any) -> str:
     return html.escape(str(v), quote=True).translate(_LINE_BREAKS)
 
 
+def _unbroken(v: Any) -> Any:
+    """``v`` with every line separator inside its strings (keys too) replaced by a space."""
+    if isinstance(v, str):
+        return v.translate(_SPACES)
+    if isinstance(v, dict):
+        return {_unbroken(k): _unbroken(x) for k, x in v.items()}
+    if isinstance(v, list):
+        return [_unbroken(x) for x in v]
+    return v
+
+
+_SPACES = {c: " " for c in _LINE_BREAKS}
+
+
 def _pre(text: str) -> str:
     """``text`` (lines of our own) for a <pre> block: every line escaped, joined by newlines."""
     return "\n".join(_esc(line) for line in text.split("\n"))
@@ -254,9 +268,11 @@ def _campaign_section(m: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         parts.append(_table(campaign_report.campaign_rows(m)))
     except (KeyError, TypeError):  # a metrics file of another layout: its fields, unformatted
         parts.append(_kv(m.get("supervisors", {})))
-    lines = campaign_report.restrictiveness_lines(m) if "restrictiveness_order" in m else []
+    # line breaks inside the file's strings become spaces first; the breaks left are the
+    # wrapping of restrictiveness_lines (each followed by its indentation), kept as such
+    lines = campaign_report.restrictiveness_lines(_unbroken(m)) if "restrictiveness_order" in m else []
     if lines:
-        parts.append("<pre>" + "\n".join(_esc(x) for x in lines) + "</pre>")
+        parts.append("<pre>" + "\n".join(_pre(x) for x in lines) + "</pre>")
     parts.append('<p class="note">P(coll) 95% UB: one-sided Clopper–Pearson bound on the collision '
                  "rate from starts outside the capture set; episodes overridden: share with its 95 % "
                  "Wilson interval; orderings: paired bootstrap intervals over the same episodes.</p>")
