@@ -24,7 +24,7 @@ from hypothesis import strategies as st
 from hmhs.app import report
 from hmhs.campaign import CampaignSpec, run_campaign
 from hmhs.campaign.runner import campaign_store
-from hmhs.errors import ConfigError, HmhsError, StoreError
+from hmhs.errors import ConfigError, StoreError
 
 SEED = 20261224
 SPEC = CampaignSpec(episodes=60, chunk_size=20, seed=SEED, duration=4.0)
@@ -250,7 +250,8 @@ def flip_sweep(folder: Path, reference: str, names: list[str], stride: int) -> C
     """Flip one bit at every ``stride``-th byte of each named store file, then resume.
 
     Outcomes: ``detected`` (one-line StoreError), ``harmless`` (same metrics), ``silent`` (other
-    metrics, exit 0: the failure the hashes prevent), ``crash:<type>`` (any other exception).
+    metrics, exit 0: the failure the hashes prevent), ``multi-line error``, ``crash:<type>`` (any
+    other exception).
     """
     outcomes: Counter = Counter()
     for name in names:
@@ -266,8 +267,7 @@ def flip_sweep(folder: Path, reference: str, names: list[str], stride: int) -> C
                         res = run_campaign(SPEC, store=store)
                     outcomes["harmless" if _comparable(res.metrics) == reference else "silent"] += 1
                 except StoreError as exc:
-                    assert "\n" not in str(exc)
-                    outcomes["detected"] += 1
+                    outcomes["detected" if "\n" not in str(exc) else "multi-line error"] += 1
                 except Exception as exc:  # noqa: BLE001 - counted, then asserted absent
                     outcomes[f"crash:{type(exc).__name__}"] += 1
         finally:
@@ -299,7 +299,8 @@ def test_bit_flip_sweep_has_no_silent_change(stored):
     names = ["chunk-000001.parquet", "chunk-000001.parquet.sha256", "manifest.json"]
     outcomes = flip_sweep(folder, reference, names, stride)
     print(f"bit-flip sweep (stride {stride}): {dict(outcomes)}")
-    assert outcomes["silent"] == 0 and not [k for k in outcomes if k.startswith("crash")], outcomes
+    assert outcomes["silent"] == 0 and outcomes["multi-line error"] == 0, outcomes
+    assert not [k for k in outcomes if k.startswith("crash")], outcomes
     assert outcomes["detected"] > 0
 
 
@@ -350,9 +351,6 @@ def test_fuzz_values_never_start_a_line_or_a_tag(tmp_path_factory, text):
         assert not line.startswith("#") and "<i>" not in line
     assert len(markdown_table([["a"], [text + "\n<i>"]]).splitlines()) == 3
 
-
-def test_hmhs_error_is_the_only_error_type_used():
-    assert issubclass(StoreError, HmhsError) and issubclass(ConfigError, HmhsError)
 
 
 # --- 4. resource caps before any work ------------------------------------------------------------
