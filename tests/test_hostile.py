@@ -128,7 +128,7 @@ def test_every_written_file_goes_through_the_atomic_writer():
                 continue
             if (".write_text(" in code or ".write_bytes(" in code or "json.dump(" in code
                     or ("open(" in code and ("'w" in code or '"w' in code))
-                    or (".savefig(" in code and "buf" not in code) or "np.save" in code
+                    or ((".savefig(" in code or "np.save" in code) and "(buf" not in code)
                     or ("to_parquet(" in code)):
                 bad.append(f"{py.relative_to(src)}:{n}: {line.strip()}")
     assert not bad, bad
