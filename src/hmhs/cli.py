@@ -61,11 +61,14 @@ IgnoreErrors = Annotated[bool, typer.Option(
 def _measurement(position_error: Any, speed_error: Any, measurement_delay: Any, actuation_delay: Any,
                  error_policy: Any, ignore_errors: bool) -> Any:
     """The --position-error ... options as an ``ErrorSetting`` (None when none is given); a bad
-    value fails with one line before any work."""
+    value fails with one line before any work. The delays are checked against the model's own
+    dt by the command body (``hmhs.app.limits.check_delays``), not against a fixed 0.1 s."""
     from hmhs.measurement import setting_from_options
 
+    if error_policy is not None and not error_policy.strip():
+        fail("--error-policy: must be one of random, bias, adversarial (got '')")
     return call(setting_from_options, position_error, speed_error, measurement_delay, actuation_delay,
-                error_policy, ignore_errors, dt=0.1)
+                error_policy, ignore_errors)
 
 
 def fail(message: str) -> None:
@@ -231,7 +234,12 @@ def evaluate(
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted run stored in --out "
                                                         "(same metrics as an uninterrupted run)."),
     listen: str = typer.Option("127.0.0.1", "--listen", help="Host the --workers LocalCluster (scheduler, "
-                               "workers, dashboard) binds to; 0.0.0.0 exposes it, unauthenticated."),
+                               "workers, dashboard) binds to: a loopback address ([::1] for IPv6); "
+                               "any other needs --allow-remote."),
+    allow_remote: bool = typer.Option(False, "--allow-remote", help="Allow a non-loopback --listen "
+                                      "(e.g. 0.0.0.0): exposes the cluster, unauthenticated."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished run of another "
+                                   "specification stored in --out (refused otherwise)."),
 ) -> None:
     """Monte Carlo comparison of supervisors on the same episodes (metrics.json, figures, table).
 
@@ -251,7 +259,7 @@ def evaluate(
         duration=duration, disturbance_scale=disturbance_scale,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                  error_policy, ignore_errors),
-        resume=resume, listen=listen,
+        resume=resume, listen=listen, allow_remote=allow_remote, overwrite=overwrite,
     )
 
 
@@ -277,6 +285,8 @@ def falsify(
     error_policy: ErrorPolicy = None,
     ignore_errors: IgnoreErrors = False,
     resume: bool = typer.Option(False, "--resume", help="Continue the interrupted search stored in --out."),
+    overwrite: bool = typer.Option(False, "--overwrite", help="Replace a finished search of another "
+                                   "specification stored in --out (refused otherwise)."),
 ) -> None:
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
     from hmhs.app import falsify as body
@@ -287,7 +297,7 @@ def falsify(
         disturbance_scale=disturbance_scale, negative_controls=not no_controls,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                  error_policy, ignore_errors),
-        resume=resume,
+        resume=resume, overwrite=overwrite,
     )
 
 

@@ -4,6 +4,7 @@ from __future__ import annotations
 
 from typing import Any
 
+from hmhs.app import limits
 from hmhs.app.evaluate import default_out, echo
 from hmhs.app.output import output_folder
 from hmhs.app.runs import open_chunks, record_run, recorded
@@ -29,6 +30,7 @@ def falsify(
     stop_at_first: bool = False,
     measurement: Any = None,
     resume: bool = False,
+    overwrite: bool = False,
 ) -> list[dict[str, Any]]:
     """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
 
@@ -84,11 +86,13 @@ def falsify(
         )
         for name, scale, stop, meas in jobs
     ]
+    for s in specs:  # horizon steps, evaluations, delays: before any work
+        limits.check_search(s)
     folder = output_folder(default_out(example, "falsify") if out is None else out)
     names_of = [f"job{k}-{s.supervisor}-x{s.disturbance_scale:g}"
                 + ("" if s.measurement is None or s.measurement.robust else "-errors-ignored")
                 for k, s in enumerate(specs)]
-    stores = [open_chunks(folder, s, kind="falsify", chunks=None, resume=resume, name=n)
+    stores = [open_chunks(folder, s, kind="falsify", chunks=None, resume=resume, name=n, overwrite=overwrite)
               for s, n in zip(specs, names_of, strict=True)]
     record = record_run(folder, {n: s for n, s in zip(names_of, specs, strict=True)}, resume=resume,
                         seeds={"search": seed}, negative_controls=negative_controls)

@@ -8,6 +8,7 @@ Both check their arguments and the output folder before starting SUMO
 from __future__ import annotations
 
 import dataclasses
+import io
 import math
 import os
 import textwrap
@@ -16,7 +17,8 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.app.output import output_folder, save_figure
+from hmhs.app.limits import check_delays
+from hmhs.app.output import output_folder, save_figure, write_file
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
@@ -36,6 +38,10 @@ def _check_int(name: str, value: Any, low: int) -> int:
     if isinstance(value, bool) or not isinstance(value, (int, np.integer)) or value < low:
         raise field_error(ConfigError, name, f"must be an integer >= {low}", value)
     return int(value)
+
+
+#: The step of the SUMO junction (s): readings and delays are counted in it.
+SUMO_DT = 0.1
 
 
 def _check_duration(value: Any) -> float:
@@ -165,6 +171,7 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     from hmhs.integrations.sumo.supervision import fourway_setup, violations
 
     duration = _check_duration(duration)
+    check_delays(measurement, SUMO_DT)  # the junction's step, 0.1 s
     which = _parse_replay(replay)
     folder = output_folder(out)
     _require_libsumo()
@@ -287,6 +294,7 @@ def evaluate(
     seed = _check_int("--seed", seed, 0)
     chunk_size = _check_int("--chunk-size", chunk_size, 1)
     duration = _check_duration(duration)
+    check_delays(measurement, SUMO_DT)  # the junction's step, 0.1 s
     kinds = _kinds(measurement) if supervisors is None else tuple(
         dict.fromkeys(k.strip() for k in str(supervisors).split(",") if k.strip()))
     spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration,
@@ -319,7 +327,9 @@ def evaluate(
     for name in spec.supervisors:  # per-episode results, to re-analyse without re-running SUMO
         for key in chunks[0]["results"][name]:
             arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
-    np.savez_compressed(folder / "episodes.npz", type_names=np.array(type_names()), **arrays)
+    buf = io.BytesIO()  # then one atomic write (write_file), never through a link
+    np.savez_compressed(buf, type_names=np.array(type_names()), **arrays)
+    write_file(folder / "episodes.npz", buf.getvalue())
     save_figure(_campaign_figure(metrics), folder / "campaign.png")
     record["outputs"] = ["metrics.json", "episodes.npz", "campaign.png", "chunks/"]
     lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
