@@ -138,3 +138,30 @@ def test_share_intervals_print_as_intervals(tmp_path):
     table = (tmp_path / "e" / "table.md").read_text()
     row = next(line for line in table.splitlines() if line.startswith("| none "))
     assert "0.000 [0, 0." in row and "e-1" not in row
+
+
+def test_report_names_fields_with_units_and_knows_shield_sumo_and_figure_folders(tmp_path):
+    """A run report labels its fields in words with units; a shield or SUMO folder is labelled
+    as what it is, without the intersection campaign's table footnotes; a figure folder (PNGs
+    and provenance only) gets a page instead of a refusal."""
+    from tests.conftest import require_extra
+
+    _run("run", "intersection", "--out", str(tmp_path / "r"), "--no-figures", "--duration", "10")
+    _run("report", str(tmp_path / "r"))
+    page = (tmp_path / "r" / "report.html").read_text()
+    assert "minimum separation to the conflict (m;" in page and "sampling period dt (s)" in page
+    assert "<td>min_separation</td>" not in page
+
+    require_extra("highway_env", "gym")
+    _run("shield", "evaluate", "--episodes", "1", "--chunk-size", "1", "--out", str(tmp_path / "g"),
+         "--no-render", "--no-progress")
+    _run("report", str(tmp_path / "g"))
+    page = (tmp_path / "g" / "report.html").read_text()
+    assert "shield campaign (hmhs shield evaluate)" in page
+    assert "campaign (hmhs evaluate)" not in page and "Clopper" not in page
+
+    fig = tmp_path / "f"
+    fig.mkdir()
+    (fig / "provenance.json").write_text(json.dumps({"command": "figure", "status": "completed"}))
+    _run("report", str(fig))
+    assert "paper figure (hmhs figure)" in (fig / "report.html").read_text()

@@ -115,10 +115,37 @@ def find_results(folder: str | Path) -> dict[str, Any]:
         raise field_error(ConfigError, "dir", "must be an existing folder", str(root))
     found = {name: _read_json(root / name) for name in (*KINDS, PROVENANCE)
              if os.path.lexists(root / name)}
-    if not set(found) & set(KINDS):
-        raise field_error(ConfigError, "dir", f"holds none of {list(KINDS)} (not a run, campaign or "
-                          "falsification folder)", str(root))
+    if not set(found) & set(KINDS) and command_of(found) not in COMMAND_KINDS:
+        raise field_error(ConfigError, "dir", f"holds none of {list(KINDS)} and no provenance.json "
+                          "of an hmhs command (not a result folder)", str(root))
     return found
+
+
+#: What a folder holds by the command that wrote it (provenance.json ``command``), where its
+#: files differ from ``hmhs run`` / ``evaluate`` / ``falsify``'s.
+COMMAND_KINDS: dict[str, str] = {
+    "shield evaluate": "shield campaign (hmhs shield evaluate)",
+    "sumo evaluate": "SUMO campaign (hmhs sumo evaluate)",
+    "sumo run": "SUMO episode (hmhs sumo run)",
+    "figure": "paper figure (hmhs figure)",
+}
+
+
+def command_of(found: Mapping[str, Any]) -> str | None:
+    """The hmhs command named by the folder's provenance (``None`` if none is readable)."""
+    prov = found.get(PROVENANCE)
+    cmd = prov.get("command") if isinstance(prov, Mapping) else None
+    return cmd if isinstance(cmd, str) else None
+
+
+def _other_section(kind: str, data: Mapping[str, Any]) -> tuple[list[str], list[str]]:
+    """A shield or SUMO result: per variant (the file's top-level tables) its fields, plain."""
+    parts = [f"<h2>{_esc(kind[:1].upper() + kind[1:])}</h2>"]
+    tables = {k: v for k, v in data.items() if isinstance(v, Mapping)}
+    scalars = {k: v for k, v in data.items() if not isinstance(v, Mapping)}
+    for k, v in tables.items():
+        parts += [f"<h3>{_esc(k)}</h3>", _kv(v)]
+    return parts, (["<h2>Settings</h2>", _kv(scalars)] if scalars else [])
 
 
 #: Characters that start a new line for some reader (str.splitlines: Python's .pth files,
@@ -191,8 +218,42 @@ def _flat(d: Mapping[str, Any], prefix: str = "") -> list[list[Any]]:
     return rows
 
 
+#: Plain-word labels with units for the fields hmhs's result files hold (keys not listed are
+#: shown as stored).
+FIELD_LABELS: dict[str, str] = {
+    "episodes": "episodes", "steps": "steps", "dt": "sampling period dt (s)",
+    "duration": "simulated time (s)", "seed": "seed", "supervised": "supervised",
+    "collision": "collision", "collisions": "episodes with a collision",
+    "overrides": "overridden steps",
+    "min_separation": "minimum separation to the conflict (m; < 0: both inside, a collision)",
+    "initially_safe": "started outside the capture set", "collision_time": "collision time (s)",
+    "estimate_switch_times": "estimate first held at (s)",
+    "mode_switch_times": "hidden mode switches at (s)",
+    "final_state": "final state (positions m, speeds m/s)",
+    "conflict_times": "in / out of the conflict interval (s)",
+    "near_miss_margin": "near-miss margin (m)", "figures": "figures",
+    "initial_state": "initial state (positions m, speeds m/s)", "desired_input": "driver's input (m/s²)",
+    "L1": "L1: vehicle 1's conflict interval starts (m)", "U1": "U1: vehicle 1's conflict interval ends (m)",
+    "L2": "L2: vehicle 2's conflict interval starts (m)", "U2": "U2: vehicle 2's conflict interval ends (m)",
+    "u_low": "u_low: lowest input (m/s²)", "u_high": "u_high: highest input (m/s²)",
+    "d_bar": "d̄: disturbance bound (m/s²)", "beta_a": "β_a: mode a's acceleration (m/s²)",
+    "beta_c": "β_c: mode c's acceleration (m/s²)", "beta_b": "β_b: mode b's acceleration (m/s²)",
+    "k1": "k1: input gain", "k2": "k2: drag (1/m)", "k3": "k3: rolling resistance (m/s²)",
+    "vmin": "vmin: lowest speed (m/s)", "vmax": "vmax: highest speed (m/s)",
+    "window": "detection window (s)", "crossing_time": "crossing time (s)",
+    "override_steps": "overridden steps", "mean_abs_correction": "mean |u − u_d| (m/s²)",
+}
+
+
+def _label(key: str) -> str:
+    """``a.b.c`` with its last part in plain words and units where known."""
+    head, _, last = key.rpartition(".")
+    word = FIELD_LABELS.get(last, last)
+    return f"{head.replace('.', ' › ')} › {word}" if head else word
+
+
 def _kv(d: Mapping[str, Any]) -> str:
-    return _table([["field", "value"], *_flat(d)])
+    return _table([["field", "value"], *[[_label(k), v] for k, v in _flat(d)]])
 
 
 def _figures(root: Path) -> tuple[list[str], list[str]]:
@@ -251,7 +312,7 @@ def _run_section(s: Mapping[str, Any]) -> tuple[list[str], list[str]]:
         parts.append(f"<p><strong>{_esc(line)}.</strong></p>")
     parts.append(_kv(scalars))
     for k, v in nested.items():
-        parts += [f"<h3>{_esc(k)}</h3>", _kv(v)]
+        parts += [f"<h3>{_esc(_label(k))}</h3>", _kv(v)]
     lists = {k: v for k, v in s.items() if isinstance(v, list)}
     if lists:
         parts += ["<h3>other fields</h3>", _kv(lists)]
@@ -328,7 +389,9 @@ def render(folder: str | Path) -> str:
 
     root = Path(folder)
     found = find_results(root)
-    kinds = [KINDS[k] for k in KINDS if k in found]
+    command = command_of(found)
+    special = COMMAND_KINDS.get(command or "")
+    kinds = [special] if special else [KINDS[k] for k in KINDS if k in found]
     title = f"hmhs report: {root.resolve().name}"
     body = [f"<h1>{_esc(title)}</h1>",
             f'<p class="note">Folder <code>{_esc(root.resolve())}</code>: {_esc(", ".join(kinds))}. '
@@ -337,7 +400,11 @@ def render(folder: str | Path) -> str:
     settings: list[str] = []
     for name, section in (("summary.json", _run_section), ("metrics.json", _campaign_section),
                           ("falsification.json", _falsification_section)):
-        if name in found:
+        if name in found and special:  # not the intersection's layout: no campaign footnotes
+            results, params = _other_section(special, found[name])
+            body += results
+            settings += params
+        elif name in found:
             try:
                 results, params = section(found[name])
             except (KeyError, TypeError, AttributeError, ValueError, IndexError):
