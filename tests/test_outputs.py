@@ -165,3 +165,26 @@ def test_report_names_fields_with_units_and_knows_shield_sumo_and_figure_folders
     (fig / "provenance.json").write_text(json.dumps({"command": "figure", "status": "completed"}))
     _run("report", str(fig))
     assert "paper figure (hmhs figure)" in (fig / "report.html").read_text()
+
+
+def test_interrupt_after_the_last_chunk_still_says_of_n(tmp_path, capsys):
+    """Ctrl-C during the final writes (after the chunks) reported 'interrupted: 2 chunks stored'
+    without the total; it is 'N of M' as for an interrupt during the chunks."""
+    import pytest
+
+    from hmhs.app.runs import open_chunks, recorded
+    from hmhs.campaign import CampaignSpec
+
+    spec = CampaignSpec(episodes=4, chunk_size=2)
+
+    @recorded("evaluate")
+    def body() -> None:
+        store = open_chunks(tmp_path / "o", spec, kind="campaign", chunks=spec.chunks, resume=False)
+        with store:
+            raise KeyboardInterrupt
+
+    (tmp_path / "o").mkdir()
+    with pytest.raises(SystemExit) as exc:
+        body()
+    assert exc.value.code == 130
+    assert "interrupted: 0 of 2 chunks stored in" in capsys.readouterr().err

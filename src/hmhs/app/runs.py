@@ -171,6 +171,18 @@ def stop_on_signals() -> Iterator[None]:
             signal.signal(s, handler if handler is not None else signal.SIG_DFL)
 
 
+def _total_chunks(stores: list[Path]) -> int | None:
+    """Chunks the interrupted run's stores were opened for (their manifests), if all say."""
+    from hmhs.campaign.store import read_manifest
+    from hmhs.errors import StoreError
+
+    try:
+        counts = [read_manifest(p).get("chunks") for p in stores]
+    except StoreError:
+        return None
+    return sum(counts) if counts and all(isinstance(c, int) for c in counts) else None
+
+
 def resume_command(argv: list[str] | None = None) -> str:
     """The command line that resumes this one (``--resume`` added once)."""
     args = list(sys.argv[1:] if argv is None else argv)
@@ -208,7 +220,9 @@ def recorded(command: str, *, interruptible: bool = True) -> Callable[[Callable[
                     raise
                 stored = sum(len(list(p.glob("chunk-*.parquet.sha256"))) for p in run.stores)
                 where = run.folder if run.folder is not None else run.stores[0]
-                print(f"interrupted: {stored} chunks stored in {where}; resume with: {resume_command()}",
+                total = _total_chunks(run.stores)
+                of = "" if total is None else f" of {total}"
+                print(f"interrupted: {stored}{of} chunks stored in {where}; resume with: {resume_command()}",
                       file=sys.stderr, flush=True)
                 raise SystemExit(130) from None
             except BaseException as exc:
