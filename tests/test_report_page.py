@@ -73,7 +73,7 @@ def test_page_is_self_contained_and_complete(folders, kind):
 
 def test_bad_folder_and_unwritable_out_exit_2_before_writing(folders, tmp_path):
     res = CliRunner().invoke(app, ["report", str(tmp_path / "missing")])
-    assert res.exit_code == 2 and "dir: must be an existing folder" in res.output
+    assert res.exit_code == 2 and "DIR: must be an existing folder" in res.output
     res = CliRunner().invoke(app, ["report", str(tmp_path)])
     assert res.exit_code == 2 and "holds none of" in res.output
     blocker = tmp_path / "file"

@@ -77,23 +77,23 @@ def _read_json(path: Path) -> Any:
     JSON object nested at most MAX_JSON_DEPTH deep; anything else is one line."""
     from hmhs.safeio import read_regular
 
-    raw = read_regular(path, limit=MAX_JSON_BYTES, field="dir")
+    raw = read_regular(path, limit=MAX_JSON_BYTES, field="DIR")
     try:
         data = json.loads(raw.decode("utf-8"))
     except UnicodeDecodeError as exc:
-        raise field_error(ConfigError, "dir", f"{path.name} is not UTF-8 text ({exc.reason})",
+        raise field_error(ConfigError, "DIR", f"{path.name} is not UTF-8 text ({exc.reason})",
                           str(path)) from None
     except json.JSONDecodeError as exc:
-        raise field_error(ConfigError, "dir", f"{path.name} is not valid JSON ({exc.msg}, line "
+        raise field_error(ConfigError, "DIR", f"{path.name} is not valid JSON ({exc.msg}, line "
                           f"{exc.lineno})", str(path)) from None
     except (ValueError, RecursionError) as exc:  # digit limit of int(), nesting beyond the stack
-        raise field_error(ConfigError, "dir", f"{path.name} is not usable JSON "
+        raise field_error(ConfigError, "DIR", f"{path.name} is not usable JSON "
                           f"({type(exc).__name__}: {' '.join(str(exc).split())[:80]})", str(path)) from None
     if not isinstance(data, dict):
-        raise field_error(ConfigError, "dir", f"{path.name} must hold a JSON object (got a "
+        raise field_error(ConfigError, "DIR", f"{path.name} must hold a JSON object (got a "
                           f"{type(data).__name__})", str(path))
     if _depth(data, MAX_JSON_DEPTH) > MAX_JSON_DEPTH:
-        raise field_error(ConfigError, "dir", f"{path.name} is nested deeper than {MAX_JSON_DEPTH} "
+        raise field_error(ConfigError, "DIR", f"{path.name} is nested deeper than {MAX_JSON_DEPTH} "
                           "levels", str(path))
     return data
 
@@ -112,11 +112,11 @@ def find_results(folder: str | Path) -> dict[str, Any]:
     """
     root = Path(folder)
     if not root.is_dir():
-        raise field_error(ConfigError, "dir", "must be an existing folder", str(root))
+        raise field_error(ConfigError, "DIR", "must be an existing folder", str(root))
     found = {name: _read_json(root / name) for name in (*KINDS, PROVENANCE)
              if os.path.lexists(root / name)}
     if not set(found) & set(KINDS) and command_of(found) not in COMMAND_KINDS:
-        raise field_error(ConfigError, "dir", f"holds none of {list(KINDS)} and no provenance.json "
+        raise field_error(ConfigError, "DIR", f"holds none of {list(KINDS)} and no provenance.json "
                           "of an hmhs command (not a result folder)", str(root))
     return found
 
@@ -284,7 +284,7 @@ def _figures(root: Path) -> tuple[list[str], list[str]]:
                 left.append(f"{name} ({st.st_size} bytes: over the cap of "
                             f"{MAX_PNG_BYTES if st.st_size > MAX_PNG_BYTES else MAX_FIGURE_BYTES} bytes)")
                 continue
-            raw = read_regular(png, limit=MAX_PNG_BYTES, field="dir")
+            raw = read_regular(png, limit=MAX_PNG_BYTES, field="DIR")
         except (OSError, ConfigError) as exc:
             left.append(f"{name} (unreadable: {type(exc).__name__})")
             continue
