@@ -38,27 +38,11 @@ CHUNKS = "chunks"
 
 
 def lock_folder(folder: Path) -> int:
-    """Hold an exclusive lock (``flock``) on ``folder/.lock``; return its descriptor.
+    """Hold an exclusive lock on ``folder/.lock`` (``hmhs.campaign.store.lock_folder``, the one
+    lock of output folders and chunk stores); return its descriptor."""
+    from hmhs.campaign.store import lock_folder as lock
 
-    Raises
-    ------
-    StoreError
-        Another running process holds it (two commands writing one folder), or it cannot be
-        created.
-    """
-    import fcntl
-
-    try:
-        fd = os.open(Path(folder) / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
-    except OSError as exc:
-        why = exc.strerror or type(exc).__name__
-        raise StoreError(f"out: cannot write {str(folder)!r} ({why})") from None
-    try:
-        fcntl.flock(fd, fcntl.LOCK_EX | fcntl.LOCK_NB)
-    except OSError:
-        os.close(fd)
-        raise StoreError(f"out: {str(folder)!r} is being written by another running process") from None
-    return fd
+    return lock(folder)
 
 
 def _json_default(o: Any) -> Any:

@@ -450,11 +450,20 @@ def cached(store: ChunkStore | None, index: int, key: np.ndarray,
     return value
 
 
-def _lock(folder: Path) -> int:
+def lock_folder(folder: str | os.PathLike[str]) -> int:
+    """Hold an exclusive lock (``flock``) on ``folder/.lock`` (never through a link); return its
+    descriptor. The store and the application layer's output folders use this one lock.
+
+    Raises
+    ------
+    StoreError
+        Another running process holds it (two commands writing one folder), or it cannot be
+        created.
+    """
     import fcntl
 
     try:
-        fd = os.open(folder / ".lock", os.O_RDWR | os.O_CREAT, 0o644)
+        fd = os.open(Path(folder) / ".lock", os.O_RDWR | os.O_CREAT | getattr(os, "O_NOFOLLOW", 0), 0o644)
     except OSError as exc:
         raise StoreError(f"out: cannot write {str(folder)!r} ({_why(exc)})") from None
     try:
@@ -501,7 +510,7 @@ def open_store(
     target = check_folder(folder)
     record = spec_record(spec)
     manifest_path = target / MANIFEST
-    lock_fd = _lock(target)
+    lock_fd = lock_folder(target)
     try:
         for entry in os.scandir(target):  # leftovers of a writer that died mid-write
             if entry.name.startswith(".") and entry.name.endswith(".tmp"):
