@@ -7,7 +7,6 @@ the command bodies (:mod:`hmhs.app.evaluate`, :mod:`hmhs.app.falsify`, :mod:`hmh
 from __future__ import annotations
 
 import html
-import json
 import math
 import textwrap
 from collections.abc import Mapping
@@ -16,7 +15,7 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.app.output import save_figure, write_file
+from hmhs.app.output import json_text, save_figure, write_file
 
 
 def _fmt(v: Any, digits: int = 4) -> str:
@@ -160,29 +159,11 @@ def markdown_table(rows: list[list[str]]) -> str:
     return "\n".join(lines)
 
 
-def _json_default(o: Any) -> Any:
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    raise TypeError(type(o).__name__)
-
-
 def write_json(path: Path, data: Any) -> Path:
-    """Write ``data`` as indented JSON (NaN/inf written as null)."""
-
-    def clean(o: Any) -> Any:
-        if isinstance(o, float) and not math.isfinite(o):
-            return None
-        if isinstance(o, dict):
-            return {str(k): clean(v) for k, v in o.items()}
-        if isinstance(o, (list, tuple)):
-            return [clean(v) for v in o]
-        return o
-
+    """Write ``data`` as indented JSON (:func:`hmhs.app.output.json_text`: NaN/inf as null)."""
     path = Path(path)
     path.parent.mkdir(parents=True, exist_ok=True)
-    return write_file(path, json.dumps(clean(data), indent=2, default=_json_default) + "\n")
+    return write_file(path, json_text(data) + "\n")
 
 
 def _pyplot():

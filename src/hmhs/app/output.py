@@ -5,7 +5,8 @@ A command that writes files calls :func:`output_folder` (a folder: ``--out``) or
 it simulates anything, so a bad path costs nothing and is reported as one line
 (``ConfigError``: the CLI prints it and exits 2). Every file is then written by
 :func:`write_file` (atomic, never through a symbolic link: :mod:`hmhs.safeio`), figures by
-:func:`save_figure`, JSON by ``hmhs.app.campaign_report.write_json`` (NaN/inf as null).
+:func:`save_figure`; every JSON text of a result file is :func:`json_text` (one rule: NaN and
+inf as null, NumPy values as numbers and lists).
 """
 
 from __future__ import annotations
@@ -16,6 +17,50 @@ from pathlib import Path
 from typing import Any
 
 from hmhs.errors import ConfigError, field_error
+
+
+def jsonable(o: Any, default: Any = None) -> Any:
+    """``o`` as plain JSON values: NaN and inf become None (JSON has no such numbers), NumPy
+    scalars and arrays numbers and lists, keys strings, paths strings; anything else goes to
+    ``default`` (None: a ``TypeError`` naming its type)."""
+    import math
+
+    import numpy as np
+
+    if isinstance(o, dict):
+        return {str(k): jsonable(v, default) for k, v in o.items()}
+    if isinstance(o, (list, tuple)):
+        return [jsonable(v, default) for v in o]
+    if isinstance(o, np.ndarray):
+        return jsonable(o.tolist(), default)
+    if isinstance(o, (bool, np.bool_)):
+        return bool(o)
+    if isinstance(o, (int, np.integer)):
+        return int(o)
+    if isinstance(o, (float, np.floating)):
+        return float(o) if math.isfinite(o) else None
+    if o is None or isinstance(o, str):
+        return o
+    if isinstance(o, Path):
+        return str(o)
+    if default is None:
+        raise TypeError(f"not JSON: {type(o).__name__}")
+    return jsonable(default(o), None)
+
+
+def json_text(data: Any, *, indent: int | None = 2, default: Any = None) -> str:
+    """The one JSON encoding of the product's result files (:func:`jsonable`, then ``json``).
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> json_text({"rate": np.float64("nan"), "n": np.int64(3), "ci": np.array([0.0, 0.5])},
+    ...           indent=None)
+    '{"rate": null, "n": 3, "ci": [0.0, 0.5]}'
+    """
+    import json
+
+    return json.dumps(jsonable(data, default), indent=indent, allow_nan=False)
 
 #: Pseudo file systems: writable-looking, but no place for results (``/proc/x`` exists as a
 #: kernel interface, writes there fail late or do something else).

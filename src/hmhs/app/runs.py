@@ -45,23 +45,12 @@ def lock_folder(folder: Path) -> int:
     return lock(folder)
 
 
-def _json_default(o: Any) -> Any:
-    import numpy as np
-
-    if isinstance(o, np.generic):
-        return o.item()
-    if isinstance(o, np.ndarray):
-        return o.tolist()
-    if isinstance(o, Path):
-        return str(o)
-    return str(o)
-
-
 def write_provenance(folder: str | Path, record: dict[str, Any]) -> Path:
     """Write ``record`` as ``folder/provenance.json`` atomically (temp file, fsync, rename)."""
+    from hmhs.app.output import json_text
     from hmhs.campaign.store import atomic_write
 
-    text = json.dumps(record, indent=1, default=_json_default, allow_nan=False)
+    text = json_text(record, indent=1, default=str)  # objects of the record (specs) as text
     return atomic_write(Path(folder) / PROVENANCE, (text + "\n").encode())
 
 

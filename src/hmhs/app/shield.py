@@ -21,7 +21,7 @@ from typing import Any
 
 import numpy as np
 
-from hmhs.app.output import save_figure, write_file
+from hmhs.app.output import json_text, save_figure, write_file
 from hmhs.campaign.runner import ChunkedSpec
 from hmhs.errors import ConfigError, field_error
 
@@ -159,22 +159,8 @@ def run_chunk_to_file(job: _ChunkJob, index: int) -> dict[str, Any]:
     if path.exists():
         return json.loads(path.read_text())
     result = run_chunk(job.spec, index)
-    write_file(path, json.dumps(_clean(result)))
+    write_file(path, json_text(result, indent=None))
     return result
-
-
-def _clean(o: Any) -> Any:
-    if isinstance(o, dict):
-        return {k: _clean(v) for k, v in o.items()}
-    if isinstance(o, (list, tuple)):
-        return [_clean(v) for v in o]
-    if isinstance(o, (np.floating, float)):
-        return None if not np.isfinite(o) else float(o)
-    if isinstance(o, np.integer):
-        return int(o)
-    if isinstance(o, np.bool_):
-        return bool(o)
-    return o
 
 
 def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
@@ -363,7 +349,7 @@ def evaluate(
             "chunk size or environment); use another folder",
             str(folder),
         )
-    write_file(manifest, json.dumps(asdict(spec)))
+    write_file(manifest, json_text(asdict(spec), indent=None))
     from hmhs.app.runs import write_provenance
     from hmhs.campaign.runner import chunk_seed
     from hmhs.provenance import collect, now, package_versions
@@ -395,7 +381,7 @@ def evaluate(
     m["load_average_start_end"] = [load0, os.getloadavg()]
     m["chunk_seeds"] = [c["seed"] for c in chunks]
     write_file(folder / "episodes.jsonl", "".join(
-        json.dumps({k: (None if isinstance(v, float) and not np.isfinite(v) else v) for k, v in r.items()})
+        json_text(r, indent=None)
         + "\n" for r in rows))
     from hmhs.app.campaign_report import write_json
 
