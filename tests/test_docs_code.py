@@ -28,7 +28,7 @@ ROOT = Path(__file__).resolve().parents[1]
 PAGES = sorted((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md"]
 OWN_TEST = {"tutorial-own-model.md"}
 #: pages whose Python blocks need an optional engine: (module, extra)
-NEEDS = {"gymnasium.md": ("highway_env", "gym"), "sumo.md": ("libsumo", "sumo")}
+NEEDS = {"gymnasium.md": ("highway_env", "gym"), "sumo.md": ("libsumo", "sumo"), "rss.md": ("ad_rss", "rss")}
 
 
 def blocks(page: Path, lang: str) -> list[str]:
