@@ -54,24 +54,70 @@ def test_lipschitz_refusal_names_the_discontinuity():
         GridPre(wall_system(p), st)({"b"}, wall_system(p).unsafe)
 
 
-@pytest.mark.parametrize("k", range(len(PARAMS)))
-def test_hold_certificate_sound_and_tight_on_the_wall(k):
-    p = PARAMS[k]
-    s = wall_system(p)
-    op = GridPre(s, settings(p))
+def score_wall(p: WallParams, op: GridPre, label="") -> dict:
+    """Alg. 1 on the wall with ``op``, scored against the analytic sets (asserts no miss)."""
+    s = op.system
     res = capture_sets(wall_estimator(s), s.unsafe, op)
     g = op.settings.grid
     targets = {B: s.unsafe, AB: s.unsafe | res[B]}
+    out = {}
     for q in (AB, B):
         exact = exact_wall(p, g, q)
         cells = res[q].mask
         nodes = op.node_level(q, targets[q], cells=res[q]).mask
-        print(k, sorted(q), "cells IoU", iou(exact, cells), "nodes IoU", iou(exact, nodes))
+        out[q] = (iou(exact, cells), iou(exact, nodes))
+        print(label, sorted(q), "cells IoU", out[q][0], "nodes IoU", out[q][1])
         assert not np.any(exact & ~cells), "cell set misses an analytically captured node"
         assert not np.any(exact & ~nodes), "node set misses an analytically captured node"
-        assert iou(exact, nodes) >= 0.9
-        assert iou(exact, cells) >= 0.8
         assert not cells.all()
+    return out
+
+
+@pytest.mark.parametrize("k", range(len(PARAMS)))
+def test_hold_certificate_sound_and_tight_on_the_wall(k):
+    p = PARAMS[k]
+    for cells, nodes in score_wall(p, GridPre(wall_system(p), settings(p)), k).values():
+        assert nodes >= 0.9
+        assert cells >= 0.8
+
+
+@pytest.mark.parametrize(("k", "dt"), [(0, 1.0), (1, 1.0), (2, 1.0), (0, 0.5)])
+def test_default_settings_sound_and_tight_on_the_wall(k, dt):
+    # no hold argument: hold_horizon="auto" picks the horizon from the model (settle probe)
+    p = PARAMS[k]
+    st = GridPreSettings(
+        grid=wall_grid(p, (41, 15)), dt=dt, substeps=8, state_bounds=Box([-INF, 0.0], [INF, p.vmax])
+    )
+    op = GridPre(wall_system(p), st)
+    T = op.settings.hold_horizon
+    # the latest settle time is the braking time from vmax at the weakest deceleration
+    # (estimate {a,b}, hardest brake u_low), within the probe's resolution
+    assert vmax_over_a(p) <= op.hold_choice["settle"] <= vmax_over_a(p) + 2 * op.hold_choice["cap"] / 256
+    assert T == pytest.approx(1.25 * op.hold_choice["settle"])
+    for cells, nodes in score_wall(p, op, (k, dt)).values():
+        assert nodes >= 0.9
+        assert cells >= 0.8
+
+
+def vmax_over_a(p: WallParams) -> float:
+    return p.vmax / p.decel(AB)
+
+
+def test_hold_none_switches_the_certificate_off_and_auto_resolves_to_none_for_lipschitz():
+    p = PARAMS[0]
+    off = GridPre(wall_system(p), settings(p, (25, 9), hold=False))
+    assert off.settings.hold_horizon is None
+    # a Lipschitz run (the certificate needs the monotone enclosure) is unchanged by "auto"
+    from hmhs.examples import example3 as e3
+
+    st = e3.grid_settings(shape=(15, 15), substeps=8, mixture=4)
+    assert st.hold_horizon == "auto"
+    op = GridPre(e3.system("eq5", 0.05), st)
+    assert op.settings.enclosure == "lipschitz" and op.settings.hold_horizon is None
+    with pytest.raises(ConfigError, match="hold_horizon"):
+        GridPreSettings(grid=wall_grid(p, (25, 9)), dt=1.0, hold_horizon="soon")
+    with pytest.raises(ConfigError, match="hold_substeps"):
+        GridPreSettings(grid=wall_grid(p, (25, 9)), dt=1.0, hold_substeps="many")
 
 
 def test_pre_is_idempotent_on_its_own_results():

@@ -2,13 +2,15 @@
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
 from hmhs.capture import capture_sets
 from hmhs.errors import ConfigError, SetError
 from hmhs.model import HiddenModeSystem
-from hmhs.pre.grid import GridPre, GridPreSettings, grid_pre, kuhn_simplices, target_cells
+from hmhs.pre.grid import GridEdgeWarning, GridPre, GridPreSettings, grid_pre, kuhn_simplices, target_cells
 from hmhs.sets import Box, Grid, GridSet, interval_union
 
 VMAX = 4.0
@@ -129,16 +131,23 @@ def test_braking_sound_and_converging():
 
 
 def test_short_steps_are_sound_but_coarser():
+    # the re-gridding drift of short steps, shown with the hold certificate switched off
+    # (hold_horizon=None); the default certificate removes it (below)
     sys_ = braking_system()
-    long_ = GridPre(sys_, braking_settings((61, 21)))({"m"}, BAD)
-    short = GridPre(sys_, braking_settings((61, 21), dt=0.5, substeps=4))({"m"}, BAD)
+    long_ = GridPre(sys_, braking_settings((61, 21), hold_horizon=None))({"m"}, BAD)
+    with pytest.warns(GridEdgeWarning, match="fills the grid"):
+        short = GridPre(sys_, braking_settings((61, 21), dt=0.5, substeps=4, hold_horizon=None))({"m"}, BAD)
     exact = exact_braking(long_.grid)
     assert not np.any(exact & ~short.mask)
     assert short.count() > long_.count()  # re-gridding at every step only adds capture
+    held = GridPre(sys_, braking_settings((61, 21), dt=0.5, substeps=4))({"m"}, BAD)
+    assert not np.any(exact & ~held.mask)
+    assert held.count() < short.count()
 
 
 def test_without_rest_states_the_drift_captures_everything():
-    # documented limitation: a cell abstraction cannot certify "stop and stay" by itself
+    # documented limitation: a cell abstraction without the hold certificate (hold_horizon=None)
+    # cannot certify "stop and stay" by itself; the default (hold_horizon="auto") can
     sys_ = braking_system()
     s = GridPreSettings(
         grid=Grid([0.0, 0.0], [12.0, VMAX], (31, 11)),
@@ -146,8 +155,15 @@ def test_without_rest_states_the_drift_captures_everything():
         enclosure="monotone",
         substeps=4,
         state_bounds=Box([-INF, 0.0], [INF, VMAX]),
+        hold_horizon=None,
     )
-    assert GridPre(sys_, s)({"m"}, BAD).mask.all()
+    with pytest.warns(GridEdgeWarning, match="fills the grid"):
+        assert GridPre(sys_, s)({"m"}, BAD).mask.all()
+    default = GridPre(sys_, dataclasses.replace(s, hold_horizon="auto"))
+    assert default.settings.hold_horizon > 0
+    res = default({"m"}, BAD)
+    exact = exact_braking(res.grid)
+    assert not np.any(exact & ~res.mask) and not res.mask.all()
 
 
 def test_lipschitz_enclosure_on_a_linear_system_is_sound():

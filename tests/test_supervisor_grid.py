@@ -20,7 +20,9 @@ KEY = frozenset({"m"})
 
 @pytest.fixture(scope="module")
 def supervisor():
-    op = GridPre(braking_system(), braking_settings((41, 15)))
+    # the rest state is declared (safe_states), so the hold certificate is switched off here:
+    # this tests the one-period test; the hold path is tested on the wall (test_grid_wall.py)
+    op = GridPre(braking_system(), braking_settings((41, 15), hold_horizon=None))
     return GridSupervisor(op, {KEY: op(KEY, BAD)}, dt=0.2)
 
 

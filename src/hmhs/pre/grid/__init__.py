@@ -78,7 +78,10 @@ Hold certificate (``hold_horizon``): a cell is also safe when some control sampl
 ever, keeps the monotone enclosure of the cell off the target until the enclosure box is
 robustly invariant (lower corner a sub-, upper corner a super-equilibrium of the Kamke
 envelopes); no re-gridding, so resting states do not drift into the capture set
-(docs/grid.md, "hold certificate").
+(docs/grid.md, "hold certificate"). On by default with the monotone enclosure
+(``hold_horizon="auto"``: the horizon is measured from the model, ``GridPre.hold_choice``);
+:func:`conservatism` / :meth:`GridPre.conservatism` say how much of a result hangs on the
+grid.
 
 Package layout: :mod:`~hmhs.pre.grid.settings` (the frozen settings),
 :mod:`~hmhs.pre.grid.targets` (target splitting, rounding, :class:`GridCapture`),
@@ -91,13 +94,14 @@ from hmhs.pre.grid.enclosures import boxes_inside, kuhn_simplices, lipschitz_box
 from hmhs.pre.grid.kernels import box_counts, prefix_sum
 from hmhs.pre.grid.operator import GridEdgeWarning, GridPre, grid_pre, grid_pre_operator
 from hmhs.pre.grid.settings import GridPreSettings
-from hmhs.pre.grid.targets import GridCapture, target_cells, target_parts
+from hmhs.pre.grid.targets import GridCapture, conservatism, target_cells, target_parts
 
 __all__ = [
     "GridCapture",
     "GridEdgeWarning",
     "GridPre",
     "GridPreSettings",
+    "conservatism",
     "grid_pre",
     "grid_pre_operator",
     "target_cells",

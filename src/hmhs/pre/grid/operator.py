@@ -22,7 +22,7 @@ from hmhs.pre.grid.kernels import (
     tube_kernel,
 )
 from hmhs.pre.grid.settings import GridPreSettings
-from hmhs.pre.grid.targets import GridCapture, absorbing_part, split_target, target_cells
+from hmhs.pre.grid.targets import GridCapture, absorbing_part, conservatism, split_target, target_cells
 from hmhs.sets import Box, GridSet, Set
 
 
@@ -79,12 +79,15 @@ class GridPre:
                 try:
                     self._probe()
                 except ConfigError as exc:
-                    if "cooperative" not in str(exc) or settings.hold_horizon is not None:
+                    if "cooperative" not in str(exc) or settings.hold_horizon not in (None, "auto"):
                         raise
                     self.settings = dataclasses.replace(settings, enclosure="lipschitz")
         self._probe()
         self._u_dep, self._w_dep = self._dependence()
         self._shift_axes = self._shift_invariant_axes() if self.settings.shift_invariance else frozenset()
+        self.hold_choice: dict[str, Any] = {"horizon": self.settings.hold_horizon, "reason": "given"}
+        if self.settings.hold_horizon == "auto" or self.settings.hold_substeps == "auto":
+            self._resolve_hold()
 
     # -- model access -------------------------------------------------------------------------
 
@@ -296,6 +299,167 @@ class GridPre:
             out[..., moved, 0] = np.nextafter(lo, -np.inf)
             out[..., moved, 1] = np.nextafter(hi, np.inf)
         return out
+
+    # -- the model-derived hold horizon ("auto") -------------------------------------------------
+
+    def _hold_nodes(self) -> np.ndarray:
+        """Grid nodes for the hold probes: one per shift class, at most 2048 (evenly spread)."""
+        g = self.settings.grid
+        nodes = g.nodes().reshape(-1, g.dim)
+        cls = self._shift_classes(tuple(range(g.dim)), nodes)
+        if cls is not None:  # the flow commutes with the shifts: the same rates and settle times
+            nodes = cls[0]
+        if nodes.shape[0] > 2048:
+            nodes = nodes[np.linspace(0, nodes.shape[0] - 1, 2048).astype(int)]
+        return nodes
+
+    def _rates(self, nodes: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Per axis: the largest rate ``|f_i|`` and the smallest *guaranteed* rate on the nodes.
+
+        Over every control sample, mode and vertex of ``D`` (the Kamke envelopes
+        ``[min_w f_i, max_w f_i]`` at the node, all modes). The guaranteed rate at a node is
+        ``min_w |f_i|`` where the envelope does not contain 0 (the coordinate moves at least
+        that fast whatever the adversary does); its smallest positive value per axis, or
+        ``nan`` where no node has one.
+        """
+        g = self.settings.grid
+        lo_b, hi_b = self._bounds(range(g.dim))
+        x = np.clip(nodes, lo_b, hi_b)
+        nu = self.controls.shape[0]
+        pair = np.broadcast_to(x, (2, nu) + x.shape)
+        verts = self._vertices(frozenset(self.system.modes))
+        env = self._envelope(tuple(range(g.dim)), verts, self.controls, pair)
+        fastest = np.max(np.abs(env), axis=(0, 1, 2))
+        definite = np.where(env[0] > 0, env[0], np.where(env[1] < 0, -env[1], np.nan))
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore", RuntimeWarning)  # all-nan axis: no guaranteed motion
+            slowest = np.nanmin(definite, axis=(0, 1))
+        return fastest, slowest
+
+    def _may_settle(self, nodes: np.ndarray) -> bool:
+        """Whether some mode and control have a sub- and a super-equilibrium among the probe points.
+
+        Probe points: the nodes and the cell corners ``node ± spacing/2`` (clipped to
+        ``state_bounds``). An invariant box needs its lower corner a sub-equilibrium
+        (``min_w f >= 0``) and its upper one a super-equilibrium (``max_w f <= 0``) for the
+        held control, under every mode of the estimate, so under a single mode too; where no
+        probe point is one (e.g. positions that keep growing at speeds ``>= vmin > 0``) the
+        settle probe is skipped.
+        """
+        g = self.settings.grid
+        lo_b, hi_b = self._bounds(range(g.dim))
+        pts = np.clip(np.concatenate([nodes, nodes - g.spacing / 2, nodes + g.spacing / 2]), lo_b, hi_b)
+        nu = self.controls.shape[0]
+        pair = np.broadcast_to(pts, (2, nu) + pts.shape)
+        for q in self.system.modes:
+            env = self._envelope(tuple(range(g.dim)), self._vertices(frozenset([q])), self.controls, pair)
+            sub = np.all(env[0] >= 0, axis=-1).any(axis=1)  # (nu,)
+            sup = np.all(env[1] <= 0, axis=-1).any(axis=1)
+            if np.any(sub & sup):
+                return True
+        return False
+
+    def _settle_time(self, modes: frozenset[str], nodes: np.ndarray, horizon: float, substeps: int) -> float:
+        """Latest first time at which the hold enclosure of a cell becomes robustly invariant.
+
+        The cells ``nodes ± spacing/2``, every control sample held over ``[0, horizon]`` in
+        ``substeps`` substeps: the same Kamke enclosure and invariance test as
+        :meth:`hold_certificate` (one RK4 step per substep, without the error inflation and
+        the target). Per cell, the first substep end at which some control's enclosure is
+        invariant; returns the largest over the cells that settle within ``horizon`` (``nan``
+        when none does).
+        """
+        g = self.settings.grid
+        axes = tuple(range(g.dim))
+        verts = self._vertices(modes)
+        nu = self.controls.shape[0]
+        first = np.full((nu, nodes.shape[0]), np.inf)
+
+        def on_corners(k, x):
+            env = self._envelope(axes, verts, self.controls, x)
+            inv = np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)
+            first[inv & ~np.isfinite(first)] = (k + 1) * horizon / substeps
+
+        self._integrate(
+            axes, nodes, g.spacing / 2, verts, lambda k, t: None, self.controls,
+            steps=1, horizon=horizon, substeps=substeps, on_corners=on_corners,
+        )
+        first = first.min(axis=0)  # the cell's earliest-settling control
+        done = first[np.isfinite(first)]
+        return float(done.max()) if done.size else float("nan")
+
+    def _resolve_hold(self) -> None:
+        """Resolve ``hold_horizon="auto"`` / ``hold_substeps="auto"`` (monotone enclosure only).
+
+        Derivation. The hold certificate of a cell and control succeeds at the first substep
+        end where the cell's Kamke enclosure is robustly invariant (and the tubes so far miss
+        the target); any horizon is sound, a longer one certifies more at more cost. The
+        horizon chosen lets every cell's *earliest-settling* control reach its settle time
+        (the first substep end with an invariant enclosure; a control that brings the cell to
+        rest later, e.g. a mild brake next to a hard one, is tested only up to the horizon).
+        The settle times are measured, not guessed: the enclosure of every cell (one per shift
+        class, at most 2048 evenly spread) is integrated with each control sample held, for the full mode
+        set and each single mode, over a cap ``T_cap = 2 max_i span_i / r_i`` in 256
+        substeps (one RK4 step each: the probe only places the horizon), where ``span_i``
+        is the grid's extent along axis ``i`` (cells included, clipped to ``state_bounds``)
+        and ``r_i`` the smallest guaranteed rate of axis ``i`` on the nodes (:meth:`_rates`):
+        a coordinate that keeps moving at ``r_i`` or faster leaves the grid before ``T_cap /
+        2``, so a box that has not settled by ``T_cap`` has a coordinate that moves slower
+        than anywhere on the nodes, which the grid cannot resolve either. The horizon is
+        ``1.25 ×`` the latest settle time (the cells near a settle time's substep boundary
+        and the certificate's error inflation need a little more); ``None`` when no cell
+        settles within ``T_cap`` (the certificate would certify nothing), or when no node or
+        cell corner is both a possible lower and upper corner of an invariant box
+        (:meth:`_may_settle`; then the probe is skipped). For the wall model
+        this gives about ``1.25 vmax / a`` (the braking time from the top speed at the
+        weakest guaranteed deceleration ``a``), for the intersection (speeds kept above
+        ``vmin > 0``, positions never settle) ``None``.
+
+        Substeps: ``ceil(T / (2 τ))`` between 8 and 128, ``τ = min_i h_i / max|f_i|`` (the
+        shortest time a coordinate needs to cross one cell at the largest rate on the nodes),
+        so a tube box spans at most about two cells (finer tubes cost more, in the supervisor's
+        hold test from a point too; one-cell tubes gave the same sets on the wall).
+        """
+        s = self.settings
+        g = s.grid
+        horizon, substeps = s.hold_horizon, s.hold_substeps
+        if s.enclosure != "monotone":
+            if horizon == "auto":
+                horizon = None
+                self.hold_choice = {"horizon": None, "reason": "the certificate needs the monotone enclosure"}
+            substeps = 100 if substeps == "auto" else substeps
+            self.settings = dataclasses.replace(s, hold_horizon=horizon, hold_substeps=substeps)
+            return
+        nodes = self._hold_nodes()
+        fastest, slowest = self._rates(nodes)
+        lo_b, hi_b = self._bounds(range(g.dim))
+        span = np.minimum(g.upper + g.spacing / 2, hi_b) - np.maximum(g.lower - g.spacing / 2, lo_b)
+        if horizon == "auto":
+            with np.errstate(invalid="ignore", divide="ignore"):
+                crossing = span / slowest
+            crossing = crossing[np.isfinite(crossing)]
+            cap = 2.0 * float(crossing.max()) if crossing.size else float("nan")
+            settle = float("nan")
+            if np.isfinite(cap) and cap > 0 and self._may_settle(nodes):
+                mode_sets = [frozenset(self.system.modes)] + [frozenset([q]) for q in self.system.modes]
+                times = [self._settle_time(m, nodes, cap, 256) for m in dict.fromkeys(mode_sets)]
+                times = [t for t in times if np.isfinite(t)]
+                settle = max(times) if times else float("nan")
+            horizon = 1.25 * settle if np.isfinite(settle) else None
+            self.hold_choice = {
+                "horizon": horizon,
+                "cap": cap,
+                "settle": settle,
+                "reason": "1.25 x the latest settle time of a cell's earliest-settling control"
+                if horizon is not None
+                else "no cell's hold enclosure becomes invariant within the cap",
+            }
+        if substeps == "auto":
+            with np.errstate(divide="ignore"):
+                tau = float(np.min(g.spacing / fastest))
+            substeps = 100 if horizon is None else int(np.clip(np.ceil(horizon / (2.0 * tau)), 8, 128))
+        self.hold_choice["substeps"] = substeps
+        self.settings = dataclasses.replace(s, hold_horizon=horizon, hold_substeps=substeps)
 
     def lipschitz_matrix(self) -> np.ndarray:
         """The Lipschitz matrix of the lipschitz enclosure (given, or estimated once).
@@ -932,6 +1096,39 @@ class GridPre:
         out = np.zeros(g.size, dtype=np.bool_)
         node_kernel(self._kernel_pack(blocks), tube_bad, captured, out)
         return GridSet(g, out.reshape(g.shape))
+
+    def conservatism(self, modes: Iterable[str], target: Set, cells: GridSet | None = None) -> dict[str, Any]:
+        """How conservative ``Pre(modes, target)`` may be: :func:`~hmhs.pre.grid.conservatism`.
+
+        Computes the cells (when not given) and their node-level refinement, and adds the hold
+        horizon in use (``hold_horizon``; ``None``: no hold certificate, so states near rest
+        may drift into the set, see docs/grid.md) to the counts.
+
+        Examples
+        --------
+        >>> import numpy as np
+        >>> from hmhs.model import HiddenModeSystem
+        >>> from hmhs.pre.grid import GridPre, GridPreSettings
+        >>> from hmhs.sets import Box, Grid
+        >>> def f(x, u, d):  # a cart braking before x = 3
+        ...     return np.stack(np.broadcast_arrays(x[..., 1], np.where(x[..., 1] > 0, u[..., 0], 0.0)), -1)
+        >>> sys_ = HiddenModeSystem(["m"], [], {}, {"m": f}, 2, Box([-1.0], [1.0]),
+        ...                         Box([0.0], [0.0]), Box([3.0, -np.inf], [np.inf, np.inf]))
+        >>> st = GridPreSettings(Grid([0.0, 0.0], [4.0, 2.0], (9, 5)), dt=1.0,
+        ...                      state_bounds=Box([-np.inf, 0.0], [np.inf, 2.0]))
+        >>> sorted(GridPre(sys_, st).conservatism({"m"}, sys_.unsafe))
+        ['band', 'band_share', 'captured', 'freed', 'freed_share', 'hold_horizon']
+        """
+        key = self._check_modes(modes)
+        g = self.settings.grid
+        if cells is None:
+            with warnings.catch_warnings():
+                warnings.simplefilter("ignore", GridEdgeWarning)  # the caller asked for counts
+                cells = self(key, target)
+        nodes = self.node_level(key, target, cells=cells)
+        out = conservatism(cells, nodes, target_cells(target, g, self.settings.state_bounds))
+        out["hold_horizon"] = self.settings.hold_horizon
+        return out
 
     def with_step(self, dt: float, substeps: int | None = None) -> GridPre:
         """The same operator with another step ``dt`` (e.g. a supervisor's sampling period)."""

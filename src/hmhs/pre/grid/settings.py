@@ -65,10 +65,19 @@ class GridPreSettings:
         node enclosures when ``integration_steps`` is doubled), per axis.
     max_sweeps : int
         Bound on the number of sweeps of the fixed-point iteration.
-    hold_horizon : float, optional
-        Horizon of the hold certificate (docs/grid.md); ``None`` disables it.
-    hold_substeps : int
-        Tube boxes of the hold certificate over ``hold_horizon``.
+    hold_horizon : float, "auto" or None
+        Horizon (seconds) of the hold certificate (docs/grid.md, "hold certificate"); ``None``
+        switches it off. Any horizon is sound: the certificate only adds cells that are truly
+        safe, and a longer one certifies more at more cost. ``"auto"`` (default): chosen from
+        the model and the grid when the operator is built, with the monotone enclosure only
+        (with the Lipschitz one it resolves to ``None``, as the certificate needs Kamke's
+        comparison); :meth:`GridPre.hold_choice <hmhs.pre.grid.GridPre>` says what was chosen
+        and why (derivation in ``GridPre._auto_hold``).
+    hold_substeps : int or "auto"
+        Tube boxes of the hold certificate over ``hold_horizon``. ``"auto"`` (default): as many
+        as keep every tube box within about two cells (the horizon divided by twice the
+        shortest time any coordinate needs to cross one cell at the largest rate ``|f_i|`` on
+        the grid nodes), between 8 and 128.
     shift_invariance : bool
         Integrate the enclosures once per class of nodes that differ only along axes ``f`` does
         not depend on (probed; axes with finite ``state_bounds`` excluded), and shift the
@@ -89,8 +98,8 @@ class GridPreSettings:
     state_bounds: Box | None = field(default=None, compare=False)
     tolerance: float | str = "auto"
     max_sweeps: int = 100_000
-    hold_horizon: float | None = None
-    hold_substeps: int = 100
+    hold_horizon: float | str | None = "auto"
+    hold_substeps: int | str = "auto"
     shift_invariance: bool = True
 
     def __post_init__(self) -> None:
@@ -106,8 +115,11 @@ class GridPreSettings:
         object.__setattr__(self, "control_samples", cs_t if len(cs_t) > 1 else cs_t[0])
         for name in ("substeps", "integration_steps", "mixture_resolution", "max_sweeps", "hold_substeps"):
             v = getattr(self, name)
+            if name == "hold_substeps" and v == "auto":
+                continue
             if isinstance(v, bool) or not isinstance(v, int) or v < 1:
-                raise field_error(ConfigError, name, "must be an integer >= 1", v)
+                extra = " or 'auto'" if name == "hold_substeps" else ""
+                raise field_error(ConfigError, name, "must be an integer >= 1" + extra, v)
         if self.enclosure not in _ENCLOSURES:
             raise field_error(ConfigError, "enclosure", f"must be one of {list(_ENCLOSURES)}", self.enclosure)
         if self.lipschitz is not None:
@@ -141,16 +153,16 @@ class GridPreSettings:
                 raise field_error(ConfigError, "state_bounds", "must be non-empty")
         if not isinstance(self.shift_invariance, bool):
             raise field_error(ConfigError, "shift_invariance", "must be a bool", self.shift_invariance)
-        if self.hold_horizon is not None and not (
+        if self.hold_horizon is not None and self.hold_horizon != "auto" and not (
             isinstance(self.hold_horizon, int | float)
             and not isinstance(self.hold_horizon, bool)
             and math.isfinite(self.hold_horizon)
             and self.hold_horizon > 0
         ):
             raise field_error(
-                ConfigError, "hold_horizon", "must be a finite float > 0 or None", self.hold_horizon
+                ConfigError, "hold_horizon", "must be a finite float > 0, 'auto' or None", self.hold_horizon
             )
-        if self.hold_horizon is not None and self.enclosure == "lipschitz":
+        if self.hold_horizon not in (None, "auto") and self.enclosure == "lipschitz":
             raise field_error(
                 ConfigError, "hold_horizon", "the hold certificate needs enclosure='monotone'", self.enclosure
             )

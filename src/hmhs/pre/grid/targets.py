@@ -192,3 +192,61 @@ def target_cells(target: Set, grid: Grid, state_bounds: Box | None = None) -> np
             continue
         out[tuple(slice(a, b_ + 1) for a, b_ in zip(i_lo, i_hi, strict=True))] = True
     return out
+
+
+def conservatism(cells: GridSet, nodes: GridSet, target: np.ndarray | None = None) -> dict[str, Any]:
+    """How much of a grid capture set hangs on the discretisation (cheap, from two results).
+
+    ``cells`` is the set-sound result (:meth:`GridPre.__call__ <hmhs.pre.grid.GridPre>`),
+    ``nodes`` its node-level refinement on the same grid, ``target`` the mask of target cells
+    (left out of the counts; ``None``: none).
+
+    Returns a dict of counts over the captured non-target cells (``captured``):
+
+    - ``freed``: cells whose *node* the node-level refinement proves safe (one more game step
+      from the node point, sound at nodes). Their node lies outside the true ``Pre``: the cell
+      set is provably conservative there, by the cell width. A lower bound on the cell set's
+      excess at the nodes, not an upper one.
+    - ``band``: cells with a safe face-neighbour, i.e. the one-cell layer along the computed
+      boundary whose verdict a finer grid may change. With ``band_share = band / captured``
+      it says how much of the set is boundary layer.
+    - ``freed_share = freed / captured``.
+
+    What it does not bound: cells captured deep inside the set through accumulated
+    re-gridding (the drift near rest, which the hold certificate removes) are in neither
+    count; only a finer grid, a longer step or a reference set reveals them. A large
+    ``freed_share`` or ``band_share`` says the grid is coarse for this set.
+
+    Examples
+    --------
+    >>> import numpy as np
+    >>> from hmhs.sets import Grid, GridSet
+    >>> g = Grid([0.0], [4.0], (5,))
+    >>> cells = GridSet(g, np.array([False, False, True, True, True]))
+    >>> nodes = GridSet(g, np.array([False, False, False, True, True]))
+    >>> conservatism(cells, nodes, np.array([False, False, False, False, True]))["freed"]
+    1
+    """
+    if not isinstance(cells, GridSet) or not isinstance(nodes, GridSet) or cells.grid != nodes.grid:
+        raise field_error(SetError, "nodes", "must be a GridSet on the grid of cells", nodes)
+    c = np.asarray(cells.mask, dtype=bool)
+    t = np.zeros_like(c) if target is None else np.asarray(target, dtype=bool).reshape(c.shape)
+    own = c & ~t
+    safe = ~c
+    near = np.zeros_like(c)
+    for a in range(c.ndim):
+        lo = [slice(None)] * c.ndim
+        hi = [slice(None)] * c.ndim
+        lo[a], hi[a] = slice(None, -1), slice(1, None)
+        near[tuple(lo)] |= safe[tuple(hi)]
+        near[tuple(hi)] |= safe[tuple(lo)]
+    captured = int(own.sum())
+    freed = int((own & ~np.asarray(nodes.mask, dtype=bool)).sum())
+    band = int((own & near).sum())
+    return {
+        "captured": captured,
+        "freed": freed,
+        "band": band,
+        "freed_share": freed / captured if captured else 0.0,
+        "band_share": band / captured if captured else 0.0,
+    }
