@@ -86,12 +86,20 @@ def test_grid_sets_contain_analytic_and_converge(variant):
     assert w is not None and sets[e3.QO].contains(w)
 
 
-def test_figure_and_cli(tmp_path):
+def test_figure_and_cli(tmp_path, capsys):
     s = e3.grid_settings(shape=(15, 15), substeps=45, mixture=6)
     from hmhs.app.figure import figure
+    from hmhs.pre.grid import conservatism, target_cells
 
     paths = figure("example3", tmp_path / "a", settings=s, progress=False)
     assert [p.name for p in paths] == ["fig2.png", "fig2_paper_reading.png"]
+    # how conservative each grid set may be: one line per set, the counts of conservatism()
+    out = capsys.readouterr().out
+    cells, nodes = e3.grid_pre_pairs("eq5", 0.05, "control", s)[e3.QO]
+    c = conservatism(cells, nodes, target_cells(e3.BAD, s.grid))
+    assert 0 < c["freed"] < c["captured"] and 0 < c["band"] <= c["captured"]
+    assert f"eq5 Pre(qo, Bad): {c['captured']} cells besides Bad, {c['freed']} " in out
+    assert out.count("freed at the node") == 6
     assert all(p.stat().st_size > 10_000 for p in paths)
     from hmhs.cli import app
 

@@ -60,13 +60,18 @@ def figure(name: str, out: str, u_min: float = 0.05, *, progress: bool = True,
                    TimeElapsedColumn(), disable=not progress, transient=False)
     with bar:
         job = bar.add_task("panels", total=2 * len(ex.VARIANTS))
+        bar.console.print(CONSERVATISM_KEY, soft_wrap=True)
         for reading, fname in (("control", "fig2.png"), ("uncontrolled", "fig2_paper_reading.png")):
             fig, axes = plt.subplots(1, 2, figsize=(11, 6.0), constrained_layout=True)
             for ax, variant in zip(axes, ex.VARIANTS, strict=True):
                 if reading == "control":
-                    sets = ex.grid_pre_sets(variant, u_min, reading, settings)
+                    pairs = ex.grid_pre_pairs(variant, u_min, reading, settings)
+                    sets = {q: nodes for q, (_, nodes) in pairs.items()}
                     masks = {k: sets[q].mask.T for k, q in keys.items()}
                     c_sets = (sets[ex.Q1], sets[ex.Q2])
+                    for k, q in keys.items():
+                        line = _conservatism_line(variant, k, *pairs[q], g, ex.BAD)
+                        bar.console.print(line, soft_wrap=True)
                 else:
                     nodes = g.nodes()
                     masks = {k: ex.analytic_pre(q, variant, u_min, reading).contains(nodes).T
@@ -105,3 +110,22 @@ def figure(name: str, out: str, u_min: float = 0.05, *, progress: bool = True,
             fig.legend(handles=handles, loc="outside lower center", ncol=2, fontsize=9, frameon=False)
             paths.append(save_figure(fig, folder / fname))
     return paths
+
+
+def _conservatism_line(variant: str, label: str, cells: Any, nodes: Any, grid: Any, bad: Any) -> str:
+    """One console line: how much of a grid set hangs on the grid (hmhs.pre.grid.conservatism)."""
+    from hmhs.pre.grid import conservatism, target_cells
+
+    c = conservatism(cells, nodes, target_cells(bad, grid))
+    return (
+        f"{variant} Pre({label}, Bad): {c['captured']} cells besides Bad, {c['freed']} "
+        f"({c['freed_share']:.0%}) freed at the node, {c['band']} ({c['band_share']:.0%}) in the band"
+    )
+
+
+#: Printed once before the per-set lines of :func:`_conservatism_line`.
+CONSERVATISM_KEY = (
+    "grid sets, how much hangs on the grid: 'freed' = captured cells whose node the node "
+    "refinement proves safe (the figure shows the refined set); 'band' = captured cells next "
+    "to a safe cell (a finer grid may change them). Neither bounds drift deep inside a set."
+)

@@ -244,6 +244,28 @@ def grid_pre_sets(
     node_level: bool = True,
 ) -> dict[frozenset[str], GridSet]:
     """Grid ``Pre(q1, Bad)``, ``Pre(q2, Bad)``, ``Pre(q̂o, Bad)`` (node-level by default)."""
+    pairs = grid_pre_pairs(variant, u_min, reading, settings, node_level=node_level)
+    return {key: (nodes if node_level else cells) for key, (cells, nodes) in pairs.items()}
+
+
+def grid_pre_pairs(
+    variant: str = "eq5",
+    u_min: float = 0.05,
+    reading: str = "control",
+    settings: Any = None,
+    node_level: bool = True,
+) -> dict[frozenset[str], tuple[GridSet, GridSet | None]]:
+    """Per estimate: (set-sound cells, node-level refinement or ``None``) of ``Pre(·, Bad)``.
+
+    With both, :func:`hmhs.pre.grid.conservatism` says how much of each set hangs on the grid.
+
+    Examples
+    --------
+    >>> from hmhs.examples import example3 as ex
+    >>> pairs = ex.grid_pre_pairs(settings=ex.grid_settings(shape=(9, 9), substeps=9, mixture=4))
+    >>> sorted(len(k) for k in pairs)
+    [1, 1, 2]
+    """
     from hmhs.pre.grid import GridPre
 
     settings = grid_settings() if settings is None else settings
@@ -258,7 +280,7 @@ def grid_pre_sets(
             else GridPre(sys_, _replace(settings, mixture_resolution=mixture))
         )
         cells = op_k(key, BAD)
-        out[key] = op_k.node_level(key, BAD, cells=cells) if node_level else cells
+        out[key] = (cells, op_k.node_level(key, BAD, cells=cells) if node_level else None)
     return out
 
 
