@@ -15,12 +15,17 @@ supervisor of Prop. 15 passes the input at every point of a 3^4 lattice of the b
 ``x ± r``), the grid supervisor must pass the input too. Printed per margin ``r`` (in cells):
 the states tested and the share passed.
 
-The wall model is scored by ``tests/test_grid_wall.py`` (cheap, in the test suite).
+- ``wall``: the wall model (``tests/wall_model.py``: its three parameter sets at ``dt = 1``, the
+  default one at ``dt = 0.5``, and the tutorial's 61×21 settings) with the *default* grid
+  settings (no hold argument; ``--hold none`` switches the hold certificate off), Alg. 1 then
+  the node refinement, against the analytic stopping-distance sets. The same checks run in
+  ``tests/test_grid_wall.py`` and ``tests/test_tutorial.py``.
 
 Usage::
 
     python benchmarks/bench_grid_references.py example3 --shapes 36 71
     python benchmarks/bench_grid_references.py intersection --shape 31 11 --states 300
+    python benchmarks/bench_grid_references.py wall [--hold none]
 """
 
 from __future__ import annotations
@@ -173,9 +178,54 @@ def run_intersection(args) -> int:
     return 0
 
 
+def run_wall(args) -> int:
+    from pathlib import Path
+
+    sys.path.insert(0, str(Path(__file__).resolve().parents[1]))  # the repository root, for tests
+    from tests.test_grid_wall import PARAMS
+    from tests.wall_model import AB, INF, B, WallParams, exact_wall, wall_estimator, wall_grid, wall_system
+
+    from hmhs.capture import capture_sets
+    from hmhs.pre.grid import GridPre, GridPreSettings
+    from hmhs.sets import Box, Grid
+
+    params = PARAMS
+    cases = [(f"wall params {k}, 41x15, dt 1", p, wall_grid(p, (41, 15)), 1.0) for k, p in enumerate(params)]
+    cases.append(("wall params 0, 41x15, dt 0.5", params[0], wall_grid(params[0], (41, 15)), 0.5))
+    cases.append(("tutorial, 61x21, dt 1", WallParams(), Grid([0.0, 0.0], [36.0, 10.0], (61, 21)), 1.0))
+    hold = {} if args.hold == "auto" else {"hold_horizon": None}
+    print(f"wall model, default grid settings{'' if not hold else ', hold_horizon=None'}")
+    for name, p, grid, dt in cases:
+        s = wall_system(p)
+        t0 = time.perf_counter()
+        bounds = Box([-INF, 0.0], [INF, p.vmax])
+        st = GridPreSettings(grid=grid, dt=dt, substeps=8, state_bounds=bounds, **hold)
+        op = GridPre(s, st)
+        with warnings.catch_warnings():
+            warnings.simplefilter("ignore")  # "fills the grid" without the certificate: scored below
+            res = capture_sets(wall_estimator(s), s.unsafe, op)
+        targets = {B: s.unsafe, AB: s.unsafe | res[B]}
+        lines = []
+        for q in (AB, B):
+            ex, c = exact_wall(p, grid, q), res[q].mask
+            nd = op.node_level(q, targets[q], cells=res[q]).mask
+            lines.append(
+                f"  {''.join(sorted(q))}: missed {int((ex & ~nd).sum())} (cells {int((ex & ~c).sum())}), "
+                f"IoU nodes {_iou(ex, nd):.3f}, cells {_iou(ex, c):.3f}"
+            )
+        T = op.settings.hold_horizon
+        print(
+            f"{name}: hold_horizon {'None' if T is None else f'{T:.2f} s'}, "
+            f"hold_substeps {op.settings.hold_substeps}, {time.perf_counter() - t0:.1f} s"
+        )
+        print("\n".join(lines))
+    return 0
+
+
 def main(argv: list[str] | None = None) -> int:
     ap = argparse.ArgumentParser(description=__doc__.splitlines()[0])
-    ap.add_argument("reference", choices=["example3", "intersection"])
+    ap.add_argument("reference", choices=["example3", "intersection", "wall"])
+    ap.add_argument("--hold", choices=["auto", "none"], default="auto", help="wall: hold_horizon")
     ap.add_argument("--shapes", nargs="+", type=int, default=[36, 71], help="Example 3 grid sizes")
     ap.add_argument("--shape", nargs=2, type=int, default=[31, 11], metavar=("NPOS", "NVEL"))
     ap.add_argument("--vrange", nargs=2, type=float, default=[0.0, 30.0])
@@ -183,7 +233,8 @@ def main(argv: list[str] | None = None) -> int:
     ap.add_argument("--states", type=int, default=200, help="supervisor test states")
     ap.add_argument("--seed", type=int, default=14)
     args = ap.parse_args(argv)
-    return run_example3(args) if args.reference == "example3" else run_intersection(args)
+    runs = {"example3": run_example3, "intersection": run_intersection, "wall": run_wall}
+    return runs[args.reference](args)
 
 
 if __name__ == "__main__":

@@ -46,6 +46,15 @@ class GridPre:
         Provides ``f(x, q, u, d)``, ``U`` and the per-mode ``D`` (Def. 1).
     settings : GridPreSettings
 
+    Attributes
+    ----------
+    settings : GridPreSettings
+        The settings with every ``"auto"`` resolved (enclosure, hold horizon and substeps).
+    hold_choice : dict
+        How the hold horizon was chosen: ``horizon``, ``substeps``, ``reason`` and, for
+        ``"auto"``, the probe's ``cap`` and latest ``settle`` time (docs/grid.md, "the default
+        horizon").
+
     Raises
     ------
     ConfigError
@@ -1056,9 +1065,15 @@ class GridPre:
         if captured.all() and not target.all():
             warnings.warn(
                 f"Pre({label}, target) fills the grid: every cell is captured. Typical cause: the "
-                "re-gridding drift of slow or resting states (no cell certified safe); set "
-                "hold_horizon (certifies 'hold a control for ever', e.g. brake and stay), declare "
-                "safe_states (exits), or check that some state can avoid the target",
+                "re-gridding drift of slow or resting states (no cell certified safe); "
+                + (
+                    "the hold certificate is off (hold_horizon=None): leave hold_horizon at 'auto' "
+                    "or give a horizon (certifies 'hold a control for ever', e.g. brake and stay), "
+                    if self.settings.hold_horizon is None
+                    else f"the hold certificate (horizon {self.settings.hold_horizon:.3g} s) certified "
+                    "no cell: try a longer hold_horizon, "
+                )
+                + "declare safe_states (exits), or check that some state can avoid the target",
                 GridEdgeWarning,
                 stacklevel=3,
             )

@@ -71,8 +71,8 @@ class GridPreSettings:
         safe, and a longer one certifies more at more cost. ``"auto"`` (default): chosen from
         the model and the grid when the operator is built, with the monotone enclosure only
         (with the Lipschitz one it resolves to ``None``, as the certificate needs Kamke's
-        comparison); :meth:`GridPre.hold_choice <hmhs.pre.grid.GridPre>` says what was chosen
-        and why (derivation in ``GridPre._auto_hold``).
+        comparison); the operator's ``hold_choice`` says what was chosen and why (derivation:
+        docs/grid.md, "the default horizon").
     hold_substeps : int or "auto"
         Tube boxes of the hold certificate over ``hold_horizon``. ``"auto"`` (default): as many
         as keep every tube box within about two cells (the horizon divided by twice the
