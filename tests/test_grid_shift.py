@@ -60,6 +60,9 @@ def test_intersection_fast_path_identical_sets():
     )
     fast, slow = _both(sys_, s)
     assert fast._shift_axes == {0, 2} and slow._shift_axes == frozenset()
+    # speeds stay >= vmin > 0, so no state comes to rest: the default hold horizon resolves to None
+    assert fast.settings.hold_horizon is None and slow.settings.hold_horizon is None
+    assert "no state can come to rest" in fast.hold_choice["reason"]
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # the edge warning (small grid) is not under test
         cf, cs = fast(ix.Q1, sys_.unsafe), slow(ix.Q1, sys_.unsafe)

@@ -7,6 +7,8 @@ cross-checked against the analytic stopping-distance sets for several parameter 
 
 from __future__ import annotations
 
+import dataclasses
+
 import numpy as np
 import pytest
 
@@ -97,6 +99,29 @@ def test_default_settings_sound_and_tight_on_the_wall(k, dt):
     for cells, nodes in score_wall(p, op, (k, dt)).values():
         assert nodes >= 0.9
         assert cells >= 0.8
+
+
+def test_default_horizon_is_tight_a_longer_one_certifies_nothing_more():
+    # any horizon is sound; twice the default horizon (and substeps) gives the same cells, half
+    # of it loses cells of the widest estimate (their braking enclosure settles too late)
+    p = PARAMS[0]
+    s = wall_system(p)
+    bounds = Box([-INF, 0.0], [INF, p.vmax])
+    st = GridPreSettings(grid=wall_grid(p, (41, 15)), dt=1.0, substeps=8, state_bounds=bounds)
+    op = GridPre(s, st)
+    T, S = op.settings.hold_horizon, op.settings.hold_substeps
+    assert 8 <= S <= 128
+
+    def sets(pre):
+        return capture_sets(wall_estimator(s), s.unsafe, pre)
+
+    auto = sets(op)
+    longer = sets(GridPre(s, dataclasses.replace(st, hold_horizon=2 * T, hold_substeps=2 * S)))
+    shorter = sets(GridPre(s, dataclasses.replace(st, hold_horizon=T / 2, hold_substeps=S // 2)))
+    for q in (AB, B):
+        assert np.array_equal(auto[q].mask, longer[q].mask)
+        assert np.all(auto[q].mask <= shorter[q].mask)
+    assert shorter[AB].count() > auto[AB].count()
 
 
 def vmax_over_a(p: WallParams) -> float:

@@ -449,7 +449,8 @@ class GridPre:
             crossing = crossing[np.isfinite(crossing)]
             cap = 2.0 * float(crossing.max()) if crossing.size else float("nan")
             settle = float("nan")
-            if np.isfinite(cap) and cap > 0 and self._may_settle(nodes):
+            may = bool(np.isfinite(cap) and cap > 0 and self._may_settle(nodes))
+            if may:
                 mode_sets = [frozenset(self.system.modes)] + [frozenset([q]) for q in self.system.modes]
                 times = [self._settle_time(m, nodes, cap, 256) for m in dict.fromkeys(mode_sets)]
                 times = [t for t in times if np.isfinite(t)]
@@ -461,7 +462,9 @@ class GridPre:
                 "settle": settle,
                 "reason": "1.25 x the latest settle time of a cell's earliest-settling control"
                 if horizon is not None
-                else "no cell's hold enclosure becomes invariant within the cap",
+                else "no cell's hold enclosure becomes invariant within the cap"
+                if may
+                else "no state can come to rest (no node or cell corner is an equilibrium corner)",
             }
         if substeps == "auto":
             with np.errstate(divide="ignore"):
