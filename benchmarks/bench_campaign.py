@@ -10,7 +10,7 @@ Usage (no command: ``throughput`` with its defaults)::
 ``--workers`` process workers (target on 2 cores: <= 60 s for one supervisor), plus the time of
 the first chunk in process (JIT and model set-up included) for reference.
 
-``validate``: the campaign of the issue: all supervisors on the same >= 1e5 episodes with 1 and 2
+``validate``: the validation campaign: all supervisors on the same >= 1e5 episodes with 1 and 2
 process workers (metrics compared for identity), then the falsifier with its full budget for every
 supervisor and the two negative controls. Writes metrics.json, falsification.json, the figures and
 a Markdown table to ``--out``.

@@ -1,4 +1,4 @@
-"""Grid Pre and grid supervisor against analytic references (issue 14, "What must be shown").
+"""Grid Pre and grid supervisor against analytic references, scored node by node.
 
 Two references, scored node by node with the current code:
 

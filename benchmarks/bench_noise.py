@@ -1,4 +1,4 @@
-"""Decision latency with the measurement model vs without (issue 10), same run.
+"""Decision latency with the measurement model vs without, same run.
 
     python benchmarks/bench_noise.py [--states 200000] [--repeat 5]
     python benchmarks/bench_noise.py --scene four-way      # N = 3 agents, 3 zones

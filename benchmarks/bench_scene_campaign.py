@@ -1,4 +1,4 @@
-"""Scene campaigns and falsification at full size (issue 9): N = 2 and 3, 1e4 episodes x 600 steps.
+"""Scene campaigns and falsification at full size: N = 2 and 3, 1e4 episodes x 600 steps.
 
 Runs, with fixed seeds, and prints one JSON line per result (plus the machine load):
 
@@ -7,7 +7,7 @@ Runs, with fixed seeds, and prints one JSON line per result (plus the machine lo
 - ``campaign random-N``: random scenes (``hmhs.scenes.random_scene(seed, N)``), N = 2 and 3;
 - ``falsify``: the falsifier (corners, Sobol, differential evolution; adversarial agents and
   switch times) on the estimator supervisor and on ignore:<agent> (stops at the first hit);
-- ``throughput``: the four-way campaign with the estimator alone (the benchmark of issue 9:
+- ``throughput``: the four-way campaign with the estimator alone (the throughput benchmark:
   1e4 episodes x 600 steps), wall and CPU seconds.
 
 Usage: ``python benchmarks/bench_scene_campaign.py [all|campaign|falsify|throughput]

@@ -7,7 +7,7 @@ Usage::
 1. ``--episodes`` episodes of random traffic in this process with the hmhs supervisor: per step,
    the wall time of ``controller.step`` (estimators + supervisor decision) against the wall time of
    ``libsumo.simulationStep`` (SUMO's own step) and of the state readout through libsumo (getters).
-   Goal of the issue: supervisor <= 20 % of SUMO's step time. Then more episodes with the
+   Target: supervisor <= 20 % of SUMO's step time. Then more episodes with the
    controller's parts timed: its one numba kernel and the Python around it (the timer adds about
    0.1 us).
 2. ``--campaign`` episodes x 3 supervisors on a LocalCluster of ``--workers`` process workers

@@ -1,4 +1,4 @@
-"""Sweeps for issue 10: a closed loop under measurement errors and delays.
+"""Sweeps: a closed loop under measurement errors and delays.
 
     python benchmarks/sweep_noise.py --episodes 400 --out runs/noise-sweep
     python benchmarks/sweep_noise.py --scene four-way --episodes 400 --out runs/noise-sweep-4way

@@ -1,7 +1,7 @@
 """The manual speaks of the product, not of the project's history or anybody's machine.
 
-Scanned: every page under docs/, README.md, every docstring under src/hmhs (module, class,
-function) and the package data (scenario files, SUMO networks). Refused: words of the project's
+Scanned: every page under docs/, README.md, every docstring under src/hmhs and benchmarks/
+(module, class, function; a benchmark's docstring is its --help) and the package data (scenario files, SUMO networks). Refused: words of the project's
 own history (sessions, waves, engineers, issue numbers, closing notes, "the lead") and absolute
 paths of a machine (``/work/...``, ``/root/...``, ``/home/...``, ``C:\\...``). History belongs in
 git; a measured result names its date, commit, command and machine instead.
@@ -53,7 +53,7 @@ def texts() -> list[tuple[str, str]]:
     items: list[tuple[str, str]] = []
     for p in sorted((ROOT / "docs").rglob("*.md")) + [ROOT / "README.md"]:
         items.append((str(p.relative_to(ROOT)), p.read_text(encoding="utf-8")))
-    for p in sorted(SRC.rglob("*.py")):
+    for p in sorted(SRC.rglob("*.py")) + sorted((ROOT / "benchmarks").glob("*.py")):
         for line, doc in _docstrings(p):
             items.append((f"{p.relative_to(ROOT)}:{line} (docstring)", doc))
     for ext in ("*.toml", "*.xml"):
