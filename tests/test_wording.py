@@ -1,10 +1,11 @@
 """The manual speaks of the product, not of the project's history or anybody's machine.
 
 Scanned: every page under docs/, README.md, every docstring under src/hmhs and benchmarks/
-(module, class, function; a benchmark's docstring is its --help) and the package data (scenario files, SUMO networks). Refused: words of the project's
-own history (sessions, waves, engineers, issue numbers, closing notes, "the lead") and absolute
-paths of a machine (``/work/...``, ``/root/...``, ``/home/...``, ``C:\\...``). History belongs in
-git; a measured result names its date, commit, command and machine instead.
+(module, class, function; a benchmark's docstring is its --help) and the package data
+(scenario files, SUMO networks). Refused: words of the project's own history (sessions, waves,
+engineers, issue numbers, closing notes, "the lead") and absolute paths of a machine
+(``/work/...``, ``/root/...``, ``/home/...``, ``C:\\...``). History belongs in git; a measured
+result names its date, commit, command and machine instead.
 """
 
 from __future__ import annotations
