@@ -193,7 +193,8 @@ def test_report_embeds_only_regular_png_files_inside_the_folder(tmp_path):
     ('{"a": ' * 40 + "1" + "}" * 40, "nested deeper"),
     ("1" * 5000, "not usable JSON"),
     ("\xff\xfe", "not UTF-8"),
-])
+], ids=["deep", "list", "nested", "long-int", "not-utf8"])  # short ids: pytest puts the id in
+# PYTEST_CURRENT_TEST, and a 200 kB one makes every subprocess fail with E2BIG (seen under CI=true)
 def test_malformed_result_files_are_one_line(tmp_path, content, words):
     folder = tmp_path / "res"
     folder.mkdir()
