@@ -229,9 +229,13 @@ def campaign_figures(result: Any, out: Path) -> list[Path]:
         ax.set_xticks(x, names, rotation=25, ha="right")
         ax.margins(y=0.15)
     steps = result.metrics.get("restrictiveness") or []
-    ns = [f"{s['lower']} vs {s['higher']}" for s in steps if s["status"] != "holds"]
-    note = ("mean |u − u_d|, paired 95 % intervals (metrics.json): not significant: " + "; ".join(ns)) \
-        if ns else "every neighbour in the |u − u_d| ordering differs significantly (paired 95 % intervals)"
+    words = {"not significant": "not significant", "equivalent": "within the margin of equivalence",
+             "contradicted": "reversed"}
+    groups = {w: [f"{s['lower']} vs {s['higher']}" for s in steps if s["status"] == st]
+              for st, w in words.items()}
+    parts = [f"{w}: " + "; ".join(pairs) for w, pairs in groups.items() if pairs]
+    note = ("mean |u − u_d|, paired 95 % intervals (metrics.json): " + "; ".join(parts) if parts else
+            "every neighbour in the |u − u_d| ordering differs significantly (paired 95 % intervals)")
     fig.suptitle(f"Restrictiveness on the same {n_ep} episodes (seed {result.spec.seed})\n{note}",
                  fontsize=10)
     fig.tight_layout()
