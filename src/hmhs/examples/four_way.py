@@ -35,6 +35,8 @@ from typing import Any
 
 import numpy as np
 
+from hmhs.geometry import overlap_grid, zone_box
+
 #: Lane width (m), vehicle length and width (m).
 LANE: float = 3.5
 LENGTH: float = 4.5
@@ -64,31 +66,6 @@ def lanes() -> tuple[Any, ...]:
     )
 
 
-def _corners(xy: np.ndarray, heading: np.ndarray) -> np.ndarray:
-    """Corners (..., 4, 2) of rectangles whose front centre is ``xy`` along ``heading``."""
-    c, s = np.cos(heading)[..., None], np.sin(heading)[..., None]
-    along = np.array([0.0, 0.0, -LENGTH, -LENGTH])
-    across = np.array([0.5, -0.5, -0.5, 0.5]) * WIDTH
-    x = xy[..., 0:1] + c * along - s * across
-    y = xy[..., 1:2] + s * along + c * across
-    return np.stack([x, y], axis=-1)
-
-
-def _overlap(a: np.ndarray, b: np.ndarray) -> np.ndarray:
-    """Separating-axis test for convex quadrilaterals ``a``, ``b`` (..., 4, 2): True if they
-    intersect (touching counts)."""
-    out = np.ones(np.broadcast_shapes(a.shape[:-2], b.shape[:-2]), dtype=bool)
-    for poly in (a, b):
-        edges = np.roll(poly, -1, axis=-2) - poly
-        normals = np.stack([-edges[..., 1], edges[..., 0]], axis=-1)  # (..., 4, 2)
-        for k in range(4):
-            n = normals[..., k, :][..., None, :]
-            pa = np.sum(a * n, axis=-1)
-            pb = np.sum(b * n, axis=-1)
-            out &= ~((pa.max(-1) < pb.min(-1)) | (pb.max(-1) < pa.min(-1)))
-    return out
-
-
 def derive_zone(agent: int, step: float = ZONE_STEP) -> tuple[tuple[float, float], tuple[float, float]]:
     """The conflict zone of agent ``agent`` (0, 1, 2) from the geometry (module docstring).
 
@@ -101,14 +78,12 @@ def derive_zone(agent: int, step: float = ZONE_STEP) -> tuple[tuple[float, float
     reach = 2 * LANE + LENGTH + LANE
     s_e = np.arange(APPROACH - reach, APPROACH + reach, step)
     s_a = np.arange(APPROACH - reach - 15.0, APPROACH + reach + 15.0, step)
-    pe = _corners(*ego.pose(s_e))
-    pa = _corners(*other.pose(s_a))
-    hit = _overlap(pe[:, None], pa[None, :])
-    if not hit.any():
-        raise ValueError(f"agent {agent}: the paths never overlap")  # geometry bug, not input
-    ie, ia = np.nonzero(hit)
-    return ((float(s_e[ie.min()] - step), float(s_e[ie.max()] + step)),
-            (float(s_a[ia.min()] - step), float(s_a[ia.max()] + step)))
+    size = (LENGTH, WIDTH, 0.0)  # path coordinates are the fronts
+    hit = overlap_grid(ego.pose, other.pose, s_e, s_a, size, size)
+    try:
+        return zone_box(hit, s_e, s_a, step)
+    except ValueError:
+        raise ValueError(f"agent {agent}: the paths never overlap") from None  # geometry bug, not input
 
 
 def roadmap() -> Any:
