@@ -390,6 +390,58 @@ def sumo_evaluate(
                     measurement=measurement, supervisors=supervisors))
 
 
+# --- CommonRoad (hmhs.integrations.commonroad, extra hmhs[commonroad]): bodies in hmhs.app.commonroad --
+
+commonroad_app = typer.Typer(help="Recorded traffic on real maps: CommonRoad scenarios, take-over log replay "
+                                  "(pip install 'hmhs\\[commonroad]').")
+app.add_typer(commonroad_app, name="commonroad")
+
+
+@commonroad_app.command("run")
+def commonroad_run(
+    scenario: str = typer.Argument(..., help="A CommonRoad scenario file (XML)."),
+    out: str = typer.Option("runs/commonroad", "--out", help="Output folder (summary.json, takeover.png)."),
+    ego: int = typer.Option(None, "--ego", help="Id of the recorded car to take over (default: the first "
+                                                "candidate)."),
+    bands: str = typer.Option("fitted", "--bands",
+                              help="Driver bands: fitted (from the recording) or paper."),
+    no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figure."),
+) -> None:
+    """One take-over episode: a recorded car becomes the supervised ego, the others replay."""
+    from hmhs.app import commonroad as body
+
+    typer.echo(call(body.run, scenario, out=out, ego=ego, bands=bands, figures=not no_figures))
+
+
+@commonroad_app.command("evaluate")
+def commonroad_evaluate(
+    scenarios: Annotated[list[str], typer.Argument(help="Scenario files or folders of *.xml.")],
+    out: str = typer.Option("runs/commonroad/evaluate", "--out", help="Folder for metrics, bands, table."),
+    workers: int = typer.Option(0, "--workers", help="LocalCluster of N process workers (0: in process)."),
+    chunk_size: int = typer.Option(10, "--chunk-size", help="Episodes per chunk."),
+    no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
+    resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
+) -> None:
+    """Every recorded car that crosses a conflict zone taken over once; bands fitted and the paper's."""
+    from hmhs.app import commonroad as body
+
+    typer.echo(call(body.evaluate, scenarios, out=out, workers=workers, chunk_size=chunk_size,
+                    progress=not no_progress, resume=resume))
+
+
+@commonroad_app.command("import")
+def commonroad_import(
+    scenario: str = typer.Argument(..., help="A CommonRoad scenario file (XML)."),
+    out: str = typer.Option(..., "--out", help="Scene file (TOML) to write."),
+    ego: int = typer.Option(None, "--ego", help="Id of the recorded car that becomes the ego."),
+    force: bool = typer.Option(False, "--force", help="Replace an existing file."),
+) -> None:
+    """A scene file of the real map with simulated drivers, for run/evaluate/check --config."""
+    from hmhs.app import commonroad as body
+
+    typer.echo(call(body.import_scene, scenario, out=out, ego=ego, force=force))
+
+
 # --- Gymnasium safety shield (hmhs[gym]; body in hmhs.app.shield) ----------------------------
 
 shield_app = typer.Typer(help="The Gymnasium / highway-env safety shield (pip install 'hmhs\\[gym]').")

@@ -64,7 +64,8 @@ def fit_bands(samples: np.ndarray, coverage: float = 0.99, name: str = "fitted")
     lo, hi = min(float(lo), -1e-3), max(float(hi), 1e-3)
     d = max(hi, -lo) / 2.8
     beta = (hi - d, 0.0, lo + d)
-    env = (min(PAPER_BANDS.envelope[0], float(x.min()) - 1.0), max(PAPER_BANDS.envelope[1], float(x.max()) + 1.0))
+    env = (min(PAPER_BANDS.envelope[0], float(x.min()) - 1.0),
+           max(PAPER_BANDS.envelope[1], float(x.max()) + 1.0))
     return Bands(beta, d, PAPER_BANDS.window, (min(0.0, beta[0] - d), -d), env, name)
 
 
@@ -94,8 +95,8 @@ def check_drivers(scenario: Any, bands: Bands) -> dict[str, Any]:
     """The model monitor's flags and the Def. 10 (i) check on every recorded vehicle (module
     docstring)."""
     from hmhs.estimator import OnlineEstimate
-    from hmhs.integrations.commonroad.model import scene_for
     from hmhs.integrations.commonroad.model import Zone as _Z
+    from hmhs.integrations.commonroad.model import scene_for
     from hmhs.kinematics import LongitudinalDynamics
     from hmhs.monitor import ModelMonitor
 

@@ -215,7 +215,8 @@ def agent_for(name: str, zones: tuple[Zone, ...], bands: Bands, vmax: float) -> 
     a, c, b = frozenset("acb"), frozenset("cb"), frozenset("b")
     est = EstimatorSpec((a, c, b), ("y_cb", "y_b"),
                         {(a, "y_cb"): c, (a, "y_b"): b, (c, "y_b"): b})
-    return Agent(name, LongitudinalDynamics(0.0, vmax), tuple(Mode(q, v) for q, v in zip("acb", bands.beta, strict=True)),
+    modes = tuple(Mode(q, v) for q, v in zip("acb", bands.beta, strict=True))
+    return Agent(name, LongitudinalDynamics(0.0, vmax), modes,
                  bands.d_bar, tuple(ConflictZone(ego=z.ego, agent=z.agent) for z in zones),
                  transitions={("a", "sigma"): "c", ("c", "sigma"): "b"}, estimator=est,
                  detection=MovingAverageDetection({"y_cb": bands.thresholds[0], "y_b": bands.thresholds[1]}),

@@ -15,7 +15,7 @@ Examples
 >>> reject_declarations(b'<!DOCTYPE x [<!ENTITY a "aa">]><commonRoad/>', "SCENARIO")
 Traceback (most recent call last):
 ...
-hmhs.errors.ConfigError: SCENARIO: refusing an XML document type or entity declaration (<!DOCTYPE); a CommonRoad file has none
+hmhs.errors.ConfigError: SCENARIO: refusing an XML document type or entity declaration (<!DOCTYPE); ...
 """
 
 from __future__ import annotations
@@ -213,7 +213,8 @@ def load(path: str | Path, *, name: str = "SCENARIO", limit: int = MAX_SCENARIO_
     try:
         from commonroad.common.file_reader import CommonRoadFileReader
     except ImportError:
-        raise ConfigError(f"{name}: commonroad-io is not installed (pip install 'hmhs[commonroad]')") from None
+        raise ConfigError(f"{name}: commonroad-io is not installed "
+                          "(pip install 'hmhs[commonroad]')") from None
     log = logging.getLogger("commonroad")
     level, propagate = log.level, log.propagate
     log.setLevel(logging.CRITICAL + 1)

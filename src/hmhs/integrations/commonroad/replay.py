@@ -100,6 +100,7 @@ class Episode:
     collision_with: int | None = None
     collision_time: float | None = None
     hit_flagged: bool = False
+    hit_inside_model: bool = False
     completed: bool = False
     time: float | None = None
     recorded_time: float = 0.0
@@ -146,6 +147,20 @@ def _leader(ego_xy: np.ndarray, ego_h: float, ego_size: tuple[float, float], pat
         if gap < best:
             best, v_lead = gap, float(t.speed[k])
     return best, v_lead
+
+
+def _inside_model(t: Any, j: int, bands: Bands, dt: float, vmax: float) -> bool:
+    """Whether vehicle ``t``'s recorded speeds up to its sample ``j`` pass the model monitor's
+    tests for ``bands`` (exact readings): its recorded motion stayed inside the model."""
+    from hmhs.kinematics import LongitudinalDynamics
+    from hmhs.monitor import ModelMonitor
+
+    mon = ModelMonitor(LongitudinalDynamics(0.0, vmax), list(bands.bands().values()), dt,
+                       window=max(1, int(round(bands.window / dt))))
+    mon.reset(1)
+    for k in range(j + 1):
+        mon.update([min(float(t.speed[k]), vmax)], time=k * dt)
+    return not bool(mon.violated[0])
 
 
 def _classify(ego_xy: np.ndarray, ego_h: float, other: Any, k: int, modelled: bool) -> str:
@@ -200,6 +215,7 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
                 ep.collision_class = _classify(xy, h, t, j, t.id in partners)
                 ep.collision_time = (k - ego.first) * dt
                 ep.hit_flagged = t.id in flagged
+                ep.hit_inside_model = t.is_vehicle and _inside_model(t, j, bands, sc.dt, rec.vmax)
                 break
         if p0 >= path.length - 1e-9:
             ep.completed, ep.time = True, (k - ego.first) * dt
