@@ -237,6 +237,23 @@ def test_commands_run_import_evaluate_resume(cross, tmp_path, capsys, monkeypatc
     assert m2["supervisors"] == m1["supervisors"]
 
 
+def test_planning_problem_episode(cross, tmp_path, capsys, monkeypatch):
+    """The problem's ego drives its lanelet route (lanelet 2, northbound) from car 10's start: car
+    10 is its recorded driver and leaves the replay; unsupervised it hits car 11 in the zone."""
+    from hmhs.integrations.commonroad.replay import run_problem, with_problem
+
+    rec = prepare(load(cross))
+    rec2, recorded = with_problem(rec, rec.scenario.problems[0])
+    assert recorded == 10 and 10 not in rec2.tracks
+    hm = run_problem(rec, rec.scenario.problems[0])
+    none = run_problem(rec, rec.scenario.problems[0], supervisor="none")
+    assert none.collision and none.collision_with == 11 and none.collision_class == CLASSES[0]
+    assert not hm.collision and hm.completed and hm.time_lost < 0
+    code, out, err = cli(capsys, monkeypatch, "commonroad", "run", str(cross), "--problem", "--ego", "10",
+                         "--out", str(tmp_path / "p"))
+    assert code == 2 and err.startswith("error: --ego: not with --problem"), err
+
+
 @pytest.mark.skipif(not RECORDED.is_dir(), reason="../shared/data/recorded absent")
 def test_recordings_load_and_one_takeover():
     files = sorted(RECORDED.glob("*.xml"))

@@ -406,11 +406,15 @@ def commonroad_run(
     bands: str = typer.Option("fitted", "--bands",
                               help="Driver bands: fitted (from the recording) or paper."),
     no_figures: bool = typer.Option(False, "--no-figures", help="Skip the figure."),
+    problem: bool = typer.Option(False, "--problem",
+                                 help="Drive the scenario's planning problem instead (its initial state, "
+                                      "its lanelet route to the goal)."),
 ) -> None:
     """One take-over episode: a recorded car becomes the supervised ego, the others replay."""
     from hmhs.app import commonroad as body
 
-    typer.echo(call(body.run, scenario, out=out, ego=ego, bands=bands, figures=not no_figures))
+    typer.echo(call(body.run, scenario, out=out, ego=ego, bands=bands, figures=not no_figures,
+                    problem=problem))
 
 
 @commonroad_app.command("evaluate")

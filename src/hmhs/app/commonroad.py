@@ -7,6 +7,7 @@ Each checks its arguments and the output folder before any work, calls
 from __future__ import annotations
 
 import json
+import math
 import os
 import time
 from pathlib import Path
@@ -62,12 +63,18 @@ def _bands(name: str, scenario: Any) -> Any:
 
 @recorded("commonroad run", interruptible=False)
 def run(scenario: str, out: str = "runs/commonroad", ego: int | None = None, bands: str = "fitted",
-        figures: bool = True) -> str:
-    """Body of ``hmhs commonroad run``: one take-over episode (default: the first candidate),
-    its summary and a figure on the map."""
+        figures: bool = True, problem: bool = False) -> str:
+    """Body of ``hmhs commonroad run``: one take-over episode (default: the first candidate), or
+    with ``problem`` the scenario's planning problem, its summary and a figure on the map."""
     from hmhs.integrations.commonroad.figures import takeover_figure
     from hmhs.integrations.commonroad.reader import load
-    from hmhs.integrations.commonroad.replay import prepare, run_takeover, takeover_candidates
+    from hmhs.integrations.commonroad.replay import (
+        prepare,
+        run_problem,
+        run_takeover,
+        takeover_candidates,
+        with_problem,
+    )
 
     if bands not in ("fitted", "paper"):
         raise field_error(ConfigError, "--bands", "must be 'fitted' or 'paper'", bands)
@@ -76,35 +83,52 @@ def run(scenario: str, out: str = "runs/commonroad", ego: int | None = None, ban
     sc = load(scenario, name="SCENARIO")
     rec = prepare(sc)
     cands = takeover_candidates(rec)
-    if not cands:
+    if problem:
+        if ego is not None:
+            raise ConfigError("--ego: not with --problem (the planning problem defines the ego)")
+        if not sc.problems:
+            raise ConfigError("SCENARIO: holds no planning problem (--problem)")
+        with_problem(rec, sc.problems[0])  # route checked before any episode runs
+    elif not cands:
         raise ConfigError("SCENARIO: no recorded vehicle crosses a conflict zone with another one "
                           "(nothing to take over)")
-    if ego is None:
+    elif ego is None:
         ego = cands[0]
     elif ego not in cands:
         raise field_error(ConfigError, "--ego", f"must be one of the take-over candidates {cands[:20]}"
                           + (" ..." if len(cands) > 20 else ""), ego)
     b = _bands(bands, sc)
-    record_run(folder, {"scenario": scenario, "ego": ego, "bands": bands})
-    runs = {name: run_takeover(rec, ego, supervisor=name, bands=b, record=True) for name in ("hmhs", "none")}
+    record_run(folder, {"scenario": scenario, "ego": ego, "bands": bands, "problem": problem})
+    if problem:
+        runs = {name: run_problem(rec, sc.problems[0], supervisor=name, bands=b, record=True)
+                for name in ("hmhs", "none")}
+        fig_rec = with_problem(rec, sc.problems[0])[0]
+    else:
+        runs = {name: run_takeover(rec, ego, supervisor=name, bands=b, record=True)
+                for name in ("hmhs", "none")}
+        fig_rec = rec
     summary = {name: {"collision": e.collision, "collision_class": e.collision_class,
                       "collision_with": e.collision_with, "completed": e.completed, "time": e.time,
                       "recorded_time": e.recorded_time, "time_lost": e.time_lost,
                       "overridden_steps": e.overrides, "steps": e.steps, "agents": e.agents,
                       "flagged_agents": e.flagged_agents} for name, e in runs.items()}
     summary["scenario"] = sc.name
-    summary["ego"] = int(ego)
+    summary["ego"] = "planning problem" if problem else int(ego)
     summary["bands"] = {"name": b.name, "beta": list(b.beta), "d_bar": b.d_bar, "window": b.window,
                         "thresholds": list(b.thresholds), "envelope": list(b.envelope)}
     write_file(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
     written = ["summary.json"]
     if figures:
-        save_figure(takeover_figure(rec, runs["hmhs"]), folder / "takeover.png")
+        title = f"{sc.name}: planning problem {sc.problems[0].id}" if problem else None
+        save_figure(takeover_figure(fig_rec, runs["hmhs"], title=title), folder / "takeover.png")
         written.append("takeover.png")
-    lines = [f"{sc.name}: recorded car {ego} taken over ({len(cands)} candidates), {b.name} bands"]
+    who = f"planning problem {sc.problems[0].id}" if problem else f"recorded car {ego} taken over"
+    lines = [f"{sc.name}: {who} ({len(cands)} take-over candidates), {b.name} bands"]
     for name, e in runs.items():
         hit = "none" if not e.collision else f"{e.collision_class} (obstacle {e.collision_with})"
         t = "-" if e.time is None else f"{e.time:.1f} s (recorded {e.recorded_time:.1f} s)"
+        if e.time is not None and not math.isfinite(e.recorded_time):
+            t = f"{e.time:.1f} s (no recorded driver)"
         lines.append(f"  {name:5s} collision: {hit}; completed: {t}; overridden steps: "
                      f"{e.overrides}/{e.steps}")
     lines.append(f"  wrote {', '.join(written)}, provenance.json in {folder}")
@@ -150,6 +174,7 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
                          label="take-over chunks", store=st)
         st.mark_complete()
     metrics = campaign_metrics(spec, chunks)
+    metrics["planning_problems"] = _problems(files)
     band_rows = []
     for i, f in enumerate(files):
         sc = load(f)
@@ -164,12 +189,58 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
                    load_average_after=list(os.getloadavg()))
     write_json(folder / "metrics.json", metrics)
     write_json(folder / "bands.json", {"rows": band_rows})
-    table = _table(metrics, band_rows, files)
+    table = _table(metrics, band_rows, files) + _problem_table(metrics["planning_problems"])
     write_file(folder / "table.md", table)
     rec["outputs"] = ["metrics.json", "bands.json", "table.md", "chunks/"]
     return (f"CommonRoad take-over campaign: {len(todo)} episodes from {len(files)} files, "
             f"{workers} workers, "
             f"{wall:.0f} s (load {load0[0]:.1f}); results in {folder}\n" + table)
+
+
+def _problems(files: list[str]) -> list[dict[str, Any]]:
+    """The planning-problem episode of every file with a problem, for each supervisor."""
+    from hmhs.integrations.commonroad.bands import accelerations, fit_bands
+    from hmhs.integrations.commonroad.model import PAPER_BANDS
+    from hmhs.integrations.commonroad.reader import load
+    from hmhs.integrations.commonroad.replay import prepare, run_problem
+
+    rows = []
+    for i, f in enumerate(files):
+        sc = load(f)
+        if not sc.problems:
+            continue
+        rec = prepare(sc)
+        fitted = fit_bands(accelerations(sc))
+        for name, b, sup in (("hmhs-fitted", fitted, "hmhs"), ("hmhs-paper", PAPER_BANDS, "hmhs"),
+                             ("none", PAPER_BANDS, "none")):
+            try:
+                e = run_problem(rec, sc.problems[0], supervisor=sup, bands=b)
+            except ConfigError as exc:  # no route: reported, the campaign goes on
+                rows.append({"file": i, "supervisor": name, "error": str(exc)})
+                continue
+            lost = e.time_lost
+            rows.append({"file": i, "scenario": sc.name, "problem": sc.problems[0].id, "supervisor": name,
+                         "collision": e.collision, "collision_class": e.collision_class,
+                         "collision_with": e.collision_with, "completed": e.completed, "time": e.time,
+                         "time_lost": None if lost is None or not math.isfinite(lost) else lost,
+                         "overridden_steps": e.overrides, "steps": e.steps, "agents": e.agents})
+    return rows
+
+
+def _problem_table(rows: list[dict[str, Any]]) -> str:
+    lines = ["", "| planning problem | supervisor | collision | completed | time (s) | time lost (s) | "
+             "overridden steps |", "|---|---|---|---|---|---|---|"]
+    for r in rows:
+        if "error" in r:
+            lines.append(f"| file {r['file']} | {r['supervisor']} | {r['error']} | | | | |")
+            continue
+        hit = "no" if not r["collision"] else f"{r['collision_class']} (obstacle {r['collision_with']})"
+        t = "-" if r["time"] is None else f"{r['time']:.1f}"
+        tl = "-" if r["time_lost"] is None else f"{r['time_lost']:+.1f}"
+        lines.append(f"| {r['scenario']} #{r['problem']} | {r['supervisor']} | {hit} | "
+                     f"{'yes' if r['completed'] else 'no'} | {t} | {tl} | "
+                     f"{r['overridden_steps']}/{r['steps']} |")
+    return "\n".join(lines) + "\n"
 
 
 def _table(metrics: dict[str, Any], band_rows: list[dict[str, Any]], files: list[str]) -> str:

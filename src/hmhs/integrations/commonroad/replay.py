@@ -272,3 +272,118 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
         ep.trace = {key: np.asarray(v) for key, v in tr.items()}
         ep.trace["first_step"] = ego.first
     return ep
+
+
+#: Size (m) of the planning problem's ego (a planning problem has no shape): length, width.
+PROBLEM_SIZE: tuple[float, float] = (4.5, 1.8)
+#: Id of the planning problem's ego in a :class:`Recording` built by :func:`with_problem`.
+PROBLEM_EGO: int = -1
+
+
+def _contains(poly: np.ndarray, xy: np.ndarray) -> bool:
+    from matplotlib.path import Path as MplPath
+
+    return bool(MplPath(poly).contains_point(xy))
+
+
+def problem_route(scenario: Any, problem: Any) -> list[int]:
+    """Lanelet ids from the lanelet holding the problem's initial position to one holding its
+    goal's centre, along successors (breadth-first: fewest lanelets). ConfigError (one line) if
+    there is none."""
+    from collections import deque
+
+    if problem.goal_polygon is None:
+        raise ConfigError(f"SCENARIO: planning problem {problem.id}: its goal has no position")
+    goal = problem.goal_polygon[:-1].mean(axis=0)
+    poly = {ln.id: np.vstack([ln.left, ln.right[::-1]]) for ln in scenario.lanelets}
+    start = [i for i, p in poly.items() if _contains(p, problem.xy)]
+    ends = {i for i, p in poly.items() if _contains(p, goal)}
+    if not start or not ends:
+        raise ConfigError(f"SCENARIO: planning problem {problem.id}: its "
+                          f"{'initial position' if not start else 'goal'} is on no lanelet")
+    prev: dict[int, int | None] = {s: None for s in start}
+    queue = deque(start)
+    while queue:
+        i = queue.popleft()
+        if i in ends:
+            route = [i]
+            while prev[route[-1]] is not None:
+                route.append(prev[route[-1]])  # type: ignore[arg-type]
+            return route[::-1]
+        for j in scenario.lanelet(i).successors:
+            if j not in prev and j in poly:
+                prev[j] = i
+                queue.append(j)
+    raise ConfigError(f"SCENARIO: planning problem {problem.id}: no lanelet route from its initial "
+                      "position to its goal")
+
+
+def with_problem(rec: Recording, problem: Any) -> tuple[Recording, int | None]:
+    """``rec`` with the planning problem's ego added as vehicle :data:`PROBLEM_EGO`: its path
+    along the lanelet route's centre lines (:func:`problem_route`) from the point nearest to its
+    initial position to the point nearest to the goal's centre, its speed cap the 95th percentile
+    of the recorded vehicles' speeds (at least its initial speed). A recorded vehicle within 1 m
+    of the initial position at the initial step is the recorded driver of the problem: it is
+    removed from the replay and returned (its recorded time is the reference), else None."""
+    import dataclasses
+
+    from hmhs.integrations.commonroad.model import derive_zones
+    from hmhs.integrations.commonroad.reader import Track
+
+    sc = rec.scenario
+    route = problem_route(sc, problem)
+    pts = np.vstack([sc.lanelet(i).center if k == 0 else sc.lanelet(i).center[1:]
+                     for k, i in enumerate(route)])
+    dense = [pts[0]]
+    for a, b in zip(pts[:-1], pts[1:], strict=True):
+        n = max(1, int(np.ceil(np.linalg.norm(b - a) / 0.5)))
+        dense += [a + (b - a) * f for f in np.linspace(0, 1, n + 1)[1:]]
+    pts = np.array(dense)
+    i0 = int(np.argmin(np.linalg.norm(pts - problem.xy, axis=1)))
+    goal = problem.goal_polygon[:-1].mean(axis=0)
+    i1 = int(np.argmin(np.linalg.norm(pts - goal, axis=1)))
+    if i1 <= i0 + 1:
+        raise ConfigError(f"SCENARIO: planning problem {problem.id}: its goal is not ahead of it on "
+                          "the route")
+    pts = pts[i0:i1 + 1]
+    head = np.arctan2(np.diff(pts[:, 1]), np.diff(pts[:, 0]))
+    head = np.unwrap(np.concatenate([head, head[-1:]]))
+    recorded = None
+    for t in sc.vehicles:
+        at = problem.step - t.first
+        if 0 <= at <= t.last - t.first and np.linalg.norm(t.xy[at] - problem.xy) < 1.0:
+            recorded = t.id
+    speeds = np.concatenate([t.speed for t in sc.vehicles])
+    vcap = max(float(np.quantile(speeds, 0.95)), problem.speed, 1.0)
+    steps = np.arange(problem.step, sc.steps)
+    ego = Track(PROBLEM_EGO, "car", PROBLEM_SIZE[0], PROBLEM_SIZE[1], steps,
+                np.repeat(pts[:1], len(steps), axis=0), np.r_[problem.speed, np.full(len(steps) - 1, vcap)],
+                np.full(len(steps), head[0]))
+    path = TrackPath(pts, np.concatenate([[0.0], np.cumsum(np.linalg.norm(np.diff(pts, axis=0), axis=1))]),
+                     head, np.zeros(len(steps)))
+    tracks = [t for t in sc.tracks if t.id != recorded] + [ego]
+    paths = {**{k: v for k, v in rec.paths.items() if k != recorded}, PROBLEM_EGO: path}
+    zones = {k: v for k, v in rec.zones.items() if recorded not in k}
+    for t in sc.vehicles:
+        if t.id == recorded or t.last < problem.step:
+            continue
+        zs = derive_zones(path, PROBLEM_SIZE, rec.paths[t.id], (t.length, t.width))
+        if zs:
+            zones[(PROBLEM_EGO, t.id)] = zs
+    new_sc = dataclasses.replace(sc, tracks=tuple(tracks))
+    return Recording(new_sc, paths, zones, {t.id: t for t in tracks}, rec.vmax), recorded
+
+
+def run_problem(rec: Recording, problem: Any, *, supervisor: str = "hmhs", bands: Bands = PAPER_BANDS,
+                record: bool = False) -> Episode:
+    """The planning-problem episode: the problem's ego from its initial state along its lanelet
+    route to its goal (:func:`with_problem`), supervised, every recorded obstacle replayed;
+    ``time_lost`` against the problem's recorded driver where there is one (else None)."""
+    rec2, recorded = with_problem(rec, problem)
+    ep = run_takeover(rec2, PROBLEM_EGO, supervisor=supervisor, bands=bands, record=record)
+    if recorded is not None:
+        t = rec.tracks[recorded]
+        ep.recorded_time = (t.last - t.first) * rec.scenario.dt
+    else:
+        ep.recorded_time = math.nan
+    return ep
