@@ -47,8 +47,8 @@ def takeover_figure(rec: Any, episode: Any, *, title: str | None = None) -> Any:
     ax.scatter(xy[over, 0], xy[over, 1], s=14, color="tab:red", label="ego, supervisor overrode")
     n = len(tr["t"])
     picks = sorted({0, n // 2, n - 1}) if n else []
-    shades = ["0.65", "0.45", "0.2"]
-    for shade, i in zip(shades[-len(picks):], picks, strict=True):
+    colours = ["#1b9e77", "#d95f02", "#7570b3"]
+    for shade, i in zip(colours[:len(picks)], picks, strict=True):
         k = int(tr["first_step"]) + i
         for t in sc.tracks:
             if t.id == episode.ego or not t.first <= k <= t.last:
@@ -57,12 +57,14 @@ def takeover_figure(rec: Any, episode: Any, *, title: str | None = None) -> Any:
             if np.any(t.xy[j] < lo) or np.any(t.xy[j] > hi):
                 continue
             c = rectangle_corners(t.xy[j], np.array(t.heading[j]), t.length, t.width, t.length / 2)
-            ax.add_patch(Polygon(c, closed=True, facecolor="none" if t.is_vehicle else "tab:green",
-                                 edgecolor=shade, lw=1.2))
+            ax.add_patch(Polygon(c, closed=True, facecolor="none" if t.is_vehicle else shade,
+                                 edgecolor=shade, lw=1.3))
         c = rectangle_corners(xy[i], np.array(tr["h"][i]), ego.length, ego.width, ego.length / 2)
-        ax.add_patch(Polygon(c, closed=True, facecolor="tab:blue", alpha=0.6, edgecolor="k"))
-        ax.annotate(f"t = {tr['t'][i]:.1f} s", xy[i], xytext=(6, 6), textcoords="offset points", fontsize=8)
-    ax.plot([], [], color="0.3", lw=1.2, label="recorded vehicles at the marked instants")
+        ax.add_patch(Polygon(c, closed=True, facecolor=shade, alpha=0.8, edgecolor="k"))
+        ax.annotate(f"ego, t = {tr['t'][i]:.1f} s", xy[i], xytext=(-8, 8), textcoords="offset points",
+                    fontsize=8, color=shade, fontweight="bold", ha="right")
+        ax.plot([], [], color=shade, lw=1.3, label=f"recorded obstacles at t = {tr['t'][i]:.1f} s "
+                                                   "(filled: pedestrians, cyclists)")
     if episode.collision:
         ax.scatter(*xy[-1], marker="*", s=300, color="gold", edgecolor="k", zorder=5,
                    label=f"collision: {episode.collision_class}")
@@ -71,7 +73,7 @@ def takeover_figure(rec: Any, episode: Any, *, title: str | None = None) -> Any:
     ax.set_aspect("equal")
     ax.set_xlabel("x (m)")
     ax.set_ylabel("y (m)")
-    ax.legend(fontsize=7, loc="best")
+    ax.legend(fontsize=7, loc="upper left", framealpha=0.9)
     ax.set_title(title or f"{sc.name}: recorded car {episode.ego} taken over", fontsize=10)
     t = np.asarray(tr["t"])
     ax2.plot(t, tr["v0"], color="tab:blue", label="ego (supervised)")
