@@ -26,10 +26,11 @@ RECORDED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "rec
 DT = 0.2
 
 
-def _write_cross(path: Path, follower: bool = False) -> Path:
+def _write_cross(path: Path, follower: bool = False, lone: bool = False, problem: bool = True) -> Path:
     """A crossing written with commonroad-io: car 10 northbound stops at the junction and waits
     (its recorded driver), car 11 eastbound crosses at 10 m/s, a pedestrian far away; with
-    ``follower``, car 13 follows car 10 closely at its initial speed and never brakes."""
+    ``follower``, car 13 follows car 10 closely at its initial speed and never brakes; ``lone``:
+    car 10 alone; ``problem``: with the planning problem."""
     import shapely
     from commonroad.common.file_writer import CommonRoadFileWriter, FileFormat, OverwriteExistingFile
     from commonroad.common.util import Interval
@@ -71,7 +72,8 @@ def _write_cross(path: Path, follower: bool = False) -> Path:
     sc.add_objects(net)
     v10 = np.concatenate([np.linspace(10, 0, 25), np.zeros(30), np.linspace(0, 10, 25)])
     sc.add_objects(obstacle(10, (1.75, -45.0), np.pi / 2, v10))
-    sc.add_objects(obstacle(11, (-45.0, -1.75), 0.0, np.full(80, 10.0)))
+    if not lone:
+        sc.add_objects(obstacle(11, (-45.0, -1.75), 0.0, np.full(80, 10.0)))
     sc.add_objects(obstacle(12, (30.0, 30.0), 0.0, np.full(80, 1.0), kind=ObstacleType.PEDESTRIAN,
                             shape=CircleObstacleShape(0.4)))
     if follower:
@@ -84,7 +86,7 @@ def _write_cross(path: Path, follower: bool = False) -> Path:
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore")  # "no lanelet type": the default type is fine here
-        problems = PlanningProblemSet([PlanningProblem(1, init, goal)])
+        problems = PlanningProblemSet([PlanningProblem(1, init, goal)] if problem else [])
         writer = CommonRoadFileWriter(sc, problems, "hmhs", "hmhs",
                                       "tests", set(), file_format=FileFormat.XML)
         writer.write_to_file(str(path), OverwriteExistingFile.ALWAYS)
@@ -130,6 +132,19 @@ def test_hostile_scenarios_are_one_line_exit_2(tmp_path, capsys, monkeypatch, bo
                          "--no-figures")
     assert code == 2, err
     assert err.startswith("error: SCENARIO: ") and err.count("\n") == 1, err
+    assert out == ""
+
+
+@pytest.mark.parametrize("case", ["no-zone", "no-problem"])
+def test_nothing_to_take_over_or_no_problem_is_one_line(tmp_path, capsys, monkeypatch, case):
+    f = _write_cross(tmp_path / "s.xml", lone=case == "no-zone", problem=case != "no-problem")
+    args = ["commonroad", "run", str(f), "--out", str(tmp_path / "o"), "--no-figures"]
+    if case == "no-problem":
+        args.append("--problem")
+    code, out, err = cli(capsys, monkeypatch, *args)
+    assert code == 2 and err.count("\n") == 1, err
+    want = "no recorded vehicle crosses a conflict zone" if case == "no-zone" else "no planning problem"
+    assert err.startswith("error: SCENARIO: ") and want in err, err
     assert out == ""
 
 
