@@ -18,7 +18,7 @@ Each step of ``dt`` (the recording's step):
 3. *Desired input* ("aggressive"): the Intelligent Driver Model towards the ego's speed cap
    (its recorded maximum speed) with maximum acceleration ``u_H``, gap to the nearest vehicle
    ahead on the ego's path (any recorded obstacle whose centre lies in the ego's corridor,
-   heading within 45°); ``T = 1 s``, ``s0 = 2 m``, comfortable braking 3 m/s².
+   heading within 45°, cyclists included); ``T = 1 s``, ``s0 = 2 m``, comfortable braking 3 m/s².
 4. *Collision check* on the true rectangles (recorded centre, heading, length and width of
    every obstacle present, the ego's pose from its path) with the separating-axis test. The
    first contact ends the episode and is classified (:data:`CLASSES`).
@@ -220,7 +220,7 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
         if p0 >= path.length - 1e-9:
             ep.completed, ep.time = True, (k - ego.first) * dt
             break
-        gap, v_lead = _leader(xy, h, size, path, p0, [(t, j) for t, j in here if t.is_vehicle])
+        gap, v_lead = _leader(xy, h, size, path, p0, here)  # cyclists ahead too: a sensor sees them
         ud = float(np.clip(_idm(v0, vmax_e, gap, v_lead), *EGO_U))
         u, over = ud, False
         if supervisor == "hmhs":
