@@ -59,6 +59,12 @@ MIN_SPACING: float = 0.3
 ZONE_STEP: float = 0.4
 #: Paths whose headings differ by less than this (degrees) at a contact run along each other.
 ALIGNED_DEG: float = 30.0
+#: Bound (m) of the error of a recorded vehicle's path coordinate as the supervisor reads it: the
+#: coordinate is quantised by MIN_SPACING (a standing car's jitter below it is dropped, above it
+#: moves the coordinate), and after the first samples the arc length and the integral of the
+#: recorded speed differ by at most 0.11 m per step in the three recordings measured
+#: (``replay.SETTLE``): 0.3 + 0.11, rounded up. The speeds are read as recorded (ē_v = 0).
+POSITION_ERROR: float = 0.45
 #: The controlled vehicle's input range (m/s²): braking, accelerating.
 EGO_U: tuple[float, float] = (-4.0, 2.0)
 
@@ -236,5 +242,9 @@ def scene_for(names: list[str], zones: list[tuple[Zone, ...]], bands: Bands, vma
     agents = [agent_for(n, z, bands, vmax_agents) for n, z in zip(names, zones, strict=True)]
     if not monitor:
         agents = [dataclasses.replace(a, envelope=None) for a in agents]
+    from hmhs.measurement import MeasurementModel
+
+    errors = (0.0,) + (POSITION_ERROR,) * len(agents)  # the ego knows its own state
+    measurement = MeasurementModel(position_error=errors) if monitor else None
     return Scene(LongitudinalDynamics(0.0, vmax_ego), EGO_U, tuple(agents), dt=dt, window=bands.window,
-                 name="commonroad take-over")
+                 name="commonroad take-over", measurement=measurement)

@@ -58,6 +58,11 @@ CLASSES: tuple[str, ...] = ("zone (modelled vehicle)", "rear-end by replayed fol
 SUPERVISORS: tuple[str, ...] = ("hmhs", "none")
 #: IDM parameters of the desired input: time gap (s), minimum gap (m), comfortable braking (m/s²).
 IDM_T, IDM_S0, IDM_B = 1.0, 2.0, 3.0
+#: A recorded vehicle joins the supervisor's scene at its sample SETTLE (0-based): in the converted
+#: recordings the first samples break position/speed consistency (arc length against the integral
+#: of the recorded speed: up to 3.6 m off over the first step, 0.18 m over the next two, below
+#: 0.11 m afterwards), which the measured controller's consistency check would flag.
+SETTLE: int = 3
 #: An episode runs at most this long after the taken-over car's recorded end (s).
 EXTRA_TIME: float = 30.0
 
@@ -224,7 +229,7 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
         ud = float(np.clip(_idm(v0, vmax_e, gap, v_lead), *EGO_U))
         u, over = ud, False
         if supervisor == "hmhs":
-            now = [a for a in partners if rec.tracks[a].first <= k]
+            now = [a for a in partners if rec.tracks[a].first + SETTLE <= k]
             if now and now != present:
                 present = now
                 scene = scene_for([str(a) for a in present], [rec.zones[(ego_id, a)] for a in present],
@@ -239,8 +244,10 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
                     if k <= t.last:
                         j = k - t.first
                         x += [float(rec.paths[a].coords[j]), min(float(t.speed[j]), rec.vmax)]
-                    else:  # left the map: beyond every zone
-                        x += [rec.paths[a].length + 1e3, min(float(t.speed[-1]), rec.vmax)]
+                    else:  # left the map (beyond its zones): goes on at its last speed, so that
+                        # its readings stay consistent with the model (no monitor flag)
+                        v_last = min(float(t.speed[-1]), rec.vmax)
+                        x += [float(rec.paths[a].coords[-1]) + v_last * (k - t.last) * dt, v_last]
                 step = ctl.step(np.array(x), ud)
                 u, over = step.u, step.overridden
                 for i, f in enumerate(ctl.model_violations):
