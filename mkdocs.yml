@@ -57,6 +57,7 @@ nav:
       - Your own model in 30 lines: tutorial-own-model.md
       - Gymnasium safety shield: gymnasium.md
       - Side by side with RSS: rss.md
+      - Real maps and recorded drivers (CommonRoad): commonroad.md
   - API reference:
       - Overview: api/index.md
       - Models, estimators, sets: api/core.md
