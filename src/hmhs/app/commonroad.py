@@ -51,13 +51,13 @@ def _files(paths: list[str], option: str = "SCENARIOS") -> list[str]:
 
 
 def _bands(name: str, scenario: Any) -> Any:
-    from hmhs.integrations.commonroad.bands import accelerations, fit_bands
+    from hmhs.integrations.commonroad.bands import accelerations, fit_bands, fit_window
     from hmhs.integrations.commonroad.model import PAPER_BANDS
 
     if name == "paper":
         return PAPER_BANDS
     if name == "fitted":
-        return fit_bands(accelerations(scenario))
+        return fit_window(scenario, fit_bands(accelerations(scenario)))[0]
     raise field_error(ConfigError, "--bands", "must be 'fitted' or 'paper'", name)
 
 
@@ -142,7 +142,13 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
     chunks and store (``--resume``); ``metrics.json``, ``bands.json``, ``table.md``."""
     from hmhs.app.campaign_report import write_json
     from hmhs.campaign.runner import execute
-    from hmhs.integrations.commonroad.bands import accelerations, check_drivers, coverage, fit_bands
+    from hmhs.integrations.commonroad.bands import (
+        accelerations,
+        check_drivers,
+        coverage,
+        fit_bands,
+        fit_window,
+    )
     from hmhs.integrations.commonroad.campaign import (
         CommonRoadCampaignSpec,
         campaign_metrics,
@@ -179,11 +185,13 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
     for i, f in enumerate(files):
         sc = load(f)
         acc = accelerations(sc)
-        fitted = fit_bands(acc)
+        fitted, windows = fit_window(sc, fit_bands(acc))
         for b in (fitted, PAPER_BANDS):
             band_rows.append({"file": i, "scenario": sc.name, "bands": b.name, "beta": list(b.beta),
                               "d_bar": b.d_bar, "window": b.window, "thresholds": list(b.thresholds),
-                              "coverage": coverage(acc, b), "drivers": check_drivers(sc, b)})
+                              "envelope": list(b.envelope), "coverage": coverage(acc, b),
+                              "drivers": check_drivers(sc, b),
+                              "window_candidates": windows if b is fitted else None})
     wall = time.perf_counter() - t0
     metrics.update(wall_seconds=wall, workers=workers, load_average_before=list(load0),
                    load_average_after=list(os.getloadavg()))
@@ -199,7 +207,7 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
 
 def _problems(files: list[str]) -> list[dict[str, Any]]:
     """The planning-problem episode of every file with a problem, for each supervisor."""
-    from hmhs.integrations.commonroad.bands import accelerations, fit_bands
+    from hmhs.integrations.commonroad.bands import accelerations, fit_bands, fit_window
     from hmhs.integrations.commonroad.model import PAPER_BANDS
     from hmhs.integrations.commonroad.reader import load
     from hmhs.integrations.commonroad.replay import prepare, run_problem
@@ -210,7 +218,7 @@ def _problems(files: list[str]) -> list[dict[str, Any]]:
         if not sc.problems:
             continue
         rec = prepare(sc)
-        fitted = fit_bands(accelerations(sc))
+        fitted = fit_window(sc, fit_bands(accelerations(sc)))[0]
         for name, b, sup in (("hmhs-fitted", fitted, "hmhs"), ("hmhs-paper", PAPER_BANDS, "hmhs"),
                              ("none", PAPER_BANDS, "none")):
             try:
@@ -258,15 +266,16 @@ def _table(metrics: dict[str, Any], band_rows: list[dict[str, Any]], files: list
                          + " | ".join(str(t["by_class"][c]) for c in CLASSES)
                          + f" | {t['zone_collisions_hit_inside_model']} | {t['completed']} | "
                          f"{100 * t['override_share']:.1f} % | {tl} |")
-    lines += ["", "| recording | bands | β a, c, b | d̄ | outside every band | a / c / b outside own band | "
+    lines += ["", "| recording | bands | β a, c, b | d̄ | T (s) | outside every band | "
+              "a / c / b outside own band | "
               "vehicles flagged | monitor steps | Def. 10: labelled mode excluded (all steps) | "
-              "(steps where the labels follow the chain) |", "|---|---|---|---|---|---|---|---|---|---|"]
+              "(steps where the labels follow the chain) |", "|---|---|---|---|---|---|---|---|---|---|---|"]
     for r in band_rows:
         c, d = r["coverage"], r["drivers"]
         own = " / ".join(f"{100 * c['per_mode'][q]['outside_own_band']:.1f}" for q in "acb")
         lines.append(
             f"| {Path(files[r['file']]).stem} | {r['bands']} | {', '.join(f'{b:.2f}' for b in r['beta'])} | "
-            f"{r['d_bar']:.2f} | {100 * c['outside_every_band']:.1f} % | {own} % | "
+            f"{r['d_bar']:.2f} | {r['window']:.1f} | {100 * c['outside_every_band']:.1f} % | {own} % | "
             f"{d['flagged_vehicles']}/{d['vehicles']} | {100 * d['violation_step_rate']:.1f} % | "
             f"{d['def10_excluded_steps']}/{d['def10_checked_steps']} | "
             f"{d['def10_chain_excluded_steps']}/{d['def10_chain_steps']} |")

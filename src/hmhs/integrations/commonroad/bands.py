@@ -10,7 +10,7 @@ Fit (:func:`fit_bands`)
     ``β_b = lo + d̄`` (so ``d̄ < |β| < 2 d̄`` as the paper's Sec. VIII requires of its modes,
     whenever ``hi`` and ``−lo`` are within a factor 1.8 of each other). The thresholds follow
     from Def. 10 (i) as the scene checks them: ``θ_cb = min(0, β_a − d̄)``, ``θ_b = −d̄``. The
-    window stays the paper's 1 s (not fitted).
+    window is fitted afterwards (:func:`fit_window`).
 Labels (the mode a driver showed)
     The stated rule: at step k the mode whose β is nearest to ``a_k``.
 Coverage (:func:`coverage`)
@@ -42,7 +42,10 @@ import numpy as np
 from hmhs.errors import ConfigError, field_error
 from hmhs.integrations.commonroad.model import PAPER_BANDS, Bands
 
-__all__ = ["accelerations", "check_drivers", "coverage", "fit_bands", "labels"]
+__all__ = ["WINDOWS", "accelerations", "check_drivers", "coverage", "fit_bands", "fit_window", "labels"]
+
+#: Candidate detection windows (s) of :func:`fit_window`, multiples of the recordings' 0.2 s.
+WINDOWS: tuple[float, ...] = (0.4, 0.6, 0.8, 1.0, 1.4, 2.0)
 
 
 def accelerations(scenario: Any) -> np.ndarray:
@@ -106,7 +109,7 @@ def check_drivers(scenario: Any, bands: Bands) -> dict[str, Any]:
     est = scene.estimators[0]
     w = int(round(bands.window / dt))
     flagged = steps = flag_steps = 0
-    excluded = checked = chain_steps = chain_excluded = 0
+    excluded = checked = chain_steps = chain_excluded = size = 0
     for t in scenario.vehicles:
         v = np.minimum(t.speed, vmax)
         if len(v) < 2:
@@ -127,6 +130,7 @@ def check_drivers(scenario: Any, bands: Bands) -> dict[str, Any]:
             worst = max(worst, int(lab[k - 1]))
             in_chain = not broken
             checked += 1
+            size += len(estimate)
             bad = q not in estimate
             excluded += bad
             if in_chain:
@@ -143,4 +147,30 @@ def check_drivers(scenario: Any, bands: Bands) -> dict[str, Any]:
         "def10_excluded_rate": excluded / max(checked, 1),
         "def10_chain_steps": chain_steps, "def10_chain_excluded_steps": chain_excluded,
         "def10_chain_excluded_rate": chain_excluded / max(chain_steps, 1),
+        "mean_estimate_size": size / max(checked, 1),
     }
+
+
+def fit_window(scenario: Any, bands: Bands, windows: tuple[float, ...] = WINDOWS) -> tuple[Bands, list[dict]]:
+    """The detection window for ``bands`` from the recorded drivers: among the candidate windows
+    (multiples of ``scenario.dt``) whose estimator never excluded the labelled mode on the steps
+    where the labels follow the chain (Def. 10 (i) on data, :func:`check_drivers`), the one with
+    the smallest mean estimate size (the most informative); the thresholds do not depend on it.
+    Returns the bands with that window and one row per candidate (``window``, the check's counts,
+    ``mean_estimate_size``). Without an admissible candidate the bands keep their window."""
+    import dataclasses
+
+    from hmhs.tolerances import steps_of
+
+    rows, best = [], None
+    for w in windows:
+        if steps_of(w, scenario.dt) is None:
+            continue
+        b = dataclasses.replace(bands, window=float(w))
+        d = check_drivers(scenario, b)
+        rows.append({"window": float(w), **{k: d[k] for k in (
+            "def10_chain_steps", "def10_chain_excluded_steps", "def10_excluded_steps", "def10_checked_steps",
+            "mean_estimate_size")}})
+        if d["def10_chain_excluded_steps"] == 0 and (best is None or d["mean_estimate_size"] < best[1]):
+            best = (b, d["mean_estimate_size"])
+    return (bands if best is None else best[0]), rows

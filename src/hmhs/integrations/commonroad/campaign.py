@@ -3,7 +3,8 @@ and its store (``hmhs.campaign.store``: persisted chunks, resume, SHA-256 checks
 
 Episode ``i`` of a campaign is the i-th take-over candidate (file order, then vehicle id,
 :func:`hmhs.integrations.commonroad.replay.takeover_candidates`). Every episode runs every
-supervisor: ``hmhs-fitted`` (bands fitted from that recording, :func:`bands.fit_bands`),
+supervisor: ``hmhs-fitted`` (bands fitted from that recording, :func:`bands.fit_bands`, and
+its detection window, :func:`bands.fit_window`),
 ``hmhs-paper`` (the paper's bands) and ``none`` (the desired input alone). The replay is
 deterministic: no seed enters it (``seed`` only satisfies the chunk layout). The specification
 records every file's SHA-256, so a resume against changed data is refused.
@@ -39,13 +40,13 @@ CLASS_CODES: dict[str, int] = {c: i + 1 for i, c in enumerate(CLASSES)}
 @functools.lru_cache(maxsize=4)
 def _recording(path: str, digest: str) -> Any:
     """Load and prepare a recording once per process (``digest`` keys the cache on content)."""
-    from hmhs.integrations.commonroad.bands import accelerations, fit_bands
+    from hmhs.integrations.commonroad.bands import accelerations, fit_bands, fit_window
     from hmhs.integrations.commonroad.reader import load
     from hmhs.integrations.commonroad.replay import prepare
 
     scenario = load(path)
     rec = prepare(scenario)
-    return rec, fit_bands(accelerations(scenario))
+    return rec, fit_window(scenario, fit_bands(accelerations(scenario)))[0]
 
 
 def file_digest(path: str) -> str:
