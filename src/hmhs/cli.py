@@ -425,12 +425,15 @@ def commonroad_evaluate(
     chunk_size: int = typer.Option(10, "--chunk-size", help="Episodes per chunk."),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
     resume: bool = typer.Option(False, "--resume", help="Continue the campaign stored in OUT/chunks."),
+    supervisors: str = typer.Option(None, "--supervisors",
+                                    help="Comma-separated: hmhs-fitted, hmhs-paper, none, "
+                                         "hmhs-fitted-unaware (default: the first three)."),
 ) -> None:
     """Every recorded car that crosses a conflict zone taken over once; bands fitted and the paper's."""
     from hmhs.app import commonroad as body
 
     typer.echo(call(body.evaluate, scenarios, out=out, workers=workers, chunk_size=chunk_size,
-                    progress=not no_progress, resume=resume))
+                    progress=not no_progress, resume=resume, supervisors=supervisors))
 
 
 @commonroad_app.command("import")

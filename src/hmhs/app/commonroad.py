@@ -137,7 +137,7 @@ def run(scenario: str, out: str = "runs/commonroad", ego: int | None = None, ban
 
 @recorded("commonroad evaluate")
 def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: int = 0, chunk_size: int = 10,
-             progress: bool = True, resume: bool = False) -> str:
+             progress: bool = True, resume: bool = False, supervisors: str | None = None) -> str:
     """Body of ``hmhs commonroad evaluate``: every take-over of every file, on the campaign's
     chunks and store (``--resume``); ``metrics.json``, ``bands.json``, ``table.md``."""
     from hmhs.app.campaign_report import write_json
@@ -162,6 +162,14 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
     for name, v, low in (("--workers", workers, 0), ("--chunk-size", chunk_size, 1)):
         if isinstance(v, bool) or not isinstance(v, int) or v < low:
             raise field_error(ConfigError, name, f"must be an integer >= {low}", v)
+    extra = {} if supervisors is None else {"supervisors": tuple(
+        dict.fromkeys(s.strip() for s in str(supervisors).split(",") if s.strip()))}
+    from hmhs.integrations.commonroad.campaign import SUPERVISORS
+
+    if supervisors is not None and (not extra["supervisors"]
+                                    or any(s not in SUPERVISORS for s in extra["supervisors"])):
+        raise field_error(ConfigError, "--supervisors", f"must be names from {list(SUPERVISORS)}",
+                          supervisors)
     _require()
     files = _files(paths)
     folder = output_folder(out)
@@ -170,7 +178,7 @@ def evaluate(paths: list[str], out: str = "runs/commonroad/evaluate", workers: i
     if not todo:
         raise ConfigError("SCENARIOS: no recorded vehicle crosses a conflict zone (nothing to take over)")
     spec = CommonRoadCampaignSpec(files=tuple(files), digests=digests, episodes=len(todo),
-                                  chunk_size=chunk_size)
+                                  chunk_size=chunk_size, **extra)
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     store = open_chunks(folder, spec, kind="commonroad-evaluate", chunks=spec.chunks, resume=resume)

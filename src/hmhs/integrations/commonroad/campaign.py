@@ -5,7 +5,8 @@ Episode ``i`` of a campaign is the i-th take-over candidate (file order, then ve
 :func:`hmhs.integrations.commonroad.replay.takeover_candidates`). Every episode runs every
 supervisor: ``hmhs-fitted`` (bands fitted from that recording, :func:`bands.fit_bands`, and
 its detection window, :func:`bands.fit_window`),
-``hmhs-paper`` (the paper's bands) and ``none`` (the desired input alone). The replay is
+``hmhs-paper`` (the paper's bands) and ``none`` (the desired input alone); on request
+``hmhs-fitted-unaware`` (fitted bands, no detection: every estimate stays all modes). The replay is
 deterministic: no seed enters it (``seed`` only satisfies the chunk layout). The specification
 records every file's SHA-256, so a resume against changed data is refused.
 
@@ -32,7 +33,9 @@ from hmhs.integrations.commonroad.replay import CLASSES
 __all__ = ["CLASS_CODES", "CommonRoadCampaignSpec", "SUPERVISORS", "campaign_metrics", "candidates",
            "run_chunk"]
 
-SUPERVISORS: tuple[str, ...] = ("hmhs-fitted", "hmhs-paper", "none")
+SUPERVISORS: tuple[str, ...] = ("hmhs-fitted", "hmhs-paper", "none", "hmhs-fitted-unaware")
+#: What a campaign runs unless told otherwise.
+DEFAULT_SUPERVISORS: tuple[str, ...] = SUPERVISORS[:3]
 #: 0: no collision; then CLASSES in order from 1.
 CLASS_CODES: dict[str, int] = {c: i + 1 for i, c in enumerate(CLASSES)}
 
@@ -79,7 +82,7 @@ class CommonRoadCampaignSpec(ChunkedSpec):
     episodes: int
     chunk_size: int = 10
     seed: int = 0
-    supervisors: tuple[str, ...] = SUPERVISORS
+    supervisors: tuple[str, ...] = DEFAULT_SUPERVISORS
 
     def __post_init__(self) -> None:
         self._check_chunking()
@@ -109,8 +112,9 @@ def run_chunk(spec: CommonRoadCampaignSpec, index: int) -> dict[str, Any]:
             "time", "recorded_time", "overrides", "steps", "agents", "flagged_agents")}
         for fi, ego in rows:
             rec, fitted = _recording(spec.files[fi], spec.digests[fi])
-            bands = fitted if name == "hmhs-fitted" else PAPER_BANDS
-            e = run_takeover(rec, ego, supervisor="none" if name == "none" else "hmhs", bands=bands)
+            bands = PAPER_BANDS if name == "hmhs-paper" else fitted  # none: for the inside-model check
+            e = run_takeover(rec, ego, supervisor="none" if name == "none" else "hmhs", bands=bands,
+                             detect=name != "hmhs-fitted-unaware")
             cols["collision"].append(e.collision)
             cols["class"].append(0 if e.collision_class is None else CLASS_CODES[e.collision_class])
             cols["with"].append(-1 if e.collision_with is None else e.collision_with)

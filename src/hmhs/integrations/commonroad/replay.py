@@ -182,8 +182,9 @@ def _classify(ego_xy: np.ndarray, ego_h: float, other: Any, k: int, modelled: bo
 
 
 def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands: Bands = PAPER_BANDS,
-                 monitor: bool = True, record: bool = False) -> Episode:
-    """One take-over episode of ``ego_id`` (module docstring)."""
+                 monitor: bool = True, record: bool = False, detect: bool = True) -> Episode:
+    """One take-over episode of ``ego_id`` (module docstring); ``detect=False``: the mode-unaware
+    supervisor (estimates stay all modes, :func:`~hmhs.integrations.commonroad.model.scene_for`)."""
     if supervisor not in SUPERVISORS:
         raise field_error(ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", supervisor)
     sc = rec.scenario
@@ -233,7 +234,7 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
             if now and now != present:
                 present = now
                 scene = scene_for([str(a) for a in present], [rec.zones[(ego_id, a)] for a in present],
-                                  bands, vmax_e, rec.vmax, dt, monitor=monitor)
+                                  bands, vmax_e, rec.vmax, dt, monitor=monitor, detect=detect)
                 ctl = scene.controller()
                 ctl.reset()
                 ep.rebuilds += 1
