@@ -56,7 +56,8 @@ class Track:
     ``steps`` (K,) are the scenario's time steps, ``xy`` (K, 2) the centre of its shape,
     ``speed`` (K,) m/s, ``heading`` (K,) rad. A circle of radius r (pedestrians) is represented by
     the square of side 2 r around it (it contains the circle: a contact with the circle is a
-    contact with the square).
+    contact with the square). A static obstacle is a track of kind ``"static <type>"`` standing
+    at its position at every step (never a modelled vehicle).
     """
 
     id: int
@@ -168,6 +169,16 @@ def _track(obstacle: Any, dt: float) -> Track:
                  steps, xy, np.abs(speed), np.unwrap(heading))
 
 
+def _static(obstacle: Any, last: int) -> Track:
+    s = obstacle.initial_state
+    length, width = _shape(obstacle)
+    n = last + 1
+    kind = str(obstacle.obstacle_type.value)
+    return Track(int(obstacle.obstacle_id), f"static {kind}", length, width, np.arange(n),
+                 np.repeat(np.asarray(s.position, dtype=float)[None, :], n, axis=0), np.zeros(n),
+                 np.full(n, float(getattr(s, "orientation", 0.0) or 0.0)))
+
+
 def _sign(lanelet: Any, network: Any) -> str | None:
     names = set()
     for sid in lanelet.traffic_signs:
@@ -235,6 +246,7 @@ def load(path: str | Path, *, name: str = "SCENARIO", limit: int = MAX_SCENARIO_
                 raise ConfigError(f"{name}: {len(obstacles)} obstacles, over the cap of {MAX_OBSTACLES}")
             try:
                 tracks = tuple(_track(o, dt) for o in obstacles)
+                statics = list(scenario.static_obstacles)
                 net = scenario.lanelet_network
                 lanelets = tuple(
                     Lanelet(int(ln.lanelet_id), np.asarray(ln.center_vertices, dtype=float),
@@ -254,6 +266,12 @@ def load(path: str | Path, *, name: str = "SCENARIO", limit: int = MAX_SCENARIO_
     last = max([int(t.steps[-1]) for t in tracks], default=0)
     if last > MAX_STEPS:
         raise ConfigError(f"{name}: {last} time steps, over the cap of {MAX_STEPS}")
+    if len(statics) > MAX_OBSTACLES:
+        raise ConfigError(f"{name}: {len(statics)} static obstacles, over the cap of {MAX_OBSTACLES}")
+    try:  # a static obstacle is a track that stands still at every step (never a modelled vehicle)
+        tracks += tuple(_static(o, last) for o in statics)
+    except (AttributeError, TypeError, ValueError) as exc:
+        raise ConfigError(f"{name}: malformed static obstacle ({type(exc).__name__})") from None
     for t in tracks:
         if not (np.all(np.isfinite(t.xy)) and np.all(np.isfinite(t.speed))
                 and np.all(np.diff(t.steps) == 1)):

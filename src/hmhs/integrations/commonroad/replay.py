@@ -52,9 +52,10 @@ __all__ = ["CLASSES", "Episode", "Recording", "prepare", "run_takeover", "takeov
 #:   car cannot brake for an ego that drives differently from the recorded one);
 #: - ego into leader: the ego runs into a vehicle ahead in its lane (car following);
 #: - vehicle not modelled: a vehicle without a zone with the ego;
-#: - not modelled (pedestrian/cyclist): any contact with a pedestrian or a bicycle.
+#: - not modelled (pedestrian/cyclist/static): any contact with a pedestrian, a bicycle or a
+#:   static obstacle.
 CLASSES: tuple[str, ...] = ("zone (modelled vehicle)", "rear-end by replayed follower", "ego into leader",
-                            "vehicle not modelled", "not modelled (pedestrian/cyclist)")
+                            "vehicle not modelled", "not modelled (pedestrian/cyclist/static)")
 SUPERVISORS: tuple[str, ...] = ("hmhs", "none")
 #: IDM parameters of the desired input: time gap (s), minimum gap (m), comfortable braking (m/s²).
 IDM_T, IDM_S0, IDM_B = 1.0, 2.0, 3.0
