@@ -26,11 +26,13 @@ RECORDED = Path(__file__).resolve().parents[1].parent / "shared" / "data" / "rec
 DT = 0.2
 
 
-def _write_cross(path: Path, follower: bool = False, lone: bool = False, problem: bool = True) -> Path:
+def _write_cross(path: Path, follower: bool = False, lone: bool = False, problem: bool = True,
+                 static: bool = False) -> Path:
     """A crossing written with commonroad-io: car 10 northbound stops at the junction and waits
     (its recorded driver), car 11 eastbound crosses at 10 m/s, a pedestrian far away; with
     ``follower``, car 13 follows car 10 closely at its initial speed and never brakes; ``lone``:
-    car 10 alone; ``problem``: with the planning problem."""
+    car 10 alone; ``problem``: with the planning problem; ``static``: a parked car across the
+    northbound lane just beyond the junction, where car 10's path ends."""
     import shapely
     from commonroad.common.file_writer import CommonRoadFileWriter, FileFormat, OverwriteExistingFile
     from commonroad.common.util import Interval
@@ -78,6 +80,13 @@ def _write_cross(path: Path, follower: bool = False, lone: bool = False, problem
                             shape=CircleObstacleShape(0.4)))
     if follower:
         sc.add_objects(obstacle(13, (1.75, -52.0), np.pi / 2, np.full(80, 10.0)))
+    if static:
+        from commonroad.scenario.obstacle import StaticObstacle
+
+        at = InitialState(time_step=0, position=np.array([1.75, 3.0]), orientation=0.0, velocity=0.0,
+                          acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)
+        sc.add_objects(StaticObstacle(14, ObstacleType.PARKED_VEHICLE,
+                                      RectObstacleShape(width=1.8, length=4.5), at))
     init = InitialState(time_step=0, position=np.array([1.75, -45.0]), velocity=10.0, orientation=np.pi / 2,
                         acceleration=0.0, yaw_rate=0.0, slip_angle=0.0)
     goal = GoalRegion([CustomState(time_step=Interval(0, 79), position=RectOccupancy(
@@ -196,6 +205,16 @@ def test_replayed_follower_rear_end_is_its_own_class(tmp_path):
     ep = run_takeover(rec, 10, supervisor="hmhs")
     assert ep.collision and ep.collision_with == 13
     assert ep.collision_class == "rear-end by replayed follower"
+
+
+def test_static_obstacle_is_read_and_its_contact_counted(tmp_path):
+    sc = load(_write_cross(tmp_path / "s.xml", static=True))
+    parked = next(t for t in sc.tracks if t.id == 14)
+    assert parked.kind == "static parkedVehicle" and not parked.is_vehicle and len(parked.steps) == sc.steps
+    ep = run_takeover(prepare(sc), 10, supervisor="none")
+    assert ep.collision_with in (11, 14)  # the zone first, or the parked car
+    ep = run_takeover(prepare(sc), 10, supervisor="hmhs")
+    assert ep.collision and ep.collision_with == 14 and ep.collision_class == CLASSES[4]
 
 
 def test_fitted_bands_cover_and_pass_def10_thresholds():
