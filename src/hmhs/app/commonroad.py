@@ -325,4 +325,5 @@ def import_scene(scenario: str, out: str, ego: int | None = None, force: bool = 
         raise ConfigError(f"SCENARIO: the imported scene does not validate ({exc})") from None
     write_file(target, text)
     n = text.count("[[agents]]")
-    return f"wrote {target}: {sc.name}, ego = recorded car {ego}, {n} agents (check: hmhs check {target})"
+    return (f"wrote {target}: {sc.name}, ego = recorded car {ego}, {n} agent{'s' if n != 1 else ''} "
+            f"(check: hmhs check {target})")
