@@ -250,7 +250,9 @@ def test_commands_run_import_evaluate_resume(cross, tmp_path, capsys, monkeypatc
     assert code == 0, err
     for args in (["check", str(scene)],
                  ["run", "--config", str(scene), "--duration", "5", "--no-figures", "--out",
-                  str(tmp_path / "c")]):
+                  str(tmp_path / "c")],
+                 ["evaluate", "--config", str(scene), "--episodes", "4", "--duration", "2", "--no-progress",
+                  "--out", str(tmp_path / "ce")]):
         code, out, err = cli(capsys, monkeypatch, *args)
         assert code == 0, err
     code, _, err = cli(capsys, monkeypatch, "commonroad", "import", str(cross), "--out", str(scene))
