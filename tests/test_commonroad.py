@@ -200,6 +200,15 @@ def test_takeover_supervised_completes_unsupervised_collides_in_the_zone(cross):
     assert hm.time < hm.recorded_time  # faster than the recorded driver, who waited 6 s
 
 
+def test_driver_leaving_its_estimate_falls_back_to_all_modes(cross):
+    """Car 10 (an agent when car 11 is the ego) brakes to a stop, is estimated {b}, then sets off
+    again: its speed leaves the band of {b}, it loses its detection (all modes) once; the
+    mode-unaware run has nothing to fall back from."""
+    rec = prepare(load(cross))
+    assert run_takeover(rec, 11).estimate_fallbacks == 1
+    assert run_takeover(rec, 11, detect=False).estimate_fallbacks == 0
+
+
 def test_replayed_follower_rear_end_is_its_own_class(tmp_path):
     rec = prepare(load(_write_cross(tmp_path / "f.xml", follower=True)))
     ep = run_takeover(rec, 10, supervisor="hmhs")

@@ -109,7 +109,7 @@ def run_chunk(spec: CommonRoadCampaignSpec, index: int) -> dict[str, Any]:
     for name in spec.supervisors:
         cols: dict[str, list[Any]] = {k: [] for k in (
             "collision", "class", "with", "collision_time", "hit_flagged", "hit_inside_model", "completed",
-            "time", "recorded_time", "overrides", "steps", "agents", "flagged_agents")}
+            "time", "recorded_time", "overrides", "steps", "agents", "flagged_agents", "estimate_fallbacks")}
         for fi, ego in rows:
             rec, fitted = _recording(spec.files[fi], spec.digests[fi])
             bands = PAPER_BANDS if name == "hmhs-paper" else fitted  # none: for the inside-model check
@@ -128,6 +128,7 @@ def run_chunk(spec: CommonRoadCampaignSpec, index: int) -> dict[str, Any]:
             cols["steps"].append(e.steps)
             cols["agents"].append(e.agents)
             cols["flagged_agents"].append(e.flagged_agents)
+            cols["estimate_fallbacks"].append(e.estimate_fallbacks)
         results[name] = {k: np.asarray(v) for k, v in cols.items()}
     return {"episode": ep, "results": results}
 
@@ -163,4 +164,5 @@ def _totals(r: dict[str, np.ndarray]) -> dict[str, Any]:
         "time_lost_median": float(np.median(lost)) if lost.size else None,
         "time_lost_mean": float(np.mean(lost)) if lost.size else None,
         "flagged_agents": int(np.sum(r["flagged_agents"])), "agents": int(np.sum(r["agents"])),
+        "estimate_fallbacks": int(np.sum(r["estimate_fallbacks"])),
     }

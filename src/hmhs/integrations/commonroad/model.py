@@ -230,10 +230,11 @@ def agent_for(name: str, zones: tuple[Zone, ...], bands: Bands, vmax: float) -> 
 
 
 def scene_for(names: list[str], zones: list[tuple[Zone, ...]], bands: Bands, vmax_ego: float,
-              vmax_agents: float, dt: float, monitor: bool = True, detect: bool = True) -> Any:
+              vmax_agents: float, dt: float, monitor: bool = True, detect: bool | list[bool] = True) -> Any:
     """The :class:`hmhs.scene.Scene` of one controlled vehicle and these agents (one per name);
     ``detect=False``: no detection events, every estimate stays all modes (mode-unaware: sound
-    for drivers who return along the chain, b -> a, which the chain's estimator is not)."""
+    for drivers who return along the chain, b -> a, which the chain's estimator is not); a list:
+    per agent."""
     import dataclasses
 
     from hmhs.kinematics import LongitudinalDynamics
@@ -244,8 +245,9 @@ def scene_for(names: list[str], zones: list[tuple[Zone, ...]], bands: Bands, vma
     agents = [agent_for(n, z, bands, vmax_agents) for n, z in zip(names, zones, strict=True)]
     if not monitor:
         agents = [dataclasses.replace(a, envelope=None) for a in agents]
-    if not detect:
-        agents = [dataclasses.replace(a, detection=None) for a in agents]
+    flags = [detect] * len(agents) if isinstance(detect, bool) else list(detect)
+    agents = [a if on else dataclasses.replace(a, detection=None)
+              for a, on in zip(agents, flags, strict=True)]
     from hmhs.measurement import MeasurementModel
 
     errors = (0.0,) + (POSITION_ERROR,) * len(agents)  # the ego knows its own state

@@ -14,7 +14,10 @@ Each step of ``dt`` (the recording's step):
 2. *Decision*: ``hmhs.scene.SceneController.step`` (estimates, model monitor with envelope
    fallback, supervisor). When a new vehicle appears the scene is rebuilt with it and the
    controller starts again from every agent's initial estimate (all modes: the most
-   conservative one), because the scene's agents are fixed.
+   conservative one), because the scene's agents are fixed. A vehicle whose recorded speed
+   leaves what the band of its estimate allows over a step (a driver estimated {b} who sets off
+   again: the chain a -> c -> b has no way back, and the monitor's hull test cannot see it)
+   loses its detection for the rest of the episode (all modes; the scene is rebuilt).
 3. *Desired input* ("aggressive"): the Intelligent Driver Model towards the ego's speed cap
    (its recorded maximum speed) with maximum acceleration ``u_H``, gap to the nearest vehicle
    ahead on the ego's path (any recorded obstacle whose centre lies in the ego's corridor,
@@ -113,6 +116,7 @@ class Episode:
     overrides: int = 0
     agents: int = 0
     rebuilds: int = 0
+    estimate_fallbacks: int = 0
     flagged_agents: int = 0
     trace: dict[str, Any] | None = None
 
@@ -153,6 +157,30 @@ def _leader(ego_xy: np.ndarray, ego_h: float, ego_size: tuple[float, float], pat
         if gap < best:
             best, v_lead = gap, float(t.speed[k])
     return best, v_lead
+
+
+def _left_estimate(rec: Recording, scene: Any, present: list[int], last_est: dict[int, frozenset[str]],
+                   unaware: set[int], k: int, dt: float) -> list[int]:
+    """Agents whose recorded speed over the step ending at ``k`` left every speed the band of
+    their estimate allows (``Reach(q̂)``, Lemma 1; speeds saturated to ``[0, vmax]``): the chain's
+    estimate is then wrong (a driver braked, was estimated {b}, and accelerates again), which the
+    hull test of :class:`hmhs.monitor.ModelMonitor` cannot see."""
+    out = []
+    if scene is None:
+        return out
+    for i, a in enumerate(present):
+        t = rec.tracks[a]
+        if a in unaware or a not in last_est or not (t.first < k <= t.last):
+            continue
+        lo, hi = scene.accel_bounds[i][last_est[a]]
+        vmax = scene.agents[i].dynamics.vmax
+        v0, v1 = min(float(t.speed[k - t.first - 1]), vmax), min(float(t.speed[k - t.first]), vmax)
+        top = min(vmax, max(0.0, v0 + hi * dt))
+        bottom = min(vmax, max(0.0, v0 + lo * dt))
+        tol = 1e-9 * max(1.0, vmax)
+        if v1 > top + tol or v1 < bottom - tol:
+            out.append(a)
+    return out
 
 
 def _inside_model(t: Any, j: int, bands: Bands, dt: float, vmax: float) -> bool:
@@ -201,6 +229,9 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
     present: list[int] = []
     ctl = None
     flagged: set[int] = set()
+    unaware: set[int] = set()  # agents whose speed left the band of their estimate: no detection
+    last_est: dict[int, frozenset[str]] = {}
+    scene = None
     others_all = [t for t in sc.tracks if t.id != ego_id]
     tr: dict[str, list[Any]] = {k: [] for k in ("t", "p0", "v0", "u", "ud", "overridden", "xy", "h",
                                                   "agents", "flags")}
@@ -232,13 +263,19 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
         u, over = ud, False
         if supervisor == "hmhs":
             now = [a for a in partners if rec.tracks[a].first + SETTLE <= k]
-            if now and now != present:
+            back = _left_estimate(rec, scene, present, last_est, unaware, k, dt) if detect else []
+            if back:  # it drove outside the band of its estimate (e.g. b -> a): all modes from now on
+                unaware.update(back)
+                ep.estimate_fallbacks += len(back)
+            if now and (now != present or back):
                 present = now
                 scene = scene_for([str(a) for a in present], [rec.zones[(ego_id, a)] for a in present],
-                                  bands, vmax_e, rec.vmax, dt, monitor=monitor, detect=detect)
+                                  bands, vmax_e, rec.vmax, dt, monitor=monitor,
+                                  detect=[detect and a not in unaware for a in present])
                 ctl = scene.controller()
                 ctl.reset()
                 ep.rebuilds += 1
+                last_est = {}
             if ctl is not None:
                 x = [p0, v0]
                 for a in present:
@@ -252,6 +289,7 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
                         x += [float(rec.paths[a].coords[-1]) + v_last * (k - t.last) * dt, v_last]
                 step = ctl.step(np.array(x), ud)
                 u, over = step.u, step.overridden
+                last_est = dict(zip(present, step.estimate, strict=True))
                 for i, f in enumerate(ctl.model_violations):
                     if f:
                         flagged.add(present[i])
