@@ -240,6 +240,15 @@ def test_fitted_bands_cover_and_pass_def10_thresholds():
     assert B.coverage(acc, PAPER_BANDS)["outside_every_band"] > cov["outside_every_band"]
 
 
+def test_a_flagged_agent_keeps_the_envelope_in_a_rebuilt_scene():
+    from hmhs.integrations.commonroad.model import Zone
+
+    zone = (Zone((0.0, 1.0), (0.0, 1.0), "crossing"),)
+    s = scene_for(["x", "y"], [zone, zone], PAPER_BANDS, 20.0, 20.0, DT, distrusted=[True, False])
+    assert set(s.accel_bounds[0].values()) == {PAPER_BANDS.envelope}
+    assert s.accel_bounds[1][frozenset("acb")] == (-1.0, 1.0)
+
+
 def test_def10_check_on_a_chain_driver(cross):
     """Car 10 brakes, waits, then accelerates again: the labels go back along the chain (b -> a),
     which the chain model excludes; before that the estimate never excludes the labelled mode."""

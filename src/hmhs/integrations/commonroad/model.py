@@ -230,11 +230,14 @@ def agent_for(name: str, zones: tuple[Zone, ...], bands: Bands, vmax: float) -> 
 
 
 def scene_for(names: list[str], zones: list[tuple[Zone, ...]], bands: Bands, vmax_ego: float,
-              vmax_agents: float, dt: float, monitor: bool = True, detect: bool | list[bool] = True) -> Any:
+              vmax_agents: float, dt: float, monitor: bool = True, detect: bool | list[bool] = True,
+              distrusted: list[bool] | None = None) -> Any:
     """The :class:`hmhs.scene.Scene` of one controlled vehicle and these agents (one per name);
     ``detect=False``: no detection events, every estimate stays all modes (mode-unaware: sound
     for drivers who return along the chain, b -> a, which the chain's estimator is not); a list:
-    per agent."""
+    per agent. ``distrusted`` (per agent): the monitor flagged it before this scene was built; its
+    modes are replaced by the envelope (every mode's band is the envelope), so that a rebuilt
+    scene keeps bounding it by the envelope as the flag did."""
     import dataclasses
 
     from hmhs.kinematics import LongitudinalDynamics
@@ -248,6 +251,14 @@ def scene_for(names: list[str], zones: list[tuple[Zone, ...]], bands: Bands, vma
     flags = [detect] * len(agents) if isinstance(detect, bool) else list(detect)
     agents = [a if on else dataclasses.replace(a, detection=None)
               for a, on in zip(agents, flags, strict=True)]
+    if distrusted is not None:
+        from hmhs.scene import Mode
+
+        lo, hi = bands.envelope
+        mid, half = 0.5 * (lo + hi), 0.5 * (hi - lo)
+        agents = [dataclasses.replace(a, modes=tuple(Mode(m.name, mid) for m in a.modes), d_bar=half,
+                                      detection=None) if off else a
+                  for a, off in zip(agents, distrusted, strict=True)]
     from hmhs.measurement import MeasurementModel
 
     errors = (0.0,) + (POSITION_ERROR,) * len(agents)  # the ego knows its own state

@@ -17,7 +17,8 @@ Each step of ``dt`` (the recording's step):
    conservative one), because the scene's agents are fixed. A vehicle whose recorded speed
    leaves what the band of its estimate allows over a step (a driver estimated {b} who sets off
    again: the chain a -> c -> b has no way back, and the monitor's hull test cannot see it)
-   loses its detection for the rest of the episode (all modes; the scene is rebuilt).
+   loses its detection for the rest of the episode (all modes; the scene is rebuilt). A vehicle
+   the monitor flagged keeps the envelope as its bounds across rebuilds.
 3. *Desired input* ("aggressive"): the Intelligent Driver Model towards the ego's speed cap
    (its recorded maximum speed) with maximum acceleration ``u_H``, gap to the nearest vehicle
    ahead on the ego's path (any recorded obstacle whose centre lies in the ego's corridor,
@@ -271,7 +272,8 @@ def run_takeover(rec: Recording, ego_id: int, *, supervisor: str = "hmhs", bands
                 present = now
                 scene = scene_for([str(a) for a in present], [rec.zones[(ego_id, a)] for a in present],
                                   bands, vmax_e, rec.vmax, dt, monitor=monitor,
-                                  detect=[detect and a not in unaware for a in present])
+                                  detect=[detect and a not in unaware for a in present],
+                                  distrusted=[a in flagged for a in present])  # flags survive rebuilds
                 ctl = scene.controller()
                 ctl.reset()
                 ep.rebuilds += 1
