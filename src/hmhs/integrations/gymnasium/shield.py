@@ -59,6 +59,7 @@ from hmhs.integrations.gymnasium.calibration import (
     spawn_model,
 )
 from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes, footprint_extent
+from hmhs.integrations.gymnasium.intent import RouteEstimator, full_routes, route_key
 from hmhs.integrations.gymnasium.plans import (
     AccelerationEgo,
     MetaActionEgo,
@@ -108,6 +109,16 @@ class ShieldSettings:
         Truncation (in standard deviations) of the environment's normal spawn draws of position
         and speed (:func:`.calibration.spawn_model`); ``None``: vehicles added later are not
         modelled (the first version's behaviour).
+    intent : {"estimated", "worst-case", "oracle"}
+        Where the other drivers' routes come from. ``"estimated"`` (default): observation only
+        (position, speed, heading, size, whether crashed, and the map); the route is a hidden
+        mode, estimated from the lane geometry (:class:`.intent.RouteEstimator`), and the zones
+        are the union over the routes still possible. ``"worst-case"``: observation only, no
+        estimation: the union over every route allowed by the first observation.
+        ``"oracle"``: each vehicle's ``route`` is read from the simulator (privileged; the
+        reference to compare against).
+    intent_margin : float
+        Extra footprint allowance before the estimator excludes a route [m].
     """
 
     margins: ZoneMargins = field(default_factory=ZoneMargins)
@@ -122,15 +133,21 @@ class ShieldSettings:
     v_go: float = 10.0
     tol_speed: float = 1e-6
     spawn_sigmas: float | None = 5.0
+    intent: str = "estimated"
+    intent_margin: float = 0.5
+
+    INTENTS = ("estimated", "worst-case", "oracle")
 
     def __post_init__(self) -> None:
+        if self.intent not in self.INTENTS:
+            raise field_error(ConfigError, "intent", f"must be one of {', '.join(self.INTENTS)}", self.intent)
         for name in ("rho_ego", "rho_agent"):
             lo, hi = getattr(self, name)
             if not 0 < lo <= 1 <= hi:
                 raise field_error(ConfigError, name, "must satisfy 0 < lo <= 1 <= hi", (lo, hi))
         if self.spawn_sigmas is not None and not self.spawn_sigmas > 0:
             raise field_error(ConfigError, "spawn_sigmas", "must be > 0 or None", self.spawn_sigmas)
-        for name in ("eps_ego", "eps_agent", "reverse", "tol_speed"):
+        for name in ("eps_ego", "eps_agent", "reverse", "tol_speed", "intent_margin"):
             if not getattr(self, name) >= 0:
                 raise field_error(ConfigError, name, "must be >= 0", getattr(self, name))
         if self.horizon < 1:
@@ -148,20 +165,39 @@ def _boxes(ego: Path, agent: Path, margins: ZoneMargins, ego_dims: tuple, agent_
 
 
 @dataclass
-class _Agent:
-    vehicle: object
+class _Hypothesis:
+    """One route the agent may follow: its path, zones and the agent's coordinate on it."""
+
     path: Path
-    band: DriverBand
     boxes: np.ndarray
+    key: tuple = ()
     hint: int = 0
     s: float = 0.0
     s_max: float = -np.inf
+
+
+@dataclass
+class _Agent:
+    vehicle: object
+    band: DriverBand
+    hyps: list
+    estimator: RouteEstimator | None = None
+    active: tuple = (0,)
     v: float = 0.0
     estimate: frozenset = frozenset()
     modelled: bool = False
     follower: bool = False
     seen: bool = False
     violations: list = field(default_factory=list)
+
+    @property
+    def current(self) -> list:
+        """The hypotheses still possible (the oracle's one route, or the estimate)."""
+        return [self.hyps[i] for i in self.active]
+
+    @property
+    def s(self) -> float:
+        return self.current[0].s
 
 
 class SafetyShield(gymnasium.Wrapper):
@@ -215,6 +251,9 @@ class SafetyShield(gymnasium.Wrapper):
             ego = u.vehicle
             return MetaActionEgo(tuple(float(x) for x in ego.target_speeds), 1.0 / float(ego.KP_A), h, n)
         if name == "ContinuousAction":
+            if getattr(at, "dynamical", False):
+                raise field_error(ConfigError, "env.action.dynamical",
+                                  "must be False (the shield models the kinematic vehicle)", True)
             lo, hi = at.acceleration_range
             return AccelerationEgo(float(lo), float(hi), self.settings.v_go, h, n)
         raise field_error(
@@ -232,6 +271,12 @@ class SafetyShield(gymnasium.Wrapper):
         self._ego_path = Path.from_route(u.road.network, route)
         self._ego_hint = 0
         self._agents = {}
+        if self.settings.intent != "oracle":
+            from highway_env import utils
+
+            routes = full_routes(u.road.network)
+            self._routes = (routes, tuple(Path.from_route(u.road.network, list(r)) for r in routes))
+            self._driver_cls = utils.class_from_path(u.config["other_vehicles_type"])
         sigmas = self.settings.spawn_sigmas
         self._spawn = None if sigmas is None else spawn_model(self.env, sigmas)
         self._potential = self._potential_agents(ego)
@@ -249,33 +294,74 @@ class SafetyShield(gymnasium.Wrapper):
         return obs, info
 
     # ------------------------------------------------------------- observation
+    def _road_vehicles(self) -> list:
+        """The other vehicles as the shield sees them (the one place it reads the road's vehicles)."""
+        u = self.env.unwrapped
+        return [v for v in u.road.vehicles if v is not u.vehicle]
+
+    def _lane_index(self, v) -> tuple:
+        """The lane a vehicle is on: the oracle reads it, otherwise map matching of the observed pose."""
+        if self.settings.intent == "oracle":
+            return v.lane_index
+        return self.env.unwrapped.road.network.get_closest_lane_index(v.position, v.heading)
+
+    def _new_agent(self, v, dims) -> _Agent:
+        road = self.env.unwrapped.road
+        st = self.settings
+        vdims = (float(v.LENGTH), float(v.WIDTH))
+        if st.intent == "oracle":
+            path = Path.from_route(road.network, canonical_route(v))
+            boxes = _boxes(self._ego_path, path, st.margins, dims, vdims)
+            return _Agent(v, driver_band(v, path), [_Hypothesis(path, boxes)],
+                          estimate=frozenset(self.MODES))
+        routes, paths = self._routes
+        hyps = [
+            _Hypothesis(p, _boxes(self._ego_path, p, st.margins, dims, vdims), route_key(r))
+            for r, p in zip(routes, paths, strict=True)
+        ]
+        # the band of the environment's driver class (model parameters, not the vehicle's state)
+        band = self._driver_class_band(float(v.speed))
+        est = RouteEstimator(routes, paths, st.margins, st.intent_margin,
+                             narrow=st.intent == "estimated", dims=vdims)
+        return _Agent(v, band, hyps, est, estimate=frozenset(self.MODES))
+
+    def _driver_class_band(self, speed: float) -> DriverBand:
+        cls = self._driver_cls
+        limits = [float(lane.speed_limit) for p in self._routes[1] for lane in p.lanes
+                  if getattr(lane, "speed_limit", None) is not None]
+        return DriverBand(a_lo=-float(cls.ACC_MAX), a_hi=min(float(cls.ACC_MAX), float(cls.COMFORT_ACC_MAX)),
+                          vmax=max(limits + [speed]))
+
     def _observe(self) -> None:
         u = self.env.unwrapped
-        road = u.road
         ego = u.vehicle
         s0, _, self._ego_hint = self._ego_path.locate(ego.position, self._ego_hint)
         self._ego_s = s0
         dims = (float(ego.LENGTH), float(ego.WIDTH))
         seen = set()
         ego_lanes = {lid[:2]: j for j, lid in enumerate(self._ego_path.lane_ids)}
-        for v in road.vehicles:
-            if v is ego:
-                continue
+        for v in self._road_vehicles():
             key = id(v)
             seen.add(key)
             ag = self._agents.get(key)
-            if ag is None or ag.vehicle is not v:
-                path = Path.from_route(road.network, canonical_route(v))
-                boxes = _boxes(
-                    self._ego_path, path, self.settings.margins, dims, (float(v.LENGTH), float(v.WIDTH))
-                )
-                ag = _Agent(v, path, driver_band(v, path), boxes, estimate=frozenset(self.MODES))
+            new = ag is None or ag.vehicle is not v
+            if new:
+                ag = self._new_agent(v, dims)
                 self._agents[key] = ag
-                if self._started and self._spawn is not None:
-                    self._check_spawn(ag, v)
-            ag.s, _, ag.hint = ag.path.locate(v.position, ag.hint)
-            ag.s_max = max(ag.s_max, ag.s)
-            if np.isfinite(ag.s_max) and self._period is not None and ag.seen:
+            if ag.estimator is None:
+                h = ag.hyps[0]
+                h.s, _, h.hint = h.path.locate(v.position, h.hint)
+                h.s_max = max(h.s_max, h.s)
+            else:
+                ag.active = tuple(sorted(ag.estimator.update(v.position, float(v.heading),
+                                                             crashed=bool(v.crashed))))
+                for i in ag.active:
+                    h = ag.hyps[i]
+                    h.s, h.hint = ag.estimator.s[i], ag.estimator.hints[i]
+                    h.s_max = max(h.s_max, h.s)
+            if new and self._started and self._spawn is not None:
+                self._check_spawn(ag, v)
+            if np.isfinite(ag.current[0].s_max) and self._period is not None and ag.seen:
                 ag.estimate = self._estimate((float(v.speed) - ag.v) / self._period)
             ag.seen = True
             ag.v = float(v.speed)
@@ -283,7 +369,7 @@ class SafetyShield(gymnasium.Wrapper):
             # straight, the other turns) the conflict zones near the parting point stay, and
             # modelling the vehicle only then would find the ego's state already captured
             ag.follower = ag.follower or self._follower(v, ego, ego_lanes)
-            ag.modelled = ag.boxes.shape[0] > 0 and not ag.follower
+            ag.modelled = any(h.boxes.shape[0] > 0 for h in ag.current) and not ag.follower
         for key in [k for k in self._agents if k not in seen]:
             del self._agents[key]
 
@@ -323,10 +409,11 @@ class SafetyShield(gymnasium.Wrapper):
 
     def _check_spawn(self, ag: _Agent, v) -> None:
         """Monitor: a vehicle that appeared after reset must fit the spawn model."""
-        lon = v.lane.local_coordinates(v.position)[0]
-        if not self._spawn.contains(v.lane_index, lon, float(v.speed)):
+        index = self._lane_index(v)
+        lon = self.env.unwrapped.road.network.get_lane(index).local_coordinates(v.position)[0]
+        if not self._spawn.contains(index, lon, float(v.speed)):
             what = [
-                f"appeared outside the spawn model: lane {v.lane_index[:2]}, s {lon:.3f} "
+                f"appeared outside the spawn model: lane {index[:2]}, s {lon:.3f} "
                 f"(<= {self._spawn.s_max:.3f}), speed {float(v.speed):.3f} (<= {self._spawn.v_max:.3f})"
             ]
             ag.violations.append(what)
@@ -353,7 +440,7 @@ class SafetyShield(gymnasium.Wrapper):
         return None if self._model is None else self._model.n * self._model.h
 
     def _follower(self, v, ego, ego_lanes) -> bool:
-        j = ego_lanes.get(v.lane_index[:2])
+        j = ego_lanes.get(self._lane_index(v)[:2])
         if j is None:
             return False
         if j < self._ego_hint:
@@ -367,18 +454,19 @@ class SafetyShield(gymnasium.Wrapper):
         """Zones of the modelled agents, their windows and owners (agent number per zone)."""
         st = self.settings
         boxes, tin, tout, owner = [], [], [], []
-        for g, ag in enumerate(a for a in self._agents.values() if a.modelled):
-            b = ag.boxes
+        hyps = [(ag, h) for ag in self._agents.values() if ag.modelled for h in ag.current]
+        for g, (ag, h) in enumerate(hyps):
+            b = h.boxes
             ahi = b[:, 3] + st.reverse
             if ag.vehicle.crashed:
                 # a crashed vehicle brakes with a = -v (Euler: it covers at most v more metres)
                 # and stays: an obstacle on [s - reverse, s + v] for ever
-                hit = (b[:, 2] <= ag.s + max(ag.v, 0.0)) & (ahi >= ag.s)
+                hit = (b[:, 2] <= h.s + max(ag.v, 0.0)) & (ahi >= h.s)
                 t_in = np.where(hit, 0.0, np.inf)
                 t_out = np.where(hit, np.inf, -np.inf)
             else:
                 t_in, t_out = agent_windows(
-                    ag.s,
+                    h.s,
                     ag.v,
                     ag.band.vmax,
                     ag.band.a_lo,
@@ -388,7 +476,7 @@ class SafetyShield(gymnasium.Wrapper):
                     st.rho_agent,
                     st.eps_agent,
                 )
-                past = ag.s_max - st.reverse > ahi
+                past = h.s_max - st.reverse > ahi
                 t_in = np.where(past, np.inf, t_in)
                 t_out = np.where(past, -np.inf, t_out)
             boxes.append(b)
@@ -478,9 +566,10 @@ class SafetyShield(gymnasium.Wrapper):
             applied = action
         self.decision_seconds = time.perf_counter() - t0
         self.decision_cpu = time.process_time() - c0
-        before = {k: (a.s, a.v, a.band) for k, a in self._agents.items() if a.modelled}
+        before = {k: ({i: a.hyps[i].s for i in a.active}, a.v, a.band)
+                  for k, a in self._agents.items() if a.modelled}
         self._before_step = {
-            k: (a.vehicle, a.modelled, a.boxes.shape[0] > 0, bool(a.vehicle.crashed))
+            k: (a.vehicle, a.modelled, any(h.boxes.shape[0] > 0 for h in a.current), bool(a.vehicle.crashed))
             for k, a in self._agents.items()
         }
         self._admissible = admissible
@@ -520,11 +609,12 @@ class SafetyShield(gymnasium.Wrapper):
         # partners: vehicles crashed in this step (after a crash they brake, the impact pushes them
         # apart: up to several metres from the ego), else any crashed one within contact distance
         reach = float(np.hypot(ego.LENGTH, ego.WIDTH)) + 1.0
-        fresh = [v for v in u.road.vehicles if v is not ego and v.crashed
+        others = self._road_vehicles()
+        fresh = [v for v in others if v.crashed
                  and np.linalg.norm(v.position - ego.position) <= 3 * reach
                  and not (id(v) in self._before_step and self._before_step[id(v)][0] is v
                           and self._before_step[id(v)][3])]
-        near = [v for v in u.road.vehicles if v is not ego and v.crashed
+        near = [v for v in others if v.crashed
                 and np.linalg.norm(v.position - ego.position) <= reach]
         for v in fresh or near:
             prev = self._before_step.get(id(v))
@@ -555,31 +645,47 @@ class SafetyShield(gymnasium.Wrapper):
         m = self._model
         T = m.n * m.h
         out, self._spawn_violations = list(self._spawn_violations), []
-        for key, (s, v, band) in before.items():
+        for key, (s_before, v, band) in before.items():
             ag = self._agents.get(key)
             if ag is None:
                 continue
-            lo, hi = agent_envelope(s, v, band.vmax, band.a_lo, band.a_hi, T, st.rho_agent, st.eps_agent)
             veh = ag.vehicle
             what = []
             if ag.v > band.vmax + st.tol_speed:
                 what.append(f"speed {ag.v:.3f} > vmax {band.vmax:.3f}")
             if ag.v > v + band.a_hi * T + st.tol_speed:
                 what.append(f"speed rose by {ag.v - v:.3f} > a_hi T = {band.a_hi * T:.3f}")
-            if ag.s > float(hi) + 1e-6:
-                what.append(f"ahead of its envelope by {ag.s - float(hi):.3f} m")
-            if ag.s < float(lo) - st.reverse - 1e-6:
-                what.append(f"behind its envelope by {float(lo) - ag.s:.3f} m")
-            lat_left, lane_heading = ag.path.offset_left(veh.position, ag.s)
-            herr = (veh.heading - lane_heading + np.pi) % (2 * np.pi) - np.pi
-            ext_l, ext_r, ext_long = footprint_extent(lat_left, herr, float(veh.LENGTH), float(veh.WIDTH))
-            allow_l, allow_r = (float(x[0]) for x in st.margins.ext_lat(ag.path, np.array([ag.s])))
-            if ext_l > allow_l + 1e-9:
-                what.append(f"footprint {float(ext_l):.3f} m left of its lane > {allow_l:.3f}")
-            if ext_r > allow_r + 1e-9:
-                what.append(f"footprint {float(ext_r):.3f} m right of its lane > {allow_r:.3f}")
-            if ext_long > st.margins.ext_long + 1e-9:
-                what.append(f"footprint {float(ext_long):.3f} m along its lane > {st.margins.ext_long:.3f}")
+            # the model holds if it holds on one of the routes still possible (the true one is
+            # among them): report the route that fits best, the first one for the oracle
+            best = None
+            for i in ag.active:
+                if i not in s_before:
+                    continue
+                h = ag.hyps[i]
+                found = []
+                lo, hi = agent_envelope(s_before[i], v, band.vmax, band.a_lo, band.a_hi, T,
+                                        st.rho_agent, st.eps_agent)
+                if h.s > float(hi) + 1e-6:
+                    found.append(f"ahead of its envelope by {h.s - float(hi):.3f} m")
+                if h.s < float(lo) - st.reverse - 1e-6:
+                    found.append(f"behind its envelope by {float(lo) - h.s:.3f} m")
+                lat_left, lane_heading = h.path.offset_left(veh.position, h.s)
+                herr = (veh.heading - lane_heading + np.pi) % (2 * np.pi) - np.pi
+                ext_l, ext_r, ext_long = footprint_extent(lat_left, herr, float(veh.LENGTH), float(veh.WIDTH))
+                allow_l, allow_r = (float(x[0]) for x in st.margins.ext_lat(h.path, np.array([h.s])))
+                if ext_l > allow_l + 1e-9:
+                    found.append(f"footprint {float(ext_l):.3f} m left of its lane > {allow_l:.3f}")
+                if ext_r > allow_r + 1e-9:
+                    found.append(f"footprint {float(ext_r):.3f} m right of its lane > {allow_r:.3f}")
+                if ext_long > st.margins.ext_long + 1e-9:
+                    found.append(
+                        f"footprint {float(ext_long):.3f} m along its lane > {st.margins.ext_long:.3f}"
+                    )
+                if best is None or len(found) < len(best):
+                    best = found
+                if not found:
+                    break
+            what += best or []
             if veh.crashed:
                 what.append("crashed")
             if what:
@@ -605,6 +711,7 @@ class SafetyShield(gymnasium.Wrapper):
                 "band": (a.band.a_lo, a.band.a_hi),
                 "vmax": a.band.vmax,
                 "estimate": tuple(sorted(a.estimate)),
+                "routes": tuple(a.hyps[i].key for i in a.active) if a.estimator is not None else "oracle",
             }
             for k, a in self._agents.items()
             if a.modelled
