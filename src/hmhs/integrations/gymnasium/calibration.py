@@ -307,3 +307,103 @@ def summarize(rec: Record) -> dict[str, float]:
         back = max(back, float(np.max(np.maximum.accumulate(s) - s)))
     out["agent.max_reverse_m"] = back
     return out
+
+
+def check_route_estimator(
+    env: object, episodes: int, seed: int, margin: float = 0.5, margins: object = None, policy=None
+) -> dict[str, float]:
+    """Def. 10 check of :class:`.intent.RouteEstimator` against the environment's ground truth.
+
+    Runs ``episodes`` episodes (random actions unless ``policy(rng)`` is given; no shield, so each
+    step costs only the environment's own step) and, after every policy step, updates one
+    estimator per vehicle from its observed position and heading only, then compares the
+    estimate with the vehicle's true exit (the last node of its ``route``, read here as ground
+    truth). Also measures each driver's acceleration per simulation substep against the band
+    of all modes ``[-ACC_MAX, min(ACC_MAX, COMFORT_ACC_MAX)]`` and by regulation mode
+    (``target_speed == 0``: yielding).
+
+    Returns
+    -------
+    dict
+        ``steps`` (policy steps), ``observations`` (vehicle-steps), ``excluded`` (observations
+        whose estimate lacked the true route: Def. 10 requires 0), ``inconsistent``
+        (observations consistent with no route of the estimate), ``resolved`` (share of
+        observations with one route left), ``substeps``, ``accel_min``, ``accel_max``,
+        ``outside_band`` (non-crashed substep samples outside the band), ``yield_accel_max``
+        (largest acceleration of a yielding driver above 0.5 m/s) and the first exclusions.
+
+    Examples
+    --------
+    >>> import gymnasium as gym, highway_env
+    >>> out = check_route_estimator(gym.make("intersection-v2"), 1, seed=0)
+    >>> out["excluded"]
+    0
+    """
+    from highway_env import utils
+
+    from hmhs.integrations.gymnasium.geometry import ZoneMargins
+    from hmhs.integrations.gymnasium.intent import RouteEstimator, full_routes, route_key
+
+    margins = margins or ZoneMargins()
+    u = env.unwrapped
+    rng = np.random.default_rng(seed)
+    out = {"steps": 0, "observations": 0, "excluded": 0, "inconsistent": 0, "resolved": 0,
+           "substeps": 0, "accel_min": np.inf, "accel_max": -np.inf, "outside_band": 0,
+           "yield_accel_max": -np.inf, "yield_samples": 0, "examples": []}
+    for ep in range(episodes):
+        env.reset(seed=int(seed) + ep)
+        road = u.road
+        cls = utils.class_from_path(u.config["other_vehicles_type"])
+        lo, hi = -float(cls.ACC_MAX), min(float(cls.ACC_MAX), float(cls.COMFORT_ACC_MAX))
+        routes = full_routes(road.network)
+        paths = tuple(Path.from_route(road.network, list(r)) for r in routes)
+        keys = [route_key(r) for r in routes]
+        est: dict[int, tuple[object, RouteEstimator]] = {}
+        orig = road.step
+
+        def step(dt, road=road, orig=orig, lo=lo, hi=hi):
+            before = [(v, float(v.speed), getattr(v, "target_speed", None) == 0) for v in road.vehicles
+                      if v not in u.controlled_vehicles]
+            orig(dt)
+            for v, v0, yielding in before:
+                if v.crashed or v not in road.vehicles:
+                    continue
+                a = (float(v.speed) - v0) / dt
+                out["substeps"] += 1
+                out["accel_min"] = min(out["accel_min"], a)
+                out["accel_max"] = max(out["accel_max"], a)
+                out["outside_band"] += int(a < lo - 1e-9 or a > hi + 1e-9)
+                if yielding and v0 > 0.5:
+                    out["yield_samples"] += 1
+                    out["yield_accel_max"] = max(out["yield_accel_max"], a)
+
+        road.step = step
+        done = False
+        while not done:
+            action = policy(rng) if policy is not None else u.action_space.sample()
+            _, _, term, trunc, _ = env.step(action)
+            done = term or trunc
+            out["steps"] += 1
+            for v in road.vehicles:
+                if v in u.controlled_vehicles or not getattr(v, "route", None):
+                    continue
+                item = est.get(id(v))
+                if item is None or item[0] is not v:
+                    item = (v, RouteEstimator(routes, paths, margins, margin,
+                                              dims=(float(v.LENGTH), float(v.WIDTH))))
+                    est[id(v)] = item
+                e = item[1]
+                before_bad = e.inconsistent
+                got = e.update(v.position, float(v.heading), crashed=bool(v.crashed))
+                out["observations"] += 1
+                out["inconsistent"] += int(e.inconsistent > before_bad)
+                out["resolved"] += int(len(got) == 1)
+                exit_node = v.route[-1][1]
+                if not any(keys[i][1] == exit_node for i in got):
+                    out["excluded"] += 1
+                    if len(out["examples"]) < 5:
+                        out["examples"].append({"episode": ep, "lane": v.lane_index, "exit": exit_node,
+                                                "estimate": sorted(keys[i] for i in got)})
+        road.step = orig
+    out["resolved"] = out["resolved"] / max(out["observations"], 1)
+    return out
