@@ -403,15 +403,19 @@ def shield_evaluate(
     out: str = typer.Option(..., "--out", help="Folder for metrics.json, summary.md, episodes, figures."),
     seed: int = typer.Option(0, "--seed", help="Seed (chunk seeds derive from it)."),
     chunk_size: int = typer.Option(25, "--chunk-size", help="Episodes per chunk."),
-    env_id: str = typer.Option("intersection-v0", "--env", help="highway-env environment id."),
+    env_id: str = typer.Option("intersection-v2", "--env",
+                               help="intersection-v0, -v1 (longitudinal continuous) or -v2."),
+    variants: str = typer.Option("none,worst-case,estimator,oracle", "--variants",
+                                 help="Comma-separated: none, worst-case, estimator, oracle (see docs)."),
     no_render: bool = typer.Option(False, "--no-render", help="Skip the rendered episode."),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
 ) -> None:
-    """Random and aggressive policies with and without the shield: crashes, overrides, reward, time."""
+    """Random and aggressive policies unshielded and under each shield variant, on the same seeds."""
     from hmhs.app import shield as body
 
     m = call(body.evaluate, episodes, workers=workers, out=out, seed=seed, chunk_size=chunk_size,
-             env_id=env_id, render=not no_render, progress=not no_progress)
+             env_id=env_id, variants=tuple(v.strip() for v in variants.split(",")),
+             render=not no_render, progress=not no_progress)
     typer.echo(body.summary_table(m))
 
 

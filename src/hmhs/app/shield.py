@@ -2,11 +2,14 @@
 
 Episodes are split into chunks as in the campaigns (:func:`hmhs.campaign.runner.execute`, Dask
 ``LocalCluster`` for ``--workers N``): chunk ``i`` draws its episode seeds from
-``chunk_seed(seed, i)``, and every episode is run four times on the same environment seed (the
-same initial traffic): random and aggressive policy, each with the shield enforcing and with the
-shield only observing (it then still classifies crashes and counts the steps it would have
-overridden). The random policy draws its desired actions from the episode seed, so both runs of it
-see the same desired sequence.
+``chunk_seed(seed, i)``, and every episode is run once per (policy, variant) on the same
+environment seed (the same initial traffic). Policies: random and aggressive (always the fastest
+action). Variants (:data:`VARIANTS`): ``none`` (unshielded: the shield only observes, classifies
+crashes and counts the steps it would have overridden), ``worst-case`` (observation only, every
+route the first observation allows), ``estimator`` (observation only, routes estimated; the
+shield's default) and ``oracle`` (routes read from the simulator). The random policy draws its
+desired actions from the episode seed, so every run of it sees the same desired sequence, and
+the variants are compared paired on the same episodes.
 """
 
 from __future__ import annotations
@@ -26,7 +29,16 @@ from hmhs.campaign.runner import ChunkedSpec
 from hmhs.errors import ConfigError, field_error
 
 POLICIES = ("random", "aggressive")
-VARIANTS = tuple((p, s) for p in POLICIES for s in (False, True))
+#: variant name -> ShieldSettings of its shield (``none``: unshielded, the shield observes);
+#: ``oracle-no-spawns`` is an ablation, not a sound shield: it ignores the vehicles that may
+#: appear later, to measure what the spawn model costs
+VARIANTS = {"none": {"intent": "estimated"}, "worst-case": {"intent": "worst-case"},
+            "estimator": {"intent": "estimated"}, "oracle": {"intent": "oracle"},
+            "oracle-no-spawns": {"intent": "oracle", "spawn_sigmas": None}}
+DEFAULT_VARIANTS = ("none", "worst-case", "estimator", "oracle")
+#: paired comparisons reported, (a, b): arrival and reward of a minus b
+COMPARISONS = (("oracle", "estimator"), ("estimator", "worst-case"), ("estimator", "none"),
+               ("oracle", "none"), ("worst-case", "none"), ("oracle-no-spawns", "oracle"))
 MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")
 
 
@@ -37,11 +49,29 @@ class ShieldEvalSpec(ChunkedSpec):
     episodes: int
     seed: int = 0
     chunk_size: int = 25
-    env_id: str = "intersection-v0"
+    env_id: str = "intersection-v2"
+    variants: tuple = DEFAULT_VARIANTS
 
     def __post_init__(self) -> None:
         self._check_chunking()
+        variants = tuple(self.variants)
+        if not variants or len(set(variants)) != len(variants) or any(v not in VARIANTS for v in variants):
+            names = ", ".join(VARIANTS)
+            raise field_error(ConfigError, "--variants", f"must be distinct names among {names}",
+                              ",".join(map(str, variants)))
+        object.__setattr__(self, "variants", variants)
 
+
+
+#: the environments the evaluation runs, with the configuration it applies: intersection-v1's
+#: default action steers (the shield filters longitudinal actions only), so it runs with the
+#: longitudinal continuous action, where the ego drives straight across (destination o2)
+ENVIRONMENTS = {
+    "intersection-v0": {},
+    "intersection-v1": {"action": {"type": "ContinuousAction", "longitudinal": True, "lateral": False},
+                        "destination": "o2"},
+    "intersection-v2": {},
+}
 
 
 def _make_env(env_id: str, render: bool = False):
@@ -54,7 +84,10 @@ def _make_env(env_id: str, render: bool = False):
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        return gym.make(env_id, render_mode="rgb_array" if render else None)
+        env = gym.make(env_id, render_mode="rgb_array" if render else None)
+    if ENVIRONMENTS.get(env_id):
+        env.unwrapped.configure(ENVIRONMENTS[env_id])
+    return env
 
 
 def _policy_action(policy: str, env, rng: np.random.Generator):
@@ -125,13 +158,21 @@ def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
     seed = chunk_seed(spec.seed, index)
     n = spec.chunk_sizes()[index]
     seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=n)
-    envs = {enforce: SafetyShield(_make_env(spec.env_id), enforce=enforce) for enforce in (False, True)}
+    from hmhs.integrations.gymnasium import ShieldSettings
+
+    envs = {
+        name: SafetyShield(_make_env(spec.env_id), ShieldSettings(**VARIANTS[name]),
+                           enforce=name != "none")
+        for name in spec.variants
+    }
     rows = []
     for k, s in enumerate(seeds):
-        for policy, enforce in VARIANTS:
-            r = run_episode(envs[enforce], policy, int(s))
-            r.update(policy=policy, shield=enforce, episode=int(index * spec.chunk_size + k), seed=int(s))
-            rows.append(r)
+        for policy in POLICIES:
+            for name in spec.variants:
+                r = run_episode(envs[name], policy, int(s))
+                r.update(policy=policy, variant=name, shield=name != "none",
+                         episode=int(index * spec.chunk_size + k), seed=int(s))
+                rows.append(r)
     for env in envs.values():
         env.close()
     return {
@@ -163,14 +204,23 @@ def run_chunk_to_file(job: _ChunkJob, index: int) -> dict[str, Any]:
     return result
 
 
-def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
-    """Metrics per variant from the episode rows (module docstring of :mod:`hmhs.app.shield`)."""
-    from hmhs.campaign.stats import clopper_pearson_upper
+def metrics(rows: list[dict[str, Any]], variants: tuple = DEFAULT_VARIANTS) -> dict[str, Any]:
+    """Metrics per (policy, variant) and paired comparisons from the episode rows (module docstring).
+
+    Rates carry two-sided 95 % Clopper-Pearson intervals; the paired comparisons
+    (:data:`COMPARISONS`, those whose variants both ran) give the mean per-episode difference of
+    arrival and reward with a paired bootstrap interval (:func:`hmhs.campaign.stats.paired_difference`).
+    """
+    from hmhs.campaign.stats import clopper_pearson_interval, clopper_pearson_upper, paired_difference
 
     out: dict[str, Any] = {}
-    by = {(p, s): [r for r in rows if r["policy"] == p and r["shield"] == s] for p, s in VARIANTS}
-    for (policy, shield), rs in by.items():
+    by = {(p, v): sorted((r for r in rows if r["policy"] == p and r.get("variant") == v),
+                         key=lambda r: r["episode"])
+          for p in POLICIES for v in variants}
+    for (policy, variant), rs in by.items():
         n = len(rs)
+        if n == 0:
+            continue
         crashed = np.array([r["crashed"] for r in rs])
         classes: dict[str, int] = {}
         modelled = 0
@@ -182,10 +232,11 @@ def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
         steps = sum(r["steps"] for r in rs)
         arrived = np.array([r["arrived"] for r in rs])
         ttg = np.array([r["time_to_goal"] for r in rs], dtype=float)
-        out[f"{policy}/{'shield' if shield else 'none'}"] = {
+        out[f"{policy}/{variant}"] = {
             "episodes": n,
             "crashes": int(crashed.sum()),
             "crash_rate": float(crashed.mean()),
+            "crash_rate_ci95": list(clopper_pearson_interval(int(crashed.sum()), n)),
             "crashes_modelled": int(modelled),
             "crash_rate_modelled": modelled / n,
             "crash_rate_modelled_upper95": clopper_pearson_upper(int(modelled), n),
@@ -197,51 +248,98 @@ def metrics(rows: list[dict[str, Any]]) -> dict[str, Any]:
             "violation_records": int(sum(r["violations"] for r in rs)),
             "reward_mean": float(np.mean([r["reward"] for r in rs])),
             "arrival_rate": float(arrived.mean()),
+            "arrival_rate_ci95": list(clopper_pearson_interval(int(arrived.sum()), n)),
+            "crash_free_arrivals": int(np.sum(arrived & ~crashed)),
             "time_to_goal_mean": float(np.nanmean(ttg)) if arrived.any() else None,
             "env_ms_per_step": 1e3 * sum(r["env_seconds"] for r in rs) / steps,
             "shield_ms_per_step": 1e3 * sum(r["shield_seconds"] for r in rs) / steps,
         }
     for policy in POLICIES:
-        a, b = by[(policy, False)], by[(policy, True)]
-        both = [
-            (x["time_to_goal"], y["time_to_goal"])
-            for x, y in zip(a, b, strict=True)
-            if x["arrived"] and y["arrived"]
-        ]
-        ra = np.array([x["reward"] for x in a])
-        rb = np.array([y["reward"] for y in b])
-        out[f"{policy}/cost"] = {
-            "reward_difference_mean": float(np.mean(rb - ra)),
-            "time_to_goal_difference_mean": float(np.mean([y - x for x, y in both])) if both else None,
-            "episodes_both_arrived": len(both),
-            "arrival_rate_difference": float(
-                np.mean([y["arrived"] for y in b]) - np.mean([x["arrived"] for x in a])
-            ),
-        }
+        for va, vb in COMPARISONS:
+            a, b = by.get((policy, va), []), by.get((policy, vb), [])
+            if len(a) < 2 or len(a) != len(b):
+                continue
+            both = [(x["time_to_goal"], y["time_to_goal"]) for x, y in zip(a, b, strict=True)
+                    if x["arrived"] and y["arrived"]]
+            arr = paired_difference(np.array([x["arrived"] for x in a], float),
+                                    np.array([y["arrived"] for y in b], float))
+            rew = paired_difference(np.array([x["reward"] for x in a]), np.array([y["reward"] for y in b]))
+            out[f"{policy}/{va}-vs-{vb}"] = {
+                "arrival_difference": arr.to_dict(),
+                "reward_difference": rew.to_dict(),
+                "time_to_goal_difference_mean": float(np.mean([x - y for x, y in both])) if both else None,
+                "episodes_both_arrived": len(both),
+            }
     return out
 
 
 def summary_table(m: dict[str, Any]) -> str:
+    """Markdown tables of :func:`metrics`: one row per (policy, variant), then the paired comparisons."""
     lines = [
-        "| policy | shield | episodes | crash rate | crashes vs modelled (95% upper) | not modelled | "
-        "override rate | reward | arrival rate | time to goal [s] |",
+        "| policy | variant | episodes | crash rate (95% CI) | crashes vs modelled (95% upper) "
+        "| not modelled | override rate | reward | arrival rate (95% CI) | time to goal [s] |",
         "|---|---|---|---|---|---|---|---|---|---|",
     ]
-    for policy, shield in VARIANTS:
-        r = m[f"{policy}/{'shield' if shield else 'none'}"]
-        ttg = "-" if r["time_to_goal_mean"] is None else f"{r['time_to_goal_mean']:.2f}"
-        # shield off: it only observes; its rate is what it would have overridden
-        rate = f"{r['override_rate']:.3f}" if shield else f"0 (would: {r['override_rate']:.3f})"
-        lines.append(
-            f"| {policy} | {'on' if shield else 'off'} | {r['episodes']} | {r['crash_rate']:.4f} | "
-            f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
-            f"{r['crashes_not_modelled']} | {rate} | {r['reward_mean']:.3f} | "
-            f"{r['arrival_rate']:.3f} | {ttg} |"
-        )
+    for policy in POLICIES:
+        for variant in VARIANTS:
+            r = m.get(f"{policy}/{variant}")
+            if r is None:
+                continue
+            ttg = "-" if r["time_to_goal_mean"] is None else f"{r['time_to_goal_mean']:.2f}"
+            # unshielded: the shield only observes; its rate is what it would have overridden
+            shield = variant != "none"
+            rate = f"{r['override_rate']:.3f}" if shield else f"0 (would: {r['override_rate']:.3f})"
+            lo, hi = r["crash_rate_ci95"]
+            alo, ahi = r["arrival_rate_ci95"]
+            lines.append(
+                f"| {policy} | {variant} | {r['episodes']} | {r['crash_rate']:.3f} ({lo:.3f}-{hi:.3f}) | "
+                f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
+                f"{r['crashes_not_modelled']} | {rate} | {r['reward_mean']:.3f} | "
+                f"{r['arrival_rate']:.3f} ({alo:.3f}-{ahi:.3f}) | {ttg} |"
+            )
     lines.append("")
-    lines.append("Shield off: the agent's actions are applied as chosen; the shield only observes, and "
+    lines.append("none: the agent's actions are applied as chosen; the shield only observes, and "
                  "'would' is the share of steps where it would have overridden them.")
+    pairs = [(k, v) for k, v in m.items() if "-vs-" in k]
+    if pairs:
+        lines += ["", "| policy | comparison | arrival difference (95% CI, paired) "
+                  "| reward difference (95% CI) |", "|---|---|---|---|"]
+        for k, v in pairs:
+            policy, comp = k.split("/", 1)
+            a, r = v["arrival_difference"], v["reward_difference"]
+            lines.append(f"| {policy} | {comp.replace('-vs-', ' - ')} | {a['mean_difference']:+.3f} "
+                         f"({a['ci'][0]:+.3f}, {a['ci'][1]:+.3f}) | {r['mean_difference']:+.3f} "
+                         f"({r['ci'][0]:+.3f}, {r['ci'][1]:+.3f}) |")
     return "\n".join(lines) + "\n"
+
+
+def variants_figure(m: dict[str, Any], out: Path) -> Path:
+    """Arrival and crash rate per (policy, variant) with their 95 % Clopper-Pearson intervals."""
+    import matplotlib.pyplot as plt
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    for ax, what, title in ((axes[0], "arrival_rate", "arrival within the episode"),
+                            (axes[1], "crash_rate", "crash (any partner)")):
+        for j, policy in enumerate(POLICIES):
+            names = [v for v in VARIANTS if f"{policy}/{v}" in m]
+            y = np.arange(len(names)) + (0.18 if j == 0 else -0.18)
+            val = np.array([m[f"{policy}/{v}"][what] for v in names])
+            ci = np.array([m[f"{policy}/{v}"][what + "_ci95"] for v in names])
+            ax.errorbar(val, y, xerr=[val - ci[:, 0], ci[:, 1] - val], fmt="o" if j == 0 else "s",
+                        capsize=3, label=f"{policy} policy")
+            ax.set_yticks(np.arange(len(names)), names)
+        ax.set_xlim(-0.02, 1.02)
+        ax.set_title(title, fontsize=10)
+        ax.set_xlabel("rate per episode (95% Clopper-Pearson)")
+        ax.grid(axis="x", alpha=0.3)
+    axes[0].invert_yaxis()
+    axes[1].legend(fontsize=8, loc="lower right")
+    n = max(r["episodes"] for k, r in m.items() if isinstance(r, dict) and "episodes" in r)
+    spec = m.get("spec", {})
+    fig.suptitle(f"{spec.get('env_id', '')}: arrival and crash rate per shield variant, "
+                 f"{n} paired episodes (seed {spec.get('seed', '')})", fontsize=10)
+    fig.tight_layout()
+    return save_figure(fig, out, dpi=110)
 
 
 class _FixedCamera:
@@ -315,7 +413,8 @@ def evaluate(
     out: str,
     seed: int = 0,
     chunk_size: int = 25,
-    env_id: str = "intersection-v0",
+    env_id: str = "intersection-v2",
+    variants: tuple = DEFAULT_VARIANTS,
     render: bool = True,
     progress: bool = True,
 ) -> dict[str, Any]:
@@ -327,7 +426,10 @@ def evaluate(
     from hmhs.app.output import output_folder
     from hmhs.campaign.runner import execute
 
-    spec = ShieldEvalSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, env_id=env_id)
+    if env_id not in ENVIRONMENTS:
+        raise field_error(ConfigError, "--env", f"must be one of {', '.join(ENVIRONMENTS)}", env_id)
+    spec = ShieldEvalSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, env_id=env_id,
+                          variants=tuple(variants))
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
         raise field_error(ConfigError, "--workers", "must be an integer >= 0", workers)
     try:
@@ -341,7 +443,8 @@ def evaluate(
     load0 = os.getloadavg()
     (folder / "chunks").mkdir(exist_ok=True)
     manifest = folder / "chunks" / "spec.json"
-    if manifest.exists() and json.loads(manifest.read_text()) != asdict(spec):
+    wanted = json.loads(json_text(asdict(spec), indent=None))
+    if manifest.exists() and json.loads(manifest.read_text()) != wanted:
         raise field_error(
             ConfigError,
             "--out",
@@ -374,7 +477,7 @@ def evaluate(
     for r in rows:  # chunk files store inf/NaN as null
         r["time_to_goal"] = np.nan if r["time_to_goal"] is None else r["time_to_goal"]
         r["min_margin"] = np.inf if r["min_margin"] is None else r["min_margin"]
-    m = metrics(rows)
+    m = metrics(rows, spec.variants)
     m["spec"] = asdict(spec)
     m["wall_seconds"] = time.perf_counter() - start
     m["cpu_seconds"] = float(sum(c["cpu_seconds"] for c in chunks))
@@ -387,11 +490,12 @@ def evaluate(
 
     write_json(folder / "metrics.json", m)
     write_file(folder / "summary.md", summary_table(m))
+    m["figures"] = [str(variants_figure(m, folder / "variants.png"))]
     if render:
-        m["figures"] = [str(p) for p in render_episode(env_id, int(seed) + 7, "aggressive", folder)]
+        m["figures"] += [str(p) for p in render_episode(env_id, int(seed) + 7, "aggressive", folder)]
     record.update(
         status="complete", ended=now(),
-        outputs=["metrics.json", "summary.md", "episodes.jsonl", "chunks/"]
+        outputs=["metrics.json", "summary.md", "episodes.jsonl", "chunks/", "variants.png"]
         + [Path(p).name for p in m.get("figures", [])],
     )
     write_provenance(folder, record)
