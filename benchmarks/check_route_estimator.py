@@ -26,7 +26,7 @@ def main() -> None:
     parser.add_argument("--env", default="intersection-v2")
     parser.add_argument("--episodes", type=int, default=100)
     parser.add_argument("--seed", type=int, default=0)
-    parser.add_argument("--margin", type=float, default=0.5)
+    parser.add_argument("--margin", type=float, default=1.0)
     args = parser.parse_args()
 
     import gymnasium as gym

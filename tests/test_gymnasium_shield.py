@@ -35,10 +35,10 @@ from hmhs.integrations.gymnasium.plans import (  # noqa: E402
 )
 
 
-def _env(**config):
+def _env(env_id="intersection-v0", **config):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        env = gym.make("intersection-v0")
+        env = gym.make(env_id)
     if config:
         env.unwrapped.configure(config)
     return env
@@ -269,6 +269,9 @@ def test_continuous_actions_are_filtered():
         (["--chunk-size", "0"], "chunk_size"),
         (["--workers", "-1"], "--workers"),
         (["--out", "/proc/hmhs-shield"], "--out"),
+        (["--variants", "none,bogus"], "--variants"),
+        (["--variants", "oracle,oracle"], "--variants"),
+        (["--env", "highway-v0"], "--env"),
     ],
 )
 def test_shield_evaluate_bad_input_one_line_exit_2(args, field, tmp_path):
@@ -289,29 +292,36 @@ def test_shield_evaluate_bad_input_one_line_exit_2(args, field, tmp_path):
 
 
 def test_metrics_count_crash_classes_and_costs():
-    """metrics() on hand-made rows: crash classes, modelled counts, paired costs."""
+    """metrics() on hand-made rows: crash classes, modelled counts, intervals, paired differences."""
     from hmhs.app.shield import metrics
 
-    def row(policy, shield, crashed=False, crash="", arrived=False, ttg=np.nan, reward=1.0, steps=10, ovr=0):
-        return {"policy": policy, "shield": shield, "crashed": crashed, "crash": crash, "arrived": arrived,
-                "time_to_goal": ttg, "reward": reward, "steps": steps, "overrides": ovr, "no_admissible": 0,
-                "violations": 0, "env_seconds": 1.0, "shield_seconds": 0.1}
+    def row(policy, variant, k, crashed=False, crash="", arrived=False, ttg=np.nan, reward=1.0, ovr=0):
+        return {"policy": policy, "variant": variant, "shield": variant != "none", "episode": k,
+                "crashed": crashed, "crash": crash, "arrived": arrived, "time_to_goal": ttg,
+                "reward": reward, "steps": 10, "overrides": ovr, "no_admissible": 0, "violations": 0,
+                "env_seconds": 1.0, "shield_seconds": 0.1}
 
     rows = []
     for k in range(4):
-        rows += [row("random", False, crashed=k == 0, crash="modelled: shield off" if k == 0 else "",
+        rows += [row("random", "none", k, crashed=k == 0, crash="modelled: shield off" if k == 0 else "",
                      arrived=k > 0, ttg=9.0, reward=2.0),
-                 row("random", True, arrived=k > 1, ttg=11.0, reward=1.0, ovr=5),
-                 row("aggressive", False, crashed=True, crash="not modelled: follower", reward=0.0),
-                 row("aggressive", True, crashed=k == 3, crash="model violation" if k == 3 else "", ovr=10)]
-    m = metrics(rows)
+                 row("random", "estimator", k, arrived=k > 1, ttg=11.0, reward=1.0, ovr=5),
+                 row("aggressive", "none", k, crashed=True, crash="not modelled: follower", reward=0.0),
+                 row("aggressive", "estimator", k, crashed=k == 3, crash="model violation" if k == 3 else "",
+                     ovr=10)]
+    m = metrics(rows, ("none", "estimator"))
     assert m["random/none"]["crashes_modelled"] == 1 and m["random/none"]["crash_rate"] == 0.25
+    lo, hi = m["random/none"]["crash_rate_ci95"]
+    assert 0 < lo < 0.25 < hi < 1
     assert m["aggressive/none"]["crashes_not_modelled"] == 4 and m["aggressive/none"]["crashes_modelled"] == 0
-    assert m["aggressive/shield"]["crash_classes"] == {"model violation": 1}
-    assert m["random/shield"]["override_rate"] == 0.5
-    assert m["random/cost"]["time_to_goal_difference_mean"] == 2.0
-    assert m["random/cost"]["episodes_both_arrived"] == 2
-    assert m["random/cost"]["reward_difference_mean"] == -1.0
+    assert m["aggressive/estimator"]["crash_classes"] == {"model violation": 1}
+    assert m["random/estimator"]["override_rate"] == 0.5
+    assert m["random/none"]["crash_free_arrivals"] == 3
+    c = m["random/estimator-vs-none"]
+    assert c["time_to_goal_difference_mean"] == 2.0 and c["episodes_both_arrived"] == 2
+    assert c["reward_difference"]["mean_difference"] == -1.0
+    assert c["arrival_difference"]["mean_difference"] == -0.25
+    assert "random/oracle-vs-estimator" not in m  # the oracle did not run
 
 
 def test_spawn_model_bounds_sampled_spawns():
@@ -427,13 +437,13 @@ def test_no_plan_stops_inside_a_zone_new_vehicles_can_reach():
 
 def test_the_earlier_shielded_crash_is_prevented():
     """Seed 694877852, aggressive policy: the first version's plan family without the spawn model
-    (go_periods=0, spawn_sigmas=None) stops in the junction and is hit there (by a vehicle that
+    (go_periods=0, spawn_sigmas=None, routes read) stops in the junction and is hit there (by a vehicle that
     had been behind it and turned off); the shield with the spawn model neither stops there nor
     crashes, and always has an admissible action."""
     from hmhs.app.shield import run_episode
 
     seed = 694877852
-    first = ShieldSettings(spawn_sigmas=None, go_periods=0)
+    first = ShieldSettings(spawn_sigmas=None, go_periods=0, intent="oracle")  # it read routes
     old = run_episode(SafetyShield(_env(), first), "aggressive", seed)
     print("seed", seed, "old", old["crashed"], old["crash"])
     assert old["crashed"]
@@ -469,15 +479,17 @@ def test_shield_evaluate_runs_to_the_end_and_resumes(tmp_path):
     from hmhs.cli import app
 
     out = tmp_path / "ev"
-    argv = ["shield", "evaluate", "--episodes", "1", "--chunk-size", "1", "--workers", "0",
-            "--seed", "5", "--no-render", "--no-progress", "--out", str(out)]
+    argv = ["shield", "evaluate", "--episodes", "2", "--chunk-size", "2", "--workers", "0",
+            "--seed", "5", "--no-render", "--no-progress", "--out", str(out), "--variants", "none,estimator"]
     res = CliRunner().invoke(app, argv)
     assert res.exit_code == 0, res.output
     m = json.loads((out / "metrics.json").read_text())
     table = (out / "summary.md").read_text()
     # the shield off only observes: its rate is labelled as what it would have overridden
-    assert "| random | off |" in table and "0 (would: " in table and "only observes" in table
-    assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
+    assert "| random | none |" in table and "0 (would: " in table and "only observes" in table
+    assert "| random | estimator - none |" in table
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 8
+    assert (out / "variants.png").stat().st_size > 0
     assert json.loads((out / "provenance.json").read_text())["status"] == "complete"
     res = CliRunner().invoke(app, argv)
     assert res.exit_code == 0, res.output

@@ -310,11 +310,12 @@ def summarize(rec: Record) -> dict[str, float]:
 
 
 def check_route_estimator(
-    env: object, episodes: int, seed: int, margin: float = 0.5, margins: object = None, policy=None
+    env: object, episodes: int, seed: int, margin: float = 1.0, margins: object = None, policy=None
 ) -> dict[str, float]:
     """Def. 10 check of :class:`.intent.RouteEstimator` against the environment's ground truth.
 
-    Runs ``episodes`` episodes (random actions unless ``policy(rng)`` is given; no shield, so each
+    Runs ``episodes`` episodes (random actions drawn from ``numpy.random.default_rng(seed)``
+    unless ``policy(rng)`` is given; environment seeds ``seed, seed + 1, ...``; no shield, so each
     step costs only the environment's own step) and, after every policy step, updates one
     estimator per vehicle from its observed position and heading only, then compares the
     estimate with the vehicle's true exit (the last node of its ``route``, read here as ground
@@ -380,7 +381,12 @@ def check_route_estimator(
         road.step = step
         done = False
         while not done:
-            action = policy(rng) if policy is not None else u.action_space.sample()
+            if policy is not None:
+                action = policy(rng)
+            elif hasattr(u.action_space, "n"):
+                action = int(rng.integers(u.action_space.n))
+            else:
+                action = rng.uniform(-1, 1, size=u.action_space.shape).astype(np.float32)
             _, _, term, trunc, _ = env.step(action)
             done = term or trunc
             out["steps"] += 1
@@ -394,7 +400,7 @@ def check_route_estimator(
                     est[id(v)] = item
                 e = item[1]
                 before_bad = e.inconsistent
-                got = e.update(v.position, float(v.heading), crashed=bool(v.crashed))
+                got = e.update(v.position, float(v.heading), speed=float(v.speed), crashed=bool(v.crashed))
                 out["observations"] += 1
                 out["inconsistent"] += int(e.inconsistent > before_bad)
                 out["resolved"] += int(len(got) == 1)

@@ -22,8 +22,9 @@ Reach of a route is itself and the estimate is an intersection over time). On th
 lane all routes from that entry are possible (the junction lanes start together); inside the
 junction the wrong arcs are excluded once the body, moving with the heading of its own arc,
 leaves their allowance, a few metres into the turn. An observation consistent with none of the
-current estimate leaves the estimate unchanged (reported as a violation), and a crashed vehicle
-(pushed by the impact) is no longer narrowed. Since the estimate only shrinks, the union of the
+current estimate leaves the estimate unchanged (counted as inconsistent), and neither a crashed
+vehicle (pushed by the impact) nor a nearly stopped one (highway-env's stopped drivers roll back
+and turn their body on the spot) narrows it. Since the estimate only shrinks, the union of the
 zones of its routes only shrinks, and a plan feasible against the larger union stays feasible
 against the smaller one: the recursive-feasibility argument of the plans is unchanged.
 """
@@ -76,8 +77,10 @@ def consistent(
     """Whether a body at ``position`` with ``heading`` lies on ``path`` within the allowances.
 
     Returns ``(ok, s, lane number, excess)``: ``excess`` is how far the body reaches beyond the
-    allowance on its worse side [m] (negative inside); ``ok`` iff ``excess <= margin`` and the
-    projection lies within the path (up to ``margin`` beyond either end).
+    allowance on its worse side [m] (negative inside); ``ok`` iff ``excess <= margin``, the
+    projection lies within the path (up to ``margin`` beyond either end) and the body points
+    along the path (heading error below 90 degrees: a body on the adjacent lane of the opposite
+    direction is not on this path, and the footprint extent assumes such headings).
 
     Examples
     --------
@@ -97,7 +100,8 @@ def consistent(
     ext_l, ext_r, _ = footprint_extent(lat_left, herr, dims[0], dims[1])
     allow_l, allow_r = (float(x[0]) for x in margins.ext_lat(path, np.array([s])))
     excess = float(max(float(ext_l) - allow_l, float(ext_r) - allow_r))
-    return bool(on and excess <= margin), float(s), int(j), excess
+    along = abs(herr) < np.pi / 2
+    return bool(on and along and excess <= margin), float(s), int(j), excess
 
 
 @dataclass
@@ -114,6 +118,8 @@ class RouteEstimator:
         Footprint allowances of the zones.
     margin : float
         Extra allowance before a route is excluded [m].
+    min_speed : float
+        Observations below this speed do not narrow the estimate [m/s] (:meth:`update`).
     narrow : bool
         ``False``: the estimate stays what the first observation allowed (the worst case over
         the routes from the entry seen; no estimation).
@@ -133,16 +139,24 @@ class RouteEstimator:
     routes: tuple
     paths: tuple
     margins: ZoneMargins = field(default_factory=ZoneMargins)
-    margin: float = 0.5
+    margin: float = 1.0
     narrow: bool = True
+    min_speed: float = 0.5
     dims: tuple = (5.0, 2.0)
     estimate: frozenset | None = None
     hints: dict = field(default_factory=dict)
     s: dict = field(default_factory=dict)
     inconsistent: int = 0
 
-    def update(self, position: np.ndarray, heading: float, *, crashed: bool = False) -> frozenset:
-        """Take one observation; return the indices of the routes still possible."""
+    def update(
+        self, position: np.ndarray, heading: float, *, speed: float = np.inf, crashed: bool = False
+    ) -> frozenset:
+        """Take one observation; return the indices of the routes still possible.
+
+        Only an observation at ``speed >= min_speed`` narrows the estimate: a vehicle stopped
+        close behind its leader rolls back and turns its body on the spot (highway-env's bicycle
+        model), outside its lane's footprint model.
+        """
         candidates = range(len(self.routes)) if self.estimate is None else sorted(self.estimate)
         ok = set()
         for i in candidates:
@@ -157,7 +171,7 @@ class RouteEstimator:
             self.estimate = frozenset(ok) if ok else frozenset(candidates)
             if not ok:
                 self.inconsistent += 1
-        elif self.narrow and not crashed:
+        elif self.narrow and not crashed and speed >= self.min_speed:
             if ok:
                 self.estimate = frozenset(ok)
             else:

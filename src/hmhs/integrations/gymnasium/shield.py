@@ -134,7 +134,7 @@ class ShieldSettings:
     tol_speed: float = 1e-6
     spawn_sigmas: float | None = 5.0
     intent: str = "estimated"
-    intent_margin: float = 0.5
+    intent_margin: float = 1.0
 
     INTENTS = ("estimated", "worst-case", "oracle")
 
@@ -353,8 +353,8 @@ class SafetyShield(gymnasium.Wrapper):
                 h.s, _, h.hint = h.path.locate(v.position, h.hint)
                 h.s_max = max(h.s_max, h.s)
             else:
-                ag.active = tuple(sorted(ag.estimator.update(v.position, float(v.heading),
-                                                             crashed=bool(v.crashed))))
+                ag.active = tuple(sorted(ag.estimator.update(
+                    v.position, float(v.heading), speed=float(v.speed), crashed=bool(v.crashed))))
                 for i in ag.active:
                     h = ag.hyps[i]
                     h.s, h.hint = ag.estimator.s[i], ag.estimator.hints[i]
