@@ -1,8 +1,9 @@
 """Benchmark: the Gymnasium shield's time per step against highway-env's own step time.
 
-Run: ``python benchmarks/bench_shield.py [--episodes 5] [--seed 0]``
+Run: ``python benchmarks/bench_shield.py [--episodes 5] [--seed 0] [--env ID] [--intent estimated]``
 
-Runs shielded episodes of ``intersection-v0`` (aggressive policy) and measures, per policy step,
+Runs shielded episodes (aggressive policy; ``--intent``: the shield's route source, see
+``ShieldSettings.intent``) and measures, per policy step,
 the time of ``env.step`` (highway-env: 15 substeps of all vehicles) and the shield's own time
 (observation of the road, conflict zones of new vehicles, windows, plan feasibility, monitor).
 The first episode also pays for the conflict-zone geometry of each new pair of paths (cached per
@@ -25,17 +26,19 @@ def main() -> None:
     parser = argparse.ArgumentParser(description=__doc__.splitlines()[0])
     parser.add_argument("--episodes", type=int, default=5)
     parser.add_argument("--seed", type=int, default=0)
+    parser.add_argument("--env", default="intersection-v0")
+    parser.add_argument("--intent", default="estimated", choices=("estimated", "worst-case", "oracle"))
     args = parser.parse_args()
 
     import gymnasium as gym
     import highway_env  # noqa: F401
     import numpy as np
 
-    from hmhs.integrations.gymnasium import SafetyShield
+    from hmhs.integrations.gymnasium import SafetyShield, ShieldSettings
 
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        env = SafetyShield(gym.make("intersection-v0"))
+        env = SafetyShield(gym.make(args.env), ShieldSettings(intent=args.intent))
     load0 = os.getloadavg()
     cpu0 = time.process_time()
     per_episode = []
@@ -55,6 +58,7 @@ def main() -> None:
     later = per_episode[1:] or per_episode
     ls = np.concatenate([s for s, _ in later])
     le = np.concatenate([e for _, e in later])
+    print(f"{args.env}, intent {args.intent}, seed {args.seed}, {args.episodes} episodes")
     print(f"load average at start {load0[0]:.2f} / end {load1[0]:.2f} (1 min); CPU time {cpu:.1f} s")
     for col, what in ((1, "CPU time (load-independent)"), (0, "wall time")):
         print(

@@ -389,18 +389,26 @@ def plans_feasible(
     t = h * np.arange(1, K + 1)
     # Time comparisons on the unsafe side of the tolerance policy: an instant within TIME_ATOL of
     # a window counts as inside it.
-    in_win = (t[:, None] >= t_in[None, :] - TIME_ATOL) & (t[:, None] <= t_out[None, :] + TIME_ATOL)
-    in_box = (hi[:, :, None] >= boxes[None, None, :, 0]) & (lo[:, :, None] <= boxes[None, None, :, 1])
-    conflict = np.any(in_box & in_win[None], axis=1)  # (P, B)
+    # lo and hi are nondecreasing in time, so the instants at which a plan meets a box form one
+    # run [k1, k2] (k1: first hi >= elo, k2: last lo <= ehi), and those inside a window one run
+    # [w1, w2]: the same comparisons as testing every instant, found by bisection
+    k1 = np.empty((P, B), dtype=np.int64)
+    k2 = np.empty((P, B), dtype=np.int64)
+    for p in range(P):
+        k1[p] = np.searchsorted(hi[p], boxes[:, 0], side="left")
+        k2[p] = np.searchsorted(lo[p], boxes[:, 1], side="right") - 1
+    w1 = np.searchsorted(t, t_in - TIME_ATOL, side="left")
+    w2 = np.searchsorted(t, t_out + TIME_ATOL, side="right") - 1
+    touched = k1 <= k2  # (P, B)
+    conflict = np.maximum(k1, w1[None, :]) <= np.minimum(k2, w2[None, :])
     # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
     late = t_out > t[-1] + TIME_ATOL
     end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
     conflict |= (
         (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
     )
-    touched = in_box.any(axis=1)  # (P, B)
-    first = t[np.argmax(in_box, axis=1)]
-    last = t[K - 1 - np.argmax(in_box[:, ::-1], axis=1)]
+    first = np.where(touched, t[np.clip(k1, 0, K - 1)], t[0])
+    last = np.where(touched, t[np.clip(k2, 0, K - 1)], t[-1])
     counts = np.ones((P, B), dtype=bool)
     shared = boxes[:, 4] > 0.5
     if owner is not None and shared.any():

@@ -164,6 +164,29 @@ def _boxes(ego: Path, agent: Path, margins: ZoneMargins, ego_dims: tuple, agent_
     return conflict_boxes(ego, agent, margins, ego_dims=ego_dims, agent_dims=agent_dims)
 
 
+def _relevant(boxes, t_in, t_out, owner):
+    """The zones that can change a verdict of :func:`.plans.plans_feasible` (an exact reduction).
+
+    A zone whose window is empty (``t_in = inf``: passed, or never reached) conflicts with no
+    plan and has infinite slack, and an identical zone with the same window twice says nothing
+    more; both are dropped, except for agents with shared zones, whose merge zones take part in
+    the "passed the merge first" rule.
+    """
+    if boxes.shape[0] == 0:
+        return boxes, t_in, t_out, owner
+    special = np.isin(owner, np.unique(owner[boxes[:, 4] > 0.5]))
+    keep = special | np.isfinite(t_in)
+    rows = np.column_stack([boxes[:, :4], t_in, t_out])
+    plain = keep & ~special
+    if plain.any():
+        _, first = np.unique(rows[plain], axis=0, return_index=True)
+        idx = np.nonzero(plain)[0]
+        dup = np.ones(idx.size, dtype=bool)
+        dup[first] = False
+        keep[idx[dup]] = False
+    return boxes[keep], t_in[keep], t_out[keep], owner[keep]
+
+
 @dataclass
 class _Hypothesis:
     """One route the agent may follow: its path, zones and the agent's coordinate on it."""
@@ -535,7 +558,7 @@ class SafetyShield(gymnasium.Wrapper):
     def decide(self, action):
         """The action to apply for ``action`` now, and the decision record (no env step)."""
         st = self.settings
-        boxes, t_in, t_out, owner = self._windows()
+        boxes, t_in, t_out, owner = _relevant(*self._windows())
         cands, accs, want = self._candidates(action)
         v0, sp, tails = self._plans(accs)
         C, F, K = sp.shape
