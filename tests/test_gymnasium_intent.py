@@ -164,8 +164,13 @@ def test_env_versions():
     long_only = {"type": "ContinuousAction", "longitudinal": True, "lateral": False}
     env = SafetyShield(_env("intersection-v1", action=long_only, destination="o2"))
     env.reset(seed=2)
+    # the kinematic ego has no route of its own: its path is the straight crossing to o2 (it
+    # once ended at the stop line, so the shield saw no zone at all)
+    assert env._ego_path.length > 200
     _, _, _, _, info = env.step(np.array([1.0], dtype=np.float32))
     assert -1.0 <= float(np.ravel(info["shield"]["applied"])[0]) <= 1.0
+    with pytest.raises(ConfigError, match="env.config.destination"):
+        SafetyShield(_env("intersection-v1", action=long_only, destination="o1")).reset(seed=0)
     with pytest.raises(ConfigError, match="env.action.dynamical"):
         dyn = dict(long_only, dynamical=True)
         SafetyShield(_env("intersection-v1", action=dyn, destination="o2")).reset(seed=0)

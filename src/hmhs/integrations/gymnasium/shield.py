@@ -283,6 +283,24 @@ class SafetyShield(gymnasium.Wrapper):
             ConfigError, "env.action.type", "must be DiscreteMetaAction or ContinuousAction", name
         )
 
+    def _ego_route(self, ego) -> list:
+        """The ego's route: its own plan, or (a kinematic vehicle without steering, which has no
+        plan) the lanes to ``config["destination"]``, which must then be straight ahead."""
+        u = self.env.unwrapped
+        route = getattr(ego, "route", None)
+        if route:
+            return route
+        dest = u.config.get("destination")
+        net = u.road.network
+        nodes = net.shortest_path(ego.lane_index[1], dest) if dest else []
+        route = [ego.lane_index] + [(a, b, 0) for a, b in zip(nodes[:-1], nodes[1:], strict=False)]
+        lanes = [net.get_lane(r) for r in route]
+        heads = [lane.heading_at(0.0) for lane in lanes] + [lanes[-1].heading_at(lanes[-1].length)]
+        if any(np.isfinite(getattr(lane, "radius", np.inf)) for lane in lanes) or np.ptp(heads) > 1e-9:
+            raise field_error(ConfigError, "env.config.destination",
+                              "must lie straight ahead of the ego when its action does not steer", dest)
+        return route
+
     def reset(self, **kwargs):
         obs, info = self.env.reset(**kwargs)
         u = self.env.unwrapped
@@ -290,8 +308,7 @@ class SafetyShield(gymnasium.Wrapper):
             raise field_error(ConfigError, "env.controlled_vehicles", "must be 1", len(u.controlled_vehicles))
         self._model = self._ego_model()
         ego = u.vehicle
-        route = getattr(ego, "route", None) or [ego.lane_index]
-        self._ego_path = Path.from_route(u.road.network, route)
+        self._ego_path = Path.from_route(u.road.network, self._ego_route(ego))
         self._ego_hint = 0
         self._agents = {}
         if self.settings.intent != "oracle":
