@@ -159,6 +159,80 @@ def test_plans_feasible_matches_a_plain_loop():
             assert ok[p] == (not bad)
 
 
+def _dense_plans_feasible(v0, speeds, s0, h, boxes, t_in, t_out, rho, tail, eps=0.0, owner=None):
+    """The instant-by-instant form of plans_feasible (every instant against every box and window)."""
+    from hmhs.tolerances import TIME_ATOL
+
+    P, K = speeds.shape
+    B = boxes.shape[0]
+    if B == 0:
+        return np.ones(P, dtype=bool), np.full(P, np.inf)
+    lo, hi = plan_positions(v0, speeds, s0, h, rho, eps)
+    t = h * np.arange(1, K + 1)
+    # Time comparisons on the unsafe side of the tolerance policy: an instant within TIME_ATOL of
+    # a window counts as inside it.
+    in_win = (t[:, None] >= t_in[None, :] - TIME_ATOL) & (t[:, None] <= t_out[None, :] + TIME_ATOL)
+    in_box = (hi[:, :, None] >= boxes[None, None, :, 0]) & (lo[:, :, None] <= boxes[None, None, :, 1])
+    conflict = np.any(in_box & in_win[None], axis=1)  # (P, B)
+    # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
+    late = t_out > t[-1] + TIME_ATOL
+    end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
+    conflict |= (
+        (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
+    )
+    touched = in_box.any(axis=1)  # (P, B)
+    first = t[np.argmax(in_box, axis=1)]
+    last = t[K - 1 - np.argmax(in_box[:, ::-1], axis=1)]
+    counts = np.ones((P, B), dtype=bool)
+    shared = boxes[:, 4] > 0.5
+    if owner is not None and shared.any():
+        # passed: the plan leaves the merge zone before the agent's window opens; a zone the ego is
+        # in now but at no later instant is left within the first substep (t = 0 < t_in)
+        now_in = (s0 >= boxes[None, :, 0]) & (t_in[None, :] > TIME_ATOL)
+        gone = ~touched & ((s0 > boxes[None, :, 1]) | now_in)
+        passed = np.isfinite(t_in)[None, :] & ((touched & (last < t_in[None, :] - TIME_ATOL)) | gone)
+        for g in np.unique(owner[shared]):
+            merge = (owner == g) & ~shared
+            before = passed[:, merge].all(axis=1) if merge.any() else np.zeros(P, dtype=bool)
+            counts[:, (owner == g) & shared] = ~before[:, None]
+    ok = ~np.any(conflict & counts, axis=1)
+    gap = np.maximum(t_in[None, :] - last, first - t_out[None, :])
+    slack = np.where(touched & counts, gap, np.inf).min(axis=1)
+    return ok, slack
+
+
+def test_plans_feasible_equals_the_dense_form_and_pruning_is_exact():
+    """The bisection form of plans_feasible gives the same verdicts and slacks as testing every
+    instant (random plans, boxes with shared zones and owners, empty and open windows), and
+    dropping empty or duplicate windows (shield._relevant) changes neither."""
+    from hmhs.integrations.gymnasium.shield import _relevant
+
+    rng = np.random.default_rng(5)
+    h = 1 / 15
+    for _ in range(80):
+        P, K, B = 6, 60, 14
+        speeds = np.cumsum(rng.uniform(-0.3, 0.3, (P, K)), axis=1).clip(0, 9) + rng.uniform(0, 3)
+        e = np.sort(rng.uniform(0, 40, (B, 2)), axis=1)
+        a = np.sort(rng.uniform(0, 40, (B, 2)), axis=1)
+        shared = (rng.random(B) < 0.3).astype(float)
+        boxes = np.column_stack([e, a, shared])
+        t_in = np.where(rng.random(B) < 0.25, np.inf, rng.uniform(0, 5, B))
+        length = np.where(rng.random(B) < 0.3, np.inf, rng.uniform(0, 4, B))
+        t_out = np.where(np.isinf(t_in), -np.inf, t_in + length)
+        owner = rng.integers(0, 4, B)
+        if rng.random() < 0.5:  # duplicate zones with the same windows (one route's entry lane)
+            for x in (boxes, t_in, t_out):
+                x[B // 2:] = x[: B - B // 2]
+        tail = rng.uniform(0, 5, P)
+        args = (1.0, speeds, rng.uniform(0, 5), h)
+        ok, slack = plans_feasible(*args, boxes, t_in, t_out, (0.95, 1.08), tail, 0.2, owner)
+        ok_d, slack_d = _dense_plans_feasible(*args, boxes, t_in, t_out, (0.95, 1.08), tail, 0.2, owner)
+        assert np.array_equal(ok, ok_d) and np.array_equal(slack, slack_d)
+        ok_r, slack_r = plans_feasible(*args, *_relevant(boxes, t_in, t_out, owner)[:3], (0.95, 1.08), tail,
+                                       0.2, _relevant(boxes, t_in, t_out, owner)[3])
+        assert np.array_equal(ok, ok_r) and np.array_equal(slack, slack_r)
+
+
 def test_conflict_boxes_cover_every_overlapping_pair():
     """Dense random (s_ego, s_agent) pairs whose widened footprints overlap lie in a box."""
     env = _env()
