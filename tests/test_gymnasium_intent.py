@@ -181,3 +181,19 @@ def test_bad_intent_names_the_field():
         ShieldSettings(intent="psychic")
     with pytest.raises(ConfigError, match="intent_margin"):
         ShieldSettings(intent_margin=-1.0)
+
+
+def test_clairvoyant_bound_reaches_what_the_policy_reaches():
+    """The clairvoyant search on v2: where the aggressive policy arrives unshielded (seed 3) it
+    arrives with no deviation, the same step count; where the random policy does not arrive
+    (seed 5) it finds a crash-free arrival by deviating; an arrival found is never a crash."""
+    from hmhs.app.shield import _make_env, clairvoyant_episode, run_episode
+
+    plain = SafetyShield(_make_env("intersection-v2"), enforce=False)
+    r = run_episode(plain, "aggressive", 3)
+    c = clairvoyant_episode("intersection-v2", "aggressive", 3)
+    assert r["arrived"] and not r["crashed"]
+    assert c["arrived"] and c["overrides"] == 0 and c["steps"] == r["steps"]
+    r = run_episode(plain, "random", 5)
+    c = clairvoyant_episode("intersection-v2", "random", 5)
+    assert not r["arrived"] and c["arrived"] and not c["crashed"] and c["overrides"] >= 1

@@ -31,14 +31,17 @@ from hmhs.errors import ConfigError, field_error
 POLICIES = ("random", "aggressive")
 #: variant name -> ShieldSettings of its shield (``none``: unshielded, the shield observes);
 #: ``oracle-no-spawns`` is an ablation, not a sound shield: it ignores the vehicles that may
-#: appear later, to measure what the spawn model costs
+#: appear later, to measure what the spawn model costs; ``clairvoyant`` is no shield but the
+#: upper bound of :func:`clairvoyant_episode`
 VARIANTS = {"none": {"intent": "estimated"}, "worst-case": {"intent": "worst-case"},
             "estimator": {"intent": "estimated"}, "oracle": {"intent": "oracle"},
-            "oracle-no-spawns": {"intent": "oracle", "spawn_sigmas": None}}
+            "oracle-no-spawns": {"intent": "oracle", "spawn_sigmas": None},
+            "clairvoyant": None}
 DEFAULT_VARIANTS = ("none", "worst-case", "estimator", "oracle")
 #: paired comparisons reported, (a, b): arrival and reward of a minus b
 COMPARISONS = (("oracle", "estimator"), ("estimator", "worst-case"), ("estimator", "none"),
-               ("oracle", "none"), ("worst-case", "none"), ("oracle-no-spawns", "oracle"))
+               ("oracle", "none"), ("worst-case", "none"), ("oracle-no-spawns", "oracle"),
+               ("clairvoyant", "none"), ("clairvoyant", "estimator"))
 MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")
 
 
@@ -149,6 +152,120 @@ def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict
     return out
 
 
+#: environment steps the clairvoyant search may simulate per episode
+CLAIRVOYANT_BUDGET = 150
+
+
+def clairvoyant_episode(
+    env_id: str, policy: str, seed: int, budget: int = CLAIRVOYANT_BUDGET
+) -> dict[str, Any]:
+    """The best outcome an agent knowing the future could reach in episode ``seed`` (an upper bound).
+
+    Depth-first search over action sequences on copies of the environment (``copy.deepcopy``
+    of the unwrapped environment after ``reset(seed)``: the same traffic and the same random
+    draws as the other variants), trying the policy's own desired action first at every step
+    (the same desired sequence as :func:`run_episode` draws), then the others; the first
+    sequence that arrives without a crash is taken. ``budget`` bounds the simulated steps; when
+    no arrival is found within it, the crash-free sequence that went furthest is reported (or a
+    crash when every one crashed). A sequence whose ego can no longer reach the arrival point
+    before the time limit at its top speed is not continued. ``overrides`` counts the steps that
+    deviate from the desired action. An upper bound on arrival for any shield of the same policy
+    when the search is complete: an arrival found is reachable, and no arrival after a complete
+    search means none is; ``search_exhausted`` marks an episode where the budget ran out first
+    (arrival unknown), so the clairvoyant arrival rate lies between the arrivals found and the
+    arrivals found plus the exhausted episodes. Its crash outcome is not a bound (where no
+    arrival exists the search stops early).
+    """
+    import copy
+
+    env = _make_env(env_id)
+    rng = np.random.default_rng(seed)
+    env.reset(seed=int(seed))
+    u = env.unwrapped
+    period = 1.0 / u.config["policy_frequency"]
+    horizon = int(np.ceil(u.config["duration"] / period)) + 1
+    desired = [_policy_action(policy, env, rng) for _ in range(horizon)]
+    space = env.action_space
+    if hasattr(space, "n"):
+        options = [list(dict.fromkeys([int(d)] + sorted(range(space.n), reverse=True))) for d in desired]
+    else:
+        grid = [np.full(space.shape, x, dtype=np.float32) for x in (1.0, 0.5, 0.0, -0.5, -1.0)]
+        options = [[d] + grid for d in desired]
+    used = 0
+    best: dict[str, Any] = {"steps": -1}
+    # pruning: a sequence whose ego cannot reach the arrival point before the time limit even at
+    # its top speed is not continued (the ego's own route; highway-env's has_arrived: 25 m into
+    # the exit lane)
+    from hmhs.integrations.gymnasium.geometry import Path as LanePath
+
+    route = list(getattr(u.vehicle, "route", None) or [u.vehicle.lane_index])
+    if route[-1][0].startswith("il"):
+        ego_path = LanePath.from_route(u.road.network, route)
+        goal = ego_path.length - ego_path.lanes[-1].length + 25.0
+    else:
+        ego_path, goal = None, np.inf
+    from hmhs.integrations.gymnasium.plans import MetaActionEgo
+
+    ego = u.vehicle
+    n_sub = int(u.config["simulation_frequency"] // u.config["policy_frequency"])
+    model = (MetaActionEgo(tuple(float(x) for x in ego.target_speeds), 1.0 / float(ego.KP_A),
+                           1.0 / u.config["simulation_frequency"], n_sub)
+             if hasattr(ego, "target_speeds") else None)
+    top = float(max(getattr(ego, "target_speeds", [40.0])))
+
+    def hopeless(state) -> bool:
+        if ego_path is None:
+            return False
+        s, _, _ = ego_path.locate(state.vehicle.position)
+        v = float(state.vehicle.speed)
+        periods = int(round((u.config["duration"] - state.time) / period))
+        if periods <= 0:
+            return s < goal
+        if model is not None:  # the furthest it can get: FASTER for every remaining period
+            sp = model.speeds(v, float(state.vehicle.target_speed), ("FASTER",), "FASTER", periods)[0]
+            reach = model.h * (v + float(np.sum(sp[:-1])))
+        else:
+            reach = max(top, v) * periods * period
+        # path progress per unit speed is at most 1.08 (rho_ego of the shield), plus 1 m of slack
+        return s + 1.08 * reach + 1.0 < goal
+
+    def search(state, k: int, reward: float, deviations: int) -> dict[str, Any] | None:
+        nonlocal used, best
+        for j, a in enumerate(options[k]):
+            if used >= budget:
+                return None
+            nxt = copy.deepcopy(state)
+            _, r, term, trunc, _ = nxt.step(a)
+            used += 1
+            row = {"reward": reward + float(r), "steps": k + 1, "overrides": deviations + int(j > 0),
+                   "arrived": bool(nxt.has_arrived(nxt.vehicle)), "crashed": bool(nxt.vehicle.crashed)}
+            if row["arrived"] and not row["crashed"]:
+                return row
+            if row["crashed"]:
+                if best["steps"] < 0:
+                    best = dict(row, crash="clairvoyant: every sequence crashed")
+                continue
+            if best.get("crash") or row["steps"] > best["steps"]:
+                best = dict(row)  # the crash-free sequence that went furthest
+            if term or trunc or hopeless(nxt):
+                continue
+            found = search(nxt, k + 1, row["reward"], row["overrides"])
+            if found is not None:
+                return found
+        return None
+
+    found = search(u, 0, 0.0, 0)
+    env.close()
+    r = found or best
+    return {
+        "reward": r["reward"], "steps": r["steps"], "overrides": r["overrides"], "no_admissible": 0,
+        "violations": 0, "env_seconds": 0.0, "shield_seconds": 0.0, "arrived": r["arrived"],
+        "time_to_goal": r["steps"] * period if r["arrived"] else np.nan, "crashed": r["crashed"],
+        "crash": r.get("crash", "") if r["crashed"] else "", "min_margin": np.inf, "search_steps": used,
+        "search_exhausted": bool(found is None and used >= budget),
+    }
+
+
 def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
     """Chunk ``index``: its episodes, each under every (policy, shield) variant (a Dask task)."""
     from hmhs.campaign.runner import chunk_seed
@@ -163,14 +280,17 @@ def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
     envs = {
         name: SafetyShield(_make_env(spec.env_id), ShieldSettings(**VARIANTS[name]),
                            enforce=name != "none")
-        for name in spec.variants
+        for name in spec.variants if name != "clairvoyant"
     }
     rows = []
     for k, s in enumerate(seeds):
         for policy in POLICIES:
             for name in spec.variants:
-                r = run_episode(envs[name], policy, int(s))
-                r.update(policy=policy, variant=name, shield=name != "none",
+                if name == "clairvoyant":
+                    r = clairvoyant_episode(spec.env_id, policy, int(s))
+                else:
+                    r = run_episode(envs[name], policy, int(s))
+                r.update(policy=policy, variant=name, shield=name not in ("none", "clairvoyant"),
                          episode=int(index * spec.chunk_size + k), seed=int(s))
                 rows.append(r)
     for env in envs.values():
@@ -249,6 +369,8 @@ def metrics(rows: list[dict[str, Any]], variants: tuple = DEFAULT_VARIANTS) -> d
             "reward_mean": float(np.mean([r["reward"] for r in rs])),
             "arrival_rate": float(arrived.mean()),
             "arrival_rate_ci95": list(clopper_pearson_interval(int(arrived.sum()), n)),
+            # the clairvoyant search: arrival unknown where its budget ran out
+            "search_exhausted": int(sum(bool(r.get("search_exhausted")) for r in rs)),
             "crash_free_arrivals": int(np.sum(arrived & ~crashed)),
             "time_to_goal_mean": float(np.nanmean(ttg)) if arrived.any() else None,
             "env_ms_per_step": 1e3 * sum(r["env_seconds"] for r in rs) / steps,
@@ -300,6 +422,13 @@ def summary_table(m: dict[str, Any]) -> str:
     lines.append("")
     lines.append("none: the agent's actions are applied as chosen; the shield only observes, and "
                  "'would' is the share of steps where it would have overridden them.")
+    for policy in POLICIES:
+        r = m.get(f"{policy}/clairvoyant")
+        if r is not None:
+            lines.append(f"clairvoyant ({policy}): arrival found in {r['arrival_rate']:.3f} of the "
+                         f"episodes; the search ran out of budget in {r['search_exhausted']} (arrival "
+                         "unknown there); its override rate is the share of steps that deviate from "
+                         "the policy.")
     pairs = [(k, v) for k, v in m.items() if "-vs-" in k]
     if pairs:
         lines += ["", "| policy | comparison | arrival difference (95% CI, paired) "
@@ -317,14 +446,24 @@ def variants_figure(m: dict[str, Any], out: Path) -> Path:
     """Arrival and crash rate per (policy, variant) with their 95 % Clopper-Pearson intervals."""
     import matplotlib.pyplot as plt
 
-    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8), sharey=True)
+    from hmhs.campaign.stats import clopper_pearson_interval
+
+    fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, what, title in ((axes[0], "arrival_rate", "arrival within the episode"),
                             (axes[1], "crash_rate", "crash (any partner)")):
         for j, policy in enumerate(POLICIES):
-            names = [v for v in VARIANTS if f"{policy}/{v}" in m]
+            # the clairvoyant search bounds arrival only; its interval reaches up to the episodes
+            # whose search ran out of budget
+            names = [v for v in VARIANTS
+                     if f"{policy}/{v}" in m and (what == "arrival_rate" or v != "clairvoyant")]
             y = np.arange(len(names)) + (0.18 if j == 0 else -0.18)
             val = np.array([m[f"{policy}/{v}"][what] for v in names])
             ci = np.array([m[f"{policy}/{v}"][what + "_ci95"] for v in names])
+            for i, v in enumerate(names):
+                r = m[f"{policy}/{v}"]
+                if v == "clairvoyant" and r["search_exhausted"]:
+                    k = round(r["arrival_rate"] * r["episodes"]) + r["search_exhausted"]
+                    ci[i, 1] = clopper_pearson_interval(int(k), r["episodes"])[1]
             ax.errorbar(val, y, xerr=[val - ci[:, 0], ci[:, 1] - val], fmt="o" if j == 0 else "s",
                         capsize=3, label=f"{policy} policy")
             ax.set_yticks(np.arange(len(names)), names)
