@@ -1,9 +1,10 @@
 """hmhs around Gymnasium / highway-env (``pip install 'hmhs[gym]'``); see docs/gymnasium.md.
 
-:class:`SafetyShield` wraps an ``intersection-v0``-like environment and filters the agent's
-longitudinal actions with a least-restrictive supervisor built from the lane geometry
-(:mod:`.geometry`), the environment's own driver model (:mod:`.calibration`) and exact plans in
-the environment's sampled time (:mod:`.plans`).
+:class:`SafetyShield` wraps an ``intersection-v2``-like environment (v0, v1 and v2) and filters
+the agent's longitudinal actions with a least-restrictive supervisor built from the lane geometry
+(:mod:`.geometry`), the environment's own driver model (:mod:`.calibration`), the other drivers'
+routes estimated from what a sensor sees (:mod:`.intent`) and exact plans in the environment's
+sampled time (:mod:`.plans`).
 """
 
 from hmhs.integrations.gymnasium.calibration import DriverBand, driver_band

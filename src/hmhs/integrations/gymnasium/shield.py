@@ -2,10 +2,14 @@
 
 Each policy step the shield
 
-1. reads the vehicles from ``env.unwrapped.road``; the controlled vehicle's path is its route fixed
-   at reset, an agent's path its route when first seen (vehicles are tracked by identity as they
-   come and go);
-2. maps every vehicle whose path meets the ego's to an agent with conflict zones from the lane
+1. observes the other vehicles (:meth:`SafetyShield._road_vehicles`, the one place it reads
+   them): by default only their position, speed, heading, size and whether they crashed, with
+   the map; each vehicle's route is a hidden mode, estimated by :class:`.intent.RouteEstimator`,
+   and the vehicle is one hypothesis per route still possible (``ShieldSettings.intent``:
+   ``"oracle"`` reads the route from the simulator instead, ``"worst-case"`` does not estimate).
+   The controlled vehicle's path is its route fixed at reset; vehicles are tracked by identity
+   as they come and go;
+2. maps every hypothesis whose path meets the ego's to an agent with conflict zones from the lane
    geometry (:mod:`.geometry`), except a vehicle that has been *behind* the ego on a lane of the
    ego's path (a follower, for the rest of the episode, also after the paths part: the order on
    a shared lane cannot change by the ego's choice, and highway-env's IDM keeps the follower
