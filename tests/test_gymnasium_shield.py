@@ -35,10 +35,10 @@ from hmhs.integrations.gymnasium.plans import (  # noqa: E402
 )
 
 
-def _env(**config):
+def _env(env_id="intersection-v0", **config):
     with warnings.catch_warnings():
         warnings.simplefilter("ignore", DeprecationWarning)
-        env = gym.make("intersection-v0")
+        env = gym.make(env_id)
     if config:
         env.unwrapped.configure(config)
     return env
@@ -159,6 +159,80 @@ def test_plans_feasible_matches_a_plain_loop():
             assert ok[p] == (not bad)
 
 
+def _dense_plans_feasible(v0, speeds, s0, h, boxes, t_in, t_out, rho, tail, eps=0.0, owner=None):
+    """The instant-by-instant form of plans_feasible (every instant against every box and window)."""
+    from hmhs.tolerances import TIME_ATOL
+
+    P, K = speeds.shape
+    B = boxes.shape[0]
+    if B == 0:
+        return np.ones(P, dtype=bool), np.full(P, np.inf)
+    lo, hi = plan_positions(v0, speeds, s0, h, rho, eps)
+    t = h * np.arange(1, K + 1)
+    # Time comparisons on the unsafe side of the tolerance policy: an instant within TIME_ATOL of
+    # a window counts as inside it.
+    in_win = (t[:, None] >= t_in[None, :] - TIME_ATOL) & (t[:, None] <= t_out[None, :] + TIME_ATOL)
+    in_box = (hi[:, :, None] >= boxes[None, None, :, 0]) & (lo[:, :, None] <= boxes[None, None, :, 1])
+    conflict = np.any(in_box & in_win[None], axis=1)  # (P, B)
+    # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
+    late = t_out > t[-1] + TIME_ATOL
+    end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
+    conflict |= (
+        (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
+    )
+    touched = in_box.any(axis=1)  # (P, B)
+    first = t[np.argmax(in_box, axis=1)]
+    last = t[K - 1 - np.argmax(in_box[:, ::-1], axis=1)]
+    counts = np.ones((P, B), dtype=bool)
+    shared = boxes[:, 4] > 0.5
+    if owner is not None and shared.any():
+        # passed: the plan leaves the merge zone before the agent's window opens; a zone the ego is
+        # in now but at no later instant is left within the first substep (t = 0 < t_in)
+        now_in = (s0 >= boxes[None, :, 0]) & (t_in[None, :] > TIME_ATOL)
+        gone = ~touched & ((s0 > boxes[None, :, 1]) | now_in)
+        passed = np.isfinite(t_in)[None, :] & ((touched & (last < t_in[None, :] - TIME_ATOL)) | gone)
+        for g in np.unique(owner[shared]):
+            merge = (owner == g) & ~shared
+            before = passed[:, merge].all(axis=1) if merge.any() else np.zeros(P, dtype=bool)
+            counts[:, (owner == g) & shared] = ~before[:, None]
+    ok = ~np.any(conflict & counts, axis=1)
+    gap = np.maximum(t_in[None, :] - last, first - t_out[None, :])
+    slack = np.where(touched & counts, gap, np.inf).min(axis=1)
+    return ok, slack
+
+
+def test_plans_feasible_equals_the_dense_form_and_pruning_is_exact():
+    """The bisection form of plans_feasible gives the same verdicts and slacks as testing every
+    instant (random plans, boxes with shared zones and owners, empty and open windows), and
+    dropping empty or duplicate windows (shield._relevant) changes neither."""
+    from hmhs.integrations.gymnasium.shield import _relevant
+
+    rng = np.random.default_rng(5)
+    h = 1 / 15
+    for _ in range(80):
+        P, K, B = 6, 60, 14
+        speeds = np.cumsum(rng.uniform(-0.3, 0.3, (P, K)), axis=1).clip(0, 9) + rng.uniform(0, 3)
+        e = np.sort(rng.uniform(0, 40, (B, 2)), axis=1)
+        a = np.sort(rng.uniform(0, 40, (B, 2)), axis=1)
+        shared = (rng.random(B) < 0.3).astype(float)
+        boxes = np.column_stack([e, a, shared])
+        t_in = np.where(rng.random(B) < 0.25, np.inf, rng.uniform(0, 5, B))
+        length = np.where(rng.random(B) < 0.3, np.inf, rng.uniform(0, 4, B))
+        t_out = np.where(np.isinf(t_in), -np.inf, t_in + length)
+        owner = rng.integers(0, 4, B)
+        if rng.random() < 0.5:  # duplicate zones with the same windows (one route's entry lane)
+            for x in (boxes, t_in, t_out):
+                x[B // 2:] = x[: B - B // 2]
+        tail = rng.uniform(0, 5, P)
+        args = (1.0, speeds, rng.uniform(0, 5), h)
+        ok, slack = plans_feasible(*args, boxes, t_in, t_out, (0.95, 1.08), tail, 0.2, owner)
+        ok_d, slack_d = _dense_plans_feasible(*args, boxes, t_in, t_out, (0.95, 1.08), tail, 0.2, owner)
+        assert np.array_equal(ok, ok_d) and np.array_equal(slack, slack_d)
+        ok_r, slack_r = plans_feasible(*args, *_relevant(boxes, t_in, t_out, owner)[:3], (0.95, 1.08), tail,
+                                       0.2, _relevant(boxes, t_in, t_out, owner)[3])
+        assert np.array_equal(ok, ok_r) and np.array_equal(slack, slack_r)
+
+
 def test_conflict_boxes_cover_every_overlapping_pair():
     """Dense random (s_ego, s_agent) pairs whose widened footprints overlap lie in a box."""
     env = _env()
@@ -269,6 +343,9 @@ def test_continuous_actions_are_filtered():
         (["--chunk-size", "0"], "chunk_size"),
         (["--workers", "-1"], "--workers"),
         (["--out", "/proc/hmhs-shield"], "--out"),
+        (["--variants", "none,bogus"], "--variants"),
+        (["--variants", "oracle,oracle"], "--variants"),
+        (["--env", "highway-v0"], "--env"),
     ],
 )
 def test_shield_evaluate_bad_input_one_line_exit_2(args, field, tmp_path):
@@ -289,29 +366,36 @@ def test_shield_evaluate_bad_input_one_line_exit_2(args, field, tmp_path):
 
 
 def test_metrics_count_crash_classes_and_costs():
-    """metrics() on hand-made rows: crash classes, modelled counts, paired costs."""
+    """metrics() on hand-made rows: crash classes, modelled counts, intervals, paired differences."""
     from hmhs.app.shield import metrics
 
-    def row(policy, shield, crashed=False, crash="", arrived=False, ttg=np.nan, reward=1.0, steps=10, ovr=0):
-        return {"policy": policy, "shield": shield, "crashed": crashed, "crash": crash, "arrived": arrived,
-                "time_to_goal": ttg, "reward": reward, "steps": steps, "overrides": ovr, "no_admissible": 0,
-                "violations": 0, "env_seconds": 1.0, "shield_seconds": 0.1}
+    def row(policy, variant, k, crashed=False, crash="", arrived=False, ttg=np.nan, reward=1.0, ovr=0):
+        return {"policy": policy, "variant": variant, "shield": variant != "none", "episode": k,
+                "crashed": crashed, "crash": crash, "arrived": arrived, "time_to_goal": ttg,
+                "reward": reward, "steps": 10, "overrides": ovr, "no_admissible": 0, "violations": 0,
+                "env_seconds": 1.0, "shield_seconds": 0.1}
 
     rows = []
     for k in range(4):
-        rows += [row("random", False, crashed=k == 0, crash="modelled: shield off" if k == 0 else "",
+        rows += [row("random", "none", k, crashed=k == 0, crash="modelled: shield off" if k == 0 else "",
                      arrived=k > 0, ttg=9.0, reward=2.0),
-                 row("random", True, arrived=k > 1, ttg=11.0, reward=1.0, ovr=5),
-                 row("aggressive", False, crashed=True, crash="not modelled: follower", reward=0.0),
-                 row("aggressive", True, crashed=k == 3, crash="model violation" if k == 3 else "", ovr=10)]
-    m = metrics(rows)
+                 row("random", "estimator", k, arrived=k > 1, ttg=11.0, reward=1.0, ovr=5),
+                 row("aggressive", "none", k, crashed=True, crash="not modelled: follower", reward=0.0),
+                 row("aggressive", "estimator", k, crashed=k == 3, crash="model violation" if k == 3 else "",
+                     ovr=10)]
+    m = metrics(rows, ("none", "estimator"))
     assert m["random/none"]["crashes_modelled"] == 1 and m["random/none"]["crash_rate"] == 0.25
+    lo, hi = m["random/none"]["crash_rate_ci95"]
+    assert 0 < lo < 0.25 < hi < 1
     assert m["aggressive/none"]["crashes_not_modelled"] == 4 and m["aggressive/none"]["crashes_modelled"] == 0
-    assert m["aggressive/shield"]["crash_classes"] == {"model violation": 1}
-    assert m["random/shield"]["override_rate"] == 0.5
-    assert m["random/cost"]["time_to_goal_difference_mean"] == 2.0
-    assert m["random/cost"]["episodes_both_arrived"] == 2
-    assert m["random/cost"]["reward_difference_mean"] == -1.0
+    assert m["aggressive/estimator"]["crash_classes"] == {"model violation": 1}
+    assert m["random/estimator"]["override_rate"] == 0.5
+    assert m["random/none"]["crash_free_arrivals"] == 3
+    c = m["random/estimator-vs-none"]
+    assert c["time_to_goal_difference_mean"] == 2.0 and c["episodes_both_arrived"] == 2
+    assert c["reward_difference"]["mean_difference"] == -1.0
+    assert c["arrival_difference"]["mean_difference"] == -0.25
+    assert "random/oracle-vs-estimator" not in m  # the oracle did not run
 
 
 def test_spawn_model_bounds_sampled_spawns():
@@ -427,13 +511,13 @@ def test_no_plan_stops_inside_a_zone_new_vehicles_can_reach():
 
 def test_the_earlier_shielded_crash_is_prevented():
     """Seed 694877852, aggressive policy: the first version's plan family without the spawn model
-    (go_periods=0, spawn_sigmas=None) stops in the junction and is hit there (by a vehicle that
+    (go_periods=0, spawn_sigmas=None, routes read) stops in the junction and is hit there (by a vehicle that
     had been behind it and turned off); the shield with the spawn model neither stops there nor
     crashes, and always has an admissible action."""
     from hmhs.app.shield import run_episode
 
     seed = 694877852
-    first = ShieldSettings(spawn_sigmas=None, go_periods=0)
+    first = ShieldSettings(spawn_sigmas=None, go_periods=0, intent="oracle")  # it read routes
     old = run_episode(SafetyShield(_env(), first), "aggressive", seed)
     print("seed", seed, "old", old["crashed"], old["crash"])
     assert old["crashed"]
@@ -469,15 +553,17 @@ def test_shield_evaluate_runs_to_the_end_and_resumes(tmp_path):
     from hmhs.cli import app
 
     out = tmp_path / "ev"
-    argv = ["shield", "evaluate", "--episodes", "1", "--chunk-size", "1", "--workers", "0",
-            "--seed", "5", "--no-render", "--no-progress", "--out", str(out)]
+    argv = ["shield", "evaluate", "--episodes", "2", "--chunk-size", "2", "--workers", "0",
+            "--seed", "5", "--no-render", "--no-progress", "--out", str(out), "--variants", "none,estimator"]
     res = CliRunner().invoke(app, argv)
     assert res.exit_code == 0, res.output
     m = json.loads((out / "metrics.json").read_text())
     table = (out / "summary.md").read_text()
     # the shield off only observes: its rate is labelled as what it would have overridden
-    assert "| random | off |" in table and "0 (would: " in table and "only observes" in table
-    assert len((out / "episodes.jsonl").read_text().splitlines()) == 4
+    assert "| random | none |" in table and "0 (would: " in table and "only observes" in table
+    assert "| random | estimator - none |" in table
+    assert len((out / "episodes.jsonl").read_text().splitlines()) == 8
+    assert (out / "variants.png").stat().st_size > 0
     assert json.loads((out / "provenance.json").read_text())["status"] == "complete"
     res = CliRunner().invoke(app, argv)
     assert res.exit_code == 0, res.output
