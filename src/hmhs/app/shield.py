@@ -414,10 +414,10 @@ def summary_table(m: dict[str, Any]) -> str:
             lo, hi = r["crash_rate_ci95"]
             alo, ahi = r["arrival_rate_ci95"]
             lines.append(
-                f"| {policy} | {variant} | {r['episodes']} | {r['crash_rate']:.3f} ({lo:.3f}-{hi:.3f}) | "
-                f"{r['crashes_modelled']} ({r['crash_rate_modelled_upper95']:.4f}) | "
+                f"| {policy} | {variant} | {r['episodes']} | {r['crash_rate']:.3f} [{lo:.3f}, {hi:.3f}] | "
+                f"{r['crashes_modelled']} (≤ {r['crash_rate_modelled_upper95']:.3g}) | "
                 f"{r['crashes_not_modelled']} | {rate} | {r['reward_mean']:.3f} | "
-                f"{r['arrival_rate']:.3f} ({alo:.3f}-{ahi:.3f}) | {ttg} |"
+                f"{r['arrival_rate']:.3f} [{alo:.3f}, {ahi:.3f}] | {ttg} |"
             )
     lines.append("")
     lines.append("none: the agent's actions are applied as chosen; the shield only observes, and "
