@@ -571,3 +571,25 @@ def test_shield_evaluate_runs_to_the_end_and_resumes(tmp_path):
     drop = ("wall_seconds", "load_average_start_end", "figures")
     assert {k: v for k, v in m.items() if k not in drop} == {k: v for k, v in m2.items()
                                                              if k not in drop}
+
+
+def test_default_environment_is_not_out_of_date(tmp_path):
+    """highway-env warns on every ``intersection-v0`` that it is out of date; the shield's default
+    (``hmhs shield evaluate`` and the documented ``SafetyShield`` use) is ``intersection-v2``, so a
+    user sees no such line. The v0 control shows the check would see the warning."""
+    import inspect
+
+    from hmhs.cli import shield_evaluate
+
+    assert inspect.signature(shield_evaluate).parameters["env_id"].default.default == "intersection-v2"
+
+    def out_of_date(env_id: str) -> list[str]:
+        with warnings.catch_warnings(record=True) as seen:
+            warnings.simplefilter("always")
+            env = SafetyShield(gym.make(env_id))
+            env.reset(seed=0)
+            env.close()
+        return [str(w.message) for w in seen if "out of date" in str(w.message)]
+
+    assert out_of_date("intersection-v2") == []
+    assert out_of_date("intersection-v0"), "the control must see highway-env's warning"

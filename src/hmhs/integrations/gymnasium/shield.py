@@ -233,7 +233,8 @@ class SafetyShield(gymnasium.Wrapper):
     Parameters
     ----------
     env : gymnasium.Env
-        A highway-env environment (``intersection-v0`` and relatives) with one controlled vehicle
+        A highway-env intersection (``intersection-v2``, the version highway-env recommends;
+        ``intersection-v0`` and ``-v1`` too) with one controlled vehicle
         and a longitudinal action space: ``DiscreteMetaAction`` (``longitudinal=True``,
         ``lateral=False``) or ``ContinuousAction`` (``longitudinal=True``, ``lateral=False``).
     settings : ShieldSettings, optional
@@ -242,7 +243,7 @@ class SafetyShield(gymnasium.Wrapper):
     Examples
     --------
     >>> import gymnasium as gym, highway_env
-    >>> env = SafetyShield(gym.make("intersection-v0"))
+    >>> env = SafetyShield(gym.make("intersection-v2"))
     >>> obs, info = env.reset(seed=0)
     >>> obs, reward, terminated, truncated, info = env.step(2)  # FASTER
     >>> sorted(info["shield"])
