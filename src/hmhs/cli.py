@@ -333,6 +333,16 @@ sumo_app = typer.Typer(help="The hmhs supervisor in SUMO traffic (libsumo; pip i
 app.add_typer(sumo_app, name="sumo")
 
 
+# a user's network (hmhs.integrations.sumo.scenario)
+SumoNet = Annotated[str | None, typer.Option("--net", help="A SUMO network (.net.xml) instead of the "
+                                            "shipped four-way junction.")]
+SumoRoutes = Annotated[str | None, typer.Option("--routes", help="Route file (.rou.xml) with the vehicle "
+                                               "types and optionally the foes' routes (default: the "
+                                               "shipped types, foes from SUMO's junction foes).")]
+SumoEgoRoute = Annotated[str | None, typer.Option("--ego-route", help="The ego's route, EDGE,EDGE,... "
+                                                 "(default: through the connection with most foes).")]
+
+
 @sumo_app.command("run")
 def sumo_run(
     out: str = typer.Option("runs/sumo", "--out", help="Output folder (summary.json, figures)."),
@@ -347,15 +357,18 @@ def sumo_run(
     actuation_delay: ActuationDelay = None,
     error_policy: ErrorPolicy = None,
     ignore_errors: IgnoreErrors = False,
+    net: SumoNet = None,
+    routes: SumoRoutes = None,
+    ego_route: SumoEgoRoute = None,
 ) -> None:
-    """One SUMO episode of the four-way junction: hmhs, mode-unaware and no supervisor (with
-    reading errors also hmhs ignoring them, docs/sumo.md)."""
+    """One SUMO episode of the four-way junction (or of --net): hmhs, mode-unaware and no
+    supervisor (with reading errors also hmhs ignoring them, docs/sumo.md)."""
     from hmhs.app import sumo as body
 
     measurement = _measurement(position_error, speed_error, measurement_delay, actuation_delay,
                                error_policy, ignore_errors)
     typer.echo(call(body.run, out=out, duration=duration, figures=not no_figures, replay=replay or None,
-                    measurement=measurement))
+                    measurement=measurement, net=net, routes=routes, ego_route=ego_route))
 
 
 @sumo_app.command("evaluate")
@@ -379,6 +392,9 @@ def sumo_evaluate(
     actuation_delay: ActuationDelay = None,
     error_policy: ErrorPolicy = None,
     ignore_errors: IgnoreErrors = False,
+    net: SumoNet = None,
+    routes: SumoRoutes = None,
+    ego_route: SumoEgoRoute = None,
 ) -> None:
     """Campaign in SUMO: collisions (SUMO's), overrides, crossing time, model violations."""
     from hmhs.app import sumo as body
@@ -387,7 +403,8 @@ def sumo_evaluate(
                                error_policy, ignore_errors)
     typer.echo(call(body.evaluate, episodes=episodes, workers=workers, out=out, seed=seed,
                     chunk_size=chunk_size, duration=duration, progress=not no_progress, resume=resume,
-                    measurement=measurement, supervisors=supervisors))
+                    measurement=measurement, supervisors=supervisors, net=net, routes=routes,
+                    ego_route=ego_route))
 
 
 # --- Gymnasium safety shield (hmhs[gym]; body in hmhs.app.shield) ----------------------------

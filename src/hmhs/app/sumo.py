@@ -86,10 +86,19 @@ def _snapshot_times(record: Any, zones: Any) -> list[float]:
     return sorted({0.0, max(0.0, t_in - 2.5), t_in, t_end})
 
 
+def _names(setup: Any) -> tuple[str, ...]:
+    """Vehicle names of a run: the shipped junction's, or ``fooN: route`` on a user's network."""
+    if setup.scenario is None or setup.scenario.spawn is not None:
+        return NAMES
+    return ("ego (hmhs)", *(f"foe{i + 1}: {r.edges[0]}..{r.edges[-1]}"
+                            for i, r in enumerate(setup.scenario.foes)))
+
+
 def _summary(record: Any, setup: Any) -> dict[str, Any]:
     from hmhs.integrations.sumo.campaign import overshoot_stats
     from hmhs.integrations.sumo.supervision import violations
 
+    NAMES = _names(setup)  # noqa: N806 - the module's names, or the network's
     v = violations(record, setup)
     n = len(setup.zones)
     switch: dict[str, float | None] = {}
@@ -110,6 +119,7 @@ def _summary(record: Any, setup: Any) -> dict[str, Any]:
         **overshoot_stats(record, setup),
         "control_seconds_per_step": float(record.control_seconds.mean()) if len(record.u) else None,
         "sumo_seconds_per_step": float(record.step_seconds.mean()) if len(record.u) else None,
+        **({"junction_check": record.info["junction_check"]} if "junction_check" in record.info else {}),
     }
 
 
@@ -128,14 +138,47 @@ def _parse_replay(replay: str | None) -> tuple[int, int, int, int] | None:
     return seed, size, chunk, index
 
 
-def _replay_episode(replay: tuple[int, int, int, int], duration: float) -> Any:
+def _replay_episode(replay: tuple[int, int, int, int], duration: float, scenario: Any = None) -> Any:
     """Episode ``EPISODE`` of chunk ``CHUNK`` of a SUMO campaign (the chunk seeds do not depend
     on the number of episodes)."""
     from hmhs.integrations.sumo.campaign import SumoCampaignSpec, chunk_episodes
 
     seed, size, chunk, index = replay
-    spec = SumoCampaignSpec(episodes=(chunk + 1) * size, seed=seed, chunk_size=size, duration=duration)
+    spec = SumoCampaignSpec(episodes=(chunk + 1) * size, seed=seed, chunk_size=size, duration=duration,
+                            scenario=scenario)
     return chunk_episodes(spec, chunk)[index]
+
+
+#: The SUMO route file written into the output folder for a user's network (vehicle types only).
+VTYPE_FILE = "vtypes.rou.xml"
+
+
+def _scenario(net: str | None, routes: str | None, ego_route: str | None, out: str) -> Any:
+    """The scenario of ``--net/--routes/--ego-route`` (None: the shipped junction), checked and
+    its scene built before anything is written; SUMO's route file will be ``OUT/vtypes.rou.xml``."""
+    from pathlib import Path
+
+    if net is None:
+        for flag, v in (("--routes", routes), ("--ego-route", ego_route)):
+            if v is not None:
+                raise field_error(ConfigError, flag,
+                                  "needs --net (the shipped junction has its own routes)", v)
+        return None
+    from hmhs.integrations.sumo.scenario import scenario_from_network
+    from hmhs.integrations.sumo.supervision import scenario_setup
+
+    edges = None if ego_route is None else tuple(str(ego_route).split(","))
+    sc = scenario_from_network(net, routes, edges)
+    sc = sc.with_sumo_routes(str((Path(out) / VTYPE_FILE).absolute()))
+    scenario_setup(sc, SUMO_DT)  # zones and calibration: every error before any work
+    return sc
+
+
+def _write_vtypes(folder: Any, scenario: Any) -> None:
+    from hmhs.integrations.sumo.scenario import vtype_document
+
+    if scenario is not None:
+        write_file(folder / VTYPE_FILE, vtype_document(scenario.vtype_file))
 
 
 def _kinds(measurement: Any) -> tuple[str, ...]:
@@ -148,7 +191,8 @@ def _kinds(measurement: Any) -> tuple[str, ...]:
 
 @recorded("sumo run")
 def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
-        replay: str | None = None, measurement: Any = None) -> str:
+        replay: str | None = None, measurement: Any = None, net: str | None = None,
+        routes: str | None = None, ego_route: str | None = None) -> str:
     """Body of ``hmhs sumo run``: the default episode with hmhs, mode-unaware and no supervisor.
 
     Writes ``summary.json`` (the three runs, the scene's zones and calibrated modes, the episode)
@@ -160,29 +204,44 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     ... options): the supervisors read SUMO's state with errors (``measured.sensor``; the same
     errors for every run, seed in the summary) and decide for every consistent state
     (``measured.MeasuredFallbackController``), plus the negative control ``hmhs-ignore-errors``.
-    Returns the printed report.
+    ``net`` / ``routes`` / ``ego_route`` (``--net``, ``--routes``, ``--ego-route``): a user's
+    network (``scenario.scenario_from_network``); the episode is then ``--replay 0:1:0:0`` unless
+    another is given. Returns the printed report.
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.integrations.sumo import campaign as sumo_campaign
     from hmhs.integrations.sumo import figures as fig
     from hmhs.integrations.sumo import measured
-    from hmhs.integrations.sumo.episode import FOE_ROUTES, EpisodeSpec, SumoSession
+    from hmhs.integrations.sumo.episode import EpisodeSpec, SumoSession
     from hmhs.integrations.sumo.network import NET_FILE
-    from hmhs.integrations.sumo.supervision import fourway_setup, violations
+    from hmhs.integrations.sumo.supervision import fourway_setup, scenario_setup, violations
 
     duration = _check_duration(duration)
     check_delays(measurement, SUMO_DT)  # the junction's step, 0.1 s
     which = _parse_replay(replay)
+    if net is not None:
+        _require_libsumo()
+    scenario = _scenario(net, routes, ego_route, out)
+    if scenario is not None and measurement is not None:
+        raise field_error(ConfigError, "--net", "runs with exact readings (reading errors: the shipped "
+                          "junction only)", net)
     folder = output_folder(out)
     _require_libsumo()
+    _write_vtypes(folder, scenario)
+    if scenario is not None and which is None:
+        which = (0, 1, 0, 0)
     spec = (EpisodeSpec(duration=duration, **DEFAULT_EPISODE) if which is None
-            else _replay_episode(which, duration))
+            else _replay_episode(which, duration, scenario))
     error_seed = None if measurement is None else measured.episode_error_seed(measurement, spec.seed)
     seeds = {"sumo": spec.seed} if measurement is None else {"sumo": spec.seed, "errors": error_seed}
     record = record_run(folder, {"episode": spec, "dt": 0.1, "figures": bool(figures), "replay": replay,
-                                 "measurement": measurement}, seeds=seeds, sumo=_sumo_version())
-    setup = fourway_setup(0.1)
-    session = SumoSession(dt=setup.dt, zones_end=setup.zones_end)
+                                 "measurement": measurement,
+                                 **({} if scenario is None else {"scenario": scenario})},
+                        seeds=seeds, sumo=_sumo_version())
+    setup = fourway_setup(0.1) if scenario is None else scenario_setup(scenario, 0.1)
+    session = (SumoSession(dt=setup.dt, zones_end=setup.zones_end) if scenario is None else
+               SumoSession(dt=setup.dt, zones_end=setup.zones_end, setup=setup, junction_check=True))
+    names_all = _names(setup)
     runs: dict[str, Any] = {}
     records = {}
     for kind in _kinds(measurement):
@@ -200,20 +259,22 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
     write_json(folder / "summary.json", summary)
     written = ["summary.json"]
     if figures:
-        paths = [setup.paths["ego"], *(setup.paths[r] for r in FOE_ROUTES)]
+        paths = [setup.paths["ego"], *(setup.paths[r] for r in setup.foe_routes)]
         titles = {"hmhs": "hmhs supervisor (estimates of the foes' modes)",
                   "hmhs-ignore-errors": "hmhs ignoring the reading errors (negative control)",
                   "unaware": "mode-unaware supervisor (estimates frozen at {go, yield})",
                   "none": "no supervisor (the nominal driver alone)"}
         for kind, rec in records.items():
-            names = (f"ego ({kind})", *NAMES[1:])
+            names = (f"ego ({kind})", *names_all[1:])
             est = None
             if kind != "none":
-                est = [", ".join(f"{i + 1}:{'/'.join(sorted(e[i]))}" for i in range(len(FOE_ROUTES)))
+                est = [", ".join(f"{i + 1}:{'/'.join(sorted(e[i]))}" for i in range(len(setup.foe_routes)))
                        if e is not None else "" for e in rec.estimate]
                 est = [f"estimates {s}" for s in est]
-            f = fig.snapshots(rec, str(NET_FILE), _snapshot_times(rec, setup.zones), names, setup.zones,
-                              paths, estimate_text=est, title=f"SUMO four-way junction: {titles[kind]}")
+            where = "SUMO four-way junction" if scenario is None else f"SUMO network {scenario.name}"
+            f = fig.snapshots(rec, str(NET_FILE) if scenario is None else scenario.net_file,
+                              _snapshot_times(rec, setup.zones), names, setup.zones,
+                              paths, estimate_text=est, title=f"{where}: {titles[kind]}")
             save_figure(f, folder / f"snapshots_{kind}.png")
             mask = violations(rec, setup)["mask"]
             f = fig.timelines(rec, names, setup.zones,
@@ -222,8 +283,9 @@ def run(out: str = "runs/sumo", duration: float = 30.0, figures: bool = True,
                               title=f"SUMO episode: {titles[kind]}")
             save_figure(f, folder / f"timeline_{kind}.png")
             written += [f"snapshots_{kind}.png", f"timeline_{kind}.png"]
-    record["outputs"] = written
-    lines = [f"SUMO four-way episode ({duration:g} s simulated), results in {folder}:"]
+    record["outputs"] = written + ([] if scenario is None else [VTYPE_FILE])
+    where = "four-way" if scenario is None else f"{scenario.name} ({len(setup.zones)} foes)"
+    lines = [f"SUMO {where} episode ({duration:g} s simulated), results in {folder}:"]
     for kind, r in runs.items():
         col = r["collision"]
         hit = "none" if col is None else f"with {col['with']} ({col['foe_type']}) at {col['time']:.1f} s"
@@ -273,6 +335,9 @@ def evaluate(
     resume: bool = False,
     measurement: Any = None,
     supervisors: str | None = None,
+    net: str | None = None,
+    routes: str | None = None,
+    ego_route: str | None = None,
 ) -> str:
     """Body of ``hmhs sumo evaluate``: a campaign on Dask chunks; ``metrics.json``, a figure, a table.
 
@@ -283,7 +348,9 @@ def evaluate(
     (``hmhs.measurement.ErrorSetting``): readings with errors and delays, the measured
     controllers and the negative control ``hmhs-ignore-errors`` (``SumoCampaignSpec``).
     ``supervisors``: comma-separated names to run instead of the default set (e.g. the ablation
-    ``hmhs-no-monitor``), checked by ``SumoCampaignSpec``.
+    ``hmhs-no-monitor``), checked by ``SumoCampaignSpec``. ``net`` / ``routes`` / ``ego_route``:
+    a user's network (``scenario.scenario_from_network``; exact readings; ``metrics.json`` then
+    has the scene, and per supervisor SUMO's junction foes against the zones).
     """
     from hmhs.app.campaign_report import write_json
     from hmhs.campaign.runner import chunk_seed, execute
@@ -297,10 +364,14 @@ def evaluate(
     check_delays(measurement, SUMO_DT)  # the junction's step, 0.1 s
     kinds = _kinds(measurement) if supervisors is None else tuple(
         dict.fromkeys(k.strip() for k in str(supervisors).split(",") if k.strip()))
+    if net is not None:
+        _require_libsumo()
+    scenario = _scenario(net, routes, ego_route, out)
     spec = SumoCampaignSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, duration=duration,
-                            supervisors=kinds, measurement=measurement)
+                            supervisors=kinds, measurement=measurement, scenario=scenario)
     folder = output_folder(out)
     _require_libsumo()
+    _write_vtypes(folder, scenario)
     load0 = os.getloadavg()
     t0 = time.perf_counter()
     store = open_chunks(folder, spec, kind="sumo-evaluate", chunks=spec.chunks, resume=resume)
@@ -315,6 +386,10 @@ def evaluate(
         st.mark_complete()
     wall = time.perf_counter() - t0
     metrics = campaign_metrics(spec, chunks)
+    if scenario is not None:
+        from hmhs.integrations.sumo.campaign import setup_of
+
+        metrics["scene"] = setup_of(spec).describe()
     metrics["wall_seconds"] = wall
     metrics["workers"] = workers
     metrics["episodes_per_second"] = episodes / wall
@@ -328,11 +403,16 @@ def evaluate(
         for key in chunks[0]["results"][name]:
             arrays[f"{name}.{key}"] = np.concatenate([c["results"][name][key] for c in chunks])
     buf = io.BytesIO()  # then one atomic write (write_file), never through a link
-    np.savez_compressed(buf, type_names=np.array(type_names()), **arrays)
+    np.savez_compressed(buf, type_names=np.array(type_names(spec)), **arrays)
     write_file(folder / "episodes.npz", buf.getvalue())
     save_figure(_campaign_figure(metrics), folder / "campaign.png")
     record["outputs"] = ["metrics.json", "episodes.npz", "campaign.png", "chunks/"]
-    lines = [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
+    if scenario is not None:
+        record["outputs"].append(VTYPE_FILE)
+    lines = [] if scenario is None else [
+        f"SUMO network {scenario.name}: ego route {','.join(scenario.ego.edges)}, junctions "
+        f"{','.join(scenario.junctions)}, {len(metrics['scene']['foes'])} foe routes"]
+    lines += [f"SUMO campaign: {episodes} episodes, seed {seed}, {workers} workers, {wall:.0f} s "
              f"({episodes / wall:.1f} episodes/s; load {load0[0]:.1f}); results in {folder}"]
     if measurement is not None:
         lines.append("  readings: " + ", ".join(f"{k} {v}" for k, v in measurement.to_dict().items()))
@@ -344,6 +424,11 @@ def evaluate(
                      f"{m['crossed']:8d} {'-' if ct is None else format(ct, '.2f'):>11s} "
                      f"{100 * m['override_share']:8.2f} "
                      f"{m['model_violations']['steps_outside_estimate']:13d} {m['gap_exceeded_steps']:8d}")
+    for name, m in metrics["supervisors"].items():
+        if "junction_check" in m:
+            j = m["junction_check"]
+            lines.append(f"  {name}: SUMO junction foes reported {j['conflicts_reported']} times, "
+                         f"{j['uncovered']} not covered by a zone")
     if "intent_saves" in metrics:
         s = metrics["intent_saves"]
         saved = s["crossing_time_saved"]

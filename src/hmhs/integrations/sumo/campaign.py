@@ -60,6 +60,8 @@ class SumoCampaignSpec(ChunkedSpec):
     dt: float = 0.1
     supervisors: tuple[str, ...] = DEFAULT_SUPERVISORS
     measurement: Any = None
+    #: a user's network (``scenario.SumoScenario``, SUMO's route file written); None: the shipped one
+    scenario: Any = None
 
     def __post_init__(self) -> None:
         from hmhs.measurement import ErrorSetting
@@ -86,6 +88,9 @@ class SumoCampaignSpec(ChunkedSpec):
         if not sup or bad:
             raise field_error(ConfigError, "supervisors", f"must be names from {list(SUPERVISORS)}", sup)
         object.__setattr__(self, "supervisors", sup)
+        if self.scenario is not None and ("rss" in sup or self.measurement is not None):
+            raise field_error(ConfigError, "--net", "runs hmhs, unaware, hmhs-no-monitor and none with "
+                              "exact readings (rss and reading errors: the shipped junction only)", sup)
         if "rss" in sup:  # the rss extra: refused here, before any worker starts
             try:
                 import hmhs.integrations.rss.sumo  # noqa: F401
@@ -128,6 +133,8 @@ def episode_row(record: Any, setup: Any, controller: Any = None) -> dict[str, An
         **overshoot_stats(record, setup),
         "ego_inconsistent": bool(getattr(controller, "ego_inconsistent", False)),
         "initial_infeasible": bool(getattr(controller, "initial_infeasible", False)),
+        **({f"junction_{k}": v for k, v in record.info["junction_check"].items()}
+           if "junction_check" in record.info else {}),
     }
 
 
@@ -196,22 +203,32 @@ def rest_in_open_zone(record: Any, setup: Any) -> int:
     return int(out.sum())
 
 
-def type_names() -> list[str]:
+def type_names(spec: SumoCampaignSpec | None = None) -> list[str]:
     """Foe type names in the order of the integer codes of ``episode.foe_types``."""
     from hmhs.integrations.sumo.calibration import FOE_TYPES
 
+    if spec is not None and spec.scenario is not None:
+        return sorted(spec.scenario.foe_types)
     return sorted(FOE_TYPES)
+
+
+def setup_of(spec: SumoCampaignSpec) -> Any:
+    """The scene of a campaign: the shipped junction's, or its scenario's (``scenario_setup``)."""
+    from hmhs.integrations.sumo.supervision import fourway_setup, scenario_setup
+
+    return fourway_setup(spec.dt) if spec.scenario is None else scenario_setup(spec.scenario, spec.dt)
 
 
 def chunk_episodes(spec: SumoCampaignSpec, index: int) -> list[Any]:
     """The episodes of chunk ``index`` (drawn from its seed exactly as :func:`run_chunk` does)."""
     from hmhs.campaign.runner import chunk_seed
     from hmhs.integrations.sumo.episode import sample_episode
-    from hmhs.integrations.sumo.supervision import fourway_setup
 
-    setup = fourway_setup(spec.dt)
+    setup = setup_of(spec)
     rng = np.random.default_rng(chunk_seed(spec.seed, index))
-    return [sample_episode(rng, setup.speed_factors, spec.duration) for _ in range(spec.chunk_sizes()[index])]
+    spawn = None if spec.scenario is None else setup.spawn
+    return [sample_episode(rng, setup.speed_factors, spec.duration, spawn)
+            for _ in range(spec.chunk_sizes()[index])]
 
 
 def controller(setup: Any, kind: str, setting: Any = None) -> Any:
@@ -234,13 +251,13 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
     from hmhs.campaign.runner import chunk_seed
     from hmhs.integrations.sumo import measured
     from hmhs.integrations.sumo.episode import SumoSession
-    from hmhs.integrations.sumo.supervision import fourway_setup
 
     start, cpu = time.perf_counter(), time.process_time()
     if not 0 <= index < spec.chunks:
         raise field_error(ConfigError, "index", f"must be in [0, {spec.chunks - 1}]", index)
-    setup = fourway_setup(spec.dt)
-    session = SumoSession(dt=spec.dt, zones_end=setup.zones_end)
+    setup = setup_of(spec)
+    session = (SumoSession(dt=spec.dt, zones_end=setup.zones_end) if spec.scenario is None else
+               SumoSession(dt=spec.dt, zones_end=setup.zones_end, setup=setup, junction_check=True))
     seed = chunk_seed(spec.seed, index)
     n = spec.chunk_sizes()[index]
     episodes = chunk_episodes(spec, index)
@@ -255,7 +272,7 @@ def run_chunk(spec: SumoCampaignSpec, index: int) -> dict[str, Any]:
             rec = session.run(ep, ctl, setup.driver, measure=measure)
             rows.append(episode_row(rec, setup, ctl))
         results[name] = {k: np.array([r[k] for r in rows]) for k in rows[0]}
-    types = type_names()
+    types = type_names(spec)
     return {
         "index": int(index),
         "seed": seed,
@@ -292,7 +309,7 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
     """
     from hmhs.campaign.stats import clopper_pearson_upper
 
-    types = type_names()
+    types = type_names(spec)
     foe_types = np.concatenate([c["episode"]["foe_types"] for c in chunks])
     n = int(foe_types.shape[0])
     res = {name: {k: np.concatenate([c["results"][name][k] for c in chunks])
@@ -365,6 +382,13 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
             "control_seconds_per_step": float(r["control_seconds"].sum() / max(steps, 1)),
             "sumo_seconds_per_step": float(r["sumo_seconds"].sum() / max(steps, 1)),
         }
+        if "junction_conflicts" in r:  # SUMO's own junction foes against the zones (a user's network)
+            out["supervisors"][name]["junction_check"] = {
+                "conflicts_reported": int(r["junction_conflicts"].sum()),
+                "uncovered": int(r["junction_uncovered"].sum()),
+                "unknown_foe": int(r["junction_unknown_foe"].sum()),
+                "max_beyond_m": float(r["junction_max_beyond_m"].max()) if n else 0.0,
+            }
     if "hmhs" in res and "unaware" in res:
         a, b = res["hmhs"], res["unaware"]
         ok = a["crossed"] & b["crossed"] & ~a["collision"] & ~b["collision"]

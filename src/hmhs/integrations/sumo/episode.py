@@ -81,28 +81,53 @@ class EpisodeSpec:
 
 
 def sample_episode(
-    rng: np.random.Generator, speed_factors: dict[str, float], duration: float = 30.0
+    rng: np.random.Generator, speed_factors: dict[str, float], duration: float = 30.0,
+    spawn: dict[str, Any] | None = None,
 ) -> EpisodeSpec:
     """Random traffic: the ego 60-110 m before the junction at 8-13 m/s; each foe of a uniformly
     drawn type (``speed_factors``: type id -> its ``speedFactor``), 40-140 m before the junction
     at 0.6-1.0 of its desired speed (lane speed x speedFactor), so that arrivals at the junction
-    overlap with the ego's in most episodes."""
+    overlap with the ego's in most episodes.
+
+    ``spawn`` (``scenario.spawn_of``; default the shipped junction's): ``ego_entry`` and
+    ``foe_entry`` (path positions the distances are counted back from), ``foe_lane_speed``, and
+    on a user's network ``ego_range`` / ``foe_range`` (the distance ranges, shortened where a
+    route has less room) and ``ego_speed_cap`` (the lowest lane speed of the ego's approach)."""
     foe_types = sorted(speed_factors)
-    stop = 192.8  # junction entry on every route of the shipped network (network tests)
-    n = len(FOE_ROUTES)
+    sp = _FOURWAY_SPAWN if spawn is None else spawn
+    stop = sp["ego_entry"]
+    entry = np.asarray(sp["foe_entry"], dtype=float)
+    n = entry.size
     types = tuple(str(foe_types[i]) for i in rng.integers(0, len(foe_types), n))
-    lane_speed = np.array([13.89, 13.89, 8.0])
+    lane_speed = np.array(sp["foe_lane_speed"])
+    lo, hi = sp.get("ego_range", (60.0, 110.0))
+    seed = int(rng.integers(1, 2**31 - 1))
+    ego_pos = float(stop - rng.uniform(lo, hi))
+    ego_speed = float(rng.uniform(8.0, 13.0))
+    if "ego_speed_cap" in sp:
+        ego_speed = min(ego_speed, float(sp["ego_speed_cap"]))
+    if "foe_range" in sp:
+        rng_lo, rng_hi = (np.array([r[i] for r in sp["foe_range"]]) for i in (0, 1))
+        foe_pos = entry - rng.uniform(rng_lo, rng_hi)
+    else:
+        foe_pos = stop - rng.uniform(40.0, 140.0, n)
     return EpisodeSpec(
-        seed=int(rng.integers(1, 2**31 - 1)),
-        ego_pos=float(stop - rng.uniform(60.0, 110.0)),
-        ego_speed=float(rng.uniform(8.0, 13.0)),
+        seed=seed,
+        ego_pos=ego_pos,
+        ego_speed=ego_speed,
         foe_types=types,
-        foe_pos=tuple(float(x) for x in stop - rng.uniform(40.0, 140.0, n)),
+        foe_pos=tuple(float(x) for x in foe_pos),
         foe_speed=tuple(
             float(x) for x in lane_speed * [speed_factors[t] for t in types] * rng.uniform(0.6, 1.0, n)
         ),
         duration=float(duration),
     )
+
+
+#: Spawn constants of the shipped junction: its entry (192.8 m on every route, network tests)
+#: and the lane speeds of the foes' approaches.
+_FOURWAY_SPAWN: dict[str, Any] = {"ego_entry": 192.8, "foe_entry": (192.8, 192.8, 192.8),
+                                  "foe_lane_speed": (13.89, 13.89, 8.0)}
 
 
 @dataclass(frozen=True)
@@ -176,24 +201,50 @@ class SumoSession:
     _started = False
 
     def __init__(self, dt: float = 0.1, clear_after: float = 10.0,
-                 zones_end: float | None = None) -> None:
+                 zones_end: float | None = None, setup: Any = None,
+                 junction_check: bool = False) -> None:
         if not (isinstance(dt, (int, float)) and math.isfinite(dt) and dt > 0):
             raise field_error(ConfigError, "dt", "must be a positive number", dt)
         import libsumo
 
         self._ts = libsumo
         self.dt = float(dt)
-        self.paths: dict[str, RoutePath] = load_paths()
+        # a scenario setup (supervision.scenario_setup) drives a user's network; None: the shipped one
+        self.setup = setup
+        sc = None if setup is None else setup.scenario
+        self.scenario = sc if sc is not None and sc.spawn is None else None
+        self.paths: dict[str, RoutePath] = load_paths() if self.scenario is None else setup.paths
         self.clear_after = float(clear_after)
         self.zones_end = zones_end
+        self.junction_check = bool(junction_check)
+        self._added: set[str] = set()
 
     def _load(self, seed: int) -> None:
-        args = sumo_args(self.dt, seed)
+        sc = self.scenario
+        args = (sumo_args(self.dt, seed) if sc is None else
+                sumo_args(self.dt, seed, net=sc.net_file, routes=sc.sumo_routes))
         if SumoSession._started:
             self._ts.simulation.load(args[1:])
         else:
             self._ts.start(args)
             SumoSession._started = True
+        self._added = set()
+
+    def _add(self, vid: str, route: Any, type_id: str, pos: float, speed: float) -> None:
+        """Insert ``vid`` on a user's network: on the route from the normal lane its path position
+        lies on (a route starting there, added through libsumo), on that lane, no lane changes."""
+        ts, path = self._ts, self.paths[route.id]
+        normal = [i for i, ln in enumerate(path.lanes) if ln[0] != ":"]
+        i = max((i for i in normal if path.offsets[i] <= pos), default=normal[0])
+        j = normal.index(i)  # edge index of that lane
+        rid = route.id if j == 0 else f"{route.id}@{j}"
+        if rid not in self._added:
+            ts.route.add(rid, list(route.edges[j:]))
+            self._added.add(rid)
+        lane_pos = min(max(pos - float(path.offsets[i]), 0.0), float(path.lengths[i]))
+        ts.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=repr(lane_pos),
+                       departSpeed=repr(speed), departLane=str(route.lanes[j]))
+        ts.vehicle.setLaneChangeMode(vid, 0)
 
     def run(
         self,
@@ -207,18 +258,31 @@ class SumoSession:
         """Run one episode; ``controller=None`` lets the nominal driver act unsupervised.
 
         ``measure(x_true, k)`` returns the measured state (an error model); default: exact.
+        With ``junction_check`` every step's ``vehicle.getJunctionFoes`` of the ego (SUMO's own
+        conflicts ahead, within 100 m) is compared with the zones (``info["junction_check"]``:
+        conflicts reported, and those not covered: a foe without a zone, or SUMO's entry-exit
+        interval of either vehicle disjoint from that foe's zone; ``max_beyond_m``: how far SUMO's
+        lane-outline area reaches beyond the body-based zone).
         """
         ts, dt = self._ts, self.dt
         self._load(spec.seed)
+        sc = self.scenario
+        foe_routes = FOE_ROUTES if sc is None else sc.foe_route_ids
         ego_path = self.paths[EGO_ROUTE]
-        foe_paths = [self.paths[r] for r in FOE_ROUTES]
-        ids = ["ego"] + [f"foe{i + 1}" for i in range(len(FOE_ROUTES))]  # foe1.. = agents 1..N
-        ts.vehicle.add("ego", EGO_ROUTE, typeID="ego", depart="now",
-                       departPos=repr(spec.ego_pos), departSpeed=repr(spec.ego_speed))
-        ts.vehicle.setSpeedMode("ego", 0)
-        for i, route in enumerate(FOE_ROUTES):
-            ts.vehicle.add(ids[i + 1], route, typeID=spec.foe_types[i], depart="now",
-                           departPos=repr(spec.foe_pos[i]), departSpeed=repr(spec.foe_speed[i]))
+        foe_paths = [self.paths[r] for r in foe_routes]
+        ids = ["ego"] + [f"foe{i + 1}" for i in range(len(foe_routes))]  # foe1.. = agents 1..N
+        if sc is None:
+            ts.vehicle.add("ego", EGO_ROUTE, typeID="ego", depart="now",
+                           departPos=repr(spec.ego_pos), departSpeed=repr(spec.ego_speed))
+            ts.vehicle.setSpeedMode("ego", 0)
+            for i, route in enumerate(foe_routes):
+                ts.vehicle.add(ids[i + 1], route, typeID=spec.foe_types[i], depart="now",
+                               departPos=repr(spec.foe_pos[i]), departSpeed=repr(spec.foe_speed[i]))
+        else:
+            self._add("ego", sc.ego, "ego", spec.ego_pos, spec.ego_speed)
+            ts.vehicle.setSpeedMode("ego", 0)
+            for i, route in enumerate(sc.foes):
+                self._add(ids[i + 1], route, spec.foe_types[i], spec.foe_pos[i], spec.foe_speed[i])
         ts.simulationStep()  # inserts (vehicles do not move in their insertion step)
         if controller is not None:
             controller.reset()
@@ -239,6 +303,11 @@ class SumoSession:
         crossing = None
         last = np.zeros(2 * n)
         paths = [ego_path, *foe_paths]
+        # on a user's network a foe that has left it (its route ended) is past its zone: its
+        # position is reported beyond the zone's end (the shipped routes end far beyond)
+        gone = (None if sc is None else
+                [max(p.length, z.agent[1]) + 1.0 for p, z in zip(foe_paths, self.setup.zones, strict=True)])
+        jc = {"conflicts": 0, "uncovered": 0, "unknown_foe": 0, "max_beyond_m": 0.0}
 
         def read(k: int) -> bool:
             alive = set(ts.vehicle.getIDList())
@@ -254,9 +323,34 @@ class SumoSession:
                     if record_xy:
                         px, py = ts.vehicle.getPosition(vid)
                         xy[k, j] = (px, py, ts.vehicle.getAngle(vid))
+                elif gone is not None and j:
+                    last[2 * j] = max(last[2 * j], gone[j - 1])
                 # a foe that has left the network keeps its last state (it is past its zone)
             x[k] = last
+            if self.junction_check:
+                check(k)
             return True
+
+        def check(k: int) -> None:
+            # SUMO's conflict area is where the two lanes' outlines overlap (lane widths), the
+            # zones where the two bodies can touch (vehicle widths): on lanes wider than the
+            # vehicles SUMO's area may reach beyond a zone (``max_beyond_m``); a conflict is
+            # covered when its foe has a zone that SUMO's area meets on both paths
+            zones = self.setup.zones
+            for f in ts.vehicle.getJunctionFoes("ego", 100.0):
+                foe, e_in, f_in, e_out, f_out = f[0], f[1], f[2], f[3], f[4]
+                jc["conflicts"] += 1
+                if foe not in ids[1:]:
+                    jc["unknown_foe"] += 1
+                    jc["uncovered"] += 1
+                    continue
+                i = ids.index(foe) - 1
+                z, pe, pf = zones[i], x[k, 0], x[k, 2 + 2 * i]
+                ea, eb, fa, fb = pe + e_in, pe + e_out, pf + f_in, pf + f_out
+                beyond = max(z.ego[0] - ea, eb - z.ego[1], z.agent[0] - fa, fb - z.agent[1], 0.0)
+                jc["max_beyond_m"] = max(jc["max_beyond_m"], float(beyond))
+                if eb < z.ego[0] or ea > z.ego[1] or fb < z.agent[0] or fa > z.agent[1]:
+                    jc["uncovered"] += 1
 
         read(0)
         k_end = steps
@@ -301,4 +395,5 @@ class SumoSession:
             present=present[: k_end + 1], u=u[:k_end], u_desired=ud[:k_end], overridden=over[:k_end],
             estimate=est[:k_end], extra=extra[:k_end], collision=collision, crossing_time=crossing,
             xy=xy[: k_end + 1], step_seconds=step_s[:k_end], control_seconds=ctl_s[:k_end],
+            info={"junction_check": jc} if self.junction_check else {},
         )

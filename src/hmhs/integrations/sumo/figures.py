@@ -181,7 +181,8 @@ def timelines(
     panels = 4 if estimate_codes is not None else 3
     fig, axes = plt.subplots(panels, 1, figsize=(11.0, 2.2 * panels + 0.6), sharex=True)
     t, tu = record.t, record.t[:-1][: len(record.u)]
-    colours = (_EGO_COLOUR, *_FOE_COLOURS)
+    # more foes than colours on a user's network: the foe colours repeat
+    colours = (_EGO_COLOUR, *(_FOE_COLOURS * (1 + len(names) // max(len(_FOE_COLOURS), 1))))
     ax = axes[0]
     for j, name in enumerate(names):
         ax.plot(t, record.x[:, 2 * j + 1], color=colours[j], label=name)
@@ -199,7 +200,7 @@ def timelines(
     ax.legend(**outside)
     ax = axes[2]
     for i, z in enumerate(zones):
-        ax.plot(t, record.x[:, 0] - z.ego[0], color=_EGO_COLOUR, lw=0.8, alpha=0.5 + 0.15 * i,
+        ax.plot(t, record.x[:, 0] - z.ego[0], color=_EGO_COLOUR, lw=0.8, alpha=min(1.0, 0.5 + 0.15 * i),
                 ls=("-", "--", ":")[i % 3])
         ax.plot(t, record.x[:, 2 * (i + 1)] - z.agent[0], color=colours[i + 1], label=f"{names[i + 1]}")
     ax.axhline(0.0, color="k", lw=0.6)

@@ -40,7 +40,7 @@ from hmhs import tolerances
 from hmhs._jit import njit
 from hmhs.detection import moving_average_event
 from hmhs.errors import ConfigError, ModelError, StateError, field_error
-from hmhs.integrations.sumo.calibration import FOE_TYPES, AgentCalibration, calibrate, read_vtypes
+from hmhs.integrations.sumo.calibration import AgentCalibration, calibrate, read_vtypes
 from hmhs.integrations.sumo.episode import EGO_ROUTE, FOE_ROUTES, NominalDriver
 from hmhs.integrations.sumo.network import ROUTE_FILE, RoutePath, Zone, conflict_zone, load_paths
 from hmhs.kinematics import speed_error, state_after
@@ -53,6 +53,7 @@ __all__ = [
     "SumoStep",
     "build_scene",
     "fourway_setup",
+    "scenario_setup",
     "stop_overshoot",
     "violations",
 ]
@@ -161,6 +162,13 @@ class FourwaySetup:
     scene: Any
     unaware_scene: Any
     measure: Callable[[np.ndarray, int], np.ndarray] | None = None
+    #: the scenario it was built from (``scenario.SumoScenario``), its foe route ids in agent
+    #: order, and the spawn constants of its episodes (``episode.sample_episode``)
+    scenario: Any = None
+    foe_routes: tuple[str, ...] = FOE_ROUTES
+    spawn: Any = None
+    #: SUMO foe connections whose vehicles' bodies can never touch (no zone; not supervised)
+    dropped: tuple[str, ...] = ()
 
     @property
     def zones_end(self) -> float:
@@ -197,14 +205,20 @@ class FourwaySetup:
                  "types": list(c.types), "d_bar": c.d_bar, "beta": dict(c.beta),
                  "bands": {m: list(c.band(m)) for m in MODES}, "envelope": list(c.envelope),
                  "vmax": c.vmax}
-                for r, z, c in zip(FOE_ROUTES, self.zones, self.calibration, strict=True)
+                for r, z, c in zip(self.foe_routes, self.zones, self.calibration, strict=True)
             ],
+            **({} if self.scenario is None or self.scenario.spawn is not None else {"network": {
+                "net": self.scenario.name, "ego_route": list(self.scenario.ego.edges),
+                "ego_lanes": list(self.scenario.ego.lanes), "junctions": list(self.scenario.junctions),
+                "foe_routes": {f.id: list(f.edges) for f in self.scenario.foes},
+                "dropped_foes": list(self.dropped)}}),
         }
 
 
 def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float,
                 u_bounds: tuple[float, float], estimation: bool = True,
-                family: str = "constant") -> Any:
+                family: str = "constant", names: tuple[str, ...] = FOE_ROUTES,
+                name: str = "sumo-fourway") -> Any:
     """The hmhs scene of the four-way SUMO junction (``hmhs.scene.Scene``, N = 3).
 
     Each foe: modes ``go``, ``yield`` and ``envelope`` (β chosen so that the hull of the three
@@ -214,6 +228,8 @@ def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float
     moving-average event ``y_yield`` when the average acceleration over the window is below the
     bottom of ``go`` (``β_go − d̄``: in ``go`` the average cannot be lower, Def. 10 (i); the
     scene checks it). ``estimation=False``: no detection (the mode-unaware supervisor).
+    ``names``: the foes' route ids (agent names); ``name``: the scene's (``-unaware`` appended
+    without estimation).
     ``family``: the supervisor's plan family; ``constant`` (brake to a stop, or go and clear),
     which with the keep-clear rule of :class:`FallbackController` never rests inside a zone.
     """
@@ -221,7 +237,7 @@ def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float
     from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
 
     agents = []
-    for route, z, c in zip(FOE_ROUTES, zones, cals, strict=True):
+    for route, z, c in zip(names, zones, cals, strict=True):
         both, y = frozenset(MODES), frozenset({"yield"})
         full = frozenset((*MODES, ENVELOPE))
         est = EstimatorSpec(
@@ -242,7 +258,7 @@ def build_scene(zones: Any, cals: Any, dt: float, window: float, ego_vmax: float
         ))
     return Scene(ego=LongitudinalDynamics(vmin=0.0, vmax=ego_vmax), u_bounds=u_bounds, agents=tuple(agents),
                  dt=dt, window=window, family=family,
-                 name="sumo-fourway" if estimation else "sumo-fourway-unaware")
+                 name=name if estimation else f"{name}-unaware")
 
 
 def stop_overshoot(u_low: float, dt: float) -> float:
@@ -661,32 +677,90 @@ class SumoStep(NamedTuple):
 
 @functools.lru_cache(maxsize=4)
 def fourway_setup(dt: float = 0.1, window: float = 0.5) -> FourwaySetup:
-    """The four-way SUMO scene at step ``dt`` with detection window ``window`` (cached per process)."""
-    paths = load_paths()
-    vt = read_vtypes(ROUTE_FILE)
-    ego_t = vt["ego"]
-    foes = [vt[k] for k in FOE_TYPES]
-    zones, cals = [], []
-    for route in FOE_ROUTES:
-        path = paths[route]
-        c = calibrate(foes, lane_speed=_route_speed(route))
-        cals.append(c)
-        z = conflict_zone(paths[EGO_ROUTE], path, (ego_t.length, ego_t.width), (c.length, c.width))
+    """The four-way SUMO scene at step ``dt`` with detection window ``window`` (cached per process):
+    :func:`scenario_setup` of ``scenario.fourway_scenario()``."""
+    from hmhs.integrations.sumo.scenario import fourway_scenario
+
+    return scenario_setup(fourway_scenario(), dt, window)
+
+
+@functools.lru_cache(maxsize=8)
+def scenario_setup(scenario: Any, dt: float = 0.1, window: float = 0.5) -> FourwaySetup:
+    """The hmhs scene of a SUMO scenario (``scenario.SumoScenario``) at step ``dt`` (cached).
+
+    Route paths from the network (``network.route_path``), one conflict zone per foe route
+    (``network.conflict_zone``; a foe SUMO lists whose vehicle can never touch the ego's is
+    dropped and named in ``dropped``), each foe's modes calibrated from the scenario's foe types
+    at the largest lane speed of all foe routes (one calibration for every foe: the monitor
+    needs shared bounds), the ego's zones widened by two stop overshoots, the spawn constants.
+
+    Raises
+    ------
+    ConfigError
+        No foe route meets the ego's route (``--routes``), or the ego's route ends less than
+        the episode's clearing distance after its last zone (``--ego-route``).
+    ModelError
+        The vehicle types cannot be calibrated (``calibration.calibrate``).
+
+    Examples
+    --------
+    >>> from hmhs.integrations.sumo.supervision import fourway_setup
+    >>> [round(z.ego[0], 3) for z in fourway_setup().zones]
+    [196.51, 199.71, 197.11]
+    """
+    from dataclasses import replace
+
+    from hmhs.integrations.sumo.network import route_path
+    from hmhs.integrations.sumo.scenario import read_net, spawn_of
+
+    net = read_net(scenario.net_file)
+    fourway = scenario.spawn is not None
+    paths = (load_paths() if fourway else
+             {r.id: route_path(net, r.id, r.edges, r.lanes) for r in (scenario.ego, *scenario.foes)})
+    vt = read_vtypes(scenario.vtype_file)
+    ego_t = vt["ego"] if "ego" in vt else read_vtypes(ROUTE_FILE)["ego"]
+    foes = [vt[k] for k in scenario.foe_types]
+    # one lane speed for every foe (the largest on any foe route): shared bounds
+    speed = max(max(net.getLane(ln).getSpeed() for ln in paths[f.id].lanes) for f in scenario.foes)
+    zones, cals, kept, dropped = [], [], [], []
+    for f in scenario.foes:
+        c = calibrate(foes, lane_speed=_route_speed(f.id) if fourway else speed)
+        z = conflict_zone(paths[EGO_ROUTE], paths[f.id], (ego_t.length, ego_t.width), (c.length, c.width),
+                          local_margin=not fourway)
         if z is None:
-            raise ModelError(f"route {route}: does not meet the ego's route")
+            if fourway:
+                raise ModelError(f"route {f.id}: does not meet the ego's route")
+            dropped.append(f.id)
+            continue
+        kept.append(f)
+        cals.append(c)
         zones.append(z)
+    if not kept:
+        raise field_error(ConfigError, "--routes", "has no foe route that meets the ego's route",
+                          [f.id for f in scenario.foes])
+    if dropped:
+        scenario = replace(scenario, foes=tuple(kept))
     driver = NominalDriver()
     u_bounds = (driver.u_low, driver.u_high)
     ego_vmax = 25.0
     gap = 2.0 * stop_overshoot(driver.u_low, dt)  # two standstills' worth (FallbackController)
     zones = [Zone(ego=(z.ego[0] - gap, z.ego[1]), agent=z.agent, radius=z.radius,
                   chord_margin=z.chord_margin) for z in zones]
+    if not fourway and paths[EGO_ROUTE].length < max(z.ego[1] for z in zones) + 10.0:
+        raise field_error(ConfigError, "--ego-route", "must go on at least 10 m after its last conflict "
+                          "zone (the episode ends there)", list(scenario.ego.edges))
+    names = scenario.foe_route_ids
+    sname = "sumo-fourway" if fourway else f"sumo-{scenario.name}"
     return FourwaySetup(
         dt=float(dt), paths=paths, zones=tuple(zones), calibration=tuple(cals),
-        speed_factors={k: vt[k].speedFactor for k in FOE_TYPES}, driver=driver, ego_vmax=ego_vmax,
+        speed_factors={k: vt[k].speedFactor for k in scenario.foe_types}, driver=driver, ego_vmax=ego_vmax,
         window=float(window), gap=gap,
-        scene=build_scene(zones, cals, dt, window, ego_vmax, u_bounds, estimation=True),
-        unaware_scene=build_scene(zones, cals, dt, window, ego_vmax, u_bounds, estimation=False),
+        scene=build_scene(zones, cals, dt, window, ego_vmax, u_bounds, estimation=True, names=names,
+                          name=sname),
+        unaware_scene=build_scene(zones, cals, dt, window, ego_vmax, u_bounds, estimation=False,
+                                  names=names, name=sname),
+        scenario=scenario, foe_routes=names, spawn=spawn_of(scenario, paths, zones, net),
+        dropped=tuple(dropped),
     )
 
 
@@ -715,7 +789,7 @@ def violations(record: Any, setup: FourwaySetup) -> dict[str, np.ndarray]:
     the foe not past its own), ``flagged`` (N,) whether the controller's monitor flagged the foe,
     and ``mask`` (steps, N) of the estimate failures.
     """
-    n = len(FOE_ROUTES)
+    n = len(setup.zones)
     k = len(record.u)
     x = record.x
     both = frozenset(MODES)
