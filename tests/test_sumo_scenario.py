@@ -209,3 +209,24 @@ def test_bad_user_network_input_is_one_line_and_exit_2(nets, tmp_path, case):
 def test_library_errors_name_the_flag(nets):
     with pytest.raises(ConfigError, match="--ego-route"):
         scenario_from_network(nets["grid"], ego_edges=("B2B1", "B1B0", "B0B1"))  # B1B0 -> B0B1: a U-turn
+
+
+def test_foes_and_types_from_the_users_route_file(nets, tmp_path):
+    # the shipped types plus the user's routes: one crossing the ego's, one elsewhere (no zone),
+    # and a flow that uses two of the types (the foes are drawn from those)
+    text = ROUTE_FILE.read_text().split("<!-- The automated vehicle goes straight")[0]
+    routes = tmp_path / "user.rou.xml"
+    routes.write_text(text + """
+    <route id="west_east" edges="A1B1 B1C1"/>
+    <route id="far_away" edges="A0B0 B0C0"/>
+    <flow id="f" route="west_east" type="calm_yield" begin="0" end="10" number="2"/>
+    <vehicle id="v" route="far_away" type="ignore_foe" depart="0"/>
+</routes>""")
+    sc = scenario_from_network(nets["grid"], routes, ("B2B1", "B1B0"))
+    assert [f.edges for f in sc.foes] == [("A1B1", "B1C1"), ("A0B0", "B0C0")]
+    assert sc.foe_types == ("calm_yield", "ignore_foe")
+    st = scenario_setup(sc.with_sumo_routes(nets["vtypes"]), 0.1)
+    assert st.foe_routes == ("r_west_east",) and st.dropped == ("r_far_away",)
+    # SUMO loads the types only: the user's flows and vehicles never enter unsupervised
+    doc = vtype_document(routes)
+    assert b"<flow" not in doc and b"<vehicle" not in doc and doc.count(b"<vType") == 5

@@ -230,9 +230,13 @@ class SumoSession:
             SumoSession._started = True
         self._added = set()
 
-    def _add(self, vid: str, route: Any, type_id: str, pos: float, speed: float) -> None:
+    def _add(self, vid: str, route: Any, type_id: str, pos: float, speed: float,
+             cap: float | None = None) -> None:
         """Insert ``vid`` on a user's network: on the route from the normal lane its path position
-        lies on (a route starting there, added through libsumo), on that lane, no lane changes."""
+        lies on (a route starting there, added through libsumo), on that lane, no lane changes;
+        ``cap``: its maximum speed (``scenario.spawn_of``), the spawn speed clipped to it."""
+        if cap is not None:
+            speed = min(speed, cap)
         ts, path = self._ts, self.paths[route.id]
         normal = [i for i, ln in enumerate(path.lanes) if ln[0] != ":"]
         i = max((i for i in normal if path.offsets[i] <= pos), default=normal[0])
@@ -245,6 +249,8 @@ class SumoSession:
         ts.vehicle.add(vid, rid, typeID=type_id, depart="now", departPos=repr(lane_pos),
                        departSpeed=repr(speed), departLane=str(route.lanes[j]))
         ts.vehicle.setLaneChangeMode(vid, 0)
+        if cap is not None:
+            ts.vehicle.setMaxSpeed(vid, cap)
 
     def run(
         self,
@@ -281,8 +287,10 @@ class SumoSession:
         else:
             self._add("ego", sc.ego, "ego", spec.ego_pos, spec.ego_speed)
             ts.vehicle.setSpeedMode("ego", 0)
+            caps = self.setup.spawn["foe_speed_cap"]
             for i, route in enumerate(sc.foes):
-                self._add(ids[i + 1], route, spec.foe_types[i], spec.foe_pos[i], spec.foe_speed[i])
+                self._add(ids[i + 1], route, spec.foe_types[i], spec.foe_pos[i], spec.foe_speed[i],
+                          caps[i])
         ts.simulationStep()  # inserts (vehicles do not move in their insertion step)
         if controller is not None:
             controller.reset()

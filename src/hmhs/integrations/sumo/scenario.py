@@ -486,29 +486,37 @@ def vtype_document(vtype_file: str | Path) -> bytes:
     return ET.tostring(out, encoding="utf-8", xml_declaration=True)
 
 
-def spawn_of(scenario: SumoScenario, paths: dict[str, Any], zones: Any, net: Any) -> dict[str, Any]:
+def spawn_of(scenario: SumoScenario, paths: dict[str, Any], zones: Any, net: Any,
+             speed_factors: dict[str, float] | None = None) -> dict[str, Any]:
     """Spawn constants of an episode (``episode.sample_episode``): the shipped scene's, or from the
     zones: each vehicle starts up to 110 m (ego, at least 60 % of that) or 140 m (foe) before its
-    first zone, where its route has them, at most at the lowest lane speed of its approach."""
+    first zone, where its route has them; the ego at most at the lowest lane speed of its
+    approach. Each foe's speed cap ``foe_speed_cap`` (the vehicle's maximum speed in SUMO) is the
+    lowest lane speed on its route up to the end of its zone (internal lanes included: the turn
+    speeds) times the lowest ``speedFactor`` of the foe types: so a driver never brakes to slow
+    down for a turn, which the two modes would read as yielding (the shipped junction signs its
+    left-turner's approach at the turn speed for the same reason). ``foe_lane_speed`` is that
+    cap (the spawn speed is 0.6-1.0 of it times the type's factor, clipped to the cap)."""
     if scenario.spawn is not None:
         return dict(scenario.spawn)
     ego_entry = min(z.ego[0] for z in zones)
     foe_entry = tuple(float(z.agent[0]) for z in zones)
 
-    def approach_speed(path: Any, until: float) -> float:
-        sp = [net.getLane(ln).getSpeed() for ln, off in zip(path.lanes, path.offsets, strict=True)
-              if off < until and ln[0] != ":"]
-        return float(min(sp)) if sp else float(net.getLane(path.lanes[0]).getSpeed())
+    def lane_speeds(path: Any, until: float, internal: bool) -> list[float]:
+        return [net.getLane(ln).getSpeed() for ln, off in zip(path.lanes, path.offsets, strict=True)
+                if off < until and (internal or ln[0] != ":")]
 
+    ego_sp = lane_speeds(paths["ego"], ego_entry, False) or [net.getLane(paths["ego"].lanes[0]).getSpeed()]
+    sf_min = min(speed_factors.values()) if speed_factors else 1.0
+    caps = tuple(float(min(lane_speeds(paths[f.id], z.agent[1], True)) * sf_min)
+                 for f, z in zip(scenario.foes, zones, strict=True))
     ego_hi = min(110.0, max(ego_entry - 1e-3, 0.0))
     return {
         "ego_entry": float(ego_entry),
         "ego_range": (min(60.0, 0.6 * ego_hi), ego_hi),
-        "ego_speed_cap": approach_speed(paths["ego"], ego_entry),
+        "ego_speed_cap": float(min(ego_sp)),
         "foe_entry": foe_entry,
         "foe_range": tuple((min(40.0, 0.3 * min(140.0, e)), min(140.0, e)) for e in foe_entry),
-        "foe_lane_speed": tuple(approach_speed(paths[f.id], e)
-                                for f, e in zip(scenario.foes, foe_entry, strict=True)),
+        "foe_lane_speed": caps,
+        "foe_speed_cap": caps,
     }
-
-

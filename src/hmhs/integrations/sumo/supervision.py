@@ -759,7 +759,8 @@ def scenario_setup(scenario: Any, dt: float = 0.1, window: float = 0.5) -> Fourw
                           name=sname),
         unaware_scene=build_scene(zones, cals, dt, window, ego_vmax, u_bounds, estimation=False,
                                   names=names, name=sname),
-        scenario=scenario, foe_routes=names, spawn=spawn_of(scenario, paths, zones, net),
+        scenario=scenario, foe_routes=names,
+        spawn=spawn_of(scenario, paths, zones, net, {k: vt[k].speedFactor for k in scenario.foe_types}),
         dropped=tuple(dropped),
     )
 
