@@ -177,7 +177,7 @@ def _cli(*args: str) -> subprocess.CompletedProcess:
 
 
 @pytest.mark.parametrize("case", ["missing", "not-xml", "unknown-edge", "no-connection", "no-conflict",
-                                  "speeddev", "idm", "routes-without-net"])
+                                  "speeddev", "idm", "weak-decel", "routes-without-net"])
 def test_bad_user_network_input_is_one_line_and_exit_2(nets, tmp_path, case):
     grid = str(nets["grid"])
     args = {"missing": ["--net", str(tmp_path / "nope.net.xml")],
@@ -187,16 +187,20 @@ def test_bad_user_network_input_is_one_line_and_exit_2(nets, tmp_path, case):
             "no-conflict": ["--net", grid, "--ego-route", "A0A1"],
             "speeddev": ["--net", grid, "--routes", str(tmp_path / "sd.rou.xml")],
             "idm": ["--net", grid, "--routes", str(tmp_path / "idm.rou.xml")],
+            "weak-decel": ["--net", grid, "--routes", str(tmp_path / "decel.rou.xml")],
             "routes-without-net": ["--routes", str(ROUTE_FILE)]}[case]
     flag = {"missing": "--net", "not-xml": "--net", "unknown-edge": "--ego-route",
             "no-connection": "--ego-route", "no-conflict": "--ego-route", "speeddev": "--routes",
-            "idm": "--routes", "routes-without-net": "--routes"}[case]
+            "idm": "--routes", "weak-decel": "--routes", "routes-without-net": "--routes"}[case]
     (tmp_path / "bad.net.xml").write_text("this is not xml <")
     text = ROUTE_FILE.read_text()
     (tmp_path / "sd.rou.xml").write_text(text.replace('speedFactor="0.9" speedDev="0"',
                                                       'speedFactor="0.9" speedDev="0.1"'))
     (tmp_path / "idm.rou.xml").write_text(text.replace('id="calm_yield"',
                                                        'id="calm_yield" carFollowModel="IDM"'))
+    # every decel at most max accel + max sigma*accel: the yield band is not all braking
+    (tmp_path / "decel.rou.xml").write_text(text.replace('decel="4.5"', 'decel="3.0"')
+                                            .replace('decel="4.0"', 'decel="3.0"'))
     out = tmp_path / "out"
     proc = _cli("run", "--out", str(out), "--duration", "2", "--no-figures", *args)
     err = proc.stderr.strip()

@@ -724,7 +724,13 @@ def scenario_setup(scenario: Any, dt: float = 0.1, window: float = 0.5) -> Fourw
     speed = max(max(net.getLane(ln).getSpeed() for ln in paths[f.id].lanes) for f in scenario.foes)
     zones, cals, kept, dropped = [], [], [], []
     for f in scenario.foes:
-        c = calibrate(foes, lane_speed=_route_speed(f.id) if fourway else speed)
+        try:
+            c = calibrate(foes, lane_speed=_route_speed(f.id) if fourway else speed)
+        except ModelError as exc:
+            if fourway:
+                raise
+            raise field_error(ConfigError, "--routes", f"vehicle types the modes cannot express: {exc}",
+                              list(scenario.foe_types)) from None
         z = conflict_zone(paths[EGO_ROUTE], paths[f.id], (ego_t.length, ego_t.width), (c.length, c.width),
                           local_margin=not fourway)
         if z is None:
