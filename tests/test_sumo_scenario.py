@@ -117,6 +117,11 @@ def test_zones_contain_every_overlap_of_the_bodies(nets, name):
         assert np.all(inside[hit]), (route, s0[hit & ~inside][:3], s1[hit & ~inside][:3], z)
         checked += int(hit.sum())
     assert checked > 500  # not vacuous
+    for route in st.dropped:  # SUMO lists it as a foe, but the bodies never touch: none overlap
+        foe = st.paths[route]
+        n = 100_000
+        s0, s1 = rng.uniform(5.0, ego.length, n), rng.uniform(5.0, foe.length, n)
+        assert not _overlap(_rects(ego, s0, 5.0, 1.8), _rects(foe, s1, 5.0, 1.8)).any(), route
 
 
 def test_spider_route_meets_foes_at_two_junctions_and_grid_has_a_merge(nets):
