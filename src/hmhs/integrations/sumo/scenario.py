@@ -243,25 +243,32 @@ def _drivable(lane: Any) -> bool:
 
 
 def _extend(lane: Any, length: float, upstream: bool, avoid: set[str],
-            avoid_nodes: frozenset[str] = frozenset()) -> list[Any]:
+            avoid_nodes: frozenset[str] = frozenset(), parallel: frozenset[str] = frozenset()) -> list[Any]:
     """Lanes before (``upstream``) or after ``lane`` along the first connected drivable lanes,
     until ``length`` metres are covered, the network ends, a lane repeats, one is in ``avoid``
-    or the next junction is in ``avoid_nodes`` (a foe route crosses the ego's route once)."""
+    or the next junction is in ``avoid_nodes`` (a foe route crosses the ego's route once), unless
+    both lanes are on edges of ``parallel`` (the ego's edges: a neighbouring lane of the ego's,
+    as before a merge or a lane drop, passes the ego's junctions beside it)."""
+
+    def far(c: Any) -> str:  # the junction a candidate lane would start (end) the route at
+        return (c.getEdge().getFromNode() if upstream else c.getEdge().getToNode()).getID()
+
     out: list[Any] = []
     seen = {lane.getID()}
     cur, total = lane, 0.0
     while total < length:
         edge = cur.getEdge()
-        if (edge.getFromNode() if upstream else edge.getToNode()).getID() in avoid_nodes:
-            break
+        node = (edge.getFromNode() if upstream else edge.getToNode()).getID()
         if upstream:
             cands = [c.getFromLane() for c in cur.getIncomingConnections()]
         else:
             cands = [c.getToLane() for c in cur.getOutgoing()]
+        beside = edge.getID() in parallel
         cands = sorted((c for c in cands if c.getID()[0] != ":" and _drivable(c)
                         and c.getID() not in seen and c.getID() not in avoid
-                        and (c.getEdge().getFromNode() if upstream else c.getEdge().getToNode()).getID()
-                        not in avoid_nodes), key=lambda x: x.getID())
+                        and ((node not in avoid_nodes and far(c) not in avoid_nodes)
+                             or (beside and c.getEdge().getID() in parallel))),
+                       key=lambda x: x.getID())
         if not cands:
             break
         cur = cands[0]
@@ -442,9 +449,9 @@ def scenario_from_network(net_file: str | Path, route_file: str | Path | None = 
             if (a.getID(), b.getID()) in seen or not (_drivable(a) and _drivable(b)):
                 continue
             seen.add((a.getID(), b.getID()))
-            up = _extend(a, FOE_APPROACH - a.getLength(), True, ego_lanes, ego_nodes)
+            up = _extend(a, FOE_APPROACH - a.getLength(), True, ego_lanes, ego_nodes, frozenset(ego.edges))
             down = [] if b.getID() in ego_lanes else _extend(b, DOWNSTREAM - b.getLength(), False,
-                                                             ego_lanes, ego_nodes)
+                                                             ego_lanes, ego_nodes, frozenset(ego.edges))
             foes.append(_route_of(f"foe{len(foes) + 1}", [*up, a, b, *down]))
         foe_types = tuple(sorted(t for t in vt if t != "ego"))
     if not foes:
