@@ -387,6 +387,7 @@ def campaign_metrics(spec: SumoCampaignSpec, chunks: list[dict[str, Any]]) -> di
                 "conflicts_reported": int(r["junction_conflicts"].sum()),
                 "uncovered": int(r["junction_uncovered"].sum()),
                 "unknown_foe": int(r["junction_unknown_foe"].sum()),
+                "foe_distance_unknown": int(r["junction_foe_distance_unknown"].sum()),
                 "max_beyond_m": float(r["junction_max_beyond_m"].max()) if n else 0.0,
             }
     if "hmhs" in res and "unaware" in res:

@@ -124,6 +124,12 @@ def sample_episode(
     )
 
 
+#: A foe distance of ``vehicle.getJunctionFoes`` this large is not read as a distance: SUMO 1.28
+#: reports about 10000 + d for some merging foes that approach through another junction (seen
+#: on the Aachen network); those conflicts are checked on the ego's side only and counted
+#: (``foe_distance_unknown``).
+_NO_DISTANCE = 1000.0
+
 #: Spawn constants of the shipped junction: its entry (192.8 m on every route, network tests)
 #: and the lane speeds of the foes' approaches.
 _FOURWAY_SPAWN: dict[str, Any] = {"ego_entry": 192.8, "foe_entry": (192.8, 192.8, 192.8),
@@ -315,7 +321,8 @@ class SumoSession:
         # position is reported beyond the zone's end (the shipped routes end far beyond)
         gone = (None if sc is None else
                 [max(p.length, z.agent[1]) + 1.0 for p, z in zip(foe_paths, self.setup.zones, strict=True)])
-        jc = {"conflicts": 0, "uncovered": 0, "unknown_foe": 0, "max_beyond_m": 0.0}
+        jc = {"conflicts": 0, "uncovered": 0, "unknown_foe": 0, "foe_distance_unknown": 0,
+              "max_beyond_m": 0.0}
 
         def read(k: int) -> bool:
             alive = set(ts.vehicle.getIDList())
@@ -354,11 +361,17 @@ class SumoSession:
                     continue
                 i = ids.index(foe) - 1
                 z, pe, pf = zones[i], x[k, 0], x[k, 2 + 2 * i]
-                ea, eb, fa, fb = pe + e_in, pe + e_out, pf + f_in, pf + f_out
-                beyond = max(z.ego[0] - ea, eb - z.ego[1], z.agent[0] - fa, fb - z.agent[1], 0.0)
+                ea, eb = pe + e_in, pe + e_out
+                beyond = max(z.ego[0] - ea, eb - z.ego[1], 0.0)
+                uncovered = eb < z.ego[0] or ea > z.ego[1]
+                if abs(f_in) < _NO_DISTANCE and abs(f_out) < _NO_DISTANCE:  # else not a distance
+                    fa, fb = pf + f_in, pf + f_out
+                    beyond = max(beyond, z.agent[0] - fa, fb - z.agent[1])
+                    uncovered = uncovered or fb < z.agent[0] or fa > z.agent[1]
+                else:
+                    jc["foe_distance_unknown"] += 1
                 jc["max_beyond_m"] = max(jc["max_beyond_m"], float(beyond))
-                if eb < z.ego[0] or ea > z.ego[1] or fb < z.agent[0] or fa > z.agent[1]:
-                    jc["uncovered"] += 1
+                jc["uncovered"] += int(uncovered)
 
         read(0)
         k_end = steps
