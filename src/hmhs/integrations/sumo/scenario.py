@@ -16,9 +16,11 @@ The foes
     From the route file's routes (``<route>``, and ``<vehicle>``/``<flow>`` with a route), or,
     when it has none, generated: one foe route per connection that SUMO marks as a foe of the
     ego's connection at every junction on the ego's route (crossings and merges), extended
-    upstream up to :data:`FOE_APPROACH` metres and downstream up to :data:`DOWNSTREAM` metres
-    without entering the ego's lanes, except where the connection leads onto them (a merge: the
-    foe's route then ends on the shared edge). One vehicle per foe route per episode.
+    upstream up to :data:`FOE_APPROACH` metres (through no other junction with conflicting
+    connections) and downstream up to :data:`DOWNSTREAM` metres without entering the ego's
+    lanes, except where the connection leads onto them (a merge: the foe's route then ends on
+    the shared edge) or runs beside them (a neighbouring lane of the ego's edges). One vehicle
+    per foe route per episode.
 Vehicle types
     The route file's ``vType`` elements (``calibration.read_vtypes``; without a route file the
     shipped ones); the ego is the type ``ego`` (the shipped one when the file has none), the
@@ -242,13 +244,23 @@ def _drivable(lane: Any) -> bool:
     return lane.allows("passenger") and lane.getEdge().getFunction() not in ("walkingarea", "crossing")
 
 
+def _has_foes(node: Any) -> bool:
+    try:
+        return bool(node.hasFoes())
+    except (AttributeError, KeyError, IndexError):
+        return False
+
+
 def _extend(lane: Any, length: float, upstream: bool, avoid: set[str],
-            avoid_nodes: frozenset[str] = frozenset(), parallel: frozenset[str] = frozenset()) -> list[Any]:
+            avoid_nodes: frozenset[str] = frozenset(), parallel: frozenset[str] = frozenset(),
+            stop_at_conflicts: bool = False) -> list[Any]:
     """Lanes before (``upstream``) or after ``lane`` along the first connected drivable lanes,
     until ``length`` metres are covered, the network ends, a lane repeats, one is in ``avoid``
     or the next junction is in ``avoid_nodes`` (a foe route crosses the ego's route once), unless
     both lanes are on edges of ``parallel`` (the ego's edges: a neighbouring lane of the ego's,
-    as before a merge or a lane drop, passes the ego's junctions beside it)."""
+    as before a merge or a lane drop, passes the ego's junctions beside it). With
+    ``stop_at_conflicts`` it passes no junction with conflicting connections either (a foe's
+    route: a driver who yields or turns at another junction first is outside the two modes)."""
 
     def far(c: Any) -> str:  # the junction a candidate lane would start (end) the route at
         return (c.getEdge().getFromNode() if upstream else c.getEdge().getToNode()).getID()
@@ -264,6 +276,9 @@ def _extend(lane: Any, length: float, upstream: bool, avoid: set[str],
         else:
             cands = [c.getToLane() for c in cur.getOutgoing()]
         beside = edge.getID() in parallel
+        if stop_at_conflicts and not beside and _has_foes(
+                edge.getFromNode() if upstream else edge.getToNode()):
+            break
         cands = sorted((c for c in cands if c.getID()[0] != ":" and _drivable(c)
                         and c.getID() not in seen and c.getID() not in avoid
                         and ((node not in avoid_nodes and far(c) not in avoid_nodes)
@@ -449,7 +464,8 @@ def scenario_from_network(net_file: str | Path, route_file: str | Path | None = 
             if (a.getID(), b.getID()) in seen or not (_drivable(a) and _drivable(b)):
                 continue
             seen.add((a.getID(), b.getID()))
-            up = _extend(a, FOE_APPROACH - a.getLength(), True, ego_lanes, ego_nodes, frozenset(ego.edges))
+            up = _extend(a, FOE_APPROACH - a.getLength(), True, ego_lanes, ego_nodes,
+                         frozenset(ego.edges), stop_at_conflicts=True)
             down = [] if b.getID() in ego_lanes else _extend(b, DOWNSTREAM - b.getLength(), False,
                                                              ego_lanes, ego_nodes, frozenset(ego.edges))
             foes.append(_route_of(f"foe{len(foes) + 1}", [*up, a, b, *down]))
