@@ -25,7 +25,7 @@ FORBIDDEN: tuple[tuple[str, str], ...] = (
     ("a wave", r"\bwave[ -]?\d+\b"),
     ("engineers", r"\bengineers?\b"),
     ("an issue number", r"\bissues?[ -]?#?\d+"),
-    ("the issue tracker", r"\b(?:the issue's|of the issue)\b"),
+    ("the issue tracker", r"\b(?:the issue's|of the (?:[\w-]+ )?issue)\b"),
     ("a closing note", r"\bclosing notes?\b"),
     ("the lead", r"\bthe lead(?:'s)?\b(?! (?:vehicle|car|agent|time|of))"),
     ("a person of the project", r"\b(?:CEO|helper session|developer machine)\b"),
