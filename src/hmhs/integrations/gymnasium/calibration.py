@@ -42,6 +42,7 @@ from dataclasses import dataclass
 import numpy as np
 
 from hmhs.integrations.gymnasium.geometry import Path
+from hmhs.integrations.gymnasium.intent import full_routes
 
 
 @dataclass(frozen=True)
@@ -123,14 +124,7 @@ def spawn_model(env: object, sigmas: float = 5.0) -> SpawnModel | None:
     dev_s = float(params["position_deviation"].default)
     dev_v = float(params["speed_deviation"].default)
     net = u.road.network
-    routes = []
-    for k in range(4):
-        for d in range(4):
-            if d == k:
-                continue
-            nodes = net.shortest_path(f"ir{k}", f"o{d}")
-            legs = tuple((a, b, 0) for a, b in zip(nodes[:-1], nodes[1:], strict=True))
-            routes.append(((f"o{k}", f"ir{k}", 0),) + legs)
+    routes = full_routes(net)  # spawned vehicles take any entry-to-exit route
     cls = utils.class_from_path(u.config["other_vehicles_type"])
     v_max = SPAWN_SPEED + sigmas * dev_v
     limits = [float(net.get_lane(r).speed_limit) for route in routes for r in route]
@@ -343,7 +337,7 @@ def check_route_estimator(
     from highway_env import utils
 
     from hmhs.integrations.gymnasium.geometry import ZoneMargins
-    from hmhs.integrations.gymnasium.intent import RouteEstimator, full_routes, route_key
+    from hmhs.integrations.gymnasium.intent import RouteEstimator, route_key
 
     margins = margins or ZoneMargins()
     u = env.unwrapped
