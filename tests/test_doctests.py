@@ -25,6 +25,15 @@ DOCUMENTED = (
 )
 
 
+#: What each optional engine's examples import (the extras of pyproject.toml).
+ENGINE_MODULES: dict[str, tuple[str, ...]] = {
+    "sumo": ("libsumo", "sumolib"),
+    "gymnasium": ("gymnasium", "highway_env"),
+    "rss": ("ad_rss",),
+    "commonroad": ("commonroad",),
+}
+
+
 def _modules_with_examples() -> list[str]:
     names = []
     for info in pkgutil.walk_packages([str(ROOT)], prefix="hmhs."):
@@ -38,6 +47,11 @@ def _modules_with_examples() -> list[str]:
 MODULES = _modules_with_examples()
 
 
+def test_every_engine_with_examples_names_its_modules():
+    engines = {m.split(".")[2] for m in MODULES if m.startswith("hmhs.integrations.")}
+    assert engines <= set(ENGINE_MODULES), f"add {engines - set(ENGINE_MODULES)} to ENGINE_MODULES"
+
+
 def test_main_api_has_examples():
     missing = [m for m in DOCUMENTED if m not in MODULES]
     assert not missing, f"no Examples section in {missing}"
@@ -46,8 +60,13 @@ def test_main_api_has_examples():
 @pytest.mark.parametrize("name", MODULES)
 def test_doctests(name):
     if name.startswith("hmhs.integrations."):  # optional engines: skip locally, fail in CI
+        # the engine's own modules, not the hmhs module (which imports them lazily, so it imports
+        # without them while its examples cannot run)
         engine = name.split(".")[2]
-        require_extra(name, extra={"gymnasium": "gym"}.get(engine, engine))
+        extra = {"gymnasium": "gym"}.get(engine, engine)
+        for dep in ENGINE_MODULES.get(engine, ()):
+            require_extra(dep, extra=extra)
+        require_extra(name, extra=extra)
     module = importlib.import_module(name)
     result = doctest.testmod(module, optionflags=doctest.ELLIPSIS | doctest.NORMALIZE_WHITESPACE,
                              raise_on_error=False, verbose=False)
