@@ -1,12 +1,27 @@
 """A campaign process for the interrupt tests: ``python _campaign_child.py FOLDER N CHUNK SEED DURATION
 [--resume]``. Prints ``running``, then runs the campaign into the store at FOLDER; on Ctrl-C prints
-the one interrupted line and exits 130 (what the CLI does)."""
+the one interrupted line and exits 130 (what the CLI does).
+
+Each chunk write is paced (a pause before it; the results are untouched): the campaign itself takes
+about 0.2 s once numba's cache is warm, so without the pause it could finish between the test's
+"still running" check and its SIGINT, and the test would see a normal exit."""
 
 import sys
+import time
 
 if __name__ == "__main__":
     from hmhs.campaign import CampaignSpec, run_campaign
     from hmhs.campaign.runner import CampaignInterrupted, campaign_store
+    from hmhs.campaign.store import ChunkStore
+
+    PACE_S = 0.5
+    _write = ChunkStore.write
+
+    def paced_write(self, index, chunk):
+        time.sleep(PACE_S)
+        return _write(self, index, chunk)
+
+    ChunkStore.write = paced_write
 
     folder, n, chunk, seed, duration = sys.argv[1:6]
     spec = CampaignSpec(episodes=int(n), chunk_size=int(chunk), seed=int(seed), duration=float(duration))
