@@ -29,6 +29,19 @@ def _require() -> None:
                           "(pip install 'hmhs[commonroad]')", None) from None
 
 
+def _choose_ego(cands: list, ego: int | None, none_means: str) -> int:
+    """The recorded car to take over: ``--ego`` if it is a candidate, else the first candidate."""
+    if not cands:
+        raise ConfigError("SCENARIO: no recorded vehicle crosses a conflict zone with another one "
+                          f"({none_means})")
+    if ego is None:
+        return cands[0]
+    if ego not in cands:
+        raise field_error(ConfigError, "--ego", f"must be one of the take-over candidates {cands[:20]}"
+                          + (" ..." if len(cands) > 20 else ""), ego)
+    return ego
+
+
 def _files(paths: list[str], option: str = "SCENARIOS") -> list[str]:
     """The scenario files named by ``paths`` (files, or folders: their ``*.xml``), sorted per folder."""
     if not paths:
@@ -89,14 +102,8 @@ def run(scenario: str, out: str = "runs/commonroad", ego: int | None = None, ban
         if not sc.problems:
             raise ConfigError("SCENARIO: holds no planning problem (--problem)")
         with_problem(rec, sc.problems[0])  # route checked before any episode runs
-    elif not cands:
-        raise ConfigError("SCENARIO: no recorded vehicle crosses a conflict zone with another one "
-                          "(nothing to take over)")
-    elif ego is None:
-        ego = cands[0]
-    elif ego not in cands:
-        raise field_error(ConfigError, "--ego", f"must be one of the take-over candidates {cands[:20]}"
-                          + (" ..." if len(cands) > 20 else ""), ego)
+    else:
+        ego = _choose_ego(cands, ego, "nothing to take over")
     b = _bands(bands, sc)
     record_run(folder, {"scenario": scenario, "ego": ego, "bands": bands, "problem": problem})
     if problem:
@@ -309,13 +316,7 @@ def import_scene(scenario: str, out: str, ego: int | None = None, force: bool = 
     sc = load(scenario, name="SCENARIO")
     rec = prepare(sc)
     cands = takeover_candidates(rec)
-    if not cands:
-        raise ConfigError("SCENARIO: no recorded vehicle crosses a conflict zone with another one "
-                          "(no scene to import)")
-    if ego is None:
-        ego = cands[0]
-    elif ego not in cands:
-        raise field_error(ConfigError, "--ego", f"must be one of the candidates {cands[:20]}", ego)
+    ego = _choose_ego(cands, ego, "no scene to import")
     text = scene_toml(rec, ego)
     from hmhs import config
 
