@@ -126,22 +126,30 @@ def record_run(folder: str | Path, parameters: Any, *, seeds: Any = None, resume
 
 @contextmanager
 def stop_on_signals() -> Iterator[None]:
-    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` (main thread only; restored on exit)."""
+    """SIGINT and SIGTERM raise ``KeyboardInterrupt`` (main thread only; restored on exit).
+
+    Each also asks a campaign to stop (:func:`hmhs.campaign.runner.request_stop`): the
+    ``KeyboardInterrupt`` alone can be swallowed by numba while it compiles a kernel.
+    """
+    from hmhs.campaign.runner import clear_stop, request_stop
+
     if threading.current_thread() is not threading.main_thread():
         yield
         return
 
     def _raise(signum: int, frame: Any) -> None:
+        request_stop()
         raise KeyboardInterrupt
 
     old = {s: signal.getsignal(s) for s in (signal.SIGINT, signal.SIGTERM)}
-    signal.signal(signal.SIGINT, signal.default_int_handler)
+    signal.signal(signal.SIGINT, _raise)
     signal.signal(signal.SIGTERM, _raise)
     try:
         yield
     finally:
         for s, handler in old.items():
             signal.signal(s, handler if handler is not None else signal.SIG_DFL)
+        clear_stop()
 
 
 def _total_chunks(stores: list[Path]) -> int | None:

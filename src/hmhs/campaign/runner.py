@@ -314,6 +314,7 @@ def execute(
     try:
         with _stop_signals() as stop, _progress(n_chunks, progress, label) as bar:
             job = bar.add_task(label, total=n_chunks, completed=done)
+            stop.check()  # a stop requested during the set-up (see request_stop)
             if scheduler is None and workers == 0:
                 for i in todo:
                     chunk = task(spec, i)
@@ -398,6 +399,22 @@ class _Stop:
 _STOP = _Stop()
 
 
+def request_stop() -> None:
+    """Ask the running (or the next) campaign of this process to stop after its current chunk.
+
+    For signal handlers installed before a campaign starts (the commands'): a ``KeyboardInterrupt``
+    raised while numba compiles a kernel in the campaign's set-up is swallowed by numba, and
+    without this flag a Ctrl-C in the first seconds of a cold start was lost (the campaign ran to
+    its end and exited 0). Cleared by :func:`clear_stop` and when a campaign ends.
+    """
+    _STOP.requested = True
+
+
+def clear_stop() -> None:
+    """Forget a stop request (see :func:`request_stop`)."""
+    _STOP.requested = False
+
+
 @contextlib.contextmanager
 def _stop_signals() -> Iterator[_Stop]:
     """Remember SIGINT/SIGTERM in a flag, then let the current handler act (main thread only).
@@ -410,7 +427,7 @@ def _stop_signals() -> Iterator[_Stop]:
     import signal
     import threading
 
-    _STOP.requested = False
+    # a request that arrived before (request_stop, set by the caller's handlers) is kept
     if threading.current_thread() is not threading.main_thread():
         yield _STOP
         return
@@ -430,6 +447,12 @@ def _stop_signals() -> Iterator[_Stop]:
         signal.signal(sig, handler)
     try:
         yield _STOP
+    except Exception:
+        # numba turns a KeyboardInterrupt inside a compile or its cache write into another error
+        # (seen: RuntimeError "no compiled object yet"): after a stop request it is the interrupt
+        if _STOP.requested:
+            raise KeyboardInterrupt from None
+        raise
     finally:
         for sig, prev in old.items():
             signal.signal(sig, prev)
@@ -704,6 +727,8 @@ def replace_spec(spec: CampaignSpec, **changes: Any) -> CampaignSpec:
 __all__ = [
     "SUPERVISORS",
     "CampaignInterrupted",
+    "clear_stop",
+    "request_stop",
     "CampaignResult",
     "CampaignSpec",
     "campaign_metrics",
