@@ -3,8 +3,8 @@
 the one interrupted line and exits 130 (what the CLI does).
 
 Each chunk write is paced (a pause before it; the results are untouched): the campaign itself takes
-about 0.2 s once numba's cache is warm, so without the pause it could finish between the test's
-"still running" check and its SIGINT, and the test would see a normal exit."""
+about 0.2 s once numba's kernels are compiled, so without the pause it could finish between the
+test's "still running" check and its SIGINT, and the test would see a normal exit."""
 
 import sys
 import time
@@ -25,7 +25,14 @@ if __name__ == "__main__":
 
     folder, n, chunk, seed, duration = sys.argv[1:6]
     spec = CampaignSpec(episodes=int(n), chunk_size=int(chunk), seed=int(seed), duration=float(duration))
-    with campaign_store(spec, folder, resume="--resume" in sys.argv) as store:
+    from hmhs.app.runs import stop_on_signals
+
+    # numba's kernels compiled (or loaded from its cache) before "running": an interrupt inside a
+    # compile can crash numba itself (seen: a RuntimeError from its cache writer, once a segfault),
+    # which is not what these tests are about
+    run_campaign(CampaignSpec(episodes=2, chunk_size=2, seed=int(seed), duration=float(duration)))
+    # the commands' signal handling (hmhs.app.runs.stop_on_signals), around the whole campaign
+    with stop_on_signals(), campaign_store(spec, folder, resume="--resume" in sys.argv) as store:
         try:
             print("running", flush=True)
             run_campaign(spec, store=store)
