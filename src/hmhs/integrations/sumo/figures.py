@@ -9,6 +9,7 @@
 
 from __future__ import annotations
 
+import textwrap
 from collections.abc import Sequence
 from typing import Any
 
@@ -18,7 +19,7 @@ __all__ = ["snapshots", "timelines"]
 
 # as hmhs.plot.COLORS: the controlled vehicle blue, red only for collisions
 _EGO_COLOUR = "tab:blue"
-_FOE_COLOURS = ("tab:orange", "tab:green", "tab:brown")
+_FOE_COLOURS = ("tab:orange", "tab:green", "tab:brown", "tab:purple", "tab:pink", "tab:olive", "tab:cyan")
 #: Speed-label offsets (points) per vehicle, in different directions so that labels of vehicles
 #: close together inside the junction do not overlap.
 _LABEL_OFFSETS = ((6, -12), (-6, -14), (6, 9), (-6, 9))
@@ -88,6 +89,19 @@ def _separate_labels(fig: Any, ax: Any, texts: Sequence[Any]) -> None:
         placed.append(t.get_window_extent(renderer))
 
 
+def _view(zones: Sequence[Any], ego_path: Any, margin: float = 20.0) -> tuple[tuple[float, float], float]:
+    """Centre and half-width (m) of the snapshot view: the ego's conflict zones with ``margin``
+    around them, at least the 50 m of the shipped junction and its approaches (a user's network
+    has its junctions anywhere; the view must follow the ego's, not the origin)."""
+    ends = np.array([e for z in zones for e in z.ego], dtype=float)
+    if ends.size == 0:
+        return (0.0, 0.0), 50.0
+    pts = ego_path.points(np.clip(ends, 0.0, ego_path.length))
+    lo, hi = pts.min(axis=0), pts.max(axis=0)
+    centre = 0.5 * (lo + hi)
+    return (float(centre[0]), float(centre[1])), max(50.0, 0.5 * float((hi - lo).max()) + margin)
+
+
 def snapshots(
     record: Any,
     net_file: str,
@@ -113,40 +127,49 @@ def snapshots(
     rows = int(np.ceil(len(k_idx) / cols))
     # room for a two-line title above each panel of the lower rows
     fig, axes = plt.subplots(rows, cols, figsize=(4.2 * cols, 4.8 * rows + 0.6), squeeze=False)
-    colours = (_EGO_COLOUR, *_FOE_COLOURS)
-    half = 50.0  # the junction and its approaches; vehicles farther away are marked at the border
+    colours = (_EGO_COLOUR, *(_FOE_COLOURS * (1 + len(names) // len(_FOE_COLOURS))))  # ego blue only
+    centre, half = _view(zones, paths[0])
+    cx, cy = centre
     panel_texts: list[tuple[Any, list[Any]]] = []
     for n_a, (a, k) in enumerate(zip(axes.flat, k_idx, strict=False)):
         _road(a, net_file)
         for j, path in enumerate(paths):  # each vehicle's route, thin, in its colour
             pts = path.points(np.linspace(0.0, path.length, 400))
-            a.plot(pts[:, 0], pts[:, 1], color=colours[j % len(colours)], lw=0.7, alpha=0.6, zorder=2)
+            a.plot(pts[:, 0], pts[:, 1], color=colours[j], lw=0.7, alpha=0.6, zorder=2)
         texts = []
+        at_border: dict[tuple[int, int], int] = {}
         for j in range(record.xy.shape[1]):
             x, y, ang = record.xy[k, j]
             if not np.isfinite(x):
                 continue
-            colour = colours[j % len(colours)]
+            colour = colours[j]
             _vehicle(a, x, y, ang, size[0], size[1], colour, names[j] if k == k_idx[0] else None)
             speed = record.x[k, 2 * j + 1]
-            far = max(abs(x), abs(y)) > half - 3.0
-            where = (float(np.clip(x, -half + 3, half - 3)), float(np.clip(y, -half + 3, half - 3)))
+            far = max(abs(x - cx), abs(y - cy)) > half - 3.0
+            where = (float(np.clip(x, cx - half + 3, cx + half - 3)),
+                     float(np.clip(y, cy - half + 3, cy + half - 3)))
             if far:  # off the view: a marker at the border with its distance to the centre
                 a.plot(*where, marker="o", color=colour, ms=6, zorder=4)
             off = _LABEL_OFFSETS[j % len(_LABEL_OFFSETS)]
-            if far:  # label towards the centre, so that it stays inside the view
-                off = (-8 if where[0] > 0 else 8, -12 if where[1] > 0 else 9)
+            if far:  # label towards the centre, so that it stays inside the view; vehicles off
+                # the view at the same border point get their labels one under the other
+                key = (round(where[0]), round(where[1]))
+                stacked = at_border.get(key, 0)
+                at_border[key] = stacked + 1
+                top = where[1] > cy
+                off = (-8 if where[0] > cx else 8, -12 - 10 * stacked if top else 9 + 10 * stacked)
             texts.append(a.annotate(
-                f"{speed:.1f} m/s" + (f", {np.hypot(x, y):.0f} m out" if far else ""), where,
+                f"{speed:.1f} m/s" + (f", {np.hypot(x - cx, y - cy):.0f} m out" if far else ""), where,
                 xytext=off, textcoords="offset points", fontsize=7, zorder=4,
                 color=colour if colour != _EGO_COLOUR else "k", ha="left" if off[0] >= 0 else "right"))
-        a.set_xlim(-half, half)
-        a.set_ylim(-half, half)
+        a.set_xlim(cx - half, cx + half)
+        a.set_ylim(cy - half, cy + half)
         a.set_aspect("equal")
         panel_texts.append((a, texts))
         txt = f"t = {record.t[k]:.1f} s"
         if estimate_text is not None and len(estimate_text):
-            txt += "\n" + estimate_text[min(k, len(estimate_text) - 1)]
+            # one panel's width: many foes' estimates wrap instead of running into the next panel
+            txt += "\n" + "\n".join(textwrap.wrap(estimate_text[min(k, len(estimate_text) - 1)], 62))
         a.set_title(txt, fontsize=8)
         if n_a + cols >= len(k_idx):  # the lowest panel of its column: the x label (same axes)
             a.set_xlabel("x (m, SUMO)")
