@@ -50,7 +50,9 @@ from typing import Any
 import numpy as np
 
 from hmhs import tolerances
+from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
+from hmhs.kinematics import clip_speed, speed_slack, state_after
 
 __all__ = ["Envelope", "ModelMonitor"]
 
@@ -133,6 +135,8 @@ class ModelMonitor:
         self.window = int(window)
         self.max_records = int(max_records)
         self.guard = tolerances.guard(float(dynamics.vmax), atol=tolerances.EVENT_GUARD)
+        self._prm = np.array(dynamics.params, dtype=np.float64)
+        self._slack = speed_slack(dynamics.vmax)
         self.reset(1)
 
     def reset(self, batch: int) -> None:
@@ -146,16 +150,6 @@ class ModelMonitor:
         self.first_time = np.full(self.batch, np.nan)
         self._records: list[tuple[int, float, str]] = []
 
-    def _fits(self, v0: np.ndarray, v1: np.ndarray, h: float) -> np.ndarray:
-        from hmhs.kinematics import advance
-
-        dyn, e = self.dynamics, self.speed_error
-        n = v0.shape[0]
-        t = np.full(n, h)
-        low = advance(dyn, np.zeros(n), np.clip(v0 - e, dyn.vmin, dyn.vmax), np.full(n, self.a_lo), t)[1]
-        high = advance(dyn, np.zeros(n), np.clip(v0 + e, dyn.vmin, dyn.vmax), np.full(n, self.a_hi), t)[1]
-        return (v1 >= low - e - self.guard) & (v1 <= high + e + self.guard)
-
     def update(self, speeds: Any, time: float) -> np.ndarray:
         """Feed the speed readings ``(batch,)`` of one step; return where a violation starts now."""
         v = np.asarray(speeds, dtype=float).reshape(-1)
@@ -166,24 +160,57 @@ class ModelMonitor:
         self._history.append(v.copy())
         if len(self._history) > self.window + 1:
             self._history.pop(0)
-        bad = np.zeros(self.batch, dtype=bool)
-        tests: list[tuple[str, np.ndarray]] = []
-        if len(self._history) >= 2:
-            step_bad = ~self._fits(self._history[-2], v, self.dt)
-            tests.append(("step", step_bad))
-        if self.window > 1 and len(self._history) == self.window + 1:
-            win_bad = ~self._fits(self._history[0], v, self.window * self.dt)
-            tests.append(("window", win_bad))
-        for name, b in tests:
-            for i in np.flatnonzero(b & ~bad)[: max(self.max_records - len(self._records), 0)]:
+        h = self._history
+        step = len(h) >= 2
+        win = self.window > 1 and len(h) == self.window + 1
+        lo, hi = np.broadcast_to(self.a_lo, v.shape), np.broadcast_to(self.a_hi, v.shape)
+        bad = np.zeros((2, self.batch), dtype=np.bool_)  # the step test, the window test
+        any_bad = monitor_tests(self._prm, self._slack, h[-2] if step else v, h[0], v,
+                                self.speed_error, np.ascontiguousarray(lo, dtype=np.float64),
+                                np.ascontiguousarray(hi, dtype=np.float64), self.dt,
+                                self.window * self.dt, self.guard, step, win, bad)
+        if not any_bad:  # the common case: nothing to record, no new violation
+            return bad[0]
+        out = np.zeros(self.batch, dtype=bool)
+        for name, b in (("step", bad[0]), ("window", bad[1])):
+            for i in np.flatnonzero(b & ~out)[: max(self.max_records - len(self._records), 0)]:
                 self._records.append((int(i), float(time), name))
-            bad |= b
-        self.count += bad
-        new = bad & ~self.violated
+            out |= b
+        self.count += out
+        new = out & ~self.violated
         self.first_time[new] = float(time)
-        self.violated |= bad
+        self.violated |= out
         return new
 
     def records(self) -> list[dict[str, Any]]:
         """Every failed test: ``{"episode", "time", "test"}`` (``test``: ``"step"`` or ``"window"``)."""
         return [{"episode": e, "time": round(t, 9), "test": name} for e, t, name in self._records]
+
+
+@njit(cache=True)
+def _reach(prm, slack, v0, a, h):
+    """The speed after ``h`` from ``v0`` under the constant acceleration ``a`` (saturated):
+    ``kinematics.advance``'s speed, the same operations."""
+    k1, k2, k3, vmin, vmax = prm[0], prm[1], prm[2], prm[3], prm[4]
+    return state_after(k1 * a - k3, k2, clip_speed(v0, vmin, vmax, slack), vmin, vmax, h)[1]
+
+
+@njit(cache=True)
+def monitor_tests(prm, slack, prev, first, v, e, a_lo, a_hi, dt, wdt, guard, step, win, bad):
+    """:class:`ModelMonitor`'s two tests on one step's readings ``v`` (module docstring): the
+    step test against the previous reading ``prev`` over ``dt`` (if ``step``) into ``bad[0]``,
+    the window test against the reading ``first`` ``W`` steps back over ``wdt`` (if ``win``)
+    into ``bad[1]``; bounds ``[a_lo, a_hi]`` per run. Returns whether some test failed."""
+    vmin, vmax = prm[3], prm[4]
+    any_bad = False
+    for i in range(v.shape[0]):
+        for t in range(2):
+            if (step if t == 0 else win):
+                v0 = prev[i] if t == 0 else first[i]
+                h = dt if t == 0 else wdt
+                low = _reach(prm, slack, min(max(v0 - e, vmin), vmax), a_lo[i], h)
+                high = _reach(prm, slack, min(max(v0 + e, vmin), vmax), a_hi[i], h)
+                b = not (v[i] >= low - e - guard and v[i] <= high + e + guard)
+                bad[t, i] = b
+                any_bad |= b
+    return any_bad
