@@ -260,6 +260,94 @@ def _propagate_kernel(prm, lo, hi, ulo, uhi, dt, out_lo, out_hi):
             out_hi[i, c], out_hi[i, c + 1] = max(ph, pl), max(vh, vl)
 
 
+@njit(cache=True)
+def _advance_row(prm, lo, hi, i, u, bounds, s0, s1, fb, env, dt, out_lo, out_hi):
+    """Row ``i`` of ``[lo, hi]`` over the periods ``s0..s1-1``: the ego (vehicle 0) under its
+    inputs ``u[s, i]``, agent ``a`` under ``bounds[s, i, a]`` (``env[a]`` where ``fb[i, a]``),
+    exactly as :func:`_propagate_kernel` (the lower corner under the low bound, the upper under
+    the high one, ``hi >= lo`` kept against rounding)."""
+    for j in range(prm.shape[0]):
+        k1, k2, k3, vmin, vmax = prm[j, 0], prm[j, 1], prm[j, 2], prm[j, 3], prm[j, 4]
+        c = 2 * j
+        pl, vl, ph, vh = lo[i, c], lo[i, c + 1], hi[i, c], hi[i, c + 1]
+        for s in range(s0, s1):
+            if j == 0:
+                ul = uh = u[s, i]
+            elif fb[i, j - 1]:
+                ul, uh = env[j - 1, 0], env[j - 1, 1]
+            else:
+                ul, uh = bounds[s, i, j - 1, 0], bounds[s, i, j - 1, 1]
+            dp, vl2 = state_after(k1 * ul - k3, k2, vl, vmin, vmax, dt)
+            pl, vl = pl + dp, vl2
+            dp, vh2 = state_after(k1 * uh - k3, k2, vh, vmin, vmax, dt)
+            ph, vh = ph + dp, vh2
+        out_lo[i, c], out_lo[i, c + 1] = pl, vl
+        out_hi[i, c], out_hi[i, c + 1] = max(ph, pl), max(vh, vl)
+
+
+@njit(cache=True)
+def consistent_box_kernel(prm, y, err, slack, inputs, bounds, lag, fb, env, has_prev, prev_lo,
+                          prev_hi, restart_agent, dt, out_lo, out_hi, ego_bad, agent_bad):
+    """One step of the consistent-state filter (``hmhs.supervisor.robust.SceneMeasuredController``)
+    for every run: the measurement box of ``y`` (:func:`measurement_box`), propagated over the
+    last ``lag`` periods of the history (``inputs (L, n)``, ``bounds (L, n, N, 2)``; a flagged
+    agent ``fb[i, a]`` under its envelope ``env[a]``), intersected with the previous box
+    ``[prev_lo, prev_hi]`` propagated over the last period (``has_prev``): a vehicle whose two
+    boxes are farther apart than rounding is marked (``ego_bad``, ``agent_bad``) and restarts
+    from its measurement box, as an agent with ``restart_agent[i, a]`` does; boxes that miss by
+    rounding keep their touching point. Writes the new box (``hi >= lo``) into ``out_lo``,
+    ``out_hi``; returns False (nothing written) for a reading that is not finite or whose speed
+    lies farther than its error from ``[vmin, vmax]`` (:func:`measurement_box` names it)."""
+    n, d = y.shape[0], y.shape[1]
+    nv = prm.shape[0]
+    mlo, mhi = np.empty((n, d)), np.empty((n, d))
+    for i in range(n):
+        for c in range(d):
+            if not math.isfinite(y[i, c]):
+                return False
+            mlo[i, c], mhi[i, c] = y[i, c] - err[c], y[i, c] + err[c]
+        for j in range(nv):
+            c, vmin, vmax = 2 * j + 1, prm[j, 3], prm[j, 4]
+            if mhi[i, c] < vmin - slack[j] or mlo[i, c] > vmax + slack[j]:
+                return False
+            mlo[i, c] = min(max(mlo[i, c], vmin), vmax)
+            mhi[i, c] = min(max(mhi[i, c], vmin), vmax)
+    L = inputs.shape[0]
+    if lag:
+        for i in range(n):
+            _advance_row(prm, mlo, mhi, i, inputs, bounds, L - lag, L, fb, env, dt, mlo, mhi)
+    if not has_prev:
+        for i in range(n):
+            for c in range(d):
+                out_lo[i, c], out_hi[i, c] = mlo[i, c], max(mhi[i, c], mlo[i, c])
+        return True
+    plo, phi = np.empty((n, d)), np.empty((n, d))
+    none = np.zeros(fb.shape, dtype=np.bool_)
+    for i in range(n):
+        _advance_row(prm, prev_lo, prev_hi, i, inputs, bounds, L - 1, L, none, env, dt, plo, phi)
+        for j in range(nv):
+            bad = False
+            for c in range(2 * j, 2 * j + 2):
+                gap = max(mlo[i, c] - phi[i, c], plo[i, c] - mhi[i, c])
+                # farther apart than rounding: no admissible motion links the two boxes
+                bad |= gap > 1e-6 * (1 + abs(phi[i, c]))
+            if j == 0:
+                ego_bad[i] |= bad
+                restart = bad
+            else:
+                agent_bad[i, j - 1] |= bad
+                restart = bad or restart_agent[i, j - 1]
+            for c in range(2 * j, 2 * j + 2):
+                if restart:
+                    a, b = mlo[i, c], mhi[i, c]
+                else:
+                    a, b = max(mlo[i, c], plo[i, c]), min(mhi[i, c], phi[i, c])
+                    if a > b:  # missed by rounding: the touching point, inside the propagated box
+                        a = b = min(max(a, plo[i, c]), phi[i, c])
+                out_lo[i, c], out_hi[i, c] = a, max(b, a)
+    return True
+
+
 def propagate_box(
     lo: np.ndarray,
     hi: np.ndarray,

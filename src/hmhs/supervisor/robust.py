@@ -52,9 +52,11 @@ from typing import Any
 
 import numpy as np
 
+from hmhs import tolerances
 from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
+from hmhs.measurement import consistent_box_kernel, measurement_box
 from hmhs.supervisor.order import OrderSupervisor, decide_windows_kernel, threshold_kernel
 from hmhs.supervisor.plans import decide_kernel
 
@@ -488,6 +490,12 @@ class SceneMeasuredController:
         self.has_envelope = np.array([e is not None for e in envs], dtype=bool)
         self.envelope_rows = np.array([e if e is not None else (0.0, 0.0) for e in envs], dtype=float)
         self.window_steps = int(window_steps)
+        # the filter kernel's packed arrays: dynamics (k1, k2, k3, vmin, vmax) per vehicle, the
+        # speed slack of the range check (measurement_box)
+        self._prm = np.array([dyn.params for dyn in self.dynamics], dtype=np.float64)
+        self._err = np.empty(2 * (na + 1))  # the error of every state entry, from e_p, e_v
+        self._slack = np.array([tolerances.POSITION_ATOL + tolerances.REL_TOL * abs(dyn.vmax)
+                                for dyn in self.dynamics])
         self.use_robust = bool(robust)
         self.margins = False  # True: the margin of every decision (online controller)
         # N = 1 and Prop. 15 exactly: the two-agent corner kernels (the same decisions, faster)
@@ -552,8 +560,6 @@ class SceneMeasuredController:
     def observe(self, reading: Any, time_index: int | None = None) -> np.ndarray:
         """Take the reading of this step (of step ``time_index``, default ``k − m``), update the
         consistent box; returns the reading as an array."""
-        from hmhs.measurement import measurement_box
-
         y = np.asarray(reading, dtype=float)
         j = max(self.k - self.m, 0) if time_index is None else int(time_index)
         self.fresh = self.k == 0 or j > self._last_index
@@ -565,37 +571,27 @@ class SceneMeasuredController:
         if self.fresh:
             for i, mon in enumerate(self.monitors):
                 mon.update(y[:, 3 + 2 * i], time=j * self.dt)
-        flagged = self.flagged()
-        fb = self._fallback(flagged)
-        lo, hi = measurement_box(y, self.e_p, self.e_v, self.dynamics)
+        fb = self._fallback(self.flagged())
+        n, d = self.batch, 2 * (self.n_agents + 1)
+        if y.shape != (n, d):
+            measurement_box(y, self.e_p, self.e_v, self.dynamics)  # names the shape
         lag = self.k - j
-        if lag:
-            bounds = np.array(self._bounds[len(self._bounds) - lag:])
-            bounds[:, fb] = self.envelope_rows[np.nonzero(fb)[1]]
-            lo, hi = self._propagate(lo, hi, self._inputs[len(self._inputs) - lag:], bounds)
-        if self.lo is not None:
-            plo, phi = self._propagate(self.lo, self.hi, self._inputs[-1], self._bounds[-1])
-            nlo, nhi = np.maximum(lo, plo), np.minimum(hi, phi)
-            # boxes that miss each other by rounding only touch: keep the touching point, which
-            # lies in the propagated box (recursive feasibility needs the new box inside it)
-            touch = nlo > nhi
-            nlo[touch] = nhi[touch] = np.clip(nlo, plo, phi)[touch]
-            for c in range(self.n_agents + 1):
-                sl = slice(2 * c, 2 * c + 2)
-                gap = np.maximum(lo[:, sl] - phi[:, sl], plo[:, sl] - hi[:, sl])
-                # farther apart than rounding: no admissible motion links the two boxes
-                bad = np.any(gap > 1e-6 * (1 + np.abs(phi[:, sl])), axis=1)
-                if c == 0:
-                    self.ego_inconsistent |= bad  # the ego's readings break their bounds
-                    restart = bad
-                else:
-                    self.inconsistent[:, c - 1] |= bad
-                    # an inconsistent or newly flagged agent restarts from its measurement box
-                    restart = bad | (fb[:, c - 1] & ~self._fallback(was)[:, c - 1])
-                nlo[restart, sl] = lo[restart, sl]
-                nhi[restart, sl] = hi[restart, sl]
-            lo, hi = nlo, nhi
-        self.lo, self.hi = lo, np.maximum(hi, lo)
+        has_prev = self.lo is not None
+        if lag or has_prev:
+            inputs = np.stack(self._inputs)
+            bounds = np.stack(self._bounds)
+        else:
+            inputs, bounds = np.empty((0, n)), np.empty((0, n, self.n_agents, 2))
+        self._err[0::2], self._err[1::2] = self.e_p, self.e_v  # e_p may change between steps
+        lo, hi = np.empty((n, d)), np.empty((n, d))
+        ok = consistent_box_kernel(
+            self._prm, np.ascontiguousarray(y), self._err, self._slack, inputs, bounds, lag, fb,
+            self.envelope_rows, has_prev, self.lo if has_prev else lo, self.hi if has_prev else hi,
+            fb & ~self._fallback(was), self.dt, lo, hi, self.ego_inconsistent, self.inconsistent)
+        if not ok:
+            measurement_box(y, self.e_p, self.e_v, self.dynamics)  # raises, naming the column
+            raise StateError("reading: must be finite, speeds within their errors of [vmin, vmax]")
+        self.lo, self.hi = lo, hi
         return y
 
     def clipped(self, reading: np.ndarray) -> np.ndarray:
