@@ -152,23 +152,21 @@ class ModelMonitor:
 
     def update(self, speeds: Any, time: float) -> np.ndarray:
         """Feed the speed readings ``(batch,)`` of one step; return where a violation starts now."""
-        v = np.asarray(speeds, dtype=float).reshape(-1)
+        v = np.array(speeds, dtype=np.float64).reshape(-1)  # a copy: kept in the history
         if v.shape != (self.batch,):
             raise field_error(StateError, "speeds", f"must have shape ({self.batch},)", v.shape)
-        if not np.all(np.isfinite(v)):
+        if not np.isfinite(v).all():
             raise field_error(StateError, "speeds", "must be finite")
-        self._history.append(v.copy())
-        if len(self._history) > self.window + 1:
-            self._history.pop(0)
         h = self._history
+        h.append(v)
+        if len(h) > self.window + 1:
+            h.pop(0)
         step = len(h) >= 2
         win = self.window > 1 and len(h) == self.window + 1
-        lo, hi = np.broadcast_to(self.a_lo, v.shape), np.broadcast_to(self.a_hi, v.shape)
         bad = np.zeros((2, self.batch), dtype=np.bool_)  # the step test, the window test
         any_bad = monitor_tests(self._prm, self._slack, h[-2] if step else v, h[0], v,
-                                self.speed_error, np.ascontiguousarray(lo, dtype=np.float64),
-                                np.ascontiguousarray(hi, dtype=np.float64), self.dt,
-                                self.window * self.dt, self.guard, step, win, bad)
+                                self.speed_error, self._per_run(self.a_lo), self._per_run(self.a_hi),
+                                self.dt, self.window * self.dt, self.guard, step, win, bad)
         if not any_bad:  # the common case: nothing to record, no new violation
             return bad[0]
         out = np.zeros(self.batch, dtype=bool)
@@ -181,6 +179,12 @@ class ModelMonitor:
         self.first_time[new] = float(time)
         self.violated |= out
         return new
+
+    def _per_run(self, a: Any) -> np.ndarray:
+        """A bound as one float per run (a number for every run, or one per run)."""
+        if isinstance(a, np.ndarray) and a.shape == (self.batch,) and a.dtype == np.float64:
+            return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+        return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (self.batch,)))
 
     def records(self) -> list[dict[str, Any]]:
         """Every failed test: ``{"episode", "time", "test"}`` (``test``: ``"step"`` or ``"window"``)."""

@@ -571,7 +571,9 @@ class SceneMeasuredController:
         if self.fresh:
             for i, mon in enumerate(self.monitors):
                 mon.update(y[:, 3 + 2 * i], time=j * self.dt)
-        fb = self._fallback(self.flagged())
+            fb = self._fallback(self.flagged())
+        else:  # the monitors saw nothing new
+            fb = self._fallback(was)
         n, d = self.batch, 2 * (self.n_agents + 1)
         if y.shape != (n, d):
             measurement_box(y, self.e_p, self.e_v, self.dynamics)  # names the shape
@@ -665,7 +667,7 @@ class SceneMeasuredController:
                                          np.broadcast_to(bounds, (self.a, *bounds.shape)))
             j = idx[:, 0].copy()
             j[fb[:, 0]] = self._order.envelope_index
-            u, ov, feasible = self._order.decide_box(j, lo, hi, ud, feasible=True)
+            u, ov, feasible = self._order_decide(j, lo, hi, ud)
             self.last_margin = np.full(self.batch, np.nan)
             self.infeasible |= ~feasible
             if self.k == 0:
@@ -699,6 +701,19 @@ class SceneMeasuredController:
             self._bounds.pop(0)
         self.k += 1
         return applied, np.asarray(ov, dtype=bool)
+
+    def _order_decide(self, j: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``RobustOrderSupervisor.decide_box(..., feasible=True)`` without its argument checks
+        (the boxes are the filter's own: finite, ``lo <= hi``), the desired input checked."""
+        o = self._order
+        n = lo.shape[0]
+        out_u, out_o, out_f = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        i, code = _robust_batch(o._g, o._tol, o.dt, o.accel, j, lo, hi, np.ascontiguousarray(ud),
+                                out_u, out_o, out_f)
+        if code:
+            o.decide_box(j, lo, hi, ud)  # raises, naming the entry
+        return out_u, out_o, out_f
 
     def violations(self) -> list[dict[str, Any]]:
         """Every failed monitor test: ``{"agent", "episode", "time", "test"}``."""
