@@ -261,7 +261,7 @@ def _propagate_kernel(prm, lo, hi, ulo, uhi, dt, out_lo, out_hi):
 
 
 @njit(cache=True)
-def _advance_row(prm, lo, hi, i, u, bounds, s0, s1, fb, env, dt, out_lo, out_hi):
+def advance_box_row(prm, lo, hi, i, u, bounds, s0, s1, fb, env, dt, out_lo, out_hi):
     """Row ``i`` of ``[lo, hi]`` over the periods ``s0..s1-1``: the ego (vehicle 0) under its
     inputs ``u[s, i]``, agent ``a`` under ``bounds[s, i, a]`` (``env[a]`` where ``fb[i, a]``),
     exactly as :func:`_propagate_kernel` (the lower corner under the low bound, the upper under
@@ -315,7 +315,7 @@ def consistent_box_kernel(prm, y, err, slack, inputs, bounds, lag, fb, env, has_
     L = inputs.shape[0]
     if lag:
         for i in range(n):
-            _advance_row(prm, mlo, mhi, i, inputs, bounds, L - lag, L, fb, env, dt, mlo, mhi)
+            advance_box_row(prm, mlo, mhi, i, inputs, bounds, L - lag, L, fb, env, dt, mlo, mhi)
     if not has_prev:
         for i in range(n):
             for c in range(d):
@@ -324,7 +324,7 @@ def consistent_box_kernel(prm, y, err, slack, inputs, bounds, lag, fb, env, has_
     plo, phi = np.empty((n, d)), np.empty((n, d))
     none = np.zeros(fb.shape, dtype=np.bool_)
     for i in range(n):
-        _advance_row(prm, prev_lo, prev_hi, i, inputs, bounds, L - 1, L, none, env, dt, plo, phi)
+        advance_box_row(prm, prev_lo, prev_hi, i, inputs, bounds, L - 1, L, none, env, dt, plo, phi)
         for j in range(nv):
             bad = False
             for c in range(2 * j, 2 * j + 2):

@@ -200,21 +200,30 @@ def _reach(prm, slack, v0, a, h):
 
 
 @njit(cache=True)
+def band_fits(prm, slack, v0, v1, e, a_lo, a_hi, h, guard):
+    """The test of the module docstring for one run: whether the reading ``v1`` can follow the
+    reading ``v0`` after ``h`` under accelerations in ``[a_lo, a_hi]``, with the speed error
+    ``e`` and the guard band ``guard`` (``prm``: k1, k2, k3, vmin, vmax)."""
+    vmin, vmax = prm[3], prm[4]
+    low = _reach(prm, slack, min(max(v0 - e, vmin), vmax), a_lo, h)
+    high = _reach(prm, slack, min(max(v0 + e, vmin), vmax), a_hi, h)
+    return v1 >= low - e - guard and v1 <= high + e + guard
+
+
+@njit(cache=True)
 def monitor_tests(prm, slack, prev, first, v, e, a_lo, a_hi, dt, wdt, guard, step, win, bad):
     """:class:`ModelMonitor`'s two tests on one step's readings ``v`` (module docstring): the
     step test against the previous reading ``prev`` over ``dt`` (if ``step``) into ``bad[0]``,
     the window test against the reading ``first`` ``W`` steps back over ``wdt`` (if ``win``)
     into ``bad[1]``; bounds ``[a_lo, a_hi]`` per run. Returns whether some test failed."""
-    vmin, vmax = prm[3], prm[4]
     any_bad = False
     for i in range(v.shape[0]):
-        for t in range(2):
-            if (step if t == 0 else win):
-                v0 = prev[i] if t == 0 else first[i]
-                h = dt if t == 0 else wdt
-                low = _reach(prm, slack, min(max(v0 - e, vmin), vmax), a_lo[i], h)
-                high = _reach(prm, slack, min(max(v0 + e, vmin), vmax), a_hi[i], h)
-                b = not (v[i] >= low - e - guard and v[i] <= high + e + guard)
-                bad[t, i] = b
-                any_bad |= b
+        if step:
+            b = not band_fits(prm, slack, prev[i], v[i], e, a_lo[i], a_hi[i], dt, guard)
+            bad[0, i] = b
+            any_bad |= b
+        if win:
+            b = not band_fits(prm, slack, first[i], v[i], e, a_lo[i], a_hi[i], wdt, guard)
+            bad[1, i] = b
+            any_bad |= b
     return any_bad

@@ -113,6 +113,7 @@ import numpy as np
 
 from hmhs import tolerances
 from hmhs._jit import njit
+from hmhs.detection import moving_average_event
 from hmhs.errors import ConfigError, StateError, field_error
 from hmhs.integrations.sumo.supervision import (
     ENVELOPE,
@@ -122,8 +123,9 @@ from hmhs.integrations.sumo.supervision import (
     SumoStep,
     guarded_decision,
 )
-from hmhs.monitor import ModelMonitor
-from hmhs.supervisor.robust import SceneMeasuredController, box_zone_windows
+from hmhs.measurement import advance_box_row, consistent_box_kernel, measurement_box
+from hmhs.monitor import band_fits
+from hmhs.supervisor.robust import box_zone_windows
 
 __all__ = [
     "MEASURED_SUPERVISORS",
@@ -151,72 +153,6 @@ def overshoot_interval(v_lo: float, v_hi: float, u: float, dt: float) -> tuple[f
 
     peak = min(max(a * dt / 2.0, v_lo), v_hi)
     return min(inc(v_lo), inc(v_hi)), inc(peak)
-
-
-class _StepBoundsMonitor(ModelMonitor):
-    """``ModelMonitor``'s per-step test against the acceleration bounds the supervisor used over
-    the step that ends at the fresh reading (the estimate-aware test of
-    ``supervision.EstimateMonitor``, with the speed error): a yielder that sets off again stays
-    inside the hull of the modes but leaves ``{yield}``. ``owner.step_bounds()`` gives those
-    bounds ``(batch, N, 2)``, or None before the first step. ``hull``: the scene loop's monitor
-    of the agent (the hull of its mode bands, per step and over a window of ``W`` steps: what the
-    errors can hide, up to ``4 ē_v`` of speed, is then spread over ``W dt`` instead of ``dt``);
-    a foe failing either is flagged."""
-
-    def __init__(self, dynamics: Any, dt: float, speed_error: float, owner: Any, agent: int,
-                 hull: ModelMonitor) -> None:
-        super().__init__(dynamics, [(0.0, 0.0)], dt, speed_error=speed_error, window=1)
-        self._owner, self._agent, self._hull = owner, int(agent), hull
-
-    def reset(self, batch: int) -> None:
-        super().reset(batch)
-        if hasattr(self, "_hull"):
-            self._hull.reset(batch)
-
-    def update(self, speeds: Any, time: float) -> np.ndarray:
-        b = self._owner.step_bounds()
-        if b is not None:
-            self.a_lo, self.a_hi = b[:, self._agent, 0], b[:, self._agent, 1]
-        was = self.violated.copy()
-        super().update(speeds, time)
-        self._hull.update(speeds, time)
-        self.violated |= self._hull.violated
-        new = self.violated & ~was
-        self.first_time[new & np.isnan(self.first_time)] = float(time)
-        return new
-
-    def records(self) -> list[dict[str, Any]]:
-        hull = [{**r, "test": f"hull {r['test']}"} for r in self._hull.records()]
-        return sorted(super().records() + hull, key=lambda r: (r["episode"], r["time"]))
-
-
-class _SumoBoxFilter(SceneMeasuredController):
-    """``SceneMeasuredController`` (filter, delays, queue) with the estimate-aware monitor and
-    the SUMO decision (:func:`_box_decision`) of :class:`MeasuredFallbackController`."""
-
-    def __init__(self, owner: MeasuredFallbackController, supervisor: Any, model: Any, bands: Any,
-                 envelopes: Any, window_steps: int) -> None:
-        self._owner = owner
-        super().__init__(supervisor, model, bands, envelopes, window_steps=window_steps, robust=True)
-        self._order = None  # never the two-agent kernels: the SUMO decision for every N
-        self.margins = True
-
-    def reset(self, batch: int) -> None:
-        super().reset(batch)  # the hull monitors of the scene loop, wrapped:
-        self.monitors = [_StepBoundsMonitor(dyn, self.dt, float(self.e_v[i + 1]), self, i, hull)
-                         for i, (dyn, hull) in enumerate(zip(self.sup.agents, self.monitors, strict=True))]
-        for mon in self.monitors:
-            mon.reset(self.batch)
-
-    def step_bounds(self) -> np.ndarray | None:
-        """Bounds ``(batch, N, 2)`` held over the step from the previous fresh reading to the
-        one being observed (the reading of step ``j`` closes step ``j − 1``)."""
-        s = (self._last_index - 1) - (self.k - len(self._bounds))
-        return self._bounds[s] if 0 <= s < len(self._bounds) else None
-
-    def decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
-                     ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        return self._owner._decide_boxes(bounds, lo, hi, ud)
 
 
 class MeasuredFallbackController:
@@ -250,61 +186,142 @@ class MeasuredFallbackController:
 
     def __init__(self, scene: Any, model: Any, envelopes: Any, ego_vmax: float, gap: float,
                  keep_clear: bool = True, reanchor: bool = True) -> None:
-        from hmhs.estimator import OnlineEstimate
+        from hmhs.detection import MovingAverageThresholdRule, SilentRule
 
         self.scene = _measured_scene(scene, model)
-        self.sup = scene.supervisor()
-        n = scene.n_agents
-        bands = [[(m.beta - a.d_bar, m.beta + a.d_bar) for m in a.modes if m.name in MODES]
-                 for a in scene.agents]
-        window = tolerances.steps_of(scene.window, scene.dt) or 1  # the scene checked it
-        self._filter = _SumoBoxFilter(self, self.sup, model, bands, [tuple(e) for e in envelopes], window)
-        self._online = [OnlineEstimate(e, self.scene.detection_rule(i), batch=1)
-                        for i, e in enumerate(self.scene.estimators)]
+        self.sup = sup = scene.supervisor()
+        self._n = n = scene.n_agents
+        self.dt = dt = float(scene.dt)
+        self.horizon = float(scene.horizon)
         self.full = frozenset((*MODES, ENVELOPE))
         self.ego_vmax = float(ego_vmax)
         self.gap = float(gap)
         self.keep_clear = bool(keep_clear)
         self.reanchor = bool(reanchor)
-        self.horizon = float(scene.horizon)
-        self.dt = float(scene.dt)
-        self._ep0 = float(self._filter.e_p[0])
-        kc = self.sup.kernel_arrays()
-        self._kc = kc
-        self._init_bounds = self.sup.accel_rows(self.sup.estimate_index(scene.initial_estimate))
-        nz = len(self.sup.zones)
-        self._scratch = (np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz),
-                         np.empty(nz, dtype=np.bool_), np.empty(nz, dtype=np.int64),
-                         np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64))
-        self._n = n
-        # per foe, the end of its last zone (a foe past it from every state of its box is done)
+        self.dynamics = (sup.ego, *sup.agents)
+        self.e_p, self.e_v = model.errors(n + 1)
+        self.m, self.a = model.delay_steps(dt)
+        self._ep0 = float(self.e_p[0])
+        envs = [tuple(float(v) for v in e) for e in envelopes]
+        if len(envs) != n:
+            raise field_error(ConfigError, "envelopes", f"must hold one (low, high) per foe ({n})", len(envs))
+        # the monitors' model: the hull of every foe's mode bands, per step and over the window
+        bands = [[(m.beta - a.d_bar, m.beta + a.d_bar) for m in a.modes if m.name in MODES]
+                 for a in scene.agents]
+        hull = np.array([(min(lo for lo, _ in b), max(hi for _, hi in b)) for b in bands])
+        window = tolerances.steps_of(scene.window, scene.dt) or 1  # the scene checked it
+        # detection rules (the scene's with the speed error) as arrays, as FallbackController's
+        rules = [self.scene.detection_rule(i) for i in range(n)]
+        mas = [r for r in rules if isinstance(r, MovingAverageThresholdRule)]
+        if len({r.window_steps for r in mas}) > 1:
+            raise field_error(ConfigError, "detection", "must share one window for all agents",
+                              sorted({r.window_steps for r in mas}))
+        nt = max([len(r.thresholds) for r in mas] + [1])
+        th_idx, th_val = np.zeros((n, nt), dtype=np.int64), np.zeros((n, nt))
+        th_n, det_guard = np.zeros(n, dtype=np.int64), np.zeros(n)
+        for i, r in enumerate(rules):
+            if isinstance(r, MovingAverageThresholdRule):
+                th_n[i], det_guard[i] = len(r.thresholds), r.guard
+                for t, (ev, th) in enumerate(r.thresholds):
+                    th_idx[i, t], th_val[i, t] = ev, th
+            elif not isinstance(r, SilentRule):
+                raise field_error(ConfigError, f"agents[{i}].detection",
+                                  "must be a moving-average rule or none for the SUMO controller",
+                                  type(r).__name__)
+        w = mas[0].window_steps if mas else 1
+        ests = self.scene.estimators
+        nm = max(len(e.modes) for e in ests)
+        ne = max(e.transition_table.shape[1] for e in ests)
+        table, rows_map = np.zeros((n, nm, ne), dtype=np.int64), np.zeros((n, nm), dtype=np.int64)
+        self._init_idx = np.zeros(n, dtype=np.int64)
+        for i, e in enumerate(ests):
+            t = e.transition_table
+            table[i, : t.shape[0], : t.shape[1]] = t
+            rows_map[i, : len(e.modes)] = [sup.estimates[i].index(q) for q in e.modes]
+            self._init_idx[i] = e.index(e.initial)
+        self._modes = [e.modes for e in ests]
+        kc = sup.kernel_arrays()
         za, zones = kc["zone_agent"], kc["zones"]
-        self._foe_done_at = np.array([zones[za == i, 3].max() for i in range(n)])
+        d = 2 * (n + 1)
+        nz = len(sup.zones)
+        # the kernel's state (reset() clears it) and constants; slots of P, C, F below
+        self._box = np.zeros((2, 1, d))                      # the consistent box (lo, hi)
+        self._inputs = np.zeros((self.m + 1, 1))             # applied ego inputs, last m + 1 steps
+        self._bounds = np.zeros((self.m + 1, 1, n, 2))       # foe bounds held, last m + 1 steps
+        self._queue = np.zeros(self.a)                       # decided inputs not applied yet
+        self._mon_hist = np.zeros((window + 1, n))           # the monitors' fresh speed readings
+        self._step_bounds = np.zeros((n, 2))                 # bounds of the estimate-aware test
+        self._det_hist = np.zeros((w + 1, n))                # the moving averages' readings
+        self._idx = np.zeros(n, dtype=np.int64)              # estimator modes
+        self._B = np.zeros((_B_LEN, n), dtype=np.bool_)      # per-foe flags (rows _B_*)
+        self._C = np.zeros(_C_LEN, dtype=np.int64)
+        self._F = np.zeros(_F_LEN)
+        self._out_box = np.zeros((2, d))
+        self._P = np.array([dt, self.horizon, self.gap, self.ego_vmax, STOP_GUARD,
+                            float(self.keep_clear), float(self.reanchor), mas[0].window if mas else 1.0,
+                            self._ep0])
+        mon_guard = tolerances.guard  # the monitors' band (ModelMonitor), per foe
+        self._AF = np.array([[mon_guard(float(a.vmax), atol=tolerances.EVENT_GUARD) for a in sup.agents],
+                             list(self.e_v[1:]), list(det_guard)])
+        self._consts = (
+            np.array([dyn.params for dyn in self.dynamics], dtype=np.float64),
+            np.array([tolerances.POSITION_ATOL + tolerances.REL_TOL * abs(dyn.vmax)
+                      for dyn in self.dynamics]),
+            np.asarray(self.e_p, dtype=np.float64).copy(), np.asarray(self.e_v, dtype=np.float64).copy(),
+            np.array(envs, dtype=np.float64), hull, th_idx, th_val, th_n, table, rows_map,
+            np.array([zones[za == i, 3].max() for i in range(n)]),
+            sup.accel_rows(sup.estimate_index(scene.initial_estimate)),
+            kc["e"], kc["tol"], kc["agents"], za, zones, kc["acc"], int(kc["kind"]),
+            int(kc["horizon_steps"]), float(kc["resolution"]),
+            np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz), np.empty(nz, dtype=np.bool_),
+            np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64))
+        self._est_of: dict[tuple[int, ...], tuple[frozenset[str], ...]] = {}
+        self._records: list[dict[str, Any]] = []
         self.reset()
 
     def reset(self) -> None:
-        for o in self._online:
-            o.reset()
-        self._filter.reset(1)
-        self._filter.e_p[0] = self._ep0
-        # sums of the overshoot bounds of steps 0..k-1 (lower, upper), and the anchor: the step
-        # whose SUMO position the model's coordinates start from (Δ = 0 there)
-        self._cum: list[tuple[float, float]] = [(0.0, 0.0)]
-        self.anchor = 0
-        self.reanchored = 0
-        self.held = 0
-        self.clamp_steps = 0
-        self.overshoot_steps = 0
-        self._shift: tuple[float, float] | None = None
-        self.k = 0
-        self.capped = 0
-        self.gap_exceeded = 0
-        self.max_delta = 0.0
-        self.keep_clear_steps = 0
-        self.guard_steps = 0
+        """Start an episode: estimates at their initial value, no flags, ``Δ = 0``."""
+        self._box[:] = 0.0
+        self._inputs[:] = 0.0
+        self._bounds[:] = 0.0
+        self._queue[:] = 0.0
+        self._mon_hist[:] = 0.0
+        self._step_bounds[:] = 0.0
+        self._det_hist[:] = 0.0
+        self._idx[:] = self._init_idx
+        self._B[:] = False
+        self._cum = np.zeros((64, 2))  # grown by step() as the episode goes on
+        self._C[:] = 0
+        self._C[_C_LAST] = -1
+        self._F[:] = 0.0
+        self._records = []
         self.box: tuple[np.ndarray, np.ndarray] | None = None
-        self._inc_seen = np.zeros(self._n, dtype=bool)
-        self._inc_done = np.zeros(self._n, dtype=bool)  # inconsistent only once past its zones
+
+    # counters and state (views of the kernel's arrays)
+    k = property(lambda self: int(self._C[_C_K]), doc="Steps taken since :meth:`reset`.")
+    anchor = property(lambda self: int(self._C[_C_ANCHOR]),
+                      lambda self, v: self._C.__setitem__(_C_ANCHOR, int(v)),
+                      doc="The step whose SUMO position the model's coordinates start from.")
+    reanchored = property(lambda self: int(self._C[_C_REANCHORED]), doc="Steps re-anchored.")
+    held = property(lambda self: int(self._C[_C_HELD]), doc="Steps held at rest (class docstring).")
+    clamp_steps = property(lambda self: int(self._C[_C_CLAMP]), doc="Stops at the step's end applied.")
+    overshoot_steps = property(lambda self: int(self._C[_C_OVERSHOOT]),
+                               doc="Stopping steps where the stop at the step's end did not pass.")
+    capped = property(lambda self: int(self._C[_C_CAPPED]), doc="Steps with the input capped.")
+    gap_exceeded = property(lambda self: int(self._C[_C_GAP]), doc="Steps with Δhi > gap.")
+    keep_clear_steps = property(lambda self: int(self._C[_C_KC]), doc="Steps with a keep-clear window.")
+    guard_steps = property(lambda self: int(self._C[_C_GUARD]), doc="Steps whose guarded test failed.")
+    max_delta = property(lambda self: float(self._F[_F_MAX_DELTA]), doc="Largest Δhi so far (m).")
+
+    @property
+    def ego_inconsistent(self) -> bool:
+        """Some ego reading was farther from the model's motion than the bounds and ``[Δlo, Δhi]``
+        allow (SUMO moved the ego otherwise than derived, or a reading broke its bound)."""
+        return bool(self._B[_B_EGO_INC, 0])
+
+    @property
+    def initial_infeasible(self) -> bool:
+        return bool(self._B[_B_INIT_INF, 0])
 
     def delta(self, j: int) -> tuple[float, float]:
         """``[Δlo, Δhi]`` at step ``j`` relative to the anchor: SUMO's ego position minus the
@@ -313,120 +330,321 @@ class MeasuredFallbackController:
         (cl, ch), (al, ah) = self._cum[j], self._cum[self.anchor]
         return (cl - al, ch - ah) if j >= self.anchor else (ch - ah, cl - al)
 
-    @property
-    def ego_inconsistent(self) -> bool:
-        """Some ego reading was farther from the model's motion than the bounds and ``[Δlo, Δhi]``
-        allow (SUMO moved the ego otherwise than derived, or a reading broke its bound)."""
-        return bool(self._filter.ego_inconsistent[0])
-
-    @property
-    def initial_infeasible(self) -> bool:
-        return bool(self._filter.initial_infeasible[0])
-
-    def _decide_boxes(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
-                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The filter's decision hook for the one decision box (the standstill rules of the class
-        docstring): re-anchoring, else holding at a binding stop, else :func:`_box_decision`;
-        then the speed cap and the stop at the step's end."""
-        dlo, dhi = self.delta(self.k)
-        self._shift = None
-        if self.reanchor and max(abs(dlo), abs(dhi)) > STOP_GUARD:
-            # the box in SUMO's coordinates (a shift of the ego's positions commutes with the
-            # propagation over the actuation delay), decided first
-            slo, shi = lo.copy(), hi.copy()
-            slo[0, 0] += dlo
-            shi[0, 0] += dhi
-            d = self._box_decide(bounds, slo, shi, float(ud[0]))
-            if not d[3]:
-                self._shift = (dlo, dhi)
-                return self._finish(d, bounds, slo, shi)
-            if hi[0, 1] == 0.0 and ud[0] > 0.0:
-                d = self._box_decide(bounds, lo, hi, 0.0)
-                if not d[1] and d[2] >= 0.0:
-                    self.held += 1
-                    return self._finish((d[0], True, *d[2:]), bounds, lo, hi)
-        return self._finish(self._box_decide(bounds, lo, hi, float(ud[0])), bounds, lo, hi)
-
-    def _box_decide(self, bounds: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: float
-                    ) -> tuple[float, bool, float, bool, bool]:
-        kc = self._kc
-        return _box_decision(
-            kc["e"], kc["tol"], kc["agents"], kc["zone_agent"], kc["zones"], bounds[0],
-            self._init_bounds, lo[0], hi[0], self.horizon, self.keep_clear, ud, self.dt,
-            kc["kind"], kc["horizon_steps"], kc["resolution"], STOP_GUARD, *self._scratch)
-
-    def _finish(self, d: tuple[float, bool, float, bool, bool], bounds: np.ndarray, lo: np.ndarray,
-                hi: np.ndarray) -> tuple[np.ndarray, np.ndarray, np.ndarray, np.ndarray]:
-        """The speed cap, then the stop at the step's end: where the input stops every ego state
-        of the box inside the step, ``u' = −v_hi/dt`` if it passes the decision itself."""
-        u, o, m, guarded, hit = d
-        self.guard_steps += bool(guarded)
-        self.keep_clear_steps += bool(hit)
-        v_hi = float(hi[0, 1])
-        cap = (self.ego_vmax - v_hi) / self.dt
-        if u > cap:  # emulate the model's speed saturation at vmax for every speed of the box
-            u = cap
-            self.capped += 1
-        if self.reanchor and v_hi > 0.0 and v_hi + u * self.dt < 0.0:
-            u2 = -v_hi / self.dt
-            d2 = self._box_decide(bounds, lo, hi, u2)
-            if not d2[3] and not d2[1]:
-                u = u2
-                self.clamp_steps += 1
-            else:
-                self.overshoot_steps += 1
-        return np.array([u]), np.array([bool(o)]), np.array([m >= 0.0]), np.array([m])
+    def violations(self) -> list[dict[str, Any]]:
+        """Every failed monitor test: ``{"agent", "time", "test"}`` (``step``: the estimate-aware
+        test, ``hull step`` / ``hull window``: the hull of the modes)."""
+        return list(self._records)
 
     def step(self, x_measured: Any, u_desired: float) -> Any:
-        f = self._filter
-        y = np.array(x_measured, dtype=float).reshape(1, -1)
-        if y.shape[1] != self.scene.state_dim:
+        y = np.array(x_measured, dtype=np.float64).reshape(-1)
+        if y.shape[0] != self.scene.state_dim:
             raise field_error(StateError, "x_measured", f"must have {self.scene.state_dim} entries",
                               y.shape)
         ud = float(u_desired)
         ul, uh = self.sup.u_bounds
         if not ul <= ud <= uh:
             raise field_error(StateError, "u_desired", f"must be in [{ul}, {uh}]", ud)
-        # the ego's reading into the model's coordinates: p_model = y - Δ(j), Δ(j) in [lo, hi]
-        dlo, dhi = self.delta(max(f.k - f.m, 0))
-        y[0, 0] -= 0.5 * (dlo + dhi)
-        f.e_p[0] = self._ep0 + 0.5 * (dhi - dlo)
-        f.observe(y)
-        if f.fresh:
-            for i, o in enumerate(self._online):
-                o.update(f.rule_input(i))
-        est = [o.estimates[0] for o in self._online]
-        idx = self.sup.estimate_index(est)[None, :]
-        box = (f.lo[0], f.hi[0])  # the consistent box of this step (model coordinates)
-        # flags: the monitor's, and the filter's inconsistent boxes except those first found once
-        # the foe had passed its zones (a foe that has left the network keeps its last reading,
-        # which the filter finds inconsistent; decisions are unaffected: its zones are inactive)
-        used = f.flagged()[0]  # what the decision bounds by the envelope
-        inc = f.inconsistent[0]
-        self._inc_done |= inc & ~self._inc_seen & (box[0][2::2] > self._foe_done_at)
-        self._inc_seen |= inc
-        flags = np.array([m.violated[0] for m in f.monitors]) | (inc & ~self._inc_done)
-        u, ov = f.decide_batch(idx, None, np.array([ud]))
-        u = float(u[0])
-        margin = float(f.last_margin[0])
-        if self._shift is not None:  # re-anchored: this step's box in SUMO's coordinates
-            f.lo[0, 0] += self._shift[0]
-            f.hi[0, 0] += self._shift[1]
-            self.anchor = self.k
-            self.reanchored += 1
-        d_now = self.delta(self.k)
-        self.box = (f.lo[0].copy(), f.hi[0].copy())
-        # SUMO's stop overshoot of this step, from the box's ego speeds and the applied input
-        ilo, ihi = overshoot_interval(float(box[0][1]), float(box[1][1]), u, self.dt)
-        c = self._cum[-1]
-        self._cum.append((c[0] + ilo, c[1] + ihi))
-        if d_now[1] > self.gap:
-            self.gap_exceeded += 1
-        self.max_delta = max(self.max_delta, d_now[1])
-        self.k += 1
-        est_out = tuple(self.full if used[i] else est[i] for i in range(self._n))
-        return SumoStep(u, bool(ov[0]), est_out, margin < 0.0, margin, flags.copy(), d_now[1],
-                        d_now[0])
+        k = int(self._C[_C_K])
+        if k + 2 > self._cum.shape[0]:  # room for the sums of this step
+            self._cum = np.concatenate([self._cum, np.zeros_like(self._cum)])
+        out = self._out_box
+        code = _measured_step(y, ud, self.m, self.a, self._P, self._AF, *self._consts, self._box,
+                              self._inputs, self._bounds, self._queue, self._mon_hist,
+                              self._step_bounds, self._det_hist, self._idx, self._B, self._cum,
+                              self._C, self._F, out)
+        if code == 1:  # y holds the reading in the model's coordinates: name the bad entry
+            f = np.array(self.e_p, dtype=float)
+            f[0] = self._F[_F_EP0]
+            measurement_box(y[None, :], f, self.e_v, self.dynamics, field="x_measured")
+            raise field_error(StateError, "x_measured", "must be finite")
+        if k == 0 and self.a:  # the queued inputs act before the first decision: safe too
+            from hmhs.supervisor.robust import scene_decide_box_batch
+
+            _, pov, _ = scene_decide_box_batch(self._prefix_supervisor(), self._bounds[0],
+                                               self._box[0], self._box[1], np.array([ud]))
+            self._B[_B_INIT_INF, 0] |= bool(pov[0])
+        if self._C[_C_BAD]:
+            self._record(k)
+        self.box = (out[0].copy(), out[1].copy())
+        B = self._B
+        key = (*self._idx.tolist(), *B[_B_USED].tolist())
+        est = self._est_of.get(key)
+        if est is None:
+            est = self._est_of[key] = tuple(
+                self.full if B[_B_USED, i] else self._modes[i][self._idx[i]] for i in range(self._n))
+        F = self._F
+        u, margin = float(F[_F_U]), float(F[_F_MARGIN])
+        return SumoStep(u, bool(self._C[_C_OVER]), est, margin < 0.0, margin, B[_B_FLAGS].copy(),
+                        float(F[_F_DHI]), float(F[_F_DLO]))
+
+    def _record(self, k: int) -> None:
+        """The failed monitor tests of this step (rows _B_BAD_* of the kernel's flags)."""
+        j = int(self._C[_C_LAST])
+        for row, test in ((_B_BAD_STEP, "step"), (_B_BAD_HULL, "hull step"),
+                          (_B_BAD_WINDOW, "hull window")):
+            for i in np.flatnonzero(self._B[row]):
+                self._records.append({"agent": int(i), "time": round(j * self.dt, 9), "test": test})
+
+    def _prefix_supervisor(self) -> Any:
+        """The supervisor at step ``a dt`` (plans "u for a dt, then the family at steps a dt"),
+        for the initial feasibility of the queued start."""
+        from hmhs.supervisor.plans import PlanSupervisor
+
+        s = self.sup
+        bounds = []
+        for i, keys in enumerate(s.estimates):
+            idx = np.zeros((len(keys), self._n), dtype=np.int64)
+            idx[:, i] = np.arange(len(keys))
+            rows = s.accel_rows(idx)[:, i]
+            bounds.append({q: (float(r[0]), float(r[1])) for q, r in zip(keys, rows, strict=True)})
+        return PlanSupervisor(s.ego, s.u_bounds, s.agents, s.zones, bounds, self.a * self.dt,
+                              family=s.family, horizon=s.horizon)
+
+
+# the slots of MeasuredFallbackController's kernel state (the layout is this module's)
+(_P_DT, _P_HORIZON, _P_GAP, _P_VMAX, _P_GUARD, _P_KEEP_CLEAR, _P_REANCHOR, _P_WINDOW,
+ _P_EP0) = range(9)
+_AF_MON_GUARD, _AF_EV, _AF_DET_GUARD = range(3)
+(_B_VIOLATED, _B_INC, _B_INC_SEEN, _B_INC_DONE, _B_USED, _B_FLAGS, _B_EGO_INC, _B_INIT_INF,
+ _B_BAD_STEP, _B_BAD_HULL, _B_BAD_WINDOW, _B_LEN) = range(12)
+(_C_K, _C_LAST, _C_ANCHOR, _C_REANCHORED, _C_HELD, _C_CLAMP, _C_OVERSHOOT, _C_CAPPED, _C_GAP,
+ _C_KC, _C_GUARD, _C_NMON, _C_NDET, _C_OVER, _C_BAD, _C_LEN) = range(16)
+_F_MAX_DELTA, _F_U, _F_MARGIN, _F_DLO, _F_DHI, _F_EP0, _F_LEN = range(7)
+
+
+@njit(cache=True)
+def _overshoot_interval(v_lo, v_hi, u, dt):
+    """:func:`overshoot_interval` in a kernel (the same operations)."""
+    if u >= 0.0:
+        return 0.0, 0.0
+    a = -u
+    peak = min(max(a * dt / 2.0, v_lo), v_hi)
+    i_lo = v_lo * dt / 2.0 - v_lo * v_lo / (2.0 * a) if 0.0 <= v_lo < a * dt else 0.0
+    i_hi = v_hi * dt / 2.0 - v_hi * v_hi / (2.0 * a) if 0.0 <= v_hi < a * dt else 0.0
+    i_pk = peak * dt / 2.0 - peak * peak / (2.0 * a) if 0.0 <= peak < a * dt else 0.0
+    return (i_hi if i_hi < i_lo else i_lo), i_pk
+
+
+@njit(cache=True)
+def _delta(cum, j, anchor):
+    """``MeasuredFallbackController.delta(j)``."""
+    cl, ch, al, ah = cum[j, 0], cum[j, 1], cum[anchor, 0], cum[anchor, 1]
+    if j >= anchor:
+        return cl - al, ch - ah
+    return ch - ah, cl - al
+
+
+@njit(cache=True)
+def _decide_one(P, acc_b, init_bounds, lo, hi, ud, e, tol, agents, za, zones, kind, S, res, t_in,
+                t_out, t_in0, t_out0, act, s_lo, s_hi, fl):
+    return _box_decision(e, tol, agents, za, zones, acc_b, init_bounds, lo, hi, P[_P_HORIZON],
+                         P[_P_KEEP_CLEAR] > 0.0, ud, P[_P_DT], kind, S, res, P[_P_GUARD], t_in,
+                         t_out, t_in0, t_out0, act, s_lo, s_hi, fl)
+
+
+@njit(cache=True)
+def _measured_step(y, ud, m, a, P, AF, prm, slack, e_p, e_v, env, hull, th_idx, th_val, th_n,
+                   table, rows_map, foe_done_at, init_bounds, e, tol, agents, za, zones, acc, kind,
+                   S, res, t_in, t_out, t_in0, t_out0, act, s_lo, s_hi, fl, box, inputs, bounds,
+                   queue, mon_hist, step_bounds, det_hist, idx, B, cum, C, F, out_box):
+    """One :meth:`MeasuredFallbackController.step` (module docstring): the reading into the
+    model's coordinates, the consistent box (``measurement.consistent_box_kernel``), the
+    monitors (``monitor.band_fits``: the estimate-aware step test and the hull's step and window
+    tests), the moving averages and estimators (``detection.moving_average_event``), the box
+    decision with the standstill rules (:func:`_box_decision`), the actuation queue and the
+    overshoot bounds. Returns 1 for a reading that is not finite or whose speed is out of range
+    (nothing is decided; ``y`` then holds the shifted reading), else 0."""
+    n = agents.shape[0]
+    dt = P[_P_DT]
+    k = C[_C_K]
+    C[_C_BAD] = 0
+    # the ego's reading into the model's coordinates: p_model = y - Δ(j), Δ(j) in [lo, hi]
+    j = max(k - m, 0)
+    dlo, dhi = _delta(cum, j, C[_C_ANCHOR])
+    y[0] -= 0.5 * (dlo + dhi)
+    e_p[0] = P[_P_EP0] + 0.5 * (dhi - dlo)
+    F[_F_EP0] = e_p[0]
+    for c in range(y.shape[0]):
+        if not math.isfinite(y[c]):
+            return 1
+    fresh = k == 0 or j > C[_C_LAST]
+    C[_C_LAST] = j
+    # flags before this reading (an agent newly flagged restarts its box)
+    was = np.empty(n, dtype=np.bool_)
+    for i in range(n):
+        was[i] = B[_B_VIOLATED, i] or B[_B_INC, i]
+    if fresh:
+        L = min(k, m + 1)
+        s = j - 1 - k + L  # the bounds held over the step the reading closes (j − 1)
+        nm = C[_C_NMON]
+        W = mon_hist.shape[0] - 1
+        for i in range(n):
+            v = y[3 + 2 * i]
+            pr, sl, ev, g = prm[1 + i], slack[1 + i], AF[_AF_EV, i], AF[_AF_MON_GUARD, i]
+            if 0 <= s < L:
+                step_bounds[i, 0], step_bounds[i, 1] = bounds[s, 0, i, 0], bounds[s, 0, i, 1]
+            bs = bh = bw = False
+            if nm >= 1:
+                prev = mon_hist[(nm - 1) % (W + 1), i]
+                bs = not band_fits(pr, sl, prev, v, ev, step_bounds[i, 0], step_bounds[i, 1], dt, g)
+                bh = not band_fits(pr, sl, prev, v, ev, hull[i, 0], hull[i, 1], dt, g)
+            if W > 1 and nm >= W:
+                first = mon_hist[(nm - W) % (W + 1), i]
+                bw = not band_fits(pr, sl, first, v, ev, hull[i, 0], hull[i, 1], W * dt, g)
+            B[_B_BAD_STEP, i], B[_B_BAD_HULL, i], B[_B_BAD_WINDOW, i] = bs, bh, bw
+            if bs or bh or bw:
+                B[_B_VIOLATED, i] = True
+                C[_C_BAD] = 1
+        for i in range(n):
+            mon_hist[nm % (W + 1), i] = y[3 + 2 * i]
+        C[_C_NMON] = nm + 1
+    fb = np.empty((1, n), dtype=np.bool_)
+    restart = np.empty((1, n), dtype=np.bool_)
+    for i in range(n):
+        fb[0, i] = B[_B_VIOLATED, i] or B[_B_INC, i]  # every foe has an envelope
+        restart[0, i] = fb[0, i] and not was[i]
+    L = min(k, m + 1)
+    err = np.empty(y.shape[0])
+    for c in range(n + 1):
+        err[2 * c], err[2 * c + 1] = e_p[c], e_v[c]
+    lo, hi = np.empty((1, y.shape[0])), np.empty((1, y.shape[0]))
+    ego_bad = B[_B_EGO_INC, :1]
+    agent_bad = np.empty((1, n), dtype=np.bool_)
+    for i in range(n):
+        agent_bad[0, i] = B[_B_INC, i]
+    if not consistent_box_kernel(prm, y.reshape((1, y.shape[0])), err, slack, inputs[:L], bounds[:L], k - j,
+                                 fb, env, k > 0, box[0], box[1], restart, dt, lo, hi, ego_bad,
+                                 agent_bad):
+        return 1
+    box[0], box[1] = lo, hi
+    for i in range(n):
+        B[_B_INC, i] = agent_bad[0, i]
+    # the estimators, fed each fresh speed reading once
+    if fresh:
+        nd = C[_C_NDET]
+        w = det_hist.shape[0] - 1
+        for i in range(n):
+            det_hist[nd % (w + 1), i] = y[3 + 2 * i]
+        for i in range(n):
+            ev = 0
+            if nd >= w:
+                _, ev = moving_average_event(y[3 + 2 * i], det_hist[(nd - w) % (w + 1), i],
+                                             P[_P_WINDOW], th_idx[i], th_val[i], th_n[i],
+                                             AF[_AF_DET_GUARD, i])
+            idx[i] = table[i, idx[i], ev]
+        C[_C_NDET] = nd + 1
+    # flags: the monitor's, and the filter's inconsistent boxes except those first found once the
+    # foe had passed its zones (a foe that has left the network keeps its last reading, which the
+    # filter finds inconsistent; decisions are unaffected: its zones are inactive)
+    for i in range(n):
+        inc = B[_B_INC, i]
+        B[_B_USED, i] = B[_B_VIOLATED, i] or inc
+        if inc and not B[_B_INC_SEEN, i] and lo[0, 2 + 2 * i] > foe_done_at[i]:
+            B[_B_INC_DONE, i] = True
+        B[_B_INC_SEEN, i] = B[_B_INC_SEEN, i] or inc
+        B[_B_FLAGS, i] = B[_B_VIOLATED, i] or (inc and not B[_B_INC_DONE, i])
+    # the decision bounds: the estimates', the envelope of a flagged foe
+    acc_b = np.empty((n, 2))
+    for i in range(n):
+        r = rows_map[i, idx[i]]
+        if B[_B_USED, i]:
+            acc_b[i, 0], acc_b[i, 1] = env[i, 0], env[i, 1]
+        else:
+            acc_b[i, 0], acc_b[i, 1] = acc[i, r, 0], acc[i, r, 1]
+    if k == 0:
+        for q in range(a):
+            queue[q] = ud
+    dl, dh = lo[0].copy(), hi[0].copy()  # the decision box: propagated over the actuation delay
+    if a:
+        qu = np.empty((a, 1))
+        qb = np.empty((a, 1, n, 2))
+        for q in range(a):
+            qu[q, 0] = queue[q]
+            qb[q, 0] = acc_b
+        none = np.zeros((1, n), dtype=np.bool_)
+        pl, ph = np.empty((1, lo.shape[1])), np.empty((1, lo.shape[1]))
+        advance_box_row(prm, lo, hi, 0, qu, qb, 0, a, none, env, dt, pl, ph)
+        dl, dh = pl[0], ph[0]
+    # the standstill rules, then the speed cap and the stop at the step's end
+    dlo, dhi = _delta(cum, k, C[_C_ANCHOR])
+    shifted = False
+    done = False
+    if P[_P_REANCHOR] > 0.0 and max(abs(dlo), abs(dhi)) > P[_P_GUARD]:
+        slo, shi = dl.copy(), dh.copy()  # the box in SUMO's coordinates, decided first
+        slo[0] += dlo
+        shi[0] += dhi
+        u, o, mg, guarded, hit = _decide_one(P, acc_b, init_bounds, slo, shi, ud, e, tol, agents, za,
+                                             zones, kind, S, res, t_in, t_out, t_in0, t_out0, act,
+                                             s_lo, s_hi, fl)
+        if not guarded:
+            shifted = done = True
+            dl, dh = slo, shi
+        elif dh[1] == 0.0 and ud > 0.0:
+            u, o, mg, guarded, hit = _decide_one(P, acc_b, init_bounds, dl, dh, 0.0, e, tol, agents,
+                                                 za, zones, kind, S, res, t_in, t_out, t_in0,
+                                                 t_out0, act, s_lo, s_hi, fl)
+            if not o and mg >= 0.0:
+                C[_C_HELD] += 1
+                o = True
+                done = True
+    if not done:
+        u, o, mg, guarded, hit = _decide_one(P, acc_b, init_bounds, dl, dh, ud, e, tol, agents, za,
+                                             zones, kind, S, res, t_in, t_out, t_in0, t_out0, act,
+                                             s_lo, s_hi, fl)
+    if guarded:
+        C[_C_GUARD] += 1
+    if hit:
+        C[_C_KC] += 1
+    v_hi = dh[1]
+    cap = (P[_P_VMAX] - v_hi) / dt
+    if u > cap:  # emulate the model's speed saturation at vmax for every speed of the box
+        u = cap
+        C[_C_CAPPED] += 1
+    if P[_P_REANCHOR] > 0.0 and v_hi > 0.0 and v_hi + u * dt < 0.0:
+        u2 = -v_hi / dt
+        _, o2, _, g2, _ = _decide_one(P, acc_b, init_bounds, dl, dh, u2, e, tol, agents, za, zones,
+                                      kind, S, res, t_in, t_out, t_in0, t_out0, act, s_lo, s_hi, fl)
+        if not g2 and not o2:
+            u = u2
+            C[_C_CLAMP] += 1
+        else:
+            C[_C_OVERSHOOT] += 1
+    if k == 0:
+        B[_B_INIT_INF, 0] = not mg >= 0.0
+    # the actuation queue and the filter's history (the last m + 1 steps)
+    applied = u
+    if a:
+        applied = queue[0]
+        for q in range(a - 1):
+            queue[q] = queue[q + 1]
+        queue[a - 1] = u
+    if L == m + 1:
+        for t in range(m):
+            inputs[t, 0] = inputs[t + 1, 0]
+            bounds[t, 0] = bounds[t + 1, 0]
+        L = m
+    inputs[L, 0] = applied
+    bounds[L, 0] = acc_b
+    C[_C_K] = k + 1
+    # re-anchored: this step's box in SUMO's coordinates, the model's coordinates start here
+    v_lo_now, v_hi_now = lo[0, 1], hi[0, 1]
+    if shifted:
+        box[0, 0, 0] += dlo
+        box[1, 0, 0] += dhi
+        C[_C_ANCHOR] = k
+        C[_C_REANCHORED] += 1
+    d_lo, d_hi = _delta(cum, k, C[_C_ANCHOR])
+    for c in range(lo.shape[1]):
+        out_box[0, c], out_box[1, c] = box[0, 0, c], box[1, 0, c]
+    # SUMO's stop overshoot of this step, from the box's ego speeds and the applied input
+    ilo, ihi = _overshoot_interval(v_lo_now, v_hi_now, applied, dt)
+    cum[k + 1, 0], cum[k + 1, 1] = cum[k, 0] + ilo, cum[k, 1] + ihi
+    if d_hi > P[_P_GAP]:
+        C[_C_GAP] += 1
+    F[_F_MAX_DELTA] = max(F[_F_MAX_DELTA], d_hi)
+    F[_F_U], F[_F_MARGIN], F[_F_DLO], F[_F_DHI] = applied, mg, d_lo, d_hi
+    C[_C_OVER] = 1 if o else 0
+    return 0
 
 
 _SCENES: dict[tuple[int, Any], Any] = {}
