@@ -389,3 +389,34 @@ def test_sumo_measured_controller_equals_recorded():
 
 if __name__ == "__main__":  # print the digests of the code on the path (to record them)
     print(json.dumps({**online_digests(), **sumo_digests()}, indent=1, sort_keys=True))
+
+
+@pytest.mark.skipif(importlib.util.find_spec("sumolib") is None, reason="needs sumolib (sumo extra)")
+def test_sumo_measured_step_rejects_bad_readings_naming_the_entry():
+    from hmhs.errors import StateError
+    from hmhs.integrations.sumo.measured import MeasuredFallbackController
+    from hmhs.integrations.sumo.supervision import fourway_setup
+
+    s = fourway_setup()
+    ctl = MeasuredFallbackController(s.scene, MeasurementModel(0.25, 0.05),
+                                     [c.envelope for c in s.calibration], s.ego_vmax, s.gap)
+    x = np.array([150.0, 10.0, 150.0, 8.0, 150.0, 8.0, 150.0, 8.0])
+    ctl.step(x, 1.0)
+    bad = x.copy()
+    bad[5] = 99.0  # a foe's speed far above its range
+    with pytest.raises(StateError, match=r"x_measured\[:, 5\]"):
+        ctl.step(bad, 1.0)
+    bad[5] = np.nan
+    with pytest.raises(StateError, match="x_measured: must be finite"):
+        ctl.step(bad, 1.0)
+    with pytest.raises(StateError, match="u_desired"):
+        ctl.step(x, 99.0)
+    # a foe that brakes harder than every mode is flagged, and the failed test is listed
+    ctl.reset()
+    y = x.copy()
+    for k in range(12):
+        r = ctl.step(y, 0.0)
+        y[0::2] += 0.1 * y[1::2]
+        y[5] = max(y[5] - (1.0 if k > 5 else 0.0), 0.0)  # -10 m/s² from the seventh step on
+    assert r.flags.tolist() == [False, True, False]
+    assert {v["agent"] for v in ctl.violations()} == {1}

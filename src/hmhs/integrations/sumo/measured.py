@@ -6,25 +6,28 @@ overshoot) for readings that carry errors within the bounds of a
 :class:`hmhs.measurement.MeasurementModel` (position ``±ē_p``, speed ``±ē_v`` per vehicle, a
 sensing delay and an actuation delay, multiples of ``dt``). It decides for every state
 consistent with the readings, as :class:`hmhs.supervisor.robust.SceneMeasuredController` does,
-whose filter it runs (a subclass, :class:`_SumoBoxFilter`):
+with the same compiled filter step and monitor test; the whole step is one numba call
+(``_measured_step``), as FallbackController's:
 
-1. **Consistent box** (``SceneMeasuredController.observe``): the measurement box ``y ± ē``
-   (speeds clipped), propagated from the reading's step to now (the ego under the inputs it was
-   given, every foe under the acceleration bounds held at each step: its estimate's, the
-   envelope once flagged), intersected with the previous box propagated one step.
+1. **Consistent box** (``hmhs.measurement.consistent_box_kernel``, the filter step of
+   ``SceneMeasuredController.observe``): the measurement box ``y ± ē`` (speeds clipped),
+   propagated from the reading's step to now (the ego under the inputs it was given, every foe
+   under the acceleration bounds held at each step: its estimate's, the envelope once flagged),
+   intersected with the previous box propagated one step.
 2. **Estimators and monitor**: every foe's detection rule is the scene's with the speed error
    (``Scene.detection_rule``: the moving-average threshold lowered by ``2 ē_v / T``, so the
-   true mode is never ruled out, docs/noise.md), fed each fresh speed reading once. The monitor
-   is the estimate-aware per-step test of ``supervision.EstimateMonitor`` (a reading after the
-   previous one must lie between the speeds the bounds used over that step reach from the
-   previous reading ``∓ ē_v``, widened by ``ē_v`` and the guard band: never a false alarm for a
-   foe inside those bounds, for any error within the bound; :class:`_StepBoundsMonitor`), plus
-   the scene loop's ``hmhs.monitor.ModelMonitor`` on the hull of the modes over the detection
-   window (the same test over ``W dt``: a speed deficit ``D`` is flagged when
-   ``D > 2 ē_v + e_1 − e_0``, so up to ``4 ē_v`` can hide, per step and per window alike; the
-   window turns that into a smaller acceleration); the filter adds its own test (a foe's
-   measurement box disjoint from its propagated box). A flagged foe is bounded by its envelope
-   from then on and its box restarts from the reading.
+   true mode is never ruled out, docs/noise.md), fed each fresh speed reading once
+   (``hmhs.detection.moving_average_event``). The monitor is the estimate-aware per-step test of
+   ``supervision.EstimateMonitor`` (a reading after the previous one must lie between the
+   speeds the bounds used over that step reach from the previous reading ``∓ ē_v``, widened by
+   ``ē_v`` and the guard band: never a false alarm for a foe inside those bounds, for any error
+   within the bound), plus the scene loop's ``hmhs.monitor.ModelMonitor`` test on the hull of
+   the modes, per step and over the detection window (both ``hmhs.monitor.band_fits``; over
+   ``W dt`` a speed deficit ``D`` is flagged when ``D > 2 ē_v + e_1 − e_0``, so up to ``4 ē_v``
+   can hide, per step and per window alike; the window turns that into a smaller
+   acceleration); the filter adds its own test (a foe's measurement box disjoint from its
+   propagated box). A flagged foe is bounded by its envelope from then on and its box restarts
+   from the reading.
 3. **Decision** (:func:`_box_decision`, one numba kernel): every zone's window over the foe's box
    (``robust.box_zone_windows``: entry from the upper corner under the top of the bounds, exit
    from the lower corner under the bottom), the keep-clear window ``[max(H, t_in⁰), ∞)`` for a
@@ -158,7 +161,8 @@ def overshoot_interval(v_lo: float, v_hi: float, u: float, dt: float) -> tuple[f
 class MeasuredFallbackController:
     """FallbackController for readings with errors within a measurement model (module docstring).
 
-    ``reset()`` / ``step(x_measured, u_desired)`` as :class:`FallbackController`; the result has
+    ``reset()`` / ``step(x_measured, u_desired)`` as :class:`FallbackController` (one numba call
+    per step); :meth:`violations` lists the failed monitor tests; the result has
     ``u``, ``overridden``, ``estimate`` (flagged foes: the envelope estimate), ``in_capture``
     (no input admissible for the whole decision box: eq. (4)), ``margin`` (s), ``flags`` (per
     foe: flagged so far, by the monitor or the filter), ``delta`` (``Δhi``, the bound of SUMO's
@@ -182,6 +186,20 @@ class MeasuredFallbackController:
         The keep-clear windows (FallbackController).
     reanchor : bool
         The standstill rules (module docstring): stop at the step's end, re-anchoring, holding.
+
+    Examples
+    --------
+    >>> from hmhs.integrations.sumo.measured import MeasuredFallbackController
+    >>> from hmhs.integrations.sumo.supervision import fourway_setup
+    >>> from hmhs.measurement import MeasurementModel
+    >>> s = fourway_setup()
+    >>> ctl = MeasuredFallbackController(s.scene, MeasurementModel(0.25, 0.05),
+    ...                                  [c.envelope for c in s.calibration], s.ego_vmax, s.gap)
+    >>> r = ctl.step([150.0, 10.0, 150.0, 8.0, 150.0, 8.0, 150.0, 8.0], 1.0)
+    >>> r.u, bool(r.overridden), r.flags.tolist()
+    (1.0, False, [False, False, False])
+    >>> [round(float(v), 2) for v in ctl.box[0][:2]], [round(float(v), 2) for v in ctl.box[1][:2]]
+    ([149.75, 9.95], [150.25, 10.05])
     """
 
     def __init__(self, scene: Any, model: Any, envelopes: Any, ego_vmax: float, gap: float,
