@@ -96,11 +96,53 @@ def online_loop(episodes: int, duration: float, seed: int, repeat: int) -> dict:
             t = time.perf_counter()
             loop(s)
             best[k] = min(best[k], time.perf_counter() - t)
-    return {"episodes": episodes, "steps": steps,
-            "exact_s": round(best["exact"], 3), "measured_s": round(best["measured"], 3),
-            "exact_ms_per_step": round(1e3 * best["exact"] / steps, 3),
-            "measured_ms_per_step": round(1e3 * best["measured"] / steps, 3),
-            "ratio": round(best["measured"] / best["exact"], 2)}
+    out = {"episodes": episodes, "steps": steps,
+           "exact_s": round(best["exact"], 3), "measured_s": round(best["measured"], 3),
+           "exact_ms_per_step": round(1e3 * best["exact"] / steps, 3),
+           "measured_ms_per_step": round(1e3 * best["measured"] / steps, 3),
+           "ratio": round(best["measured"] / best["exact"], 2)}
+    out.update(_kernel_floor(lambda: loop(m), lambda: loop(None), best["exact"]))
+    return out
+
+
+def _kernel_floor(measured, exact, exact_s: float) -> dict:
+    """The arithmetic the noise-aware loop adds: the compiled filter step and monitor tests of
+    one measured loop, and its decision kernel against the exact loop's (each call timed; the
+    kernels are the module globals the loops call). Floor = exact loop + filter + monitor +
+    (robust decision - exact decision)."""
+    from hmhs import monitor
+    from hmhs.supervisor import order, robust
+
+    spent: dict[str, float] = {}
+
+    def timed(mod, name):
+        fn = getattr(mod, name)
+
+        def call(*a):
+            t = time.perf_counter()
+            r = fn(*a)
+            spent[name] = spent.get(name, 0.0) + time.perf_counter() - t
+            return r
+
+        setattr(mod, name, call)
+        return fn
+
+    saved = [(mod, name, timed(mod, name)) for mod, name in (
+        (robust, "consistent_box_kernel"), (monitor, "monitor_tests"), (robust, "_robust_batch"),
+        (order, "_decide_batch"))]
+    try:
+        measured()
+        exact()
+    finally:
+        for mod, name, fn in saved:
+            setattr(mod, name, fn)
+    filt = spent.get("consistent_box_kernel", 0.0)
+    mon = spent.get("monitor_tests", 0.0)
+    extra = spent.get("_robust_batch", 0.0) - spent.get("_decide_batch", 0.0)
+    floor = exact_s + filt + mon + max(extra, 0.0)
+    return {"filter_kernel_s": round(filt, 4), "monitor_kernel_s": round(mon, 4),
+            "robust_minus_exact_decision_s": round(extra, 4),
+            "floor_ratio": round(floor / exact_s, 2)}
 
 
 def online_controller(steps: int, seed: int) -> dict:

@@ -149,6 +149,7 @@ class ModelMonitor:
         self.count = np.zeros(self.batch, dtype=np.int64)
         self.first_time = np.full(self.batch, np.nan)
         self._records: list[tuple[int, float, str]] = []
+        self._filled: dict[float, np.ndarray] = {}  # a bound per run, by its number (_per_run)
 
     def update(self, speeds: Any, time: float) -> np.ndarray:
         """Feed the speed readings ``(batch,)`` of one step; return where a violation starts now."""
@@ -184,6 +185,11 @@ class ModelMonitor:
         """A bound as one float per run (a number for every run, or one per run)."""
         if isinstance(a, np.ndarray) and a.shape == (self.batch,) and a.dtype == np.float64:
             return a if a.flags.c_contiguous else np.ascontiguousarray(a)
+        if isinstance(a, float):  # the common case: one number, the same array every step
+            c = self._filled.get(a)
+            if c is None or c.shape != (self.batch,):
+                c = self._filled[a] = np.full(self.batch, a)
+            return c
         return np.ascontiguousarray(np.broadcast_to(np.asarray(a, dtype=np.float64), (self.batch,)))
 
     def records(self) -> list[dict[str, Any]]:

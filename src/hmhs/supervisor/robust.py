@@ -695,7 +695,7 @@ class SceneMeasuredController:
         self._queue.append(np.asarray(u, dtype=float))
         applied = self._queue.pop(0)
         self._inputs.append(applied)
-        self._bounds.append(np.array(bounds))
+        self._bounds.append(bounds)  # accel_rows' own array (or its copy): not shared
         if len(self._inputs) > self.m + 1:
             self._inputs.pop(0)
             self._bounds.pop(0)
