@@ -129,7 +129,7 @@ def _kernel_floor(measured, exact, exact_s: float) -> dict:
 
     saved = [(mod, name, timed(mod, name)) for mod, name in (
         (robust, "consistent_box_kernel"), (monitor, "monitor_tests"), (robust, "_robust_batch"),
-        (order, "_decide_batch"))]
+        (order, "_decide_batch")) if hasattr(mod, name)]  # (code before the kernels: fewer)
     try:
         measured()
         exact()
