@@ -67,7 +67,19 @@ class ReferenceFilter(SceneMeasuredController):
     """``SceneMeasuredController.observe`` as it was in NumPy (the reference of
     ``consistent_box_kernel``)."""
 
-    def observe(self, reading, time_index=None):
+    def _propagate(self, lo, hi, u, bounds):
+        from hmhs.measurement import propagate_box
+
+        u = np.asarray(u, dtype=float).reshape(-1, self.batch)
+        b = np.asarray(bounds, dtype=float).reshape(-1, self.batch, self.n_agents, 2)
+        ilo = np.concatenate([u[..., None], b[..., 0]], axis=-1)
+        ihi = np.concatenate([u[..., None], b[..., 1]], axis=-1)
+        return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
+
+    def _over_queue(self, lo, hi, bounds):
+        return self._propagate(lo, hi, self._queue, np.broadcast_to(bounds, (self.a, *bounds.shape)))
+
+    def observe(self, reading, time_index=None, *, field="reading"):
         from hmhs.measurement import measurement_box
 
         y = np.asarray(reading, dtype=float)

@@ -286,6 +286,33 @@ def advance_box_row(prm, lo, hi, i, u, bounds, s0, s1, fb, env, dt, out_lo, out_
 
 
 @njit(cache=True)
+def reading_in_range(prm, y, err, slack):
+    """Whether every reading ``y (n, 2V)`` is finite and every speed lies within its error
+    ``err`` plus ``slack`` of ``[vmin, vmax]`` (:func:`measurement_box`'s test; ``prm``: k1, k2,
+    k3, vmin, vmax per vehicle)."""
+    for i in range(y.shape[0]):
+        for c in range(y.shape[1]):
+            if not math.isfinite(y[i, c]):
+                return False
+        for j in range(prm.shape[0]):
+            c, vmin, vmax = 2 * j + 1, prm[j, 3], prm[j, 4]
+            if y[i, c] + err[c] < vmin - slack[j] or y[i, c] - err[c] > vmax + slack[j]:
+                return False
+    return True
+
+
+@njit(cache=True)
+def advance_boxes(prm, lo, hi, inputs, bounds, dt, out_lo, out_hi):
+    """Every row of ``[lo, hi]`` over the periods of ``inputs (S, n)`` (the ego's inputs; agent
+    ``a`` of row ``i`` under ``bounds[s, i, a]``): :func:`propagate_box`'s corners, the same
+    operations, without its argument checks (for the filter's own boxes)."""
+    none = np.zeros((lo.shape[0], bounds.shape[2]), dtype=np.bool_)
+    for i in range(lo.shape[0]):
+        advance_box_row(prm, lo, hi, i, inputs, bounds, 0, inputs.shape[0], none, bounds[0, 0], dt,
+                        out_lo, out_hi)
+
+
+@njit(cache=True)
 def consistent_box_kernel(prm, y, err, slack, inputs, bounds, lag, fb, env, has_prev, prev_lo,
                           prev_hi, restart_agent, dt, out_lo, out_hi, ego_bad, agent_bad):
     """One step of the consistent-state filter (``hmhs.supervisor.robust.SceneMeasuredController``)
@@ -300,16 +327,14 @@ def consistent_box_kernel(prm, y, err, slack, inputs, bounds, lag, fb, env, has_
     lies farther than its error from ``[vmin, vmax]`` (:func:`measurement_box` names it)."""
     n, d = y.shape[0], y.shape[1]
     nv = prm.shape[0]
+    if not reading_in_range(prm, y, err, slack):
+        return False
     mlo, mhi = np.empty((n, d)), np.empty((n, d))
     for i in range(n):
         for c in range(d):
-            if not math.isfinite(y[i, c]):
-                return False
             mlo[i, c], mhi[i, c] = y[i, c] - err[c], y[i, c] + err[c]
         for j in range(nv):
             c, vmin, vmax = 2 * j + 1, prm[j, 3], prm[j, 4]
-            if mhi[i, c] < vmin - slack[j] or mlo[i, c] > vmax + slack[j]:
-                return False
             mlo[i, c] = min(max(mlo[i, c], vmin), vmax)
             mhi[i, c] = min(max(mhi[i, c], vmin), vmax)
     L = inputs.shape[0]

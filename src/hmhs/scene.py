@@ -909,15 +909,14 @@ class SceneController:
             inside = bool(self._sup.capture_set(est).contains(x))
             self.steps += 1
             return ControllerStep(d.u, d.overridden, est, inside, d.margin)
-        from hmhs.measurement import measurement_box
-
         ud = float(u_desired)
         ul, uh = self.scene.u_bounds
         if not (math.isfinite(ud) and ul <= ud <= uh):
             raise field_error(StateError, "u_desired", f"must be finite and in [{ul}, {uh}]", ud)
         y = x[None, :]
-        measurement_box(y, ctl.e_p, ctl.e_v, ctl.dynamics, field="x_measured")  # range check
-        ctl.observe(y)
+        if not np.isfinite(y).all():  # before the monitors see it
+            raise field_error(StateError, "x_measured", "must be finite")
+        ctl.observe(y, field="x_measured")  # range-checks the speeds
         if ctl.fresh:
             for i, o in enumerate(self._online):
                 o.update(ctl.rule_input(i))

@@ -56,7 +56,12 @@ from hmhs import tolerances
 from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
-from hmhs.measurement import consistent_box_kernel, measurement_box
+from hmhs.measurement import (
+    advance_boxes,
+    consistent_box_kernel,
+    measurement_box,
+    reading_in_range,
+)
 from hmhs.supervisor.order import OrderSupervisor, decide_windows_kernel, threshold_kernel
 from hmhs.supervisor.plans import decide_kernel
 
@@ -546,27 +551,26 @@ class SceneMeasuredController:
     def _fallback(self, flagged: np.ndarray) -> np.ndarray:
         return flagged & self.has_envelope[None, :]
 
-    def _propagate(self, lo: np.ndarray, hi: np.ndarray, u: Any, bounds: Any
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """Boxes after ``S`` periods: ego inputs ``u`` ``(S, n)``, agent bounds ``(S, n, N, 2)``."""
-        from hmhs.measurement import propagate_box
-
-        u = np.asarray(u, dtype=float).reshape(-1, self.batch)
-        b = np.asarray(bounds, dtype=float).reshape(-1, self.batch, self.n_agents, 2)
-        ilo = np.concatenate([u[..., None], b[..., 0]], axis=-1)
-        ihi = np.concatenate([u[..., None], b[..., 1]], axis=-1)
-        return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
-
-    def observe(self, reading: Any, time_index: int | None = None) -> np.ndarray:
+    def observe(self, reading: Any, time_index: int | None = None, *, field: str = "reading"
+                ) -> np.ndarray:
         """Take the reading of this step (of step ``time_index``, default ``k − m``), update the
-        consistent box; returns the reading as an array."""
-        y = np.asarray(reading, dtype=float)
+        consistent box; returns the reading as an array. A reading that is not finite or has a
+        speed farther than its error from ``[vmin, vmax]`` raises ``StateError`` naming ``field``
+        (``hmhs.measurement.measurement_box``)."""
+        y = np.ascontiguousarray(reading, dtype=np.float64)
         j = max(self.k - self.m, 0) if time_index is None else int(time_index)
         self.fresh = self.k == 0 or j > self._last_index
         self._last_index = j
         self.reading = y
         if not self.use_robust:
             return y
+        n, d = self.batch, 2 * (self.n_agents + 1)
+        self._err[0::2], self._err[1::2] = self.e_p, self.e_v  # e_p may change between steps
+        if y.shape != (n, d):
+            raise field_error(StateError, field, f"must have shape ({n}, {d})", y.shape)
+        if not reading_in_range(self._prm, y, self._err, self._slack):
+            measurement_box(y, self.e_p, self.e_v, self.dynamics, field=field)  # raises, naming it
+            raise field_error(StateError, field, "must be finite")
         was = self.flagged()
         if self.fresh:
             for i, mon in enumerate(self.monitors):
@@ -574,9 +578,6 @@ class SceneMeasuredController:
             fb = self._fallback(self.flagged())
         else:  # the monitors saw nothing new
             fb = self._fallback(was)
-        n, d = self.batch, 2 * (self.n_agents + 1)
-        if y.shape != (n, d):
-            measurement_box(y, self.e_p, self.e_v, self.dynamics)  # names the shape
         lag = self.k - j
         has_prev = self.lo is not None
         if lag or has_prev:
@@ -584,15 +585,14 @@ class SceneMeasuredController:
             bounds = np.stack(self._bounds)
         else:
             inputs, bounds = np.empty((0, n)), np.empty((0, n, self.n_agents, 2))
-        self._err[0::2], self._err[1::2] = self.e_p, self.e_v  # e_p may change between steps
         lo, hi = np.empty((n, d)), np.empty((n, d))
         ok = consistent_box_kernel(
-            self._prm, np.ascontiguousarray(y), self._err, self._slack, inputs, bounds, lag, fb,
+            self._prm, y, self._err, self._slack, inputs, bounds, lag, fb,
             self.envelope_rows, has_prev, self.lo if has_prev else lo, self.hi if has_prev else hi,
             fb & ~self._fallback(was), self.dt, lo, hi, self.ego_inconsistent, self.inconsistent)
-        if not ok:
-            measurement_box(y, self.e_p, self.e_v, self.dynamics)  # raises, naming the column
-            raise StateError("reading: must be finite, speeds within their errors of [vmin, vmax]")
+        if not ok:  # unreachable: reading_in_range passed
+            raise field_error(StateError, field, "must be finite, speeds within their errors of "
+                              "[vmin, vmax]")
         self.lo, self.hi = lo, hi
         return y
 
@@ -663,8 +663,7 @@ class SceneMeasuredController:
         if self.use_robust and self._order is not None and not self.margins:
             lo, hi = self.lo, self.hi
             if self._queue:
-                lo, hi = self._propagate(lo, hi, self._queue,
-                                         np.broadcast_to(bounds, (self.a, *bounds.shape)))
+                lo, hi = self._over_queue(lo, hi, bounds)
             j = idx[:, 0].copy()
             j[fb[:, 0]] = self._order.envelope_index
             u, ov, feasible = self._order_decide(j, lo, hi, ud)
@@ -677,8 +676,7 @@ class SceneMeasuredController:
         elif self.use_robust:
             lo, hi = self.lo, self.hi
             if self._queue:
-                lo, hi = self._propagate(lo, hi, self._queue,
-                                         np.broadcast_to(bounds, (self.a, *bounds.shape)))
+                lo, hi = self._over_queue(lo, hi, bounds)
             u, ov, feasible, mg = self.decide_boxes(bounds, lo, hi, ud)
             self.last_margin = mg
             self.infeasible |= ~feasible
@@ -701,6 +699,14 @@ class SceneMeasuredController:
             self._bounds.pop(0)
         self.k += 1
         return applied, np.asarray(ov, dtype=bool)
+
+    def _over_queue(self, lo: np.ndarray, hi: np.ndarray, bounds: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The boxes after the queued inputs (the actuation delay), every agent under ``bounds``."""
+        b = np.ascontiguousarray(np.broadcast_to(bounds, (len(self._queue), *bounds.shape)))
+        out_lo, out_hi = np.empty_like(lo), np.empty_like(hi)
+        advance_boxes(self._prm, lo, hi, np.stack(self._queue), b, self.dt, out_lo, out_hi)
+        return out_lo, out_hi
 
     def _order_decide(self, j: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
                       ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
