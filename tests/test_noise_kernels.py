@@ -432,3 +432,51 @@ def test_sumo_measured_step_rejects_bad_readings_naming_the_entry():
         y[5] = max(y[5] - (1.0 if k > 5 else 0.0), 0.0)  # -10 m/s² from the seventh step on
     assert r.flags.tolist() == [False, True, False]
     assert {v["agent"] for v in ctl.violations()} == {1}
+
+
+@pytest.mark.skipif(importlib.util.find_spec("sumolib") is None, reason="needs sumolib (sumo extra)")
+@pytest.mark.parametrize("seed", range(3))
+def test_sumo_step_keeps_the_online_filters_box(seed):
+    """Property by property, the compiled SUMO step against the online controller's filter
+    (``SceneMeasuredController``) fed the same readings and the inputs the SUMO step applied:
+    the same consistent box at every step, the same inconsistency and model flags, the same
+    estimates' bounds (a drive inside the modes, the ego moving: ``Δ = 0``)."""
+    from hmhs.integrations.sumo.measured import MeasuredFallbackController
+    from hmhs.integrations.sumo.supervision import MODES, fourway_setup
+
+    s = fourway_setup()
+    model = MeasurementModel(0.25, 0.05, 0.2, 0.0)
+    envs = [c.envelope for c in s.calibration]
+    sumo = MeasuredFallbackController(s.scene, model, envs, s.ego_vmax, s.gap)
+    sup = s.scene.supervisor()
+    bands = [[(m.beta - a.d_bar, m.beta + a.d_bar) for m in a.modes if m.name in MODES]
+             for a in s.scene.agents]
+    applied = {}
+
+    class Dictated(SceneMeasuredController):  # decides what the SUMO step decided
+        def decide_boxes(self, bounds, lo, hi, ud):
+            u = np.array([applied["u"]])
+            return u, np.array([False]), np.array([True]), np.array([0.0])
+
+    online = Dictated(sup, model, bands, [tuple(e) for e in envs], window_steps=5)
+    online.reset(1)
+    rng = np.random.default_rng(seed)
+    x = np.array([150.0, 12.0, 150.0, 8.0, 160.0, 6.0, 155.0, 7.0])
+    err = np.tile([0.25, 0.05], 4)
+    history = [x.copy()] * 3
+    for _ in range(80):
+        y = history[-3] + rng.uniform(-1, 1, 8) * err  # the reading of two steps ago
+        y[1::2] = np.maximum(y[1::2], 0.0)
+        r = sumo.step(y, float(rng.uniform(-1.0, 1.0)))
+        applied["u"] = r.u
+        online.observe(y[None, :])
+        rows = sup.estimate_index(r.estimate)[None, :]
+        online.decide_batch(rows, None, np.array([r.u]))
+        assert np.array_equal(sumo.box[0], online.lo[0]) and np.array_equal(sumo.box[1], online.hi[0])
+        assert sumo.ego_inconsistent == bool(online.ego_inconsistent[0])
+        assert r.flags.tolist() == online.flagged()[0].tolist() == [False] * 3
+        assert r.delta == 0.0
+        x[0::2] += 0.1 * x[1::2] + 0.005 * r.u
+        x[1] = min(max(x[1] + 0.1 * r.u, 1.0), 20.0)
+        x[3::2] = np.clip(x[3::2] + rng.uniform(-0.05, 0.05, 3), 1.0, 12.0)
+        history.append(x.copy())
