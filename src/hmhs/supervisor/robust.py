@@ -632,8 +632,9 @@ class SceneMeasuredController:
         consistent boxes propagated over the actuation delay) and the agents' acceleration
         bounds ``(n, N, 2)`` (envelopes of flagged agents included): ``(u, overridden,
         feasible, margin)`` per box (:func:`scene_decide_box_batch`; margin NaN where not
-        computed). A subclass may decide differently from the same boxes (the SUMO controller,
-        ``hmhs.integrations.sumo.measured``); the filter, queue and bookkeeping stay here."""
+        computed). A subclass may decide differently from the same boxes; the filter, queue
+        and bookkeeping stay here (the SUMO controller, ``hmhs.integrations.sumo.measured``,
+        runs the same compiled filter step inside its own one-call step)."""
         u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=self.margins)
         if mg is not None:
             return u, ov, mg >= 0, mg
