@@ -52,9 +52,16 @@ from typing import Any
 
 import numpy as np
 
+from hmhs import tolerances
 from hmhs._jit import njit
 from hmhs.errors import ModelError, StateError, field_error
 from hmhs.kinematics import time_past, time_to
+from hmhs.measurement import (
+    advance_boxes,
+    consistent_box_kernel,
+    measurement_box,
+    reading_in_range,
+)
 from hmhs.supervisor.order import OrderSupervisor, decide_windows_kernel, threshold_kernel
 from hmhs.supervisor.plans import decide_kernel
 
@@ -488,6 +495,12 @@ class SceneMeasuredController:
         self.has_envelope = np.array([e is not None for e in envs], dtype=bool)
         self.envelope_rows = np.array([e if e is not None else (0.0, 0.0) for e in envs], dtype=float)
         self.window_steps = int(window_steps)
+        # the filter kernel's packed arrays: dynamics (k1, k2, k3, vmin, vmax) per vehicle, the
+        # speed slack of the range check (measurement_box)
+        self._prm = np.array([dyn.params for dyn in self.dynamics], dtype=np.float64)
+        self._err = np.empty(2 * (na + 1))  # the error of every state entry, from e_p, e_v
+        self._slack = np.array([tolerances.POSITION_ATOL + tolerances.REL_TOL * abs(dyn.vmax)
+                                for dyn in self.dynamics])
         self.use_robust = bool(robust)
         self.margins = False  # True: the margin of every decision (online controller)
         # N = 1 and Prop. 15 exactly: the two-agent corner kernels (the same decisions, faster)
@@ -538,64 +551,49 @@ class SceneMeasuredController:
     def _fallback(self, flagged: np.ndarray) -> np.ndarray:
         return flagged & self.has_envelope[None, :]
 
-    def _propagate(self, lo: np.ndarray, hi: np.ndarray, u: Any, bounds: Any
-                   ) -> tuple[np.ndarray, np.ndarray]:
-        """Boxes after ``S`` periods: ego inputs ``u`` ``(S, n)``, agent bounds ``(S, n, N, 2)``."""
-        from hmhs.measurement import propagate_box
-
-        u = np.asarray(u, dtype=float).reshape(-1, self.batch)
-        b = np.asarray(bounds, dtype=float).reshape(-1, self.batch, self.n_agents, 2)
-        ilo = np.concatenate([u[..., None], b[..., 0]], axis=-1)
-        ihi = np.concatenate([u[..., None], b[..., 1]], axis=-1)
-        return propagate_box(lo, hi, self.dynamics, ilo, ihi, self.dt)
-
-    def observe(self, reading: Any, time_index: int | None = None) -> np.ndarray:
+    def observe(self, reading: Any, time_index: int | None = None, *, field: str = "reading"
+                ) -> np.ndarray:
         """Take the reading of this step (of step ``time_index``, default ``k − m``), update the
-        consistent box; returns the reading as an array."""
-        from hmhs.measurement import measurement_box
-
-        y = np.asarray(reading, dtype=float)
+        consistent box; returns the reading as an array. A reading that is not finite or has a
+        speed farther than its error from ``[vmin, vmax]`` raises ``StateError`` naming ``field``
+        (``hmhs.measurement.measurement_box``)."""
+        y = np.ascontiguousarray(reading, dtype=np.float64)
         j = max(self.k - self.m, 0) if time_index is None else int(time_index)
         self.fresh = self.k == 0 or j > self._last_index
         self._last_index = j
         self.reading = y
         if not self.use_robust:
             return y
+        n, d = self.batch, 2 * (self.n_agents + 1)
+        self._err[0::2], self._err[1::2] = self.e_p, self.e_v  # e_p may change between steps
+        if y.shape != (n, d):
+            raise field_error(StateError, field, f"must have shape ({n}, {d})", y.shape)
+        if not reading_in_range(self._prm, y, self._err, self._slack):
+            measurement_box(y, self.e_p, self.e_v, self.dynamics, field=field)  # raises, naming it
+            raise field_error(StateError, field, "must be finite")
         was = self.flagged()
         if self.fresh:
             for i, mon in enumerate(self.monitors):
                 mon.update(y[:, 3 + 2 * i], time=j * self.dt)
-        flagged = self.flagged()
-        fb = self._fallback(flagged)
-        lo, hi = measurement_box(y, self.e_p, self.e_v, self.dynamics)
+            fb = self._fallback(self.flagged())
+        else:  # the monitors saw nothing new
+            fb = self._fallback(was)
         lag = self.k - j
-        if lag:
-            bounds = np.array(self._bounds[len(self._bounds) - lag:])
-            bounds[:, fb] = self.envelope_rows[np.nonzero(fb)[1]]
-            lo, hi = self._propagate(lo, hi, self._inputs[len(self._inputs) - lag:], bounds)
-        if self.lo is not None:
-            plo, phi = self._propagate(self.lo, self.hi, self._inputs[-1], self._bounds[-1])
-            nlo, nhi = np.maximum(lo, plo), np.minimum(hi, phi)
-            # boxes that miss each other by rounding only touch: keep the touching point, which
-            # lies in the propagated box (recursive feasibility needs the new box inside it)
-            touch = nlo > nhi
-            nlo[touch] = nhi[touch] = np.clip(nlo, plo, phi)[touch]
-            for c in range(self.n_agents + 1):
-                sl = slice(2 * c, 2 * c + 2)
-                gap = np.maximum(lo[:, sl] - phi[:, sl], plo[:, sl] - hi[:, sl])
-                # farther apart than rounding: no admissible motion links the two boxes
-                bad = np.any(gap > 1e-6 * (1 + np.abs(phi[:, sl])), axis=1)
-                if c == 0:
-                    self.ego_inconsistent |= bad  # the ego's readings break their bounds
-                    restart = bad
-                else:
-                    self.inconsistent[:, c - 1] |= bad
-                    # an inconsistent or newly flagged agent restarts from its measurement box
-                    restart = bad | (fb[:, c - 1] & ~self._fallback(was)[:, c - 1])
-                nlo[restart, sl] = lo[restart, sl]
-                nhi[restart, sl] = hi[restart, sl]
-            lo, hi = nlo, nhi
-        self.lo, self.hi = lo, np.maximum(hi, lo)
+        has_prev = self.lo is not None
+        if lag or has_prev:
+            inputs = np.stack(self._inputs)
+            bounds = np.stack(self._bounds)
+        else:
+            inputs, bounds = np.empty((0, n)), np.empty((0, n, self.n_agents, 2))
+        lo, hi = np.empty((n, d)), np.empty((n, d))
+        ok = consistent_box_kernel(
+            self._prm, y, self._err, self._slack, inputs, bounds, lag, fb,
+            self.envelope_rows, has_prev, self.lo if has_prev else lo, self.hi if has_prev else hi,
+            fb & ~self._fallback(was), self.dt, lo, hi, self.ego_inconsistent, self.inconsistent)
+        if not ok:  # unreachable: reading_in_range passed
+            raise field_error(StateError, field, "must be finite, speeds within their errors of "
+                              "[vmin, vmax]")
+        self.lo, self.hi = lo, hi
         return y
 
     def clipped(self, reading: np.ndarray) -> np.ndarray:
@@ -634,8 +632,9 @@ class SceneMeasuredController:
         consistent boxes propagated over the actuation delay) and the agents' acceleration
         bounds ``(n, N, 2)`` (envelopes of flagged agents included): ``(u, overridden,
         feasible, margin)`` per box (:func:`scene_decide_box_batch`; margin NaN where not
-        computed). A subclass may decide differently from the same boxes (the SUMO controller,
-        ``hmhs.integrations.sumo.measured``); the filter, queue and bookkeeping stay here."""
+        computed). A subclass may decide differently from the same boxes; the filter, queue
+        and bookkeeping stay here (the SUMO controller, ``hmhs.integrations.sumo.measured``,
+        runs the same compiled filter step inside its own one-call step)."""
         u, ov, mg = scene_decide_box_batch(self.sup, bounds, lo, hi, ud, margin=self.margins)
         if mg is not None:
             return u, ov, mg >= 0, mg
@@ -665,11 +664,10 @@ class SceneMeasuredController:
         if self.use_robust and self._order is not None and not self.margins:
             lo, hi = self.lo, self.hi
             if self._queue:
-                lo, hi = self._propagate(lo, hi, self._queue,
-                                         np.broadcast_to(bounds, (self.a, *bounds.shape)))
+                lo, hi = self._over_queue(lo, hi, bounds)
             j = idx[:, 0].copy()
             j[fb[:, 0]] = self._order.envelope_index
-            u, ov, feasible = self._order.decide_box(j, lo, hi, ud, feasible=True)
+            u, ov, feasible = self._order_decide(j, lo, hi, ud)
             self.last_margin = np.full(self.batch, np.nan)
             self.infeasible |= ~feasible
             if self.k == 0:
@@ -679,8 +677,7 @@ class SceneMeasuredController:
         elif self.use_robust:
             lo, hi = self.lo, self.hi
             if self._queue:
-                lo, hi = self._propagate(lo, hi, self._queue,
-                                         np.broadcast_to(bounds, (self.a, *bounds.shape)))
+                lo, hi = self._over_queue(lo, hi, bounds)
             u, ov, feasible, mg = self.decide_boxes(bounds, lo, hi, ud)
             self.last_margin = mg
             self.infeasible |= ~feasible
@@ -697,12 +694,33 @@ class SceneMeasuredController:
         self._queue.append(np.asarray(u, dtype=float))
         applied = self._queue.pop(0)
         self._inputs.append(applied)
-        self._bounds.append(np.array(bounds))
+        self._bounds.append(bounds)  # accel_rows' own array (or its copy): not shared
         if len(self._inputs) > self.m + 1:
             self._inputs.pop(0)
             self._bounds.pop(0)
         self.k += 1
         return applied, np.asarray(ov, dtype=bool)
+
+    def _over_queue(self, lo: np.ndarray, hi: np.ndarray, bounds: np.ndarray
+                    ) -> tuple[np.ndarray, np.ndarray]:
+        """The boxes after the queued inputs (the actuation delay), every agent under ``bounds``."""
+        b = np.ascontiguousarray(np.broadcast_to(bounds, (len(self._queue), *bounds.shape)))
+        out_lo, out_hi = np.empty_like(lo), np.empty_like(hi)
+        advance_boxes(self._prm, lo, hi, np.stack(self._queue), b, self.dt, out_lo, out_hi)
+        return out_lo, out_hi
+
+    def _order_decide(self, j: np.ndarray, lo: np.ndarray, hi: np.ndarray, ud: np.ndarray
+                      ) -> tuple[np.ndarray, np.ndarray, np.ndarray]:
+        """``RobustOrderSupervisor.decide_box(..., feasible=True)`` without its argument checks
+        (the boxes are the filter's own: finite, ``lo <= hi``), the desired input checked."""
+        o = self._order
+        n = lo.shape[0]
+        out_u, out_o, out_f = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
+        i, code = _robust_batch(o._g, o._tol, o.dt, o.accel, j, lo, hi, np.ascontiguousarray(ud),
+                                out_u, out_o, out_f)
+        if code:
+            o.decide_box(j, lo, hi, ud)  # raises, naming the entry
+        return out_u, out_o, out_f
 
     def violations(self) -> list[dict[str, Any]]:
         """Every failed monitor test: ``{"agent", "episode", "time", "test"}``."""
