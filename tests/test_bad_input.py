@@ -339,8 +339,11 @@ def test_cli_flags_bad_values_exit_2_one_line(tmp_path, capsys, monkeypatch, arg
         (["evaluate", "--config", "EXAMPLE", "--duration", "-1", "--no-progress"], "duration"),
         (["evaluate", "--config", "EXAMPLE", "--supervisor", "psychic", "--no-progress"], "supervisor"),
         (["evaluate", "intersection", "--config", "EXAMPLE"], "--config: cannot be combined"),
-        (["evaluate", "--config", "CROSSING", "--episodes", "2"], "intersection model only"),
+        (["evaluate", "--config", "CROSSING", "--supervisor", "ignore:car"], "supervisor"),
         (["evaluate"], "--config FILE"),
+        (["falsify", "intersection", "--config", "EXAMPLE"], "--config: cannot be combined"),
+        (["falsify", "--config", "CROSSING", "--supervisor", "psychic"], "supervisor"),
+        (["falsify"], "--config FILE"),
     ],
 )
 def test_cli_other_commands_bad_flags_exit_2_one_line(tmp_path, capsys, monkeypatch, args, fragment):

@@ -318,8 +318,82 @@ def test_campaign_distribution_reaches_episode_distribution_and_typos_are_named(
     data["campaign"]["distribution"] = {"p_no_switch": 2.0}
     with pytest.raises(ConfigError, match=r"^campaign\.distribution\.p_no_switch: must lie in \[0, 1\]"):
         config.from_dict(data)
-    with pytest.raises(ConfigError, match=r"^campaign: hmhs\.campaign simulates the intersection model only"):
-        config.load(config.example_path("crossing")).campaign_spec()
+
+
+# --- campaigns of files without the built-in structure: a scene of one agent -----------------------
+
+
+def test_crossing_campaign_is_a_scene_of_one_agent_with_the_files_numbers():
+    from hmhs.campaign.core import CampaignScene
+
+    model = config.load(config.example_path("crossing"))
+    spec = model.campaign_spec(episodes=8, chunk_size=8)
+    cs = spec.params
+    assert isinstance(cs, CampaignScene) and cs.scene.n_agents == 1
+    agent = cs.scene.agents[0]
+    assert (cs.scene.name, agent.name) == ("crossing", "pedestrian")
+    assert [(m.name, m.beta) for m in agent.modes] == [("hurry", 0.25), ("walk", 0.0), ("hesitate", -0.25)]
+    assert agent.d_bar == 0.15 and agent.zones[0].ego == (40.0, 50.0) and agent.zones[0].agent == (2.0, 9.0)
+    assert cs.scene.u_bounds == (-3.0, 1.5) and cs.scene.dt == 0.05
+    d = tomllib.loads(config.example_path("crossing").read_text())["campaign"]["distribution"]
+    assert cs.positions == (tuple(d["p1"]), tuple(d["p2"])) and cs.speeds == (tuple(d["v1"]), tuple(d["v2"]))
+    # the file's estimator and detection rule: the scene's estimate and events are the file's
+    est = cs.scene.estimators[0]
+    assert set(est.modes) == {frozenset(q) for q in model.spec.estimator.modes}
+    assert spec.supervisors == ("none", "unaware", "estimator", "set-membership", "oracle")
+
+
+def test_crossing_campaign_keeps_the_guarantee_and_the_driver_alone_collides():
+    from hmhs.campaign.runner import run_campaign
+
+    spec = config.load(config.example_path("crossing")).campaign_spec(episodes=60, chunk_size=60, seed=3)
+    sups = run_campaign(spec).metrics["supervisors"]
+    assert sups["none"]["collisions"] > 0
+    for name in ("unaware", "estimator", "set-membership", "oracle"):
+        assert sups[name]["collisions"] == 0, name
+        assert sups[name]["estimator"]["violation_steps"] == 0, name
+
+
+@pytest.mark.parametrize(("edit", "match"), [
+    (lambda d: d["campaign"]["distribution"].update(v2=[0.5, 3.0]),
+     r"^campaign\.distribution\.v2: must lie in \[vmin, vmax\] = \[0\.5, 2\.5\]"),
+    (lambda d: d["campaign"]["distribution"].update(initial_mode_weights=[0.4, 0.4, 0.2]),
+     r"^campaign\.distribution\.initial_mode_weights: must be 0 for mode 'hesitate'"),
+    (lambda d: (d["agents"]["uncontrolled"]["modes"].pop("hesitate"),
+                d["agents"]["uncontrolled"]["transitions"].pop(),
+                d["estimator"].update(modes=[["hurry", "walk"], ["walk"]], initial=["hurry", "walk"],
+                                      transitions=[{"from": ["hurry", "walk"], "event": "not_hurrying",
+                                                    "to": ["walk"]}]),
+                d["estimator"]["rule"]["thresholds"].pop("hesitating"),
+                d["drivers"]["uncontrolled"].update(mode_sequence=["hurry", "walk"], switch_times=[1.5])),
+     r"^agents\.uncontrolled\.modes: must form a chain of 3 modes"),
+])
+def test_campaign_of_a_scenario_file_names_the_field_it_cannot_use(edit, match):
+    data = tomllib.loads(config.example_path("crossing").read_text())
+    edit(data)
+    model = config.from_dict(data)  # the file itself is valid; its campaign is what fails
+    with pytest.raises(ConfigError, match=match):
+        model.campaign_spec()
+
+
+@pytest.mark.parametrize("name", ["intersection", "crossing", "four-way"])
+def test_every_shipped_file_evaluates_and_falsifies_with_config(tmp_path, capsys, monkeypatch, name):
+    path = str(config.example_path(name))
+    code, out, err = cli(capsys, monkeypatch, "evaluate", "--config", path, "--episodes", "30",
+                         "--chunk-size", "30", "--no-progress", "--out", str(tmp_path / "e"))
+    assert code == 0, err
+    sups = json.loads((tmp_path / "e" / "metrics.json").read_text())["supervisors"]
+    assert {"none", "estimator", "oracle"} <= set(sups)
+    assert all(v["collisions"] == 0 for k, v in sups.items() if k != "none")
+    code, out, err = cli(capsys, monkeypatch, "falsify", "--config", path, "--supervisor", "estimator",
+                         "--corners", "32", "--sobol", "32", "--de-maxiter", "0",
+                         "--out", str(tmp_path / "f"))
+    assert code == 0, err
+    results = json.loads((tmp_path / "f" / "falsification.json").read_text())["results"]
+    ours = [r for r in results if r["supervisor"] == "estimator" and r["disturbance_scale"] == 1.0]
+    controls = [r for r in results if r not in ours]
+    assert len(ours) == 1 and ours[0]["collisions"] == 0
+    assert controls and all(r["collisions"] > 0 for r in controls)  # the negative controls find them
 
 
 def test_example_files_parse_with_plain_tomllib():

@@ -265,7 +265,9 @@ def evaluate(
 
 @app.command()
 def falsify(
-    example: str = typer.Argument(..., help="Model: intersection or four-way."),
+    example: str = typer.Argument(None, help="Model: intersection or four-way (or give --config FILE)."),
+    config_file: str = typer.Option(None, "--config", help="Scenario or scene file (TOML): search its "
+                                    "campaign model."),
     supervisor: str = typer.Option("all", "--supervisor", help="all or supervisor names "
                                                                "(comma-separated)."),
     out: str = typer.Option(None, "--out", help="Folder for falsification.json and a figure "
@@ -291,8 +293,13 @@ def falsify(
     """Search for collisions (corners, Sobol, differential evolution) plus negative controls."""
     from hmhs.app import falsify as body
 
+    if config_file is not None and example is not None:
+        fail(f"--config: cannot be combined with the model argument {example!r}")
+    if config_file is None and example is None:
+        fail("example: give a model (hmhs falsify intersection) or --config FILE")
     call(
-        body.falsify, example, supervisor=supervisor, out=out, seed=seed, corners=corners, sobol=sobol,
+        body.falsify, config_file if config_file is not None else example, is_file=config_file is not None,
+        supervisor=supervisor, out=out, seed=seed, corners=corners, sobol=sobol,
         de_popsize=de_popsize, de_maxiter=de_maxiter, horizon=horizon,
         disturbance_scale=disturbance_scale, negative_controls=not no_controls,
         measurement=_measurement(position_error, speed_error, measurement_delay, actuation_delay,

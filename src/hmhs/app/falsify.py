@@ -31,37 +31,52 @@ def falsify(
     measurement: Any = None,
     resume: bool = False,
     overwrite: bool = False,
+    is_file: bool = False,
 ) -> list[dict[str, Any]]:
     """Falsify each selected supervisor; with ``negative_controls`` also run the two controls.
 
     The controls are the driver alone (``none``) and every selected supervisor under a real
     disturbance bound enlarged to 1.5 d̄ (scenes: the supervisor ignoring one agent,
-    ``ignore:<agent>``, for every agent); they stop at their first collision. Every search
+    ``ignore:<agent>``, for every agent of a scene of several agents); they stop at their first
+    collision. Every search
     specification and the output folder (default ``runs/<example>/falsify``) are checked before
     the first search starts. With ``measurement`` (``hmhs.measurement.ErrorSetting``) every
     search senses through it; the controls then add each supervisor with the same errors but
     ignoring them (docs/noise.md), which must collide. Each search stores its evaluated batches in
     ``OUT/chunks/job<k>-<supervisor>-x<scale>`` as they finish; ``resume`` replays the stored batches
     and continues (same candidates, same results as an uninterrupted search).
+
+    With ``is_file``, ``example`` is a scenario or scene file and the searches run on its
+    campaign model (what ``hmhs evaluate --config`` simulates: the built-in intersection's
+    parameters, or a scene), sensing through its ``[measurement]`` table unless ``measurement``
+    is given.
     """
     from hmhs.app import campaign_report as report
-    from hmhs.campaign.core import check_supervisors
+    from hmhs.campaign.core import CampaignScene, check_scene_supervisors, check_supervisors
     from hmhs.campaign.falsify import FalsificationSpec
     from hmhs.campaign.falsify import falsify as run
 
-    if example not in EXAMPLES:
+    params: Any
+    if is_file:  # the file's campaign model: the built-in intersection's or a scene
+        from hmhs import config
+
+        model = config.load(example)
+        params = model.campaign_spec().params
+        example = model.name
+        if measurement is None:
+            measurement = model.measurement
+    elif example not in EXAMPLES:
         raise field_error(ConfigError, "example", f"must be one of {list(EXAMPLES)}", example)
-    if example == "four-way":
-        from hmhs.campaign.core import check_scene_supervisors
+    elif example == "four-way":
         from hmhs.examples import four_way as fw
 
-        params: Any = fw.campaign_model()
-        names = check_scene_supervisors(supervisor, params.scene)
+        params = fw.campaign_model()
     else:
         from hmhs.examples.intersection import IntersectionParams
 
         params = IntersectionParams()
-        names = check_supervisors(supervisor)
+    scene = isinstance(params, CampaignScene)
+    names = check_scene_supervisors(supervisor, params.scene) if scene else check_supervisors(supervisor)
     import dataclasses
 
     m = measurement
@@ -69,7 +84,7 @@ def falsify(
     if negative_controls:
         if ("none", disturbance_scale, stop_at_first, m) not in jobs:
             jobs.insert(0, ("none", 1.0, True, m))
-        if example == "four-way":
+        if scene and len(params.scene.agents) > 1:  # one agent: ignoring it = none; 1.5 d̄ instead
             jobs += [(f"ignore:{a.name}", 1.0, True, m) for a in params.scene.agents
                      if f"ignore:{a.name}" not in names]
         else:
@@ -77,7 +92,7 @@ def falsify(
         if m is not None and m.robust:
             ignored = dataclasses.replace(m, robust=False)
             jobs += [(n, disturbance_scale, True, ignored) for n in names if n != "none"]
-    extra = {"batch": 1024} if example == "four-way" else {}  # (B, N, S) arrays per batch
+    extra = {"batch": 1024} if scene else {}  # (B, N, S) arrays per batch
     specs = [
         FalsificationSpec(
             supervisor=name, disturbance_scale=scale, horizon=horizon, segments=segments,

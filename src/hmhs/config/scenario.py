@@ -526,18 +526,19 @@ class ScenarioModel:
         """``hmhs.campaign.CampaignSpec`` of ``[campaign]`` (keyword overrides: episodes, seed,
         chunk_size, duration, supervisors, disturbance_scale).
 
-        The campaign module simulates the built-in intersection model, so the file must have its
-        structure (:meth:`intersection_params`).
+        A file with the built-in intersection model's structure (:meth:`intersection_params`)
+        runs that model's campaign; any other file runs as a scene of one agent
+        (:meth:`campaign_model`): the same controlled vehicle, hidden driver, estimator and
+        detection rule, with the initial-state boxes ``p1, v1, p2, v2`` of
+        ``[campaign.distribution]``.
         """
         from hmhs.campaign.episodes import EpisodeDistribution
         from hmhs.campaign.runner import CampaignSpec
 
         try:
             params = self.intersection_params()
-        except ConfigError as exc:
-            raise ConfigError(
-                f"campaign: hmhs.campaign simulates the intersection model only; {exc}"
-            ) from None
+        except ConfigError:
+            params = self.campaign_model()
         camp = self.spec.campaign
         settings = {
             "episodes": camp.episodes,
@@ -554,9 +555,66 @@ class ScenarioModel:
             raise invalid(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
         settings.update({k: v for k, v in overrides.items() if v is not None})
         settings = {k: v for k, v in settings.items() if v is not None}
-        return CampaignSpec(
+        spec = CampaignSpec(
             distribution=EpisodeDistribution(**as_tuples(camp.distribution)), params=params, **settings
         )
+        if hasattr(params, "scene"):  # a campaign scene: its own supervisor names
+            from hmhs.campaign.core import check_scene_supervisors
+
+            check_scene_supervisors(spec.supervisors, params.scene)
+        return spec
+
+    def campaign_model(self) -> Any:
+        """The file as a campaign scene of one agent (``hmhs.campaign.core.CampaignScene``).
+
+        The scene is :func:`hmhs.simulate.two_vehicle_scene` of the supervised closed loop with
+        the hidden driver's whole chain of modes (a campaign draws the mode sequence; Sec. VIII's
+        a -> c -> b has three), Prop. 15 as the plan family. Its initial-state boxes are
+        ``[campaign.distribution]``'s ``p1, v1`` (controlled vehicle) and ``p2, v2``.
+
+        Raises
+        ------
+        ConfigError
+            Naming the field: modes that do not form a chain of three, speed boxes outside
+            ``[vmin, vmax]``, or a positive ``initial_mode_weights`` entry for a mode outside
+            ``agents.uncontrolled.initial_modes``.
+        """
+        import dataclasses
+
+        from hmhs.campaign.core import CampaignScene
+        from hmhs.campaign.episodes import EpisodeDistribution
+        from hmhs.simulate import two_vehicle_scene
+
+        c, u = self.spec.agents.controlled, self.spec.agents.uncontrolled
+        names = list(u.modes)
+        transitions = {(t.source, t.event): t.target for t in u.transitions}
+        try:
+            chain = _default_sequence(names, transitions, u.initial_modes)
+        except ConfigError:
+            chain = ()
+        if len(chain) != 3:
+            raise invalid("agents.uncontrolled.modes", "must form a chain of 3 modes (q0 -> q1 -> q2) "
+                          "for a campaign", names)
+        try:
+            dist = EpisodeDistribution(**as_tuples(self.spec.campaign.distribution))
+        except (HmhsError, TypeError, ValueError) as exc:
+            raise ConfigError(f"campaign.distribution: {' '.join(str(exc).split())}") from None
+        for key, box, agent in (("v1", dist.v1, c), ("v2", dist.v2, u)):
+            if box[0] < agent.vmin or box[1] > agent.vmax:
+                raise invalid(f"campaign.distribution.{key}",
+                              f"must lie in [vmin, vmax] = [{agent.vmin}, {agent.vmax}]", list(box))
+        q0 = set(names) if u.initial_modes is None else set(u.initial_modes)
+        for q, w in zip(chain, dist.initial_mode_weights, strict=True):
+            if w > 0 and q not in q0:
+                raise invalid("campaign.distribution.initial_mode_weights",
+                              f"must be 0 for mode {q!r}: it is not in agents.uncontrolled.initial_modes",
+                              list(dist.initial_mode_weights))
+        loop = dataclasses.replace(self, mode_sequence=tuple(chain)).closed_loop(supervised=True)
+        scene = two_vehicle_scene(loop)
+        # the file's names in tables and supervisor names (ignore:<agent>)
+        scene = dataclasses.replace(scene, name=self.name,
+                                    agents=(dataclasses.replace(scene.agents[0], name=u.name),))
+        return CampaignScene(scene, positions=(dist.p1, dist.p2), speeds=(dist.v1, dist.v2))
 
     def intersection_params(self) -> Any:
         """The ``IntersectionParams`` of this file if it has the built-in model's structure.
