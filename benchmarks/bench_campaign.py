@@ -28,6 +28,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
+
 
 def _machine() -> str:
     cpu = platform.processor() or platform.machine()
@@ -39,14 +43,14 @@ def throughput(args: argparse.Namespace) -> None:
 
     names = args.supervisor.split(",") if args.supervisor != "all" else \
         ["none", "unaware", "estimator", "set-membership", "oracle"]
-    warm = CampaignSpec(episodes=args.chunk_size, chunk_size=args.chunk_size, seed=args.seed,
+    warm = CampaignSpec(params=PAPER, episodes=args.chunk_size, chunk_size=args.chunk_size, seed=args.seed,
                         supervisors=tuple(names))
     t = time.perf_counter()
     run_chunk(warm, 0)
     first = time.perf_counter() - t
     rows = []
     for name in names:
-        spec = CampaignSpec(episodes=args.episodes, chunk_size=args.chunk_size, seed=args.seed,
+        spec = CampaignSpec(params=PAPER, episodes=args.episodes, chunk_size=args.chunk_size, seed=args.seed,
                             supervisors=(name,))
         t = time.perf_counter()
         res = run_campaign(spec, workers=args.workers, progress=False)
@@ -72,7 +76,7 @@ def validate(args: argparse.Namespace) -> None:
 
     out = Path(args.out)
     out.mkdir(parents=True, exist_ok=True)
-    spec = CampaignSpec(episodes=args.episodes, chunk_size=args.chunk_size, seed=args.seed)
+    spec = CampaignSpec(params=PAPER, episodes=args.episodes, chunk_size=args.chunk_size, seed=args.seed)
     print(f"machine: {_machine()}; campaign seed {args.seed}; {spec.chunks} chunks of {args.chunk_size}",
           flush=True)
     runs = {}
@@ -106,7 +110,7 @@ def validate(args: argparse.Namespace) -> None:
     jobs = [("none", 1.0, True)] + [(s, 1.0, False) for s in spec.supervisors if s != "none"]
     jobs += [(s, 1.5, True) for s in spec.supervisors if s != "none"]
     for name, scale, stop in jobs:
-        fs = FalsificationSpec(supervisor=name, disturbance_scale=scale, corners=args.corners,
+        fs = FalsificationSpec(params=PAPER, supervisor=name, disturbance_scale=scale, corners=args.corners,
                                sobol=args.sobol, de_popsize=args.de_popsize, de_maxiter=args.de_maxiter,
                                seed=args.seed, stop_at_first=stop)
         r = falsify(fs).to_dict()

@@ -26,6 +26,10 @@ import tempfile
 import time
 from pathlib import Path
 
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
+
 
 def _load() -> float:
     return os.getloadavg()[0]
@@ -53,7 +57,7 @@ def main() -> None:
     from hmhs.campaign.runner import campaign_store
     from hmhs.campaign.store import open_store
 
-    spec = CampaignSpec(episodes=args.episodes, chunk_size=args.chunk_size, seed=args.seed,
+    spec = CampaignSpec(params=PAPER, episodes=args.episodes, chunk_size=args.chunk_size, seed=args.seed,
                         supervisors=(args.supervisor,))
     base = Path(args.folder or tempfile.mkdtemp(prefix="bench-store-"))
     base.mkdir(parents=True, exist_ok=True)

@@ -31,6 +31,10 @@ from pathlib import Path
 
 import numpy as np
 
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
+
 LEVELS = [(0.0, 0.0), (0.05, 0.01), (0.1, 0.02), (0.25, 0.05), (0.5, 0.05), (1.0, 0.1)]
 SAFETY_LEVELS = [(0.05, 0.01), (0.25, 0.05), (1.0, 0.1)]
 DELAYS = [0.0, 0.1, 0.2, 0.3]
@@ -256,7 +260,7 @@ def _falsify(args: argparse.Namespace) -> list[dict]:
                 setting = ErrorSetting(MeasurementModel(ep, ev, delay, delay), policy=policy,
                                        robust=robust, seed=args.seed)
                 spec = FalsificationSpec(supervisor="estimator", corners=256, sobol=256, de_popsize=4,
-                                         de_maxiter=4, seed=args.seed, horizon=30.0,
+                                         params=PAPER, de_maxiter=4, seed=args.seed, horizon=30.0,
                                          margin_range=(1e-3, 4.0), measurement=setting,
                                          stop_at_first=not robust, **extra)
                 res = falsify(spec)

@@ -9,6 +9,10 @@ test's "still running" check and its SIGINT, and the test would see a normal exi
 import sys
 import time
 
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
+
 if __name__ == "__main__":
     from hmhs.campaign import CampaignSpec, run_campaign
     from hmhs.campaign.runner import CampaignInterrupted, campaign_store
@@ -24,13 +28,15 @@ if __name__ == "__main__":
     ChunkStore.write = paced_write
 
     folder, n, chunk, seed, duration = sys.argv[1:6]
-    spec = CampaignSpec(episodes=int(n), chunk_size=int(chunk), seed=int(seed), duration=float(duration))
+    spec = CampaignSpec(params=PAPER, episodes=int(n), chunk_size=int(chunk), seed=int(seed),
+                        duration=float(duration))
     from hmhs.app.runs import stop_on_signals
 
     # numba's kernels compiled (or loaded from its cache) before "running": an interrupt inside a
     # compile can crash numba itself (seen: a RuntimeError from its cache writer, once a segfault),
     # which is not what these tests are about
-    run_campaign(CampaignSpec(episodes=2, chunk_size=2, seed=int(seed), duration=float(duration)))
+    run_campaign(CampaignSpec(params=PAPER, episodes=2, chunk_size=2, seed=int(seed),
+                              duration=float(duration)))
     # the commands' signal handling (hmhs.app.runs.stop_on_signals), around the whole campaign
     with stop_on_signals(), campaign_store(spec, folder, resume="--resume" in sys.argv) as store:
         try:

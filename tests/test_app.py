@@ -125,7 +125,7 @@ def test_library_modules_do_not_import_the_application_layer_or_examples():
     """Layering: nothing below hmhs.app imports it; the library core does not import examples."""
     src = Path(__file__).resolve().parents[1] / "src" / "hmhs"
     core = [p for p in src.rglob("*.py")
-            if not {"app", "examples", "campaign"} & set(p.relative_to(src).parts)
+            if not {"app", "examples"} & set(p.relative_to(src).parts)
             and p.name not in ("cli.py", "__main__.py")
             and p.relative_to(src).as_posix() != "config/scenario.py"]
     for path in core:

@@ -29,8 +29,11 @@ from hmhs.campaign import (
 from hmhs.campaign.core import assert_correct
 from hmhs.errors import ConfigError, EstimatorError
 from hmhs.examples import intersection as ix
+from hmhs.examples.intersection import IntersectionParams
 
-P = ix.IntersectionParams()
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
+
+P = PAPER
 SEED = 20261213
 
 
@@ -196,7 +199,7 @@ def test_probe_refuses_a_call_order_it_cannot_measure():
 @pytest.fixture(scope="module")
 def campaign():
     # 45 s: 95 % of the episodes have vehicle 1 past the conflict zone by then (1e5 campaign)
-    return run_campaign(CampaignSpec(episodes=2000, chunk_size=1000, seed=SEED, duration=45.0))
+    return run_campaign(CampaignSpec(params=PAPER, episodes=2000, chunk_size=1000, seed=SEED, duration=45.0))
 
 
 def test_reduced_campaign_safety_and_correctness(campaign):
@@ -248,7 +251,8 @@ def test_report_table_json_and_figures(campaign, tmp_path):
 def test_chunks_are_deterministic_and_seeds_distinct():
     seeds = [chunk_seed(SEED, i) for i in range(50)]
     assert len(set(seeds)) == 50 and seeds == [chunk_seed(SEED, i) for i in range(50)]
-    spec = CampaignSpec(episodes=40, chunk_size=20, seed=5, duration=5.0, supervisors=("estimator",))
+    spec = CampaignSpec(params=PAPER, episodes=40, chunk_size=20, seed=5, duration=5.0,
+                        supervisors=("estimator",))
     a, b = run_chunk(spec, 1), run_chunk(spec, 1)
     assert a["seed"] == b["seed"] == chunk_seed(5, 1)
     for k, v in a["results"]["estimator"].items():
@@ -271,13 +275,23 @@ def test_results_identical_with_0_1_and_2_dask_workers():
     """Thread workers here (cheap); process workers at scale in benchmarks/bench_campaign.py."""
     from distributed import LocalCluster
 
-    spec = CampaignSpec(episodes=70, chunk_size=20, seed=9, duration=10.0)
+    spec = CampaignSpec(params=PAPER, episodes=70, chunk_size=20, seed=9, duration=10.0)
     ref = run_campaign(spec)
     assert len(ref.chunk_seeds) == 4
     for workers in (1, 2):
         _same(ref, run_campaign(spec, workers=workers, processes=False), f"{workers} workers")
     with LocalCluster(n_workers=2, threads_per_worker=1, processes=False, dashboard_address=":0") as c:
         _same(ref, run_campaign(spec, scheduler=c.scheduler_address), "scheduler address")
+
+
+def test_a_spec_names_its_model_or_says_it_is_missing():
+    from hmhs.campaign.falsify import FalsificationSpec
+
+    for cls, kw in ((CampaignSpec, {"episodes": 10}), (FalsificationSpec, {})):
+        with pytest.raises(ConfigError, match=r"^params: must be the model to simulate"):
+            cls(**kw)
+        with pytest.raises(ConfigError, match=r"^params: must be the model to simulate.*\(got 'str'\)"):
+            cls(params="intersection", **kw)
 
 
 @pytest.mark.parametrize(
@@ -288,11 +302,11 @@ def test_results_identical_with_0_1_and_2_dask_workers():
 )
 def test_bad_spec_raises_config_error(kwargs):
     with pytest.raises(ConfigError):
-        CampaignSpec(**kwargs)
+        CampaignSpec(params=PAPER, **kwargs)
 
 
 def test_enlarged_disturbance_is_not_asserted_and_can_break_safety():
-    spec = CampaignSpec(episodes=400, chunk_size=400, seed=4, disturbance_scale=1.5,
+    spec = CampaignSpec(params=PAPER, episodes=400, chunk_size=400, seed=4, disturbance_scale=1.5,
                         supervisors=("estimator", "oracle"))
     m = run_campaign(spec).metrics["supervisors"]
     # the model is violated: the supervisors' guarantee no longer holds on random episodes
@@ -322,7 +336,7 @@ def test_cli_evaluate_writes_metrics_and_figures(tmp_path):
 
 
 def test_cli_evaluate_bad_input_is_one_line_exit_2():
-    for args in (["evaluate", "crossing", "--episodes", "5"],
+    for args in (["evaluate", "crossing", "--episodes", "5", "--supervisor", "ignore:car"],
                  ["evaluate", "intersection", "--episodes", "5", "--supervisor", "magic"]):
         out = _cli(*args)
         assert out.returncode == 2, args

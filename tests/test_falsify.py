@@ -9,13 +9,16 @@ from hmhs.campaign import model_context
 from hmhs.campaign.falsify import FalsificationSpec, decode, evaluate, falsify
 from hmhs.errors import ConfigError
 from hmhs.examples import intersection as ix
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
 
 P = ix.IntersectionParams()
 SEED = 31
 
 
 def test_decoded_starts_hug_the_capture_set_from_outside():
-    spec = FalsificationSpec(segments=4)
+    spec = FalsificationSpec(params=PAPER, segments=4)
     rng = np.random.default_rng(SEED)
     theta = rng.random((400, spec.dim))
     dec = decode(spec, theta)
@@ -35,7 +38,7 @@ def test_decoded_starts_hug_the_capture_set_from_outside():
 
 
 def test_objective_is_the_min_separation_and_minus_one_on_collision():
-    spec = FalsificationSpec(supervisor="none", segments=3, horizon=30.0)
+    spec = FalsificationSpec(params=PAPER, supervisor="none", segments=3, horizon=30.0)
     theta = np.random.default_rng(1).random((200, spec.dim))
     res = evaluate(spec, theta)
     assert res["safe_start"].all()
@@ -47,8 +50,8 @@ def test_objective_is_the_min_separation_and_minus_one_on_collision():
 
 
 def test_negative_control_without_supervisor_is_found_fast():
-    r = falsify(FalsificationSpec(supervisor="none", corners=256, sobol=256, de_maxiter=3, de_popsize=2,
-                                  stop_at_first=True, seed=SEED))
+    r = falsify(FalsificationSpec(params=PAPER, supervisor="none", corners=256, sobol=256, de_maxiter=3,
+                                  de_popsize=2, stop_at_first=True, seed=SEED))
     assert r.found and r.first_collision_evaluation is not None
     assert r.first_collision_evaluation <= 256  # within the corner stage
     assert [s["stage"] for s in r.stages] == ["corners"]
@@ -56,8 +59,8 @@ def test_negative_control_without_supervisor_is_found_fast():
 
 @pytest.mark.parametrize("supervisor", ["estimator", "oracle"])
 def test_negative_control_enlarged_disturbance_is_found(supervisor):
-    r = falsify(FalsificationSpec(supervisor=supervisor, disturbance_scale=1.5, corners=256, sobol=512,
-                                  de_maxiter=5, de_popsize=3, stop_at_first=True, seed=SEED))
+    r = falsify(FalsificationSpec(params=PAPER, supervisor=supervisor, disturbance_scale=1.5, corners=256,
+                                  sobol=512, de_maxiter=5, de_popsize=3, stop_at_first=True, seed=SEED))
     assert r.found, r.to_dict()
     d = r.to_dict()
     assert d["first_collision_seconds"] is not None and d["best_objective"] == -1.0
@@ -65,7 +68,7 @@ def test_negative_control_enlarged_disturbance_is_found(supervisor):
 
 @pytest.mark.parametrize("supervisor", ["unaware", "estimator", "set-membership", "oracle"])
 def test_supervised_loop_survives_the_search(supervisor):
-    r = falsify(FalsificationSpec(supervisor=supervisor, corners=256, sobol=256, de_popsize=2,
+    r = falsify(FalsificationSpec(params=PAPER, supervisor=supervisor, corners=256, sobol=256, de_popsize=2,
                                   de_maxiter=3, seed=SEED, horizon=30.0))
     assert r.collisions == 0 and not r.found
     assert r.evaluations >= 512 + 2 * r.spec.dim
@@ -82,12 +85,12 @@ def test_supervised_loop_survives_the_search(supervisor):
 )
 def test_bad_spec_raises_config_error(kwargs):
     with pytest.raises(ConfigError):
-        FalsificationSpec(**kwargs)
+        FalsificationSpec(params=PAPER, **kwargs)
 
 
 def test_decode_refuses_wrong_dimension():
     with pytest.raises(ConfigError):
-        decode(FalsificationSpec(segments=2), np.zeros((3, 5)))
+        decode(FalsificationSpec(params=PAPER, segments=2), np.zeros((3, 5)))
 
 
 def test_cli_falsify_writes_json_and_runs_the_controls(tmp_path):

@@ -25,9 +25,12 @@ from hmhs.app import report
 from hmhs.campaign import CampaignSpec, run_campaign
 from hmhs.campaign.runner import campaign_store
 from hmhs.errors import ConfigError, StoreError
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
 
 SEED = 20261224
-SPEC = CampaignSpec(episodes=60, chunk_size=20, seed=SEED, duration=4.0)
+SPEC = CampaignSpec(params=PAPER, episodes=60, chunk_size=20, seed=SEED, duration=4.0)
 PNG = b"\x89PNG\r\n\x1a\n" + b"\0" * 64  # signature + filler: enough for the embedding check
 
 
@@ -489,7 +492,9 @@ def test_overwrite_removes_the_earlier_results_before_any_work(tmp_path):
     out = tmp_path / "ev"
     assert _invoke(*EVAL, "--seed", "1", "--out", str(out)).exit_code == 0
     (out / "report.html").write_text("old page")
-    spec = Spec(episodes=40, chunk_size=20, seed=2, duration=2.0)
+    from hmhs.examples.intersection import IntersectionParams
+
+    spec = Spec(episodes=40, chunk_size=20, seed=2, duration=2.0, params=IntersectionParams())
     with pytest.raises(StoreError):
         open_chunks(out, spec, kind="campaign", chunks=spec.chunks, resume=False)
     with open_chunks(out, spec, kind="campaign", chunks=spec.chunks, resume=False, overwrite=True) as store:

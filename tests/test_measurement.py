@@ -9,6 +9,7 @@ import pytest
 
 from hmhs.errors import EstimatorError, ModelError, StateError
 from hmhs.examples import intersection as ix
+from hmhs.examples.intersection import IntersectionParams
 from hmhs.kinematics import advance
 from hmhs.measurement import (
     ErrorSetting,
@@ -20,6 +21,8 @@ from hmhs.measurement import (
 )
 from hmhs.supervisor.order import _admissible_one
 from hmhs.supervisor.robust import RobustOrderSupervisor
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
 
 SEED = 20261216
 P = ix.IntersectionParams()
@@ -296,8 +299,8 @@ def test_falsification_with_errors_inside_the_bounds():
     found = {}
     for robust in (True, False):
         setting = ErrorSetting(model, policy="bias", robust=robust, seed=SEED)
-        spec = FalsificationSpec(supervisor="estimator", corners=64, sobol=64, de_maxiter=0, seed=SEED,
-                                 horizon=25.0, margin_range=(1e-3, 2.0), measurement=setting)
+        spec = FalsificationSpec(params=PAPER, supervisor="estimator", corners=64, sobol=64, de_maxiter=0,
+                                 seed=SEED, horizon=25.0, margin_range=(1e-3, 2.0), measurement=setting)
         res = falsify(spec)
         found[robust] = res.collisions
         assert res.to_dict()["measurement"]["robust"] is robust

@@ -7,6 +7,9 @@ import json
 from typer.testing import CliRunner
 
 from hmhs.cli import app
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
 
 
 def _run(*args: str) -> str:
@@ -175,7 +178,7 @@ def test_interrupt_after_the_last_chunk_still_says_of_n(tmp_path, capsys):
     from hmhs.app.runs import open_chunks, recorded
     from hmhs.campaign import CampaignSpec
 
-    spec = CampaignSpec(episodes=4, chunk_size=2)
+    spec = CampaignSpec(params=PAPER, episodes=4, chunk_size=2)
 
     @recorded("evaluate")
     def body() -> None:

@@ -18,13 +18,16 @@ from hmhs.campaign.runner import CampaignSpec, run_campaign
 from hmhs.cli import main
 from hmhs.errors import ConfigError
 from hmhs.examples import four_way as fw
+from hmhs.examples.intersection import IntersectionParams
 from hmhs.examples.paper_scene import paper_intersection
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
 
 
 def test_paper_scene_campaign_metrics_equal_the_two_vehicle_campaign():
     """N = 1: the same episodes (same draws) and, per supervisor, identical metrics."""
     kw = {"episodes": 40, "seed": 7, "chunk_size": 20, "duration": 30.0}
-    a = run_campaign(CampaignSpec(**kw)).metrics
+    a = run_campaign(CampaignSpec(params=PAPER, **kw)).metrics
     b = run_campaign(CampaignSpec(params=CampaignScene(paper_intersection()), **kw)).metrics
     assert a["supervisors"] == b["supervisors"]
     assert a["campaign"]["chunk_seeds"] == b["campaign"]["chunk_seeds"]

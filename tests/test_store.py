@@ -24,9 +24,12 @@ from hmhs.campaign import CampaignSpec, run_campaign
 from hmhs.campaign import store as st
 from hmhs.campaign.runner import CampaignInterrupted, campaign_store, execute
 from hmhs.errors import StoreError
+from hmhs.examples.intersection import IntersectionParams
+
+PAPER = IntersectionParams()  # the paper's intersection (Sec. VIII): the campaign's model
 
 SEED = 20261216
-SPEC = CampaignSpec(episodes=100, chunk_size=20, seed=SEED, duration=8.0)
+SPEC = CampaignSpec(params=PAPER, episodes=100, chunk_size=20, seed=SEED, duration=8.0)
 CHILD = Path(__file__).with_name("_campaign_child.py")
 
 
@@ -85,7 +88,7 @@ def test_chunk_arrays_must_share_their_length(tmp_path):
 
 def test_records_compare_field_by_field():
     a = st.spec_record(SPEC)
-    b = st.spec_record(CampaignSpec(episodes=100, chunk_size=20, seed=SEED, duration=8.0))
+    b = st.spec_record(CampaignSpec(params=PAPER, episodes=100, chunk_size=20, seed=SEED, duration=8.0))
     assert st.spec_hash(a) == st.spec_hash(b) and st.first_difference(a, b) is None
     from hmhs.examples.intersection import IntersectionParams
 
@@ -101,16 +104,16 @@ def test_records_compare_field_by_field():
 def test_a_folder_of_another_specification_is_refused_naming_the_field(tmp_path):
     with campaign_store(SPEC, tmp_path):
         pass
-    other = CampaignSpec(episodes=100, chunk_size=20, seed=SEED + 1, duration=8.0)
+    other = CampaignSpec(params=PAPER, episodes=100, chunk_size=20, seed=SEED + 1, duration=8.0)
     with pytest.raises(StoreError) as info:
         campaign_store(other, tmp_path, resume=True)
     msg = str(info.value)
     assert "\n" not in msg and f"seed is {SEED} there, {SEED + 1} here" in msg
     with pytest.raises(StoreError, match="chunks is 5 there, 6 here"):
-        campaign_store(CampaignSpec(episodes=120, chunk_size=20, seed=SEED, duration=8.0), tmp_path,
-                       resume=True)
+        campaign_store(CampaignSpec(params=PAPER, episodes=120, chunk_size=20, seed=SEED, duration=8.0),
+                       tmp_path, resume=True)
     with pytest.raises(StoreError, match="supervisors"):
-        campaign_store(CampaignSpec(episodes=100, chunk_size=20, seed=SEED, duration=8.0,
+        campaign_store(CampaignSpec(params=PAPER, episodes=100, chunk_size=20, seed=SEED, duration=8.0,
                                     supervisors="estimator"), tmp_path, resume=True)
     with pytest.raises(StoreError, match="already holds"):  # not silently overwritten
         campaign_store(SPEC, tmp_path)
@@ -309,8 +312,8 @@ def _squares(spec: dict, i: int) -> dict:
 def test_falsification_interrupted_then_resumed_replays_to_the_same_result(tmp_path, monkeypatch):
     from hmhs.campaign import falsify as fz
 
-    spec = fz.FalsificationSpec(supervisor="estimator", corners=32, sobol=32, de_popsize=2, de_maxiter=2,
-                                horizon=10.0, seed=SEED)
+    spec = fz.FalsificationSpec(params=PAPER, supervisor="estimator", corners=32, sobol=32, de_popsize=2,
+                                de_maxiter=2, horizon=10.0, seed=SEED)
     ref = fz.falsify(spec).to_dict()
     real = fz.evaluate
     calls = {"n": 0}
@@ -334,8 +337,8 @@ def test_falsification_interrupted_then_resumed_replays_to_the_same_result(tmp_p
             s.pop("seconds")
     assert json.dumps(res, sort_keys=True) == json.dumps(ref, sort_keys=True)
     # a stored batch computed for other candidates is refused, not silently reused
-    other = fz.FalsificationSpec(supervisor="estimator", corners=32, sobol=32, de_popsize=2, de_maxiter=2,
-                                 horizon=10.0, seed=SEED + 1)
+    other = fz.FalsificationSpec(params=PAPER, supervisor="estimator", corners=32, sobol=32, de_popsize=2,
+                                 de_maxiter=2, horizon=10.0, seed=SEED + 1)
     with st.open_store(tmp_path, spec, kind="falsify", resume=True) as store:
         with pytest.raises(StoreError, match="other candidates"):
             fz.falsify(other, store=store)

@@ -123,8 +123,10 @@ def check_campaign(spec: Any, given: dict[str, Any] | None = None) -> None:
     check_steps(name("duration"), float(spec.duration), dt)
     check_delays(spec.measurement, dt, "--" if given.get("measurement") is not None else "measurement.")
     if spec.measurement is not None:  # delay queues: one array of the chunk's states per step
-        scene = getattr(spec.params, "scene", None)
-        states = 4 if scene is None else 2 * scene.n_agents + 2
+        from hmhs.campaign.core import CampaignScene
+
+        params = spec.params
+        states = 2 * params.scene.n_agents + 2 if isinstance(params, CampaignScene) else 4
         m = spec.measurement.model
         queued = 1 + round(float(m.measurement_delay) / dt) + round(float(m.actuation_delay) / dt)
         need = int(spec.chunk_size) * queued * states * DELAY_BYTES_PER_STATE

@@ -69,6 +69,23 @@ def plugin_builder(name: str) -> Any:
                           f"pip install 'hmhs[{name}]' ({exc})", name) from None
 
 
+def check_model(params: Any) -> None:
+    """A campaign's or falsifier's model: a :class:`CampaignScene`, or a two-vehicle model with
+    the fields of ``hmhs.examples.intersection.IntersectionParams`` and its ``scene()``.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``params`` when it is neither (e.g. not given).
+    """
+    if isinstance(params, CampaignScene):
+        return
+    if not (callable(getattr(params, "scene", None)) and hasattr(params, "dt") and hasattr(params, "d_bar")):
+        raise field_error(ConfigError, "params",
+                          "must be the model to simulate: a CampaignScene or a two-vehicle model such as "
+                          "hmhs.examples.intersection.IntersectionParams()", type(params).__name__)
+
+
 def check_supervisors(names: Any) -> tuple[str, ...]:
     """Validate a supervisor selection: ``"all"``, one name, comma-separated names or a sequence.
 
@@ -114,9 +131,9 @@ def model_context(params: Any) -> Any:
     :class:`SceneContext`)."""
     if isinstance(params, CampaignScene):
         return scene_context(params)
-    from hmhs.examples.paper_scene import paper_intersection
-
-    ctx = scene_context(CampaignScene(paper_intersection(params)))
+    # a two-vehicle model (IntersectionParams) brings its own scene of one agent: the campaign
+    # needs its fields (L1 ... window) and its scene(), not the module that defines it
+    ctx = scene_context(CampaignScene(params.scene()))
     return ModelContext(params=params, scene=ctx, capture_initial=ctx.capture_initial)
 
 

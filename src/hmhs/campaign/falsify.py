@@ -37,22 +37,16 @@ from __future__ import annotations
 
 import math
 import time
-from dataclasses import dataclass, field
+from dataclasses import dataclass
 from typing import Any
 
 import numpy as np
 
-from hmhs.campaign.core import SUPERVISORS, model_context, run_variant
+from hmhs.campaign.core import SUPERVISORS, check_model, model_context, run_variant
 from hmhs.campaign.store import cached
 from hmhs.errors import ConfigError, field_error
 
 _BASE = 7
-
-
-def _default_params() -> Any:
-    from hmhs.examples.intersection import IntersectionParams
-
-    return IntersectionParams()
 
 
 @dataclass(frozen=True)
@@ -79,7 +73,8 @@ class FalsificationSpec:
     p1_range, margin_range : (float, float)
     stop_at_first : bool
         Stop at the first collision (negative controls: time to find one).
-    params : IntersectionParams
+    params : IntersectionParams or CampaignScene
+        The model to falsify (required: e.g. ``hmhs.examples.intersection.IntersectionParams()``).
     measurement : hmhs.measurement.ErrorSetting, optional
         Noisy, delayed sensing (docs/noise.md); starts whose first consistent box admits no
         input are not counterexamples.
@@ -99,10 +94,11 @@ class FalsificationSpec:
     p1_range: tuple[float, float] = (300.0, 495.0)
     margin_range: tuple[float, float] = (1e-3, 2.0)
     stop_at_first: bool = False
-    params: Any = field(default_factory=_default_params)
+    params: Any = None
     measurement: Any = None
 
     def __post_init__(self) -> None:
+        check_model(self.params)
         if self.supervisor not in SUPERVISORS and not str(self.supervisor).startswith("ignore:"):
             raise field_error(
                 ConfigError, "supervisor", f"must be one of {list(SUPERVISORS)}", self.supervisor

@@ -41,6 +41,7 @@ from hmhs.campaign.core import (
     PLUGIN_SUPERVISORS,
     SUPERVISORS,
     assert_correct,
+    check_model,
     check_supervisors,
     model_context,
     run_variant,
@@ -56,12 +57,6 @@ from hmhs.campaign.stats import (
 )
 from hmhs.campaign.store import ChunkStore, open_store
 from hmhs.errors import ConfigError, field_error
-
-
-def _default_params() -> Any:
-    from hmhs.examples.intersection import IntersectionParams
-
-    return IntersectionParams()
 
 
 class ChunkedSpec:
@@ -108,8 +103,9 @@ class CampaignSpec(ChunkedSpec):
     duration : float
         Simulated time per episode (s); steps = round(duration / dt).
     distribution : EpisodeDistribution
-    params : IntersectionParams
-        The model the supervisors and estimators assume.
+    params : IntersectionParams or CampaignScene
+        The model the supervisors and estimators assume (required: e.g.
+        ``hmhs.examples.intersection.IntersectionParams()``, the paper's).
     disturbance_scale : float
         Real disturbance bound = scale × d̄ (> 1: the plant violates the model; a negative
         control). Correctness (Def. 10 (i)) is asserted only when scale <= 1.
@@ -124,11 +120,12 @@ class CampaignSpec(ChunkedSpec):
     chunk_size: int = 5000
     duration: float = 60.0
     distribution: EpisodeDistribution = field(default_factory=EpisodeDistribution)
-    params: Any = field(default_factory=_default_params)
+    params: Any = None
     disturbance_scale: float = 1.0
     measurement: Any = None
 
     def __post_init__(self) -> None:
+        check_model(self.params)
         self._check_chunking()
         object.__setattr__(self, "supervisors", check_supervisors(self.supervisors))
         d = float(self.duration)

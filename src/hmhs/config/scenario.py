@@ -558,9 +558,9 @@ class ScenarioModel:
         spec = CampaignSpec(
             distribution=EpisodeDistribution(**as_tuples(camp.distribution)), params=params, **settings
         )
-        if hasattr(params, "scene"):  # a campaign scene: its own supervisor names
-            from hmhs.campaign.core import check_scene_supervisors
+        from hmhs.campaign.core import CampaignScene, check_scene_supervisors
 
+        if isinstance(params, CampaignScene):  # a scene: its own supervisor names
             check_scene_supervisors(spec.supervisors, params.scene)
         return spec
 

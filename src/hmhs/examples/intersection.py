@@ -213,6 +213,20 @@ class IntersectionParams:
         """The parameters as a plain dict (for summary files)."""
         return {k: float(v) for k, v in asdict(self).items()}
 
+    def scene(self) -> Any:
+        """This model as an ``hmhs.scene.Scene`` of one agent (:func:`paper_intersection`):
+        what a campaign (``hmhs.campaign``) builds its supervisors, estimators and capture sets
+        from.
+
+        Examples
+        --------
+        >>> from hmhs.examples.intersection import IntersectionParams
+        >>> s = IntersectionParams().scene()
+        >>> s.n_agents, s.agents[0].zones[0].ego, s.dt
+        (1, (500.0, 550.0), 0.1)
+        """
+        return paper_intersection(self)
+
 
 def params_or_default(params: IntersectionParams | None) -> IntersectionParams:
     if params is None:
@@ -270,6 +284,51 @@ def agents(params: IntersectionParams | None = None) -> tuple[LongitudinalDynami
         LongitudinalDynamics(p.vmin, p.vmax, k1=p.k1, k2=p.k2, k3=p.k3),
         LongitudinalDynamics(p.vmin, p.vmax, k1=1.0, k2=0.0, k3=0.0),
     )
+
+
+def paper_intersection(params: Any = None, **overrides: float) -> Any:
+    """The intersection of Sec. VIII as a scene (N = 1).
+
+    Parameters
+    ----------
+    params : IntersectionParams, optional
+        Default: ``IntersectionParams()``.
+    **overrides : float
+        Field overrides (``IntersectionParams.with_overrides``: validated, unknown names refused).
+
+    Examples
+    --------
+    >>> from hmhs.examples.intersection import paper_intersection
+    >>> s = paper_intersection(dt=0.05)
+    >>> s.dt, s.agents[0].name, s.plan_family
+    (0.05, 'vehicle2', 'constant')
+    """
+    from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
+
+    p = IntersectionParams() if params is None else params_or_default(params)
+    if overrides:
+        p = p.with_overrides(**overrides)
+    ego, car2 = agents(p)
+    q1, q2, q3 = Q1, Q2, Q3
+    agent = Agent(
+        name="vehicle2",
+        dynamics=car2,
+        modes=tuple(Mode(q, p.beta[q]) for q in MODES),
+        d_bar=p.d_bar,
+        zones=(ConflictZone(ego=(p.L1, p.U1), agent=(p.L2, p.U2)),),
+        transitions={("a", SIGMA): "c", ("c", SIGMA): "b"},
+        initial_modes=frozenset(MODES),
+        estimator=EstimatorSpec(
+            modes=(q1, q2, q3),
+            events=(Y_CB, Y_B),
+            transitions={(q1, Y_CB): q2, (q1, Y_B): q3, (q2, Y_B): q3},
+            initial=q1,
+            names=tuple(ESTIMATE_NAMES[q] for q in (q1, q2, q3)),
+        ),
+        detection=MovingAverageDetection({Y_CB: 0.0, Y_B: -p.d_bar}),
+    )
+    return Scene(ego=ego, u_bounds=(p.u_low, p.u_high), agents=(agent,), dt=p.dt,
+                 window=p.window, family="constant", name="paper-intersection")
 
 
 def game(params: IntersectionParams | None = None) -> TwoAgentGame:
