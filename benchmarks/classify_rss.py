@@ -55,6 +55,7 @@ def main() -> None:
     priorities = dict(p.split("=", 1) for p in args.priority) or None
 
     from hmhs import config
+    from hmhs.app.evaluate import campaign_spec
     from hmhs.campaign.core import ModelContext, model_context
     from hmhs.campaign.episodes import desired_input, sample_episodes
     from hmhs.campaign.runner import chunk_seed
@@ -83,7 +84,7 @@ def main() -> None:
             return u, u != ud
 
     model = config.load(config.example_path(args.example))
-    spec = model.campaign_spec(episodes=args.episodes, seed=args.seed, chunk_size=args.chunk_size,
+    spec = campaign_spec(model, episodes=args.episodes, seed=args.seed, chunk_size=args.chunk_size,
                                duration=args.duration, supervisors="rss")
     params = spec.params
     ctx = model_context(params)

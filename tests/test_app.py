@@ -126,8 +126,7 @@ def test_library_modules_do_not_import_the_application_layer_or_examples():
     src = Path(__file__).resolve().parents[1] / "src" / "hmhs"
     core = [p for p in src.rglob("*.py")
             if not {"app", "examples"} & set(p.relative_to(src).parts)
-            and p.name not in ("cli.py", "__main__.py")
-            and p.relative_to(src).as_posix() != "config/scenario.py"]
+            and p.name not in ("cli.py", "__main__.py")]
     for path in core:
         text = path.read_text(encoding="utf-8")
         assert "from hmhs.examples" not in text and "import hmhs.examples" not in text, path

@@ -30,8 +30,10 @@ ARGS = ["--episodes", "160", "--chunk-size", "20", "--duration", "10", "--seed",
 
 
 def _spec():
+    from hmhs.app.evaluate import campaign_spec
+
     model = config.load(config.example_path("intersection"))
-    return model.campaign_spec(episodes=160, chunk_size=20, duration=10.0, seed=SEED)
+    return campaign_spec(model, episodes=160, chunk_size=20, duration=10.0, seed=SEED)
 
 
 def comparable(metrics: dict) -> str:

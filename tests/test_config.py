@@ -54,7 +54,7 @@ def test_shipped_examples_are_listed_and_valid():
 
 
 def test_intersection_file_gives_the_builtin_params(paper):
-    assert paper.intersection_params() == I.IntersectionParams()
+    assert I.params_from_file(paper) == I.IntersectionParams()
     assert paper.mode_sequence == I.MODES
     assert paper.estimator.modes == I.estimator().modes
     assert paper.estimator.transitions == I.estimator().transitions
@@ -103,7 +103,7 @@ def test_non_default_parameters_map_one_to_one():
         params = I.IntersectionParams().with_overrides(
             k2=0.0, k3=0.05, L1=480.0, U1=530.0, d_bar=0.35, window=0.5, dt=0.05
         )
-        assert model.intersection_params() == params
+        assert I.params_from_file(model) == params
         x = random_states(params, 5_000, seed=3)
         for q, cap in I.capture_sets(params).items():
             np.testing.assert_array_equal(model.capture_sets()[q].contains(x), cap.contains(x))
@@ -115,7 +115,7 @@ def test_non_default_parameters_map_one_to_one():
 def test_structure_differing_from_builtin_is_named():
     model = config.load(config.example_path("crossing"))
     with pytest.raises(ConfigError, match=r"^agents\.uncontrolled\.modes: differs"):
-        model.intersection_params()
+        I.params_from_file(model)
 
 
 # --- the detection rule ----------------------------------------------------------------------------
@@ -241,7 +241,7 @@ def test_cli_init_writes_a_template_that_loads_as_the_paper(tmp_path, capsys, mo
     assert code == 0, err
     text = target.read_text()
     assert text.count("#") > 30  # commented
-    assert config.loads(text).intersection_params() == I.IntersectionParams()
+    assert I.params_from_file(config.loads(text)) == I.IntersectionParams()
     code, out, err = cli(capsys, monkeypatch, "init", str(target))
     assert code == 2 and "exists" in err and err.count("\n") == 1
     assert cli(capsys, monkeypatch, "init", str(target), "--force")[0] == 0
@@ -296,15 +296,38 @@ def test_cli_run_config_writes_the_summary_of_run_intersection(tmp_path, capsys,
 
 
 def test_campaign_spec_from_file_equals_the_builtin_and_runs_the_same(paper):
+    from hmhs.app.evaluate import campaign_spec
     from hmhs.campaign.runner import CampaignSpec
 
-    spec = paper.campaign_spec(episodes=12, chunk_size=6, duration=4.0, seed=5)
+    spec = campaign_spec(paper, episodes=12, chunk_size=6, duration=4.0, seed=5)
     assert spec == CampaignSpec(episodes=12, chunk_size=6, duration=4.0, seed=5,
                                 params=I.IntersectionParams())
     # the shipped file's own [campaign] is the built-in campaign: 10 000 episodes x 600 steps
-    full = paper.campaign_spec()
+    full = campaign_spec(paper)
     assert full == CampaignSpec(episodes=10000, params=I.IntersectionParams())
     assert full.steps == 600
+
+
+@pytest.mark.parametrize("errors", [False, True])
+def test_the_file_as_a_scene_of_one_agent_runs_the_paper_campaign_exactly(paper, errors):
+    """One world: the intersection file's campaign scene (its default campaign_spec) and the
+    paper's parameter record give the same metrics per supervisor, with and without errors."""
+    import dataclasses
+
+    from hmhs.app.evaluate import campaign_spec
+    from hmhs.campaign.core import CampaignScene
+    from hmhs.campaign.runner import run_campaign
+    from hmhs.measurement import ErrorSetting, MeasurementModel
+
+    scene = paper.campaign_spec(episodes=60, chunk_size=30, seed=7, duration=30.0)
+    record = campaign_spec(paper, episodes=60, chunk_size=30, seed=7, duration=30.0)
+    assert isinstance(scene.params, CampaignScene) and isinstance(record.params, I.IntersectionParams)
+    if errors:
+        setting = ErrorSetting(MeasurementModel(0.2, 0.1, 0.1, 0.1), policy="random", seed=3)
+        scene, record = (dataclasses.replace(s, measurement=setting) for s in (scene, record))
+    a, b = run_campaign(scene).metrics, run_campaign(record).metrics
+    assert a["supervisors"] == b["supervisors"]
+    assert a["supervisors"]["none"]["collisions"] > 0
 
 
 def test_campaign_distribution_reaches_episode_distribution_and_typos_are_named():

@@ -95,7 +95,7 @@ def evaluate(
     from hmhs import config
 
     model = config.load(source if is_file else config.example_path(source))
-    spec, name = model.campaign_spec(**overrides), model.name
+    spec, name = campaign_spec(model, **overrides), model.name
     limits.check_campaign(spec, overrides)  # episodes, chunks, steps, delays: before any work
     extra = {"scenario": {"name": model.name, "config": model.source}}
     check_execution(workers, scheduler)
@@ -106,6 +106,27 @@ def evaluate(
         figures=figures, extra=extra,
         resume=resume, listen=listen, overwrite=overwrite,
     )
+
+
+def campaign_spec(model: Any, **overrides: Any) -> Any:
+    """The campaign a loaded file runs (``hmhs evaluate --config``, ``hmhs falsify --config``).
+
+    A two-agent file of the paper's intersection structure runs with the paper's parameter record
+    (``hmhs.examples.intersection.params_from_file``): the same metrics per supervisor as its
+    scene of one agent, and the records of the shipped ``intersection`` campaign. Every other file
+    runs its ``campaign_spec()`` (a scene).
+    """
+    from hmhs import config
+
+    if isinstance(model, config.ScenarioModel):
+        from hmhs.examples.intersection import params_from_file
+
+        try:
+            return model.campaign_spec(params=params_from_file(model), **overrides)
+        except ConfigError as exc:
+            if "differs from the built-in intersection model's structure" not in str(exc):
+                raise
+    return model.campaign_spec(**overrides)
 
 
 def run_spec(

@@ -61,7 +61,9 @@ def falsify(
         from hmhs import config
 
         model = config.load(example)
-        params = model.campaign_spec().params
+        from hmhs.app.evaluate import campaign_spec
+
+        params = campaign_spec(model).params
         example = model.name
         if measurement is None:
             measurement = model.measurement

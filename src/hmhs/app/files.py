@@ -61,10 +61,12 @@ def _check_sizes(model: object) -> None:
     steps = limits.check_steps("run.duration", float(m.spec.run.duration), m.dt)
     limits.check_run_memory("run.duration", steps, 4, 2)
     limits.check_delays(m.measurement, m.dt, "measurement.")
+    from hmhs.app.evaluate import campaign_spec
+
     try:
-        spec = m.campaign_spec()
+        spec = campaign_spec(m)
     except HmhsError:
-        return  # not of the campaign model's structure: ``hmhs evaluate`` says so itself
+        return  # a campaign this file cannot run: ``hmhs evaluate`` says so itself
     limits.check_campaign(spec)
 
 

@@ -522,22 +522,21 @@ class ScenarioModel:
             record=record,
         )
 
-    def campaign_spec(self, **overrides: Any) -> Any:
+    def campaign_spec(self, params: Any = None, **overrides: Any) -> Any:
         """``hmhs.campaign.CampaignSpec`` of ``[campaign]`` (keyword overrides: episodes, seed,
         chunk_size, duration, supervisors, disturbance_scale).
 
-        A file with the built-in intersection model's structure (:meth:`intersection_params`)
-        runs that model's campaign; any other file runs as a scene of one agent
-        (:meth:`campaign_model`): the same controlled vehicle, hidden driver, estimator and
-        detection rule, with the initial-state boxes ``p1, v1, p2, v2`` of
-        ``[campaign.distribution]``.
+        The model is the file as a scene of one agent (:meth:`campaign_model`): the same
+        controlled vehicle, hidden driver, estimator and detection rule, with the initial-state
+        boxes ``p1, v1, p2, v2`` of ``[campaign.distribution]``. ``params`` gives another model
+        of the same file instead: ``hmhs.examples.intersection.params_from_file(model)`` for a
+        file of the paper's intersection structure (what ``hmhs evaluate --config`` runs there;
+        the same metrics per supervisor, and the parameter record of that model).
         """
         from hmhs.campaign.episodes import EpisodeDistribution
         from hmhs.campaign.runner import CampaignSpec
 
-        try:
-            params = self.intersection_params()
-        except ConfigError:
+        if params is None:
             params = self.campaign_model()
         camp = self.spec.campaign
         settings = {
@@ -567,10 +566,11 @@ class ScenarioModel:
     def campaign_model(self) -> Any:
         """The file as a campaign scene of one agent (``hmhs.campaign.core.CampaignScene``).
 
-        The scene is :func:`hmhs.simulate.two_vehicle_scene` of the supervised closed loop with
-        the hidden driver's whole chain of modes (a campaign draws the mode sequence; Sec. VIII's
-        a -> c -> b has three), Prop. 15 as the plan family. Its initial-state boxes are
-        ``[campaign.distribution]``'s ``p1, v1`` (controlled vehicle) and ``p2, v2``.
+        The scene's agent is the hidden driver with its whole chain of modes (a campaign draws the
+        mode sequence; Sec. VIII's a -> c -> b has three), the file's estimator and moving-average
+        thresholds; the ego is the controlled vehicle; Prop. 15 is the plan family. Its
+        initial-state boxes are ``[campaign.distribution]``'s ``p1, v1`` (controlled vehicle) and
+        ``p2, v2``.
 
         Raises
         ------
@@ -579,11 +579,10 @@ class ScenarioModel:
             ``[vmin, vmax]``, or a positive ``initial_mode_weights`` entry for a mode outside
             ``agents.uncontrolled.initial_modes``.
         """
-        import dataclasses
 
         from hmhs.campaign.core import CampaignScene
         from hmhs.campaign.episodes import EpisodeDistribution
-        from hmhs.simulate import two_vehicle_scene
+        from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
 
         c, u = self.spec.agents.controlled, self.spec.agents.uncontrolled
         names = list(u.modes)
@@ -609,53 +608,25 @@ class ScenarioModel:
                 raise invalid("campaign.distribution.initial_mode_weights",
                               f"must be 0 for mode {q!r}: it is not in agents.uncontrolled.initial_modes",
                               list(dist.initial_mode_weights))
-        loop = dataclasses.replace(self, mode_sequence=tuple(chain)).closed_loop(supervised=True)
-        scene = two_vehicle_scene(loop)
-        # the file's names in tables and supervisor names (ignore:<agent>)
-        scene = dataclasses.replace(scene, name=self.name,
-                                    agents=(dataclasses.replace(scene.agents[0], name=u.name),))
-        return CampaignScene(scene, positions=(dist.p1, dist.p2), speeds=(dist.v1, dist.v2))
-
-    def intersection_params(self) -> Any:
-        """The ``IntersectionParams`` of this file if it has the built-in model's structure.
-
-        The built-in model (``hmhs.examples.intersection``) fixes the modes a -> c -> b, one event,
-        equal speed bounds, the estimator of Sec. VIII and the thresholds ``(0, −d̄)``.
-
-        Raises
-        ------
-        ConfigError
-            Naming the first field that departs from that structure.
-        """
-        from hmhs.examples.intersection import IntersectionParams
-
-        s = self.spec
-        c, u = s.agents.controlled, s.agents.uncontrolled
-        checks = [
-            ("agents.uncontrolled.modes", list(u.modes) == ["a", "c", "b"]),
-            ("agents.uncontrolled.transitions",
-             {(t.source, t.target) for t in u.transitions} == {("a", "c"), ("c", "b")}
-             and len({t.event for t in u.transitions}) == 1),
-            ("agents.uncontrolled.vmin", (u.vmin, u.vmax) == (c.vmin, c.vmax)),
-            ("agents.uncontrolled.initial_modes",
-             u.initial_modes is None or set(u.initial_modes) == {"a", "b", "c"}),
-            ("estimator.modes",
-             [frozenset(q) for q in s.estimator.modes]
-             == [frozenset("abc"), frozenset("cb"), frozenset("b")]),
-            ("estimator.rule.thresholds",
-             sorted(s.estimator.rule.thresholds.values()) == [-u.d_bar, 0.0]),
-        ]
-        for path, ok in checks:
-            if not ok:
-                raise invalid(path, "differs from the built-in intersection model's structure")
-        return IntersectionParams(
-            L1=c.conflict[0], U1=c.conflict[1], L2=u.conflict[0], U2=u.conflict[1],
-            u_low=c.u_low, u_high=c.u_high, d_bar=u.d_bar,
-            beta_a=u.modes["a"].beta, beta_c=u.modes["c"].beta, beta_b=u.modes["b"].beta,
-            k1=c.k1, k2=c.k2, k3=c.k3, vmin=c.vmin, vmax=c.vmax, dt=s.supervisor.dt,
-            window=s.estimator.rule.window,
+        est, rule = self.estimator, self.spec.estimator.rule
+        setting = self.measurement
+        agent = Agent(
+            name=u.name, dynamics=self.game.agent2,
+            modes=tuple(Mode(q, self.beta[q]) for q in chain), d_bar=self.d_bar,
+            zones=(ConflictZone(ego=tuple(c.conflict), agent=tuple(u.conflict)),),
+            transitions=tuple((a, "sigma", b) for a, b in zip(chain, chain[1:], strict=False)),
+            initial_modes=frozenset(q0),
+            estimator=EstimatorSpec(modes=est.modes, events=est.events, transitions=est.transitions,
+                                    initial=est.initial, names=self.estimate_names),
+            # the scene's own moving-average rule (not a factory of the file's rule), so that a
+            # campaign's measurement errors lower its thresholds as for every scene (docs/noise.md)
+            detection=MovingAverageDetection(dict(rule.thresholds)),
+            envelope=None if setting is None else setting.envelope,
         )
-
+        scene = Scene(ego=self.game.agent1, u_bounds=(c.u_low, c.u_high), agents=(agent,), dt=self.dt,
+                      window=rule.window, family="constant", name=self.name,
+                      measurement=None if setting is None else setting.model)
+        return CampaignScene(scene, positions=(dist.p1, dist.p2), speeds=(dist.v1, dist.v2))
 
 def _schedule_policy(schedule: Sequence[tuple[float, float]]) -> Callable[[float, np.ndarray], np.ndarray]:
     """Piecewise-constant desired input: ``schedule[i][1]`` from time ``schedule[i][0]`` on."""

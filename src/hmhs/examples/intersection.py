@@ -36,7 +36,7 @@ import numpy as np
 from hmhs import tolerances
 from hmhs.capture import describe_estimate
 from hmhs.detection import MovingAverageThresholdRule, SilentRule
-from hmhs.errors import ModelError, field_error
+from hmhs.errors import ConfigError, ModelError, field_error
 
 if TYPE_CHECKING:  # imported lazily at run time: keeps `import hmhs.examples.intersection` light
     from hmhs.estimator import Estimator
@@ -237,6 +237,54 @@ def params_or_default(params: IntersectionParams | None) -> IntersectionParams:
 
 
 # --- model ----------------------------------------------------------------------------------
+
+
+def params_from_file(model: Any) -> IntersectionParams:
+    """The ``IntersectionParams`` of a two-agent scenario file (``hmhs.config.ScenarioModel``) of
+    this model's structure: what ``hmhs evaluate --config`` and ``hmhs falsify --config`` run for
+    such a file (the same metrics per supervisor as the file's scene of one agent).
+
+    The built-in model (``hmhs.examples.intersection``) fixes the modes a -> c -> b, one event,
+    equal speed bounds, the estimator of Sec. VIII and the thresholds ``(0, −d̄)``.
+
+    Raises
+    ------
+    ConfigError
+        Naming the first field that departs from that structure.
+
+    Examples
+    --------
+    >>> from hmhs import config
+    >>> from hmhs.examples.intersection import IntersectionParams, params_from_file
+    >>> params_from_file(config.load(config.example_path("intersection"))) == IntersectionParams()
+    True
+    """
+    s = model.spec
+    c, u = s.agents.controlled, s.agents.uncontrolled
+    checks = [
+        ("agents.uncontrolled.modes", list(u.modes) == ["a", "c", "b"]),
+        ("agents.uncontrolled.transitions",
+         {(t.source, t.target) for t in u.transitions} == {("a", "c"), ("c", "b")}
+         and len({t.event for t in u.transitions}) == 1),
+        ("agents.uncontrolled.vmin", (u.vmin, u.vmax) == (c.vmin, c.vmax)),
+        ("agents.uncontrolled.initial_modes",
+         u.initial_modes is None or set(u.initial_modes) == {"a", "b", "c"}),
+        ("estimator.modes",
+         [frozenset(q) for q in s.estimator.modes]
+         == [frozenset("abc"), frozenset("cb"), frozenset("b")]),
+        ("estimator.rule.thresholds",
+         sorted(s.estimator.rule.thresholds.values()) == [-u.d_bar, 0.0]),
+    ]
+    for path, ok in checks:
+        if not ok:
+            raise field_error(ConfigError, path, "differs from the built-in intersection model's structure")
+    return IntersectionParams(
+        L1=c.conflict[0], U1=c.conflict[1], L2=u.conflict[0], U2=u.conflict[1],
+        u_low=c.u_low, u_high=c.u_high, d_bar=u.d_bar,
+        beta_a=u.modes["a"].beta, beta_c=u.modes["c"].beta, beta_b=u.modes["b"].beta,
+        k1=c.k1, k2=c.k2, k3=c.k3, vmin=c.vmin, vmax=c.vmax, dt=s.supervisor.dt,
+        window=s.estimator.rule.window,
+    )
 
 
 def system(params: IntersectionParams | None = None) -> HiddenModeSystem:
