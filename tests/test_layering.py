@@ -83,3 +83,58 @@ def test_no_import_circle_between_modules():
                     if not (b.startswith(a + ".") or a.startswith(b + "."))])
     cycles = [c for c in nx.simple_cycles(g) if len(c) <= 6]
     assert not cycles, f"import circles: {cycles}"
+
+
+#: The house's tiers, lowest first: a module imports only modules of its own tier or below
+#: (docs/architecture.md). The core is every module not named here; ``hmhs.provenance`` (a record
+#: of a run's specification, built on the campaign store) sits with the campaigns; the shipped
+#: models (examples, scenes) are leaves only the application layer (and tests, benchmarks) import.
+TIERS: tuple[tuple[str, tuple[str, ...]], ...] = (
+    ("campaign", ("hmhs.campaign", "hmhs.provenance")),
+    ("integrations and files", ("hmhs.integrations", "hmhs.config")),
+    ("shipped models", ("hmhs.examples", "hmhs.scenes")),
+    ("application", ("hmhs.app", "hmhs.cli", "hmhs.__main__")),
+)
+
+
+def tier(module: str) -> int:
+    """0 for the core, then the index in :data:`TIERS` plus one."""
+    for rank, (_, prefixes) in enumerate(TIERS, start=1):
+        if any(module == p or module.startswith(p + ".") for p in prefixes):
+            return rank
+    return 0
+
+
+def upward_imports(root: Path = SRC) -> list[str]:
+    """Each import of a module of a higher tier. ``hmhs`` itself (the package's lazy re-exports of
+    the public API) is not a module of any tier, and importing it names no tier."""
+    found = []
+    for a, targets in import_graph(root).items():
+        if a == "hmhs":
+            continue
+        for b in sorted(targets):
+            if b != "hmhs" and tier(b) > tier(a):
+                found.append(f"{a} ({TIERS[tier(a) - 1][0] if tier(a) else 'core'}) imports {b} "
+                             f"({TIERS[tier(b) - 1][0]})")
+    return found
+
+
+def test_no_module_imports_a_higher_tier():
+    found = upward_imports()
+    assert not found, "upward imports:\n" + "\n".join(found)
+
+
+def test_the_tier_check_sees_an_upward_import(tmp_path):
+    pkg = tmp_path / "hmhs"
+    (pkg / "campaign").mkdir(parents=True)
+    (pkg / "examples").mkdir()
+    (pkg / "__init__.py").write_text("")
+    (pkg / "campaign" / "__init__.py").write_text("")
+    (pkg / "examples" / "__init__.py").write_text("")
+    (pkg / "examples" / "paper.py").write_text("X = 1\n")
+    (pkg / "sets.py").write_text("def f():\n    from hmhs.campaign import runner\n")
+    (pkg / "campaign" / "runner.py").write_text("from hmhs.examples.paper import X\n")
+    found = set(upward_imports(tmp_path))
+    assert found == {"hmhs.sets (core) imports hmhs.campaign (campaign)",
+                     "hmhs.sets (core) imports hmhs.campaign.runner (campaign)",
+                     "hmhs.campaign.runner (campaign) imports hmhs.examples.paper (shipped models)"}
