@@ -30,7 +30,7 @@ GROUPS: tuple[tuple[int, str, tuple[str, ...], str], ...] = (
     (0, "sets", ("hmhs.sets",), "Box, BoxUnion, GridSet"),
     (1, "model", ("hmhs.model", "hmhs.kinematics", "hmhs.detection", "hmhs.estimator",
                   "hmhs.measurement", "hmhs.monitor", "hmhs.set_membership"),
-     "H (Def. 1-4), estimators (Def. 10), sensing"),
+     "H (Def. 1-4), estimators, sensing"),
     (1, "pre", ("hmhs.pre",), "Pre: Prop. 15, grid, interval"),
     (2, "capture", ("hmhs.capture", "hmhs.assumptions"), "Alg. 1, Lemma 1, Thm. 5"),
     (2, "supervisor", ("hmhs.supervisor",), "decisions (eq. (3)-(4)), plans"),
