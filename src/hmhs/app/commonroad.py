@@ -6,14 +6,13 @@ Each checks its arguments and the output folder before any work, calls
 
 from __future__ import annotations
 
-import json
 import math
 import os
 import time
 from pathlib import Path
 from typing import Any
 
-from hmhs.app.output import output_folder, save_figure, write_file
+from hmhs.app.output import json_text, output_folder, save_figure, write_file
 from hmhs.app.runs import open_chunks, record_run, recorded
 from hmhs.errors import ConfigError, field_error
 
@@ -123,7 +122,7 @@ def run(scenario: str, out: str = "runs/commonroad", ego: int | None = None, ban
     summary["ego"] = "planning problem" if problem else int(ego)
     summary["bands"] = {"name": b.name, "beta": list(b.beta), "d_bar": b.d_bar, "window": b.window,
                         "thresholds": list(b.thresholds), "envelope": list(b.envelope)}
-    write_file(folder / "summary.json", json.dumps(summary, indent=2) + "\n")
+    write_file(folder / "summary.json", json_text(summary) + "\n")  # NaN -> null, as every result file
     written = ["summary.json"]
     if figures:
         title = f"{sc.name}: planning problem {sc.problems[0].id}" if problem else None
