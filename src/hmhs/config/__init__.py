@@ -50,7 +50,7 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 from pydantic import ValidationError
 
@@ -62,6 +62,7 @@ from hmhs.config.schema import ScenarioFile, SceneFile
 from hmhs.detection import MovingAverageThresholdRule
 
 __all__ = [
+    "FileModel",
     "ScenarioFile",
     "ScenarioModel",
     "MovingAverageThresholdRule",
@@ -83,6 +84,47 @@ __all__ = [
     "MAX_STEPS",
     "MAX_FILE_BYTES",
 ]
+
+
+@runtime_checkable
+class FileModel(Protocol):
+    """What :func:`load` returns for every file: a two-agent file's :class:`ScenarioModel` and a
+    scene file's :class:`SceneModel` both have these, with the same meaning.
+
+    Attributes
+    ----------
+    name, source : str, str or None
+        The file's ``name`` and where it was read from.
+    dt : float
+        The sampling step of the supervisor and the estimators.
+    scene : hmhs.scene.Scene
+        The model (a two-agent file: a scene of one agent).
+    measurement : hmhs.measurement.ErrorSetting or None
+        The ``[measurement]`` table.
+
+    Methods ``campaign_model()`` (``hmhs.campaign.core.CampaignScene``: the scene and the
+    initial-state boxes of ``[campaign]``), ``campaign_spec(**overrides)``
+    (``hmhs.campaign.CampaignSpec``) and ``scenario(duration=, seed=)`` (the ``[run]``).
+
+    Examples
+    --------
+    >>> from hmhs import config
+    >>> models = [config.load(config.example_path(n)) for n in ("crossing", "four-way")]
+    >>> [isinstance(m, config.FileModel) for m in models], [m.scene.n_agents for m in models]
+    ([True, True], [1, 3])
+    """
+
+    name: str
+    source: str | None
+    dt: float
+    scene: Any
+    measurement: Any
+
+    def campaign_model(self) -> Any: ...
+
+    def campaign_spec(self, **overrides: Any) -> Any: ...
+
+    def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any: ...
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -126,7 +168,7 @@ def _toml(text: str, source: str) -> dict[str, Any]:
         raise invalid(source, "TOML syntax error: nested too deeply") from None
 
 
-def from_dict(data: Mapping[str, Any], source: str | None = None) -> ScenarioModel | SceneModel:
+def from_dict(data: Mapping[str, Any], source: str | None = None) -> FileModel:
     """Validate a scenario given as a mapping (the parsed TOML) and build its objects.
 
     A file whose ``agents`` is an array of tables (``[[agents]]``) is a scene file of N agents
@@ -139,14 +181,14 @@ def from_dict(data: Mapping[str, Any], source: str | None = None) -> ScenarioMod
     return build(spec, source=source)
 
 
-def loads(text: str, source: str = "<string>") -> ScenarioModel:
+def loads(text: str, source: str = "<string>") -> FileModel:
     """Parse, validate and build a scenario from TOML text."""
     if not isinstance(text, str):
         raise invalid(source, "must be TOML text (str)", type(text).__name__)
     return from_dict(_toml(text, source), source=source)
 
 
-def load(path: str | Path) -> ScenarioModel:
+def load(path: str | Path) -> FileModel:
     """Read, validate and build a scenario file.
 
     Raises

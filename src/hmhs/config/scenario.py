@@ -7,6 +7,7 @@ See ``hmhs.config`` for the format and the derivation of the Def. 10 (i) thresho
 from __future__ import annotations
 
 import difflib
+import functools
 from collections.abc import Callable, Mapping, Sequence
 from dataclasses import dataclass
 from typing import Any
@@ -368,6 +369,14 @@ class ScenarioModel:
         Validated against Def. 10 on ``system``.
     mode_sequence : tuple of str
         The hidden driver's modes in a run (``drivers.uncontrolled``).
+
+    Examples
+    --------
+    >>> from hmhs import config
+    >>> model = config.load(config.example_path("crossing"))
+    >>> s = model.scene                 # the file as a scene of one agent
+    >>> s.n_agents, s.agents[0].name, [m.name for m in s.agents[0].modes]
+    (1, 'pedestrian', ['hurry', 'walk', 'hesitate'])
     """
 
     spec: ScenarioFile
@@ -563,6 +572,37 @@ class ScenarioModel:
             check_scene_supervisors(spec.supervisors, params.scene)
         return spec
 
+    @functools.cached_property
+    def scene(self) -> Any:
+        """The file as an ``hmhs.scene.Scene`` of one agent: the model every command, campaign
+        and falsifier consumes (as a scene file's ``SceneModel.scene``).
+
+        The ego is the controlled vehicle (eq. (1)); the agent is the hidden driver with the
+        file's modes, transitions ``R``, initial modes, estimator (Def. 10) and moving-average
+        thresholds (the scene's own rule, so that measurement errors lower its thresholds as for
+        every scene, docs/noise.md); Prop. 15 is the plan family; a ``[measurement]`` table gives
+        the scene's measurement model and envelope.
+        """
+        from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
+
+        c, u = self.spec.agents.controlled, self.spec.agents.uncontrolled
+        est, rule = self.estimator, self.spec.estimator.rule
+        setting = self.measurement
+        agent = Agent(
+            name=u.name, dynamics=self.game.agent2,
+            modes=tuple(Mode(q, self.beta[q]) for q in u.modes), d_bar=self.d_bar,
+            zones=(ConflictZone(ego=tuple(c.conflict), agent=tuple(u.conflict)),),
+            transitions=tuple((t.source, t.event, t.target) for t in u.transitions),
+            initial_modes=frozenset(u.modes if u.initial_modes is None else u.initial_modes),
+            estimator=EstimatorSpec(modes=est.modes, events=est.events, transitions=est.transitions,
+                                    initial=est.initial, names=self.estimate_names),
+            detection=MovingAverageDetection(dict(rule.thresholds)),
+            envelope=None if setting is None else setting.envelope,
+        )
+        return Scene(ego=self.game.agent1, u_bounds=(c.u_low, c.u_high), agents=(agent,), dt=self.dt,
+                     window=rule.window, family="constant", name=self.name,
+                     measurement=None if setting is None else setting.model)
+
     def campaign_model(self) -> Any:
         """The file as a campaign scene of one agent (``hmhs.campaign.core.CampaignScene``).
 
@@ -579,10 +619,8 @@ class ScenarioModel:
             ``[vmin, vmax]``, or a positive ``initial_mode_weights`` entry for a mode outside
             ``agents.uncontrolled.initial_modes``.
         """
-
         from hmhs.campaign.core import CampaignScene
         from hmhs.campaign.episodes import EpisodeDistribution
-        from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
 
         c, u = self.spec.agents.controlled, self.spec.agents.uncontrolled
         names = list(u.modes)
@@ -608,25 +646,11 @@ class ScenarioModel:
                 raise invalid("campaign.distribution.initial_mode_weights",
                               f"must be 0 for mode {q!r}: it is not in agents.uncontrolled.initial_modes",
                               list(dist.initial_mode_weights))
-        est, rule = self.estimator, self.spec.estimator.rule
-        setting = self.measurement
-        agent = Agent(
-            name=u.name, dynamics=self.game.agent2,
-            modes=tuple(Mode(q, self.beta[q]) for q in chain), d_bar=self.d_bar,
-            zones=(ConflictZone(ego=tuple(c.conflict), agent=tuple(u.conflict)),),
-            transitions=tuple((a, "sigma", b) for a, b in zip(chain, chain[1:], strict=False)),
-            initial_modes=frozenset(q0),
-            estimator=EstimatorSpec(modes=est.modes, events=est.events, transitions=est.transitions,
-                                    initial=est.initial, names=self.estimate_names),
-            # the scene's own moving-average rule (not a factory of the file's rule), so that a
-            # campaign's measurement errors lower its thresholds as for every scene (docs/noise.md)
-            detection=MovingAverageDetection(dict(rule.thresholds)),
-            envelope=None if setting is None else setting.envelope,
-        )
-        scene = Scene(ego=self.game.agent1, u_bounds=(c.u_low, c.u_high), agents=(agent,), dt=self.dt,
-                      window=rule.window, family="constant", name=self.name,
-                      measurement=None if setting is None else setting.model)
-        return CampaignScene(scene, positions=(dist.p1, dist.p2), speeds=(dist.v1, dist.v2))
+        if list(chain) != names:
+            raise invalid("agents.uncontrolled.modes", f"must list the chain's modes in its order "
+                          f"{list(chain)} for a campaign (it draws them in that order)", names)
+        return CampaignScene(self.scene, positions=(dist.p1, dist.p2), speeds=(dist.v1, dist.v2))
+
 
 def _schedule_policy(schedule: Sequence[tuple[float, float]]) -> Callable[[float, np.ndarray], np.ndarray]:
     """Piecewise-constant desired input: ``schedule[i][1]`` from time ``schedule[i][0]`` on."""
