@@ -32,6 +32,7 @@ import numpy as np
 from hmhs.errors import ConfigError, SetError, StateError, field_error
 from hmhs.pre.grid import GridPre, box_counts, boxes_inside, prefix_sum, target_parts
 from hmhs.sets import GridSet, Set
+from hmhs.supervisor.order import SupervisorDecision
 
 __all__ = ["GridDecision", "GridSupervisor", "admissible"]
 
@@ -137,7 +138,7 @@ def admissible(
 
 
 @dataclass(frozen=True)
-class GridDecision:
+class GridDecision(SupervisorDecision):
     """One decision: the input to hold for the next period, whether ``u_d`` was refused, whether
     the input is certified safe (False only from inside the capture set), and the remaining time
     of a committed plan (0 when none).

@@ -62,7 +62,7 @@ from __future__ import annotations
 import math
 from collections.abc import Iterable, Mapping
 from dataclasses import dataclass
-from typing import Any
+from typing import Any, Protocol, runtime_checkable
 
 import numpy as np
 
@@ -86,10 +86,29 @@ __all__ = ["OrderSupervisor", "SupervisorDecision"]
 
 @dataclass(frozen=True)
 class SupervisorDecision:
-    """One supervisor decision: the input to hold for the step, and whether ``u_d`` was refused."""
+    """One supervisor decision: the input to hold for the step, and whether ``u_d`` was refused.
+
+    Every supervisor's decision is one (``PlanDecision`` adds the plan's margin, ``GridDecision``
+    whether the input is certified and the time left of a committed plan).
+    """
 
     u: float
     overridden: bool
+
+
+@runtime_checkable
+class Supervisor(Protocol):
+    """What every least-restrictive supervisor of the library offers (eq. (3)-(4)): one decision
+    from the estimate, the (sampled) state and the desired input.
+
+    ``estimate`` is the estimator's output (a set of modes; for a scene, one per agent), ``state``
+    the sampled state; the result's ``u`` is ``u_desired`` unless that input would leave the
+    complement of the capture set, when ``overridden`` is True. Implemented by
+    ``OrderSupervisor`` (Prop. 15), ``PlanSupervisor`` (plan families), ``GridSupervisor``
+    (grid capture sets) and the RSS baseline ``hmhs.integrations.rss.RssSupervisor``.
+    """
+
+    def decide(self, estimate: Any, state: Any, u_desired: Any) -> SupervisorDecision: ...
 
 
 # ----------------------------------------------------------------------------------------------

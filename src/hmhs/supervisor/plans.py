@@ -764,7 +764,7 @@ class Zone:
 
 
 @dataclass(frozen=True)
-class PlanDecision:
+class PlanDecision(SupervisorDecision):
     """A supervisor decision with its safety margin.
 
     Attributes
