@@ -86,7 +86,9 @@ from hmhs.kinematics import (
     kernel_tolerances,
     nb_guard,
     speed_error,
+    speed_profile,
     state_after,
+    state_after_profiled,
     time_bounds,
     time_past,
     time_to,
@@ -97,6 +99,7 @@ from hmhs.tolerances import REL_TOL
 
 __all__ = [
     "FAMILIES",
+    "KERNELS",
     "PlanCaptureSet",
     "PlanDecision",
     "PlanSupervisor",
@@ -110,6 +113,7 @@ __all__ = [
 
 _INF = math.inf
 FAMILIES = ("constant", "switch-once")
+KERNELS = ("fast", "reference")
 
 # ego parameter layout: k1, k2, k3, vmin, vmax, u_low, u_high
 _E_UL, _E_UH = 5, 6
@@ -750,6 +754,622 @@ def _contains_batch(e, agents, tol, zone_agent, zones, acc, est, states, kind, S
 
 
 # ----------------------------------------------------------------------------------------------
+# fast kernels: the same decisions and sets, bit for bit, with less recomputation
+# ----------------------------------------------------------------------------------------------
+# The kernels above are the reference. The ones below evaluate exactly the same predicates on
+# the same floating-point arguments in the same order (every closed form is a pure function of
+# its arguments), so their results are identical; they only avoid recomputing what one
+# admissibility test (one first segment "u0 for t0") shares:
+#
+# * the ego state at the switch of plan j of a switch-once sub-family (one ``state_after`` per
+#   (ego state, sub-family, j), shared by every zone and by AFTER and BEFORE; the speed profile
+#   of the switch segment, which does not depend on j, once per sub-family);
+# * the four constant-continuation predicates of each zone ("u_L forever: AFTER/BEFORE",
+#   "u_H forever: AFTER/BEFORE"), shared by the common-case checks and the per-zone flags.
+#
+# Memo entries are stamped with a generation number (one per admissibility test), so nothing is
+# cleared between tests. tests/test_plans_kernels.py checks the two paths for equality.
+
+
+@njit(cache=True)
+def _fcmp(after, val, tc, m, atol, rtol):
+    """The comparison of :func:`_after` (``after``: ``val`` = entry, ``tc`` = the agent's exit)
+    or :func:`_before` (``val`` = exit, ``tc`` = the agent's entry), as the reference makes it."""
+    if after:
+        if val == _INF:
+            return True
+        if tc == _INF:
+            return False
+        return val > tc + m * nb_guard(tc, atol, rtol)
+    if val == _INF:
+        return False
+    return tc > val + m * nb_guard(val, atol, rtol)
+
+
+@njit(cache=True)
+def _fprobe(e, after, rel, t0, v1, c1, t1, dp1, v2, c2, p1, tc, m, atol, rtol):
+    """AFTER (``after``) or BEFORE of the plan "(first segment), ``c1`` for ``t1``, then
+    ``c2``" past the first segment: ``rel`` = distance left after it, ``v1`` its end speed,
+    ``(dp1, v2)`` the switch state, ``p1`` = ``_seg_time(c1, ..., v1, rel)`` (needed only when
+    ``t1 = inf`` or ``rel <= dp1``). The operations of :func:`_ptime` and :func:`_after` /
+    :func:`_before`."""
+    k2, vmin, vmax = e[1], e[3], e[4]
+    base = t0
+    vn = v1
+    r = rel
+    if t1 > 0.0:
+        if t1 == _INF:
+            return _fcmp(after, base + p1, tc, m, atol, rtol)
+        if r <= dp1:
+            if p1 <= t1:
+                return _fcmp(after, base + p1, tc, m, atol, rtol)
+        r = r - dp1
+        base = base + t1
+        vn = v2
+    return _fcmp(after, base + _seg_time(c2, k2, vn, vmin, vmax, r, not after), tc, m, atol,
+                 rtol)
+
+
+@njit(cache=True)
+def _fside(e, after, x, p, v, c0, t0, d0, v1, c1, t1, dp1, v2, c2, tc, m, atol, rtol):
+    """:func:`_after` (``after``) or :func:`_before` of one plan at the zone end ``x``."""
+    k2, vmin, vmax = e[1], e[3], e[4]
+    rel = x - p
+    if rel <= d0:
+        t = _seg_time(c0, k2, v, vmin, vmax, rel, not after)
+        if t <= t0:
+            return _fcmp(after, t, tc, m, atol, rtol)
+    rel = rel - d0
+    p1 = math.nan
+    if t1 == _INF or (t1 > 0.0 and rel <= dp1):
+        p1 = _seg_time(c1, k2, v1, vmin, vmax, rel, not after)
+    return _fprobe(e, after, rel, t0, v1, c1, t1, dp1, v2, c2, p1, tc, m, atol, rtol)
+
+
+@njit(cache=True)
+def _fafter(e, zl, pa, va, c0, t0, d0a, v1a, c1, t1, dp1, v2, c2, t_out, m, atol, rtol):
+    return _fside(e, True, zl, pa, va, c0, t0, d0a, v1a, c1, t1, dp1, v2, c2, t_out, m, atol,
+                  rtol)
+
+
+@njit(cache=True)
+def _fbefore(e, zh, pb, vb, c0, t0, d0b, v1b, c1, t1, dp1, v2, c2, t_in, m, atol, rtol):
+    return _fside(e, False, zh, pb, vb, c0, t0, d0b, v1b, c1, t1, dp1, v2, c2, t_in, m, atol,
+                  rtol)
+
+
+@njit(cache=True)
+def _fplan(e, fam, j, S, dt):
+    """``(c1, t1, c2)`` of :func:`_plan_of`'s plan ``j`` (``c = k1 u − k3``)."""
+    cl = e[0] * e[_E_UL] - e[2]
+    ch = e[0] * e[_E_UH] - e[2]
+    if fam == 0:
+        return ch, (_INF if j > S else j * dt), cl
+    s = S + 1 - j
+    return cl, (_INF if s > S else s * dt), ch
+
+
+@njit(cache=True)
+def _fseg(e, fam, j, side, c1, t1, v1, seg, st, prof, g):
+    """Ego state ``(dp, v)`` at the switch of plan ``j`` from the first segment's end speed
+    ``v1`` of ``side`` (0: AFTER state, 1: BEFORE state), memoised for generation ``g``."""
+    if not t1 > 0.0 or t1 == _INF:
+        return 0.0, v1
+    if st[side, fam, j] == g:
+        return seg[side, fam, j, 0], seg[side, fam, j, 1]
+    dp, v = state_after_profiled(prof[side, fam], c1, e[1], v1, e[3], e[4], t1)
+    seg[side, fam, j, 0] = dp
+    seg[side, fam, j, 1] = v
+    st[side, fam, j] = g
+    return dp, v
+
+
+@njit(cache=True)
+def _fconst(e, zones, z, k, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m, atol,
+            rtol, cst, g):
+    """Constant-continuation predicate ``k`` of zone ``z`` (0 "u_L: AFTER", 1 "u_L: BEFORE",
+    2 "u_H: AFTER", 3 "u_H: BEFORE"), memoised for generation ``g`` (``cst = 2 g + value``)."""
+    w = cst[z, k]
+    if w >> 1 == g:
+        return (w & 1) == 1
+    c2 = e[0] * (e[_E_UL] if k < 2 else e[_E_UH]) - e[2]
+    if k % 2 == 0:
+        r = _fafter(e, zones[z, 0], pa, va, c0, t0, d0a, v1a, 0.0, 0.0, 0.0, 0.0, c2, t_out[z],
+                    m, atol, rtol)
+    else:
+        r = _fbefore(e, zones[z, 1], pb, vb, c0, t0, d0b, v1b, 0.0, 0.0, 0.0, 0.0, c2, t_in[z],
+                     m, atol, rtol)
+    cst[z, k] = 2 * g + (1 if r else 0)
+    return r
+
+
+@njit(cache=True)
+def _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, tail,
+               m, only, cst, g):
+    """:func:`_plan_ok` of "``u_L`` forever" (``tail = 0``) or "``u_H`` forever" (``tail = 1``)."""
+    atol, rtol = tol[0], tol[1]
+    for z in range(zones.shape[0]):
+        if not act[z]:
+            continue
+        if only != 2 and _fconst(e, zones, z, 2 * tail, pa, va, pb, vb, c0, t0, d0a, v1a, d0b,
+                                 v1b, t_in, t_out, m, atol, rtol, cst, g):
+            continue
+        if only != 1 and _fconst(e, zones, z, 2 * tail + 1, pa, va, pb, vb, c0, t0, d0a, v1a,
+                                 d0b, v1b, t_in, t_out, m, atol, rtol, cst, g):
+            continue
+        return False
+    return True
+
+
+@njit(cache=True)
+def _fplan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, c1,
+              t1, dpa, v2a, dpb, v2b, c2, m):
+    """:func:`_plan_ok` (both orders) of one plan whose switch states per side are given."""
+    atol, rtol = tol[0], tol[1]
+    for z in range(zones.shape[0]):
+        if not act[z]:
+            continue
+        if _fafter(e, zones[z, 0], pa, va, c0, t0, d0a, v1a, c1, t1, dpa, v2a, c2, t_out[z], m,
+                   atol, rtol):
+            continue
+        if _fbefore(e, zones[z, 1], pb, vb, c0, t0, d0b, v1b, c1, t1, dpb, v2b, c2, t_in[z], m,
+                    atol, rtol):
+            continue
+        return False
+    return True
+
+
+@njit(cache=True)
+def _fbisect_j(e, after, x, p, v, c0, t0, d0, v1, tc, m, atol, rtol, fam, S, dt, side, seg, st,
+               prof, g):
+    """The bisection of :func:`_family_ok` for one zone: ``alpha`` (``after``: largest ``j``
+    with AFTER, between 0 and ``S+1``) or ``beta`` (smallest ``j`` with BEFORE); the same probes
+    in the same order, with the switch states memoised and the parts of each probe that do not
+    depend on ``j`` evaluated once."""
+    k2, vmin, vmax = e[1], e[3], e[4]
+    top = S + 1
+    rel = x - p
+    fixed = -1  # the zone end is reached inside the first segment: every plan gives this
+    if rel <= d0:
+        t = _seg_time(c0, k2, v, vmin, vmax, rel, not after)
+        if t <= t0:
+            fixed = 1 if _fcmp(after, t, tc, m, atol, rtol) else 0
+    rel = rel - d0
+    p1 = math.nan
+    if after:
+        good, bad = 0, top
+    else:
+        good, bad = top, 0
+    while abs(bad - good) > 1:
+        mid = (good + bad) // 2
+        if fixed >= 0:
+            ok = fixed == 1
+        else:
+            c1, t1, c2 = _fplan(e, fam, mid, S, dt)
+            dp, v2 = _fseg(e, fam, mid, side, c1, t1, v1, seg, st, prof, g)
+            if math.isnan(p1) and (t1 == _INF or (t1 > 0.0 and rel <= dp)):
+                p1 = _seg_time(c1, k2, v1, vmin, vmax, rel, not after)
+            ok = _fprobe(e, after, rel, t0, v1, c1, t1, dp, v2, c2, p1, tc, m, atol, rtol)
+        if ok:
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+@njit(cache=True)
+def _fcovered(zones, act, lo, hi, done, top):
+    """Whether the gaps ``(lo_z, hi_z)`` of the zones done so far cover every ``j`` in
+    ``0..top``: then no plan of the sub-family satisfies them all."""
+    cur = 0  # every j < cur is inside some gap
+    grew = True
+    while grew and cur <= top:
+        grew = False
+        for z in range(zones.shape[0]):
+            if act[z] and done[z] and lo[z] + 1 <= cur and hi[z] > cur:
+                cur = hi[z]
+                grew = True
+    return cur > top
+
+
+@njit(cache=True)
+def _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, m,
+                fam, S, dt, lo, hi, fl, sb, seg, st, prof, g, done):
+    """:func:`_family_ok` with the switch states memoised (``sb``: the side of the BEFORE
+    state, 0 when it equals the AFTER state). The zones that allow only one order are
+    bisected first, and the search stops (no plan) as soon as the gaps of the zones done cover
+    every ``j``: the reference's candidate test would reject every candidate then. ``done``:
+    scratch (Z,) bool."""
+    atol, rtol = tol[0], tol[1]
+    top = S + 1
+    for z in range(zones.shape[0]):
+        lo[z] = top
+        hi[z] = 0
+        done[z] = False
+    for rnd in range(2):
+        for z in range(zones.shape[0]):
+            if not act[z] or fl[z] & _AH or fl[z] & _BL:
+                continue
+            both = (fl[z] & _AL) != 0 and (fl[z] & _BH) != 0
+            if both != (rnd == 1):
+                continue
+            alpha = -1
+            if fl[z] & _AL:
+                alpha = _fbisect_j(e, True, zones[z, 0], pa, va, c0, t0, d0a, v1a, t_out[z], m,
+                                   atol, rtol, fam, S, dt, 0, seg, st, prof, g)
+            beta = top + 1
+            if fl[z] & _BH:
+                beta = _fbisect_j(e, False, zones[z, 1], pb, vb, c0, t0, d0b, v1b, t_in[z], m,
+                                  atol, rtol, fam, S, dt, sb, seg, st, prof, g)
+            lo[z] = alpha
+            hi[z] = beta
+            done[z] = True
+            if _fcovered(zones, act, lo, hi, done, top):
+                return -1
+    for ci in range(-1, zones.shape[0]):
+        if ci < 0:
+            j = 0
+        else:
+            if not act[ci] or hi[ci] > top or hi[ci] == 0:
+                continue
+            j = hi[ci]
+        ok = True
+        for z in range(zones.shape[0]):
+            if act[z] and not (j <= lo[z] or j >= hi[z]):
+                ok = False
+                break
+        if ok:
+            c1, t1, c2 = _fplan(e, fam, j, S, dt)
+            dpa, v2a = _fseg(e, fam, j, 0, c1, t1, v1a, seg, st, prof, g)
+            dpb, v2b = _fseg(e, fam, j, sb, c1, t1, v1b, seg, st, prof, g)
+            if _fplan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                         v1b, c1, t1, dpa, v2a, dpb, v2b, c2, m):
+                return j
+    return -1
+
+
+@njit(cache=True)
+def _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind, S, dt, lo, hi,
+                 fl, seg, st, prof, cst, gen):
+    """:func:`_admissible` on the memo arrays of :func:`_fwork` (a new generation per call)."""
+    g = gen[0] + 1
+    gen[0] = g
+    c0 = e[0] * u0 - e[2]
+    d0a, v1a = state_after(c0, e[1], va, e[3], e[4], t0)
+    sb = 0
+    if pb == pa and vb == va:
+        d0b, v1b = d0a, v1a
+    else:
+        d0b, v1b = state_after(c0, e[1], vb, e[3], e[4], t0)
+        sb = 1
+    if kind == 0 and zones.shape[0] == 1:
+        if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                      v1b, 0, m, 1, cst, g):
+            return True, 0, 0
+        if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                      v1b, 1, m, 2, cst, g):
+            return True, 1, S + 1
+        return False, -1, -1
+    if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, 0,
+                  m, 0, cst, g):
+        return True, 0, 0
+    if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, 1,
+                  m, 0, cst, g):
+        return True, 1, S + 1
+    if kind == 0:
+        return False, -1, -1
+    atol, rtol = tol[0], tol[1]
+    done = np.empty(zones.shape[0], dtype=np.bool_)
+    for z in range(zones.shape[0]):
+        fl[z] = 0
+        if not act[z]:
+            continue
+        f = 0
+        if _fconst(e, zones, z, 0, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
+                   atol, rtol, cst, g):
+            f |= _AL
+        if _fconst(e, zones, z, 3, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
+                   atol, rtol, cst, g):
+            f |= _BH
+        if f == 0:
+            return False, -1, -1
+        if _fconst(e, zones, z, 1, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
+                   atol, rtol, cst, g):
+            f |= _BL
+        if _fconst(e, zones, z, 2, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
+                   atol, rtol, cst, g):
+            f |= _AH
+        fl[z] = f
+    # the switch segments' speed profiles (independent of the switch time)
+    cl = e[0] * e[_E_UL] - e[2]
+    ch = e[0] * e[_E_UH] - e[2]
+    for side in range(sb + 1):
+        v1 = v1a if side == 0 else v1b
+        for fam in range(2):
+            kd, dps, ts, vs = speed_profile(ch if fam == 0 else cl, e[1], v1, e[3], e[4])
+            prof[side, fam, 0] = kd
+            prof[side, fam, 1] = dps
+            prof[side, fam, 2] = ts
+            prof[side, fam, 3] = vs
+    for fam in range(2):
+        j = _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                        v1b, m, fam, S, dt, lo, hi, fl, sb, seg, st, prof, g, done)
+        if j >= 0:
+            return True, fam, j
+    return False, -1, -1
+
+
+@njit(cache=True)
+def _fwork(nz, S):
+    """Memo arrays of the fast kernels: ``(seg, st, prof, cst, gen)``."""
+    return (np.empty((2, 2, S + 2, 2)), np.zeros((2, 2, S + 2), dtype=np.int64),
+            np.empty((2, 2, 4)), np.zeros((nz, 4), dtype=np.int64), np.zeros(1, dtype=np.int64))
+
+
+@njit(cache=True)
+def _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi, fl, good,
+             bad, ud, below, res, fam, j, seg, st, prof, cst, gen):
+    """:func:`_bisect` on the fast kernels."""
+    while abs(bad - good) > res:
+        mid = 0.5 * (good + bad)
+        if mid == good or mid == bad:
+            break
+        side = mid < ud if below else mid > ud
+        ok = False
+        if side:
+            if kind == 1 and fam >= 0:
+                c0 = e[0] * mid - e[2]
+                d0a, v1a = state_after(c0, e[1], va, e[3], e[4], dt)
+                d0b, v1b = state_after(c0, e[1], vb, e[3], e[4], dt)
+                c1, t1, c2 = _fplan(e, fam, j, S, dt)
+                dpa, v2a, dpb, v2b = 0.0, v1a, 0.0, v1b
+                if t1 > 0.0 and t1 < _INF:
+                    dpa, v2a = state_after(c1, e[1], v1a, e[3], e[4], t1)
+                    dpb, v2b = state_after(c1, e[1], v1b, e[3], e[4], t1)
+                ok = _fplan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, dt, d0a, v1a,
+                               d0b, v1b, c1, t1, dpa, v2a, dpb, v2b, c2, 2.0)
+            if not ok:
+                ok, f2, j2 = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, mid,
+                                          dt, 2.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst,
+                                          gen)
+                if ok:
+                    fam, j = f2, j2
+        if ok:
+            good = mid
+        else:
+            bad = mid
+    return good
+
+
+@njit(cache=True)
+def _fdecide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo, hi,
+                  fl, seg, st, prof, cst, gen):
+    """:func:`_decide_core` on the fast kernels (identical decisions)."""
+    n_act = _active(zones, t_in, pb, act)
+    if n_act == 0:
+        return ud, False
+    if _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ud, dt, 2.0, kind, S, dt,
+                    lo, hi, fl, seg, st, prof, cst, gen)[0]:
+        return ud, False
+    ul, uh = e[_E_UL], e[_E_UH]
+    has_low, fam_l, j_l = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ul, dt,
+                                       2.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst, gen)
+    has_high, fam_h, j_h = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt,
+                                        2.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst, gen)
+    g_l, b_l, g_h, b_h = ul, uh, uh, ul
+    if n_act >= 2 and (has_low or has_high):
+        step = (uh - ul) / _SCAN
+        hit_l = False
+        hit_h = False
+        k = 1
+        while not (hit_l or hit_h) and k <= _SCAN:
+            u = max(ud - k * step, ul)
+            if u < ud:
+                if u == ul:
+                    ok, f2, j2 = has_low, fam_l, j_l
+                else:
+                    ok, f2, j2 = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
+                                              dt, 2.0, kind, S, dt, lo, hi, fl, seg, st, prof,
+                                              cst, gen)
+                if ok:
+                    g_l, b_l, fam_l, j_l, hit_l = u, ud - (k - 1) * step, f2, j2, True
+            u = min(ud + k * step, uh)
+            if u > ud:
+                if u == uh:
+                    ok, f2, j2 = has_high, fam_h, j_h
+                else:
+                    ok, f2, j2 = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
+                                              dt, 2.0, kind, S, dt, lo, hi, fl, seg, st, prof,
+                                              cst, gen)
+                if ok:
+                    g_h, b_h, fam_h, j_h, hit_h = u, ud + (k - 1) * step, f2, j2, True
+            k += 1
+        has_low = hit_l
+        has_high = hit_h
+    u_star = ul
+    if has_low:
+        u_star = _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
+                          fl, g_l, b_l, ud, True, res, fam_l, j_l, seg, st, prof, cst, gen)
+    u_2star = uh
+    if has_high:
+        u_2star = _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
+                           fl, g_h, b_h, ud, False, res, fam_h, j_h, seg, st, prof, cst, gen)
+    if has_low and has_high:
+        if ud - u_star <= u_2star - ud:
+            return u_star, True
+        return u_2star, True
+    if has_low:
+        return u_star, True
+    if has_high:
+        return u_2star, True
+    sep_after = _INF
+    sep_before = _INF
+    for z in range(zones.shape[0]):
+        if not act[z]:
+            continue
+        e_in = plan_time(e, pa, va, ul, dt, ul, 0.0, ul, zones[z, 0], False)
+        s_a = _INF if e_in == _INF else e_in - t_out[z]
+        e_out = plan_time(e, pb, vb, uh, dt, uh, 0.0, uh, zones[z, 1], True)
+        s_b = -_INF if e_out == _INF else t_in[z] - e_out
+        sep_after = min(sep_after, s_a)
+        sep_before = min(sep_before, s_b)
+    if sep_after >= sep_before:
+        return ul, True
+    return uh, True
+
+
+@njit(cache=True)
+def _fmargin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo, hi, fl, seg,
+             st, prof, cst, gen):
+    """:func:`_margin` on the fast kernels."""
+    if _active(zones, t_in, pb, act) == 0:
+        return _INF
+    ul, uh = e[_E_UL], e[_E_UH]
+    best = max(_slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, uh, 0.0, ul),
+               _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, ul, 0.0, uh))
+    ok, fam, j = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, 2.0, kind,
+                              S, dt, lo, hi, fl, seg, st, prof, cst, gen)
+    if ok:
+        u1, t1, u2 = _plan_of(e, fam, j, S, dt)
+        best = max(best, _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, u1, t1, u2))
+    return best
+
+
+@njit(cache=True)
+def _fdecide_chunk(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud, dt, kind, S,
+                   res, out_u, out_o, codes, start, stop):
+    nz = zones.shape[0]
+    x = np.empty(states.shape[1])
+    t_in = np.empty(nz)
+    t_out = np.empty(nz)
+    act = np.empty(nz, dtype=np.bool_)
+    lo = np.empty(nz, dtype=np.int64)
+    hi = np.empty(nz, dtype=np.int64)
+    fl = np.empty(nz, dtype=np.int64)
+    seg, st, prof, cst, gen = _fwork(nz, S)
+    for k in range(start, stop):
+        codes[k] = 0
+        bad = _check_est(acc_n, est[k])
+        if bad >= 0:
+            codes[k] = 1000 + bad
+            continue
+        x[:] = states[k]
+        code = _validate(e, agents, tol, x)
+        if code != 0:
+            codes[k] = code
+            continue
+        u = ud[k]
+        if not (u >= e[_E_UL] and u <= e[_E_UH]):
+            codes[k] = 999
+            continue
+        _windows(agents, zone_agent, zones, acc, est[k], x, t_in, t_out)
+        uu, oo = _fdecide_core(e, tol, zones, t_in, t_out, x[0], x[1], x[0], x[1], u, dt, kind, S,
+                               res, act, lo, hi, fl, seg, st, prof, cst, gen)
+        out_u[k] = uu
+        out_o[k] = oo
+
+
+@njit(cache=True, parallel=True)
+def _fdecide_batch_par(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud, dt, kind,
+                       S, res, out_u, out_o, codes):
+    n = states.shape[0]
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        _fdecide_chunk(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud, dt, kind,
+                       S, res, out_u, out_o, codes, c * _CHUNK, min(n, (c + 1) * _CHUNK))
+
+
+def _fdecide_batch(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud, dt, kind, S,
+                   res, out_u, out_o, codes):
+    args = (e, agents, tol, zone_agent, zones, acc, acc_n, est, states, ud, dt, kind, S, res,
+            out_u, out_o, codes)
+    if states.shape[0] >= _PARALLEL_MIN:
+        _fdecide_batch_par(*args)
+    else:
+        _fdecide_chunk(*args, 0, states.shape[0])
+
+
+@njit(cache=True)
+def _fdecide_windows_batch(e, tol, zones, t_in, t_out, eb, ea, ud, dt, kind, S, res, out_u,
+                           out_o, out_m, margin):
+    nz = zones.shape[0]
+    act = np.empty(nz, dtype=np.bool_)
+    lo = np.empty(nz, dtype=np.int64)
+    hi = np.empty(nz, dtype=np.int64)
+    fl = np.empty(nz, dtype=np.int64)
+    seg, st, prof, cst, gen = _fwork(nz, S)
+    for k in range(ud.shape[0]):
+        u, o = _fdecide_core(e, tol, zones, t_in[k], t_out[k], eb[k, 0], eb[k, 1], ea[k, 0],
+                             ea[k, 1], ud[k], dt, kind, S, res, act, lo, hi, fl, seg, st, prof,
+                             cst, gen)
+        out_u[k] = u
+        out_o[k] = o
+        if margin:
+            out_m[k] = _fmargin(e, tol, zones, t_in[k], t_out[k], eb[k, 0], eb[k, 1], ea[k, 0],
+                                ea[k, 1], u, dt, kind, S, act, lo, hi, fl, seg, st, prof, cst,
+                                gen)
+
+
+@njit(cache=True)
+def _fdecide_one(e, agents, tol, zone_agent, zones, acc, est, x, ud, dt, kind, S, res, t_in,
+                 t_out, act, lo, hi, fl, seg, st, prof, cst, gen):
+    code = _validate(e, agents, tol, x)
+    if code != 0:
+        return math.nan, False, code
+    if not (ud >= e[_E_UL] and ud <= e[_E_UH]):
+        return math.nan, False, 999
+    _windows(agents, zone_agent, zones, acc, est, x, t_in, t_out)
+    u, o = _fdecide_core(e, tol, zones, t_in, t_out, x[0], x[1], x[0], x[1], ud, dt, kind, S, res,
+                         act, lo, hi, fl, seg, st, prof, cst, gen)
+    return u, o, 0
+
+
+@njit(cache=True)
+def _fcontains_chunk(e, agents, tol, zone_agent, zones, acc, est, states, kind, S, dt, out, codes,
+                     start, stop):
+    nz = zones.shape[0]
+    one = kind == 0 and nz == 1 and e[3] > 0.0 and agents[zone_agent[0], 3] > 0.0
+    x = np.empty(states.shape[1])
+    t_in = np.empty(nz)
+    t_out = np.empty(nz)
+    act = np.empty(nz, dtype=np.bool_)
+    lo = np.empty(nz, dtype=np.int64)
+    hi = np.empty(nz, dtype=np.int64)
+    fl = np.empty(nz, dtype=np.int64)
+    seg, st, prof, cst, gen = _fwork(nz, S)
+    for k in range(start, stop):
+        x[:] = states[k]
+        codes[k] = _validate(e, agents, tol, x)
+        if codes[k] != 0:
+            continue
+        _windows(agents, zone_agent, zones, acc, est, x, t_in, t_out)
+        if one:
+            out[k] = _contains_const1(e, tol, zones, t_in, t_out, x[0], x[1])
+            continue
+        if _active(zones, t_in, x[0], act) == 0:
+            out[k] = False
+            continue
+        ok = _fadmissible(e, tol, zones, act, t_in, t_out, x[0], x[1], x[0], x[1], e[_E_UL], 0.0,
+                          1.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst, gen)[0]
+        out[k] = not ok
+
+
+@njit(cache=True, parallel=True)
+def _fcontains_par(e, agents, tol, zone_agent, zones, acc, est, states, kind, S, dt, out, codes):
+    n = states.shape[0]
+    for c in prange((n + _CHUNK - 1) // _CHUNK):
+        _fcontains_chunk(e, agents, tol, zone_agent, zones, acc, est, states, kind, S, dt, out,
+                         codes, c * _CHUNK, min(n, (c + 1) * _CHUNK))
+
+
+def _fcontains_batch(e, agents, tol, zone_agent, zones, acc, est, states, kind, S, dt, out, codes):
+    args = (e, agents, tol, zone_agent, zones, acc, est, states, kind, S, dt, out, codes)
+    if states.shape[0] >= _PARALLEL_MIN:
+        _fcontains_par(*args)
+    else:
+        _fcontains_chunk(*args, 0, states.shape[0])
+
+
+# ----------------------------------------------------------------------------------------------
 # API
 # ----------------------------------------------------------------------------------------------
 
@@ -809,6 +1429,11 @@ class PlanSupervisor:
         Bisection resolution of the override (relative to ``u_H − u_L``); default ``REL_TOL``
         for ``"constant"`` (as :class:`~hmhs.supervisor.order.OrderSupervisor`), ``1e-4`` for
         ``"switch-once"`` (each bisection step there is a plan search).
+    kernels : {"fast", "reference"}
+        ``"fast"`` (default): kernels that share the switch states and constant-continuation
+        tests across zones and plans; ``"reference"``: the direct kernels. Both give the same
+        decisions and sets bit for bit (tests/test_plans_kernels.py); the reference is kept
+        for that check and for benchmarks.
     """
 
     def __init__(
@@ -822,7 +1447,11 @@ class PlanSupervisor:
         family: str = "constant",
         horizon: float = 60.0,
         u_resolution: float | None = None,
+        *,
+        kernels: str = "fast",
     ) -> None:
+        if kernels not in KERNELS:
+            raise field_error(ModelError, "kernels", f"must be one of {list(KERNELS)}", kernels)
         if not isinstance(ego, LongitudinalDynamics):
             raise field_error(ModelError, "ego", "must be a LongitudinalDynamics", type(ego).__name__)
         ul, uh = check_interval(ModelError, "u_bounds", u_bounds)
@@ -897,6 +1526,9 @@ class PlanSupervisor:
                          np.empty(nz, dtype=np.int64), np.empty(nz, dtype=np.int64),
                          np.empty(nz, dtype=np.int64))
         self._sets: dict[tuple[int, ...], PlanCaptureSet] = {}
+        self.kernels = kernels
+        self._fast = kernels == "fast"
+        self._work = _fwork(nz, self.horizon_steps)
         # N = 1, one zone, constant family, no stopping vehicle: this is Prop. 15 exactly, and
         # the two-agent kernels (one fused pass, two array arguments) are the fastest form of it
         # (tests check the generic kernels against them: identical decisions and sets)
@@ -1014,9 +1646,14 @@ class PlanSupervisor:
         x = self._state(state)
         x0 = x.copy()
         ud = float(u_desired)
-        u, o, code = _decide_one(self._e, self._agents, self._tol, self._za, self._zones,
-                                 self._acc, est, x, ud, self.dt, self._kind, self.horizon_steps,
-                                 self._res, *self._scratch)
+        if self._fast:
+            u, o, code = _fdecide_one(self._e, self._agents, self._tol, self._za, self._zones,
+                                      self._acc, est, x, ud, self.dt, self._kind,
+                                      self.horizon_steps, self._res, *self._scratch, *self._work)
+        else:
+            u, o, code = _decide_one(self._e, self._agents, self._tol, self._za, self._zones,
+                                     self._acc, est, x, ud, self.dt, self._kind,
+                                     self.horizon_steps, self._res, *self._scratch)
         if code:
             self._raise(code, x0, ud)
         return SupervisorDecision(float(u), bool(o))
@@ -1049,10 +1686,19 @@ class PlanSupervisor:
         if not ul <= ud <= uh:
             self._raise(999, np.zeros(1), ud)
         t1, t2, act, lo, hi, fl = self._scratch
-        u, o = _decide_core(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, ud, self.dt,
-                            self._kind, self.horizon_steps, self._res, act, lo, hi, fl)
-        mg = _margin(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, u, self.dt,
-                     self._kind, self.horizon_steps, act, lo, hi, fl) if margin else math.nan
+        if self._fast:
+            u, o = _fdecide_core(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, ud,
+                                 self.dt, self._kind, self.horizon_steps, self._res, act, lo, hi,
+                                 fl, *self._work)
+            mg = _fmargin(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, u, self.dt,
+                          self._kind, self.horizon_steps, act, lo, hi, fl,
+                          *self._work) if margin else math.nan
+        else:
+            u, o = _decide_core(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, ud,
+                                self.dt, self._kind, self.horizon_steps, self._res, act, lo, hi,
+                                fl)
+            mg = _margin(self._e, self._tol, self._zones, ti, to, pb, vb, pa, va, u, self.dt,
+                         self._kind, self.horizon_steps, act, lo, hi, fl) if margin else math.nan
         return PlanDecision(float(u), bool(o), float(mg))
 
     def decide_windows_batch(self, t_in: Any, t_out: Any, ego_before: Any, ego_after: Any,
@@ -1096,9 +1742,9 @@ class PlanSupervisor:
         out_u = np.empty(n)
         out_o = np.empty(n, dtype=np.bool_)
         out_m = np.empty(n)
-        _decide_windows_batch(self._e, self._tol, self._zones, ti, to, ego[0], ego[1], ud, self.dt,
-                              self._kind, self.horizon_steps, self._res, out_u, out_o, out_m,
-                              bool(margin))
+        kern = _fdecide_windows_batch if self._fast else _decide_windows_batch
+        kern(self._e, self._tol, self._zones, ti, to, ego[0], ego[1], ud, self.dt, self._kind,
+             self.horizon_steps, self._res, out_u, out_o, out_m, bool(margin))
         return out_u, out_o, (out_m if margin else None)
 
     def _ego_state(self, value: Any, field: str) -> tuple[float, float]:
@@ -1151,9 +1797,10 @@ class PlanSupervisor:
         out_u = np.empty(n)
         out_o = np.empty(n, dtype=np.bool_)
         codes = np.empty(n, dtype=np.int64)
-        _decide_batch(self._e, self._agents, self._tol, self._za, self._zones, self._acc,
-                      self._acc_n, np.ascontiguousarray(idx, dtype=np.int64), x, ud, self.dt,
-                      self._kind, self.horizon_steps, self._res, out_u, out_o, codes)
+        kern = _fdecide_batch if self._fast else _decide_batch
+        kern(self._e, self._agents, self._tol, self._za, self._zones, self._acc, self._acc_n,
+             np.ascontiguousarray(idx, dtype=np.int64), x, ud, self.dt, self._kind,
+             self.horizon_steps, self._res, out_u, out_o, codes)
         bad = np.flatnonzero(codes)
         if bad.size:
             i = int(bad[0])
@@ -1211,8 +1858,9 @@ class PlanCaptureSet(Set):
         flat = np.ascontiguousarray(arr.reshape(-1, s.state_dim))
         out = np.empty(flat.shape[0], dtype=np.bool_)
         codes = np.empty(flat.shape[0], dtype=np.int64)
-        _contains_batch(s._e, s._agents, s._tol, s._za, s._zones, s._acc, self._est, flat,
-                        s._kind, s.horizon_steps, s.dt, out, codes)
+        kern = _fcontains_batch if s._fast else _contains_batch
+        kern(s._e, s._agents, s._tol, s._za, s._zones, s._acc, self._est, flat, s._kind,
+             s.horizon_steps, s.dt, out, codes)
         bad = np.flatnonzero(codes)
         if bad.size:
             i = int(bad[0])

@@ -1,0 +1,97 @@
+"""Differential test: the fast plan kernels against the reference kernels, bit for bit.
+
+``PlanSupervisor(kernels="fast")`` (the default) memoises the switch states and the
+constant-continuation tests and stops a sub-family's search once the zones' gaps cover every
+plan; ``kernels="reference"`` evaluates every predicate directly. Both must give identical
+decisions, inputs and capture-set memberships (``np.array_equal``, never a tolerance) on 1e5
+seeded states per N = 2, 3, 4 and per plan family: states with real conflicts and uniform states
+over the scene, random per-agent estimates and desired inputs.
+"""
+
+from __future__ import annotations
+
+import numpy as np
+import pytest
+
+from hmhs.scenes import conflict_states, random_scene
+from hmhs.supervisor.plans import PlanSupervisor
+
+N_STATES = 100_000
+
+
+def _pair(scene):
+    fast = scene.supervisor()
+    ref = PlanSupervisor(fast.ego, fast.u_bounds, fast.agents, fast.zones, scene.accel_bounds,
+                         fast.dt, family=fast.family, horizon=fast.horizon,
+                         kernels="reference")
+    assert fast.kernels == "fast"
+    return fast, ref
+
+
+def _states(scene, rng, n):
+    x = conflict_states(scene, rng, n)
+    half = n // 2
+    x[half:, 0] = rng.uniform(0.0, max(z.ego[1] for _, z in scene.zones) + 20.0, n - half)
+    x[half:, 1] = rng.uniform(scene.ego.vmin, scene.ego.vmax, n - half)
+    for i, a in enumerate(scene.agents):
+        x[half:, 2 + 2 * i] = rng.uniform(0.0, max(z.agent[1] for z in a.zones) + 20.0, n - half)
+        x[half:, 3 + 2 * i] = rng.uniform(a.dynamics.vmin, a.dynamics.vmax, n - half)
+    return x
+
+
+# (N, family, scene options): stopping vehicles (vmin = 0) and an agent with two zones included
+CASES = [
+    (2, "constant", {"vmin": 0.0}),
+    (2, "switch-once", {"vmin": 0.0}),
+    (3, "constant", {"two_zone_agent": True}),
+    (3, "switch-once", {"two_zone_agent": True}),
+    (4, "constant", {}),
+    (4, "switch-once", {}),
+]
+
+
+@pytest.mark.parametrize(("n_agents", "family", "opts"), CASES)
+def test_fast_kernels_equal_reference(n_agents, family, opts):
+    scene = random_scene(4 + n_agents, n_agents, family=family, **opts)
+    fast, ref = _pair(scene)
+    rng = np.random.default_rng(100 + n_agents)
+    x = _states(scene, rng, N_STATES)
+    idx = np.column_stack([rng.integers(0, len(q), N_STATES) for q in fast.estimates])
+    ud = rng.uniform(*fast.u_bounds, N_STATES)
+    uf, of = fast.decide_batch(idx, x, ud)
+    ur, orf = ref.decide_batch(idx, x, ud)
+    assert np.array_equal(of, orf)
+    assert np.array_equal(uf, ur)
+    assert 0.02 < of.mean() < 0.98  # both outcomes occur: the test can tell the paths apart
+    for est in (scene.initial_estimate, tuple(q[-1] for q in fast.estimates)):
+        mf = fast.capture_set(est).contains(x)
+        mr = ref.capture_set(est).contains(x)
+        assert np.array_equal(mf, mr)
+    assert 0.0 < mr.mean() < 1.0
+    # robust use: separate ego states for BEFORE / AFTER, caller windows, margins
+    k = 5_000
+    t_in, t_out = fast.windows_batch(idx[:k], x[:k])
+    eb = np.column_stack([x[:k, 0] - 0.5, np.maximum(x[:k, 1] - 0.3, fast.ego.vmin)])
+    ea = x[:k, :2]
+    rf = fast.decide_windows_batch(t_in, t_out, eb, ea, ud[:k], margin=True)
+    rr = ref.decide_windows_batch(t_in, t_out, eb, ea, ud[:k], margin=True)
+    for a, b in zip(rf, rr, strict=True):
+        assert np.array_equal(a, b)
+    # scalar path
+    est0 = scene.initial_estimate
+    for i in range(200):
+        df = fast.decide(est0, x[i], ud[i])
+        dr = ref.decide(est0, x[i], ud[i])
+        assert (df.u, df.overridden) == (dr.u, dr.overridden)
+        wf = fast.decide_windows(t_in[i], t_out[i], eb[i], ea[i], ud[i])
+        wr = ref.decide_windows(t_in[i], t_out[i], eb[i], ea[i], ud[i])
+        assert (wf.u, wf.overridden) == (wr.u, wr.overridden)
+        assert wf.margin == wr.margin or (np.isnan(wf.margin) and np.isnan(wr.margin))
+
+
+def test_kernels_option_is_checked():
+    scene = random_scene(1, 2)
+    sup = scene.supervisor()
+    with pytest.raises(Exception, match="kernels"):
+        PlanSupervisor(sup.ego, sup.u_bounds, sup.agents, sup.zones, scene.accel_bounds, sup.dt,
+                       kernels="turbo")
