@@ -11,7 +11,9 @@ Measures, with ``NUMBA_NUM_THREADS`` threads (default 1, as bench_intersection.p
   on the same states, and ``decide_batch`` time per state, old and new in the same run;
 - N = 4 (``random_scene(4, 4)``, switch-once family): ``decide`` latency, ``decide_batch``
   throughput and membership throughput on states with real conflicts
-  (``hmhs.scenes.conflict_states``).
+  (``hmhs.scenes.conflict_states``) and on uniform states, for the reference kernels
+  (``PlanSupervisor(kernels="reference")``) and the fast ones (the default) in the same run,
+  and the floor every one of them pays: the Lemma 1 windows alone (``windows_batch``).
 
 Prints the load average with the numbers (the machine is shared).
 """
@@ -35,6 +37,7 @@ import numpy as np  # noqa: E402
 from hmhs.examples import intersection as ix  # noqa: E402
 from hmhs.examples.paper_scene import paper_intersection  # noqa: E402
 from hmhs.scenes import conflict_states, random_scene  # noqa: E402
+from hmhs.supervisor.plans import PlanSupervisor  # noqa: E402
 
 
 def best_of(fn, repeats: int) -> tuple[float, float]:
@@ -106,26 +109,16 @@ def main() -> None:
         rows.append((f"N=1 decide_batch({n}), {name}", f"{n / best / 1e6:.2f} M/s",
                      f"CPU {n / cpu / 1e6:.2f} M/s"))
 
-    # --- N = 4 --------------------------------------------------------------------------
+    # --- N = 4: reference and fast kernels on the same states -------------------------------
     s4 = random_scene(4, 4)
-    sup4 = s4.supervisor()
+    fast4 = s4.supervisor()
+    ref4 = PlanSupervisor(fast4.ego, fast4.u_bounds, fast4.agents, fast4.zones, s4.accel_bounds,
+                          fast4.dt, family=fast4.family, horizon=fast4.horizon,
+                          kernels="reference")
     est4 = s4.initial_estimate
     x4 = conflict_states(s4, rng, max(n, 100_000))
     u4 = rng.uniform(*s4.u_bounds, len(x4))
-    lat, over = latencies(lambda s, u: sup4.decide(est4, s, u), x4[:n], u4[:n])
-    for name, sel in (("all", np.ones(len(lat), bool)), ("pass-through", ~over),
-                      ("override", over)):
-        if sel.any():
-            p50, p99 = np.percentile(lat[sel], [50, 99])
-            rows.append((f"N=4 decide(), {name}", f"p50 {p50:.1f} µs",
-                         f"p99 {p99:.1f} µs; {int(sel.sum())} decisions ({s4.plan_family})"))
     i4 = np.zeros((len(x4), 4), dtype=np.int64)
-    sup4.decide_batch(i4[:10], x4[:10], u4[:10])
-    sup4.decide_batch(i4[:5000], x4[:5000], u4[:5000])
-    best, cpu = best_of(lambda: sup4.decide_batch(i4, x4, u4), args.repeats)
-    frac = float(sup4.decide_batch(i4, x4, u4)[1].mean())
-    rows.append((f"N=4 decide_batch({len(x4)}), conflicts", f"{len(x4) / best / 1e6:.2f} M/s",
-                 f"CPU {len(x4) / cpu / 1e6:.2f} M/s; {100 * frac:.0f}% overridden"))
     # uniform random states over the scene's extent (as the N = 1 rows): most are far from a
     # conflict or past it, as on a real road
     xu = np.empty_like(x4)
@@ -134,17 +127,36 @@ def main() -> None:
     for i, a in enumerate(s4.agents):
         xu[:, 2 + 2 * i] = rng.uniform(0.0, max(z.agent[1] for z in a.zones) + 20.0, len(xu))
         xu[:, 3 + 2 * i] = rng.uniform(a.dynamics.vmin, a.dynamics.vmax, len(xu))
-    best, cpu = best_of(lambda: sup4.decide_batch(i4, xu, u4), args.repeats)
-    frac = float(sup4.decide_batch(i4, xu, u4)[1].mean())
-    rows.append((f"N=4 decide_batch({len(xu)}), uniform", f"{len(xu) / best / 1e6:.2f} M/s",
-                 f"CPU {len(xu) / cpu / 1e6:.2f} M/s; {100 * frac:.0f}% overridden"))
-    cap4 = s4.capture_set(est4)
-    cap4.contains(x4[:10])
-    cap4.contains(x4[:5000])
-    best, cpu = best_of(lambda: cap4.contains(x4), args.repeats)
-    rows.append((f"N=4 membership({len(x4)})", f"{len(x4) / best / 1e6:.2f} M/s",
-                 f"CPU {len(x4) / cpu / 1e6:.2f} M/s; "
-                 f"{100 * float(cap4.contains(x4).mean()):.0f}% captured"))
+    for label, sup4 in (("reference", ref4), ("fast", fast4)):
+        lat, over = latencies(lambda s, u, sup4=sup4: sup4.decide(est4, s, u), x4[:n], u4[:n])
+        for name, sel in (("all", np.ones(len(lat), bool)), ("pass-through", ~over),
+                          ("override", over)):
+            if sel.any():
+                p50, p99 = np.percentile(lat[sel], [50, 99])
+                rows.append((f"N=4 decide(), {name}, {label}", f"p50 {p50:.1f} µs",
+                             f"p99 {p99:.1f} µs; {int(sel.sum())} decisions ({s4.plan_family})"))
+        sup4.decide_batch(i4[:10], x4[:10], u4[:10])
+        sup4.decide_batch(i4[:5000], x4[:5000], u4[:5000])
+        for kind, xs in (("conflicts", x4), ("uniform", xu)):
+            best, cpu = best_of(lambda xs=xs, sup4=sup4: sup4.decide_batch(i4, xs, u4),
+                                args.repeats)
+            frac = float(sup4.decide_batch(i4, xs, u4)[1].mean())
+            rows.append((f"N=4 decide_batch({len(xs)}), {kind}, {label}",
+                         f"{len(xs) / best / 1e6:.2f} M/s",
+                         f"CPU {len(xs) / cpu / 1e6:.2f} M/s; {100 * frac:.0f}% overridden"))
+        cap4 = sup4.capture_set(est4)
+        cap4.contains(x4[:10])
+        cap4.contains(x4[:5000])
+        best, cpu = best_of(lambda cap4=cap4: cap4.contains(x4), args.repeats)
+        rows.append((f"N=4 membership({len(x4)}), {label}", f"{len(x4) / best / 1e6:.2f} M/s",
+                     f"CPU {len(x4) / cpu / 1e6:.2f} M/s; "
+                     f"{100 * float(cap4.contains(x4).mean()):.0f}% captured"))
+    # floor: the Lemma 1 windows of the four zones, which every decision
+    # and membership test evaluates before any plan (unvalidated here)
+    fast4.windows_batch(i4[:10], x4[:10])
+    best, cpu = best_of(lambda: fast4.windows_batch(i4, x4), args.repeats)
+    rows.append((f"N=4 windows only({len(x4)}), floor", f"{len(x4) / best / 1e6:.2f} M/s",
+                 f"CPU {len(x4) / cpu / 1e6:.2f} M/s"))
 
     w = max(len(r[0]) for r in rows)
     print(f"{'benchmark':<{w}}  {'result':>14}  notes")
