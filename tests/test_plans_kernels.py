@@ -95,3 +95,69 @@ def test_kernels_option_is_checked():
     with pytest.raises(Exception, match="kernels"):
         PlanSupervisor(sup.ego, sup.u_bounds, sup.agents, sup.zones, scene.accel_bounds, sup.dt,
                        kernels="turbo")
+
+
+# --- Prop. 15 (N = 1): the select-based membership kernel against the reference --------------
+
+
+def _edge_states(rng, game, n):
+    """Random states over [0, 600] m, with a share exactly on the zone ends and speed bounds."""
+    a1, a2 = game.agent1, game.agent2
+    x = np.column_stack([rng.uniform(0, 600, n), rng.uniform(a1.vmin, a1.vmax, n),
+                         rng.uniform(0, 600, n), rng.uniform(a2.vmin, a2.vmax, n)])
+    k = n // 10
+    x[:k, 0] = rng.choice([*game.conflict1, 0.0], k)
+    x[k:2 * k, 2] = rng.choice([*game.conflict2, 0.0], k)
+    x[2 * k:3 * k, 1] = rng.choice([a1.vmin, a1.vmax], k)
+    x[3 * k:4 * k, 3] = rng.choice([a2.vmin, a2.vmax], k)
+    return x
+
+
+@pytest.mark.parametrize("k2", [1e-4, 0.0, 5e-3])
+def test_prop15_membership_kernel_equals_reference(k2):
+    import dataclasses
+
+    from hmhs.examples import intersection as ix
+    from hmhs.pre.order import _pre_kernel, _pre_kernel_fast, _tol
+
+    game = ix.game()
+    game = dataclasses.replace(game, agent1=dataclasses.replace(game.agent1, k2=k2))
+    rng = np.random.default_rng(7)
+    x = _edge_states(rng, game, 1_000_000)
+    g, tol = game._params(), _tol(game)
+    for (u_in, u_out), (lo, hi) in [((game.u_low, game.u_high), (-1.0, 1.0)),
+                                    ((0.3, 0.3), (-0.4, 0.2)),
+                                    ((game.u_high, game.u_high), (0.0, 0.0))]:
+        a = np.empty(len(x), dtype=np.bool_)
+        b = np.empty(len(x), dtype=np.bool_)
+        assert _pre_kernel(g, tol, u_in, u_out, lo, hi, x, a) == (-1, 0)
+        assert _pre_kernel_fast(g, tol, u_in, u_out, lo, hi, x, b) == (-1, 0)
+        assert np.array_equal(a, b)
+        assert 0.0 < a.mean() < 1.0
+
+
+def test_time_bounds_sel_equals_time_bounds():
+    from hmhs._jit import njit
+    from hmhs.kinematics import time_bounds, time_bounds_sel
+
+    @njit
+    def both(c, k2, v, vmin, vmax, dp, out):
+        for i in range(c.shape[0]):
+            out[i, 0], out[i, 1] = time_bounds(c[i], k2[i], v[i], vmin[i], vmax[i], dp[i])
+            out[i, 2], out[i, 3] = time_bounds_sel(c[i], k2[i], v[i], vmin[i], vmax[i], dp[i])
+
+    rng = np.random.default_rng(3)
+    n = 400_000
+    vmin = rng.choice([0.0, 2.0], n)
+    vmax = rng.choice([25.0, 30.0], n)
+    v = rng.uniform(vmin, vmax)
+    v[: n // 8] = vmin[: n // 8]
+    v[n // 8: n // 4] = vmax[n // 8: n // 4]
+    c = rng.uniform(-3.0, 3.0, n)
+    c[n // 4: n // 4 + n // 16] = 0.0
+    k2 = rng.choice([0.0, 1e-4, 1e-2], n)
+    dp = rng.uniform(-20.0, 600.0, n)
+    dp[-n // 16:] = 0.0
+    out = np.empty((n, 4))
+    both(c, k2, v, vmin, vmax, dp, out)
+    assert np.array_equal(out[:, :2], out[:, 2:])

@@ -65,6 +65,7 @@ __all__ = [
     "state_after_profiled",
     "time_before",
     "time_bounds",
+    "time_bounds_sel",
     "time_past",
     "time_to",
     "window",
@@ -551,6 +552,80 @@ def time_bounds(c, k2, v0, vmin, vmax, dp):
     a_hi = c - k2 * vmin * vmin  # acceleration at vmin: the largest one on [vmin, v0]
     lo = _kin_time(a_hi, v0, vmin, dp) if a_hi < 0.0 else _over(dp, v0)
     return lo, _kin_time(g0, v0, vmin, dp)
+
+
+# ----------------------------------------------------------------------------------------------
+# the same closed forms with selects instead of data-dependent branches
+# ----------------------------------------------------------------------------------------------
+# On random states the branch "saturates within dp or not" is a coin flip; mispredicted it costs
+# more than evaluating both closed forms. These variants evaluate both and select, with the same
+# operations per alternative, so they return the reference functions' values bit for bit
+# (tests/test_plans_kernels.py). ``error_model="numpy"``: a discarded alternative may divide by
+# zero or take the square root of a negative number without raising.
+
+
+@njit(cache=True, error_model="numpy")
+def _kin_time_sel(a, v0, vb, dp):
+    """:func:`_kin_time` by selection."""
+    w = v0 * v0 + 2.0 * a * dp
+    tr = 2.0 * dp / (v0 + math.sqrt(w))
+    sat = (vb - v0) / a + (dp - (vb - v0) * (vb + v0) / (2.0 * a)) / vb
+    stop = (vb - v0) / a if w >= 0.0 else _INF
+    r = stop if vb <= 0.0 else sat
+    transient = ((a > 0.0) & (w < vb * vb)) | ((a < 0.0) & (w > vb * vb))
+    r = tr if transient else r
+    if a == 0.0:
+        r = _over(dp, v0)
+    return r
+
+
+@njit(cache=True, error_model="numpy")
+def _time_to_k0_sel(c, v0, vmin, vmax, dp):
+    """:func:`time_to` for ``k2 = 0`` and ``dp > 0`` by selection."""
+    up = (c > 0.0) & (v0 < vmax)
+    down = (c < 0.0) & (v0 > vmin)
+    vb = vmax if up else vmin
+    w = v0 * v0 + 2.0 * c * dp
+    tr = 2.0 * dp / (v0 + math.sqrt(w))
+    dps_up = (vmax - v0) * (vmax + v0) / (2.0 * c)
+    ts_up = (vmax - v0) / c
+    dps_dn = (v0 - vmin) * (v0 + vmin) / (-2.0 * c)
+    ts_dn = (v0 - vmin) / (-c)
+    dps = dps_up if up else dps_dn
+    ts = ts_up if up else ts_dn
+    sat = ts + max(dp - dps, 0.0) / vb
+    if vb <= 0.0:
+        sat = ts if dp <= dps else _INF
+    transient = ((vb == vmax) & (w < vmax * vmax)) | ((vb == vmin) & (w > vmin * vmin))
+    r = tr if transient else sat
+    if not (up | down):
+        r = _over(dp, v0)
+    return r
+
+
+@njit(cache=True, error_model="numpy")
+def time_bounds_sel(c, k2, v0, vmin, vmax, dp):
+    """:func:`time_bounds`, bit for bit, with selects in place of the saturation branches
+    (faster on states whose saturation is unpredictable)."""
+    if dp <= 0.0:
+        return 0.0, 0.0
+    if k2 == 0.0:
+        t = _time_to_k0_sel(c, v0, vmin, vmax, dp)
+        return t, t
+    g0 = c - k2 * v0 * v0
+    if g0 >= 0.0:
+        if g0 == 0.0 or v0 >= vmax:
+            t = _over(dp, v0)
+            return t, t
+        a_lo = c - k2 * vmax * vmax
+        hi = _kin_time_sel(a_lo, v0, vmax, dp) if a_lo > 0.0 else _over(dp, v0)
+        return _kin_time_sel(g0, v0, vmax, dp), hi
+    if v0 <= vmin:
+        t = _over(dp, v0)
+        return t, t
+    a_hi = c - k2 * vmin * vmin
+    lo = _kin_time_sel(a_hi, v0, vmin, dp) if a_hi < 0.0 else _over(dp, v0)
+    return lo, _kin_time_sel(g0, v0, vmin, dp)
 
 
 @njit(cache=True)

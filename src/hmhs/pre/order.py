@@ -77,6 +77,7 @@ from hmhs.kinematics import (
     speed_error,
     time_before,
     time_bounds,
+    time_bounds_sel,
     time_to,
 )
 from hmhs.sets import Box, Set
@@ -248,6 +249,76 @@ def _pre_kernel(g, tol, u_in, u_out, a_low, a_high, states, out):
     return -1, 0
 
 
+@njit(cache=True)
+def _before_from_bounds(lo1, hi1, lo2, hi2, c1, k21, v1, vmin1, vmax1, dp1, c2, k22, v2, vmin2,
+                        vmax2, dp2, atol, rtol):
+    """:func:`hmhs.kinematics.time_before` from the ``time_bounds`` of both times, computed
+    by the caller (the same comparisons in the same order)."""
+    if lo1 > hi2 + nb_guard(hi2, atol, rtol):
+        return False
+    if hi1 <= lo2 + nb_guard(lo2, atol, rtol):
+        return True
+    t2 = lo2 if lo2 == hi2 else time_to(c2, k22, v2, vmin2, vmax2, dp2)
+    thr = t2 + nb_guard(t2, atol, rtol)
+    if lo1 > thr:
+        return False
+    if hi1 <= thr:
+        return True
+    return time_to(c1, k21, v1, vmin1, vmax1, dp1) <= thr
+
+
+@njit(cache=True)
+def _pre_kernel_fast(g, tol, u_in, u_out, a_low, a_high, states, out):
+    """:func:`_pre_kernel` with the time bounds of both comparisons computed before either is
+    made (independent closed forms the processor overlaps; the second comparison's are wasted
+    only where the first one is false): the same comparisons on the same values, the same
+    outcome on every state. The reference kernel is kept for tests/test_plans_kernels.py."""
+    k1, k2, k3, vmin, vmax = g[0], g[1], g[2], g[3], g[4]
+    q1, q2, q3, vmin2, vmax2 = g[7], g[8], g[9], g[10], g[11]
+    atol, rtol, slack1, slack2 = tol[0], tol[1], tol[2], tol[3]
+    c_in = k1 * u_in - k3
+    c_out = k1 * u_out - k3
+    c_low = q1 * a_low - q3
+    c_high = q1 * a_high - q3
+    lo1, hi1 = g[_G_L1], g[_G_U1]
+    lo2, hi2 = g[_G_L2], g[_G_U2]
+    for i in range(states.shape[0]):
+        p1 = states[i, 0]
+        p2 = states[i, 2]
+        v1 = clip_speed(states[i, 1], vmin, vmax, slack1)
+        v2 = clip_speed(states[i, 3], vmin2, vmax2, slack2)
+        if not (math.isfinite(p1) and math.isfinite(p2)):
+            return i, 1
+        if math.isnan(v1):
+            return i, 2
+        if math.isnan(v2):
+            return i, 3
+        if p1 > hi1 or p2 > hi2:
+            out[i] = False  # a vehicle past its interval never enters again
+            continue
+        d_in, d_b, d_a, d_out = lo1 - p1, hi2 - p2, lo2 - p2, hi1 - p1
+        a_lo, a_hi = time_bounds_sel(c_in, k2, v1, vmin, vmax, d_in)
+        b_lo, b_hi = time_bounds_sel(c_low, q2, v2, vmin2, vmax2, d_b)
+        c_lo, c_hi = time_bounds_sel(c_high, q2, v2, vmin2, vmax2, d_a)
+        e_lo, e_hi = time_bounds_sel(c_out, k2, v1, vmin, vmax, d_out)
+        # the first two comparisons of each time_before; out = A and B is decided by them
+        # unless neither is false and one is undecided (then the reference's full path)
+        f_a = a_lo > b_hi + nb_guard(b_hi, atol, rtol)
+        t_a = a_hi <= b_lo + nb_guard(b_lo, atol, rtol)
+        f_b = c_lo > e_hi + nb_guard(e_hi, atol, rtol)
+        t_b = c_hi <= e_lo + nb_guard(e_lo, atol, rtol)
+        if f_a | f_b | (t_a & t_b):
+            out[i] = not (f_a | f_b)
+            continue
+        if not _before_from_bounds(a_lo, a_hi, b_lo, b_hi, c_in, k2, v1, vmin, vmax, d_in,
+                                   c_low, q2, v2, vmin2, vmax2, d_b, atol, rtol):
+            out[i] = False
+            continue
+        out[i] = _before_from_bounds(c_lo, c_hi, e_lo, e_hi, c_high, q2, v2, vmin2, vmax2, d_a,
+                                     c_out, k2, v1, vmin, vmax, d_out, atol, rtol)
+    return -1, 0
+
+
 def _as_states(states: Any, field: str = "states") -> np.ndarray:
     arr = np.asarray(states, dtype=np.float64)
     if arr.ndim == 0 or arr.shape[-1] != 4:
@@ -266,7 +337,7 @@ def _run_pre(game: TwoAgentGame, u_in: float, u_out: float, accel: tuple[float, 
     shape = arr.shape[:-1]
     flat = np.ascontiguousarray(arr.reshape(-1, 4))
     out = np.empty(flat.shape[0], dtype=np.bool_)
-    idx, code = _pre_kernel(
+    idx, code = _pre_kernel_fast(
         game._params(),
         _tol(game),
         u_in,

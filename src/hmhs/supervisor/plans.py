@@ -960,16 +960,17 @@ def _fbisect_j(e, after, x, p, v, c0, t0, d0, v1, tc, m, atol, rtol, fam, S, dt,
 @njit(cache=True)
 def _fcovered(zones, act, lo, hi, done, top):
     """Whether the gaps ``(lo_z, hi_z)`` of the zones done so far cover every ``j`` in
-    ``0..top``: then no plan of the sub-family satisfies them all."""
-    cur = 0  # every j < cur is inside some gap
+    ``1..top-1``: then no plan of the sub-family is feasible (``j = 0`` and ``j = top`` are the
+    constant continuations, found infeasible before the search)."""
+    cur = 1  # every j in 1..cur-1 is inside some gap
     grew = True
-    while grew and cur <= top:
+    while grew and cur < top:
         grew = False
         for z in range(zones.shape[0]):
             if act[z] and done[z] and lo[z] + 1 <= cur and hi[z] > cur:
                 cur = hi[z]
                 grew = True
-    return cur > top
+    return cur >= top
 
 
 @njit(cache=True)
@@ -978,8 +979,8 @@ def _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1
     """:func:`_family_ok` with the switch states memoised (``sb``: the side of the BEFORE
     state, 0 when it equals the AFTER state). The zones that allow only one order are
     bisected first, and the search stops (no plan) as soon as the gaps of the zones done cover
-    every ``j``: the reference's candidate test would reject every candidate then. ``done``:
-    scratch (Z,) bool."""
+    every ``j`` but the two constant continuations: the reference would reject every candidate
+    then. ``done``: scratch (Z,) bool."""
     atol, rtol = tol[0], tol[1]
     top = S + 1
     for z in range(zones.shape[0]):
@@ -1006,13 +1007,12 @@ def _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1
             done[z] = True
             if _fcovered(zones, act, lo, hi, done, top):
                 return -1
-    for ci in range(-1, zones.shape[0]):
-        if ci < 0:
-            j = 0
-        else:
-            if not act[ci] or hi[ci] > top or hi[ci] == 0:
-                continue
-            j = hi[ci]
+    # the reference's candidates in its order (j = 0, then each beta_z); j = 0 and j = top are
+    # the constant continuations, whose direct check (the same operations) failed already
+    for ci in range(zones.shape[0]):
+        if not act[ci] or hi[ci] >= top or hi[ci] == 0:
+            continue
+        j = hi[ci]
         ok = True
         for z in range(zones.shape[0]):
             if act[z] and not (j <= lo[z] or j >= hi[z]):
