@@ -1,8 +1,9 @@
 """Differential test: the fast plan kernels against the reference kernels, bit for bit.
 
-``PlanSupervisor(kernels="fast")`` (the default) memoises the switch states and the
-constant-continuation tests and stops a sub-family's search once the zones' gaps cover every
-plan; ``kernels="reference"`` evaluates every predicate directly. Both must give identical
+``PlanSupervisor(kernels="fast")`` (the default) runs the per-zone bisections of a switch-once
+sub-family lazily and stops the search once the gaps they guarantee cover every plan;
+``kernels="reference"`` finishes every bisection. The Prop. 15 membership kernel evaluates its
+time bounds with selects instead of branches. Both must give identical
 decisions, inputs and capture-set memberships (``np.array_equal``, never a tolerance) on 1e5
 seeded states per N = 2, 3, 4 and per plan family: states with real conflicts and uniform states
 over the scene, random per-agent estimates and desired inputs.

@@ -59,10 +59,8 @@ __all__ = [
     "nb_guard",
     "occupancy_window",
     "speed_error",
-    "speed_profile",
     "speed_slack",
     "state_after",
-    "state_after_profiled",
     "time_before",
     "time_bounds",
     "time_bounds_sel",
@@ -313,31 +311,6 @@ def state_after(c, k2, v0, vmin, vmax, t):
         return dps + vs * (t - ts), vs
     dp, v = _transient_state(c, k2, v0, t)
     # the transient never crosses a bound; clip rounding
-    return dp, min(max(v, vmin), vmax)
-
-
-@njit(cache=True)
-def speed_profile(c, k2, v0, vmin, vmax):
-    """Speed profile under the constant drive ``c`` from ``v0``: ``(kind, dp_sat, t_sat, v_sat)``
-    as floats (kind 0: constant speed, 1: unsaturated for ever, 2: reaches ``v_sat`` after
-    ``dp_sat`` and ``t_sat``), the part of :func:`state_after` that does not depend on ``t``."""
-    kind, dps, ts, vs = _profile(c, k2, v0, vmin, vmax)
-    return float(kind), dps, ts, vs
-
-
-@njit(cache=True)
-def state_after_profiled(pr, c, k2, v0, vmin, vmax, t):
-    """:func:`state_after` with ``pr = speed_profile(c, k2, v0, vmin, vmax)`` given: the same
-    operations after the profile, so the same result bit for bit (for many ``t`` from one
-    ``(c, v0)``)."""
-    if t <= 0.0:
-        return 0.0, v0
-    kind, dps, ts, vs = pr[0], pr[1], pr[2], pr[3]
-    if kind == 0.0:
-        return v0 * t, v0
-    if kind == 2.0 and t >= ts:
-        return dps + vs * (t - ts), vs
-    dp, v = _transient_state(c, k2, v0, t)
     return dp, min(max(v, vmin), vmax)
 
 

@@ -86,9 +86,7 @@ from hmhs.kinematics import (
     kernel_tolerances,
     nb_guard,
     speed_error,
-    speed_profile,
     state_after,
-    state_after_profiled,
     time_bounds,
     time_past,
     time_to,
@@ -754,261 +752,113 @@ def _contains_batch(e, agents, tol, zone_agent, zones, acc, est, states, kind, S
 
 
 # ----------------------------------------------------------------------------------------------
-# fast kernels: the same decisions and sets, bit for bit, with less recomputation
+# fast kernels: the same decisions and sets, bit for bit, with fewer closed-form evaluations
 # ----------------------------------------------------------------------------------------------
-# The kernels above are the reference. The ones below evaluate exactly the same predicates on
-# the same floating-point arguments in the same order (every closed form is a pure function of
-# its arguments), so their results are identical; they only avoid recomputing what one
-# admissibility test (one first segment "u0 for t0") shares:
-#
-# * the ego state at the switch of plan j of a switch-once sub-family (one ``state_after`` per
-#   (ego state, sub-family, j), shared by every zone and by AFTER and BEFORE; the speed profile
-#   of the switch segment, which does not depend on j, once per sub-family);
-# * the four constant-continuation predicates of each zone ("u_L forever: AFTER/BEFORE",
-#   "u_H forever: AFTER/BEFORE"), shared by the common-case checks and the per-zone flags.
-#
-# Memo entries are stamped with a generation number (one per admissibility test), so nothing is
-# cleared between tests. tests/test_plans_kernels.py checks the two paths for equality.
+# The kernels above are the reference. The fast ones differ in one place, the switch-once
+# search of a sub-family (:func:`_family_ok`): its per-zone bisections run lazily, all of them
+# one step per round, and the search stops with "no plan" as soon as the gaps the brackets
+# already guarantee cover every plan but the two constant continuations. Every bisection makes
+# the reference's probes (the same closed forms on the same arguments) in the reference's
+# order, so when it is finished its result is the reference's; and "no plan" is returned only
+# where the reference's candidate test rejects every candidate. tests/test_plans_kernels.py
+# checks the two paths for equality.
 
 
 @njit(cache=True)
-def _fcmp(after, val, tc, m, atol, rtol):
-    """The comparison of :func:`_after` (``after``: ``val`` = entry, ``tc`` = the agent's exit)
-    or :func:`_before` (``val`` = exit, ``tc`` = the agent's entry), as the reference makes it."""
+def _fstep(e, after, x, p, v, c0, t0, d0, v1, tc, m, atol, rtol, fam, S, dt, good, bad):
+    """One step of the bisection of :func:`_family_ok` for one zone (``after``: the bracket
+    ``good < bad`` of ``alpha``, else ``bad < good`` of ``beta``): the reference's probe at
+    ``(good + bad) // 2``. Returns the new ``(good, bad)``."""
+    mid = (good + bad) // 2
+    u1, t1, u2 = _plan_of(e, fam, mid, S, dt)
     if after:
-        if val == _INF:
-            return True
-        if tc == _INF:
-            return False
-        return val > tc + m * nb_guard(tc, atol, rtol)
-    if val == _INF:
-        return False
-    return tc > val + m * nb_guard(val, atol, rtol)
-
-
-@njit(cache=True)
-def _fprobe(e, after, rel, t0, v1, c1, t1, dp1, v2, c2, p1, tc, m, atol, rtol):
-    """AFTER (``after``) or BEFORE of the plan "(first segment), ``c1`` for ``t1``, then
-    ``c2``" past the first segment: ``rel`` = distance left after it, ``v1`` its end speed,
-    ``(dp1, v2)`` the switch state, ``p1`` = ``_seg_time(c1, ..., v1, rel)`` (needed only when
-    ``t1 = inf`` or ``rel <= dp1``). The operations of :func:`_ptime` and :func:`_after` /
-    :func:`_before`."""
-    k2, vmin, vmax = e[1], e[3], e[4]
-    base = t0
-    vn = v1
-    r = rel
-    if t1 > 0.0:
-        if t1 == _INF:
-            return _fcmp(after, base + p1, tc, m, atol, rtol)
-        if r <= dp1:
-            if p1 <= t1:
-                return _fcmp(after, base + p1, tc, m, atol, rtol)
-        r = r - dp1
-        base = base + t1
-        vn = v2
-    return _fcmp(after, base + _seg_time(c2, k2, vn, vmin, vmax, r, not after), tc, m, atol,
-                 rtol)
-
-
-@njit(cache=True)
-def _fside(e, after, x, p, v, c0, t0, d0, v1, c1, t1, dp1, v2, c2, tc, m, atol, rtol):
-    """:func:`_after` (``after``) or :func:`_before` of one plan at the zone end ``x``."""
-    k2, vmin, vmax = e[1], e[3], e[4]
-    rel = x - p
-    if rel <= d0:
-        t = _seg_time(c0, k2, v, vmin, vmax, rel, not after)
-        if t <= t0:
-            return _fcmp(after, t, tc, m, atol, rtol)
-    rel = rel - d0
-    p1 = math.nan
-    if t1 == _INF or (t1 > 0.0 and rel <= dp1):
-        p1 = _seg_time(c1, k2, v1, vmin, vmax, rel, not after)
-    return _fprobe(e, after, rel, t0, v1, c1, t1, dp1, v2, c2, p1, tc, m, atol, rtol)
-
-
-@njit(cache=True)
-def _fafter(e, zl, pa, va, c0, t0, d0a, v1a, c1, t1, dp1, v2, c2, t_out, m, atol, rtol):
-    return _fside(e, True, zl, pa, va, c0, t0, d0a, v1a, c1, t1, dp1, v2, c2, t_out, m, atol,
-                  rtol)
-
-
-@njit(cache=True)
-def _fbefore(e, zh, pb, vb, c0, t0, d0b, v1b, c1, t1, dp1, v2, c2, t_in, m, atol, rtol):
-    return _fside(e, False, zh, pb, vb, c0, t0, d0b, v1b, c1, t1, dp1, v2, c2, t_in, m, atol,
-                  rtol)
-
-
-@njit(cache=True)
-def _fplan(e, fam, j, S, dt):
-    """``(c1, t1, c2)`` of :func:`_plan_of`'s plan ``j`` (``c = k1 u − k3``)."""
-    cl = e[0] * e[_E_UL] - e[2]
-    ch = e[0] * e[_E_UH] - e[2]
-    if fam == 0:
-        return ch, (_INF if j > S else j * dt), cl
-    s = S + 1 - j
-    return cl, (_INF if s > S else s * dt), ch
-
-
-@njit(cache=True)
-def _fseg(e, fam, j, side, c1, t1, v1, seg, st, prof, g):
-    """Ego state ``(dp, v)`` at the switch of plan ``j`` from the first segment's end speed
-    ``v1`` of ``side`` (0: AFTER state, 1: BEFORE state), memoised for generation ``g``."""
-    if not t1 > 0.0 or t1 == _INF:
-        return 0.0, v1
-    if st[side, fam, j] == g:
-        return seg[side, fam, j, 0], seg[side, fam, j, 1]
-    dp, v = state_after_profiled(prof[side, fam], c1, e[1], v1, e[3], e[4], t1)
-    seg[side, fam, j, 0] = dp
-    seg[side, fam, j, 1] = v
-    st[side, fam, j] = g
-    return dp, v
-
-
-@njit(cache=True)
-def _fconst(e, zones, z, k, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m, atol,
-            rtol, cst, g):
-    """Constant-continuation predicate ``k`` of zone ``z`` (0 "u_L: AFTER", 1 "u_L: BEFORE",
-    2 "u_H: AFTER", 3 "u_H: BEFORE"), memoised for generation ``g`` (``cst = 2 g + value``)."""
-    w = cst[z, k]
-    if w >> 1 == g:
-        return (w & 1) == 1
-    c2 = e[0] * (e[_E_UL] if k < 2 else e[_E_UH]) - e[2]
-    if k % 2 == 0:
-        r = _fafter(e, zones[z, 0], pa, va, c0, t0, d0a, v1a, 0.0, 0.0, 0.0, 0.0, c2, t_out[z],
-                    m, atol, rtol)
+        ok = _after(e, x, p, v, c0, t0, d0, v1, u1, t1, u2, tc, m, atol, rtol)
     else:
-        r = _fbefore(e, zones[z, 1], pb, vb, c0, t0, d0b, v1b, 0.0, 0.0, 0.0, 0.0, c2, t_in[z],
-                     m, atol, rtol)
-    cst[z, k] = 2 * g + (1 if r else 0)
-    return r
+        ok = _before(e, x, p, v, c0, t0, d0, v1, u1, t1, u2, tc, m, atol, rtol)
+    if ok:
+        return mid, bad
+    return good, mid
 
 
 @njit(cache=True)
-def _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, tail,
-               m, only, cst, g):
-    """:func:`_plan_ok` of "``u_L`` forever" (``tail = 0``) or "``u_H`` forever" (``tail = 1``)."""
-    atol, rtol = tol[0], tol[1]
-    for z in range(zones.shape[0]):
-        if not act[z]:
-            continue
-        if only != 2 and _fconst(e, zones, z, 2 * tail, pa, va, pb, vb, c0, t0, d0a, v1a, d0b,
-                                 v1b, t_in, t_out, m, atol, rtol, cst, g):
-            continue
-        if only != 1 and _fconst(e, zones, z, 2 * tail + 1, pa, va, pb, vb, c0, t0, d0a, v1a,
-                                 d0b, v1b, t_in, t_out, m, atol, rtol, cst, g):
-            continue
-        return False
-    return True
-
-
-@njit(cache=True)
-def _fplan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, c1,
-              t1, dpa, v2a, dpb, v2b, c2, m):
-    """:func:`_plan_ok` (both orders) of one plan whose switch states per side are given."""
-    atol, rtol = tol[0], tol[1]
-    for z in range(zones.shape[0]):
-        if not act[z]:
-            continue
-        if _fafter(e, zones[z, 0], pa, va, c0, t0, d0a, v1a, c1, t1, dpa, v2a, c2, t_out[z], m,
-                   atol, rtol):
-            continue
-        if _fbefore(e, zones[z, 1], pb, vb, c0, t0, d0b, v1b, c1, t1, dpb, v2b, c2, t_in[z], m,
-                    atol, rtol):
-            continue
-        return False
-    return True
-
-
-@njit(cache=True)
-def _fbisect_j(e, after, x, p, v, c0, t0, d0, v1, tc, m, atol, rtol, fam, S, dt, side, seg, st,
-               prof, g):
-    """The bisection of :func:`_family_ok` for one zone: ``alpha`` (``after``: largest ``j``
-    with AFTER, between 0 and ``S+1``) or ``beta`` (smallest ``j`` with BEFORE); the same probes
-    in the same order, with the switch states memoised and the parts of each probe that do not
-    depend on ``j`` evaluated once."""
-    k2, vmin, vmax = e[1], e[3], e[4]
-    top = S + 1
-    rel = x - p
-    fixed = -1  # the zone end is reached inside the first segment: every plan gives this
-    if rel <= d0:
-        t = _seg_time(c0, k2, v, vmin, vmax, rel, not after)
-        if t <= t0:
-            fixed = 1 if _fcmp(after, t, tc, m, atol, rtol) else 0
-    rel = rel - d0
-    p1 = math.nan
-    if after:
-        good, bad = 0, top
-    else:
-        good, bad = top, 0
-    while abs(bad - good) > 1:
-        mid = (good + bad) // 2
-        if fixed >= 0:
-            ok = fixed == 1
-        else:
-            c1, t1, c2 = _fplan(e, fam, mid, S, dt)
-            dp, v2 = _fseg(e, fam, mid, side, c1, t1, v1, seg, st, prof, g)
-            if math.isnan(p1) and (t1 == _INF or (t1 > 0.0 and rel <= dp)):
-                p1 = _seg_time(c1, k2, v1, vmin, vmax, rel, not after)
-            ok = _fprobe(e, after, rel, t0, v1, c1, t1, dp, v2, c2, p1, tc, m, atol, rtol)
-        if ok:
-            good = mid
-        else:
-            bad = mid
-    return good
-
-
-@njit(cache=True)
-def _fcovered(zones, act, lo, hi, done, top):
-    """Whether the gaps ``(lo_z, hi_z)`` of the zones done so far cover every ``j`` in
-    ``1..top-1``: then no plan of the sub-family is feasible (``j = 0`` and ``j = top`` are the
-    constant continuations, found infeasible before the search)."""
-    cur = 1  # every j in 1..cur-1 is inside some gap
+def _fcover(part, brk, top, guaranteed):
+    """Whether per-zone gaps cover every ``j`` in ``1..top-1``. A zone's gap is
+    ``alpha < j < beta``; from its brackets (``brk[z] = a_good, a_bad, b_good, b_bad``,
+    ``a_good <= alpha < a_bad``, ``b_bad < beta <= b_good``) it contains ``[a_bad, b_bad]``
+    (``guaranteed``) and lies inside ``[a_good + 1, b_good - 1]`` (otherwise)."""
+    cur = 1  # every j in 1..cur-1 is covered
     grew = True
     while grew and cur < top:
         grew = False
-        for z in range(zones.shape[0]):
-            if act[z] and done[z] and lo[z] + 1 <= cur and hi[z] > cur:
-                cur = hi[z]
+        for z in range(part.shape[0]):
+            if not part[z]:
+                continue
+            if guaranteed:
+                lo_z, hi_z = brk[z, 1], brk[z, 3]
+            else:
+                lo_z, hi_z = brk[z, 0] + 1, brk[z, 2] - 1
+            if lo_z <= cur and hi_z >= cur:
+                cur = hi_z + 1
                 grew = True
     return cur >= top
 
 
 @njit(cache=True)
 def _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, m,
-                fam, S, dt, lo, hi, fl, sb, seg, st, prof, g, done):
-    """:func:`_family_ok` with the switch states memoised (``sb``: the side of the BEFORE
-    state, 0 when it equals the AFTER state). The zones that allow only one order are
-    bisected first, and the search stops (no plan) as soon as the gaps of the zones done cover
-    every ``j`` but the two constant continuations: the reference would reject every candidate
-    then. ``done``: scratch (Z,) bool."""
+                fam, S, dt, lo, hi, fl, part, brk):
+    """:func:`_family_ok` with lazy bisections (section comment above): rounds of one step of
+    every unfinished bisection until the guaranteed gaps cover ``1..top-1`` (return -1: every
+    ``j`` there fails the reference's interval test, and ``j = 0``, ``j = top`` are the
+    constant continuations whose direct check failed before the search) or the largest
+    possible gaps do not (then every bisection is finished and the reference's candidate test
+    runs on the same ``alpha_z``, ``beta_z``). ``part`` (Z,) bool, ``brk`` (Z, 4) int:
+    scratch."""
     atol, rtol = tol[0], tol[1]
     top = S + 1
+    n_part = 0
     for z in range(zones.shape[0]):
         lo[z] = top
         hi[z] = 0
-        done[z] = False
-    for rnd in range(2):
+        part[z] = act[z] and not (fl[z] & _AH or fl[z] & _BL)
+        if not part[z]:
+            continue
+        n_part += 1
+        # brackets; no AFTER flag: alpha = -1 exactly; no BEFORE flag: beta = top + 1 exactly
+        if fl[z] & _AL:
+            brk[z, 0], brk[z, 1] = 0, top
+        else:
+            brk[z, 0], brk[z, 1] = -1, 0
+        if fl[z] & _BH:
+            brk[z, 2], brk[z, 3] = top, 0
+        else:
+            brk[z, 2], brk[z, 3] = top + 1, top
+    exact = n_part == 0
+    while not exact:
+        if _fcover(part, brk, top, True):
+            return -1
+        if not _fcover(part, brk, top, False):
+            exact = True  # finish every bisection in this pass
         for z in range(zones.shape[0]):
-            if not act[z] or fl[z] & _AH or fl[z] & _BL:
+            if not part[z]:
                 continue
-            both = (fl[z] & _AL) != 0 and (fl[z] & _BH) != 0
-            if both != (rnd == 1):
-                continue
-            alpha = -1
-            if fl[z] & _AL:
-                alpha = _fbisect_j(e, True, zones[z, 0], pa, va, c0, t0, d0a, v1a, t_out[z], m,
-                                   atol, rtol, fam, S, dt, 0, seg, st, prof, g)
-            beta = top + 1
-            if fl[z] & _BH:
-                beta = _fbisect_j(e, False, zones[z, 1], pb, vb, c0, t0, d0b, v1b, t_in[z], m,
-                                  atol, rtol, fam, S, dt, sb, seg, st, prof, g)
-            lo[z] = alpha
-            hi[z] = beta
-            done[z] = True
-            if _fcovered(zones, act, lo, hi, done, top):
-                return -1
-    # the reference's candidates in its order (j = 0, then each beta_z); j = 0 and j = top are
-    # the constant continuations, whose direct check (the same operations) failed already
+            while brk[z, 1] - brk[z, 0] > 1:
+                brk[z, 0], brk[z, 1] = _fstep(e, True, zones[z, 0], pa, va, c0, t0, d0a, v1a,
+                                              t_out[z], m, atol, rtol, fam, S, dt, brk[z, 0],
+                                              brk[z, 1])
+                if not exact:
+                    break
+            while brk[z, 2] - brk[z, 3] > 1:
+                brk[z, 2], brk[z, 3] = _fstep(e, False, zones[z, 1], pb, vb, c0, t0, d0b, v1b,
+                                              t_in[z], m, atol, rtol, fam, S, dt, brk[z, 2],
+                                              brk[z, 3])
+                if not exact:
+                    break
+    for z in range(zones.shape[0]):
+        if part[z]:
+            lo[z] = brk[z, 0]
+            hi[z] = brk[z, 2]
+    # the reference's candidates in its order (j = 0, then each beta_z), j = 0 and j = top
+    # left out: the constant continuations, whose direct check (the same operations) failed
     for ci in range(zones.shape[0]):
         if not act[ci] or hi[ci] >= top or hi[ci] == 0:
             continue
@@ -1019,97 +869,78 @@ def _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1
                 ok = False
                 break
         if ok:
-            c1, t1, c2 = _fplan(e, fam, j, S, dt)
-            dpa, v2a = _fseg(e, fam, j, 0, c1, t1, v1a, seg, st, prof, g)
-            dpb, v2b = _fseg(e, fam, j, sb, c1, t1, v1b, seg, st, prof, g)
-            if _fplan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
-                         v1b, c1, t1, dpa, v2a, dpb, v2b, c2, m):
+            u1, t1, u2 = _plan_of(e, fam, j, S, dt)
+            if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
+                        v1b, u1, t1, u2, m, 0):
                 return j
     return -1
 
 
 @njit(cache=True)
-def _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind, S, dt, lo, hi,
-                 fl, seg, st, prof, cst, gen):
-    """:func:`_admissible` on the memo arrays of :func:`_fwork` (a new generation per call)."""
-    g = gen[0] + 1
-    gen[0] = g
+def _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind, S, dt,
+                 lo, hi, fl, part, brk):
+    """:func:`_admissible` with the lazy sub-family search :func:`_ffamily_ok`."""
+    ul, uh = e[_E_UL], e[_E_UH]
+    atol, rtol = tol[0], tol[1]
+    # the first segment ("u0 for t0") ends in the same state for every zone and plan
     c0 = e[0] * u0 - e[2]
     d0a, v1a = state_after(c0, e[1], va, e[3], e[4], t0)
-    sb = 0
     if pb == pa and vb == va:
         d0b, v1b = d0a, v1a
     else:
         d0b, v1b = state_after(c0, e[1], vb, e[3], e[4], t0)
-        sb = 1
     if kind == 0 and zones.shape[0] == 1:
-        if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
-                      v1b, 0, m, 1, cst, g):
+        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                uh, 0.0, ul, m, 1):
             return True, 0, 0
-        if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
-                      v1b, 1, m, 2, cst, g):
+        if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                ul, 0.0, uh, m, 2):
             return True, 1, S + 1
         return False, -1, -1
-    if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, 0,
-                  m, 0, cst, g):
+    # the common case first: a constant continuation works (no flags needed)
+    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                uh, 0.0, ul, m, 0):
         return True, 0, 0
-    if _fconst_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b, 1,
-                  m, 0, cst, g):
+    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
+                ul, 0.0, uh, m, 0):
         return True, 1, S + 1
     if kind == 0:
         return False, -1, -1
-    atol, rtol = tol[0], tol[1]
-    done = np.empty(zones.shape[0], dtype=np.bool_)
     for z in range(zones.shape[0]):
         fl[z] = 0
         if not act[z]:
             continue
+        zl, zh = zones[z, 0], zones[z, 1]
         f = 0
-        if _fconst(e, zones, z, 0, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
-                   atol, rtol, cst, g):
+        if _after(e, zl, pa, va, c0, t0, d0a, v1a, uh, 0.0, ul, t_out[z], m, atol, rtol):
             f |= _AL
-        if _fconst(e, zones, z, 3, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
-                   atol, rtol, cst, g):
+        if _before(e, zh, pb, vb, c0, t0, d0b, v1b, ul, 0.0, uh, t_in[z], m, atol, rtol):
             f |= _BH
         if f == 0:
             return False, -1, -1
-        if _fconst(e, zones, z, 1, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
-                   atol, rtol, cst, g):
+        if _before(e, zh, pb, vb, c0, t0, d0b, v1b, uh, 0.0, ul, t_in[z], m, atol, rtol):
             f |= _BL
-        if _fconst(e, zones, z, 2, pa, va, pb, vb, c0, t0, d0a, v1a, d0b, v1b, t_in, t_out, m,
-                   atol, rtol, cst, g):
+        if _after(e, zl, pa, va, c0, t0, d0a, v1a, ul, 0.0, uh, t_out[z], m, atol, rtol):
             f |= _AH
         fl[z] = f
-    # the switch segments' speed profiles (independent of the switch time)
-    cl = e[0] * e[_E_UL] - e[2]
-    ch = e[0] * e[_E_UH] - e[2]
-    for side in range(sb + 1):
-        v1 = v1a if side == 0 else v1b
-        for fam in range(2):
-            kd, dps, ts, vs = speed_profile(ch if fam == 0 else cl, e[1], v1, e[3], e[4])
-            prof[side, fam, 0] = kd
-            prof[side, fam, 1] = dps
-            prof[side, fam, 2] = ts
-            prof[side, fam, 3] = vs
     for fam in range(2):
         j = _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b,
-                        v1b, m, fam, S, dt, lo, hi, fl, sb, seg, st, prof, g, done)
+                        v1b, m, fam, S, dt, lo, hi, fl, part, brk)
         if j >= 0:
             return True, fam, j
     return False, -1, -1
 
 
 @njit(cache=True)
-def _fwork(nz, S):
-    """Memo arrays of the fast kernels: ``(seg, st, prof, cst, gen)``."""
-    return (np.empty((2, 2, S + 2, 2)), np.zeros((2, 2, S + 2), dtype=np.int64),
-            np.empty((2, 2, 4)), np.zeros((nz, 4), dtype=np.int64), np.zeros(1, dtype=np.int64))
+def _fwork(nz):
+    """Scratch of the fast kernels: ``(part, brk)`` of :func:`_ffamily_ok`."""
+    return np.empty(nz, dtype=np.bool_), np.empty((nz, 4), dtype=np.int64)
 
 
 @njit(cache=True)
 def _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi, fl, good,
-             bad, ud, below, res, fam, j, seg, st, prof, cst, gen):
-    """:func:`_bisect` on the fast kernels."""
+             bad, ud, below, res, fam, j, part, brk):
+    """:func:`_bisect` on :func:`_fadmissible`."""
     while abs(bad - good) > res:
         mid = 0.5 * (good + bad)
         if mid == good or mid == bad:
@@ -1121,17 +952,12 @@ def _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, h
                 c0 = e[0] * mid - e[2]
                 d0a, v1a = state_after(c0, e[1], va, e[3], e[4], dt)
                 d0b, v1b = state_after(c0, e[1], vb, e[3], e[4], dt)
-                c1, t1, c2 = _fplan(e, fam, j, S, dt)
-                dpa, v2a, dpb, v2b = 0.0, v1a, 0.0, v1b
-                if t1 > 0.0 and t1 < _INF:
-                    dpa, v2a = state_after(c1, e[1], v1a, e[3], e[4], t1)
-                    dpb, v2b = state_after(c1, e[1], v1b, e[3], e[4], t1)
-                ok = _fplan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, dt, d0a, v1a,
-                               d0b, v1b, c1, t1, dpa, v2a, dpb, v2b, c2, 2.0)
+                u1, t1, u2 = _plan_of(e, fam, j, S, dt)
+                ok = _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, dt, d0a, v1a,
+                              d0b, v1b, u1, t1, u2, 2.0, 0)
             if not ok:
                 ok, f2, j2 = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, mid,
-                                          dt, 2.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst,
-                                          gen)
+                                          dt, 2.0, kind, S, dt, lo, hi, fl, part, brk)
                 if ok:
                     fam, j = f2, j2
         if ok:
@@ -1143,19 +969,19 @@ def _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, h
 
 @njit(cache=True)
 def _fdecide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, res, act, lo, hi,
-                  fl, seg, st, prof, cst, gen):
+                  fl, part, brk):
     """:func:`_decide_core` on the fast kernels (identical decisions)."""
     n_act = _active(zones, t_in, pb, act)
     if n_act == 0:
         return ud, False
     if _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ud, dt, 2.0, kind, S, dt,
-                    lo, hi, fl, seg, st, prof, cst, gen)[0]:
+                    lo, hi, fl, part, brk)[0]:
         return ud, False
     ul, uh = e[_E_UL], e[_E_UH]
     has_low, fam_l, j_l = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, ul, dt,
-                                       2.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst, gen)
+                                       2.0, kind, S, dt, lo, hi, fl, part, brk)
     has_high, fam_h, j_h = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, uh, dt,
-                                        2.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst, gen)
+                                        2.0, kind, S, dt, lo, hi, fl, part, brk)
     g_l, b_l, g_h, b_h = ul, uh, uh, ul
     if n_act >= 2 and (has_low or has_high):
         step = (uh - ul) / _SCAN
@@ -1169,8 +995,7 @@ def _fdecide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, r
                     ok, f2, j2 = has_low, fam_l, j_l
                 else:
                     ok, f2, j2 = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
-                                              dt, 2.0, kind, S, dt, lo, hi, fl, seg, st, prof,
-                                              cst, gen)
+                                              dt, 2.0, kind, S, dt, lo, hi, fl, part, brk)
                 if ok:
                     g_l, b_l, fam_l, j_l, hit_l = u, ud - (k - 1) * step, f2, j2, True
             u = min(ud + k * step, uh)
@@ -1179,8 +1004,7 @@ def _fdecide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, r
                     ok, f2, j2 = has_high, fam_h, j_h
                 else:
                     ok, f2, j2 = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u,
-                                              dt, 2.0, kind, S, dt, lo, hi, fl, seg, st, prof,
-                                              cst, gen)
+                                              dt, 2.0, kind, S, dt, lo, hi, fl, part, brk)
                 if ok:
                     g_h, b_h, fam_h, j_h, hit_h = u, ud + (k - 1) * step, f2, j2, True
             k += 1
@@ -1189,11 +1013,11 @@ def _fdecide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, r
     u_star = ul
     if has_low:
         u_star = _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                          fl, g_l, b_l, ud, True, res, fam_l, j_l, seg, st, prof, cst, gen)
+                          fl, g_l, b_l, ud, True, res, fam_l, j_l, part, brk)
     u_2star = uh
     if has_high:
         u_2star = _fbisect(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, dt, kind, S, lo, hi,
-                           fl, g_h, b_h, ud, False, res, fam_h, j_h, seg, st, prof, cst, gen)
+                           fl, g_h, b_h, ud, False, res, fam_h, j_h, part, brk)
     if has_low and has_high:
         if ud - u_star <= u_2star - ud:
             return u_star, True
@@ -1219,8 +1043,8 @@ def _fdecide_core(e, tol, zones, t_in, t_out, pb, vb, pa, va, ud, dt, kind, S, r
 
 
 @njit(cache=True)
-def _fmargin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo, hi, fl, seg,
-             st, prof, cst, gen):
+def _fmargin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo, hi, fl, part,
+             brk):
     """:func:`_margin` on the fast kernels."""
     if _active(zones, t_in, pb, act) == 0:
         return _INF
@@ -1228,7 +1052,7 @@ def _fmargin(e, tol, zones, t_in, t_out, pb, vb, pa, va, u, dt, kind, S, act, lo
     best = max(_slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, uh, 0.0, ul),
                _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, ul, 0.0, uh))
     ok, fam, j = _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, 2.0, kind,
-                              S, dt, lo, hi, fl, seg, st, prof, cst, gen)
+                              S, dt, lo, hi, fl, part, brk)
     if ok:
         u1, t1, u2 = _plan_of(e, fam, j, S, dt)
         best = max(best, _slack(e, zones, act, t_in, t_out, pb, vb, pa, va, u, dt, u1, t1, u2))
@@ -1246,7 +1070,7 @@ def _fdecide_chunk(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, u
     lo = np.empty(nz, dtype=np.int64)
     hi = np.empty(nz, dtype=np.int64)
     fl = np.empty(nz, dtype=np.int64)
-    seg, st, prof, cst, gen = _fwork(nz, S)
+    part, brk = _fwork(nz)
     for k in range(start, stop):
         codes[k] = 0
         bad = _check_est(acc_n, est[k])
@@ -1264,7 +1088,7 @@ def _fdecide_chunk(e, agents, tol, zone_agent, zones, acc, acc_n, est, states, u
             continue
         _windows(agents, zone_agent, zones, acc, est[k], x, t_in, t_out)
         uu, oo = _fdecide_core(e, tol, zones, t_in, t_out, x[0], x[1], x[0], x[1], u, dt, kind, S,
-                               res, act, lo, hi, fl, seg, st, prof, cst, gen)
+                               res, act, lo, hi, fl, part, brk)
         out_u[k] = uu
         out_o[k] = oo
 
@@ -1296,22 +1120,20 @@ def _fdecide_windows_batch(e, tol, zones, t_in, t_out, eb, ea, ud, dt, kind, S, 
     lo = np.empty(nz, dtype=np.int64)
     hi = np.empty(nz, dtype=np.int64)
     fl = np.empty(nz, dtype=np.int64)
-    seg, st, prof, cst, gen = _fwork(nz, S)
+    part, brk = _fwork(nz)
     for k in range(ud.shape[0]):
         u, o = _fdecide_core(e, tol, zones, t_in[k], t_out[k], eb[k, 0], eb[k, 1], ea[k, 0],
-                             ea[k, 1], ud[k], dt, kind, S, res, act, lo, hi, fl, seg, st, prof,
-                             cst, gen)
+                             ea[k, 1], ud[k], dt, kind, S, res, act, lo, hi, fl, part, brk)
         out_u[k] = u
         out_o[k] = o
         if margin:
             out_m[k] = _fmargin(e, tol, zones, t_in[k], t_out[k], eb[k, 0], eb[k, 1], ea[k, 0],
-                                ea[k, 1], u, dt, kind, S, act, lo, hi, fl, seg, st, prof, cst,
-                                gen)
+                                ea[k, 1], u, dt, kind, S, act, lo, hi, fl, part, brk)
 
 
 @njit(cache=True)
 def _fdecide_one(e, agents, tol, zone_agent, zones, acc, est, x, ud, dt, kind, S, res, t_in,
-                 t_out, act, lo, hi, fl, seg, st, prof, cst, gen):
+                 t_out, act, lo, hi, fl, part, brk):
     code = _validate(e, agents, tol, x)
     if code != 0:
         return math.nan, False, code
@@ -1319,7 +1141,7 @@ def _fdecide_one(e, agents, tol, zone_agent, zones, acc, est, x, ud, dt, kind, S
         return math.nan, False, 999
     _windows(agents, zone_agent, zones, acc, est, x, t_in, t_out)
     u, o = _fdecide_core(e, tol, zones, t_in, t_out, x[0], x[1], x[0], x[1], ud, dt, kind, S, res,
-                         act, lo, hi, fl, seg, st, prof, cst, gen)
+                         act, lo, hi, fl, part, brk)
     return u, o, 0
 
 
@@ -1335,7 +1157,7 @@ def _fcontains_chunk(e, agents, tol, zone_agent, zones, acc, est, states, kind, 
     lo = np.empty(nz, dtype=np.int64)
     hi = np.empty(nz, dtype=np.int64)
     fl = np.empty(nz, dtype=np.int64)
-    seg, st, prof, cst, gen = _fwork(nz, S)
+    part, brk = _fwork(nz)
     for k in range(start, stop):
         x[:] = states[k]
         codes[k] = _validate(e, agents, tol, x)
@@ -1349,7 +1171,7 @@ def _fcontains_chunk(e, agents, tol, zone_agent, zones, acc, est, states, kind, 
             out[k] = False
             continue
         ok = _fadmissible(e, tol, zones, act, t_in, t_out, x[0], x[1], x[0], x[1], e[_E_UL], 0.0,
-                          1.0, kind, S, dt, lo, hi, fl, seg, st, prof, cst, gen)[0]
+                          1.0, kind, S, dt, lo, hi, fl, part, brk)[0]
         out[k] = not ok
 
 
@@ -1430,10 +1252,11 @@ class PlanSupervisor:
         for ``"constant"`` (as :class:`~hmhs.supervisor.order.OrderSupervisor`), ``1e-4`` for
         ``"switch-once"`` (each bisection step there is a plan search).
     kernels : {"fast", "reference"}
-        ``"fast"`` (default): kernels that share the switch states and constant-continuation
-        tests across zones and plans; ``"reference"``: the direct kernels. Both give the same
-        decisions and sets bit for bit (tests/test_plans_kernels.py); the reference is kept
-        for that check and for benchmarks.
+        ``"fast"`` (default): the switch-once search runs its per-zone bisections lazily and
+        stops as soon as their gaps rule out every plan; ``"reference"``: every bisection run
+        to the end. Both make the same closed-form evaluations wherever the result depends on
+        them, so they give the same decisions and sets bit for bit; the reference is kept for
+        that check and for benchmarks.
     """
 
     def __init__(
@@ -1528,7 +1351,7 @@ class PlanSupervisor:
         self._sets: dict[tuple[int, ...], PlanCaptureSet] = {}
         self.kernels = kernels
         self._fast = kernels == "fast"
-        self._work = _fwork(nz, self.horizon_steps)
+        self._work = _fwork(nz)
         # N = 1, one zone, constant family, no stopping vehicle: this is Prop. 15 exactly, and
         # the two-agent kernels (one fused pass, two array arguments) are the fastest form of it
         # (tests check the generic kernels against them: identical decisions and sets)
