@@ -4,7 +4,8 @@ Run: ``python benchmarks/bench_intersection.py [--states 1000000] [--repeats 5]`
 
 Measures, single thread (the kernels are serial numba loops; NUMBA_NUM_THREADS is set to 1):
 
-- membership throughput of ``Ĉ_q̂ = Pre_L ∩ Pre_H`` and of one ``Pre_u`` on random states;
+- membership throughput of ``Ĉ_q̂ = Pre_L ∩ Pre_H`` and of one ``Pre_u`` on random states,
+  and of the reference Prop. 15 kernel on the same states in the same run;
 - ``advance`` throughput;
 - ``OrderSupervisor.decide`` latency (scalar path, p50/p99), split into pass-through and
   override decisions (states sampled near the capture-set boundary so that both occur);
@@ -26,7 +27,9 @@ import time  # noqa: E402
 import numpy as np  # noqa: E402
 
 from hmhs.examples import intersection as ix  # noqa: E402
+from hmhs.kinematics import kernel_tolerances  # noqa: E402
 from hmhs.pre import OrderPreSet, advance  # noqa: E402
+from hmhs.pre.order import _pre_kernel  # noqa: E402  (the reference kernel, for the ratio)
 from hmhs.supervisor import OrderSupervisor  # noqa: E402
 
 # The paper's application with the documented defaults (hmhs.examples.intersection).
@@ -90,6 +93,15 @@ def main() -> None:
     rows.append(("capture set Pre_L ∩ Pre_H membership", f"{args.states / best / 1e6:.1f} M/s",
                  f"wall, best of {args.repeats}; CPU time: {args.states / cpu / 1e6:.1f} M/s; "
                  f"{100 * frac:.1f}% captured"))
+    # the reference kernel (branches instead of selects, the same comparisons) in this run
+    g, tol = GAME._params(), kernel_tolerances(GAME.agent1, GAME.agent2)
+    acc = accel_of(ESTIMATES[0])
+    out = np.empty(len(x), dtype=np.bool_)
+    best, cpu = best_of(lambda: _pre_kernel(g, tol, GAME.u_low, GAME.u_high, *acc, x, out),
+                        args.repeats)
+    rows.append(("  same, reference kernel", f"{args.states / best / 1e6:.1f} M/s",
+                 f"CPU time: {args.states / cpu / 1e6:.1f} M/s; same result: "
+                 f"{bool(np.array_equal(out, cap.contains(x)))}"))
     best, cpu = best_of(lambda: pre.contains(x), args.repeats)
     rows.append(("Pre_u membership (u = 0.3)", f"{args.states / best / 1e6:.1f} M/s",
                  f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
