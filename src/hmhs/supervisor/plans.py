@@ -764,7 +764,7 @@ def _contains_batch(e, agents, tol, zone_agent, zones, acc, est, states, kind, S
 # checks the two paths for equality.
 
 
-@njit(cache=True)
+@njit(cache=True, inline="always")
 def _fstep(e, after, x, p, v, c0, t0, d0, v1, tc, m, atol, rtol, fam, S, dt, good, bad):
     """One step of the bisection of :func:`_family_ok` for one zone (``after``: the bracket
     ``good < bad`` of ``alpha``, else ``bad < good`` of ``beta``): the reference's probe at
