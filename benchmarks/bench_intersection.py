@@ -89,19 +89,23 @@ def main() -> None:
     pre.contains(x[:10])
     frac = float(cap.contains(x).mean())
 
-    best, cpu = best_of(lambda: cap.contains(x), args.repeats)
-    rows.append(("capture set Pre_L ∩ Pre_H membership", f"{args.states / best / 1e6:.1f} M/s",
-                 f"wall, best of {args.repeats}; CPU time: {args.states / cpu / 1e6:.1f} M/s; "
-                 f"{100 * frac:.1f}% captured"))
-    # the reference kernel (branches instead of selects, the same comparisons) in this run
+    # the reference kernel (branches instead of selects, the same comparisons), alternated
+    # with the default one on the same states so that a change of load hits both alike
     g, tol = GAME._params(), kernel_tolerances(GAME.agent1, GAME.agent2)
     acc = accel_of(ESTIMATES[0])
     out = np.empty(len(x), dtype=np.bool_)
-    best, cpu = best_of(lambda: _pre_kernel(g, tol, GAME.u_low, GAME.u_high, *acc, x, out),
-                        args.repeats)
-    rows.append(("  same, reference kernel", f"{args.states / best / 1e6:.1f} M/s",
-                 f"CPU time: {args.states / cpu / 1e6:.1f} M/s; same result: "
-                 f"{bool(np.array_equal(out, cap.contains(x)))}"))
+    t_new, t_ref = [], []
+    for _ in range(args.repeats):
+        t_new.append(best_of(lambda: cap.contains(x), 1))
+        t_ref.append(best_of(lambda: _pre_kernel(g, tol, GAME.u_low, GAME.u_high, *acc, x, out), 1))
+    best, cpu = min(t[0] for t in t_new), min(t[1] for t in t_new)
+    rows.append(("capture set Pre_L ∩ Pre_H membership", f"{args.states / best / 1e6:.1f} M/s",
+                 f"wall, best of {args.repeats}; CPU time: {args.states / cpu / 1e6:.1f} M/s; "
+                 f"{100 * frac:.1f}% captured"))
+    best_r, cpu_r = min(t[0] for t in t_ref), min(t[1] for t in t_ref)
+    rows.append(("  same, reference kernel", f"{args.states / best_r / 1e6:.1f} M/s",
+                 f"CPU time: {args.states / cpu_r / 1e6:.1f} M/s; ratio (CPU) {cpu_r / cpu:.2f}; "
+                 f"same result: {bool(np.array_equal(out, cap.contains(x)))}"))
     best, cpu = best_of(lambda: pre.contains(x), args.repeats)
     rows.append(("Pre_u membership (u = 0.3)", f"{args.states / best / 1e6:.1f} M/s",
                  f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))

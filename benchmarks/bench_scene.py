@@ -127,30 +127,56 @@ def main() -> None:
     for i, a in enumerate(s4.agents):
         xu[:, 2 + 2 * i] = rng.uniform(0.0, max(z.agent[1] for z in a.zones) + 20.0, len(xu))
         xu[:, 3 + 2 * i] = rng.uniform(a.dynamics.vmin, a.dynamics.vmax, len(xu))
-    for label, sup4 in (("reference", ref4), ("fast", fast4)):
-        lat, over = latencies(lambda s, u, sup4=sup4: sup4.decide(est4, s, u), x4[:n], u4[:n])
-        for name, sel in (("all", np.ones(len(lat), bool)), ("pass-through", ~over),
-                          ("override", over)):
+    sups = (("reference", ref4), ("fast", fast4))
+    # interleaved: each state's decision timed with both kernels in turn, each batch alternated,
+    # so a change of the machine's load hits both columns alike
+    lat = {k: np.empty(n) for k, _ in sups}
+    over = {k: np.empty(n, dtype=bool) for k, _ in sups}
+    for _, sup4 in sups:
+        sup4.decide(est4, x4[0], float(u4[0]))
+    for i in range(n):
+        xi, ui = x4[i], float(u4[i])
+        for label, sup4 in sups:
+            t0 = time.perf_counter_ns()
+            d = sup4.decide(est4, xi, ui)
+            lat[label][i] = (time.perf_counter_ns() - t0) / 1e3
+            over[label][i] = d.overridden
+    for label, _ in sups:
+        ov = over[label]
+        for name, sel in (("all", np.ones(n, bool)), ("pass-through", ~ov), ("override", ov)):
             if sel.any():
-                p50, p99 = np.percentile(lat[sel], [50, 99])
+                p50, p99 = np.percentile(lat[label][sel], [50, 99])
                 rows.append((f"N=4 decide(), {name}, {label}", f"p50 {p50:.1f} µs",
                              f"p99 {p99:.1f} µs; {int(sel.sum())} decisions ({s4.plan_family})"))
+    caps = {label: sup4.capture_set(est4) for label, sup4 in sups}
+    for label, sup4 in sups:
         sup4.decide_batch(i4[:10], x4[:10], u4[:10])
         sup4.decide_batch(i4[:5000], x4[:5000], u4[:5000])
-        for kind, xs in (("conflicts", x4), ("uniform", xu)):
-            best, cpu = best_of(lambda xs=xs, sup4=sup4: sup4.decide_batch(i4, xs, u4),
-                                args.repeats)
-            frac = float(sup4.decide_batch(i4, xs, u4)[1].mean())
-            rows.append((f"N=4 decide_batch({len(xs)}), {kind}, {label}",
-                         f"{len(xs) / best / 1e6:.2f} M/s",
-                         f"CPU {len(xs) / cpu / 1e6:.2f} M/s; {100 * frac:.0f}% overridden"))
-        cap4 = sup4.capture_set(est4)
-        cap4.contains(x4[:10])
-        cap4.contains(x4[:5000])
-        best, cpu = best_of(lambda cap4=cap4: cap4.contains(x4), args.repeats)
-        rows.append((f"N=4 membership({len(x4)}), {label}", f"{len(x4) / best / 1e6:.2f} M/s",
-                     f"CPU {len(x4) / cpu / 1e6:.2f} M/s; "
-                     f"{100 * float(cap4.contains(x4).mean()):.0f}% captured"))
+        caps[label].contains(x4[:10])
+        caps[label].contains(x4[:5000])
+    jobs = []
+    for kind, xs in (("conflicts", x4), ("uniform", xu)):
+        fns = {label: (lambda xs=xs, s=sup4: s.decide_batch(i4, xs, u4)) for label, sup4 in sups}
+        jobs.append((f"N=4 decide_batch({len(xs)}), {kind}", len(xs), fns,
+                     lambda xs=xs: f"{100 * float(fast4.decide_batch(i4, xs, u4)[1].mean()):.0f}%"
+                                   " overridden"))
+    jobs.append((f"N=4 membership({len(x4)})", len(x4),
+                 {label: (lambda c=caps[label]: c.contains(x4)) for label, _ in sups},
+                 lambda: f"{100 * float(caps['fast'].contains(x4).mean()):.0f}% captured"))
+    for name, count, fns, note in jobs:
+        wall = {label: [] for label in fns}
+        cpu = {label: [] for label in fns}
+        for _ in range(args.repeats):
+            for label, fn in fns.items():
+                t0, c0 = time.perf_counter(), time.process_time()
+                fn()
+                wall[label].append(time.perf_counter() - t0)
+                cpu[label].append(time.process_time() - c0)
+        for label in fns:
+            rows.append((f"{name}, {label}", f"{count / min(wall[label]) / 1e6:.2f} M/s",
+                         f"CPU {count / min(cpu[label]) / 1e6:.2f} M/s; {note()}"))
+        rows.append(("  ratio fast / reference (CPU)",
+                     f"{min(cpu['reference']) / min(cpu['fast']):.2f}", ""))
     # floor: the Lemma 1 windows of the four zones, which every decision
     # and membership test evaluates before any plan (unvalidated here)
     fast4.windows_batch(i4[:10], x4[:10])
