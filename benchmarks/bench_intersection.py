@@ -5,7 +5,8 @@ Run: ``python benchmarks/bench_intersection.py [--states 1000000] [--repeats 5]`
 Measures, single thread (the kernels are serial numba loops; NUMBA_NUM_THREADS is set to 1):
 
 - membership throughput of ``Ĉ_q̂ = Pre_L ∩ Pre_H`` and of one ``Pre_u`` on random states,
-  and of the reference Prop. 15 kernel on the same states in the same run;
+  of the reference Prop. 15 kernel on the same states in the same run, and the floor of that
+  path: the four time bounds of each state alone;
 - ``advance`` throughput;
 - ``OrderSupervisor.decide`` latency (scalar path, p50/p99), split into pass-through and
   override decisions (states sampled near the capture-set boundary so that both occur);
@@ -26,8 +27,9 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from hmhs._jit import njit  # noqa: E402
 from hmhs.examples import intersection as ix  # noqa: E402
-from hmhs.kinematics import kernel_tolerances  # noqa: E402
+from hmhs.kinematics import kernel_tolerances, time_bounds_sel  # noqa: E402
 from hmhs.pre import OrderPreSet, advance  # noqa: E402
 from hmhs.pre.order import _pre_kernel  # noqa: E402  (the reference kernel, for the ratio)
 from hmhs.supervisor import OrderSupervisor  # noqa: E402
@@ -59,6 +61,22 @@ def best_of(fn, repeats: int) -> tuple[float, float]:
         wall.append(time.perf_counter() - t0)
         cpu.append(time.process_time() - c0)
     return min(wall), min(cpu)
+
+
+@njit(cache=True)
+def _bounds_only(g, u_in, u_out, a_low, a_high, states):
+    """The four ``time_bounds_sel`` of each state (entry and exit of both vehicles), summed."""
+    k1, k2, k3, vmin, vmax = g[0], g[1], g[2], g[3], g[4]
+    q1, q2, q3, vmin2, vmax2 = g[7], g[8], g[9], g[10], g[11]
+    acc = 0.0
+    for i in range(states.shape[0]):
+        p1, v1, p2, v2 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+        a, b = time_bounds_sel(k1 * u_in - k3, k2, v1, vmin, vmax, g[5] - p1)
+        c, d = time_bounds_sel(q1 * a_low - q3, q2, v2, vmin2, vmax2, g[13] - p2)
+        e, f = time_bounds_sel(q1 * a_high - q3, q2, v2, vmin2, vmax2, g[12] - p2)
+        h, j = time_bounds_sel(k1 * u_out - k3, k2, v1, vmin, vmax, g[6] - p1)
+        acc += a + b + c + d + e + f + h + j
+    return acc
 
 
 def near_boundary(cap, rng: np.random.Generator, n: int) -> np.ndarray:
@@ -106,6 +124,12 @@ def main() -> None:
     rows.append(("  same, reference kernel", f"{args.states / best_r / 1e6:.1f} M/s",
                  f"CPU time: {args.states / cpu_r / 1e6:.1f} M/s; ratio (CPU) {cpu_r / cpu:.2f}; "
                  f"same result: {bool(np.array_equal(out, cap.contains(x)))}"))
+    # floor: the four time bounds every state needs (the arithmetic of the kernel, no decision)
+    _bounds_only(g, GAME.u_low, GAME.u_high, *acc, x[:10])
+    best, cpu = best_of(lambda: _bounds_only(g, GAME.u_low, GAME.u_high, *acc, x),
+                        args.repeats)
+    rows.append(("  floor: the four time bounds alone", f"{args.states / best / 1e6:.1f} M/s",
+                 f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
     best, cpu = best_of(lambda: pre.contains(x), args.repeats)
     rows.append(("Pre_u membership (u = 0.3)", f"{args.states / best / 1e6:.1f} M/s",
                  f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
