@@ -879,7 +879,9 @@ def _ffamily_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1
 @njit(cache=True)
 def _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kind, S, dt,
                  lo, hi, fl, part, brk):
-    """:func:`_admissible` with the lazy sub-family search :func:`_ffamily_ok`."""
+    """:func:`_admissible` with the lazy sub-family search :func:`_ffamily_ok`, and the
+    constant-continuation predicates evaluated once for both the common-case checks and the
+    flags (the same predicates in the same order)."""
     ul, uh = e[_E_UL], e[_E_UH]
     atol, rtol = tol[0], tol[1]
     # the first segment ("u0 for t0") ends in the same state for every zone and plan
@@ -897,13 +899,32 @@ def _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kin
                 ul, 0.0, uh, m, 2):
             return True, 1, S + 1
         return False, -1, -1
-    # the common case first: a constant continuation works (no flags needed)
-    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
-                uh, 0.0, ul, m, 0):
-        return True, 0, 0
-    if _plan_ok(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, c0, t0, d0a, v1a, d0b, v1b,
-                ul, 0.0, uh, m, 0):
-        return True, 1, S + 1
+    # the common case first: a constant continuation works (no flags needed). The four
+    # constant-continuation predicates of each zone evaluated here are kept (in brk, scratch
+    # until the search) for the flags below: the reference evaluates them again.
+    for z in range(zones.shape[0]):
+        for k in range(4):
+            brk[z, k] = -1  # k: 0 "u_L: AFTER", 1 "u_L: BEFORE", 2 "u_H: AFTER", 3 "u_H: BEFORE"
+    for tail in range(2):
+        u1, u2 = (uh, ul) if tail == 0 else (ul, uh)
+        ok = True
+        for z in range(zones.shape[0]):
+            if not act[z]:
+                continue
+            r = _after(e, zones[z, 0], pa, va, c0, t0, d0a, v1a, u1, 0.0, u2, t_out[z], m, atol,
+                       rtol)
+            brk[z, 2 * tail] = 1 if r else 0
+            if r:
+                continue
+            r = _before(e, zones[z, 1], pb, vb, c0, t0, d0b, v1b, u1, 0.0, u2, t_in[z], m, atol,
+                        rtol)
+            brk[z, 2 * tail + 1] = 1 if r else 0
+            if r:
+                continue
+            ok = False
+            break
+        if ok:
+            return (True, 0, 0) if tail == 0 else (True, 1, S + 1)
     if kind == 0:
         return False, -1, -1
     for z in range(zones.shape[0]):
@@ -912,15 +933,27 @@ def _fadmissible(e, tol, zones, act, t_in, t_out, pb, vb, pa, va, u0, t0, m, kin
             continue
         zl, zh = zones[z, 0], zones[z, 1]
         f = 0
-        if _after(e, zl, pa, va, c0, t0, d0a, v1a, uh, 0.0, ul, t_out[z], m, atol, rtol):
+        if brk[z, 0] < 0:
+            brk[z, 0] = 1 if _after(e, zl, pa, va, c0, t0, d0a, v1a, uh, 0.0, ul, t_out[z], m,
+                                    atol, rtol) else 0
+        if brk[z, 0] == 1:
             f |= _AL
-        if _before(e, zh, pb, vb, c0, t0, d0b, v1b, ul, 0.0, uh, t_in[z], m, atol, rtol):
+        if brk[z, 3] < 0:
+            brk[z, 3] = 1 if _before(e, zh, pb, vb, c0, t0, d0b, v1b, ul, 0.0, uh, t_in[z], m,
+                                     atol, rtol) else 0
+        if brk[z, 3] == 1:
             f |= _BH
         if f == 0:
             return False, -1, -1
-        if _before(e, zh, pb, vb, c0, t0, d0b, v1b, uh, 0.0, ul, t_in[z], m, atol, rtol):
+        if brk[z, 1] < 0:
+            brk[z, 1] = 1 if _before(e, zh, pb, vb, c0, t0, d0b, v1b, uh, 0.0, ul, t_in[z], m,
+                                     atol, rtol) else 0
+        if brk[z, 1] == 1:
             f |= _BL
-        if _after(e, zl, pa, va, c0, t0, d0a, v1a, ul, 0.0, uh, t_out[z], m, atol, rtol):
+        if brk[z, 2] < 0:
+            brk[z, 2] = 1 if _after(e, zl, pa, va, c0, t0, d0a, v1a, ul, 0.0, uh, t_out[z], m,
+                                    atol, rtol) else 0
+        if brk[z, 2] == 1:
             f |= _AH
         fl[z] = f
     for fam in range(2):
