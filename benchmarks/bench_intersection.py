@@ -16,9 +16,9 @@ Defaults: L = 500, U = 550, u ∈ [-1, 1], d̄ = 0.4, βa = 0.6, βc = 0, βb = 
 k2 = 1e-4, k3 = 0, vmin = 2, vmax = 30, dt = 0.1.
 
 Results, ``Pre_L ∩ Pre_H`` membership (2-core x86-64, no GPU, 2026-12-24, CPU-time rates):
-before (commit e86a1b5, load 0.2) 23.9 M/s; after (commit 9cf5d81, load 5.4-6.4, three runs)
-reference kernel 17.0-17.6 M/s, select-based kernel 20.3-20.8 M/s (ratio 1.18-1.24), floor (the
-four time bounds alone) 19.2-23.2 M/s.
+before (commit e86a1b5, load 0.2) 23.9 M/s; after (commit 54bb934, load 5.6-6.0, three runs)
+reference kernel 17.4-18.4 M/s, select-based kernel 20.5-21.5 M/s (ratio 1.17-1.19), floor (the
+four time bounds alone) 23.2-23.7 M/s.
 """
 
 from __future__ import annotations

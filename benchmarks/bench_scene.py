@@ -18,16 +18,16 @@ Measures, with ``NUMBA_NUM_THREADS`` threads (default 1, as bench_intersection.p
 Prints the load average with the numbers (the machine is shared).
 
 Results (2-core x86-64, no GPU, 2026-12-24, one thread, CPU-time rates; docs/scene.md has the
-goals and floors). Before: commit e86a1b5, load 0.2-0.4. After: commit 9cf5d81, load 5.0-6.4,
+goals and floors). Before: commit e86a1b5, load 0.2-0.4. After: commit 54bb934, load 5.6-6.0,
 reference and fast kernels alternated in one run, three runs:
 
     path                              before     after: reference -> fast     ratio
-    N=4 decide() p99, all             89.9 us    167-177 -> 103-116 us        1.5-1.7
-    N=4 decide() p99, override        215 us     498-518 -> 222-291 us        1.7-2.3
-    N=4 decide_batch, conflicts       0.21 M/s   0.14 -> 0.20-0.21 M/s        1.42-1.43
-    N=4 decide_batch, uniform         0.94 M/s   0.52-0.55 -> 0.54-0.55 M/s   1.03-1.04
-    N=4 membership, conflicts         0.65 M/s   0.41 -> 0.54 M/s             1.31-1.34
-    N=4 windows only (floor)          -          2.2-4.6 M/s
+    N=4 decide() p99, all             89.9 us    147-160 -> 95-99 us          1.5-1.7
+    N=4 decide() p99, override        215 us     347-379 -> 210-230 us        1.6-1.7
+    N=4 decide_batch, conflicts       0.21 M/s   0.14 -> 0.22-0.24 M/s        1.53-1.66
+    N=4 decide_batch, uniform         0.94 M/s   0.57-0.66 -> 0.64-0.69 M/s   0.97-1.20
+    N=4 membership, conflicts         0.65 M/s   0.43-0.45 -> 0.62-0.68 M/s   1.39-1.57
+    N=4 windows only (floor)          -          3.1-3.5 M/s
 """
 
 from __future__ import annotations
