@@ -754,7 +754,8 @@ def _contains_batch(e, agents, tol, zone_agent, zones, acc, est, states, kind, S
 # ----------------------------------------------------------------------------------------------
 # fast kernels: the same decisions and sets, bit for bit, with fewer closed-form evaluations
 # ----------------------------------------------------------------------------------------------
-# The kernels above are the reference. The fast ones differ in one place, the switch-once
+# The kernels above are the reference. The fast ones evaluate each zone's four
+# constant-continuation predicates once (:func:`_fadmissible`) and differ in the switch-once
 # search of a sub-family (:func:`_family_ok`): its per-zone bisections run lazily, all of them
 # one step per round, and the search stops with "no plan" as soon as the gaps the brackets
 # already guarantee cover every plan but the two constant continuations. Every bisection makes
@@ -1285,9 +1286,9 @@ class PlanSupervisor:
         for ``"constant"`` (as :class:`~hmhs.supervisor.order.OrderSupervisor`), ``1e-4`` for
         ``"switch-once"`` (each bisection step there is a plan search).
     kernels : {"fast", "reference"}
-        ``"fast"`` (default): the switch-once search runs its per-zone bisections lazily and
-        stops as soon as their gaps rule out every plan; ``"reference"``: every bisection run
-        to the end. Both make the same closed-form evaluations wherever the result depends on
+        ``"fast"`` (default): each zone's constant-continuation predicates evaluated once, and
+        the switch-once search runs its per-zone bisections lazily and stops as soon as their
+        gaps rule out every plan; ``"reference"``: every bisection run to the end. Both make the same closed-form evaluations wherever the result depends on
         them, so they give the same decisions and sets bit for bit; the reference is kept for
         that check and for benchmarks.
     """
