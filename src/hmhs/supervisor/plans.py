@@ -1288,9 +1288,10 @@ class PlanSupervisor:
     kernels : {"fast", "reference"}
         ``"fast"`` (default): each zone's constant-continuation predicates evaluated once, and
         the switch-once search runs its per-zone bisections lazily and stops as soon as their
-        gaps rule out every plan; ``"reference"``: every bisection run to the end. Both make the same closed-form evaluations wherever the result depends on
-        them, so they give the same decisions and sets bit for bit; the reference is kept for
-        that check and for benchmarks.
+        gaps rule out every plan; ``"reference"``: every bisection run to the end. Both make
+        the same closed-form evaluations wherever the result depends on them, so they give the
+        same decisions and sets bit for bit; the reference is kept for that check and for
+        benchmarks.
     """
 
     def __init__(
