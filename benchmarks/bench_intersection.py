@@ -4,7 +4,9 @@ Run: ``python benchmarks/bench_intersection.py [--states 1000000] [--repeats 5]`
 
 Measures, single thread (the kernels are serial numba loops; NUMBA_NUM_THREADS is set to 1):
 
-- membership throughput of ``Ĉ_q̂ = Pre_L ∩ Pre_H`` and of one ``Pre_u`` on random states;
+- membership throughput of ``Ĉ_q̂ = Pre_L ∩ Pre_H`` and of one ``Pre_u`` on random states,
+  of the reference Prop. 15 kernel on the same states in the same run, and the floor of that
+  path: the four time bounds of each state alone;
 - ``advance`` throughput;
 - ``OrderSupervisor.decide`` latency (scalar path, p50/p99), split into pass-through and
   override decisions (states sampled near the capture-set boundary so that both occur);
@@ -12,6 +14,11 @@ Measures, single thread (the kernels are serial numba loops; NUMBA_NUM_THREADS i
 
 Defaults: L = 500, U = 550, u ∈ [-1, 1], d̄ = 0.4, βa = 0.6, βc = 0, βb = -0.6, k1 = 1,
 k2 = 1e-4, k3 = 0, vmin = 2, vmax = 30, dt = 0.1.
+
+Results, ``Pre_L ∩ Pre_H`` membership (2-core x86-64, no GPU, 2026-12-24, CPU-time rates):
+before (commit e86a1b5, load 0.2) 23.9 M/s; after (commit 54bb934, load 5.6-6.0, three runs)
+reference kernel 17.4-18.4 M/s, select-based kernel 20.5-21.5 M/s (ratio 1.17-1.19), floor (the
+four time bounds alone) 23.2-23.7 M/s.
 """
 
 from __future__ import annotations
@@ -25,8 +32,11 @@ import time  # noqa: E402
 
 import numpy as np  # noqa: E402
 
+from hmhs._jit import njit  # noqa: E402
 from hmhs.examples import intersection as ix  # noqa: E402
+from hmhs.kinematics import kernel_tolerances, time_bounds_sel  # noqa: E402
 from hmhs.pre import OrderPreSet, advance  # noqa: E402
+from hmhs.pre.order import _pre_kernel  # noqa: E402  (the reference kernel, for the ratio)
 from hmhs.supervisor import OrderSupervisor  # noqa: E402
 
 # The paper's application with the documented defaults (hmhs.examples.intersection).
@@ -58,6 +68,22 @@ def best_of(fn, repeats: int) -> tuple[float, float]:
     return min(wall), min(cpu)
 
 
+@njit(cache=True)
+def _bounds_only(g, u_in, u_out, a_low, a_high, states):
+    """The four ``time_bounds_sel`` of each state (entry and exit of both vehicles), summed."""
+    k1, k2, k3, vmin, vmax = g[0], g[1], g[2], g[3], g[4]
+    q1, q2, q3, vmin2, vmax2 = g[7], g[8], g[9], g[10], g[11]
+    acc = 0.0
+    for i in range(states.shape[0]):
+        p1, v1, p2, v2 = states[i, 0], states[i, 1], states[i, 2], states[i, 3]
+        a, b = time_bounds_sel(k1 * u_in - k3, k2, v1, vmin, vmax, g[5] - p1)
+        c, d = time_bounds_sel(q1 * a_low - q3, q2, v2, vmin2, vmax2, g[13] - p2)
+        e, f = time_bounds_sel(q1 * a_high - q3, q2, v2, vmin2, vmax2, g[12] - p2)
+        h, j = time_bounds_sel(k1 * u_out - k3, k2, v1, vmin, vmax, g[6] - p1)
+        acc += a + b + c + d + e + f + h + j
+    return acc
+
+
 def near_boundary(cap, rng: np.random.Generator, n: int) -> np.ndarray:
     """States within ±1 m (along p2) of the boundary of ``cap``: overrides happen here."""
     x = random_states(rng, 200 * n, 300.0, 560.0)
@@ -86,10 +112,29 @@ def main() -> None:
     pre.contains(x[:10])
     frac = float(cap.contains(x).mean())
 
-    best, cpu = best_of(lambda: cap.contains(x), args.repeats)
+    # the reference kernel (branches instead of selects, the same comparisons), alternated
+    # with the default one on the same states so that a change of load hits both alike
+    g, tol = GAME._params(), kernel_tolerances(GAME.agent1, GAME.agent2)
+    acc = accel_of(ESTIMATES[0])
+    out = np.empty(len(x), dtype=np.bool_)
+    t_new, t_ref = [], []
+    for _ in range(args.repeats):
+        t_new.append(best_of(lambda: cap.contains(x), 1))
+        t_ref.append(best_of(lambda: _pre_kernel(g, tol, GAME.u_low, GAME.u_high, *acc, x, out), 1))
+    best, cpu = min(t[0] for t in t_new), min(t[1] for t in t_new)
     rows.append(("capture set Pre_L ∩ Pre_H membership", f"{args.states / best / 1e6:.1f} M/s",
                  f"wall, best of {args.repeats}; CPU time: {args.states / cpu / 1e6:.1f} M/s; "
                  f"{100 * frac:.1f}% captured"))
+    best_r, cpu_r = min(t[0] for t in t_ref), min(t[1] for t in t_ref)
+    rows.append(("  same, reference kernel", f"{args.states / best_r / 1e6:.1f} M/s",
+                 f"CPU time: {args.states / cpu_r / 1e6:.1f} M/s; ratio (CPU) {cpu_r / cpu:.2f}; "
+                 f"same result: {bool(np.array_equal(out, cap.contains(x)))}"))
+    # floor: the four time bounds every state needs (the arithmetic of the kernel, no decision)
+    _bounds_only(g, GAME.u_low, GAME.u_high, *acc, x[:10])
+    best, cpu = best_of(lambda: _bounds_only(g, GAME.u_low, GAME.u_high, *acc, x),
+                        args.repeats)
+    rows.append(("  floor: the four time bounds alone", f"{args.states / best / 1e6:.1f} M/s",
+                 f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
     best, cpu = best_of(lambda: pre.contains(x), args.repeats)
     rows.append(("Pre_u membership (u = 0.3)", f"{args.states / best / 1e6:.1f} M/s",
                  f"CPU time: {args.states / cpu / 1e6:.1f} M/s"))
