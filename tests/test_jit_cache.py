@@ -18,7 +18,7 @@ from numba.core import config
 import hmhs
 from hmhs import _jit
 from hmhs.kinematics import state_after
-from hmhs.supervisor import plans
+from hmhs.supervisor.plans import reference
 
 
 def test_hash_follows_kernel_modules_only(tmp_path: Path) -> None:
@@ -45,7 +45,7 @@ def test_hash_follows_kernel_modules_only(tmp_path: Path) -> None:
 def test_library_kernels_are_cached_under_the_keyed_directory() -> None:
     here = _jit.cache_dir()
     assert os.path.basename(here) == f"hmhs-{_jit.kernel_sources_hash()}"
-    for kernel in (plans._decide_core, state_after):
+    for kernel in (reference.ref_decide_core, state_after):
         assert kernel._cache._cache_path.startswith(here + os.sep)
     # the global setting is restored after each decoration (the user's own numba code keeps its
     # cache location)

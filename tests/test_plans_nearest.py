@@ -14,7 +14,7 @@ import numpy as np
 import pytest
 
 from hmhs.scenes import conflict_states, random_scene
-from hmhs.supervisor import plans
+from hmhs.supervisor.plans.reference import SCAN
 
 SEED = 20261216
 
@@ -33,7 +33,7 @@ def test_override_is_nearest_admissible_up_to_one_scan_step(n_agents: int, offse
     idx = np.tile(sup.estimate_index(full), (n, 1))
     u, over = sup.decide_batch(idx, x, ud)
     grid = np.linspace(ul, uh, 561)
-    scan = (uh - ul) / plans._SCAN
+    scan = (uh - ul) / SCAN
     checked = 0
     for r in np.flatnonzero(over):
         _, o = sup.decide_batch(np.repeat(idx[r][None], grid.size, 0),
