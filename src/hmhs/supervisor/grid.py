@@ -74,7 +74,7 @@ def admissible(
     -------
     bool array (k,)
     """
-    key = pre._check_modes(modes)
+    key = pre.check_modes(modes)
     g = pre.settings.grid
     if not isinstance(capture, GridSet) or capture.grid != g:
         raise field_error(SetError, "capture", "must be a GridSet on the settings grid", capture)
@@ -88,7 +88,7 @@ def admissible(
         )
     boxes, tmask = target_parts(pre.system.unsafe if target is None else target, g)
     axes = tuple(range(g.dim))
-    verts = pre._vertices(key)
+    verts = pre.vertices(key)
     shape = np.asarray(g.shape, dtype=np.int64)
     tsum = prefix_sum(tmask) if tmask is not None else None
     blo = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
@@ -110,19 +110,19 @@ def admissible(
             hit = np.all((lo <= bhi) & (hi >= blo), axis=-1)  # (1, k, P, nbox)
             bad[:] |= np.any(hit, axis=(0, 2, 3))
         if tsum is not None:
-            _, lo_i, hi_i, outside = pre._windows(axes, tube)
+            _, lo_i, hi_i, outside = pre.windows(axes, tube)
             cnt = box_counts(tsum, shape, lo_i, hi_i)
             bad[:] |= np.any((cnt > 0) & ~outside, axis=(0, 2))
 
     r0 = np.zeros(g.dim)
     if pre.settings.enclosure == "monotone":
-        succ = pre._pass_monotone(axes, x[None], r0, verts, on_tube, ctl)
+        succ = pre.pass_monotone(axes, x[None], r0, verts, on_tube, ctl)
     else:
-        succ = pre._pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
-    beyond, lo, hi, _ = pre._windows(axes, succ, tol_succ[None, :, None, :])
+        succ = pre.pass_lipschitz(axes, x[None], r0, verts, on_tube, ctl)
+    beyond, lo, hi, _ = pre.windows(axes, succ, tol_succ[None, :, None, :])
     cnt = box_counts(prefix_sum(np.asarray(capture.mask, dtype=bool)), shape, lo, hi)
     safe_in = np.zeros(beyond.shape, dtype=bool)
-    sb_lo, sb_hi = pre._bounds(axes)
+    sb_lo, sb_hi = pre.axis_bounds(axes)
     infl = np.clip(succ + tol_s, sb_lo[:, None], sb_hi[:, None])
     for sb in pre.settings.safe_states:
         safe_in |= boxes_inside(
@@ -272,7 +272,7 @@ def hold_admissible(
     :meth:`GridPre.hold_certificate` from a point (default target: the system's ``Bad``);
     all False when ``pre.settings.hold_horizon`` is None.
     """
-    key = pre._check_modes(modes)
+    key = pre.check_modes(modes)
     ctl = np.atleast_2d(np.asarray(controls, dtype=float))
     if pre.settings.hold_horizon is None:
         return np.zeros(ctl.shape[0], dtype=bool)

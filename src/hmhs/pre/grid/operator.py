@@ -113,7 +113,7 @@ class GridPre(ModelProbes):
             hi = fhi if hi is None else np.maximum(hi, fhi)
         return np.stack([lo, hi])
 
-    def _pass_monotone(
+    def pass_monotone(
         self, axes, nodes, r0, verts, on_tube, controls, steps=None, horizon=None, substeps=None,
         on_corners=None, prefetch=(),
     ):
@@ -185,7 +185,7 @@ class GridPre(ModelProbes):
         s = self.settings
         K, M = substeps or s.substeps, steps or s.integration_steps
         hs = (horizon or s.dt) / (K * M)
-        sb_lo, sb_hi = self._bounds(axes)
+        sb_lo, sb_hi = self.axis_bounds(axes)
         nu = controls.shape[0]
         x = np.stack([np.clip(nodes - r0, sb_lo, sb_hi), np.clip(nodes + r0, sb_lo, sb_hi)])
         x = np.broadcast_to(x[:, None], (2, nu) + nodes.shape).copy()  # (2, nu, nb, db)
@@ -214,7 +214,7 @@ class GridPre(ModelProbes):
         succ = np.stack([x[0], x[1]], axis=-1)  # (nu, nb, db, 2)
         return np.moveaxis(succ, 0, 1)[:, :, None]
 
-    def _pass_lipschitz(self, axes, nodes, r0, verts, on_tube, controls, box_bounds=None):
+    def pass_lipschitz(self, axes, nodes, r0, verts, on_tube, controls, box_bounds=None):
         """Lipschitz enclosure with a lattice cover of conv(V); calls ``on_tube(k, boxes)``."""
         s = self.settings
         K = s.substeps
@@ -250,7 +250,7 @@ class GridPre(ModelProbes):
             phis.append(phi + err[:, None, :])
         plo = np.stack(plos, axis=1)  # (nb, nu, P, db)
         phi = np.stack(phis, axis=1)
-        sb_lo, sb_hi = self._bounds(axes)
+        sb_lo, sb_hi = self.axis_bounds(axes)
         bounded = bool(np.any(np.isfinite(sb_lo)) or np.any(np.isfinite(sb_hi)))
 
         def clip(a):
@@ -281,7 +281,7 @@ class GridPre(ModelProbes):
         largest change per control sample and axis is used (an a-posteriori estimate of the
         integration error, also at the kinks of saturated fields, where RK4 is first order).
         """
-        key = self._check_modes(modes)
+        key = self.check_modes(modes)
         s = self.settings
         n = s.grid.dim
         nu = self.controls.shape[0]
@@ -292,7 +292,7 @@ class GridPre(ModelProbes):
         if key in self._tol_cache:
             return self._tol_cache[key]
         g = s.grid
-        verts = self._vertices(key)
+        verts = self.vertices(key)
         tol_s, tol_t = np.zeros((nu, n)), np.zeros((nu, n))
         for bi, axes in enumerate(self.blocks):
             mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
@@ -309,7 +309,7 @@ class GridPre(ModelProbes):
             runs = []
             for steps in (s.integration_steps, 2 * s.integration_steps):
                 tubes: list[np.ndarray] = []
-                succ = self._pass_monotone(
+                succ = self.pass_monotone(
                     axes,
                     nodes,
                     np.zeros(len(axes)),
@@ -336,7 +336,7 @@ class GridPre(ModelProbes):
             cache[(m, k)] = kuhn_simplices(m, k)
         return cache[(m, k)]
 
-    def _windows(self, axes, boxes, tol=0.0):
+    def windows(self, axes, boxes, tol=0.0):
         """Cell windows of boxes (..., db, 2): (beyond-cover flag, i_lo, i_hi, wholly-outside flag)."""
         g = self.settings.grid
         ax = list(axes)
@@ -355,7 +355,7 @@ class GridPre(ModelProbes):
         """Per block: successor windows, safe-state bits and tube-vs-target hits (one pass)."""
         s = self.settings
         g = s.grid
-        verts = self._vertices(modes)
+        verts = self.vertices(modes)
         nu = self.controls.shape[0]
         tol_s_all, tol_t_all = self.tolerance_vector(modes)  # (nu, n) successor / tube inflation
         blo_all = np.stack([b.lower for b in boxes]).astype(float) if boxes else None
@@ -382,7 +382,7 @@ class GridPre(ModelProbes):
                     hi = tube[..., 1][..., None, :]
                     bits.append(np.all((lo <= bhi_all[:, ax]) & (hi >= blo_all[:, ax]), axis=-1))
                 if mask is not None:
-                    _, lo_i, hi_i, outside = self._windows(axes, tube)
+                    _, lo_i, hi_i, outside = self.windows(axes, tube)
                     if single:
                         cnt = box_counts(psum, np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
                         mask_bad |= np.any((cnt > 0) & ~outside, axis=2)
@@ -399,23 +399,23 @@ class GridPre(ModelProbes):
 
             cb = on_tube if self._u_dep[bi] else widen
             if s.enclosure == "monotone":
-                succ = self._pass_monotone(axes, nodes, r0, bverts, cb, controls)
+                succ = self.pass_monotone(axes, nodes, r0, bverts, cb, controls)
             elif boxes and mask is None:
 
                 def keep_bits(_, allk, bits=bits, nu=nu):
                     bits.append(np.broadcast_to(allk, (allk.shape[0], nu) + allk.shape[2:]))
 
                 tol_t = tol_t_all[: controls.shape[0], ax][None, :, None, :]
-                succ = self._pass_lipschitz(
+                succ = self.pass_lipschitz(
                     axes, nodes, r0, bverts, keep_bits, controls, (blo_all[:, ax], bhi_all[:, ax], tol_t)
                 )
             else:
-                succ = self._pass_lipschitz(axes, nodes, r0, bverts, cb, controls)
+                succ = self.pass_lipschitz(axes, nodes, r0, bverts, cb, controls)
             succ = np.broadcast_to(succ, (succ.shape[0], nu) + succ.shape[2:])
             tol_succ = tol_s_all[:, ax][None, :, None, :]
-            beyond, s_lo, s_hi, _ = self._windows(axes, succ, tol_succ)
+            beyond, s_lo, s_hi, _ = self.windows(axes, succ, tol_succ)
             if s.safe_states:
-                sb_lo, sb_hi = self._bounds(axes)
+                sb_lo, sb_hi = self.axis_bounds(axes)
                 infl = np.clip(
                     succ + tol_succ[..., None] * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None]
                 )
@@ -578,14 +578,14 @@ class GridPre(ModelProbes):
         s = self.settings
         g = s.grid
         axes = tuple(range(g.dim))
-        verts = self._vertices(modes)
+        verts = self.vertices(modes)
         S, T = s.hold_substeps, float(s.hold_horizon)
-        sb_lo, sb_hi = self._bounds(axes)
+        sb_lo, sb_hi = self.axis_bounds(axes)
         runs = []
         for steps in (s.integration_steps, 2 * s.integration_steps):
             corners: list[np.ndarray] = []
             tubes: list[np.ndarray] = []
-            self._pass_monotone(
+            self.pass_monotone(
                 axes, nodes, r0, verts, lambda k, t, tubes=tubes: tubes.append(t[:, :, 0]), controls,
                 steps=steps, horizon=T, substeps=S,
                 on_corners=lambda k, x, corners=corners: corners.append(x.copy()),
@@ -616,7 +616,7 @@ class GridPre(ModelProbes):
         for b in boxes:
             hit |= np.all((box[..., 0] <= b.upper) & (box[..., 1] >= b.lower), axis=-1)
         if mask is not None:
-            _, lo_i, hi_i, outside = self._windows(tuple(range(g.dim)), box)
+            _, lo_i, hi_i, outside = self.windows(tuple(range(g.dim)), box)
             cnt = box_counts(prefix_sum(mask), np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
             hit |= (cnt > 0) & ~outside
         return hit
@@ -645,7 +645,7 @@ class GridPre(ModelProbes):
 
     def __call__(self, modes: Iterable[str], target: Set) -> GridCapture:
         """``Pre(modes, target)`` as a set-sound GridSet (every cell that may be captured)."""
-        key = self._check_modes(modes)
+        key = self.check_modes(modes)
         g = self.settings.grid
         absorbing = absorbing_part(target, self._token, key)
         if absorbing is not None:
@@ -705,7 +705,7 @@ class GridPre(ModelProbes):
         off ``target`` and its successor in safe cells. Use it for reports and comparisons; feed
         :meth:`__call__`'s sets to Alg. 1.
         """
-        key = self._check_modes(modes)
+        key = self.check_modes(modes)
         g = self.settings.grid
         if cells is None:
             captured = self._solve(key, target)[0]
@@ -740,7 +740,7 @@ class GridPre(ModelProbes):
         >>> sorted(GridPre(sys_, st).conservatism({"m"}, sys_.unsafe))
         ['band', 'band_share', 'captured', 'freed', 'freed_share', 'hold_horizon']
         """
-        key = self._check_modes(modes)
+        key = self.check_modes(modes)
         g = self.settings.grid
         if cells is None:
             with warnings.catch_warnings():

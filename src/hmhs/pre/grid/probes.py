@@ -22,7 +22,12 @@ from hmhs.pre.grid.settings import GridPreSettings
 
 class ModelProbes:
     """Model access, structural probes and the hold horizon of a grid operator (the base of
-    ``GridPre``, which sets ``system``, ``settings``, ``blocks``, ``controls``)."""
+    ``GridPre``, which sets ``system``, ``settings``, ``blocks``, ``controls``).
+
+    ``vertices``, ``check_modes`` and ``axis_bounds`` (like ``GridPre.windows``,
+    ``pass_monotone`` and ``pass_lipschitz``) are public for ``hmhs.supervisor.grid``, which
+    evaluates the operator's enclosures at single states.
+    """
 
     system: Any
     settings: GridPreSettings
@@ -31,7 +36,7 @@ class ModelProbes:
 
     # -- model access -------------------------------------------------------------------------
 
-    def _vertices(self, modes: frozenset[str]) -> list[tuple[str, np.ndarray]]:
+    def vertices(self, modes: frozenset[str]) -> list[tuple[str, np.ndarray]]:
         """(mode, vertex of D_mode) pairs: the extreme disturbance/mode values of f̂ (Def. 10)."""
         out = []
         for q in sorted(modes):
@@ -40,7 +45,9 @@ class ModelProbes:
             out.extend((q, np.asarray(c, dtype=float)) for c in itertools.product(*axes))
         return out
 
-    def _check_modes(self, modes: Iterable[str]) -> frozenset[str]:
+    def check_modes(self, modes: Iterable[str]) -> frozenset[str]:
+        """``modes`` (a name or names) as a frozenset, checked to be a non-empty subset of the
+        system's modes (``ModelError`` naming ``modes`` otherwise)."""
         key = frozenset([modes] if isinstance(modes, str) else modes)
         if not key or not key <= set(self.system.modes):
             raise field_error(
@@ -55,7 +62,8 @@ class ModelProbes:
         db = np.broadcast_to(d, shape + d.shape[-1:])
         return np.broadcast_to(self.system.vector_field(q, xb, ub, db), xb.shape).astype(float)
 
-    def _bounds(self, axes: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+    def axis_bounds(self, axes: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
+        """Lower and upper state bounds on ``axes`` (``settings.state_bounds``; infinite without)."""
         sb = self.settings.state_bounds
         if sb is None:
             return np.full(len(axes), -np.inf), np.full(len(axes), np.inf)
@@ -79,9 +87,9 @@ class ModelProbes:
         g = self.settings.grid
         n = g.dim
         x = g.lower + rng.random((48, n)) * (g.upper - g.lower)
-        lo_b, hi_b = self._bounds(range(n))
+        lo_b, hi_b = self.axis_bounds(range(n))
         x = np.clip(x, lo_b, hi_b)
-        verts = self._vertices(frozenset(self.system.modes))
+        verts = self.vertices(frozenset(self.system.modes))
         tol = 1e-9
         for u in self.controls:
             for q, d in verts:
@@ -151,11 +159,11 @@ class ModelProbes:
         if len(self.blocks) == 1:
             return [True], [True]
         g = self.settings.grid
-        verts = self._vertices(frozenset(self.system.modes))
+        verts = self.vertices(frozenset(self.system.modes))
         u_dep, w_dep = [], []
         for axes in self.blocks:
             mesh = np.meshgrid(*[g.axes[a] for a in axes], indexing="ij")
-            lo_b, hi_b = self._bounds(axes)
+            lo_b, hi_b = self.axis_bounds(axes)
             nodes = np.clip(np.stack(mesh, axis=-1).reshape(-1, len(axes)), lo_b, hi_b)
             x = self._embed(axes, nodes)
             vals = np.stack(
@@ -178,14 +186,14 @@ class ModelProbes:
         """
         g = self.settings.grid
         n = g.dim
-        lo_b, hi_b = self._bounds(range(n))
+        lo_b, hi_b = self.axis_bounds(range(n))
         rng = np.random.default_rng(54321)
         x = np.clip(g.lower + rng.random((16, n)) * (g.upper - g.lower), lo_b, hi_b)
         ds = []
         for q in self.system.modes:
             box = self.system.disturbance_for(q)
             mid = box.lower + rng.random(box.dim) * (box.upper - box.lower)
-            ds.extend((q, d) for d in [mid] + [d for qq, d in self._vertices(frozenset([q])) if qq == q])
+            ds.extend((q, d) for d in [mid] + [d for qq, d in self.vertices(frozenset([q])) if qq == q])
         out = []
         for a in range(n):
             if np.isfinite(lo_b[a]) or np.isfinite(hi_b[a]):
@@ -263,11 +271,11 @@ class ModelProbes:
         ``nan`` where no node has one.
         """
         g = self.settings.grid
-        lo_b, hi_b = self._bounds(range(g.dim))
+        lo_b, hi_b = self.axis_bounds(range(g.dim))
         x = np.clip(nodes, lo_b, hi_b)
         nu = self.controls.shape[0]
         pair = np.broadcast_to(x, (2, nu) + x.shape)
-        verts = self._vertices(frozenset(self.system.modes))
+        verts = self.vertices(frozenset(self.system.modes))
         env = self._envelope(tuple(range(g.dim)), verts, self.controls, pair)
         fastest = np.max(np.abs(env), axis=(0, 1, 2))
         definite = np.where(env[0] > 0, env[0], np.where(env[1] < 0, -env[1], np.nan))
@@ -287,12 +295,12 @@ class ModelProbes:
         settle probe is skipped.
         """
         g = self.settings.grid
-        lo_b, hi_b = self._bounds(range(g.dim))
+        lo_b, hi_b = self.axis_bounds(range(g.dim))
         pts = np.clip(np.concatenate([nodes, nodes - g.spacing / 2, nodes + g.spacing / 2]), lo_b, hi_b)
         nu = self.controls.shape[0]
         pair = np.broadcast_to(pts, (2, nu) + pts.shape)
         for q in self.system.modes:
-            env = self._envelope(tuple(range(g.dim)), self._vertices(frozenset([q])), self.controls, pair)
+            env = self._envelope(tuple(range(g.dim)), self.vertices(frozenset([q])), self.controls, pair)
             sub = np.all(env[0] >= 0, axis=-1).any(axis=1)  # (nu,)
             sup = np.all(env[1] <= 0, axis=-1).any(axis=1)
             if np.any(sub & sup):
@@ -311,7 +319,7 @@ class ModelProbes:
         """
         g = self.settings.grid
         axes = tuple(range(g.dim))
-        verts = self._vertices(modes)
+        verts = self.vertices(modes)
         nu = self.controls.shape[0]
         first = np.full((nu, nodes.shape[0]), np.inf)
 
@@ -372,7 +380,7 @@ class ModelProbes:
             return
         nodes = self._hold_nodes()
         fastest, slowest = self._rates(nodes)
-        lo_b, hi_b = self._bounds(range(g.dim))
+        lo_b, hi_b = self.axis_bounds(range(g.dim))
         span = np.minimum(g.upper + g.spacing / 2, hi_b) - np.maximum(g.lower - g.spacing / 2, lo_b)
         if horizon == "auto":
             with np.errstate(invalid="ignore", divide="ignore"):
@@ -418,7 +426,7 @@ class ModelProbes:
             nodes = g.nodes().reshape(-1, g.dim)
             lip = np.zeros((g.dim, g.dim))
             for u in self.controls:
-                for q, d in self._vertices(frozenset(self.system.modes)):
+                for q, d in self.vertices(frozenset(self.system.modes)):
                     f = self._field(q, nodes, u, d).reshape(*g.shape, g.dim)
                     for j in range(g.dim):
                         df = np.abs(np.diff(f, axis=j)) / g.spacing[j]
