@@ -114,7 +114,7 @@ def main() -> None:
 
     # the reference kernel (branches instead of selects, the same comparisons), alternated
     # with the default one on the same states so that a change of load hits both alike
-    g, tol = GAME._params(), kernel_tolerances(GAME.agent1, GAME.agent2)
+    g, tol = GAME.kernel_params(), kernel_tolerances(GAME.agent1, GAME.agent2)
     acc = accel_of(ESTIMATES[0])
     out = np.empty(len(x), dtype=np.bool_)
     t_new, t_ref = [], []

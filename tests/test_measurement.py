@@ -127,7 +127,7 @@ def test_corners_equal_dense_sampling_of_the_box():
     rng = np.random.default_rng(SEED)
     sup = ix.supervisor(P)
     rob = RobustOrderSupervisor(sup)
-    g, tol, dt = sup._g, sup._tol, sup.dt
+    g, tol, dt = sup.packed, sup.kernel_tol, sup.dt
     n, k = 120, 6
     lo, hi = _boxes(rng, n, 3.0)
     for j, est in enumerate(sup.estimates):

@@ -125,7 +125,7 @@ def test_prop15_membership_kernel_equals_reference(k2):
     game = dataclasses.replace(game, agent1=dataclasses.replace(game.agent1, k2=k2))
     rng = np.random.default_rng(7)
     x = _edge_states(rng, game, 1_000_000)
-    g, tol = game._params(), _tol(game)
+    g, tol = game.kernel_params(), _tol(game)
     for (u_in, u_out), (lo, hi) in [((game.u_low, game.u_high), (-1.0, 1.0)),
                                     ((0.3, 0.3), (-0.4, 0.2)),
                                     ((game.u_high, game.u_high), (0.0, 0.0))]:

@@ -136,9 +136,6 @@ class LongitudinalDynamics:
         """``(k1, k2, k3, vmin, vmax)``: the packed layout every kernel of this module takes."""
         return (self.k1, self.k2, self.k3, self.vmin, self.vmax)
 
-    def _params(self) -> tuple[float, float, float, float, float]:
-        return self.params
-
 
 def check_interval(cls: type, field: str, value: object) -> tuple[float, float]:
     try:
@@ -445,7 +442,7 @@ def advance(
     out_p = np.empty_like(flat[0])
     out_v = np.empty_like(flat[0])
     idx, code = _advance_kernel(
-        np.array(dynamics._params()), speed_slack(dynamics.vmax), *flat, out_p, out_v
+        np.array(dynamics.params), speed_slack(dynamics.vmax), *flat, out_p, out_v
     )
     if code:
         _raise_kernel(code, idx, ["p", "v", "u", "dt"], flat, dynamics)
@@ -474,7 +471,7 @@ def occupancy_window(
     t_in = np.empty_like(flat[0])
     t_out = np.empty_like(flat[0])
     idx, code = _window_kernel(
-        np.array(dynamics._params()), speed_slack(dynamics.vmax), lo, hi, *flat, t_in, t_out
+        np.array(dynamics.params), speed_slack(dynamics.vmax), lo, hi, *flat, t_in, t_out
     )
     if code:
         _raise_kernel(code, idx, ["p", "v", "u"], flat, dynamics)

@@ -154,13 +154,14 @@ class TwoAgentGame:
         (l1, u1), (l2, u2) = self.conflict1, self.conflict2
         return Box([l1, -np.inf, l2, -np.inf], [u1, np.inf, u2, np.inf])
 
-    def _params(self) -> np.ndarray:
-        """Packed parameters for the kernels (layout: see ``_G_*`` indices)."""
+    def kernel_params(self) -> np.ndarray:
+        """Packed parameters for the kernels (layout: the ``_G_*`` indices of this module, its one
+        owner)."""
         return np.array(
             [
-                *self.agent1._params(),
+                *self.agent1.params,
                 *self.conflict1,
-                *self.agent2._params(),
+                *self.agent2.params,
                 *self.conflict2,
                 self.u_low,
                 self.u_high,
@@ -188,7 +189,7 @@ def two_agent_vector_field(
     return field
 
 
-# parameter layout of TwoAgentGame._params
+# parameter layout of TwoAgentGame.kernel_params
 _G_A1 = 0  # k1, k2, k3, vmin, vmax of agent 1 at 0..4
 _G_L1, _G_U1 = 5, 6
 _G_A2 = 7  # agent 2 at 7..11
@@ -338,7 +339,7 @@ def _run_pre(game: TwoAgentGame, u_in: float, u_out: float, accel: tuple[float, 
     flat = np.ascontiguousarray(arr.reshape(-1, 4))
     out = np.empty(flat.shape[0], dtype=np.bool_)
     idx, code = _pre_kernel_fast(
-        game._params(),
+        game.kernel_params(),
         _tol(game),
         u_in,
         u_out,

@@ -338,8 +338,8 @@ class OrderSupervisor:
         self._estimates = tuple(estimates)
         self._index = {e: i for i, e in enumerate(estimates)}
         self._accel = np.array(rows, dtype=np.float64).reshape(-1, 2)
-        self._g = game._params()
-        self._tol = kernel_tolerances(game.agent1, game.agent2)
+        self.packed = game.kernel_params()
+        self.kernel_tol = kernel_tolerances(game.agent1, game.agent2)
         self._sets: dict[frozenset[str], OrderCaptureSet] = {}
 
     @property
@@ -357,10 +357,12 @@ class OrderSupervisor:
 
     def accel_of(self, estimate: Iterable[str]) -> tuple[float, float]:
         """The vehicle-2 acceleration bounds of ``estimate``."""
-        row = self._accel[self._row(estimate)]
+        row = self._accel[self.estimate_row(estimate)]
         return (float(row[0]), float(row[1]))
 
-    def _row(self, estimate: Iterable[str]) -> int:
+    def estimate_row(self, estimate: Iterable[str]) -> int:
+        """The row of ``estimate`` in the supervisor's acceleration table (``EstimatorError`` for
+        an estimate it was not built for)."""
         key = estimate if isinstance(estimate, frozenset) else frozenset(estimate)
         try:
             return self._index[key]
@@ -372,7 +374,7 @@ class OrderSupervisor:
 
     def capture_set(self, estimate: Iterable[str]) -> OrderCaptureSet:
         """``Ĉ_q̂ = Pre_L ∩ Pre_H`` for the bounds of ``estimate`` (Prop. 15, Lemma 1)."""
-        key = self._estimates[self._row(estimate)]
+        key = self._estimates[self.estimate_row(estimate)]
         if key not in self._sets:
             self._sets[key] = order_pre(self._game, *self.accel_of(key))
         return self._sets[key]
@@ -393,7 +395,8 @@ class OrderSupervisor:
             )
 
     @staticmethod
-    def _state4(state: Any) -> tuple[float, float, float, float]:
+    def state4(state: Any) -> tuple[float, float, float, float]:
+        """``(p1, v1, p2, v2)`` of one state as floats (``StateError`` naming ``state`` otherwise)."""
         try:
             p1, v1, p2, v2 = state
             return float(p1), float(v1), float(p2), float(v2)
@@ -408,11 +411,11 @@ class OrderSupervisor:
         ``u_desired`` passes iff it is admissible; otherwise the nearest admissible input, or the
         eq. (4) fallback when none is admissible (module docstring).
         """
-        row = self._accel[self._row(estimate)]
-        p1, v1, p2, v2 = self._state4(state)
+        row = self._accel[self.estimate_row(estimate)]
+        p1, v1, p2, v2 = self.state4(state)
         ud = float(u_desired)
         u, o, code = _decide_one(
-            self._g, self._tol, self._dt, row[0], row[1], p1, v1, p2, v2, ud
+            self.packed, self.kernel_tol, self._dt, row[0], row[1], p1, v1, p2, v2, ud
         )
         if code:
             self._raise(code, np.array([p1, v1, p2, v2]), ud)
@@ -446,7 +449,7 @@ class OrderSupervisor:
         out_u = np.empty(n)
         out_o = np.empty(n, dtype=np.bool_)
         i, code = _decide_batch(
-            self._g, self._tol, self._dt, self._accel, idx.astype(np.int64), x, ud, out_u, out_o
+            self.packed, self.kernel_tol, self._dt, self._accel, idx.astype(np.int64), x, ud, out_u, out_o
         )
         if code == 5:
             raise field_error(
@@ -463,10 +466,10 @@ class OrderSupervisor:
         ``[u_low, u*] ∪ [u**, u_high]`` (merged when they overlap; empty list when no input is
         admissible, i.e. the state is in ``Ĉ_q̂``).
         """
-        row = self._accel[self._row(estimate)]
-        p1, v1, p2, v2 = self._state4(state)
+        row = self._accel[self.estimate_row(estimate)]
+        p1, v1, p2, v2 = self.state4(state)
         ha, us, hb, uss, code = _admissible_one(
-            self._g, self._tol, self._dt, row[0], row[1], p1, v1, p2, v2
+            self.packed, self.kernel_tol, self._dt, row[0], row[1], p1, v1, p2, v2
         )
         if code:
             self._raise(code, np.array([p1, v1, p2, v2]), 0.0)

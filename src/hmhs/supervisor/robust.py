@@ -167,8 +167,8 @@ class RobustOrderSupervisor:
             rows.append((lo, hi))
         self._accel = np.array(rows, dtype=np.float64)
         self._rows = [(float(a), float(b)) for a, b in rows]
-        self._g = base._g
-        self._tol = base._tol
+        self.packed = base.packed
+        self.kernel_tol = base.kernel_tol
         self.dt = base.dt
 
     @property
@@ -200,13 +200,13 @@ class RobustOrderSupervisor:
         ``"envelope"``); returns a ``SupervisorDecision``."""
         from hmhs.supervisor.order import SupervisorDecision
 
-        j = self.envelope_index if estimate == "envelope" else self.base._row(estimate)
+        j = self.envelope_index if estimate == "envelope" else self.base.estimate_row(estimate)
         if j < 0:
             raise field_error(StateError, "estimate", "no envelope is configured", estimate)
-        p1l, v1l, p2l, v2l = self.base._state4(lo)
-        p1h, v1h, p2h, v2h = self.base._state4(hi)
+        p1l, v1l, p2l, v2l = self.base.state4(lo)
+        p1h, v1h, p2h, v2h = self.base.state4(hi)
         a_low, a_high = self._rows[j]
-        u, o, code = _robust_one(self._g, self._tol, self.dt, a_low, a_high, p1l, v1l, p2l, v2l,
+        u, o, code = _robust_one(self.packed, self.kernel_tol, self.dt, a_low, a_high, p1l, v1l, p2l, v2l,
                                  p1h, v1h, p2h, v2h, float(u_desired))
         if code == 4:
             raise field_error(StateError, "u_desired", "must be finite and in [u_low, u_high]",
@@ -223,7 +223,8 @@ class RobustOrderSupervisor:
         ud = np.ascontiguousarray(u, dtype=np.float64)
         out_u, out_o, out_f = np.empty(lo.shape[0]), np.empty(lo.shape[0], dtype=np.bool_), \
             np.empty(lo.shape[0], dtype=np.bool_)
-        _robust_batch(self._g, self._tol, steps * self.dt, self._accel, idx, lo, hi, ud, out_u, out_o, out_f)
+        _robust_batch(self.packed, self.kernel_tol, steps * self.dt, self._accel, idx, lo, hi, ud, out_u,
+                      out_o, out_f)
         return ~out_o
 
     def decide_box(
@@ -242,8 +243,8 @@ class RobustOrderSupervisor:
         out_u = np.empty(lo.shape[0])
         out_o = np.empty(lo.shape[0], dtype=np.bool_)
         out_f = np.empty(lo.shape[0], dtype=np.bool_)
-        i, code = _robust_batch(self._g, self._tol, self.dt, self._accel, idx, lo, hi, ud, out_u, out_o,
-                                out_f)
+        i, code = _robust_batch(self.packed, self.kernel_tol, self.dt, self._accel, idx, lo, hi, ud, out_u,
+                                out_o, out_f)
         if code == 5:
             raise field_error(StateError, f"estimate_index[{i}]", f"must be in [0, {len(self._accel) - 1}]",
                               int(idx[i]))
@@ -256,7 +257,7 @@ class RobustOrderSupervisor:
         """``(N, 4)``: ``has_after, u*, has_before, u**`` of the robust admissible set per box."""
         idx, lo, hi = self._check(estimate_index, lo, hi)
         out = np.empty((lo.shape[0], 4))
-        _robust_sets(self._g, self._tol, self.dt, self._accel, idx, lo, hi, out)
+        _robust_sets(self.packed, self.kernel_tol, self.dt, self._accel, idx, lo, hi, out)
         return out
 
     def has_admissible(self, estimate_index: Any, lo: Any, hi: Any) -> np.ndarray:
@@ -716,7 +717,7 @@ class SceneMeasuredController:
         o = self._order
         n = lo.shape[0]
         out_u, out_o, out_f = np.empty(n), np.empty(n, dtype=np.bool_), np.empty(n, dtype=np.bool_)
-        i, code = _robust_batch(o._g, o._tol, o.dt, o.accel, j, lo, hi, np.ascontiguousarray(ud),
+        i, code = _robust_batch(o.packed, o.kernel_tol, o.dt, o.accel, j, lo, hi, np.ascontiguousarray(ud),
                                 out_u, out_o, out_f)
         if code:
             o.decide_box(j, lo, hi, ud)  # raises, naming the entry
