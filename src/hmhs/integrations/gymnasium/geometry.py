@@ -27,7 +27,9 @@ diagonal, which is how a car-following conflict appears in this representation.
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -61,6 +63,8 @@ class Path:
         lengths = np.array([float(lane.length) for lane in self.lanes])
         object.__setattr__(self, "_starts", np.concatenate(([0.0], np.cumsum(lengths)[:-1])))
         object.__setattr__(self, "_lengths", lengths)
+        # the same values as Python floats, for the one-point queries of the shield's every step
+        object.__setattr__(self, "_starts_list", [float(x) for x in self._starts])
 
     @classmethod
     def from_route(cls, network: object, route: list) -> Path:
@@ -78,9 +82,12 @@ class Path:
         """Smallest lane radius on the path (``inf`` when all lanes are straight)."""
         return min(_lane_radius(lane) for lane in self.lanes)
 
-    @property
-    def curves(self) -> list[tuple[float, float, int]]:
-        """``(start, end, turn)`` of each circular lane; ``turn = +1`` for a left turn, ``-1`` right."""
+    @cached_property
+    def curves(self) -> tuple[tuple[float, float, int], ...]:
+        """``(start, end, turn)`` of each circular lane; ``turn = +1`` for a left turn, ``-1`` right.
+
+        Computed once per path (the lanes do not change).
+        """
         out = []
         for j, lane in enumerate(self.lanes):
             if np.isfinite(_lane_radius(lane)):
@@ -88,7 +95,7 @@ class Path:
                 out.append(
                     (float(self._starts[j]), float(self._starts[j] + self._lengths[j]), 1 if dh > 0 else -1)
                 )
-        return out
+        return tuple(out)
 
     def lane_of(self, s: np.ndarray) -> np.ndarray:
         """Index of the lane that arc lengths ``s`` lie on."""
@@ -113,10 +120,19 @@ class Path:
         return xy, heading, radius
 
     def offset_left(self, position: np.ndarray, s: float) -> tuple[float, float]:
-        """Offset of ``position`` to the left of the centre line at ``s``, and the lane heading there."""
-        xy, heading, _ = self.sample(np.array([s]))
-        n = np.array([-np.sin(heading[0]), np.cos(heading[0])])
-        return float(np.dot(np.asarray(position, dtype=float) - xy[0], n)), float(heading[0])
+        """Offset of ``position`` to the left of the centre line at ``s``, and the lane heading there.
+
+        One point: the arithmetic of :meth:`sample` on scalars (clip, lane, local coordinate),
+        without its arrays.
+        """
+        s = min(max(float(s), 0.0), self.length)
+        j = min(max(bisect_right(self._starts_list, s) - 1, 0), len(self.lanes) - 1)
+        lane = self.lanes[j]
+        local = s - self._starts[j]
+        xy = np.asarray(lane.position(local, 0.0), dtype=float)
+        heading = float(lane.heading_at(local))
+        n = np.array([-np.sin(heading), np.cos(heading)])
+        return float(np.dot(np.asarray(position, dtype=float) - xy, n)), heading
 
     def locate(self, position: np.ndarray, hint: int = 0) -> tuple[float, float, int]:
         """Arc length, lateral offset and lane number of a world position.
@@ -147,6 +163,16 @@ def _steps(table: tuple, d: np.ndarray) -> np.ndarray:
         out = np.where(np.isnan(out) & (d >= lo) & (d < hi), e, out)
         lo = hi
     return out
+
+
+def _step_at(table: tuple, d: float) -> float | None:
+    """:func:`_steps` at one distance (``None`` where it gives NaN)."""
+    lo = 0.0
+    for hi, e in table:
+        if lo <= d < hi:
+            return float(e)
+        lo = hi
+    return None
 
 
 @dataclass(frozen=True)
@@ -241,6 +267,37 @@ class ZoneMargins:
     @property
     def widest(self) -> float:
         return max([self.ext_far] + [e for name in self.PROFILES for _, e in getattr(self, name)])
+
+    def ext_lat_at(self, path: Path, s: float) -> tuple[float, float]:
+        """:meth:`ext_lat` at one arc length, in scalar arithmetic (the same comparisons and maxima).
+
+        Examples
+        --------
+        >>> class L:  # minimal straight lane
+        ...     length = 10.0
+        ...     def heading_at(self, s): return 0.0
+        >>> ZoneMargins().ext_lat_at(Path((("a", "b", 0),), (L(),)), 3.0)
+        (0.1, 0.1)
+        """
+        s = float(s)
+        left = right = float(self.ext_far)
+        for start, end, turn in path.curves:
+            for side in ("inner", "outer"):
+                if start <= s <= end:
+                    e = _step_at(getattr(self, side + "_inside"), s - start)
+                elif s > end:
+                    e = _step_at(getattr(self, side + "_after"), s - end)
+                elif s < start:
+                    e = _step_at(getattr(self, side + "_before"), start - s)
+                else:  # s is NaN
+                    e = None
+                if e is None:
+                    continue
+                if (side == "inner") == (turn > 0):
+                    left = max(left, e)
+                else:
+                    right = max(right, e)
+        return left, right
 
     def ext_lat(self, path: Path, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Allowances ``(left, right)`` of the footprint at arc lengths ``s`` of ``path``."""

@@ -95,10 +95,10 @@ def consistent(
     """
     s, _, j = path.locate(position, hint)
     on = -margin <= s <= path.length + margin
-    lat_left, lane_heading = path.offset_left(position, float(np.clip(s, 0.0, path.length)))
+    lat_left, lane_heading = path.offset_left(position, min(max(float(s), 0.0), path.length))
     herr = (heading - lane_heading + np.pi) % (2 * np.pi) - np.pi
     ext_l, ext_r, _ = footprint_extent(lat_left, herr, dims[0], dims[1])
-    allow_l, allow_r = (float(x[0]) for x in margins.ext_lat(path, np.array([s])))
+    allow_l, allow_r = margins.ext_lat_at(path, s)
     excess = float(max(float(ext_l) - allow_l, float(ext_r) - allow_r))
     along = abs(herr) < np.pi / 2
     return bool(on and along and excess <= margin), float(s), int(j), excess

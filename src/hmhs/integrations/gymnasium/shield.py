@@ -717,7 +717,7 @@ class SafetyShield(gymnasium.Wrapper):
                 lat_left, lane_heading = h.path.offset_left(veh.position, h.s)
                 herr = (veh.heading - lane_heading + np.pi) % (2 * np.pi) - np.pi
                 ext_l, ext_r, ext_long = footprint_extent(lat_left, herr, float(veh.LENGTH), float(veh.WIDTH))
-                allow_l, allow_r = (float(x[0]) for x in st.margins.ext_lat(h.path, np.array([h.s])))
+                allow_l, allow_r = st.margins.ext_lat_at(h.path, h.s)
                 if ext_l > allow_l + 1e-9:
                     found.append(f"footprint {float(ext_l):.3f} m left of its lane > {allow_l:.3f}")
                 if ext_r > allow_r + 1e-9:
