@@ -457,3 +457,80 @@ def conflict_boxes(
             )
         )
     return np.array(boxes, dtype=float).reshape(-1, 5)
+
+
+class LaneMatcher:
+    """``network.get_closest_lane_index(position, heading)`` with the same answer, fewer lanes tried.
+
+    highway-env's map matching evaluates ``lane.distance_with_heading`` on every lane of the
+    network and takes the first minimum. That distance is at least the Euclidean distance from
+    the position to the lane's centre line (``|lateral|`` plus the longitudinal overshoot is the
+    length of a path to the nearest end point; the heading term is >= 0), hence at least the
+    distance to a box around the centre line. Lanes are tried in increasing order of that bound
+    and the search stops once the bound exceeds the best distance found (by more than ``tol``
+    metres, for rounding): a lane left out is strictly farther, so the first minimum over all
+    lanes, in the network's order, is the answer. Straight and circular lanes get boxes; any other
+    lane type has the bound 0 (always tried).
+
+    Parameters
+    ----------
+    network : highway_env.road.road.RoadNetwork
+        The road network (its lanes must not change afterwards).
+    tol : float
+        Rounding allowance of the bound [m].
+
+    Examples
+    --------
+    >>> import gymnasium as gym, highway_env
+    >>> env = gym.make("intersection-v2"); _ = env.reset(seed=0)
+    >>> net = env.unwrapped.road.network
+    >>> v = env.unwrapped.road.vehicles[1]
+    >>> LaneMatcher(net).closest(v.position, v.heading) == net.get_closest_lane_index(v.position, v.heading)
+    True
+    """
+
+    def __init__(self, network: object, tol: float = 1e-6) -> None:
+        self.network = network
+        self.tol = float(tol)
+        self.indexes, self.lanes, boxes = [], [], []
+        for _from, to_dict in network.graph.items():
+            for _to, lanes in to_dict.items():
+                for _id, lane in enumerate(lanes):
+                    self.indexes.append((_from, _to, _id))
+                    self.lanes.append(lane)
+                    boxes.append(self._box(lane))
+        b = np.array(boxes, dtype=float).reshape(-1, 4)
+        self._lo, self._hi = b[:, :2], b[:, 2:]
+
+    @staticmethod
+    def _box(lane: object) -> tuple[float, float, float, float]:
+        name = type(lane).__name__
+        if name == "StraightLane":
+            pts = np.array([lane.position(0.0, 0.0), lane.position(float(lane.length), 0.0)], dtype=float)
+            pad = 1e-6
+        elif name == "CircularLane":
+            k = 64
+            pts = np.array([lane.position(x, 0.0) for x in np.linspace(0.0, float(lane.length), k + 1)])
+            # a chord of the arc between samples stays within the sagitta of the arc
+            dphi = abs(float(lane.length) / float(lane.radius)) / k
+            pad = float(lane.radius) * (1.0 - np.cos(dphi / 2)) + 1e-3
+        else:
+            return (-np.inf, -np.inf, np.inf, np.inf)
+        lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
+        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+    def closest(self, position: np.ndarray, heading: float | None = None) -> tuple:
+        """The index of the lane closest to ``position`` (``get_closest_lane_index``'s answer)."""
+        p = np.asarray(position, dtype=float)
+        gap = np.maximum(np.maximum(self._lo - p, p - self._hi), 0.0)
+        bound = np.hypot(gap[:, 0], gap[:, 1])
+        best_d, best_i = np.inf, -1
+        for i in np.argsort(bound, kind="stable").tolist():
+            if bound[i] - self.tol > best_d:
+                break
+            d = self.lanes[i].distance_with_heading(position, heading)
+            if d < best_d or (d == best_d and i < best_i):
+                best_d, best_i = d, i
+        if best_i < 0:  # no finite distance: highway-env's argmin takes the first lane
+            return self.network.get_closest_lane_index(position, heading)
+        return self.indexes[best_i]

@@ -69,6 +69,53 @@ def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_i
         out_out[i] = t_out
 
 
+@njit(cache=True)
+def _meta_plan_kernel(v0, first_target, ts, go_periods, periods, n, h, tau, out):
+    # MetaActionEgo.plan_speeds per plan in scalar arithmetic: the same operations in the same
+    # order (index by round-half-even = np.rint, the speed controller's Euler update), no arrays
+    top = ts.size - 1
+    for i in range(first_target.size):
+        for j in range(go_periods.size):
+            v = v0
+            target = first_target[i]
+            for p in range(periods):
+                if p > 0:
+                    x = (v - ts[0]) / (ts[-1] - ts[0])
+                    idx = int(min(max(np.rint(x * top), 0.0), float(top)))
+                    if (p - 1) < go_periods[j]:
+                        target = ts[min(max(idx + 1, 0), top)]
+                    else:
+                        target = ts[min(max(idx - 1, 0), top)]
+                for k in range(n):
+                    v = v + h * (target - v) / tau
+                    out[i, j, p * n + k] = v
+
+
+@njit(cache=True)
+def _contact_runs(hi, lo, elo, ehi, k1, k2):
+    # per plan p and box b: k1 = first instant with hi >= elo (searchsorted left), k2 = last
+    # instant with lo <= ehi (searchsorted right - 1); hi and lo are nondecreasing in time
+    P, K = hi.shape
+    for p in range(P):
+        for b in range(elo.size):
+            a, z = 0, K
+            while a < z:
+                m = (a + z) // 2
+                if hi[p, m] < elo[b]:
+                    a = m + 1
+                else:
+                    z = m
+            k1[p, b] = a
+            a, z = 0, K
+            while a < z:
+                m = (a + z) // 2
+                if lo[p, m] <= ehi[b]:
+                    a = m + 1
+                else:
+                    z = m
+            k2[p, b] = a - 1
+
+
 def agent_windows(
     s: np.ndarray,
     v: np.ndarray,
@@ -207,22 +254,14 @@ class MetaActionEgo:
         ``(len(first), len(go_periods), periods * n)``, row ``(i, j)`` equal to
         :meth:`speeds` with the same rule sequence.
         """
-        m = np.asarray(go_periods, dtype=float)
-        C, M = len(first), m.size
-        v = np.full((C, M), float(v0))
-        target = np.empty((C, M))
-        chunks = []
-        for p in range(periods):
-            if p == 0:
-                for i, a in enumerate(first):
-                    target[i] = self._target(a, np.array([float(v0)]), np.array([float(target0)]))[0]
-            else:
-                go = (p - 1) < m[None, :]
-                target = np.where(go, self._target("FASTER", v, target), self._target("SLOWER", v, target))
-            seg = self._period(v, target)
-            chunks.append(seg)
-            v = seg[..., -1]
-        return np.concatenate(chunks, axis=-1)
+        m = np.ascontiguousarray(go_periods, dtype=float)
+        first_target = np.array(
+            [self._target(a, np.array([float(v0)]), np.array([float(target0)]))[0] for a in first], dtype=float
+        )
+        out = np.empty((len(first), m.size, periods * self.n))
+        _meta_plan_kernel(float(v0), first_target, np.asarray(self.target_speeds, dtype=float), m,
+                          int(periods), int(self.n), float(self.h), float(self.tau), out)
+        return out
 
     def tail(self, v: np.ndarray) -> np.ndarray:
         """Distance still covered after the last instant under the brake rule (upper bound).
@@ -394,9 +433,8 @@ def plans_feasible(
     # [w1, w2]: the same comparisons as testing every instant, found by bisection
     k1 = np.empty((P, B), dtype=np.int64)
     k2 = np.empty((P, B), dtype=np.int64)
-    for p in range(P):
-        k1[p] = np.searchsorted(hi[p], boxes[:, 0], side="left")
-        k2[p] = np.searchsorted(lo[p], boxes[:, 1], side="right") - 1
+    _contact_runs(np.ascontiguousarray(hi), np.ascontiguousarray(lo), np.ascontiguousarray(boxes[:, 0]),
+                  np.ascontiguousarray(boxes[:, 1]), k1, k2)
     w1 = np.searchsorted(t, t_in - TIME_ATOL, side="left")
     w2 = np.searchsorted(t, t_out + TIME_ATOL, side="right") - 1
     touched = k1 <= k2  # (P, B)

@@ -62,7 +62,13 @@ from hmhs.integrations.gymnasium.calibration import (
     driver_band,
     spawn_model,
 )
-from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes, footprint_extent
+from hmhs.integrations.gymnasium.geometry import (
+    LaneMatcher,
+    Path,
+    ZoneMargins,
+    conflict_boxes,
+    footprint_extent,
+)
 from hmhs.integrations.gymnasium.intent import RouteEstimator, full_routes, route_key
 from hmhs.integrations.gymnasium.plans import (
     AccelerationEgo,
@@ -262,6 +268,7 @@ class SafetyShield(gymnasium.Wrapper):
         self._ego_path: Path | None = None
         self._ego_hint = 0
         self._model: MetaActionEgo | AccelerationEgo | None = None
+        self._matcher: LaneMatcher | None = None
 
     # ------------------------------------------------------------------ set-up
     def _ego_model(self) -> MetaActionEgo | AccelerationEgo:
@@ -348,7 +355,11 @@ class SafetyShield(gymnasium.Wrapper):
         """The lane a vehicle is on: the oracle reads it, otherwise map matching of the observed pose."""
         if self.settings.intent == "oracle":
             return v.lane_index
-        return self.env.unwrapped.road.network.get_closest_lane_index(v.position, v.heading)
+        network = self.env.unwrapped.road.network
+        matcher = self._matcher
+        if matcher is None or matcher.network is not network:  # a new road at every reset
+            matcher = self._matcher = LaneMatcher(network)
+        return matcher.closest(v.position, v.heading)
 
     def _new_agent(self, v, dims) -> _Agent:
         road = self.env.unwrapped.road
@@ -500,30 +511,41 @@ class SafetyShield(gymnasium.Wrapper):
         st = self.settings
         boxes, tin, tout, owner = [], [], [], []
         hyps = [(ag, h) for ag in self._agents.values() if ag.modelled for h in ag.current]
+        # the windows of every moving hypothesis in one call of the (elementwise) kernel
+        moving = [(ag, h) for ag, h in hyps if not ag.vehicle.crashed]
+        if moving:
+            sizes = [h.boxes.shape[0] for _, h in moving]
+            b_all = np.concatenate([h.boxes for _, h in moving])
+            ahi_all = b_all[:, 3] + st.reverse
+            rep = lambda x: np.repeat(np.array(x, dtype=float), sizes)  # noqa: E731
+            tin_all, tout_all = agent_windows(
+                rep([h.s for _, h in moving]),
+                rep([ag.v for ag, _ in moving]),
+                rep([ag.band.vmax for ag, _ in moving]),
+                rep([ag.band.a_lo for ag, _ in moving]),
+                rep([ag.band.a_hi for ag, _ in moving]),
+                b_all[:, 2],
+                ahi_all,
+                st.rho_agent,
+                st.eps_agent,
+            )
+            past = rep([h.s_max for _, h in moving]) - st.reverse > ahi_all
+            tin_all[past] = np.inf
+            tout_all[past] = -np.inf
+            cuts = np.cumsum(sizes)[:-1]
+            moving_win = dict(zip((id(h) for _, h in moving),
+                                  zip(np.split(tin_all, cuts), np.split(tout_all, cuts)), strict=True))
         for g, (ag, h) in enumerate(hyps):
             b = h.boxes
-            ahi = b[:, 3] + st.reverse
             if ag.vehicle.crashed:
                 # a crashed vehicle brakes with a = -v (Euler: it covers at most v more metres)
                 # and stays: an obstacle on [s - reverse, s + v] for ever
+                ahi = b[:, 3] + st.reverse
                 hit = (b[:, 2] <= h.s + max(ag.v, 0.0)) & (ahi >= h.s)
                 t_in = np.where(hit, 0.0, np.inf)
                 t_out = np.where(hit, np.inf, -np.inf)
             else:
-                t_in, t_out = agent_windows(
-                    h.s,
-                    ag.v,
-                    ag.band.vmax,
-                    ag.band.a_lo,
-                    ag.band.a_hi,
-                    b[:, 2],
-                    ahi,
-                    st.rho_agent,
-                    st.eps_agent,
-                )
-                past = h.s_max - st.reverse > ahi
-                t_in = np.where(past, np.inf, t_in)
-                t_out = np.where(past, -np.inf, t_out)
+                t_in, t_out = moving_win[id(h)]
             boxes.append(b)
             tin.append(t_in)
             tout.append(t_out)
