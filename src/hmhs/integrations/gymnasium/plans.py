@@ -273,7 +273,8 @@ class MetaActionEgo:
 
     def accelerations(self, v0: float, target0: float) -> np.ndarray:
         """Mean acceleration over one period of each action: the value the agent's choice maps to."""
-        sp = self.speeds(v0, target0, self.actions, "IDLE", 1)
+        # one period of each action: plan_speeds' first period (the same kernel arithmetic)
+        sp = self.plan_speeds(v0, target0, self.actions, np.zeros(1), 1)[:, 0]
         return (sp[:, -1] - v0) / self.period
 
 

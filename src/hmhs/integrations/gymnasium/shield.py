@@ -189,11 +189,14 @@ def _relevant(boxes, t_in, t_out, owner):
     rows = np.column_stack([boxes[:, :4], t_in, t_out])
     plain = keep & ~special
     if plain.any():
-        _, first = np.unique(rows[plain], axis=0, return_index=True)
-        idx = np.nonzero(plain)[0]
-        dup = np.ones(idx.size, dtype=bool)
-        dup[first] = False
-        keep[idx[dup]] = False
+        # keep the first of identical rows (float equality, as np.unique(axis=0) compares them)
+        seen = set()
+        for i, row in zip(np.nonzero(plain)[0].tolist(), rows[plain].tolist(), strict=True):
+            key = tuple(row)
+            if key in seen:
+                keep[i] = False
+            else:
+                seen.add(key)
     return boxes[keep], t_in[keep], t_out[keep], owner[keep]
 
 
