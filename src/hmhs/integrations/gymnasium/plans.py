@@ -116,6 +116,33 @@ def _contact_runs(hi, lo, elo, ehi, k1, k2):
             k2[p, b] = a - 1
 
 
+@njit(cache=True)
+def _verdicts(k1, k2, w1, w2, t, lo_end, end_hi, elo, ehi, late, t_in, t_out, counts, ok, slack):
+    # per plan: conflict with a zone that counts = the run of instants meeting it overlaps its
+    # window, or it is still possible after the horizon; slack = the smallest gap between a
+    # touched zone's occupancy [first, last] and its window (plans_feasible's docstring)
+    P, B = k1.shape
+    K = t.size
+    for p in range(P):
+        good = True
+        best = np.inf
+        for b in range(B):
+            if not counts[p, b]:
+                continue
+            if max(k1[p, b], w1[b]) <= min(k2[p, b], w2[b]):
+                good = False
+            elif late[b] and end_hi[p] >= elo[b] and lo_end[p] <= ehi[b]:
+                good = False
+            if k1[p, b] <= k2[p, b]:
+                first = t[min(max(k1[p, b], 0), K - 1)]
+                last = t[min(max(k2[p, b], 0), K - 1)]
+                gap = max(t_in[b] - last, first - t_out[b])
+                if gap < best:
+                    best = gap
+        ok[p] = good
+        slack[p] = best
+
+
 def agent_windows(
     s: np.ndarray,
     v: np.ndarray,
@@ -439,18 +466,13 @@ def plans_feasible(
     w1 = np.searchsorted(t, t_in - TIME_ATOL, side="left")
     w2 = np.searchsorted(t, t_out + TIME_ATOL, side="right") - 1
     touched = k1 <= k2  # (P, B)
-    conflict = np.maximum(k1, w1[None, :]) <= np.minimum(k2, w2[None, :])
     # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
     late = t_out > t[-1] + TIME_ATOL
     end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
-    conflict |= (
-        (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
-    )
-    first = np.where(touched, t[np.clip(k1, 0, K - 1)], t[0])
-    last = np.where(touched, t[np.clip(k2, 0, K - 1)], t[-1])
     counts = np.ones((P, B), dtype=bool)
     shared = boxes[:, 4] > 0.5
     if owner is not None and shared.any():
+        last = np.where(touched, t[np.clip(k2, 0, K - 1)], t[-1])
         # passed: the plan leaves the merge zone before the agent's window opens; a zone the ego is
         # in now but at no later instant is left within the first substep (t = 0 < t_in)
         now_in = (s0 >= boxes[None, :, 0]) & (t_in[None, :] > TIME_ATOL)
@@ -460,7 +482,10 @@ def plans_feasible(
             merge = (owner == g) & ~shared
             before = passed[:, merge].all(axis=1) if merge.any() else np.zeros(P, dtype=bool)
             counts[:, (owner == g) & shared] = ~before[:, None]
-    ok = ~np.any(conflict & counts, axis=1)
-    gap = np.maximum(t_in[None, :] - last, first - t_out[None, :])
-    slack = np.where(touched & counts, gap, np.inf).min(axis=1)
+    ok = np.empty(P, dtype=np.bool_)
+    slack = np.empty(P)
+    _verdicts(k1, k2, w1, w2, t, np.ascontiguousarray(lo[:, -1]), np.ascontiguousarray(end_hi, dtype=float),
+              np.ascontiguousarray(boxes[:, 0]),
+              np.ascontiguousarray(boxes[:, 1]), late, np.ascontiguousarray(t_in, dtype=float),
+              np.ascontiguousarray(t_out, dtype=float), counts, ok, slack)
     return ok, slack
