@@ -282,9 +282,8 @@ class MetaActionEgo:
         :meth:`speeds` with the same rule sequence.
         """
         m = np.ascontiguousarray(go_periods, dtype=float)
-        first_target = np.array(
-            [self._target(a, np.array([float(v0)]), np.array([float(target0)]))[0] for a in first], dtype=float
-        )
+        v, tg = np.array([float(v0)]), np.array([float(target0)])
+        first_target = np.array([self._target(a, v, tg)[0] for a in first], dtype=float)
         out = np.empty((len(first), m.size, periods * self.n))
         _meta_plan_kernel(float(v0), first_target, np.asarray(self.target_speeds, dtype=float), m,
                           int(periods), int(self.n), float(self.h), float(self.tau), out)

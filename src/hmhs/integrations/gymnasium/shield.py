@@ -536,8 +536,8 @@ class SafetyShield(gymnasium.Wrapper):
             tin_all[past] = np.inf
             tout_all[past] = -np.inf
             cuts = np.cumsum(sizes)[:-1]
-            moving_win = dict(zip((id(h) for _, h in moving),
-                                  zip(np.split(tin_all, cuts), np.split(tout_all, cuts)), strict=True))
+            windows = zip(np.split(tin_all, cuts), np.split(tout_all, cuts), strict=True)
+            moving_win = dict(zip((id(h) for _, h in moving), windows, strict=True))
         for g, (ag, h) in enumerate(hyps):
             b = h.boxes
             if ag.vehicle.crashed:
