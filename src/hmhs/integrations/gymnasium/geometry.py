@@ -27,7 +27,9 @@ diagonal, which is how a car-following conflict appears in this representation.
 
 from __future__ import annotations
 
+from bisect import bisect_right
 from dataclasses import dataclass, field
+from functools import cached_property
 
 import numpy as np
 
@@ -61,6 +63,8 @@ class Path:
         lengths = np.array([float(lane.length) for lane in self.lanes])
         object.__setattr__(self, "_starts", np.concatenate(([0.0], np.cumsum(lengths)[:-1])))
         object.__setattr__(self, "_lengths", lengths)
+        # the same values as Python floats, for the one-point queries of the shield's every step
+        object.__setattr__(self, "_starts_list", [float(x) for x in self._starts])
 
     @classmethod
     def from_route(cls, network: object, route: list) -> Path:
@@ -78,9 +82,12 @@ class Path:
         """Smallest lane radius on the path (``inf`` when all lanes are straight)."""
         return min(_lane_radius(lane) for lane in self.lanes)
 
-    @property
-    def curves(self) -> list[tuple[float, float, int]]:
-        """``(start, end, turn)`` of each circular lane; ``turn = +1`` for a left turn, ``-1`` right."""
+    @cached_property
+    def curves(self) -> tuple[tuple[float, float, int], ...]:
+        """``(start, end, turn)`` of each circular lane; ``turn = +1`` for a left turn, ``-1`` right.
+
+        Computed once per path (the lanes do not change).
+        """
         out = []
         for j, lane in enumerate(self.lanes):
             if np.isfinite(_lane_radius(lane)):
@@ -88,7 +95,7 @@ class Path:
                 out.append(
                     (float(self._starts[j]), float(self._starts[j] + self._lengths[j]), 1 if dh > 0 else -1)
                 )
-        return out
+        return tuple(out)
 
     def lane_of(self, s: np.ndarray) -> np.ndarray:
         """Index of the lane that arc lengths ``s`` lie on."""
@@ -113,10 +120,19 @@ class Path:
         return xy, heading, radius
 
     def offset_left(self, position: np.ndarray, s: float) -> tuple[float, float]:
-        """Offset of ``position`` to the left of the centre line at ``s``, and the lane heading there."""
-        xy, heading, _ = self.sample(np.array([s]))
-        n = np.array([-np.sin(heading[0]), np.cos(heading[0])])
-        return float(np.dot(np.asarray(position, dtype=float) - xy[0], n)), float(heading[0])
+        """Offset of ``position`` to the left of the centre line at ``s``, and the lane heading there.
+
+        One point: the arithmetic of :meth:`sample` on scalars (clip, lane, local coordinate),
+        without its arrays.
+        """
+        s = min(max(float(s), 0.0), self.length)
+        j = min(max(bisect_right(self._starts_list, s) - 1, 0), len(self.lanes) - 1)
+        lane = self.lanes[j]
+        local = s - self._starts[j]
+        xy = np.asarray(lane.position(local, 0.0), dtype=float)
+        heading = float(lane.heading_at(local))
+        n = np.array([-np.sin(heading), np.cos(heading)])
+        return float(np.dot(np.asarray(position, dtype=float) - xy, n)), heading
 
     def locate(self, position: np.ndarray, hint: int = 0) -> tuple[float, float, int]:
         """Arc length, lateral offset and lane number of a world position.
@@ -147,6 +163,16 @@ def _steps(table: tuple, d: np.ndarray) -> np.ndarray:
         out = np.where(np.isnan(out) & (d >= lo) & (d < hi), e, out)
         lo = hi
     return out
+
+
+def _step_at(table: tuple, d: float) -> float | None:
+    """:func:`_steps` at one distance (``None`` where it gives NaN)."""
+    lo = 0.0
+    for hi, e in table:
+        if lo <= d < hi:
+            return float(e)
+        lo = hi
+    return None
 
 
 @dataclass(frozen=True)
@@ -241,6 +267,37 @@ class ZoneMargins:
     @property
     def widest(self) -> float:
         return max([self.ext_far] + [e for name in self.PROFILES for _, e in getattr(self, name)])
+
+    def ext_lat_at(self, path: Path, s: float) -> tuple[float, float]:
+        """:meth:`ext_lat` at one arc length, in scalar arithmetic (the same comparisons and maxima).
+
+        Examples
+        --------
+        >>> class L:  # minimal straight lane
+        ...     length = 10.0
+        ...     def heading_at(self, s): return 0.0
+        >>> ZoneMargins().ext_lat_at(Path((("a", "b", 0),), (L(),)), 3.0)
+        (0.1, 0.1)
+        """
+        s = float(s)
+        left = right = float(self.ext_far)
+        for start, end, turn in path.curves:
+            for side in ("inner", "outer"):
+                if start <= s <= end:
+                    e = _step_at(getattr(self, side + "_inside"), s - start)
+                elif s > end:
+                    e = _step_at(getattr(self, side + "_after"), s - end)
+                elif s < start:
+                    e = _step_at(getattr(self, side + "_before"), start - s)
+                else:  # s is NaN
+                    e = None
+                if e is None:
+                    continue
+                if (side == "inner") == (turn > 0):
+                    left = max(left, e)
+                else:
+                    right = max(right, e)
+        return left, right
 
     def ext_lat(self, path: Path, s: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
         """Allowances ``(left, right)`` of the footprint at arc lengths ``s`` of ``path``."""
@@ -400,3 +457,80 @@ def conflict_boxes(
             )
         )
     return np.array(boxes, dtype=float).reshape(-1, 5)
+
+
+class LaneMatcher:
+    """``network.get_closest_lane_index(position, heading)`` with the same answer, fewer lanes tried.
+
+    highway-env's map matching evaluates ``lane.distance_with_heading`` on every lane of the
+    network and takes the first minimum. That distance is at least the Euclidean distance from
+    the position to the lane's centre line (``|lateral|`` plus the longitudinal overshoot is the
+    length of a path to the nearest end point; the heading term is >= 0), hence at least the
+    distance to a box around the centre line. Lanes are tried in increasing order of that bound
+    and the search stops once the bound exceeds the best distance found (by more than ``tol``
+    metres, for rounding): a lane left out is strictly farther, so the first minimum over all
+    lanes, in the network's order, is the answer. Straight and circular lanes get boxes; any other
+    lane type has the bound 0 (always tried).
+
+    Parameters
+    ----------
+    network : highway_env.road.road.RoadNetwork
+        The road network (its lanes must not change afterwards).
+    tol : float
+        Rounding allowance of the bound [m].
+
+    Examples
+    --------
+    >>> import gymnasium as gym, highway_env
+    >>> env = gym.make("intersection-v2"); _ = env.reset(seed=0)
+    >>> net = env.unwrapped.road.network
+    >>> v = env.unwrapped.road.vehicles[1]
+    >>> LaneMatcher(net).closest(v.position, v.heading) == net.get_closest_lane_index(v.position, v.heading)
+    True
+    """
+
+    def __init__(self, network: object, tol: float = 1e-6) -> None:
+        self.network = network
+        self.tol = float(tol)
+        self.indexes, self.lanes, boxes = [], [], []
+        for _from, to_dict in network.graph.items():
+            for _to, lanes in to_dict.items():
+                for _id, lane in enumerate(lanes):
+                    self.indexes.append((_from, _to, _id))
+                    self.lanes.append(lane)
+                    boxes.append(self._box(lane))
+        b = np.array(boxes, dtype=float).reshape(-1, 4)
+        self._lo, self._hi = b[:, :2], b[:, 2:]
+
+    @staticmethod
+    def _box(lane: object) -> tuple[float, float, float, float]:
+        name = type(lane).__name__
+        if name == "StraightLane":
+            pts = np.array([lane.position(0.0, 0.0), lane.position(float(lane.length), 0.0)], dtype=float)
+            pad = 1e-6
+        elif name == "CircularLane":
+            k = 64
+            pts = np.array([lane.position(x, 0.0) for x in np.linspace(0.0, float(lane.length), k + 1)])
+            # a chord of the arc between samples stays within the sagitta of the arc
+            dphi = abs(float(lane.length) / float(lane.radius)) / k
+            pad = float(lane.radius) * (1.0 - np.cos(dphi / 2)) + 1e-3
+        else:
+            return (-np.inf, -np.inf, np.inf, np.inf)
+        lo, hi = pts.min(axis=0) - pad, pts.max(axis=0) + pad
+        return (float(lo[0]), float(lo[1]), float(hi[0]), float(hi[1]))
+
+    def closest(self, position: np.ndarray, heading: float | None = None) -> tuple:
+        """The index of the lane closest to ``position`` (``get_closest_lane_index``'s answer)."""
+        p = np.asarray(position, dtype=float)
+        gap = np.maximum(np.maximum(self._lo - p, p - self._hi), 0.0)
+        bound = np.hypot(gap[:, 0], gap[:, 1])
+        best_d, best_i = np.inf, -1
+        for i in np.argsort(bound, kind="stable").tolist():
+            if bound[i] - self.tol > best_d:
+                break
+            d = self.lanes[i].distance_with_heading(position, heading)
+            if d < best_d or (d == best_d and i < best_i):
+                best_d, best_i = d, i
+        if best_i < 0:  # no finite distance: highway-env's argmin takes the first lane
+            return self.network.get_closest_lane_index(position, heading)
+        return self.indexes[best_i]

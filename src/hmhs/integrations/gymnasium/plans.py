@@ -69,6 +69,80 @@ def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_i
         out_out[i] = t_out
 
 
+@njit(cache=True)
+def _meta_plan_kernel(v0, first_target, ts, go_periods, periods, n, h, tau, out):
+    # MetaActionEgo.plan_speeds per plan in scalar arithmetic: the same operations in the same
+    # order (index by round-half-even = np.rint, the speed controller's Euler update), no arrays
+    top = ts.size - 1
+    for i in range(first_target.size):
+        for j in range(go_periods.size):
+            v = v0
+            target = first_target[i]
+            for p in range(periods):
+                if p > 0:
+                    x = (v - ts[0]) / (ts[-1] - ts[0])
+                    idx = int(min(max(np.rint(x * top), 0.0), float(top)))
+                    if (p - 1) < go_periods[j]:
+                        target = ts[min(max(idx + 1, 0), top)]
+                    else:
+                        target = ts[min(max(idx - 1, 0), top)]
+                for k in range(n):
+                    v = v + h * (target - v) / tau
+                    out[i, j, p * n + k] = v
+
+
+@njit(cache=True)
+def _contact_runs(hi, lo, elo, ehi, k1, k2):
+    # per plan p and box b: k1 = first instant with hi >= elo (searchsorted left), k2 = last
+    # instant with lo <= ehi (searchsorted right - 1); hi and lo are nondecreasing in time
+    P, K = hi.shape
+    for p in range(P):
+        for b in range(elo.size):
+            a, z = 0, K
+            while a < z:
+                m = (a + z) // 2
+                if hi[p, m] < elo[b]:
+                    a = m + 1
+                else:
+                    z = m
+            k1[p, b] = a
+            a, z = 0, K
+            while a < z:
+                m = (a + z) // 2
+                if lo[p, m] <= ehi[b]:
+                    a = m + 1
+                else:
+                    z = m
+            k2[p, b] = a - 1
+
+
+@njit(cache=True)
+def _verdicts(k1, k2, w1, w2, t, lo_end, end_hi, elo, ehi, late, t_in, t_out, counts, ok, slack):
+    # per plan: conflict with a zone that counts = the run of instants meeting it overlaps its
+    # window, or it is still possible after the horizon; slack = the smallest gap between a
+    # touched zone's occupancy [first, last] and its window (plans_feasible's docstring)
+    P, B = k1.shape
+    K = t.size
+    for p in range(P):
+        good = True
+        best = np.inf
+        for b in range(B):
+            if not counts[p, b]:
+                continue
+            if max(k1[p, b], w1[b]) <= min(k2[p, b], w2[b]):
+                good = False
+            elif late[b] and end_hi[p] >= elo[b] and lo_end[p] <= ehi[b]:
+                good = False
+            if k1[p, b] <= k2[p, b]:
+                first = t[min(max(k1[p, b], 0), K - 1)]
+                last = t[min(max(k2[p, b], 0), K - 1)]
+                gap = max(t_in[b] - last, first - t_out[b])
+                if gap < best:
+                    best = gap
+        ok[p] = good
+        slack[p] = best
+
+
 def agent_windows(
     s: np.ndarray,
     v: np.ndarray,
@@ -207,22 +281,13 @@ class MetaActionEgo:
         ``(len(first), len(go_periods), periods * n)``, row ``(i, j)`` equal to
         :meth:`speeds` with the same rule sequence.
         """
-        m = np.asarray(go_periods, dtype=float)
-        C, M = len(first), m.size
-        v = np.full((C, M), float(v0))
-        target = np.empty((C, M))
-        chunks = []
-        for p in range(periods):
-            if p == 0:
-                for i, a in enumerate(first):
-                    target[i] = self._target(a, np.array([float(v0)]), np.array([float(target0)]))[0]
-            else:
-                go = (p - 1) < m[None, :]
-                target = np.where(go, self._target("FASTER", v, target), self._target("SLOWER", v, target))
-            seg = self._period(v, target)
-            chunks.append(seg)
-            v = seg[..., -1]
-        return np.concatenate(chunks, axis=-1)
+        m = np.ascontiguousarray(go_periods, dtype=float)
+        v, tg = np.array([float(v0)]), np.array([float(target0)])
+        first_target = np.array([self._target(a, v, tg)[0] for a in first], dtype=float)
+        out = np.empty((len(first), m.size, periods * self.n))
+        _meta_plan_kernel(float(v0), first_target, np.asarray(self.target_speeds, dtype=float), m,
+                          int(periods), int(self.n), float(self.h), float(self.tau), out)
+        return out
 
     def tail(self, v: np.ndarray) -> np.ndarray:
         """Distance still covered after the last instant under the brake rule (upper bound).
@@ -234,7 +299,8 @@ class MetaActionEgo:
 
     def accelerations(self, v0: float, target0: float) -> np.ndarray:
         """Mean acceleration over one period of each action: the value the agent's choice maps to."""
-        sp = self.speeds(v0, target0, self.actions, "IDLE", 1)
+        # one period of each action: plan_speeds' first period (the same kernel arithmetic)
+        sp = self.plan_speeds(v0, target0, self.actions, np.zeros(1), 1)[:, 0]
         return (sp[:, -1] - v0) / self.period
 
 
@@ -394,24 +460,18 @@ def plans_feasible(
     # [w1, w2]: the same comparisons as testing every instant, found by bisection
     k1 = np.empty((P, B), dtype=np.int64)
     k2 = np.empty((P, B), dtype=np.int64)
-    for p in range(P):
-        k1[p] = np.searchsorted(hi[p], boxes[:, 0], side="left")
-        k2[p] = np.searchsorted(lo[p], boxes[:, 1], side="right") - 1
+    _contact_runs(np.ascontiguousarray(hi), np.ascontiguousarray(lo), np.ascontiguousarray(boxes[:, 0]),
+                  np.ascontiguousarray(boxes[:, 1]), k1, k2)
     w1 = np.searchsorted(t, t_in - TIME_ATOL, side="left")
     w2 = np.searchsorted(t, t_out + TIME_ATOL, side="right") - 1
     touched = k1 <= k2  # (P, B)
-    conflict = np.maximum(k1, w1[None, :]) <= np.minimum(k2, w2[None, :])
     # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
     late = t_out > t[-1] + TIME_ATOL
     end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
-    conflict |= (
-        (end_hi[:, None] >= boxes[None, :, 0]) & (lo[:, -1][:, None] <= boxes[None, :, 1]) & late[None, :]
-    )
-    first = np.where(touched, t[np.clip(k1, 0, K - 1)], t[0])
-    last = np.where(touched, t[np.clip(k2, 0, K - 1)], t[-1])
     counts = np.ones((P, B), dtype=bool)
     shared = boxes[:, 4] > 0.5
     if owner is not None and shared.any():
+        last = np.where(touched, t[np.clip(k2, 0, K - 1)], t[-1])
         # passed: the plan leaves the merge zone before the agent's window opens; a zone the ego is
         # in now but at no later instant is left within the first substep (t = 0 < t_in)
         now_in = (s0 >= boxes[None, :, 0]) & (t_in[None, :] > TIME_ATOL)
@@ -421,7 +481,10 @@ def plans_feasible(
             merge = (owner == g) & ~shared
             before = passed[:, merge].all(axis=1) if merge.any() else np.zeros(P, dtype=bool)
             counts[:, (owner == g) & shared] = ~before[:, None]
-    ok = ~np.any(conflict & counts, axis=1)
-    gap = np.maximum(t_in[None, :] - last, first - t_out[None, :])
-    slack = np.where(touched & counts, gap, np.inf).min(axis=1)
+    ok = np.empty(P, dtype=np.bool_)
+    slack = np.empty(P)
+    _verdicts(k1, k2, w1, w2, t, np.ascontiguousarray(lo[:, -1]), np.ascontiguousarray(end_hi, dtype=float),
+              np.ascontiguousarray(boxes[:, 0]),
+              np.ascontiguousarray(boxes[:, 1]), late, np.ascontiguousarray(t_in, dtype=float),
+              np.ascontiguousarray(t_out, dtype=float), counts, ok, slack)
     return ok, slack

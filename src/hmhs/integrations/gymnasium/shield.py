@@ -62,7 +62,13 @@ from hmhs.integrations.gymnasium.calibration import (
     driver_band,
     spawn_model,
 )
-from hmhs.integrations.gymnasium.geometry import Path, ZoneMargins, conflict_boxes, footprint_extent
+from hmhs.integrations.gymnasium.geometry import (
+    LaneMatcher,
+    Path,
+    ZoneMargins,
+    conflict_boxes,
+    footprint_extent,
+)
 from hmhs.integrations.gymnasium.intent import RouteEstimator, full_routes, route_key
 from hmhs.integrations.gymnasium.plans import (
     AccelerationEgo,
@@ -183,11 +189,14 @@ def _relevant(boxes, t_in, t_out, owner):
     rows = np.column_stack([boxes[:, :4], t_in, t_out])
     plain = keep & ~special
     if plain.any():
-        _, first = np.unique(rows[plain], axis=0, return_index=True)
-        idx = np.nonzero(plain)[0]
-        dup = np.ones(idx.size, dtype=bool)
-        dup[first] = False
-        keep[idx[dup]] = False
+        # keep the first of identical rows (float equality, as np.unique(axis=0) compares them)
+        seen = set()
+        for i, row in zip(np.nonzero(plain)[0].tolist(), rows[plain].tolist(), strict=True):
+            key = tuple(row)
+            if key in seen:
+                keep[i] = False
+            else:
+                seen.add(key)
     return boxes[keep], t_in[keep], t_out[keep], owner[keep]
 
 
@@ -262,6 +271,7 @@ class SafetyShield(gymnasium.Wrapper):
         self._ego_path: Path | None = None
         self._ego_hint = 0
         self._model: MetaActionEgo | AccelerationEgo | None = None
+        self._matcher: LaneMatcher | None = None
 
     # ------------------------------------------------------------------ set-up
     def _ego_model(self) -> MetaActionEgo | AccelerationEgo:
@@ -348,7 +358,11 @@ class SafetyShield(gymnasium.Wrapper):
         """The lane a vehicle is on: the oracle reads it, otherwise map matching of the observed pose."""
         if self.settings.intent == "oracle":
             return v.lane_index
-        return self.env.unwrapped.road.network.get_closest_lane_index(v.position, v.heading)
+        network = self.env.unwrapped.road.network
+        matcher = self._matcher
+        if matcher is None or matcher.network is not network:  # a new road at every reset
+            matcher = self._matcher = LaneMatcher(network)
+        return matcher.closest(v.position, v.heading)
 
     def _new_agent(self, v, dims) -> _Agent:
         road = self.env.unwrapped.road
@@ -500,30 +514,41 @@ class SafetyShield(gymnasium.Wrapper):
         st = self.settings
         boxes, tin, tout, owner = [], [], [], []
         hyps = [(ag, h) for ag in self._agents.values() if ag.modelled for h in ag.current]
+        # the windows of every moving hypothesis in one call of the (elementwise) kernel
+        moving = [(ag, h) for ag, h in hyps if not ag.vehicle.crashed]
+        if moving:
+            sizes = [h.boxes.shape[0] for _, h in moving]
+            b_all = np.concatenate([h.boxes for _, h in moving])
+            ahi_all = b_all[:, 3] + st.reverse
+            rep = lambda x: np.repeat(np.array(x, dtype=float), sizes)  # noqa: E731
+            tin_all, tout_all = agent_windows(
+                rep([h.s for _, h in moving]),
+                rep([ag.v for ag, _ in moving]),
+                rep([ag.band.vmax for ag, _ in moving]),
+                rep([ag.band.a_lo for ag, _ in moving]),
+                rep([ag.band.a_hi for ag, _ in moving]),
+                b_all[:, 2],
+                ahi_all,
+                st.rho_agent,
+                st.eps_agent,
+            )
+            past = rep([h.s_max for _, h in moving]) - st.reverse > ahi_all
+            tin_all[past] = np.inf
+            tout_all[past] = -np.inf
+            cuts = np.cumsum(sizes)[:-1]
+            windows = zip(np.split(tin_all, cuts), np.split(tout_all, cuts), strict=True)
+            moving_win = dict(zip((id(h) for _, h in moving), windows, strict=True))
         for g, (ag, h) in enumerate(hyps):
             b = h.boxes
-            ahi = b[:, 3] + st.reverse
             if ag.vehicle.crashed:
                 # a crashed vehicle brakes with a = -v (Euler: it covers at most v more metres)
                 # and stays: an obstacle on [s - reverse, s + v] for ever
+                ahi = b[:, 3] + st.reverse
                 hit = (b[:, 2] <= h.s + max(ag.v, 0.0)) & (ahi >= h.s)
                 t_in = np.where(hit, 0.0, np.inf)
                 t_out = np.where(hit, np.inf, -np.inf)
             else:
-                t_in, t_out = agent_windows(
-                    h.s,
-                    ag.v,
-                    ag.band.vmax,
-                    ag.band.a_lo,
-                    ag.band.a_hi,
-                    b[:, 2],
-                    ahi,
-                    st.rho_agent,
-                    st.eps_agent,
-                )
-                past = h.s_max - st.reverse > ahi
-                t_in = np.where(past, np.inf, t_in)
-                t_out = np.where(past, -np.inf, t_out)
+                t_in, t_out = moving_win[id(h)]
             boxes.append(b)
             tin.append(t_in)
             tout.append(t_out)
@@ -717,7 +742,7 @@ class SafetyShield(gymnasium.Wrapper):
                 lat_left, lane_heading = h.path.offset_left(veh.position, h.s)
                 herr = (veh.heading - lane_heading + np.pi) % (2 * np.pi) - np.pi
                 ext_l, ext_r, ext_long = footprint_extent(lat_left, herr, float(veh.LENGTH), float(veh.WIDTH))
-                allow_l, allow_r = (float(x[0]) for x in st.margins.ext_lat(h.path, np.array([h.s])))
+                allow_l, allow_r = st.margins.ext_lat_at(h.path, h.s)
                 if ext_l > allow_l + 1e-9:
                     found.append(f"footprint {float(ext_l):.3f} m left of its lane > {allow_l:.3f}")
                 if ext_r > allow_r + 1e-9:
