@@ -482,7 +482,7 @@ def shield_evaluate(
     env_id: str = typer.Option("intersection-v2", "--env",
                                help="intersection-v0, -v1 (longitudinal continuous) or -v2."),
     variants: str = typer.Option("none,worst-case,estimator,oracle", "--variants",
-                                 help="Comma-separated: none, worst-case, estimator, oracle (see docs)."),
+                                 help="Comma-separated: none, worst-case, estimator, oracle, rss (docs)."),
     no_render: bool = typer.Option(False, "--no-render", help="Skip the rendered episode."),
     no_progress: bool = typer.Option(False, "--no-progress", help="Hide the progress bar."),
 ) -> None:

@@ -7,7 +7,9 @@ environment seed (the same initial traffic). Policies: random and aggressive (al
 action). Variants (:data:`VARIANTS`): ``none`` (unshielded: the shield only observes, classifies
 crashes and counts the steps it would have overridden), ``worst-case`` (observation only, every
 route the first observation allows), ``estimator`` (observation only, routes estimated; the
-shield's default) and ``oracle`` (routes read from the simulator). The random policy draws its
+shield's default) and ``oracle`` (routes read from the simulator); ``rss`` (not in the default
+set, needs ``hmhs[rss]``) is RSS's proper response on the same observation
+(:class:`hmhs.integrations.rss.highway.RssShield`). The random policy draws its
 desired actions from the episode seed, so every run of it sees the same desired sequence, and
 the variants are compared paired on the same episodes.
 """
@@ -36,12 +38,15 @@ POLICIES = ("random", "aggressive")
 VARIANTS = {"none": {"intent": "estimated"}, "worst-case": {"intent": "worst-case"},
             "estimator": {"intent": "estimated"}, "oracle": {"intent": "oracle"},
             "oracle-no-spawns": {"intent": "oracle", "spawn_sigmas": None},
-            "clairvoyant": None}
+            "clairvoyant": None,
+            # RSS's proper response (hmhs[rss]) on the observation of the estimator variant
+            "rss": {"intent": "estimated"}}
 DEFAULT_VARIANTS = ("none", "worst-case", "estimator", "oracle")
 #: paired comparisons reported, (a, b): arrival and reward of a minus b
 COMPARISONS = (("oracle", "estimator"), ("estimator", "worst-case"), ("estimator", "none"),
                ("oracle", "none"), ("worst-case", "none"), ("oracle-no-spawns", "oracle"),
-               ("clairvoyant", "none"), ("clairvoyant", "estimator"))
+               ("clairvoyant", "none"), ("clairvoyant", "estimator"),
+               ("estimator", "rss"), ("oracle", "rss"), ("rss", "none"))
 MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")
 
 
@@ -93,6 +98,18 @@ def _make_env(env_id: str, render: bool = False):
     return env
 
 
+def _shield(name: str, env_id: str):
+    """The wrapped environment of variant ``name`` (``none`` observes with the default shield)."""
+    from hmhs.integrations.gymnasium import SafetyShield, ShieldSettings
+
+    settings = ShieldSettings(**VARIANTS[name])
+    if name == "rss":
+        from hmhs.integrations.rss.highway import RssShield
+
+        return RssShield(_make_env(env_id), settings)
+    return SafetyShield(_make_env(env_id), settings, enforce=name != "none")
+
+
 def _policy_action(policy: str, env, rng: np.random.Generator):
     space = env.action_space
     if policy == "aggressive":  # always the fastest action
@@ -102,8 +119,14 @@ def _policy_action(policy: str, env, rng: np.random.Generator):
     return rng.uniform(-1, 1, size=space.shape).astype(np.float32)
 
 
-def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict[str, Any]:
-    """One episode of ``policy`` on ``env`` (a :class:`SafetyShield`) from environment ``seed``."""
+def run_episode(env, policy: str, seed: int, frames: list | None = None, *,
+                deviation: bool = False) -> dict[str, Any]:
+    """One episode of ``policy`` on ``env`` (a :class:`SafetyShield`) from environment ``seed``.
+
+    With ``deviation``, the row also holds ``abs_du``: the sum over the steps of ``|a - a_d|``,
+    the commanded accelerations (m/s²) of the applied and the desired action
+    (:meth:`SafetyShield.commanded_accelerations`; 0 where the desired action is applied).
+    """
     rng = np.random.default_rng(seed)
     _, info = env.reset(seed=int(seed))
     u = env.unwrapped
@@ -122,6 +145,8 @@ def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict
         "crash": "",
         "min_margin": np.inf,
     }
+    if deviation:
+        out["abs_du"] = 0.0
     if frames is not None:
         frames.append((env.render(), 0.0, None, None, False))
     done = False
@@ -136,6 +161,9 @@ def run_episode(env, policy: str, seed: int, frames: list | None = None) -> dict
         out["violations"] += len(sh["violations"])
         out["env_seconds"] += env.env_seconds
         out["shield_seconds"] += env.decision_seconds
+        if deviation and env.enforce and sh["overridden"]:
+            a_des, a_app = env.last_accelerations
+            out["abs_du"] += abs(a_app - a_des) if np.isfinite(a_des) else 0.0
         if np.isfinite(sh["margin"]):
             out["min_margin"] = min(out["min_margin"], sh["margin"])
         if frames is not None:
@@ -269,19 +297,14 @@ def clairvoyant_episode(
 def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
     """Chunk ``index``: its episodes, each under every (policy, shield) variant (a Dask task)."""
     from hmhs.campaign.runner import chunk_seed
-    from hmhs.integrations.gymnasium import SafetyShield
 
     start, cpu = time.perf_counter(), time.process_time()
     seed = chunk_seed(spec.seed, index)
     n = spec.chunk_sizes()[index]
     seeds = np.random.default_rng(seed).integers(0, 2**31 - 1, size=n)
-    from hmhs.integrations.gymnasium import ShieldSettings
-
-    envs = {
-        name: SafetyShield(_make_env(spec.env_id), ShieldSettings(**VARIANTS[name]),
-                           enforce=name != "none")
-        for name in spec.variants if name != "clairvoyant"
-    }
+    envs = {name: _shield(name, spec.env_id) for name in spec.variants if name != "clairvoyant"}
+    # |u - u_d| is part of the comparison with rss (rows of other runs keep their fields)
+    deviation = "rss" in spec.variants
     rows = []
     for k, s in enumerate(seeds):
         for policy in POLICIES:
@@ -289,7 +312,7 @@ def run_chunk(spec: ShieldEvalSpec, index: int) -> dict[str, Any]:
                 if name == "clairvoyant":
                     r = clairvoyant_episode(spec.env_id, policy, int(s))
                 else:
-                    r = run_episode(envs[name], policy, int(s))
+                    r = run_episode(envs[name], policy, int(s), deviation=deviation)
                 r.update(policy=policy, variant=name, shield=name not in ("none", "clairvoyant"),
                          episode=int(index * spec.chunk_size + k), seed=int(s))
                 rows.append(r)
@@ -376,6 +399,8 @@ def metrics(rows: list[dict[str, Any]], variants: tuple = DEFAULT_VARIANTS) -> d
             "env_ms_per_step": 1e3 * sum(r["env_seconds"] for r in rs) / steps,
             "shield_ms_per_step": 1e3 * sum(r["shield_seconds"] for r in rs) / steps,
         }
+        if all("abs_du" in r for r in rs):
+            out[f"{policy}/{variant}"]["mean_abs_du"] = sum(r["abs_du"] for r in rs) / steps
     for policy in POLICIES:
         for va, vb in COMPARISONS:
             a, b = by.get((policy, va), []), by.get((policy, vb), [])
@@ -392,7 +417,55 @@ def metrics(rows: list[dict[str, Any]], variants: tuple = DEFAULT_VARIANTS) -> d
                 "time_to_goal_difference_mean": float(np.mean([x - y for x, y in both])) if both else None,
                 "episodes_both_arrived": len(both),
             }
+    if {"estimator", "rss"} <= set(variants):
+        for policy in (*POLICIES, "all"):
+            pols = POLICIES if policy == "all" else (policy,)
+            a = [r for p in pols for r in by.get((p, "estimator"), [])]
+            b = [r for p in pols for r in by.get((p, "rss"), [])]
+            if len(a) >= 2 and len(a) == len(b):
+                out[f"{policy}/rss_comparison"] = rss_comparison(a, b)
     return out
+
+
+def rss_comparison(hmhs: list[dict[str, Any]], rss: list[dict[str, Any]]) -> dict[str, Any]:
+    """The claim ``hmhs overrides less than rss at no more collisions`` on paired episode rows
+    (the ``estimator`` variant against ``rss``, same policy and seed, in the same order).
+
+    Two paired checks (:func:`hmhs.campaign.stats.ordering_check`): the per-episode share of
+    overridden steps of hmhs is below rss's (strict), and hmhs's crash indicator is at most
+    rss's. ``holds`` when both hold, ``contradicted`` when either is, ``not significant``
+    otherwise. Also paired: mean |a - a_d| per step, arrival, and the time to the goal on the
+    episodes both arrived.
+    """
+    from hmhs.campaign.runner import RSS_CLAIM
+    from hmhs.campaign.stats import ordering_check, paired_difference
+
+    def col(rows, f):
+        return np.array([f(r) for r in rows], dtype=float)
+
+    share = (col(hmhs, lambda r: r["overrides"] / max(r["steps"], 1)),
+             col(rss, lambda r: r["overrides"] / max(r["steps"], 1)))
+    crash = col(hmhs, lambda r: r["crashed"]), col(rss, lambda r: r["crashed"])
+    ov, co = "estimator<rss (override step share)", "estimator<=rss (crashes)"
+    checks = {ov: ordering_check(*share, strict=True), co: ordering_check(*crash, strict=False)}
+    if all("abs_du" in r for r in hmhs + rss):
+        du = (col(hmhs, lambda r: r["abs_du"] / max(r["steps"], 1)),
+              col(rss, lambda r: r["abs_du"] / max(r["steps"], 1)))
+        checks["estimator<rss (mean |a-a_d|)"] = ordering_check(*du, strict=True)
+    both = [(x["time_to_goal"], y["time_to_goal"]) for x, y in zip(hmhs, rss, strict=True)
+            if x["arrived"] and y["arrived"]]
+    if len(both) >= 2:
+        t = np.array(both, dtype=float)
+        checks["estimator<rss (time to goal, both arrived)"] = ordering_check(t[:, 0], t[:, 1], strict=True)
+    parts = (checks[ov]["status"], checks[co]["status"])
+    status = ("contradicted" if "contradicted" in parts else
+              "holds" if parts == ("holds", "holds") else "not significant")
+    arr = paired_difference(col(hmhs, lambda r: r["arrived"]), col(rss, lambda r: r["arrived"]))
+    return {"claim": RSS_CLAIM, "status": status, "episodes": len(hmhs),
+            "crashes": {"estimator": int(crash[0].sum()), "rss": int(crash[1].sum()),
+                        "rss_only": int(np.sum((crash[1] > 0) & (crash[0] == 0))),
+                        "estimator_only": int(np.sum((crash[0] > 0) & (crash[1] == 0)))},
+            "arrival_difference": arr.to_dict(), "episodes_both_arrived": len(both), "checks": checks}
 
 
 def summary_table(m: dict[str, Any]) -> str:
@@ -429,6 +502,13 @@ def summary_table(m: dict[str, Any]) -> str:
                          f"episodes; the search ran out of budget in {r['search_exhausted']} (arrival "
                          "unknown there); its override rate is the share of steps that deviate from "
                          "the policy.")
+    for k, v in m.items():
+        if k.endswith("/rss_comparison"):
+            c = v["checks"]
+            lines.append(f"rss ({k.split('/')[0]} policy): claim '{v['claim']}' {v['status']} on "
+                         f"{v['episodes']} paired episodes; "
+                         + "; ".join(f"{name} {x['mean_difference']:+.4f} ({x['ci'][0]:+.4f}, "
+                                     f"{x['ci'][1]:+.4f}) {x['status']}" for name, x in c.items()) + ".")
     pairs = [(k, v) for k, v in m.items() if "-vs-" in k]
     if pairs:
         lines += ["", "| policy | comparison | arrival difference (95% CI, paired) "
@@ -569,6 +649,16 @@ def evaluate(
         raise field_error(ConfigError, "--env", f"must be one of {', '.join(ENVIRONMENTS)}", env_id)
     spec = ShieldEvalSpec(episodes=episodes, seed=seed, chunk_size=chunk_size, env_id=env_id,
                           variants=tuple(variants))
+    if "rss" in spec.variants:
+        if env_id == "intersection-v1":
+            raise field_error(ConfigError, "--variants",
+                              "rss needs the discrete meta-actions of intersection-v0 or -v2, "
+                              "not intersection-v1's continuous action", "rss")
+        import importlib.util
+
+        if importlib.util.find_spec("ad_rss") is None:
+            raise field_error(ConfigError, "hmhs[rss]",
+                              "the rss variant needs the ad-rss library (pip install 'hmhs[rss]')")
     if isinstance(workers, bool) or not isinstance(workers, (int, np.integer)) or workers < 0:
         raise field_error(ConfigError, "--workers", "must be an integer >= 0", workers)
     try:

@@ -601,7 +601,22 @@ class SafetyShield(gymnasium.Wrapper):
         else:
             pick, admissible = int(np.argmin(accs)), False  # strongest braking
         self._last_plan = (v0, sp[pick, 0], ok_p[pick])
+        # the accelerations the desired and the applied action command (for |u - u_d|)
+        com = self.commanded_accelerations(accs)
+        self.last_accelerations = (float(com[want]) if want >= 0 else float("nan"), float(com[pick]))
         return cands[pick], pick != want, admissible, float(margin[pick]) if admissible else -np.inf
+
+    def commanded_accelerations(self, accs: np.ndarray) -> np.ndarray:
+        """The acceleration each candidate action commands now (m/s²): for meta-actions the speed
+        controller's ``KP_A (v_target - v)`` at the decision (the actions' order of
+        :meth:`_candidates`), for continuous actions ``accs`` itself (held for the period)."""
+        m = self._model
+        if not isinstance(m, MetaActionEgo):
+            return np.asarray(accs, dtype=float)
+        ego = self.env.unwrapped.vehicle
+        v0 = float(ego.speed)
+        first = m.speeds(v0, float(ego.target_speed), m.actions, "IDLE", 1)[:, 0]
+        return (first - v0) / m.h
 
     # -------------------------------------------------------------------- step
     def step(self, action):

@@ -488,6 +488,37 @@ class RssWorld:
         c.object_rss_dynamics = self.dynamics(other)
         return c
 
+    def same_direction(self, object_id: int, ego_state: tuple[float, float], ego_length: float,
+                       other_state: tuple[float, float], other_length: float, other: RssBounds) -> Any:
+        """One same-direction constellation on one lane: the ego's front at ``ego_state[0]``
+        (its body ``ego_length`` m behind it) and the object's front at ``other_state[0]``
+        (coordinates along the lane; speeds ``[1]``), object ``object_id``. The lane is three
+        ``Normal`` segments around both bodies (:meth:`road` without an intersection)."""
+        w = self.ad.rss.world
+        rear = min(ego_state[0] - ego_length, other_state[0] - other_length)
+        front = max(ego_state[0], other_state[0])
+        span = max(1.0, float(np.ceil(front - rear + 1.0)))
+        key = ("same", span)
+        hit = self._roads.get(key)
+        if hit is None:
+            edges = (-APPROACH, 0.0, span, span + APPROACH)
+            area = w.RoadArea()
+            for j in range(3):
+                area.append(self._lane(j, edges[j + 1] - edges[j], False))
+            hit = self._roads[key] = (area, edges)
+        area, edges = hit
+        shift = rear - 0.5  # the bodies lie inside [0, span]
+        c = w.Constellation()
+        c.constellation_type = w.ConstellationType.SameDirection
+        c.ego_vehicle = self.vehicle(0, True, ego_state[0] - shift, ego_state[1], 0, edges, ego_length)
+        c.object = self.vehicle(object_id, False, other_state[0] - shift, other_state[1], 0, edges,
+                                other_length)
+        c.ego_vehicle_road = area
+        c.intersecting_road = w.RoadArea()
+        c.ego_vehicle_rss_dynamics = self.ego_dyn
+        c.object_rss_dynamics = self.dynamics(other)
+        return c
+
     def world_model(self, time_index: int, constellations: Sequence[Any]) -> Any:
         """The ``WorldModel`` of one time step."""
         wm = self.ad.rss.world.WorldModel()
