@@ -195,14 +195,20 @@ class RssShield(SafetyShield):
             self._world = RssWorld(bounds)
         self._check = self._ad.rss.core.RssCheck()
         self._time = 0
-        self._ids: dict[tuple, int] = {}
+        self._next_id = 1
         self._zones: dict[tuple, list] = {}
         self.last_rss = {}
         info["shield"]["rss"] = {}
         return obs, info
 
-    def _object_id(self, key: tuple) -> int:
-        return self._ids.setdefault(key, len(self._ids) + 1)
+    def _object_id(self, ag, sub: tuple) -> int:
+        # ids belong to the tracked vehicle (not to id(vehicle), which Python reuses for a
+        # vehicle added later): RSS keeps per-object state across time steps
+        ids = ag.__dict__.setdefault("rss_ids", {})
+        if sub not in ids:
+            ids[sub] = self._next_id
+            self._next_id += 1
+        return ids[sub]
 
     def _joined(self, h) -> list:
         k = (h.path.lane_ids, id(h.boxes))
@@ -224,7 +230,7 @@ class RssShield(SafetyShield):
         le = float(ego.LENGTH)
         ego_pose = (ego.position, float(ego.heading))
         out = []
-        for key, ag in self._agents.items():
+        for ag in self._agents.values():
             if not ag.modelled:
                 continue
             v = ag.vehicle
@@ -236,7 +242,7 @@ class RssShield(SafetyShield):
                 s, _, _ = path.locate(v.position, self._ego_hint)
                 if s > s0:
                     lo = float(v.LENGTH)
-                    out.append(world.same_direction(self._object_id((key, "same")), (s0 + le / 2, v0), le,
+                    out.append(world.same_direction(self._object_id(ag, ("same",)), (s0 + le / 2, v0), le,
                                                     (s + lo / 2, speed), lo, bounds))
             for i in ag.active:
                 h = ag.hyps[i]
@@ -246,7 +252,7 @@ class RssShield(SafetyShield):
                     pe = path.lanes[int(path.lane_of((elo + ehi) / 2))].priority
                     pa = h.path.lanes[int(h.path.lane_of((alo + ahi) / 2))].priority
                     prio = zone_priority(int(pe), int(pa), ego_pose, pose)
-                    out.append(world.intersection(self._object_id((key, i, z)), (s0, v0), (elo, ehi),
+                    out.append(world.intersection(self._object_id(ag, (i, z)), (s0, v0), (elo, ehi),
                                                   (h.s, speed), (alo, ahi), bounds, prio))
         return out
 
