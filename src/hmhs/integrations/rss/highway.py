@@ -179,6 +179,9 @@ class RssShield(SafetyShield):
         self._ad = ad_rss()
         self._world: RssWorld | None = None
         self.last_rss: dict[str, Any] = {}
+        #: RSS's state of every constellation at the last decision: object id -> (is_safe,
+        #: evaluator, longitudinal response); see :meth:`object_ids` for a vehicle's ids
+        self.last_states: dict[int, tuple[bool, str, str]] = {}
 
     def _ego_model(self) -> MetaActionEgo:
         m = super()._ego_model()
@@ -198,6 +201,7 @@ class RssShield(SafetyShield):
         self._next_id = 1
         self._zones: dict[tuple, list] = {}
         self.last_rss = {}
+        self.last_states = {}
         info["shield"]["rss"] = {}
         return obs, info
 
@@ -209,6 +213,13 @@ class RssShield(SafetyShield):
             ids[sub] = self._next_id
             self._next_id += 1
         return ids[sub]
+
+    def object_ids(self, vehicle: Any) -> list[int]:
+        """The RSS object ids of ``vehicle``'s constellations so far (empty if never handed over)."""
+        ag = self._agents.get(id(vehicle))
+        if ag is None or ag.vehicle is not vehicle:
+            return []
+        return sorted(ag.__dict__.get("rss_ids", {}).values())
 
     def _joined(self, h) -> list:
         k = (h.path.lane_ids, id(h.boxes))
@@ -266,6 +277,7 @@ class RssShield(SafetyShield):
         self._time += 1
         cons = self.constellations()
         eb = self._world.ego_bounds
+        self.last_states = {}
         if not cons:
             return {"safe": True, "accel_range": (eb.brake_max, eb.accel_max), "constellations": 0,
                     "dangerous": ()}
@@ -275,6 +287,10 @@ class RssShield(SafetyShield):
         resp = ad.rss.state.ProperResponse()
         if not self._check.calculateProperResponse(wm, situation, snapshot, resp):
             raise field_error(StateError, "rss", "calculateProperResponse rejected the situation", self._time)
+        for r in snapshot.individual_responses:
+            lon = r.longitudinal_state
+            self.last_states[int(r.object_id)] = (bool(lon.is_safe), str(lon.rss_state_information.evaluator),
+                                                  str(lon.response))
         rng = resp.acceleration_restrictions.longitudinal_range
         return {"safe": bool(resp.is_safe),
                 "accel_range": (float(rng.minimum.mAcceleration), float(rng.maximum.mAcceleration)),
