@@ -202,3 +202,26 @@ def test_evaluation_with_rss_reports_the_claim(tmp_path):
     assert m["random/none"]["mean_abs_du"] == 0.0
     assert m["aggressive/rss"]["mean_abs_du"] >= 0.0
     assert "claim 'hmhs overrides less than rss at no more collisions'" in res.output
+
+
+def test_claim_on_hand_made_rows():
+    """The claim's status from paired rows: fewer overrides and no more crashes -> holds; more
+    overrides -> contradicted; fewer overrides but more crashes -> contradicted."""
+    from hmhs.app.shield import rss_comparison
+
+    rng = np.random.default_rng(0)
+
+    def rows(overrides, crashed):
+        return [{"overrides": int(o), "steps": 20, "crashed": bool(c), "arrived": False,
+                 "time_to_goal": np.nan, "abs_du": 3.0 * float(o)}
+                for o, c in zip(overrides, crashed, strict=True)]
+
+    n = 200
+    base = rng.integers(4, 12, n)
+    none, some = np.zeros(n, bool), rng.random(n) < 0.2
+    assert rss_comparison(rows(base - 3, none), rows(base, some))["status"] == "holds"
+    assert rss_comparison(rows(base + 3, none), rows(base, some))["status"] == "contradicted"
+    assert rss_comparison(rows(base - 3, some), rows(base, none))["status"] == "contradicted"
+    c = rss_comparison(rows(base - 3, none), rows(base, some))
+    k = int(some.sum())
+    assert c["crashes"] == {"estimator": 0, "rss": k, "rss_only": k, "estimator_only": 0}
