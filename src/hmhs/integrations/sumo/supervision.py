@@ -1,4 +1,4 @@
-"""The four-way SUMO scene as an hmhs scene, its controllers, and the model check of SUMO's drivers.
+"""The four-way SUMO scene as an hmhs scene and its controllers.
 
 :func:`fourway_setup` gathers, once per process, everything an episode needs: the route paths,
 the conflict zones from the network geometry (``network.conflict_zone``), each foe's modes
@@ -6,15 +6,9 @@ calibrated from the vehicle types (``calibration.calibrate``), the hmhs scene bu
 the ego's nominal driver, and :meth:`FourwaySetup.controller` for the three supervisors of a
 campaign.
 
-:func:`violations` checks the calibration on a recorded episode: a foe's step from speed ``v0``
-to ``v1`` is tested as in the per-step test of ``hmhs.monitor.ModelMonitor`` (:class:`EstimateMonitor`:
-``v1`` must lie between the speeds the lowest and highest acceleration of the band reach from
-``v0`` in ``dt``, saturation included, within the guard band and the speed error bound; exact
-for SUMO's ballistic update).
-A step is a violation of the estimate if it fails the test with the acceleration bounds the
-supervisor used for that step (``scene.accel_bounds`` of the estimate: the bounds of
-``Reach(q̂)``, Lemma 1), and a violation of every mode if it fails with their hull too (e.g.
-SUMO's emergency braking).
+The model check of SUMO's drivers, :class:`EstimateMonitor` and :func:`violations` (re-exported
+here), lives in ``hmhs.integrations.sumo.monitoring``: a foe's step fits an estimate when its
+speed lies between those the band's lowest and highest acceleration reach in ``dt``.
 
 The monitor (:class:`FallbackController`) applies the same test online, before each decision:
 a foe whose last step did not fit is flagged for the rest of the episode and the supervisor then
