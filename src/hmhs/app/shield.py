@@ -32,12 +32,16 @@ from hmhs.errors import ConfigError, field_error
 
 POLICIES = ("random", "aggressive")
 #: variant name -> ShieldSettings of its shield (``none``: unshielded, the shield observes);
-#: ``oracle-no-spawns`` is an ablation, not a sound shield: it ignores the vehicles that may
-#: appear later, to measure what the spawn model costs; ``clairvoyant`` is no shield but the
-#: upper bound of :func:`clairvoyant_episode`
+#: the ``oracle-*`` variants are ablations, not sound shields: each removes one part of the
+#: oracle's model (the vehicles that may appear later; the drivers' acceleration bands, narrowed
+#: to a sixth or to none, i.e. constant speed; the plans after the first period) to measure what
+#: that part costs; ``clairvoyant`` is no shield but the upper bound of :func:`clairvoyant_episode`
 VARIANTS = {"none": {"intent": "estimated"}, "worst-case": {"intent": "worst-case"},
             "estimator": {"intent": "estimated"}, "oracle": {"intent": "oracle"},
             "oracle-no-spawns": {"intent": "oracle", "spawn_sigmas": None},
+            "oracle-narrow-bands": {"intent": "oracle", "band_scale": 1.0 / 6.0},
+            "oracle-constant-speed": {"intent": "oracle", "band_scale": 0.0},
+            "oracle-one-step": {"intent": "oracle", "one_step": True},
             "clairvoyant": None,
             # RSS's proper response (hmhs[rss]) on the observation of the estimator variant
             "rss": {"intent": "estimated"}}
@@ -45,6 +49,8 @@ DEFAULT_VARIANTS = ("none", "worst-case", "estimator", "oracle")
 #: paired comparisons reported, (a, b): arrival and reward of a minus b
 COMPARISONS = (("oracle", "estimator"), ("estimator", "worst-case"), ("estimator", "none"),
                ("oracle", "none"), ("worst-case", "none"), ("oracle-no-spawns", "oracle"),
+               ("oracle-narrow-bands", "oracle"), ("oracle-constant-speed", "oracle"),
+               ("oracle-one-step", "oracle"),
                ("clairvoyant", "none"), ("clairvoyant", "estimator"),
                ("estimator", "rss"), ("oracle", "rss"), ("rss", "none"))
 MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")

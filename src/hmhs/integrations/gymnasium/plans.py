@@ -59,7 +59,10 @@ def _windows_kernel(s, v, vmax, a_lo, a_hi, alo, ahi, rho_lo, rho_hi, eps, out_i
         # the low-speed deficit eps lasts at most until the lower trajectory stops (v / |a_lo| <=
         # vmax / |a_lo|), so it shifts the exit point by at most eps * vmax / |a_lo|: a constant,
         # so that a later window lies inside the earlier one shifted (recursive feasibility)
-        shift = eps * max(vmax[i], vi) / -a_lo[i] if a_lo[i] < 0.0 else np.inf
+        if a_lo[i] < 0.0:
+            shift = eps * max(vmax[i], vi) / -a_lo[i]
+        else:  # a lower trajectory that never stops: no deficit, or one without bound
+            shift = 0.0 if eps == 0.0 else np.inf
         _, t_out = band_window(
             prm_lo, s[i], rho_lo * vi, alo[i], ahi[i] + shift, rho_lo * a_lo[i], rho_lo * a_hi[i]
         )
@@ -410,6 +413,7 @@ def plans_feasible(
     tail: np.ndarray | None,
     eps: float = 0.0,
     owner: np.ndarray | None = None,
+    after_horizon: bool = True,
 ) -> tuple[np.ndarray, np.ndarray]:
     """Which plans avoid every zone during its window (module docstring).
 
@@ -437,6 +441,10 @@ def plans_feasible(
         counts only for plans that do not pass every merge zone of its agent before that
         agent's window: if the ego merges first the agent is behind it on the common lane, a
         follower (module docstring of :mod:`.shield`).
+    after_horizon : bool
+        Whether a zone whose window lasts beyond the last instant conflicts with the plan's
+        positions after it (default). ``False`` checks the instants only (the one-step ablation of
+        :class:`.settings.ShieldSettings`, not sound).
 
     Returns
     -------
@@ -466,7 +474,7 @@ def plans_feasible(
     w2 = np.searchsorted(t, t_out + TIME_ATOL, side="right") - 1
     touched = k1 <= k2  # (P, B)
     # after the horizon: the ego lies in [lo_K, hi_K + tail] (or [lo_K, inf))
-    late = t_out > t[-1] + TIME_ATOL
+    late = t_out > t[-1] + TIME_ATOL if after_horizon else np.zeros(B, dtype=bool)
     end_hi = hi[:, -1] + (np.inf if tail is None else rho[1] * tail)
     counts = np.ones((P, B), dtype=bool)
     shared = boxes[:, 4] > 0.5

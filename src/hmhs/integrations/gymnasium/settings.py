@@ -49,6 +49,17 @@ class ShieldSettings:
         reference to compare against).
     intent_margin : float
         Extra footprint allowance before the estimator excludes a route [m].
+    band_scale : float
+        Factor on every driver's acceleration band ``[a_lo, a_hi]`` (observed vehicles and the
+        vehicles that may appear). ``1`` (default): the bands of the environment's driver model.
+        **Below 1 an ablation, not sound**: it measures what the band costs (docs/gymnasium.md);
+        ``0`` predicts every driver at constant speed. The windows' low-speed deficit
+        ``eps_agent`` is scaled with it, so that its exit shift ``eps vmax / |a_lo|`` stays that
+        of the model. The monitor flags every driver outside the narrowed band.
+    one_step : bool
+        ``True``: **an ablation, not sound**: an action is admissible when its first period
+        alone avoids every zone during its window (no plan after it, no recursive feasibility);
+        measures what the plans cost. ``False`` (default): the plan family above.
     """
 
     margins: ZoneMargins = field(default_factory=ZoneMargins)
@@ -65,6 +76,8 @@ class ShieldSettings:
     spawn_sigmas: float | None = 5.0
     intent: str = "estimated"
     intent_margin: float = 1.0
+    band_scale: float = 1.0
+    one_step: bool = False
 
     INTENTS = ("estimated", "worst-case", "oracle")
 
@@ -80,6 +93,8 @@ class ShieldSettings:
         for name in ("eps_ego", "eps_agent", "reverse", "tol_speed", "intent_margin"):
             if not getattr(self, name) >= 0:
                 raise field_error(ConfigError, name, "must be >= 0", getattr(self, name))
+        if not 0 <= self.band_scale <= 1:
+            raise field_error(ConfigError, "band_scale", "must satisfy 0 <= band_scale <= 1", self.band_scale)
         if self.horizon < 1:
             raise field_error(ConfigError, "horizon", "must be >= 1", self.horizon)
         if self.go_periods < 0:

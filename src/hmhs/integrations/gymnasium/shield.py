@@ -89,6 +89,11 @@ except ImportError as exc:  # pragma: no cover - exercised only without the extr
                               "pip install 'hmhs[gym]'", name=exc.name or "gymnasium") from exc
 
 
+def _scaled(band: DriverBand, k: float) -> DriverBand:
+    """``band`` with its accelerations times ``k`` (``ShieldSettings.band_scale``: 1 is the model)."""
+    return band if k == 1.0 else DriverBand(a_lo=k * band.a_lo, a_hi=k * band.a_hi, vmax=band.vmax)
+
+
 @lru_cache(maxsize=512)
 def _boxes(ego: Path, agent: Path, margins: ZoneMargins, ego_dims: tuple, agent_dims: tuple) -> np.ndarray:
     # Path equality is by lane ids (the lanes of one road network); cached per process.
@@ -292,7 +297,7 @@ class SafetyShield(gymnasium.Wrapper):
         if st.intent == "oracle":
             path = Path.from_route(road.network, canonical_route(v))
             boxes = _boxes(self._ego_path, path, st.margins, dims, vdims)
-            return _Agent(v, driver_band(v, path), [_Hypothesis(path, boxes)],
+            return _Agent(v, _scaled(driver_band(v, path), st.band_scale), [_Hypothesis(path, boxes)],
                           estimate=frozenset(self.MODES))
         routes, paths = self._routes
         hyps = [
@@ -300,7 +305,7 @@ class SafetyShield(gymnasium.Wrapper):
             for r, p in zip(routes, paths, strict=True)
         ]
         # the band of the environment's driver class (model parameters, not the vehicle's state)
-        band = self._driver_class_band(float(v.speed))
+        band = _scaled(self._driver_class_band(float(v.speed)), st.band_scale)
         est = RouteEstimator(routes, paths, st.margins, st.intent_margin,
                              narrow=st.intent == "estimated", dims=vdims)
         return _Agent(v, band, hyps, est, estimate=frozenset(self.MODES))
@@ -368,9 +373,10 @@ class SafetyShield(gymnasium.Wrapper):
             b = _boxes(self._ego_path, path, st.margins, dims, sp.dims)
             if b.shape[0] == 0:
                 continue
+            band = _scaled(sp.band, st.band_scale)
             t_in, _ = agent_windows(
-                sp.s_max, sp.v_max, sp.band.vmax, sp.band.a_lo, sp.band.a_hi, b[:, 2], b[:, 3] + st.reverse,
-                st.rho_agent, st.eps_agent,
+                sp.s_max, sp.v_max, band.vmax, band.a_lo, band.a_hi, b[:, 2], b[:, 3] + st.reverse,
+                st.rho_agent, st.eps_agent * st.band_scale,
             )
             out.append((route[0], b, T + t_in))
         return out
@@ -451,7 +457,7 @@ class SafetyShield(gymnasium.Wrapper):
                 b_all[:, 2],
                 ahi_all,
                 st.rho_agent,
-                st.eps_agent,
+                st.eps_agent * st.band_scale,  # the band ablation keeps the exit shift (plans.py)
             )
             past = rep([h.s_max for _, h in moving]) - st.reverse > ahi_all
             tin_all[past] = np.inf
@@ -529,10 +535,12 @@ class SafetyShield(gymnasium.Wrapper):
         boxes, t_in, t_out, owner = _relevant(*self._windows())
         cands, accs, want = self._candidates(action)
         v0, sp, tails = self._plans(accs)
+        if st.one_step:  # the ablation without plans: the first period of each action only
+            sp, tails = sp[:, :1, : self._model.n], tails[:, :1]
         C, F, K = sp.shape
         ok_p, slack_p = plans_feasible(
             v0, sp.reshape(C * F, K), self._ego_s, self._model.h, boxes, t_in, t_out, st.rho_ego,
-            tails.reshape(-1), st.eps_ego, owner,
+            tails.reshape(-1), st.eps_ego, owner, after_horizon=not st.one_step,
         )
         ok_p, slack_p = ok_p.reshape(C, F), slack_p.reshape(C, F)
         ok = ok_p.any(axis=1)
