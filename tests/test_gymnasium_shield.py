@@ -593,3 +593,81 @@ def test_default_environment_is_not_out_of_date(tmp_path):
 
     assert out_of_date("intersection-v2") == []
     assert out_of_date("intersection-v0"), "the control must see highway-env's warning"
+
+
+# ------------------------------------------------------------------ ablations (docs/gymnasium.md)
+@pytest.mark.parametrize("value", [-0.1, 1.5, float("nan")])
+def test_band_scale_outside_the_unit_interval_names_the_field(value):
+    with pytest.raises(ConfigError, match="band_scale"):
+        ShieldSettings(band_scale=value)
+
+
+def test_narrowed_bands_give_windows_inside_the_model_windows():
+    """``band_scale`` k < 1 (with eps scaled by k, as the shield does): every window lies inside
+    the window of the model's band (opens no earlier, closes no later), and for some agents
+    strictly (random agents; seed printed)."""
+    seed = 2212
+    print("seed", seed)
+    rng = np.random.default_rng(seed)
+    n = 500
+    s0 = rng.uniform(-40, 10, n)
+    vmax = rng.uniform(5, 12, n)
+    v0 = rng.uniform(0, 1, n) * vmax
+    alo = rng.uniform(0, 20, n)
+    ahi = alo + rng.uniform(0.5, 10, n)
+    a_lo, a_hi, rho, eps = -6.0, 6.0, (0.95, 1.12), 0.5
+    t_in, t_out = agent_windows(s0, v0, vmax, a_lo, a_hi, alo, ahi, rho, eps)
+    for k in (0.5, 1 / 6, 0.0):
+        t_in_k, t_out_k = agent_windows(s0, v0, vmax, k * a_lo, k * a_hi, alo, ahi, rho, k * eps)
+        reach = np.isfinite(t_in_k)
+        assert np.all(t_in_k >= t_in - 1e-9)
+        assert np.all(t_out_k[reach] <= t_out[reach] + 1e-9)
+        assert np.any(t_in_k > t_in + 1e-3) and np.any(t_out_k[reach] < t_out[reach] - 1e-3)
+
+
+def test_the_one_step_check_admits_every_plan_the_full_check_admits():
+    """``after_horizon=False`` on a plan's first period admits a superset of what the full plan
+    check admits, and is strictly weaker on some cases (the ablation removes something)."""
+    rng = np.random.default_rng(23)
+    h, n = 1 / 15, 15
+    weaker = 0
+    for _ in range(200):
+        P, K, B = 4, 60, 6
+        speeds = np.cumsum(rng.uniform(-0.3, 0.3, (P, K)), axis=1).clip(0, 9) + rng.uniform(0, 3)
+        boxes = np.column_stack([np.sort(rng.uniform(0, 30, (B, 2)), axis=1), np.zeros((B, 3))])
+        t_in = rng.uniform(0, 5, B)
+        t_out = t_in + np.where(rng.random(B) < 0.3, np.inf, rng.uniform(0, 4, B))
+        tail = rng.uniform(0, 5, P)
+        ok, _ = plans_feasible(1.0, speeds, 0.0, h, boxes, t_in, t_out, (0.95, 1.08), tail, 0.2)
+        ok1, _ = plans_feasible(1.0, speeds[:, :n], 0.0, h, boxes, t_in, t_out, (0.95, 1.08), tail, 0.2,
+                                after_horizon=False)
+        assert np.all(ok1[ok])
+        weaker += int(np.sum(ok1 & ~ok))
+    assert weaker > 0
+
+
+def test_one_step_shield_overrides_only_where_the_plan_shield_does():
+    """On real v2 steps, the one-step ablation keeps every action the plan shield keeps
+    (decisions on the same state, for each of SLOWER, IDLE, FASTER; oracle intent), and keeps
+    some that the plan shield overrides."""
+    import dataclasses
+
+    env = SafetyShield(_env("intersection-v2"), ShieldSettings(intent="oracle"))
+    full = env.settings
+    one = dataclasses.replace(full, one_step=True)
+    env.reset(seed=3)
+    kept = only_one = 0
+    for _ in range(40):
+        for action in (0, 1, 2):
+            env.settings = one
+            _, over_one, _, _ = env.decide(action)
+            env.settings = full
+            _, over_full, _, _ = env.decide(action)
+            assert over_full or not over_one, action
+            kept += int(not over_full)
+            only_one += int(over_full and not over_one)
+        _, _, terminated, truncated, _ = env.step(2)  # FASTER (the shield filters it)
+        if terminated or truncated:
+            break
+    print("kept by both", kept, "kept by one-step only", only_one)
+    assert kept > 0 and only_one > 0
