@@ -557,13 +557,15 @@ def variants_figure(m: dict[str, Any], out: Path) -> Path:
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("rate per episode (95% Clopper-Pearson)")
         ax.grid(axis="x", alpha=0.3)
-    axes[0].invert_yaxis()
-    axes[1].legend(fontsize=8, loc="lower right")
+    for ax in axes:  # the variants top to bottom in VARIANTS' order, in both panels
+        ax.invert_yaxis()
+    # below the panels, where it hides no interval
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8)
     n = max(r["episodes"] for k, r in m.items() if isinstance(r, dict) and "episodes" in r)
     spec = m.get("spec", {})
     fig.suptitle(f"{spec.get('env_id', '')}: arrival and crash rate per shield variant, "
                  f"{n} paired episodes (seed {spec.get('seed', '')})", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return save_figure(fig, out, dpi=110)
 
 
