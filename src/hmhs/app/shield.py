@@ -32,12 +32,16 @@ from hmhs.errors import ConfigError, field_error
 
 POLICIES = ("random", "aggressive")
 #: variant name -> ShieldSettings of its shield (``none``: unshielded, the shield observes);
-#: ``oracle-no-spawns`` is an ablation, not a sound shield: it ignores the vehicles that may
-#: appear later, to measure what the spawn model costs; ``clairvoyant`` is no shield but the
-#: upper bound of :func:`clairvoyant_episode`
+#: the ``oracle-*`` variants are ablations, not sound shields: each removes one part of the
+#: oracle's model (the vehicles that may appear later; the drivers' acceleration bands, narrowed
+#: to a sixth or to none, i.e. constant speed; the plans after the first period) to measure what
+#: that part costs; ``clairvoyant`` is no shield but the upper bound of :func:`clairvoyant_episode`
 VARIANTS = {"none": {"intent": "estimated"}, "worst-case": {"intent": "worst-case"},
             "estimator": {"intent": "estimated"}, "oracle": {"intent": "oracle"},
             "oracle-no-spawns": {"intent": "oracle", "spawn_sigmas": None},
+            "oracle-narrow-bands": {"intent": "oracle", "band_scale": 1.0 / 6.0},
+            "oracle-constant-speed": {"intent": "oracle", "band_scale": 0.0},
+            "oracle-one-step": {"intent": "oracle", "one_step": True},
             "clairvoyant": None,
             # RSS's proper response (hmhs[rss]) on the observation of the estimator variant
             "rss": {"intent": "estimated"}}
@@ -45,6 +49,8 @@ DEFAULT_VARIANTS = ("none", "worst-case", "estimator", "oracle")
 #: paired comparisons reported, (a, b): arrival and reward of a minus b
 COMPARISONS = (("oracle", "estimator"), ("estimator", "worst-case"), ("estimator", "none"),
                ("oracle", "none"), ("worst-case", "none"), ("oracle-no-spawns", "oracle"),
+               ("oracle-narrow-bands", "oracle"), ("oracle-constant-speed", "oracle"),
+               ("oracle-one-step", "oracle"),
                ("clairvoyant", "none"), ("clairvoyant", "estimator"),
                ("estimator", "rss"), ("oracle", "rss"), ("rss", "none"))
 MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")
@@ -551,13 +557,15 @@ def variants_figure(m: dict[str, Any], out: Path) -> Path:
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("rate per episode (95% Clopper-Pearson)")
         ax.grid(axis="x", alpha=0.3)
-    axes[0].invert_yaxis()
-    axes[1].legend(fontsize=8, loc="lower right")
+    for ax in axes:  # the variants top to bottom in VARIANTS' order, in both panels
+        ax.invert_yaxis()
+    # below the panels, where it hides no interval
+    fig.legend(*axes[0].get_legend_handles_labels(), loc="lower center", ncol=2, fontsize=8)
     n = max(r["episodes"] for k, r in m.items() if isinstance(r, dict) and "episodes" in r)
     spec = m.get("spec", {})
     fig.suptitle(f"{spec.get('env_id', '')}: arrival and crash rate per shield variant, "
                  f"{n} paired episodes (seed {spec.get('seed', '')})", fontsize=10)
-    fig.tight_layout()
+    fig.tight_layout(rect=(0, 0.08, 1, 1))
     return save_figure(fig, out, dpi=110)
 
 
