@@ -543,6 +543,22 @@ def test_a_vehicle_outside_the_spawn_model_is_flagged():
     assert any("outside the spawn model" in w for w in what), what
 
 
+def test_a_driver_reversing_out_of_its_lane_in_the_crash_step_is_classified():
+    """intersection-v2, estimator shield, random policy, seed 1657245567 (episode 568 of the
+    1000-episode evaluation in docs/rss.md): a driver leaving the junction brakes to a negative
+    speed, reverses 1.7 m and, steering in reverse, swings 0.55 rad towards the ego's lane within
+    the crash period. The crash is not `unexplained`: the monitor's record of that step names the
+    footprint; no violation is recorded before it."""
+    from hmhs.app.shield import run_episode
+
+    env = SafetyShield(_env("intersection-v2"))
+    r = run_episode(env, "random", 1657245567)
+    assert r["crashed"] and r["steps"] == 6
+    assert r["crash"] == "model violation in the crash step", r["crash"]
+    (cls, detail), = env.classify_crash()
+    assert cls == r["crash"] and "footprint" in detail and "right of its lane" in detail
+
+
 def test_shield_evaluate_runs_to_the_end_and_resumes(tmp_path):
     """The command end to end on the real environment (1 episode per variant): metrics.json,
     summary.md, episodes.jsonl and provenance "complete"; a rerun on the same folder resumes

@@ -53,7 +53,8 @@ COMPARISONS = (("oracle", "estimator"), ("estimator", "worst-case"), ("estimator
                ("oracle-one-step", "oracle"),
                ("clairvoyant", "none"), ("clairvoyant", "estimator"),
                ("estimator", "rss"), ("oracle", "rss"), ("rss", "none"))
-MODELLED = ("modelled: shield off", "model violation", "no admissible action", "unexplained")
+MODELLED = ("modelled: shield off", "model violation", "model violation in the crash step",
+            "no admissible action", "unexplained")
 
 
 @dataclass(frozen=True)

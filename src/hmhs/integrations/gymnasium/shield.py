@@ -611,8 +611,10 @@ class SafetyShield(gymnasium.Wrapper):
         ``"not modelled: no conflict zone"`` (its path never meets the ego's zones),
         ``"not modelled: new"`` (appeared after the decision); for a modelled partner:
         ``"modelled: shield off"`` (the shield only observed), ``"model violation"`` (the monitor
-        recorded a violation by it, or by the ego, before the crash step), ``"no admissible
-        action"`` (no action was admissible at the decision), ``"unexplained"`` otherwise.
+        recorded a violation by it, or by the ego, before the crash step), ``"model violation in
+        the crash step"`` (recorded only in the step of the crash, which the impact may have
+        caused), ``"no admissible action"`` (no action was admissible at the decision),
+        ``"unexplained"`` otherwise.
         """
         u = self.env.unwrapped
         ego = u.vehicle
@@ -643,10 +645,16 @@ class SafetyShield(gymnasium.Wrapper):
                 out.append(("modelled: shield off", ""))
                 continue
             ag = self._agents.get(id(v))
-            history = ag.violations[:-1] if ag is not None and ag.vehicle is v else []
-            earlier = [w for step in history for w in step if w != "crashed"]
+            record = ag.violations if ag is not None and ag.vehicle is v else []
+            earlier = [w for step in record[:-1] for w in step if w != "crashed"]
+            # the crash step's own record (a crashed partner always has one): the impact may have
+            # caused it, so it does not count as a violation before the crash, but a crash with
+            # it is not one without any sign of the driver leaving the model
+            now = [w for w in (record[-1] if record else []) if w != "crashed"]
             if earlier or ego_viol:
                 out.append(("model violation", "; ".join(earlier + ego_viol)[:300]))
+            elif now:
+                out.append(("model violation in the crash step", "; ".join(now)[:300]))
             elif not self._admissible:
                 out.append(("no admissible action", ""))
             else:
