@@ -121,6 +121,8 @@ def result_digest(result: Any) -> str:
     """Digest of a simulation result: every public attribute (arrays exactly)."""
     fields = dataclasses.fields(result) if dataclasses.is_dataclass(result) else ()
     data = {f.name: getattr(result, f.name) for f in fields} if fields else dict(vars(result))
+    # a facade's ``scene`` is the result it views: its arrays are hashed as the facade's own
+    data.pop("scene", None)
     return digest({k: v for k, v in data.items() if not k.startswith("_")})
 
 

@@ -10,12 +10,18 @@ import numpy as np
 from hmhs.errors import ConfigError, field_error
 
 
-@dataclass
 class SimulationResult:
-    """Recorded closed-loop runs (N episodes, S steps; trajectory arrays None unless recorded).
+    """The two-vehicle view of a one-agent :class:`SceneResult` (the paper's names, Sec. VIII).
+
+    The closed loop is the scene loop (:func:`hmhs.simulate.simulate_scene`); this facade only
+    renames: vehicle 2 is the scene's one agent, so the per-agent arrays lose their agent axis.
+    ``summary`` and the conflict times are the scene result's. N episodes, S steps; trajectory
+    arrays None unless recorded.
 
     Attributes
     ----------
+    scene : SceneResult
+        The result it is a view of.
     time : (S+1,) sample instants t_k = k dt.
     states : (N, S+1, 4) x(t_k).
     modes : (N, S) index (into ``mode_names``) of vehicle 2's mode during [t_k, t_k+1).
@@ -28,99 +34,48 @@ class SimulationResult:
     overrides : (N,) number of overridden steps. estimate_switch_times : (N, M) first time each
         estimate is held (NaN if never). mode_switch_times : (N, K-1) effective switch times.
     initial_in_capture : (N,) x(0) ∈ Ĉ_{q̂(0)}. final_state : (N, 4).
+    extra : dict
+        ``conflict1``, ``conflict2``, ``u_bounds``, ``estimate_sets`` of the loop.
     """
 
-    dt: float
-    steps: int
-    seed: int
-    supervised: bool
-    mode_names: tuple[str, ...]
-    estimate_names: tuple[str, ...]
-    time: np.ndarray
-    collision: np.ndarray
-    collision_time: np.ndarray
-    min_separation: np.ndarray
-    overrides: np.ndarray
-    estimate_switch_times: np.ndarray
-    mode_switch_times: np.ndarray
-    initial_in_capture: np.ndarray
-    final_state: np.ndarray
-    states: np.ndarray | None = None
-    modes: np.ndarray | None = None
-    estimates: np.ndarray | None = None
-    in_capture: np.ndarray | None = None
-    beta: np.ndarray | None = None
-    u_desired: np.ndarray | None = None
-    u_applied: np.ndarray | None = None
-    overridden: np.ndarray | None = None
-    disturbance: np.ndarray | None = None
-    extra: dict = field(default_factory=dict)
-    sensing: dict | None = None
+    def __init__(self, scene: SceneResult, mode_names: tuple[str, ...], extra: dict) -> None:
+        if len(scene.agent_names) != 1:
+            raise field_error(ConfigError, "result", "must be a scene result with one agent",
+                              len(scene.agent_names))
+        self.scene, self.mode_names, self.extra = scene, tuple(mode_names), dict(extra)
+        r = scene
+        self.dt, self.steps, self.seed, self.supervised = r.dt, r.steps, r.seed, r.supervised
+        self.estimate_names = r.estimate_names[0]
+        self.time, self.collision, self.collision_time = r.time, r.collision, r.collision_time
+        self.min_separation, self.overrides = r.min_separation, r.overrides
+        self.estimate_switch_times = r.estimate_switch_times[0]
+        self.mode_switch_times = r.mode_switch_times[0]
+        self.initial_in_capture, self.final_state = r.initial_in_capture, r.final_state
+        self.sensing = r.sensing
+        self.states, self.in_capture = r.states, r.in_capture
+        self.u_desired, self.u_applied, self.overridden = r.u_desired, r.u_applied, r.overridden
+
+        def agent(a: np.ndarray | None) -> np.ndarray | None:
+            return None if a is None else a[:, :, 0]
+
+        self.modes = None if r.modes is None else r.modes[:, :, 0].astype(np.int8)
+        self.estimates, self.beta, self.disturbance = agent(r.estimates), agent(r.beta), agent(r.disturbance)
 
     @property
     def episodes(self) -> int:
         """Number of episodes N."""
-        return int(self.collision.shape[0])
+        return self.scene.episodes
 
     def conflict_times(self, episode: int = 0) -> dict[str, list[float | None]]:
         """First sample instants at which each vehicle is at/after L_i and after U_i (recorded)."""
-        if self.states is None:
-            raise field_error(ConfigError, "result", "must be recorded (simulate(..., record=True))")
-        out: dict[str, list[float | None]] = {}
-        for name, col, (lo, hi) in (
-            ("vehicle1", 0, self.extra["conflict1"]),
-            ("vehicle2", 2, self.extra["conflict2"]),
-        ):
-            p = self.states[episode, :, col]
-            times: list[float | None] = []
-            for k in (np.flatnonzero(p >= lo), np.flatnonzero(p > hi)):
-                times.append(round(float(self.time[k[0]]), 9) if k.size else None)
-            out[name] = times
-        return out
+        ct = self.scene.conflict_times(episode)[0]
+        return {"vehicle1": ct["ego"], "vehicle2": ct[self.scene.agent_names[0]]}
 
     def summary(self) -> dict[str, Any]:
-        """JSON-ready summary: per-episode values when N = 1, aggregates otherwise."""
-
-        def t_or_none(v: float) -> float | None:
-            return None if not np.isfinite(v) else round(float(v), 9)
-
-        out: dict[str, Any] = {
-            "episodes": self.episodes,
-            "steps": self.steps,
-            "dt": self.dt,
-            "duration": self.steps * self.dt,
-            "seed": self.seed,
-            "supervised": self.supervised,
-            "collision": bool(np.any(self.collision)),
-            "collisions": int(np.sum(self.collision)),
-            "overrides": int(np.sum(self.overrides)),
-            "min_separation": float(np.min(self.min_separation)),
-            "initially_safe": int(np.sum(~self.initial_in_capture)),
-        }
-        if self.episodes == 1:
-            out["collision_time"] = t_or_none(self.collision_time[0])
-            out["estimate_switch_times"] = {
-                name: t_or_none(self.estimate_switch_times[0, j])
-                for j, name in enumerate(self.estimate_names)
-            }
-            out["mode_switch_times"] = {
-                f"{a}->{b}": t_or_none(self.mode_switch_times[0, j])
-                for j, (a, b) in enumerate(zip(self.mode_names, self.mode_names[1:], strict=False))
-            }
-            out["final_state"] = [float(v) for v in self.final_state[0]]
-            if self.states is not None:
-                out["conflict_times"] = self.conflict_times()
-        else:
-            reached = np.isfinite(self.estimate_switch_times)
-            out["estimate_switch_times"] = {
-                name: {
-                    "fraction_reached": float(np.mean(reached[:, j])),
-                    "median": t_or_none(np.median(self.estimate_switch_times[reached[:, j], j]))
-                    if np.any(reached[:, j])
-                    else None,
-                }
-                for j, name in enumerate(self.estimate_names)
-            }
+        """JSON-ready summary: per-episode values when N = 1, aggregates otherwise (the scene
+        result's, without its sensing account: ``hmhs run`` reports the measurement itself)."""
+        out = self.scene.summary()
+        out.pop("sensing", None)
         return out
 
 

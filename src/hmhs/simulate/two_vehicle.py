@@ -306,20 +306,8 @@ def simulate(loop: TwoVehicleLoop, scenario: Scenario, *, record: bool = True) -
         episodes=n, disturbance_bound=scenario.disturbance_bound,
     )
     r = simulate_scene(sl, sc, record=record)
-    result = SimulationResult(
-        dt=dt, steps=r.steps, seed=r.seed, supervised=sup is not None,
-        mode_names=tuple(loop.modes), estimate_names=scene.estimate_names[0], time=r.time,
-        collision=r.collision, collision_time=r.collision_time, min_separation=r.min_separation,
-        overrides=r.overrides, estimate_switch_times=r.estimate_switch_times[0],
-        mode_switch_times=r.mode_switch_times[0], initial_in_capture=r.initial_in_capture,
-        final_state=r.final_state,
-        extra={"conflict1": tuple(loop.conflict1), "conflict2": tuple(loop.conflict2),
-               "u_bounds": tuple(loop.u_bounds), "estimate_sets": tuple(loop.estimator.modes)},
-        sensing=r.sensing,
+    return SimulationResult(
+        r, loop.modes,
+        {"conflict1": tuple(loop.conflict1), "conflict2": tuple(loop.conflict2),
+         "u_bounds": tuple(loop.u_bounds), "estimate_sets": tuple(loop.estimator.modes)},
     )
-    if record:
-        result.states, result.modes = r.states, r.modes[:, :, 0].astype(np.int8)
-        result.estimates, result.in_capture = r.estimates[:, :, 0], r.in_capture
-        result.beta, result.disturbance = r.beta[:, :, 0], r.disturbance[:, :, 0]
-        result.u_desired, result.u_applied, result.overridden = r.u_desired, r.u_applied, r.overridden
-    return result
