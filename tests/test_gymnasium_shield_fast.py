@@ -140,11 +140,13 @@ def _digest(version: str, intent: str, seeds, policy: str) -> str:
     return h.hexdigest()[:16]
 
 
-# recorded with the shield before its fast paths (every step's record and observation)
+# recorded with the shield before its fast paths (commit da94ce1; every step's record and
+# observation) with highway-env 1.12.2, gymnasium 1.4.0, numpy 2.4.6: the digests hold float
+# reprs and observation bytes, so other library versions give other digests
 RECORDED = {
-    ("intersection-v2", "estimated", "aggressive"): "31501272b7d6f061",
-    ("intersection-v0", "estimated", "random"): "d69b306ad985de81",
-    ("intersection-v2", "oracle", "random"): "86b7407f881ddf62",
+    ("intersection-v2", "estimated", "aggressive"): "50076f31c4b49fd8",
+    ("intersection-v0", "estimated", "random"): "6a67a5c25ad4c04f",
+    ("intersection-v2", "oracle", "random"): "d4b989abec14092b",
 }
 
 
