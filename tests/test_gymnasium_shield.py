@@ -429,6 +429,19 @@ def test_spawn_model_bounds_sampled_spawns():
     assert abs(v.mean() - 8.0) < 0.1 and abs(v.std() - 1.0) < 0.1
 
 
+def rule_speeds(model, v0, t0, first, go, H):
+    """The plan "``first``, then FASTER for ``go`` periods, then SLOWER", period by period with the
+    model's own target and period rules (the reference the plan kernels are tested against)."""
+    v, target, out = v0, t0, []
+    for p in range(H):
+        act = first if p == 0 else ("FASTER" if p - 1 < go else "SLOWER")
+        target = float(model._target(act, np.array(v), np.array(target)))
+        seg = model._period(np.array(v), np.array(target))
+        out += list(seg)
+        v = float(seg[-1])
+    return np.array(out)
+
+
 def test_plan_speeds_are_the_rule_sequences():
     """plan_speeds row (a, m) equals period-by-period simulation of: a, FASTER x m, SLOWER (an
     independent loop over one-period calls), for m = 0 .. 5 and m = inf; likewise for the
@@ -440,14 +453,7 @@ def test_plan_speeds_are_the_rule_sequences():
         sp = model.plan_speeds(v0, t0, model.actions, m, H)
         for i, a in enumerate(model.actions):
             for j, mj in enumerate(m):
-                v, target, out = v0, t0, []
-                for p in range(H):
-                    act = a if p == 0 else ("FASTER" if p - 1 < mj else "SLOWER")
-                    target = float(model._target(act, np.array(v), np.array(target)))
-                    seg = model._period(np.array(v), np.array(target))
-                    out += list(seg)
-                    v = float(seg[-1])
-                np.testing.assert_allclose(sp[i, j], out, rtol=0, atol=1e-12)
+                np.testing.assert_allclose(sp[i, j], rule_speeds(model, v0, t0, a, mj, H), rtol=0, atol=1e-12)
         np.testing.assert_allclose(sp[:, 0], model.speeds(v0, t0, model.actions, "SLOWER", H), atol=1e-12)
         np.testing.assert_allclose(sp[:, -1], model.speeds(v0, t0, model.actions, "FASTER", H), atol=1e-12)
     acc = AccelerationEgo(-5.0, 5.0, 10.0, 1 / 15, 15)

@@ -28,6 +28,7 @@ from hmhs.integrations.gymnasium import SafetyShield, ShieldSettings  # noqa: E4
 from hmhs.integrations.gymnasium.geometry import LaneMatcher, Path, ZoneMargins  # noqa: E402
 from hmhs.integrations.gymnasium.intent import full_routes  # noqa: E402
 from hmhs.integrations.gymnasium.plans import MetaActionEgo, _contact_runs  # noqa: E402
+from tests.test_gymnasium_shield import rule_speeds  # noqa: E402
 
 
 def _env(version: str = "intersection-v2"):
@@ -88,14 +89,7 @@ def test_plan_speed_kernel_equals_the_period_by_period_rules_exactly():
         sp = model.plan_speeds(v0, t0, model.actions, m, H)
         for i, a in enumerate(model.actions):
             for j, mj in enumerate(m):
-                v, target, out = v0, t0, []
-                for p in range(H):
-                    act = a if p == 0 else ("FASTER" if p - 1 < mj else "SLOWER")
-                    target = float(model._target(act, np.array(v), np.array(target)))
-                    seg = model._period(np.array(v), np.array(target))
-                    out += list(seg)
-                    v = float(seg[-1])
-                assert np.array_equal(sp[i, j], np.array(out))
+                assert np.array_equal(sp[i, j], rule_speeds(model, v0, t0, a, mj, H))
 
 
 def test_contact_runs_equal_searchsorted():
