@@ -486,7 +486,7 @@ def _plan_ok(env):
     """Feasibility (candidates x plans m = 0 .. M, inf) at the shield's current state."""
     st = env.settings
     boxes, t_in, t_out, owner = env._windows()
-    _, accs, _ = env._candidates(0)
+    _, accs, _ = env.candidates(0)
     v0, sp, tails = env._plans(accs)
     C, F, K = sp.shape
     ok, _ = plans_feasible(v0, sp.reshape(C * F, K), env._ego_s, env._model.h, boxes, t_in, t_out,
@@ -506,7 +506,7 @@ def test_no_plan_stops_inside_a_zone_new_vehicles_can_reach():
     assert not ok[:, 0].any() and ok[:, -1].all()
     assert env.decide(0)[2]  # admissible
     boxes, t_in, t_out, _ = env._windows()
-    assert boxes.shape[0] > 0 and np.isinf(t_out).all() and (t_in >= env._period).all()
+    assert boxes.shape[0] > 0 and np.isinf(t_out).all() and (t_in >= env.period).all()
     _place_ego(env, 60.0, 9.0)
     assert _plan_ok(env)[0, 0]
     off = SafetyShield(_env(), ShieldSettings(spawn_sigmas=None))

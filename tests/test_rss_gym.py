@@ -116,7 +116,7 @@ def test_override_rule(monkeypatch):
     env = RssShield(_env())
     env.reset(seed=5)
     env.step(0)  # below the top target speed: the three actions command different accelerations
-    accs = env.commanded_accelerations(env._candidates(2)[1])
+    accs = env.commanded_accelerations(env.candidates(2)[1])
     assert np.all(np.diff(accs) > 0)  # SLOWER < IDLE < FASTER
     cases = [((accs[0] - 1, accs[2] + 1), 2, (2, False, True)),      # everything allowed
              ((accs[0] - 1, (accs[1] + accs[2]) / 2), 2, (1, True, True)),  # nearest inside: IDLE

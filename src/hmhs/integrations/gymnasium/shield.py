@@ -127,7 +127,7 @@ def _relevant(boxes, t_in, t_out, owner):
 
 
 @dataclass
-class _Hypothesis:
+class RouteHypothesis:
     """One route the agent may follow: its path, zones and the agent's coordinate on it."""
 
     path: Path
@@ -139,7 +139,15 @@ class _Hypothesis:
 
 
 @dataclass
-class _Agent:
+class TrackedAgent:
+    """One other vehicle as the shield tracks it (:meth:`SafetyShield.tracked_agents`).
+
+    ``band`` is its acceleration band, ``hyps`` its route hypotheses (``RouteHypothesis``) and
+    ``active`` the indices of those still possible, ``v`` its observed speed, ``estimate`` its
+    regulation modes, ``modelled`` whether it is inside the model (and so supervised against),
+    ``violations`` the model violations recorded while it was.
+    """
+
     vehicle: object
     band: DriverBand
     hyps: list
@@ -193,14 +201,16 @@ class SafetyShield(gymnasium.Wrapper):
         super().__init__(env)
         self.settings = settings or ShieldSettings()
         self.enforce = bool(enforce)
-        self._agents: dict[int, _Agent] = {}
+        self._agents: dict[int, TrackedAgent] = {}
         self._ego_path: Path | None = None
         self._ego_hint = 0
         self._model: MetaActionEgo | AccelerationEgo | None = None
         self._matcher: LaneMatcher | None = None
 
     # ------------------------------------------------------------------ set-up
-    def _ego_model(self) -> MetaActionEgo | AccelerationEgo:
+    def ego_action_model(self) -> MetaActionEgo | AccelerationEgo:
+        """The ego's action model for the env's action type (called at every reset; a subclass
+        that supports fewer action types narrows it)."""
         u = self.env.unwrapped
         cfg = u.config
         n = int(cfg["simulation_frequency"] // cfg["policy_frequency"])
@@ -247,7 +257,7 @@ class SafetyShield(gymnasium.Wrapper):
         u = self.env.unwrapped
         if len(u.controlled_vehicles) != 1:
             raise field_error(ConfigError, "env.controlled_vehicles", "must be 1", len(u.controlled_vehicles))
-        self._model = self._ego_model()
+        self._model = self.ego_action_model()
         ego = u.vehicle
         self._ego_path = Path.from_route(u.road.network, self._ego_route(ego))
         self._ego_hint = 0
@@ -271,7 +281,7 @@ class SafetyShield(gymnasium.Wrapper):
         self._observe()
         self._started = True
         info = dict(info)
-        info["shield"] = self._summary(None, None, False, True, np.inf, [])
+        info["shield"] = self.decision_record(None, None, False, True, np.inf, [])
         return obs, info
 
     # ------------------------------------------------------------- observation
@@ -280,7 +290,7 @@ class SafetyShield(gymnasium.Wrapper):
         u = self.env.unwrapped
         return [v for v in u.road.vehicles if v is not u.vehicle]
 
-    def _lane_index(self, v) -> tuple:
+    def lane_index(self, v) -> tuple:
         """The lane a vehicle is on: the oracle reads it, otherwise map matching of the observed pose."""
         if self.settings.intent == "oracle":
             return v.lane_index
@@ -290,25 +300,25 @@ class SafetyShield(gymnasium.Wrapper):
             matcher = self._matcher = LaneMatcher(network)
         return matcher.closest(v.position, v.heading)
 
-    def _new_agent(self, v, dims) -> _Agent:
+    def _new_agent(self, v, dims) -> TrackedAgent:
         road = self.env.unwrapped.road
         st = self.settings
         vdims = (float(v.LENGTH), float(v.WIDTH))
         if st.intent == "oracle":
             path = Path.from_route(road.network, canonical_route(v))
             boxes = _boxes(self._ego_path, path, st.margins, dims, vdims)
-            return _Agent(v, _scaled(driver_band(v, path), st.band_scale), [_Hypothesis(path, boxes)],
-                          estimate=frozenset(self.MODES))
+            return TrackedAgent(v, _scaled(driver_band(v, path), st.band_scale),
+                                [RouteHypothesis(path, boxes)], estimate=frozenset(self.MODES))
         routes, paths = self._routes
         hyps = [
-            _Hypothesis(p, _boxes(self._ego_path, p, st.margins, dims, vdims), route_key(r))
+            RouteHypothesis(p, _boxes(self._ego_path, p, st.margins, dims, vdims), route_key(r))
             for r, p in zip(routes, paths, strict=True)
         ]
         # the band of the environment's driver class (model parameters, not the vehicle's state)
         band = _scaled(self._driver_class_band(float(v.speed)), st.band_scale)
         est = RouteEstimator(routes, paths, st.margins, st.intent_margin,
                              narrow=st.intent == "estimated", dims=vdims)
-        return _Agent(v, band, hyps, est, estimate=frozenset(self.MODES))
+        return TrackedAgent(v, band, hyps, est, estimate=frozenset(self.MODES))
 
     def _driver_class_band(self, speed: float) -> DriverBand:
         cls = self._driver_cls
@@ -346,8 +356,8 @@ class SafetyShield(gymnasium.Wrapper):
                     h.s_max = max(h.s_max, h.s)
             if new and self._started and self._spawn is not None:
                 self._check_spawn(ag, v)
-            if np.isfinite(ag.current[0].s_max) and self._period is not None and ag.seen:
-                ag.estimate = self._estimate((float(v.speed) - ag.v) / self._period)
+            if np.isfinite(ag.current[0].s_max) and self.period is not None and ag.seen:
+                ag.estimate = self._estimate((float(v.speed) - ag.v) / self.period)
             ag.seen = True
             ag.v = float(v.speed)
             # once behind the ego on its path, always a follower: after the paths part (one goes
@@ -366,7 +376,7 @@ class SafetyShield(gymnasium.Wrapper):
         st = self.settings
         road = self.env.unwrapped.road
         dims = (float(ego.LENGTH), float(ego.WIDTH))
-        T = self._period
+        T = self.period
         out = []
         for route in sp.routes:
             path = Path.from_route(road.network, list(route))
@@ -393,9 +403,9 @@ class SafetyShield(gymnasium.Wrapper):
         # the whole new body behind the whole ego body
         return ego_lon - self._spawn.s_max > (float(ego.LENGTH) + self._spawn.dims[0]) / 2
 
-    def _check_spawn(self, ag: _Agent, v) -> None:
+    def _check_spawn(self, ag: TrackedAgent, v) -> None:
         """Monitor: a vehicle that appeared after reset must fit the spawn model."""
-        index = self._lane_index(v)
+        index = self.lane_index(v)
         lon = self.env.unwrapped.road.network.get_lane(index).local_coordinates(v.position)[0]
         if not self._spawn.contains(index, lon, float(v.speed)):
             what = [
@@ -422,11 +432,38 @@ class SafetyShield(gymnasium.Wrapper):
         return frozenset(modes)
 
     @property
-    def _period(self) -> float | None:
+    def period(self) -> float | None:
+        """The decision period [s] (None before the first reset)."""
         return None if self._model is None else self._model.n * self._model.h
 
+    # A shield that decides differently on the same observation (``RssShield``) reads the
+    # observation through these and overrides :meth:`decide` and :meth:`decision_record`.
+    @property
+    def ego_model(self) -> MetaActionEgo | AccelerationEgo | None:
+        """The ego's action model of this episode (:meth:`ego_action_model`; None before reset)."""
+        return self._model
+
+    @property
+    def ego_progress(self) -> tuple[Path | None, float, int]:
+        """The ego's route path, its coordinate on it [m] and the index of its current lane."""
+        return self._ego_path, float(getattr(self, "_ego_s", 0.0)), self._ego_hint
+
+    def tracked_agents(self) -> list[TrackedAgent]:
+        """Every other vehicle tracked at the last observation, modelled or not."""
+        return list(self._agents.values())
+
+    def tracked(self, vehicle: object) -> TrackedAgent | None:
+        """The tracked record of ``vehicle`` (None if it is not, or no longer, tracked)."""
+        ag = self._agents.get(id(vehicle))
+        return None if ag is None or ag.vehicle is not vehicle else ag
+
+    def record_applied(self, v0: float, speeds: np.ndarray) -> None:
+        """Record the speeds the applied action gives over the next period (from ``v0``), which the
+        monitor checks the ego's motion against after the step; :meth:`decide` must call it."""
+        self._last_plan = (v0, speeds)
+
     def _follower(self, v, ego, ego_lanes) -> bool:
-        j = ego_lanes.get(self._lane_index(v)[:2])
+        j = ego_lanes.get(self.lane_index(v)[:2])
         if j is None:
             return False
         if j < self._ego_hint:
@@ -495,7 +532,7 @@ class SafetyShield(gymnasium.Wrapper):
         return np.concatenate(boxes), np.concatenate(tin), np.concatenate(tout), np.concatenate(owner)
 
     # ---------------------------------------------------------------- decision
-    def _candidates(self, action) -> tuple[list, np.ndarray, int]:
+    def candidates(self, action) -> tuple[list, np.ndarray, int]:
         """Candidate actions, their ranking accelerations and the index of the desired one."""
         ego = self.env.unwrapped.vehicle
         m = self._model
@@ -533,7 +570,7 @@ class SafetyShield(gymnasium.Wrapper):
         """The action to apply for ``action`` now, and the decision record (no env step)."""
         st = self.settings
         boxes, t_in, t_out, owner = _relevant(*self._windows())
-        cands, accs, want = self._candidates(action)
+        cands, accs, want = self.candidates(action)
         v0, sp, tails = self._plans(accs)
         if st.one_step:  # the ablation without plans: the first period of each action only
             sp, tails = sp[:, :1, : self._model.n], tails[:, :1]
@@ -554,7 +591,7 @@ class SafetyShield(gymnasium.Wrapper):
             pick, admissible = int(idx[np.argmin(np.abs(accs[idx] - target))]), True
         else:
             pick, admissible = int(np.argmin(accs)), False  # strongest braking
-        self._last_plan = (v0, sp[pick, 0], ok_p[pick])
+        self.record_applied(v0, sp[pick, 0])
         # the accelerations the desired and the applied action command (for |u - u_d|)
         com = self.commanded_accelerations(accs)
         self.last_accelerations = (float(com[want]) if want >= 0 else float("nan"), float(com[pick]))
@@ -598,7 +635,7 @@ class SafetyShield(gymnasium.Wrapper):
         violations = self._monitor(before, ego_before)
         self._last_violations = violations
         info = dict(info)
-        info["shield"] = self._summary(action, applied, overridden, admissible, margin, violations)
+        info["shield"] = self.decision_record(action, applied, overridden, admissible, margin, violations)
         self.decision_seconds += time.perf_counter() - t2
         self.decision_cpu += time.process_time() - c2
         return obs, reward, terminated, truncated, info
@@ -714,7 +751,7 @@ class SafetyShield(gymnasium.Wrapper):
                 ag.violations.append(what)
                 out.append({"vehicle": key, "what": what})
         # the ego against the applied plan
-        v0, brake, _ = self._last_plan
+        v0, brake = self._last_plan
         lo, hi = plan_positions(v0, brake[None, : m.n], ego_before[0], m.h, st.rho_ego, st.eps_ego)
         if not (lo[0, -1] - 1e-6 <= self._ego_s <= hi[0, -1] + 1e-6):
             out.append(
@@ -725,7 +762,8 @@ class SafetyShield(gymnasium.Wrapper):
             )
         return out
 
-    def _summary(self, action, applied, overridden, admissible, margin, violations) -> dict:
+    def decision_record(self, action, applied, overridden, admissible, margin, violations) -> dict:
+        """``info["shield"]`` of a step: the decision, the modelled agents and the violations."""
         agents = {
             k: {
                 "s": a.s,
@@ -756,5 +794,5 @@ class SafetyShield(gymnasium.Wrapper):
 
     def violations_of(self, vehicle: object) -> list:
         """The model violations recorded for ``vehicle`` while it was modelled."""
-        ag = self._agents.get(id(vehicle))
-        return [] if ag is None or ag.vehicle is not vehicle else list(ag.violations)
+        ag = self.tracked(vehicle)
+        return [] if ag is None else list(ag.violations)

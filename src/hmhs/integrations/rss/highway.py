@@ -183,8 +183,8 @@ class RssShield(SafetyShield):
         #: evaluator, longitudinal response); see :meth:`object_ids` for a vehicle's ids
         self.last_states: dict[int, tuple[bool, str, str]] = {}
 
-    def _ego_model(self) -> MetaActionEgo:
-        m = super()._ego_model()
+    def ego_action_model(self) -> MetaActionEgo:
+        m = super().ego_action_model()
         if not isinstance(m, MetaActionEgo):
             raise field_error(ConfigError, "env.action.type",
                               "must be DiscreteMetaAction for the rss shield", type(m).__name__)
@@ -193,7 +193,7 @@ class RssShield(SafetyShield):
     def reset(self, **kwargs):
         obs, info = super().reset(**kwargs)
         u = self.env.unwrapped
-        bounds = ego_bounds(self._model, float(u.vehicle.speed))
+        bounds = ego_bounds(self.ego_model, float(u.vehicle.speed))
         if self._world is None or self._world.ego_bounds != bounds:
             self._world = RssWorld(bounds)
         self._check = self._ad.rss.core.RssCheck()
@@ -216,8 +216,8 @@ class RssShield(SafetyShield):
 
     def object_ids(self, vehicle: Any) -> list[int]:
         """The RSS object ids of ``vehicle``'s constellations so far (empty if never handed over)."""
-        ag = self._agents.get(id(vehicle))
-        if ag is None or ag.vehicle is not vehicle:
+        ag = self.tracked(vehicle)
+        if ag is None:
             return []
         return sorted(ag.__dict__.get("rss_ids", {}).values())
 
@@ -235,22 +235,22 @@ class RssShield(SafetyShield):
         world = self._world
         # RSS's speeds are >= 0: a vehicle rolling back (stopped IDM vehicles do, by centimetres
         # per second) is handed over as standing
-        s0, v0 = float(self._ego_s), max(0.0, float(ego.speed))
-        path = self._ego_path
+        path, s0, hint = self.ego_progress
+        v0 = max(0.0, float(ego.speed))
         ego_lanes = {lid[:2]: j for j, lid in enumerate(path.lane_ids)}
         le = float(ego.LENGTH)
         ego_pose = (ego.position, float(ego.heading))
         out = []
-        for ag in self._agents.values():
+        for ag in self.tracked_agents():
             if not ag.modelled:
                 continue
             v = ag.vehicle
             speed = max(0.0, ag.v)
             bounds = self._agent_bounds(ag.band)
             pose = (v.position, float(v.heading))
-            j = ego_lanes.get(self._lane_index(v)[:2])
-            if j is not None and j >= self._ego_hint:
-                s, _, _ = path.locate(v.position, self._ego_hint)
+            j = ego_lanes.get(self.lane_index(v)[:2])
+            if j is not None and j >= hint:
+                s, _, _ = path.locate(v.position, hint)
                 if s > s0:
                     lo = float(v.LENGTH)
                     out.append(world.same_direction(self._object_id(ag, ("same",)), (s0 + le / 2, v0), le,
@@ -269,7 +269,7 @@ class RssShield(SafetyShield):
 
     def _agent_bounds(self, band) -> RssBounds:
         lo = float(band.a_lo)
-        return RssBounds(self._period, max(0.0, float(band.a_hi)), lo, lo, lo, float(band.vmax), 0.0, lo)
+        return RssBounds(self.period, max(0.0, float(band.a_hi)), lo, lo, lo, float(band.vmax), 0.0, lo)
 
     def restriction(self) -> dict[str, Any]:
         """RSS's proper response now: ``safe``, ``accel_range`` (m/s²), ``constellations``,
@@ -302,7 +302,7 @@ class RssShield(SafetyShield):
         desired action if its acceleration lies in RSS's range, else the nearest one inside,
         else the strongest braking."""
         r = self.restriction()
-        cands, mean_accs, want = self._candidates(action)
+        cands, mean_accs, want = self.candidates(action)
         accs = self.commanded_accelerations(mean_accs)
         a_lo, a_hi = r["accel_range"]
         ok = (accs >= a_lo - 1e-9) & (accs <= a_hi + 1e-9)
@@ -314,15 +314,15 @@ class RssShield(SafetyShield):
         else:
             pick, admissible = int(np.argmin(accs)), False
         ego = self.env.unwrapped.vehicle
-        m = self._model
+        m = self.ego_model
         v0 = float(ego.speed)
         first = m.speeds(v0, float(ego.target_speed), (m.actions[pick],), "IDLE", 1)[0]
-        self._last_plan = (v0, first, None)  # the applied period, for the monitor
+        self.record_applied(v0, first)  # the applied period, for the monitor
         self.last_accelerations = (float(accs[want]), float(accs[pick]))
         self.last_rss = r
         return cands[pick], pick != want, admissible, np.inf
 
-    def _summary(self, action, applied, overridden, admissible, margin, violations) -> dict:
-        out = super()._summary(action, applied, overridden, admissible, margin, violations)
+    def decision_record(self, action, applied, overridden, admissible, margin, violations) -> dict:
+        out = super().decision_record(action, applied, overridden, admissible, margin, violations)
         out["rss"] = dict(self.last_rss)
         return out
