@@ -66,7 +66,6 @@ from hmhs.errors import ModelError, SetError, StateError, field_error
 from hmhs.kinematics import (
     LongitudinalDynamics,
     advance,
-    band_window,
     check_accel_bounds,
     check_finite,
     check_interval,
@@ -200,12 +199,6 @@ _G_ULOW, _G_UHIGH = 14, 15
 # ----------------------------------------------------------------------------------------------
 # Pre kernels
 # ----------------------------------------------------------------------------------------------
-
-
-@njit(cache=True)
-def _vehicle2_window(g, p2, v2, a_low, a_high):  # used by the supervisor
-    """``(tA, tB)``: vehicle 2 can be in ``[L2, U2]`` exactly at the times in ``[tA, tB]``."""
-    return band_window(g[_G_A2:_G_A2 + 5], p2, v2, g[_G_L2], g[_G_U2], a_low, a_high)
 
 
 @njit(cache=True)
