@@ -271,7 +271,7 @@ def record_scenes() -> dict[str, str]:
             path = Path(str(resources.files("hmhs.examples") / name))
             model = config.load(path)
             sc = model.scenario()
-            if isinstance(model, config.SceneModel):
+            if not isinstance(model, config.ScenarioModel):  # a scene file of N agents
                 for label, kw in (("main", {}), ("no_supervisor", {"supervised": False}),
                                   ("frozen", {"estimation": False})):
                     out[f"{name}.{label}"] = result_digest(

@@ -43,7 +43,7 @@ from hmhs.supervisor.grid import GridSupervisor
 
 if TYPE_CHECKING:  # hmhs.config imports pydantic, hmhs.campaign dask: loaded on first use only
     from hmhs.campaign import CampaignSpec, EpisodeDistribution, clopper_pearson_upper, run_campaign
-    from hmhs.config import ScenarioModel
+    from hmhs.config import SceneModel
 
 __version__ = "0.1.0"
 
@@ -60,8 +60,20 @@ def __getattr__(name: str) -> object:
     raise AttributeError(f"module 'hmhs' has no attribute {name!r}")
 
 
-def load_scenario(path: "str | os.PathLike[str]") -> "ScenarioModel":
-    """Read, validate and build a TOML scenario file (``hmhs.config.load``; pydantic loads lazily)."""
+def load_scenario(path: "str | os.PathLike[str]") -> "SceneModel":
+    """Read, validate and build a TOML scenario file (``hmhs.config.load``; pydantic loads lazily).
+
+    Every file gives an ``hmhs.config.SceneModel``; a two-agent file the subclass
+    ``hmhs.config.ScenarioModel``, which also holds the paper's objects.
+
+    Examples
+    --------
+    >>> import hmhs
+    >>> from hmhs import config
+    >>> model = hmhs.load_scenario(config.example_path("intersection"))
+    >>> model.name, model.scene.n_agents, type(model).__name__
+    ('intersection', 1, 'ScenarioModel')
+    """
     from hmhs.config import load
 
     return load(path)

@@ -34,7 +34,7 @@ def check(file: str) -> list[str]:
 
     model = config.load(file)
     _check_sizes(model)  # the caps ``hmhs run`` and ``hmhs evaluate`` apply, before they would
-    if isinstance(model, config.SceneModel):
+    if not isinstance(model, config.ScenarioModel):  # the Def. 10 / Thm. 5 report: two-agent files
         return _check_scene(model, file)
     report = config.check(model)
     lines = [f"{model.name}: valid scenario file ({file})"]
@@ -50,19 +50,15 @@ def _check_sizes(model: object) -> None:
     settings: the run's steps and memory, the campaign's episodes, chunks, steps and delays."""
     from hmhs import config
     from hmhs.app import limits
-
-    m: Any = model
-    if isinstance(m, config.SceneModel):
-        steps = limits.check_steps("run.duration", float(m.spec.run.duration), m.dt)
-        limits.check_run_memory("run.duration", steps, 2 * m.scene.n_agents + 2, 3)
-        limits.check_delays(m.measurement, m.dt, "measurement.")
-        limits.check_campaign(m.campaign_spec())
-        return
-    steps = limits.check_steps("run.duration", float(m.spec.run.duration), m.dt)
-    limits.check_run_memory("run.duration", steps, 4, 2)
-    limits.check_delays(m.measurement, m.dt, "measurement.")
     from hmhs.app.evaluate import campaign_spec
 
+    m: Any = model
+    steps = limits.check_steps("run.duration", float(m.spec.run.duration), m.dt)
+    # ``hmhs run`` keeps 2 runs of a two-agent file's loop (x = p1, v1, p2, v2), 3 of a scene's
+    two_agent = isinstance(m, config.ScenarioModel)
+    states, runs = (4, 2) if two_agent else (2 * m.scene.n_agents + 2, 3)
+    limits.check_run_memory("run.duration", steps, states, runs)
+    limits.check_delays(m.measurement, m.dt, "measurement.")
     try:
         spec = campaign_spec(m)
     except HmhsError:

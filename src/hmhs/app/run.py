@@ -206,7 +206,7 @@ def run_config(
     from hmhs.app.campaign_report import write_json
 
     model = config.load(path)
-    if isinstance(model, config.SceneModel):  # a scene file of N agents
+    if not isinstance(model, config.ScenarioModel):  # a scene file of N agents
         if supervised is False:
             raise field_error(ConfigError, "--no-supervisor", "is not available for scene files "
                               "(the run always includes the unsupervised comparison)")

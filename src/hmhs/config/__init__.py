@@ -50,7 +50,7 @@ from __future__ import annotations
 import tomllib
 from collections.abc import Mapping
 from pathlib import Path
-from typing import Any, Protocol, runtime_checkable
+from typing import Any
 
 from pydantic import ValidationError
 
@@ -86,45 +86,8 @@ __all__ = [
 ]
 
 
-@runtime_checkable
-class FileModel(Protocol):
-    """What :func:`load` returns for every file: a two-agent file's :class:`ScenarioModel` and a
-    scene file's :class:`SceneModel` both have these, with the same meaning.
-
-    Attributes
-    ----------
-    name, source : str, str or None
-        The file's ``name`` and where it was read from.
-    dt : float
-        The sampling step of the supervisor and the estimators.
-    scene : hmhs.scene.Scene
-        The model (a two-agent file: a scene of one agent).
-    measurement : hmhs.measurement.ErrorSetting or None
-        The ``[measurement]`` table.
-
-    Methods ``campaign_model()`` (``hmhs.campaign.core.CampaignScene``: the scene and the
-    initial-state boxes of ``[campaign]``), ``campaign_spec(**overrides)``
-    (``hmhs.campaign.CampaignSpec``) and ``scenario(duration=, seed=)`` (the ``[run]``).
-
-    Examples
-    --------
-    >>> from hmhs import config
-    >>> models = [config.load(config.example_path(n)) for n in ("crossing", "four-way")]
-    >>> [isinstance(m, config.FileModel) for m in models], [m.scene.n_agents for m in models]
-    ([True, True], [1, 3])
-    """
-
-    name: str
-    source: str | None
-    dt: float
-    scene: Any
-    measurement: Any
-
-    def campaign_model(self) -> Any: ...
-
-    def campaign_spec(self, **overrides: Any) -> Any: ...
-
-    def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any: ...
+#: Another name of :class:`SceneModel`: the model :func:`load` returns for every file.
+FileModel = SceneModel
 
 
 # --- reading -------------------------------------------------------------------------------------
@@ -168,12 +131,20 @@ def _toml(text: str, source: str) -> dict[str, Any]:
         raise invalid(source, "TOML syntax error: nested too deeply") from None
 
 
-def from_dict(data: Mapping[str, Any], source: str | None = None) -> FileModel:
-    """Validate a scenario given as a mapping (the parsed TOML) and build its objects.
+def from_dict(data: Mapping[str, Any], source: str | None = None) -> SceneModel:
+    """Validate a scenario given as a mapping (the parsed TOML) and build its :class:`SceneModel`.
 
     A file whose ``agents`` is an array of tables (``[[agents]]``) is a scene file of N agents
-    (:class:`SceneFile`, built into a :class:`SceneModel` holding an ``hmhs.scene.Scene``);
-    otherwise it is the two-agent format (:class:`ScenarioFile`).
+    (:class:`SceneFile`); otherwise it is the two-agent format (:class:`ScenarioFile`), a scene of
+    one agent built into the subclass :class:`ScenarioModel` with the paper's objects.
+
+    Examples
+    --------
+    >>> import tomllib
+    >>> text = example_path("crossing").read_text(encoding="utf-8")
+    >>> model = from_dict(tomllib.loads(text))
+    >>> model.name, model.scene.n_agents, model.source
+    ('crossing', 1, None)
     """
     spec = parse(data)
     if isinstance(spec, SceneFile):
@@ -181,21 +152,39 @@ def from_dict(data: Mapping[str, Any], source: str | None = None) -> FileModel:
     return build(spec, source=source)
 
 
-def loads(text: str, source: str = "<string>") -> FileModel:
-    """Parse, validate and build a scenario from TOML text."""
+def loads(text: str, source: str = "<string>") -> SceneModel:
+    """Parse, validate and build a scenario from TOML text (see :func:`load`).
+
+    Examples
+    --------
+    >>> model = loads(example_path("four-way").read_text(encoding="utf-8"))
+    >>> model.scene.n_agents, model.source
+    (3, '<string>')
+    """
     if not isinstance(text, str):
         raise invalid(source, "must be TOML text (str)", type(text).__name__)
     return from_dict(_toml(text, source), source=source)
 
 
-def load(path: str | Path) -> FileModel:
-    """Read, validate and build a scenario file.
+def load(path: str | Path) -> SceneModel:
+    """Read, validate and build a scenario file: its :class:`SceneModel`, for every file.
+
+    A two-agent file gives the subclass :class:`ScenarioModel`, a scene of one agent that also
+    holds the paper's objects (game, hidden mode system, estimator, supervisor).
 
     Raises
     ------
     ConfigError
         Unreadable file, invalid UTF-8, a TOML syntax error (with line and column), or any
         violated constraint (dotted field path + constraint, one line).
+
+    Examples
+    --------
+    >>> model = load(example_path("intersection"))
+    >>> isinstance(model, SceneModel), isinstance(model, ScenarioModel), model.scene.n_agents
+    (True, True, 1)
+    >>> type(load(example_path("four-way"))).__name__
+    'SceneModel'
     """
     from hmhs.safeio import read_regular
 

@@ -279,6 +279,35 @@ def real_option(name: str, value: Any) -> float:
     return float(value)
 
 
+def run_overrides(duration: Any, seed: Any, dt: float, dt_field: str, max_steps: int | None = None) -> None:
+    """Check the ``duration`` and ``seed`` overrides of a file's run (None: the file's own).
+
+    ``duration`` must be a finite number of at least ``dt`` (the file's field ``dt_field``) and,
+    with ``max_steps``, span at most that many steps; ``seed`` a nonnegative integer.
+
+    Raises
+    ------
+    ConfigError
+        Naming ``duration`` or ``seed``.
+
+    Examples
+    --------
+    >>> run_overrides(2.0, 7, 0.1, "scene.dt")
+    >>> run_overrides(0.05, None, 0.1, "scene.dt")
+    Traceback (most recent call last):
+    ...
+    hmhs.errors.ConfigError: duration: must be >= scene.dt = 0.1 (got 0.05)
+    """
+    if duration is not None:
+        d = real_option("duration", duration)
+        if d < dt:
+            raise invalid("duration", f"must be >= {dt_field} = {dt!r}", d)
+        if max_steps is not None and d / dt > max_steps:
+            raise invalid("duration", f"must span at most {max_steps} steps of {dt_field}", d)
+    if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
+        raise invalid("seed", "must be a nonnegative integer", seed)
+
+
 def error_setting(m: Any, seed: int, dt: float) -> Any:
     """A ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent; errors
     name ``measurement.<field>``)."""

@@ -1,4 +1,6 @@
-"""Two-agent scenario files: the cross-field checks and the built objects (stage 2).
+"""Two-agent scenario files: the cross-field checks and the built objects (stage 2), loaded as
+:class:`ScenarioModel`, a :class:`hmhs.config.scene.SceneModel` of one agent with the paper's
+objects.
 
 See ``hmhs.config`` for the format and the derivation of the Def. 10 (i) threshold bound
 ``LB(q)`` that :func:`accel_lower_bound` computes.
@@ -19,11 +21,11 @@ from hmhs.config.fields import (
     MAX_STEPS,
     as_tuples,
     check_interval,
-    error_setting,
     fmt_modes,
     invalid,
-    real_option,
+    run_overrides,
 )
+from hmhs.config.scene import SceneModel
 from hmhs.config.schema import ScenarioFile
 from hmhs.detection import MovingAverageThresholdRule
 from hmhs.errors import ConfigError, HmhsError
@@ -352,10 +354,18 @@ def _default_sequence(
 
 
 @dataclass(frozen=True)
-class ScenarioModel:
-    """A validated scenario and the library objects built from it.
+class ScenarioModel(SceneModel):
+    """A two-agent file as a :class:`SceneModel` of one agent, with the paper's objects.
 
-    Attributes
+    Everything a scene model has (``scene``, ``name``, ``dt``, ``measurement``,
+    ``campaign_spec``, ...) means the same here; the scene's agent is the uncontrolled vehicle.
+    This subclass adds what Sec. IV-B / VIII builds from the file and what ``hmhs check`` and
+    ``hmhs run --config`` of such a file report: the game of Def. 22, the hidden mode system,
+    the estimator and its detection rule, the order supervisor, the capture sets and the
+    two-vehicle closed loop (``hmhs.simulate.TwoVehicleLoop``) that :meth:`closed_loop` and
+    :meth:`scenario` give.
+
+    Parameters
     ----------
     spec : ScenarioFile
         The validated file.
@@ -374,35 +384,27 @@ class ScenarioModel:
     --------
     >>> from hmhs import config
     >>> model = config.load(config.example_path("crossing"))
+    >>> isinstance(model, config.SceneModel), model.mode_sequence
+    (True, ('hurry', 'walk', 'hesitate'))
     >>> s = model.scene                 # the file as a scene of one agent
     >>> s.n_agents, s.agents[0].name, [m.name for m in s.agents[0].modes]
     (1, 'pedestrian', ['hurry', 'walk', 'hesitate'])
     """
 
-    spec: ScenarioFile
-    source: str | None
     game: Any
     system: Any
     estimator: Any
     mode_sequence: tuple[str, ...]
 
     @property
-    def measurement(self) -> Any:
-        """The ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent)."""
-        return error_setting(self.spec.measurement, self.spec.run.seed, self.dt)
-
-    @property
-    def name(self) -> str:
-        return self.spec.name
+    def dt(self) -> float:
+        """``supervisor.dt``: the sampling step of the supervisor and the estimator (s)."""
+        return self.spec.supervisor.dt
 
     @property
     def agent_names(self) -> tuple[str, str]:
         """Display names of the controlled and the uncontrolled agent (figures)."""
         return (self.spec.agents.controlled.name, self.spec.agents.uncontrolled.name)
-
-    @property
-    def dt(self) -> float:
-        return self.spec.supervisor.dt
 
     @property
     def beta(self) -> dict[str, float]:
@@ -411,6 +413,7 @@ class ScenarioModel:
 
     @property
     def d_bar(self) -> float:
+        """The disturbance bound ``d̄`` of the uncontrolled agent (eq. (2))."""
         return self.spec.agents.uncontrolled.d_bar
 
     def accel_bounds(self, modes: frozenset[str] | set[str]) -> tuple[float, float]:
@@ -492,16 +495,9 @@ class ScenarioModel:
         """The ``hmhs.simulate.Scenario`` of ``[run]`` and ``[drivers]`` (overrides optional)."""
         from hmhs.simulate import Scenario
 
+        run_overrides(duration, seed, self.dt, "supervisor.dt", MAX_STEPS)
         run = self.spec.run
         drv = self.spec.drivers
-        if duration is not None:
-            d = real_option("duration", duration)
-            if d < self.dt:
-                raise invalid("duration", f"must be >= supervisor.dt = {self.dt!r}", d)
-            if d / self.dt > MAX_STEPS:
-                raise invalid("duration", f"must span at most {MAX_STEPS} steps of supervisor.dt", d)
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-            raise invalid("seed", "must be a nonnegative integer", seed)
         desired: Any = drv.controlled.desired_input
         if drv.controlled.schedule is not None:
             desired = _schedule_policy(drv.controlled.schedule)
@@ -531,51 +527,10 @@ class ScenarioModel:
             record=record,
         )
 
-    def campaign_spec(self, params: Any = None, **overrides: Any) -> Any:
-        """``hmhs.campaign.CampaignSpec`` of ``[campaign]`` (keyword overrides: episodes, seed,
-        chunk_size, duration, supervisors, disturbance_scale).
-
-        The model is the file as a scene of one agent (:meth:`campaign_model`): the same
-        controlled vehicle, hidden driver, estimator and detection rule, with the initial-state
-        boxes ``p1, v1, p2, v2`` of ``[campaign.distribution]``. ``params`` gives another model
-        of the same file instead: ``hmhs.examples.intersection.params_from_file(model)`` for a
-        file of the paper's intersection structure (what ``hmhs evaluate --config`` runs there;
-        the same metrics per supervisor, and the parameter record of that model).
-        """
-        from hmhs.campaign.episodes import EpisodeDistribution
-        from hmhs.campaign.runner import CampaignSpec
-
-        if params is None:
-            params = self.campaign_model()
-        camp = self.spec.campaign
-        settings = {
-            "episodes": camp.episodes,
-            "seed": camp.seed,
-            "chunk_size": camp.chunk_size,
-            # unset: CampaignSpec's own default (60 s), not the single run's duration
-            "duration": camp.duration,
-            "supervisors": camp.supervisors,
-            "disturbance_scale": camp.disturbance_scale,
-            "measurement": self.measurement,
-        }
-        unknown = sorted(set(overrides) - set(settings))
-        if unknown:
-            raise invalid(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
-        settings.update({k: v for k, v in overrides.items() if v is not None})
-        settings = {k: v for k, v in settings.items() if v is not None}
-        spec = CampaignSpec(
-            distribution=EpisodeDistribution(**as_tuples(camp.distribution)), params=params, **settings
-        )
-        from hmhs.campaign.core import CampaignScene, check_scene_supervisors
-
-        if isinstance(params, CampaignScene):  # a scene: its own supervisor names
-            check_scene_supervisors(spec.supervisors, params.scene)
-        return spec
-
     @functools.cached_property
     def scene(self) -> Any:
         """The file as an ``hmhs.scene.Scene`` of one agent: the model every command, campaign
-        and falsifier consumes (as a scene file's ``SceneModel.scene``).
+        and falsifier consumes (built on first use).
 
         The ego is the controlled vehicle (eq. (1)); the agent is the hidden driver with the
         file's modes, transitions ``R``, initial modes, estimator (Def. 10) and moving-average

@@ -1,8 +1,10 @@
 """Scene files (``[[agents]]``): the cross-field checks and the :class:`hmhs.scene.Scene`
-(stage 2; the schema is ``hmhs.config.schema.SceneFile``)."""
+(stage 2; the schema is ``hmhs.config.schema.SceneFile``), and :class:`SceneModel`, the model
+``hmhs.config.load`` returns for every file."""
 
 from __future__ import annotations
 
+import functools
 import math
 from collections.abc import Mapping, Sequence
 from dataclasses import dataclass
@@ -18,7 +20,7 @@ from hmhs.config.fields import (
     error_setting,
     from_validation,
     invalid,
-    real_option,
+    run_overrides,
 )
 from hmhs.config.schema import SceneFile
 from hmhs.errors import ConfigError, HmhsError
@@ -38,24 +40,65 @@ def _suffix_event(modes: Sequence[str]) -> str:
 
 @dataclass(frozen=True)
 class SceneModel:
-    """A validated scene file and its :class:`hmhs.scene.Scene` (``scene``)."""
+    """A validated scenario file and its :class:`hmhs.scene.Scene`: what :func:`hmhs.config.load`
+    returns for every file.
 
-    spec: SceneFile
+    A scene file (``[[agents]]``) is a scene of N agents; a two-agent file
+    (``[agents.controlled]`` / ``[agents.uncontrolled]``) is a scene of one agent, loaded as the
+    subclass :class:`hmhs.config.ScenarioModel`, which adds the paper's objects of that file
+    (the game of Def. 22, the hidden mode system, the estimator, its supervisor and capture sets).
+
+    Parameters
+    ----------
+    spec : SceneFile or ScenarioFile
+        The validated file.
+    source : str or None
+        Where it was read from (a file path).
+
+    Attributes
+    ----------
+    scene : hmhs.scene.Scene
+        The model every command, campaign and falsifier consumes (built on first use).
+    name : str
+        The file's ``name``.
+    dt : float
+        The sampling step of the supervisor and the estimators.
+    measurement : hmhs.measurement.ErrorSetting or None
+        The ``[measurement]`` table.
+
+    Examples
+    --------
+    >>> from hmhs import config
+    >>> models = [config.load(config.example_path(n)) for n in ("crossing", "four-way")]
+    >>> [isinstance(m, config.SceneModel) for m in models], [m.scene.n_agents for m in models]
+    ([True, True], [1, 3])
+    >>> [type(m).__name__ for m in models]
+    ['ScenarioModel', 'SceneModel']
+    """
+
+    spec: Any
     source: str | None
-    scene: Any
+
+    @functools.cached_property
+    def scene(self) -> Any:
+        """The file's ``hmhs.scene.Scene`` (a scene file: its ego and ``[[agents]]``)."""
+        return _scene_of(self.spec)
 
     @property
     def name(self) -> str:
+        """The file's ``name``."""
         return self.spec.name
 
     @property
     def dt(self) -> float:
+        """The sampling step of the supervisor and the estimators (s)."""
         return float(self.scene.dt)
 
     @property
     def measurement(self) -> Any:
         """The ``[measurement]`` table as an ``hmhs.measurement.ErrorSetting`` (None if absent);
-        its bounds are per vehicle (ego first, one number for all) and already in :attr:`scene`."""
+        its bounds are per vehicle (the controlled one first, or one number for all) and already
+        in :attr:`scene`."""
         return error_setting(self.spec.measurement, self.spec.run.seed, self.dt)
 
     def closed_loop(self, **kwargs: Any) -> Any:
@@ -66,13 +109,8 @@ class SceneModel:
         """The ``hmhs.simulate.SceneScenario`` of ``[run]`` (overrides optional, validated)."""
         from hmhs.simulate import SceneScenario
 
+        run_overrides(duration, seed, self.dt, "scene.dt")
         run = self.spec.run
-        if duration is not None:
-            d = real_option("duration", duration)
-            if d < self.dt:
-                raise invalid("duration", f"must be >= scene.dt = {self.dt!r}", d)
-        if seed is not None and (isinstance(seed, bool) or not isinstance(seed, int) or seed < 0):
-            raise invalid("seed", "must be a nonnegative integer", seed)
         return SceneScenario(
             run.initial_state, switch_times=[tuple(t) for t in run.switch_times] or None,
             duration=float(run.duration if duration is None else duration),
@@ -87,14 +125,41 @@ class SceneModel:
         c = self.spec.campaign
         return CampaignScene(self.scene, c.positions, c.speeds)
 
-    def campaign_spec(self, **overrides: Any) -> Any:
-        """``CampaignSpec`` of ``[campaign]`` (keyword overrides as for two-agent files)."""
-        from hmhs.campaign.core import check_scene_supervisors
+    def campaign_spec(self, params: Any = None, **overrides: Any) -> Any:
+        """``hmhs.campaign.CampaignSpec`` of ``[campaign]``.
+
+        Parameters
+        ----------
+        params : optional
+            The campaign's model; default :meth:`campaign_model`. A two-agent file of the paper's
+            intersection structure may give ``hmhs.examples.intersection.params_from_file(model)``
+            instead (what ``hmhs evaluate --config`` runs there: the same metrics per supervisor,
+            and the parameter record of that model).
+        **overrides
+            ``episodes``, ``seed``, ``chunk_size``, ``duration``, ``supervisors``,
+            ``disturbance_scale``, ``measurement`` (None: the file's setting).
+
+        Raises
+        ------
+        ConfigError
+            An unknown setting, or a supervisor the scene does not have.
+
+        Examples
+        --------
+        >>> from hmhs import config
+        >>> spec = config.load(config.example_path("four-way")).campaign_spec(episodes=10)
+        >>> spec.episodes, spec.params.scene.n_agents
+        (10, 3)
+        """
+        from hmhs.campaign.core import CampaignScene, check_scene_supervisors
         from hmhs.campaign.episodes import EpisodeDistribution
         from hmhs.campaign.runner import CampaignSpec
 
+        if params is None:
+            params = self.campaign_model()
         c = self.spec.campaign
         settings = {"episodes": c.episodes, "seed": c.seed, "chunk_size": c.chunk_size,
+                    # unset: CampaignSpec's own default, not the single run's duration
                     "duration": c.duration, "supervisors": c.supervisors,
                     "disturbance_scale": c.disturbance_scale, "measurement": self.measurement}
         unknown = sorted(set(overrides) - set(settings))
@@ -102,9 +167,10 @@ class SceneModel:
             raise invalid(unknown[0], f"is not a campaign setting; settings are {sorted(settings)}")
         settings.update({k: v for k, v in overrides.items() if v is not None})
         settings = {k: v for k, v in settings.items() if v is not None}
-        spec = CampaignSpec(distribution=EpisodeDistribution(**as_tuples(c.distribution)),
-                            params=self.campaign_model(), **settings)
-        check_scene_supervisors(spec.supervisors, self.scene)
+        spec = CampaignSpec(distribution=EpisodeDistribution(**as_tuples(c.distribution)), params=params,
+                            **settings)
+        if isinstance(params, CampaignScene):  # a scene: its own supervisor names
+            check_scene_supervisors(spec.supervisors, params.scene)
         return spec
 
 
@@ -133,8 +199,8 @@ def _check_scene_sizes(spec: SceneFile) -> None:
         raise invalid("campaign.duration", f"must be >= scene.dt = {dt!r}", camp.duration)
 
 
-def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
-    """Stage 2 for scene files: cross-field checks, then the ``Scene`` (its own validation, Def. 10
+def _scene_of(spec: SceneFile) -> Any:
+    """Cross-field checks of a scene file, then its ``Scene`` (its own validation, Def. 10
     thresholds included, reported with the dotted path of the agent)."""
     from hmhs.kinematics import LongitudinalDynamics
     from hmhs.scene import Agent, ConflictZone, EstimatorSpec, Mode, MovingAverageDetection, Scene
@@ -210,6 +276,29 @@ def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
             scene.detection_rule(i)  # thresholds against Def. 10 (i)
     except HmhsError as exc:
         raise ConfigError(f"scene: {' '.join(str(exc).split())}") from None
+    return scene
+
+
+def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
+    """Stage 2 for scene files: cross-field checks, the ``Scene``, then ``[run]`` and
+    ``[campaign]`` against it.
+
+    Raises
+    ------
+    ConfigError
+        The dotted field path and the violated constraint, one line.
+
+    Examples
+    --------
+    >>> import tomllib
+    >>> from hmhs import config
+    >>> text = config.example_path("four-way").read_text(encoding="utf-8")
+    >>> build_scene(config.parse_scene(tomllib.loads(text))).scene.n_agents
+    3
+    """
+    model = SceneModel(spec, source)
+    scene = model.scene
+    agents = scene.agents
     dim = 2 * len(agents) + 2
     run = spec.run
     if len(run.initial_state) != dim:
@@ -230,7 +319,6 @@ def build_scene(spec: SceneFile, source: str | None = None) -> SceneModel:
         if len(getattr(c, name)) != len(agents) + 1:
             raise invalid(f"campaign.{name}", f"must hold {len(agents) + 1} ranges (ego first)",
                        len(getattr(c, name)))
-    model = SceneModel(spec, source, scene)
     try:
         model.campaign_model()
         model.campaign_spec()
