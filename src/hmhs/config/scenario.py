@@ -492,7 +492,15 @@ class ScenarioModel(SceneModel):
         )
 
     def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
-        """The ``hmhs.simulate.Scenario`` of ``[run]`` and ``[drivers]`` (overrides optional)."""
+        """The ``hmhs.simulate.Scenario`` of ``[run]`` and ``[drivers]`` (overrides optional).
+
+        Examples
+        --------
+        >>> from hmhs import config
+        >>> sc = config.load(config.example_path("intersection")).scenario(duration=5.0)
+        >>> type(sc).__name__, sc.duration
+        ('Scenario', 5.0)
+        """
         from hmhs.simulate import Scenario
 
         run_overrides(duration, seed, self.dt, "supervisor.dt", MAX_STEPS)

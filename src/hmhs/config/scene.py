@@ -106,7 +106,15 @@ class SceneModel:
         return self.scene.closed_loop(errors=self.measurement, **kwargs)
 
     def scenario(self, *, duration: float | None = None, seed: int | None = None) -> Any:
-        """The ``hmhs.simulate.SceneScenario`` of ``[run]`` (overrides optional, validated)."""
+        """The ``hmhs.simulate.SceneScenario`` of ``[run]`` (overrides optional, validated).
+
+        Examples
+        --------
+        >>> from hmhs import config
+        >>> sc = config.load(config.example_path("four-way")).scenario(duration=5.0, seed=1)
+        >>> sc.duration, sc.seed
+        (5.0, 1)
+        """
         from hmhs.simulate import SceneScenario
 
         run_overrides(duration, seed, self.dt, "scene.dt")
@@ -119,7 +127,15 @@ class SceneModel:
         )
 
     def campaign_model(self) -> Any:
-        """``hmhs.campaign.core.CampaignScene`` of the scene and ``[campaign]``'s boxes."""
+        """``hmhs.campaign.core.CampaignScene`` of the scene and ``[campaign]``'s boxes.
+
+        Examples
+        --------
+        >>> from hmhs import config
+        >>> cs = config.load(config.example_path("four-way")).campaign_model()
+        >>> cs.scene.n_agents, len(cs.positions), len(cs.speeds)
+        (3, 4, 4)
+        """
         from hmhs.campaign.core import CampaignScene
 
         c = self.spec.campaign
