@@ -238,35 +238,47 @@ def test_stop_guard_keeps_the_state_out_of_the_capture_set(setup, session):
     assert not any(e["in_capture"] and not e["flags"].any() for e in r.extra)
 
 
-def test_fused_step_estimates_and_flags_match_the_public_estimator_and_monitor(setup, session):
-    """The one-kernel step against the library's own pieces, replayed on SUMO's readings: per foe
-    an ``OnlineEstimate`` with the scene's detection rule (Def. 10, Sec. VIII) and the
-    :class:`EstimateMonitor` test of the estimate in force. A foe is flagged at its first failed
-    step and carries the envelope estimate from then on. Chunk 1, episode 17 has a yielder that
-    sets off again (a flag)."""
+def _public_estimates(scene, x):
+    """Per reading ``x[k]`` (SUMO's, the foes' speeds clipped to range), the joint estimate and
+    the flags of the library's own pieces: per foe an ``OnlineEstimate`` with the scene's
+    detection rule (Def. 10, Sec. VIII) and the :class:`EstimateMonitor` test of the estimate in
+    force. A foe is flagged at its first failed step and carries the envelope estimate (every
+    mode plus ``envelope``) from then on. Returns the estimates, the flags (steps, N) and each
+    foe's flag step (None: never)."""
     from hmhs.estimator import OnlineEstimate
     from hmhs.integrations.sumo.supervision import EstimateMonitor
 
-    scene = setup.scene
-    ctl = setup.controller("hmhs")
-    r = session.run(_campaign_episode(1, 17), ctl, setup.driver)
     n = scene.n_agents
     online = [OnlineEstimate(scene.estimators[i], scene.detection_rule(i)) for i in range(n)]
     mon = EstimateMonitor(scene)
     vmax = np.array([a.dynamics.vmax for a in scene.agents])
-    flag_k = [None] * n
+    full = [frozenset(m.name for m in a.modes) for a in scene.agents]
+    flag_k: list[int | None] = [None] * n
     prev = None
-    for k in range(len(r.u)):
-        v = np.clip(r.x[k, 3::2], 0.0, vmax)
+    estimates, flags = [], np.zeros((len(x), n), dtype=bool)
+    for k in range(len(x)):
+        v = np.clip(x[k, 3::2], 0.0, vmax)
         bad = mon.update(v)
         est = [online[i].update(v[i : i + 1]) for i in range(n)]
         for i in range(n):
             if prev is not None and flag_k[i] is None and bad[prev[i]][i]:
                 flag_k[i] = k
         prev = [scene.estimators[i].modes[int(est[i][0])] for i in range(n)]
-        for i in range(n):
-            want = ctl.full if flag_k[i] is not None else prev[i]
-            assert r.estimate[k][i] == want, (k, i)
+        estimates.append(tuple(full[i] if flag_k[i] is not None else prev[i] for i in range(n)))
+        flags[k] = [f is not None for f in flag_k]
+    return estimates, flags, flag_k
+
+
+def test_fused_step_estimates_and_flags_match_the_public_estimator_and_monitor(setup, session):
+    """The one-kernel step against the library's own pieces (:func:`_public_estimates`),
+    replayed on SUMO's readings. Chunk 1, episode 17 has a yielder that sets off again (a
+    flag)."""
+    ctl = setup.controller("hmhs")
+    r = session.run(_campaign_episode(1, 17), ctl, setup.driver)
+    estimates, flags, flag_k = _public_estimates(setup.scene, r.x[: len(r.u)])
+    for k in range(len(r.u)):
+        assert r.estimate[k] == estimates[k], k
+        np.testing.assert_array_equal(r.extra[k]["flags"], flags[k], err_msg=str(k))
     assert any(f is not None for f in flag_k)  # the test exercises a flag
     assert ctl.flag_times == [None if f is None else pytest.approx(f * setup.dt) for f in flag_k]
 
@@ -311,3 +323,176 @@ def test_a_stop_inside_the_step_is_applied_as_the_stop_at_its_end(setup):
     off = FallbackController(setup.scene, setup.ego_vmax, gap=setup.gap, standstill=False)
     assert off.step(x, u_low).u == u_low
     assert off.step(x2, u_low).delta == pytest.approx(0.3 * setup.dt / 2 - 0.3 ** 2 / (2 * -u_low))
+
+
+#: The controller's public per-episode counters, one per SUMO-specific branch of its step.
+_COUNTERS = ("keep_clear_steps", "guard_steps", "reanchor_steps", "clamp_steps", "overshoot_steps",
+             "capped", "gap_exceeded")
+
+
+class _StepRecorder:
+    """A :class:`FallbackController` in an episode, keeping per step which of its counters moved
+    and the windows it decided with (the kernel's scratch arrays: the step exposes no public
+    view of them)."""
+
+    def __init__(self, ctl):
+        self.ctl = ctl
+        self.branches: list[dict[str, int]] = []
+        self.windows: list[tuple[np.ndarray, np.ndarray]] = []
+
+    def reset(self):
+        self.ctl.reset()
+        self.branches.clear()
+        self.windows.clear()
+
+    def step(self, x, u_desired):
+        before = [getattr(self.ctl, c) for c in _COUNTERS]
+        s = self.ctl.step(x, u_desired)
+        self.branches.append({c: getattr(self.ctl, c) - b for c, b in zip(_COUNTERS, before, strict=True)})
+        self.windows.append((self.ctl._Zf[0].copy(), self.ctl._Zf[1].copy()))
+        return s
+
+
+def _python_step(setup, ctl, est, x, xp, up, delta, ud):
+    """One step of :class:`FallbackController` (its class docstring) written with the library's
+    public Python pieces: ``sup.windows`` (Lemma 1) plus the keep-clear rule, and
+    ``sup.decide_windows`` for every decision (the guarded one: AFTER constraints tested
+    ``STOP_GUARD`` ahead; full braking if it passes the plain test; else the plain decision).
+    ``x``: this step's reading, ``xp``/``up``: the previous reading and applied input (None at
+    the first step), ``delta``: Δ after the previous step. Returns the step's numbers (with
+    ``applied``: which decision of the guarded one was applied, and ``reanchor_refused``) and
+    the branches it took (per counter of the controller, 0 or 1)."""
+    from hmhs.integrations.sumo.supervision import STOP_GUARD
+    from hmhs.kinematics import advance
+
+    scene, sup, dt = setup.scene, setup.scene.supervisor(), setup.dt
+    ul = sup.u_bounds[0]
+    hit = dict.fromkeys(_COUNTERS, 0)
+    if xp is not None:  # SUMO's ego displacement against the model's under the applied input
+        v0 = xp[1]
+        model_dp = v0 * dt + 0.5 * up * dt * dt if v0 + up * dt >= 0 else v0 * v0 / (2.0 * -up)
+        # the model's motion (saturated at standstill) as hmhs.kinematics.advance gives it: the
+        # same closed form, other rounding (measured: at most 2.2e-16 m, on 115 of 521 steps)
+        assert abs(model_dp - float(advance(scene.ego, 0.0, v0, up, dt)[0])) <= 1e-15
+        delta += (x[0] - xp[0]) - model_dp
+        hit["gap_exceeded"] = int(delta > ctl.gap)
+    xm = x.copy()
+    xm[1::2] = np.clip(xm[1::2], 0.0, [scene.ego.vmax, *(a.dynamics.vmax for a in scene.agents)])
+    xm[0] -= delta
+    delta_in = delta
+    t_in, t_out = sup.windows(est, xm)
+    stops = (t_in == np.inf) & (t_out == np.inf)  # the foe stops before the zone: keep clear
+    if ctl.keep_clear and stops.any():
+        t_in[stops] = np.maximum(scene.horizon, sup.windows(scene.initial_estimate, xm)[0][stops])
+        hit["keep_clear_steps"] = 1
+    how = []  # which decision of the guarded one each call took
+
+    def guarded(p, v, u_d):
+        d = sup.decide_windows(t_in, t_out, (p, v), (p + STOP_GUARD, v), u_d)
+        if d.margin >= 0.0:
+            how.append("guard_passed")
+            return d.u, d.overridden, d.margin, False
+        b = sup.decide_windows(t_in, t_out, (p, v), (p, v), ul)
+        if not b.overridden and b.margin >= 0.0:
+            how.append("full_braking")
+            return ul, ul != u_d, b.margin, True
+        how.append("plain")
+        d = sup.decide_windows(t_in, t_out, (p, v), (p, v), u_d)
+        return d.u, d.overridden, d.margin, True
+
+    p, v = xm[0], xm[1]
+    decided = False
+    if ctl.standstill and delta > STOP_GUARD:  # re-anchoring: the model's ego at SUMO's position
+        u, o, m, g = guarded(x[0], v, ud)
+        if not g:
+            delta, p, decided = 0.0, x[0], True
+            hit["reanchor_steps"] = 1
+    if not decided:
+        u, o, m, g = guarded(p, v, ud)
+    applied = how[-1]
+    hit["guard_steps"] = int(g)
+    inside = m < 0.0
+    cap = (setup.ego_vmax - v) / dt
+    if u > cap:
+        u = cap
+        hit["capped"] = 1
+    if ctl.standstill and v > 0.0 and v + u * dt < 0.0:  # stops inside the step
+        u2 = -v / dt
+        _, o2, _, g2 = guarded(p, v, u2)
+        if not g2 and not o2:
+            u = u2
+            hit["clamp_steps"] = 1
+        else:
+            hit["overshoot_steps"] = 1
+    return {"u": u, "overridden": o, "margin": m, "in_capture": inside, "delta": delta,
+            "delta_in": delta_in, "x_model": xm, "windows": (t_in, t_out),
+            "stopping_foe": bool(stops.any()), "applied": applied,
+            "reanchor_refused": ctl.standstill and delta_in > STOP_GUARD and not decided}, hit
+
+
+#: Episodes of the docs/sumo.md campaigns (chunk, index), the controller's options, and the
+#: branches of the step each must exercise (controller counters, plus ``delta``: steps decided
+#: with Δ > 0, and ``stopping_foe``: steps with a foe that stops before its zone, the case the
+#: keep-clear rule changes). Chunk 1, episode 17: a yielder stopped before its zone while the ego
+#: waits (keep-clear), one standstill that overshoots; chunk 24, episode 11: three standstills
+#: (re-anchoring; without the standstill rules Δ exceeds the gap); chunk 2, episode 20: a stop
+#: inside a step applied as the stop at its end. No episode caps the input at vmax (the driver
+#: wants 15 m/s, the model's ego saturates at 25 m/s).
+_REPLAYS = [
+    (1, 17, {}, ("keep_clear_steps", "guard_steps", "full_braking", "overshoot_steps", "delta")),
+    (1, 17, {"keep_clear": False}, ("stopping_foe", "guard_steps", "plain")),
+    (24, 11, {}, ("keep_clear_steps", "reanchor_steps", "reanchor_refused", "overshoot_steps",
+                  "delta")),
+    (24, 11, {"standstill": False}, ("gap_exceeded", "delta")),
+    (2, 20, {}, ("clamp_steps", "reanchor_steps", "overshoot_steps")),
+]
+
+
+@pytest.mark.parametrize("chunk, index, options, branches", _REPLAYS)
+def test_fused_step_windows_and_decisions_match_the_public_supervisor(setup, session, chunk, index,
+                                                                      options, branches):
+    """The one-kernel step's windows and decisions against :func:`_python_step` (the step
+    written with the public supervisor's ``windows`` and ``decide_windows``), replayed step by
+    step on SUMO's readings of a real episode: applied input, overridden flag, margin,
+    in-capture flag and Δ equal bit for bit, the windows it decided with are equal (also
+    through the public ``FallbackController.windows``), and each step takes the same
+    SUMO-specific branches (the controller's counters, per step). The windows are the same
+    Lemma 1 kernel both ways; the step decides with the ``reference`` plan kernels, the public
+    supervisor with the ``fast`` ones, documented to give the same decisions bit for bit (so
+    this checks that too). The estimate fed to :func:`_python_step` is the public estimator's
+    and monitor's (:func:`_public_estimates`), checked against the step's own; a flagged foe's
+    ``flag_captured`` is the in-capture flag of its flag step."""
+    from hmhs.integrations.sumo.supervision import FallbackController
+
+    sup = setup.scene.supervisor()
+    ctl = FallbackController(setup.scene, setup.ego_vmax, gap=setup.gap, **options)
+    rec = _StepRecorder(ctl)
+    r = session.run(_campaign_episode(chunk, index), rec, setup.driver)
+    estimates, flags, flag_k = _public_estimates(setup.scene, r.x[: len(r.u)])
+    delta = 0.0
+    totals = dict.fromkeys((*_COUNTERS, "delta", "stopping_foe", "guard_passed",
+                            "full_braking", "plain", "reanchor_refused"), 0)
+    for k in range(len(r.u)):
+        assert r.estimate[k] == estimates[k], k
+        want, hit = _python_step(setup, ctl, estimates[k], r.x[k], r.x[k - 1] if k else None,
+                                 r.u[k - 1] if k else None, delta, r.u_desired[k])
+        delta = want["delta"]
+        got = {"u": r.u[k], "overridden": r.overridden[k], "margin": r.extra[k]["margin"],
+               "in_capture": r.extra[k]["in_capture"], "delta": r.extra[k]["delta"]}
+        for name, val in got.items():
+            assert val == want[name], (k, name, val, want[name], r.x[k])
+        for a, b in zip(rec.windows[k], want["windows"], strict=True):
+            np.testing.assert_array_equal(a, b, err_msg=str(k))
+        for a, b in zip(ctl.windows(sup.estimate_index(estimates[k]), want["x_model"]),
+                        want["windows"], strict=True):  # the public view of the same windows
+            np.testing.assert_array_equal(a, b, err_msg=str(k))
+        assert rec.branches[k] == hit, k
+        for c in _COUNTERS:
+            totals[c] += hit[c]
+        totals["delta"] += want["delta_in"] > 0.0
+        totals["stopping_foe"] += want["stopping_foe"]
+        totals[want["applied"]] += 1
+        totals["reanchor_refused"] += want["reanchor_refused"]
+    # a flagged foe records whether its flag came with the state in the capture set
+    assert ctl.flag_captured == [None if f is None else r.extra[f]["in_capture"] for f in flag_k]
+    assert all(totals[b] > 0 for b in branches), totals
