@@ -412,6 +412,14 @@ def _python_step(setup, ctl, est, x, xp, up, delta, ud):
     applied = how[-1]
     hit["guard_steps"] = int(g)
     inside = m < 0.0
+    # the class docstring's claim: every applied input passes the plain test (also the plain
+    # public decision where no keep-clear window is in force) unless no input does: then eq. (4)
+    if inside:
+        assert u in sup.u_bounds
+    else:
+        assert not sup.decide_windows(t_in, t_out, (p, v), (p, v), u).overridden
+        if not (ctl.keep_clear and stops.any()):
+            assert not sup.decide(est, np.r_[p, xm[1:]], u).overridden
     cap = (setup.ego_vmax - v) / dt
     if u > cap:
         u = cap
@@ -432,15 +440,17 @@ def _python_step(setup, ctl, est, x, xp, up, delta, ud):
 
 #: Episodes of the docs/sumo.md campaigns (chunk, index), the controller's options, and the
 #: branches of the step each must exercise (controller counters, plus ``delta``: steps decided
-#: with Δ > 0, and ``stopping_foe``: steps with a foe that stops before its zone, the case the
-#: keep-clear rule changes). Chunk 1, episode 17: a yielder stopped before its zone while the ego
-#: waits (keep-clear), one standstill that overshoots; chunk 24, episode 11: three standstills
+#: with Δ > 0, ``stopping_foe``: steps with a foe that stops before its zone, the case the
+#: keep-clear rule changes, ``in_capture``: eq. (4) steps, and which decision of the guarded one
+#: was applied). Chunk 1, episode 17: a yielder stopped before its zone while the ego waits
+#: (keep-clear), one standstill that overshoots; without the rule the ego stops in that zone,
+#: ends in the capture set and is hit (the replayed collision); chunk 24, episode 11: three standstills
 #: (re-anchoring; without the standstill rules Δ exceeds the gap); chunk 2, episode 20: a stop
 #: inside a step applied as the stop at its end. No episode caps the input at vmax (the driver
 #: wants 15 m/s, the model's ego saturates at 25 m/s).
 _REPLAYS = [
     (1, 17, {}, ("keep_clear_steps", "guard_steps", "full_braking", "overshoot_steps", "delta")),
-    (1, 17, {"keep_clear": False}, ("stopping_foe", "guard_steps", "plain")),
+    (1, 17, {"keep_clear": False}, ("stopping_foe", "guard_steps", "plain", "in_capture")),
     (24, 11, {}, ("keep_clear_steps", "reanchor_steps", "reanchor_refused", "overshoot_steps",
                   "delta")),
     (24, 11, {"standstill": False}, ("gap_exceeded", "delta")),
@@ -471,7 +481,7 @@ def test_fused_step_windows_and_decisions_match_the_public_supervisor(setup, ses
     estimates, flags, flag_k = _public_estimates(setup.scene, r.x[: len(r.u)])
     delta = 0.0
     totals = dict.fromkeys((*_COUNTERS, "delta", "stopping_foe", "guard_passed",
-                            "full_braking", "plain", "reanchor_refused"), 0)
+                            "full_braking", "plain", "reanchor_refused", "in_capture"), 0)
     for k in range(len(r.u)):
         assert r.estimate[k] == estimates[k], k
         want, hit = _python_step(setup, ctl, estimates[k], r.x[k], r.x[k - 1] if k else None,
@@ -493,6 +503,7 @@ def test_fused_step_windows_and_decisions_match_the_public_supervisor(setup, ses
         totals["stopping_foe"] += want["stopping_foe"]
         totals[want["applied"]] += 1
         totals["reanchor_refused"] += want["reanchor_refused"]
+        totals["in_capture"] += want["in_capture"]
     # a flagged foe records whether its flag came with the state in the capture set
     assert ctl.flag_captured == [None if f is None else r.extra[f]["in_capture"] for f in flag_k]
     assert all(totals[b] > 0 for b in branches), totals
