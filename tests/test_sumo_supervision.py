@@ -443,8 +443,8 @@ def _python_step(setup, ctl, est, x, xp, up, delta, ud):
 #: with Δ > 0, ``stopping_foe``: steps with a foe that stops before its zone, the case the
 #: keep-clear rule changes, ``in_capture``: eq. (4) steps, and which decision of the guarded one
 #: was applied). Chunk 1, episode 17: a yielder stopped before its zone while the ego waits
-#: (keep-clear), one standstill that overshoots; without the rule the ego stops in that zone,
-#: ends in the capture set and is hit (the replayed collision); chunk 24, episode 11: three standstills
+#: (keep-clear), one standstill that overshoots; without the rule the state enters the capture
+#: set (7 steps of eq. (4)) and SUMO's foe 3 hits the ego at 7.9 s; chunk 24, episode 11: three standstills
 #: (re-anchoring; without the standstill rules Δ exceeds the gap); chunk 2, episode 20: a stop
 #: inside a step applied as the stop at its end. No episode caps the input at vmax (the driver
 #: wants 15 m/s, the model's ego saturates at 25 m/s).
