@@ -100,14 +100,26 @@ class GridPre(ModelProbes):
 
     # -- enclosures ---------------------------------------------------------------------------
 
-    def _envelope(self, axes, verts, controls, x_pair: np.ndarray) -> np.ndarray:
-        """Kamke envelopes: ``[min_w f(x_lo, w), max_w f(x_hi, w)]`` on the block, (2, nu, nb, db)."""
+    @staticmethod
+    def _vertex_groups(verts) -> list[tuple[str, np.ndarray]]:
+        """``verts`` grouped by mode: ``(mode, vertices (1, 1, nd, 1, dd))``, for :meth:`_envelope`."""
+        return [
+            (q, np.stack([d for qq, d in verts if qq == q])[None, None, :, None, :])
+            for q in sorted({q for q, _ in verts})
+        ]
+
+    def _envelope(self, axes, verts, controls, x_pair: np.ndarray, groups=None) -> np.ndarray:
+        """Kamke envelopes: ``[min_w f(x_lo, w), max_w f(x_hi, w)]`` on the block, (2, nu, nb, db).
+
+        ``groups`` (:meth:`_vertex_groups` of ``verts``) saves regrouping in the integrators' loops.
+        """
         x = self._embed(axes, x_pair)[:, :, None]  # (2, nu, 1, nb, n)
         u = controls[None, :, None, None, :]
+        part = None if tuple(axes) == tuple(range(x.shape[-1])) else list(axes)  # None: every axis
         lo = hi = None
-        for q in sorted({q for q, _ in verts}):
-            ds = np.stack([d for qq, d in verts if qq == q])[None, None, :, None, :]
-            f = self._field(q, x, u, ds)[..., list(axes)]  # (2, nu, nd, nb, db)
+        for q, ds in self._vertex_groups(verts) if groups is None else groups:
+            f = self._field(q, x, u, ds)  # (2, nu, nd, nb, n)
+            f = f if part is None else f[..., part]  # (2, nu, nd, nb, db)
             flo, fhi = f[0].min(axis=1), f[1].max(axis=1)
             lo = flo if lo is None else np.minimum(lo, flo)
             hi = fhi if hi is None else np.maximum(hi, fhi)
@@ -182,6 +194,17 @@ class GridPre(ModelProbes):
         on_corners=None,
     ):
         """The monotone enclosure of the boxes ``nodes ± r0`` (``r0`` per node or shared)."""
+        x = None
+        for k, box, x in self._substeps(axes, nodes, r0, verts, controls, steps, horizon, substeps):
+            on_tube(k, box)
+            if on_corners is not None:
+                on_corners(k, x)
+        succ = np.stack([x[0], x[1]], axis=-1)  # (nu, nb, db, 2)
+        return np.moveaxis(succ, 0, 1)[:, :, None]
+
+    def _substeps(self, axes, nodes, r0, verts, controls, steps=None, horizon=None, substeps=None):
+        """Generator of :meth:`_integrate`: ``(k, tube box (nb, nu, 1, db, 2), corners (2, nu,
+        nb, db))`` at the end of each substep ``k``, so that a caller may stop early."""
         s = self.settings
         K, M = substeps or s.substeps, steps or s.integration_steps
         hs = (horizon or s.dt) / (K * M)
@@ -189,17 +212,18 @@ class GridPre(ModelProbes):
         nu = controls.shape[0]
         x = np.stack([np.clip(nodes - r0, sb_lo, sb_hi), np.clip(nodes + r0, sb_lo, sb_hi)])
         x = np.broadcast_to(x[:, None], (2, nu) + nodes.shape).copy()  # (2, nu, nb, db)
-        g0 = self._envelope(axes, verts, controls, x)
+        groups = self._vertex_groups(verts)
+        g0 = self._envelope(axes, verts, controls, x, groups)
         for k in range(K):
             t_lo, t_hi = x[0].copy(), x[1].copy()
             for _ in range(M):
                 # stages clipped to the invariant box: f is not meant to be used beyond it
                 k1 = g0
-                k2 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k1, sb_lo, sb_hi))
-                k3 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k2, sb_lo, sb_hi))
-                k4 = self._envelope(axes, verts, controls, np.clip(x + hs * k3, sb_lo, sb_hi))
+                k2 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k1, sb_lo, sb_hi), groups)
+                k3 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k2, sb_lo, sb_hi), groups)
+                k4 = self._envelope(axes, verts, controls, np.clip(x + hs * k3, sb_lo, sb_hi), groups)
                 xn = np.clip(x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4), sb_lo, sb_hi)
-                g1 = self._envelope(axes, verts, controls, xn)
+                g1 = self._envelope(axes, verts, controls, xn, groups)
                 # tent bound: excursion beyond the endpoints with derivative in [a, b] (samples)
                 a, b = np.minimum(k1, g1), np.maximum(k1, g1)
                 span = np.where(b - a > 0, b - a, 1.0)
@@ -208,11 +232,7 @@ class GridPre(ModelProbes):
                 t_hi = np.maximum(t_hi, np.maximum(x[1], xn[1]) + exc[1])
                 x, g0 = xn, g1
             box = np.stack([np.clip(t_lo, sb_lo, sb_hi), np.clip(t_hi, sb_lo, sb_hi)], axis=-1)
-            on_tube(k, np.moveaxis(box, 0, 1)[:, :, None])  # (nb, nu, 1, db, 2)
-            if on_corners is not None:
-                on_corners(k, x)
-        succ = np.stack([x[0], x[1]], axis=-1)  # (nu, nb, db, 2)
-        return np.moveaxis(succ, 0, 1)[:, :, None]
+            yield k, np.moveaxis(box, 0, 1)[:, :, None], x  # (nb, nu, 1, db, 2)
 
     def pass_lipschitz(self, axes, nodes, r0, verts, on_tube, controls, box_bounds=None):
         """Lipschitz enclosure with a lattice cover of conv(V); calls ``on_tube(k, boxes)``."""
@@ -547,11 +567,58 @@ class GridPre(ModelProbes):
         -------
         bool array (N, nu)
         """
+        if nodes.shape[0] == 1:  # a measured state (supervisor): not memoised, may stop early
+            return self._hold_point(modes, nodes, r0, controls, boxes, mask)
         tube, inv_box, invariant = self._hold_flow(modes, nodes, r0, controls)
         hit_tube = self._box_hits(tube, boxes, mask)  # (S, N, nu)
         ok = invariant & ~self._box_hits(inv_box, boxes, mask)  # (S, N, nu)
         clear = np.logical_and.accumulate(~hit_tube, axis=0)
         return np.any(ok & clear, axis=0)
+
+    def _hold_point(self, modes, nodes, r0, controls, boxes, mask) -> np.ndarray:
+        """:meth:`hold_certificate` substep by substep, stopped once every pair is decided.
+
+        A (node, control) pair is decided once certified or once a tube box met the target
+        (later substeps can no longer certify it). Substep ``k`` depends only on substeps
+        ``0..k`` of the two integrations (its error estimate compares their corners at the ends
+        of ``k - 1`` and ``k``), so this is :meth:`_hold_flow_core` computed one substep at a
+        time: the same numbers, hence the same result. Saves the rest of the horizon, which
+        dominates a supervisor's decision (one certificate per refused input).
+        """
+        s = self.settings
+        axes = tuple(range(s.grid.dim))
+        verts = self.vertices(modes)
+        groups = self._vertex_groups(verts)
+        S, T = s.hold_substeps, float(s.hold_horizon)
+        sb_lo, sb_hi = self.axis_bounds(axes)
+        psum = prefix_sum(mask) if mask is not None else None
+        runs = [
+            self._substeps(axes, nodes, r0, verts, controls, steps, T, S)
+            for steps in (s.integration_steps, 2 * s.integration_steps)
+        ]
+        certified = np.zeros((nodes.shape[0], controls.shape[0]), dtype=bool)
+        clear = np.ones_like(certified)
+        e_start = None
+        for (_, _, c1), (_, tube, c2) in zip(*runs, strict=True):
+            if s.tolerance == "auto":
+                err = 2.0 * np.abs(c2 - c1)  # (2, nu, N, n)
+            else:
+                err = np.full(c2.shape, float(s.tolerance))
+            e_end = np.maximum(err[0], err[1])  # (nu, N, n)
+            e_start = np.zeros_like(e_end) if e_start is None else e_start
+            e_tube = np.moveaxis(np.maximum(e_start, e_end), 0, 1)[..., None]  # (N, nu, n, 1)
+            tube = np.clip(tube[:, :, 0] + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
+            lo = np.clip(c2[0] - err[0], sb_lo, sb_hi)  # (nu, N, n)
+            hi = np.clip(c2[1] + err[1], sb_lo, sb_hi)
+            env = self._envelope(axes, verts, controls, np.stack([lo, hi]), groups)
+            invariant = (np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)).T  # (N, nu)
+            inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 0, 1)  # (N, nu, n, 2)
+            clear &= ~self._box_hits(tube, boxes, mask, psum)
+            certified |= invariant & ~self._box_hits(inv_box, boxes, mask, psum) & clear
+            if np.all(certified | ~clear):
+                break
+            e_start = e_end
+        return certified
 
     def _hold_flow(self, modes, nodes, r0, controls):
         """Target-independent part of :meth:`hold_certificate` (memoised for grid nodes)."""
@@ -609,15 +676,19 @@ class GridPre(ModelProbes):
         inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 1, 2)  # (S, N, nu, n, 2)
         return tube, inv_box, np.moveaxis(invariant, 0, 2)
 
-    def _box_hits(self, box: np.ndarray, boxes: list[Box], mask: np.ndarray | None) -> np.ndarray:
-        """Boxes ``(..., n, 2)`` that meet the target (Box parts exactly, grid parts by cells)."""
+    def _box_hits(
+        self, box: np.ndarray, boxes: list[Box], mask: np.ndarray | None, psum: np.ndarray | None = None
+    ) -> np.ndarray:
+        """Boxes ``(..., n, 2)`` that meet the target (Box parts exactly, grid parts by cells;
+        ``psum``: the mask's :func:`prefix_sum` when the caller has it)."""
         g = self.settings.grid
         hit = np.zeros(box.shape[:-2], dtype=bool)
         for b in boxes:
             hit |= np.all((box[..., 0] <= b.upper) & (box[..., 1] >= b.lower), axis=-1)
         if mask is not None:
             _, lo_i, hi_i, outside = self.windows(tuple(range(g.dim)), box)
-            cnt = box_counts(prefix_sum(mask), np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
+            psum = prefix_sum(mask) if psum is None else psum
+            cnt = box_counts(psum, np.asarray(g.shape, dtype=np.int64), lo_i, hi_i)
             hit |= (cnt > 0) & ~outside
         return hit
 

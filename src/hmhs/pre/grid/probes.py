@@ -72,6 +72,8 @@ class ModelProbes:
     def _embed(self, axes: Sequence[int], xb: np.ndarray) -> np.ndarray:
         """Full states from block coordinates (other coordinates at a reference point)."""
         g = self.settings.grid
+        if tuple(axes) == tuple(range(g.dim)) and xb.dtype == np.float64:
+            return xb  # the block is the whole state (the integrators' hot loop: no copy)
         ref = (g.lower + g.upper) / 2
         if self.settings.state_bounds is not None:
             ref = np.clip(ref, self.settings.state_bounds.lower, self.settings.state_bounds.upper)
