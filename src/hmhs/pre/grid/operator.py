@@ -101,24 +101,28 @@ class GridPre(ModelProbes):
     # -- enclosures ---------------------------------------------------------------------------
 
     @staticmethod
-    def _vertex_groups(verts) -> list[tuple[str, np.ndarray]]:
-        """``verts`` grouped by mode: ``(mode, vertices (1, 1, nd, 1, dd))``, for :meth:`_envelope`."""
-        return [
+    def _envelope_plan(verts) -> tuple[list[tuple[str, np.ndarray]], dict]:
+        """``verts`` grouped by mode, ``(mode, vertices (1, 1, nd, 1, dd))``, and an empty memo
+        of :meth:`_field`: what :meth:`_envelope` prepares, kept by a loop over one controls array."""
+        groups = [
             (q, np.stack([d for qq, d in verts if qq == q])[None, None, :, None, :])
             for q in sorted({q for q, _ in verts})
         ]
+        return groups, {}
 
-    def _envelope(self, axes, verts, controls, x_pair: np.ndarray, groups=None) -> np.ndarray:
+    def _envelope(self, axes, verts, controls, x_pair: np.ndarray, plan=None) -> np.ndarray:
         """Kamke envelopes: ``[min_w f(x_lo, w), max_w f(x_hi, w)]`` on the block, (2, nu, nb, db).
 
-        ``groups`` (:meth:`_vertex_groups` of ``verts``) saves regrouping in the integrators' loops.
+        ``plan`` (:meth:`_envelope_plan` of ``verts``, for this ``controls``) saves the
+        preparation in the integrators' loops.
         """
         x = self._embed(axes, x_pair)[:, :, None]  # (2, nu, 1, nb, n)
         u = controls[None, :, None, None, :]
         part = None if tuple(axes) == tuple(range(x.shape[-1])) else list(axes)  # None: every axis
         lo = hi = None
-        for q, ds in self._vertex_groups(verts) if groups is None else groups:
-            f = self._field(q, x, u, ds)  # (2, nu, nd, nb, n)
+        groups, memo = self._envelope_plan(verts) if plan is None else plan
+        for q, ds in groups:
+            f = self._field(q, x, u, ds, memo)  # (2, nu, nd, nb, n)
             f = f if part is None else f[..., part]  # (2, nu, nd, nb, db)
             flo, fhi = f[0].min(axis=1), f[1].max(axis=1)
             lo = flo if lo is None else np.minimum(lo, flo)
@@ -212,18 +216,18 @@ class GridPre(ModelProbes):
         nu = controls.shape[0]
         x = np.stack([np.clip(nodes - r0, sb_lo, sb_hi), np.clip(nodes + r0, sb_lo, sb_hi)])
         x = np.broadcast_to(x[:, None], (2, nu) + nodes.shape).copy()  # (2, nu, nb, db)
-        groups = self._vertex_groups(verts)
-        g0 = self._envelope(axes, verts, controls, x, groups)
+        plan = self._envelope_plan(verts)
+        g0 = self._envelope(axes, verts, controls, x, plan)
         for k in range(K):
             t_lo, t_hi = x[0].copy(), x[1].copy()
             for _ in range(M):
                 # stages clipped to the invariant box: f is not meant to be used beyond it
                 k1 = g0
-                k2 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k1, sb_lo, sb_hi), groups)
-                k3 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k2, sb_lo, sb_hi), groups)
-                k4 = self._envelope(axes, verts, controls, np.clip(x + hs * k3, sb_lo, sb_hi), groups)
+                k2 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k1, sb_lo, sb_hi), plan)
+                k3 = self._envelope(axes, verts, controls, np.clip(x + 0.5 * hs * k2, sb_lo, sb_hi), plan)
+                k4 = self._envelope(axes, verts, controls, np.clip(x + hs * k3, sb_lo, sb_hi), plan)
                 xn = np.clip(x + hs / 6 * (k1 + 2 * k2 + 2 * k3 + k4), sb_lo, sb_hi)
-                g1 = self._envelope(axes, verts, controls, xn, groups)
+                g1 = self._envelope(axes, verts, controls, xn, plan)
                 # tent bound: excursion beyond the endpoints with derivative in [a, b] (samples)
                 a, b = np.minimum(k1, g1), np.maximum(k1, g1)
                 span = np.where(b - a > 0, b - a, 1.0)
@@ -588,7 +592,7 @@ class GridPre(ModelProbes):
         s = self.settings
         axes = tuple(range(s.grid.dim))
         verts = self.vertices(modes)
-        groups = self._vertex_groups(verts)
+        plan = self._envelope_plan(verts)
         S, T = s.hold_substeps, float(s.hold_horizon)
         sb_lo, sb_hi = self.axis_bounds(axes)
         psum = prefix_sum(mask) if mask is not None else None
@@ -610,7 +614,7 @@ class GridPre(ModelProbes):
             tube = np.clip(tube[:, :, 0] + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
             lo = np.clip(c2[0] - err[0], sb_lo, sb_hi)  # (nu, N, n)
             hi = np.clip(c2[1] + err[1], sb_lo, sb_hi)
-            env = self._envelope(axes, verts, controls, np.stack([lo, hi]), groups)
+            env = self._envelope(axes, verts, controls, np.stack([lo, hi]), plan)
             invariant = (np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)).T  # (N, nu)
             inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 0, 1)  # (N, nu, n, 2)
             clear &= ~self._box_hits(tube, boxes, mask, psum)

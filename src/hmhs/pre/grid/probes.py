@@ -55,12 +55,27 @@ class ModelProbes:
             )
         return key
 
-    def _field(self, q: str, x: np.ndarray, u: np.ndarray, d: np.ndarray) -> np.ndarray:
-        shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], d.shape[:-1])
+    def _field(
+        self, q: str, x: np.ndarray, u: np.ndarray, d: np.ndarray, memo: dict | None = None
+    ) -> np.ndarray:
+        """``f(x, q, u, d)`` on the broadcast of ``x``, ``u`` and ``d`` (float, ``(..., n)``).
+
+        ``memo``: a dict the caller keeps while ``u`` and ``d`` of each mode stay the same (an
+        integration); it holds their broadcasts per mode and shape of ``x``, which the RK4 loops
+        would otherwise rebuild at every evaluation (the same arrays, so the same numbers).
+        """
+        key = (q, x.shape)
+        if memo is not None and key in memo:
+            shape, ub, db = memo[key]
+        else:
+            shape = np.broadcast_shapes(x.shape[:-1], u.shape[:-1], d.shape[:-1])
+            ub = np.broadcast_to(u, shape + u.shape[-1:])
+            db = np.broadcast_to(d, shape + d.shape[-1:])
+            if memo is not None:
+                memo[key] = (shape, ub, db)
         xb = np.broadcast_to(x, shape + x.shape[-1:])
-        ub = np.broadcast_to(u, shape + u.shape[-1:])
-        db = np.broadcast_to(d, shape + d.shape[-1:])
-        return np.broadcast_to(self.system.vector_field(q, xb, ub, db), xb.shape).astype(float)
+        f = self.system.vector_field(q, xb, ub, db)
+        return (f if f.shape == xb.shape else np.broadcast_to(f, xb.shape)).astype(float)
 
     def axis_bounds(self, axes: Sequence[int]) -> tuple[np.ndarray, np.ndarray]:
         """Lower and upper state bounds on ``axes`` (``settings.state_bounds``; infinite without)."""
