@@ -14,8 +14,8 @@ import pytest
 
 from hmhs.capture import capture_sets
 from hmhs.errors import ConfigError
-from hmhs.pre.grid import GridEdgeWarning, GridPre, GridPreSettings
-from hmhs.sets import Box
+from hmhs.pre.grid import GridEdgeWarning, GridPre, GridPreSettings, target_parts
+from hmhs.sets import Box, GridSet
 from hmhs.supervisor.grid import GridSupervisor
 from tests.wall_model import AB, INF, B, WallParams, exact_wall, iou, wall_estimator, wall_grid, wall_system
 
@@ -200,3 +200,25 @@ def test_supervisor_on_hold_sets_passes_the_driver_with_margin_and_never_hits():
         assert max_p < p.wall
         assert all(d.certified for d in decs)
         assert any(d.overridden for d in decs) and not decs[0].overridden
+
+
+def test_hold_certificate_from_one_state_stops_early_with_the_whole_horizon_answer():
+    # one state stops once every control is decided; the same state twice (the grid-node path)
+    # integrates the whole horizon: the answers must agree, certified and refused ones alike
+    p = PARAMS[0]
+    s = wall_system(p)
+    op = GridPre(s, settings(p, (25, 9))).with_step(0.2, 4)
+    g = op.settings.grid
+    cells = np.zeros(g.shape, dtype=bool)
+    cells[-6:, -3:] = True  # a grid part too (tested by cells)
+    boxes, mask = target_parts(s.unsafe | GridSet(g, cells), g)
+    assert boxes and mask is not None
+    ctl = np.vstack([[p.u_high], op.controls])
+    seen = set()
+    for x in ([0.0, 0.0], [5.0, 9.0], [20.0, 3.0], [26.0, 8.0], [29.0, 0.5]):
+        x = np.asarray(x)
+        one = op.hold_certificate(AB, x[None], np.zeros(2), ctl, boxes, mask)
+        two = op.hold_certificate(AB, np.stack([x, x]), np.zeros(2), ctl, boxes, mask)
+        assert np.array_equal(one[0], two[0]) and np.array_equal(one[0], two[1]), x
+        seen |= set(one[0].tolist())
+    assert seen == {True, False}

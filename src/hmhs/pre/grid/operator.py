@@ -555,6 +555,9 @@ class GridPre(ModelProbes):
         re-gridding happens, so no drift. Integration error: twice the change of the corners
         when the RK4 steps are doubled (or the numeric ``tolerance``), per node, control,
         substep and axis; the tube boxes are inflated by the larger error of their two ends.
+        For one box (``N = 1``, a supervisor's state) the integration stops once every control is
+        certified or has met the target (the same answer, computed substep by substep); the
+        flows of several boxes (grid nodes) cover the whole horizon and are memoised.
 
         Parameters
         ----------
