@@ -3,6 +3,8 @@
 - No private name crosses a module: nothing imports ``_name`` from another hmhs module, and
   nothing reads ``module._name`` of an imported hmhs module. (A name one module shares with
   another is public there, documented and kept stable.)
+- No import circle between modules, and no module imports a higher tier.
+- No module is longer than ``MAX_MODULE_LINES``.
 """
 
 from __future__ import annotations
@@ -138,3 +140,26 @@ def test_the_tier_check_sees_an_upward_import(tmp_path):
     assert found == {"hmhs.sets (core) imports hmhs.campaign (campaign)",
                      "hmhs.sets (core) imports hmhs.campaign.runner (campaign)",
                      "hmhs.campaign.runner (campaign) imports hmhs.examples.paper (shipped models)"}
+
+
+#: issue "One world": no module above this many lines (a larger one is split by concern)
+MAX_MODULE_LINES = 800
+
+
+def module_sizes(root: Path = SRC) -> dict[str, int]:
+    """Lines of every hmhs module."""
+    return {str(p.relative_to(root)): len(p.read_text(encoding="utf-8").splitlines())
+            for p in sorted((root / "hmhs").rglob("*.py"))}
+
+
+def test_no_module_is_larger_than_the_limit():
+    big = {k: n for k, n in module_sizes().items() if n > MAX_MODULE_LINES}
+    assert not big, big
+
+
+def test_the_size_check_sees_a_large_module(tmp_path):
+    (tmp_path / "hmhs").mkdir()
+    (tmp_path / "hmhs" / "big.py").write_text("x = 1\n" * (MAX_MODULE_LINES + 1))
+    (tmp_path / "hmhs" / "small.py").write_text("x = 1\n")
+    sizes = module_sizes(tmp_path)
+    assert sizes["hmhs/big.py"] == MAX_MODULE_LINES + 1 and sizes["hmhs/small.py"] == 1

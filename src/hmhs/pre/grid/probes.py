@@ -2,7 +2,8 @@
 at the disturbance vertices, structural probes (block decoupling, cooperativity, monotonicity
 in ``d``, dependence on ``u`` and ``w``, shift invariance) and the model-derived hold horizon.
 
-``ModelProbes`` is a base class of :class:`hmhs.pre.grid.operator.GridPre`; its methods use
+``ModelProbes`` is the base class of :class:`hmhs.pre.grid.flows.ModelFlows` and so of
+:class:`hmhs.pre.grid.operator.GridPre`; its methods use
 the operator's ``system``, ``settings``, ``blocks`` and ``controls``.
 """
 
