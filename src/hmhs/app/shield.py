@@ -538,6 +538,7 @@ def variants_figure(m: dict[str, Any], out: Path) -> Path:
     fig, axes = plt.subplots(1, 2, figsize=(10, 3.8))
     for ax, what, title in ((axes[0], "arrival_rate", "arrival within the episode"),
                             (axes[1], "crash_rate", "crash (any partner)")):
+        top = 0.0
         for j, policy in enumerate(POLICIES):
             # the clairvoyant search bounds arrival only; its interval reaches up to the episodes
             # whose search ran out of budget
@@ -554,7 +555,10 @@ def variants_figure(m: dict[str, Any], out: Path) -> Path:
             ax.errorbar(val, y, xerr=[val - ci[:, 0], ci[:, 1] - val], fmt="o" if j == 0 else "s",
                         capsize=3, label=f"{policy} policy")
             ax.set_yticks(np.arange(len(names)), names)
-        ax.set_xlim(-0.02, 1.02)
+            top = max(top, float(ci[:, 1].max()) if len(names) else 0.0)
+        # rates of a few per cent on a 0-1 axis would hide their intervals: zoom to the data
+        lim = 1.02 if top > 0.5 else max(0.05, 1.15 * top)
+        ax.set_xlim(-0.02 * lim, lim)
         ax.set_title(title, fontsize=10)
         ax.set_xlabel("rate per episode (95% Clopper-Pearson)")
         ax.grid(axis="x", alpha=0.3)
