@@ -47,26 +47,9 @@ def wall_setup():
     return p, op, res, time.perf_counter() - t0
 
 
-def drive(sup, x0, steps, rng, p) -> list:
-    """The test's reckless driver (full throttle), its disturbances and fine Euler steps."""
-    from tests.wall_model import AB, wall_system
-
-    f = wall_system(p).dynamics["a"]
-    x = np.asarray(x0, float)
-    out = []
-    for _ in range(steps):
-        dec = sup.decide(AB, x, [p.u_high])
-        out.append(dec)
-        for _ in range(10):
-            d = p.d_bar if rng.random() < 0.8 else -p.d_bar
-            x = x + 0.02 * f(x[None], np.atleast_1d(dec.u)[None], np.array([[d]]))[0]
-            x[1] = min(max(x[1], 0.0), p.vmax)
-    return out
-
-
 def decisions(p, op, res) -> dict:
     """The test's decision flow: wall time and digest."""
-    from tests.wall_model import AB
+    from tests.wall_model import AB, drive
 
     from hmhs.supervisor.grid import GridSupervisor
 
@@ -80,7 +63,7 @@ def decisions(p, op, res) -> dict:
     t1 = time.perf_counter()
     for x0 in ([0.0, 0.0], [10.0, 5.0]):
         sup.reset()
-        decs += drive(sup, x0, 120, rng, p)
+        decs += drive(sup, x0, 120, rng, p)[1]
     t2 = time.perf_counter()
     h = hashlib.sha256()
     for q in sorted(res, key=sorted):

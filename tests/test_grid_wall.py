@@ -17,7 +17,18 @@ from hmhs.errors import ConfigError
 from hmhs.pre.grid import GridEdgeWarning, GridPre, GridPreSettings, target_parts
 from hmhs.sets import Box, GridSet
 from hmhs.supervisor.grid import GridSupervisor
-from tests.wall_model import AB, INF, B, WallParams, exact_wall, iou, wall_estimator, wall_grid, wall_system
+from tests.wall_model import (
+    AB,
+    INF,
+    B,
+    WallParams,
+    drive,
+    exact_wall,
+    iou,
+    wall_estimator,
+    wall_grid,
+    wall_system,
+)
 
 PARAMS = [
     WallParams(),
@@ -159,22 +170,6 @@ def test_pre_is_idempotent_on_its_own_results():
     assert np.all(once.mask <= plain.mask)
 
 
-def _drive(sup, x0, steps, rng, p):
-    """Reckless driver (full throttle), worst-case-ish random disturbances, fine Euler."""
-    f = wall_system(p).dynamics["a"]
-    x = np.asarray(x0, float)
-    max_p, decisions = x[0], []
-    for _ in range(steps):
-        dec = sup.decide(AB, x, [p.u_high])
-        decisions.append(dec)
-        for _ in range(10):
-            d = p.d_bar if rng.random() < 0.8 else -p.d_bar
-            x = x + 0.02 * f(x[None], np.atleast_1d(dec.u)[None], np.array([[d]]))[0]
-            x[1] = min(max(x[1], 0.0), p.vmax)
-            max_p = max(max_p, x[0])
-    return max_p, decisions
-
-
 def test_supervisor_on_hold_sets_passes_the_driver_with_margin_and_never_hits():
     p = PARAMS[0]
     s = wall_system(p)
@@ -196,7 +191,7 @@ def test_supervisor_on_hold_sets_passes_the_driver_with_margin_and_never_hits():
             assert not dec.overridden, x
     for x0 in ([0.0, 0.0], [10.0, 5.0]):
         sup.reset()
-        max_p, decs = _drive(sup, x0, 120, rng, p)
+        max_p, decs = drive(sup, x0, 120, rng, p)
         assert max_p < p.wall
         assert all(d.certified for d in decs)
         assert any(d.overridden for d in decs) and not decs[0].overridden

@@ -78,3 +78,20 @@ def exact_wall(p: WallParams, grid: Grid, modes) -> np.ndarray:
 
 def iou(a: np.ndarray, b: np.ndarray) -> float:
     return np.count_nonzero(a & b) / max(1, np.count_nonzero(a | b))
+
+
+def drive(sup, x0, steps, rng, p: WallParams):
+    """Reckless driver (full throttle) under ``sup`` (estimate {a, b}), worst-case-ish random
+    disturbances, fine Euler steps: the largest position reached and the decisions."""
+    f = wall_system(p).dynamics["a"]
+    x = np.asarray(x0, float)
+    max_p, decisions = x[0], []
+    for _ in range(steps):
+        dec = sup.decide(AB, x, [p.u_high])
+        decisions.append(dec)
+        for _ in range(10):
+            d = p.d_bar if rng.random() < 0.8 else -p.d_bar
+            x = x + 0.02 * f(x[None], np.atleast_1d(dec.u)[None], np.array([[d]]))[0]
+            x[1] = min(max(x[1], 0.0), p.vmax)
+            max_p = max(max_p, x[0])
+    return max_p, decisions
