@@ -204,6 +204,7 @@ class SafetyShield(gymnasium.Wrapper):
         self._agents: dict[int, TrackedAgent] = {}
         self._ego_path: Path | None = None
         self._ego_hint = 0
+        self._ego_s = 0.0
         self._model: MetaActionEgo | AccelerationEgo | None = None
         self._matcher: LaneMatcher | None = None
 
@@ -446,7 +447,7 @@ class SafetyShield(gymnasium.Wrapper):
     @property
     def ego_progress(self) -> tuple[Path | None, float, int]:
         """The ego's route path, its coordinate on it [m] and the index of its current lane."""
-        return self._ego_path, float(getattr(self, "_ego_s", 0.0)), self._ego_hint
+        return self._ego_path, float(self._ego_s), self._ego_hint
 
     def tracked_agents(self) -> list[TrackedAgent]:
         """Every other vehicle tracked at the last observation, modelled or not."""

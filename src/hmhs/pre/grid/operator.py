@@ -402,16 +402,9 @@ class GridPre(ModelFlows):
         clear = np.ones_like(certified)
         e_start = None
         for (_, _, c1), (_, tube, c2) in zip(*runs, strict=True):
-            if s.tolerance == "auto":
-                err = 2.0 * np.abs(c2 - c1)  # (2, nu, N, n)
-            else:
-                err = np.full(c2.shape, float(s.tolerance))
-            e_end = np.maximum(err[0], err[1])  # (nu, N, n)
+            err, e_end = self._hold_errors(c1, c2)
             e_start = np.zeros_like(e_end) if e_start is None else e_start
-            e_tube = np.moveaxis(np.maximum(e_start, e_end), 0, 1)[..., None]  # (N, nu, n, 1)
-            tube = np.clip(tube[:, :, 0] + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
-            lo = np.clip(c2[0] - err[0], sb_lo, sb_hi)  # (nu, N, n)
-            hi = np.clip(c2[1] + err[1], sb_lo, sb_hi)
+            tube, lo, hi = self._hold_bounds(tube[:, :, 0], c2, err, e_start, e_end, sb_lo, sb_hi)
             env = self._envelope(axes, verts, controls, np.stack([lo, hi]), plan)
             invariant = (np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)).T  # (N, nu)
             inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 0, 1)  # (N, nu, n, 2)
@@ -461,22 +454,33 @@ class GridPre(ModelFlows):
             )
             runs.append((np.stack(corners), np.stack(tubes)))  # (S, 2, nu, N, n), (S, N, nu, n, 2)
         (c1, _), (c2, tube) = runs
-        if s.tolerance == "auto":
-            err = 2.0 * np.abs(c2 - c1)  # (S, 2, nu, N, n)
-        else:
-            err = np.full(c2.shape, float(s.tolerance))
-        e_end = np.maximum(err[:, 0], err[:, 1])  # (S, nu, N, n)
+        err, e_end = self._hold_errors(c1, c2)  # (S, 2, nu, N, n), (S, nu, N, n)
         e_start = np.concatenate([np.zeros_like(e_end[:1]), e_end[:-1]])
-        e_tube = np.moveaxis(np.maximum(e_start, e_end), 1, 2)[..., None]  # (S, N, nu, n, 1)
-        tube = np.clip(tube + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
-        lo = np.clip(c2[:, 0] - err[:, 0], sb_lo, sb_hi)  # (S, nu, N, n)
-        hi = np.clip(c2[:, 1] + err[:, 1], sb_lo, sb_hi)
+        tube, lo, hi = self._hold_bounds(tube, c2, err, e_start, e_end, sb_lo, sb_hi)
         nu, N = controls.shape[0], nodes.shape[0]
         pair = np.stack([lo, hi]).transpose(0, 2, 1, 3, 4).reshape(2, nu, S * N, g.dim)
         env = self._envelope(axes, verts, controls, pair).reshape(2, nu, S, N, g.dim)
         invariant = np.all(env[0] >= 0, axis=-1) & np.all(env[1] <= 0, axis=-1)  # (nu, S, N)
         inv_box = np.moveaxis(np.stack([lo, hi], axis=-1), 1, 2)  # (S, N, nu, n, 2)
         return tube, inv_box, np.moveaxis(invariant, 0, 2)
+
+    def _hold_errors(self, c1: np.ndarray, c2: np.ndarray) -> tuple[np.ndarray, np.ndarray]:
+        """Integration-error estimate of the hold flow's corners ``(..., 2, nu, N, n)`` (single and
+        doubled RK4 steps; or the numeric ``tolerance``), and its larger end per corner pair."""
+        tol = self.settings.tolerance
+        err = 2.0 * np.abs(c2 - c1) if tol == "auto" else np.full(c2.shape, float(tol))
+        return err, np.maximum(err[..., 0, :, :, :], err[..., 1, :, :, :])
+
+    @staticmethod
+    def _hold_bounds(tube, c2, err, e_start, e_end, sb_lo, sb_hi):
+        """Tube boxes ``(..., N, nu, n, 2)`` inflated by the larger error of their two ends, and
+        the inflated corners ``lo, hi`` ``(..., nu, N, n)``, clipped to the state bounds: one
+        formula for the whole horizon at once (grid nodes) and substep by substep (a state)."""
+        e_tube = np.moveaxis(np.maximum(e_start, e_end), -3, -2)[..., None]  # (..., N, nu, n, 1)
+        tube = np.clip(tube + e_tube * np.array([-1.0, 1.0]), sb_lo[:, None], sb_hi[:, None])
+        lo = np.clip(c2[..., 0, :, :, :] - err[..., 0, :, :, :], sb_lo, sb_hi)
+        hi = np.clip(c2[..., 1, :, :, :] + err[..., 1, :, :, :], sb_lo, sb_hi)
+        return tube, lo, hi
 
     def _box_hits(
         self, box: np.ndarray, boxes: list[Box], mask: np.ndarray | None, psum: np.ndarray | None = None
